@@ -1,0 +1,41 @@
+# PRS-Mocap: `make run` and `make test` set up everything they need on a fresh
+# Debian machine (Python 3.11 venv with pinned bpy, Debian's Blender for the
+# `blender -b` route), then do their job. Both are idempotent and quick when
+# nothing changed: the venv is rebuilt only when pyproject.toml changes.
+
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+SCENE  ?= scenes/vandriel2009.toml
+RUN    ?= runs/default
+
+.PHONY: run test bench venv blender clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (bpy 5.0.1 has cp311 wheels only)"; exit 1; }
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	@touch $(STAMP)
+
+# Debian's blender (3.4 on Debian 12) and its numpy, for the `blender -b` route.
+blender:
+	@if ! command -v blender >/dev/null || ! /usr/bin/python3 -c 'import numpy' 2>/dev/null; then \
+	  echo "installing Debian's blender and python3-numpy"; \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q blender python3-numpy; \
+	fi
+
+run: venv
+	$(VENV)/bin/prs-mocap run $(SCENE) --out $(RUN)
+
+test: venv blender
+	$(PY) -m pytest -q
+
+bench: venv blender
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,118 @@
+"""Cycles settings for the IR look and the per-image render loop.
+
+Deterministic: Cycles CPU, fixed samples, no adaptive sampling, no denoising,
+seed = (job seed + crc32("<capture>/<camera>")) mod 2**31, no metadata stamps
+(so re-rendering an image gives the same bytes). EXR: float32, RGB, ZIP.
+"""
+
+import os
+import sys
+import time
+import zlib
+
+import bpy
+
+
+def image_seed(job_seed, capture_id, camera):
+    return (int(job_seed) + zlib.crc32(("%s/%s" % (capture_id, camera)).encode("utf-8"))) % (2 ** 31)
+
+
+def _set(obj, attr, value):
+    if hasattr(obj, attr):
+        try:
+            setattr(obj, attr, value)
+        except (TypeError, ValueError, AttributeError):
+            pass
+
+
+def configure(scene, job):
+    r = scene.render
+    r.engine = "CYCLES"
+    W, H = job["resolution"]
+    r.resolution_x, r.resolution_y = W, H
+    r.resolution_percentage = 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    r.use_border = False
+    r.use_motion_blur = False
+    r.film_transparent = False
+    _set(r, "use_persistent_data", True)
+    _set(r, "threads_mode", "AUTO")
+    r.use_file_extension = False
+    _set(r, "use_stamp", False)
+    _set(r, "use_stamp_note", False)
+    for attr in dir(r):
+        if attr.startswith("use_stamp"):
+            _set(r, attr, False)
+    _set(r, "use_compositing", False)
+    _set(r, "use_sequencer", False)
+    _set(r, "dither_intensity", 0.0)
+
+    cy = scene.cycles
+    _set(cy, "device", "CPU")
+    _set(cy, "feature_set", "SUPPORTED")
+    cy.samples = job["samples"]
+    _set(cy, "use_adaptive_sampling", False)
+    _set(cy, "use_denoising", False)
+    _set(cy, "use_animated_seed", False)
+    _set(cy, "time_limit", 0.0)
+    _set(cy, "pixel_filter_type", "GAUSSIAN")
+    _set(cy, "filter_width", 1.5)
+    cy.max_bounces = 1
+    _set(cy, "diffuse_bounces", 0)
+    _set(cy, "glossy_bounces", 1)
+    _set(cy, "transmission_bounces", 0)
+    _set(cy, "volume_bounces", 0)
+    _set(cy, "transparent_max_bounces", 0)
+    _set(cy, "caustics_reflective", False)
+    _set(cy, "caustics_refractive", False)
+    _set(cy, "sample_clamp_direct", 0.0)
+    _set(cy, "sample_clamp_indirect", 0.0)
+    _set(cy, "use_light_tree", False)
+    _set(cy, "use_auto_tile", False)
+    vl = bpy.context.view_layer
+    if hasattr(vl, "cycles"):
+        _set(vl.cycles, "denoising_store_passes", False)
+        _set(vl.cycles, "use_denoising", False)
+
+    vs = scene.view_settings
+    _set(scene.display_settings, "display_device", "sRGB")
+    vs.view_transform = "Standard"
+    vs.look = "None"
+    vs.exposure = 0.0
+    vs.gamma = 1.0
+    _set(vs, "use_curve_mapping", False)
+
+    im = r.image_settings
+    _set(im, "media_type", "IMAGE")
+    im.file_format = "OPEN_EXR"
+    im.color_mode = "RGB"
+    im.color_depth = "32"
+    _set(im, "exr_codec", "ZIP")
+    _set(im, "use_preview", False)
+    _set(im, "color_management", "FOLLOW_SCENE")
+
+
+def render_one(scene, out_path):
+    """Render the current scene state to out_path atomically (tmp in same folder + os.replace)."""
+    d = os.path.dirname(out_path)
+    tmp = os.path.join(d, ".%s.tmp%d.exr" % (os.path.basename(out_path), os.getpid()))
+    scene.render.filepath = tmp
+    try:
+        bpy.ops.render.render(write_still=True)
+        if not os.path.exists(tmp):
+            raise RuntimeError("Blender did not write %s" % tmp)
+        os.replace(tmp, out_path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def log(msg):
+    sys.stdout.write(msg + "\n")
+    sys.stdout.flush()
+
+
+def timed(fn, *a):
+    t0 = time.perf_counter()
+    fn(*a)
+    return time.perf_counter() - t0

@@ -1,0 +1,151 @@
+"""Render one job (see blender/job.py for the schema and outputs).
+
+Run either as
+    blender -b --factory-startup --python-exit-code 1 --python blender/render_job.py -- JOB.json
+or with the bpy module:
+    python blender/render_job.py JOB.json
+
+Exit codes: 0 ok, 2 bad job, 3 output not writable, 1 any other failure.
+Existing outputs are skipped, so a killed job can be re-run to finish it.
+"""
+
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+if HERE not in sys.path:
+    sys.path.insert(0, HERE)
+
+
+def parse_args(argv):
+    args = argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
+    if len(args) != 1:
+        raise UsageError("usage: render_job.py [--] JOB.json (got %r)" % (args,))
+    return args[0]
+
+
+class UsageError(Exception):
+    pass
+
+
+class OutputError(Exception):
+    pass
+
+
+def _check_writable(path):
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = os.path.join(path, ".write_probe.%d" % os.getpid())
+        with open(probe, "w") as f:
+            f.write("")
+        os.remove(probe)
+    except OSError as e:
+        raise OutputError("cannot write output directory %s: %s" % (path, e.strerror or e))
+
+
+def run(job_path):
+    from job import load_job
+    job = load_job(job_path)
+
+    import bpy
+    import build
+    import cameras
+    import materials
+    import render
+    import truth
+
+    run_dir = job["run_dir"]
+    renders = os.path.join(run_dir, "renders")
+    todo = []
+    for cap in job["captures"]:
+        for cam in cap["cameras"]:
+            out = os.path.join(renders, cap["id"], cam + ".exr")
+            todo.append((cap, cam, out, os.path.exists(out)))
+    _check_writable(run_dir)
+    for cap in job["captures"]:
+        if cap["cameras"]:
+            _check_writable(os.path.join(renders, cap["id"]))
+    if job["write_truth"]:
+        _check_writable(os.path.join(run_dir, "truth", "markers"))
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    render.configure(scene, job)
+    materials.black_world(scene)
+    part_mat = materials.part_material(job["glints"])
+    marker_mat = materials.marker_material()
+    stem_mat = part_mat
+    bodies = build.build_bodies(scene, job, part_mat)
+    marker_objs = build.build_markers(scene, job, bodies, build.marker_mesh(job, marker_mat, stem_mat))
+    cam_objs = cameras.build_cameras(scene, job)
+    strobe = cameras.build_strobe(scene)
+    bpy.context.view_layer.update()
+
+    keyframe = job["blend_file"] is not None
+    poses = {}
+    for cap in job["captures"]:
+        build.pose(scene, job, bodies, cap, keyframe=keyframe)
+        if job["write_truth"]:
+            truth.write_json_atomic(os.path.join(run_dir, "truth", "markers", cap["id"] + ".json"),
+                                    truth.markers_truth(job, marker_objs, cap["id"]))
+            poses[cap["id"]] = truth.poses_truth(job, bodies)
+    if job["write_truth"]:
+        truth.write_json_atomic(os.path.join(run_dir, "truth", "cameras.json"),
+                                truth.cameras_truth(job, cam_objs))
+        truth.merge_poses(os.path.join(run_dir, "truth", "poses.json"), poses)
+    if keyframe:
+        build.constant_interpolation(bodies)
+        if job["captures"]:
+            frames = [c["frame"] for c in job["captures"]]
+            scene.frame_start, scene.frame_end = min(frames), max(frames)
+        blend = os.path.join(run_dir, job["blend_file"])
+        tmp = os.path.join(os.path.dirname(blend), ".tmp%d.%s" % (os.getpid(), os.path.basename(blend)))
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
+        os.replace(tmp, blend)
+        render.log("saved %s" % blend)
+
+    cams_by_name = {c["name"]: c for c in job["cameras"]}
+    n_total = len(todo)
+    n_todo = sum(1 for t in todo if not t[3])
+    render.log("render_job: %d images, %d to render, %d already present" % (n_total, n_todo, n_total - n_todo))
+    posed = None
+    for k, (cap, cam, out, existed) in enumerate(todo):
+        tag = "[%d/%d] %s/%s" % (k + 1, n_total, cap["id"], cam)
+        if existed or os.path.exists(out):
+            render.log("%s skipped (exists)" % tag)
+            continue
+        if posed is not cap:
+            build.pose(scene, job, bodies, cap)
+            posed = cap
+        c = cams_by_name[cam]
+        scene.camera = cam_objs[cam]
+        cameras.aim_strobe(strobe, cam_objs[cam], c)
+        materials.set_marker_gain(marker_mat, c["strobe"]["strength"])
+        scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
+        dt = render.timed(render.render_one, scene, out)
+        render.log("%s %.2f s" % (tag, dt))
+    return 0
+
+
+def main(argv=None):
+    argv = sys.argv if argv is None else argv
+    from job import JobError
+    try:
+        return run(parse_args(argv))
+    except UsageError as e:
+        sys.stderr.write("render_job: error: %s\n" % e)
+        return 2
+    except JobError as e:
+        sys.stderr.write("render_job: error: bad job: %s\n" % e)
+        return 2
+    except OutputError as e:
+        sys.stderr.write("render_job: error: %s\n" % e)
+        return 3
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if code:
+        sys.exit(code)

@@ -1,0 +1,159 @@
+"""Sensor model: noise-free radiance -> N noisy frames of a static capture.
+
+Per pixel and frame: mean electrons mu = radiance * electrons_per_unit + dark_e,
+shot noise e ~ Poisson(mu), clipped at the full well, plus Gaussian read noise
+(read_noise_e), converted to digital numbers DN = round(gain * e * (2^bits-1) /
+full_well_e), clipped to [0, 2^bits-1]. Frames are returned as float32
+fractions of full scale (DN / (2^bits - 1)), the unit of the blob threshold.
+
+Units: radiance is the render's (unitless, 1.0 = `electrons_per_unit` e);
+electrons (e); output in fractions of full scale.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, fields
+from typing import Iterator
+
+import numpy as np
+
+__all__ = ["SensorModel", "frame_rng"]
+
+
+def frame_rng(seed: int, *ids: str) -> np.random.Generator:
+    """A reproducible Generator from an integer seed and stable string ids
+    (e.g. capture and camera names; zlib.crc32, independent of PYTHONHASHSEED)."""
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF] + [zlib.crc32(s.encode()) for s in ids])
+
+
+@dataclass
+class SensorModel:
+    """The scene's [sensor] section.
+
+    frames: frames per static capture; rate_hz: frame rate (Hz);
+    electrons_per_unit: mean electrons per pixel per frame at radiance 1.0;
+    full_well_e: saturation (e); read_noise_e: Gaussian read noise sigma (e);
+    adc_bits: ADC bit depth; gain: digital multiplier; dark_e: mean dark
+    electrons per pixel per frame.
+    """
+
+    frames: int = 120
+    rate_hz: float = 60.0
+    electrons_per_unit: float = 20000.0
+    full_well_e: float = 30000.0
+    read_noise_e: float = 15.0
+    adc_bits: int = 10
+    gain: float = 1.0
+    dark_e: float = 0.0
+
+    def __post_init__(self) -> None:
+        if int(self.frames) < 1:
+            raise ValueError(f"[sensor] frames must be >= 1, got {self.frames}")
+        if not 1 <= int(self.adc_bits) <= 16:
+            raise ValueError(f"[sensor] adc_bits must be in 1..16, got {self.adc_bits}")
+        for k in ("rate_hz", "electrons_per_unit", "full_well_e", "gain"):
+            if not float(getattr(self, k)) > 0:
+                raise ValueError(f"[sensor] {k} must be > 0, got {getattr(self, k)}")
+        for k in ("read_noise_e", "dark_e"):
+            if not float(getattr(self, k)) >= 0:
+                raise ValueError(f"[sensor] {k} must be >= 0, got {getattr(self, k)}")
+        self.frames = int(self.frames)
+        self.adc_bits = int(self.adc_bits)
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "SensorModel":
+        """From a [sensor] table; unknown keys raise a ValueError naming them."""
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise ValueError(f"[sensor]: unknown key(s) {bad}; expected {sorted(names)}")
+        return cls(**d)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def max_dn(self) -> int:
+        return (1 << self.adc_bits) - 1
+
+    @property
+    def dn_per_e(self) -> float:
+        return self.gain * self.max_dn / self.full_well_e
+
+    @property
+    def duration_s(self) -> float:
+        return self.frames / self.rate_hz
+
+    def mean_electrons(self, radiance: np.ndarray) -> np.ndarray:
+        return np.maximum(np.asarray(radiance, np.float64), 0.0) * self.electrons_per_unit + self.dark_e
+
+    def expected(self, radiance: np.ndarray) -> np.ndarray:
+        """Noise-free output (fraction of full scale, float32): clipped, not quantised."""
+        e = np.minimum(self.mean_electrons(radiance), self.full_well_e)
+        return np.clip(e * self.dn_per_e / self.max_dn, 0.0, 1.0).astype(np.float32)
+
+    def _digitise(self, lam: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """lam: (..., S) mean electrons -> float32 fraction of full scale."""
+        e = rng.poisson(lam).astype(np.float32)
+        np.minimum(e, np.float32(self.full_well_e), out=e)
+        if self.read_noise_e > 0:
+            e += rng.standard_normal(e.shape, dtype=np.float32) * np.float32(self.read_noise_e)
+        dn = np.rint(e * np.float32(self.dn_per_e))
+        np.clip(dn, 0, self.max_dn, out=dn)
+        dn *= np.float32(1.0 / self.max_dn)
+        return dn
+
+    def support(self, radiance: np.ndarray, floor: float, n_sigma: float = 7.0) -> np.ndarray:
+        """Flat indices of pixels that can reach `floor` (fraction of full scale)
+        in a frame with more than negligible probability (mean + n_sigma sigma)."""
+        mu = np.minimum(self.mean_electrons(radiance), self.full_well_e).ravel()
+        sd = np.sqrt(mu + self.read_noise_e**2)
+        floor_e = floor * self.max_dn / self.dn_per_e
+        return np.flatnonzero(mu + n_sigma * sd + 0.5 / self.dn_per_e >= floor_e)
+
+    def iter_frames(
+        self,
+        radiance: np.ndarray,
+        rng: np.random.Generator,
+        n_frames: int | None = None,
+        floor: float | None = None,
+        chunk: int = 16,
+    ) -> Iterator[np.ndarray]:
+        """Yield `n_frames` (default self.frames) noisy frames (H, W) float32.
+
+        With `floor` (fraction of full scale, e.g. the blob threshold), only the
+        pixels that can reach the floor are simulated (see `support`); the rest
+        are 0. Blob detection on such frames is identical to dense frames for any
+        threshold >= floor (to n_sigma = 7), and it is much faster.
+        The yielded array is reused between frames: copy it to keep it.
+        """
+        radiance = np.asarray(radiance, dtype=np.float32)
+        if radiance.ndim != 2:
+            raise ValueError(f"radiance must be (H, W), got shape {radiance.shape}")
+        n = self.frames if n_frames is None else int(n_frames)
+        if floor is None:
+            lam = self.mean_electrons(radiance)
+            for _ in range(n):
+                yield self._digitise(lam, rng)
+            return
+        idx = self.support(radiance, floor)
+        lam = self.mean_electrons(radiance).ravel()[idx]
+        out = np.zeros(radiance.shape, np.float32)
+        flat = out.reshape(-1)
+        done = 0
+        while done < n:
+            k = min(chunk, n - done)
+            vals = self._digitise(np.broadcast_to(lam, (k, lam.size)), rng)
+            for i in range(k):
+                flat[idx] = vals[i]
+                yield out
+            done += k
+
+    def simulate(
+        self,
+        radiance: np.ndarray,
+        rng: np.random.Generator,
+        n_frames: int | None = None,
+        floor: float | None = None,
+    ) -> np.ndarray:
+        """All frames at once, (N, H, W) float32 (memory: N*H*W*4 bytes)."""
+        return np.stack([f.copy() for f in self.iter_frames(radiance, rng, n_frames, floor)])

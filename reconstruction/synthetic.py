@@ -1,0 +1,96 @@
+"""Synthetic test data: camera rings, marker clouds and anti-aliased blob images.
+
+Used by tests and benchmarks (real images come from Blender). Markers are
+spheres (radius in mm) drawn as supersampled discs centred on the projection of
+the sphere centre, with a soft radial profile; radiance peak ~ `peak`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera
+
+__all__ = ["camera_ring", "render_markers", "random_markers"]
+
+
+def camera_ring(
+    n: int = 8,
+    radius_mm: float = 2000.0,
+    heights_mm=(1200.0, 1800.0),
+    target=(0.0, 0.0, 150.0),
+    lens_mm: float = 12.0,
+    sensor_mm: float = 6.524,
+    width: int = 659,
+    height: int = 493,
+    dist=None,
+    phase: float = 0.0,
+) -> list[Camera]:
+    """n cameras on a ring, heights alternating between heights_mm, aimed at target."""
+    fx = lens_mm * width / sensor_mm
+    cams = []
+    for i in range(n):
+        a = phase + 2 * np.pi * i / n
+        h = heights_mm[i % len(heights_mm)]
+        C = (radius_mm * np.cos(a), radius_mm * np.sin(a), h)
+        cams.append(Camera.look_at(f"cam{i + 1}", C, target, fx, width, height, dist=dist))
+    return cams
+
+
+def random_markers(rng: np.random.Generator, n: int, half_extent=(300.0, 300.0, 150.0), center=(0, 0, 150.0),
+                   min_sep_mm: float = 40.0) -> np.ndarray:
+    """n points (mm) uniformly in a box with a minimum separation."""
+    pts: list[np.ndarray] = []
+    he = np.asarray(half_extent)
+    while len(pts) < n:
+        p = np.asarray(center) + rng.uniform(-1, 1, 3) * he
+        if all(np.linalg.norm(p - q) >= min_sep_mm for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def render_markers(
+    cam: Camera,
+    X: np.ndarray,
+    radius_mm: float = 7.0,
+    peak: float = 1.0,
+    supersample: int = 8,
+    edge: float = 0.35,
+    extra_discs=(),
+) -> np.ndarray:
+    """(H, W) float32 radiance of marker spheres X (N,3) mm seen by cam.
+
+    Profile of a disc of apparent radius r (px): peak * (1 - (rho/r)^2)^edge,
+    averaged over supersample^2 sub-pixel samples (anti-aliasing). Nearer
+    markers occlude farther ones (painter's order). extra_discs: (x, y, r_px,
+    peak) stray discs in pixels (glints, other strobes).
+    """
+    img = np.zeros((cam.height, cam.width), np.float32)
+    X = np.asarray(X, float).reshape(-1, 3)
+    uv = cam.project(X)
+    depth = cam.to_camera(X)[:, 2]
+    fx = cam.K[0, 0]
+    items = [(depth[i], uv[i, 0], uv[i, 1], fx * radius_mm / depth[i], peak) for i in range(len(X)) if depth[i] > 0]
+    items += [(np.inf, x, y, r, p) for (x, y, r, p) in extra_discs]
+    items.sort(key=lambda t: -t[0])  # far first, near overwrite
+    s = supersample
+    off = (np.arange(s) + 0.5) / s - 0.5
+    for _, u, v, r, pk in items:
+        if not np.isfinite(u):
+            continue
+        x0, x1 = int(np.floor(u - r - 1)), int(np.ceil(u + r + 1))
+        y0, y1 = int(np.floor(v - r - 1)), int(np.ceil(v + r + 1))
+        x0c, x1c = max(x0, 0), min(x1, cam.width - 1)
+        y0c, y1c = max(y0, 0), min(y1, cam.height - 1)
+        if x0c > x1c or y0c > y1c:
+            continue
+        px = np.arange(x0c, x1c + 1)[None, :, None, None] + off[None, None, None, :]
+        py = np.arange(y0c, y1c + 1)[:, None, None, None] + off[None, None, :, None]
+        rho2 = ((px - u) ** 2 + (py - v) ** 2) / (r * r)
+        inside = rho2 < 1.0
+        val = np.where(inside, pk * np.clip(1.0 - rho2, 0, 1) ** edge, 0.0)
+        cov = inside.mean(axis=(2, 3))
+        avg = val.mean(axis=(2, 3))
+        patch = img[y0c : y1c + 1, x0c : x1c + 1]
+        # occlusion: the new (nearer) disc replaces the covered fraction
+        patch[:] = (patch * (1 - cov) + avg).astype(np.float32)
+    return img

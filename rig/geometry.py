@@ -1,0 +1,128 @@
+"""3-PRS geometry: design (nominal) and as-built, in the world (base) frame.
+
+Each leg is a prismatic rail, a carriage carrying a revolute axis, and a leg of
+fixed length ending in a spherical joint on the platform.  The revolute axis is
+described by the centre of the circle that the spherical joint describes about
+it (so the leg length is that circle's radius): at true actuator displacement
+``d`` the centre is ``rail_origin + d * rail_dir``.  The commanded displacement
+``q`` relates to the true one by ``d = q + q_offset`` (actuator zero offset).
+
+Units: mm; directions are unit vectors; world frame of DESIGN.md (z up, leg 1
+on +x, leg 2 at 240 deg, leg 3 at 120 deg).
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .scene import Scene
+
+
+@dataclass(frozen=True, eq=False)
+class LegGeometry:
+    """One P-R-S chain.
+
+    rail_origin: (3,) mm, world: revolute circle centre at true displacement 0.
+    rail_dir: (3,) unit s_p, the carriage's motion for increasing q.
+    axis_dir: (3,) unit s_r of the revolute axis (fixed to the carriage).
+    leg_length: mm, spherical joint centre to revolute axis.
+    joint_platform: (3,) mm, spherical joint centre in the platform frame.
+    q_offset: mm, true displacement minus commanded displacement.
+    """
+    rail_origin: np.ndarray
+    rail_dir: np.ndarray
+    axis_dir: np.ndarray
+    leg_length: float
+    joint_platform: np.ndarray
+    q_offset: float = 0.0
+
+    def axis_point(self, q: float | np.ndarray) -> np.ndarray:
+        """Circle centre (mm, world) at commanded displacement q (scalar or (N,))."""
+        d = np.asarray(q, dtype=float)[..., None] + self.q_offset
+        return self.rail_origin + d * self.rail_dir
+
+
+@dataclass(frozen=True, eq=False)
+class Geometry:
+    """The whole manipulator plus its travel and workspace limits."""
+    legs: tuple[LegGeometry, LegGeometry, LegGeometry]
+    q_min: float
+    q_max: float
+    q_home: float
+    max_tilt_deg: float
+    min_leg_elevation_deg: float
+
+    @property
+    def joints_platform(self) -> np.ndarray:
+        """(3, 3) spherical joint centres in the platform frame, one row per leg."""
+        return np.array([leg.joint_platform for leg in self.legs])
+
+    @property
+    def q_offsets(self) -> np.ndarray:
+        return np.array([leg.q_offset for leg in self.legs])
+
+
+def design_geometry(scene: Scene) -> Geometry:
+    """The nominal manipulator of the scene's [manipulator] section."""
+    m = scene.manipulator
+    legs = []
+    for az_deg in m.rail_azimuth_deg:
+        a = np.radians(az_deg)
+        u = np.array([np.cos(a), np.sin(a), 0.0])        # outward radial direction
+        legs.append(LegGeometry(
+            rail_origin=m.rail_radius_mm * u + np.array([0.0, 0.0, m.axis_height_mm]),
+            rail_dir=-u,                                    # carriages move inward with q
+            axis_dir=np.array([-np.sin(a), np.cos(a), 0.0]),  # z x u: tangential
+            leg_length=m.leg_length_mm,
+            joint_platform=m.platform_radius_mm * u,
+        ))
+    return Geometry(tuple(legs), m.q_min_mm, m.q_max_mm, m.q_home_mm,
+                    m.max_tilt_deg, m.min_leg_elevation_deg)
+
+
+def stable_rng(*keys: int | str) -> np.random.Generator:
+    """A numpy Generator seeded from ints and strings (strings by CRC32, stable across runs)."""
+    ints = [k if isinstance(k, int) else zlib.crc32(k.encode()) for k in keys]
+    return np.random.default_rng(ints)
+
+
+def _tilt(v: np.ndarray, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
+    """Rotate unit v by a N(0, sigma) angle about a random axis perpendicular to v."""
+    if sigma_rad == 0.0:
+        return v
+    w = np.cross(v, rng.normal(size=3))
+    w /= np.linalg.norm(w)
+    ang = rng.normal(0.0, sigma_rad)
+    out = np.cos(ang) * v + np.sin(ang) * np.cross(w, v)
+    return out / np.linalg.norm(out)
+
+
+def as_built_geometry(scene: Scene) -> Geometry:
+    """The design with seeded manufacturing and assembly errors ([tolerances] sigmas).
+
+    The same scene and seed always give the same manipulator.  Errors: rail
+    direction and position, revolute axis misalignment, leg length, platform
+    joint positions, actuator zero offsets.  With all sigmas 0 it equals the
+    design.
+    """
+    tol = scene.tolerances
+    base = design_geometry(scene)
+    legs = []
+    for i, leg in enumerate(base.legs):
+        rng = stable_rng(scene.seed, "as_built", i)
+        # draw every error even when its sigma is 0, so each sigma moves only its own error
+        e = rng.normal(size=(6, 3))
+        rail_dir = _tilt(leg.rail_dir, np.radians(tol.rail_direction_deg), rng)
+        axis_dir = _tilt(leg.axis_dir, np.radians(tol.revolute_axis_deg), rng)
+        legs.append(replace(
+            leg,
+            rail_origin=leg.rail_origin + tol.rail_position_mm * e[0],
+            rail_dir=rail_dir,
+            axis_dir=axis_dir,
+            leg_length=leg.leg_length + tol.leg_length_mm * e[1, 0],
+            joint_platform=leg.joint_platform + tol.platform_joint_mm * e[2],
+            q_offset=tol.actuator_offset_mm * e[3, 0],
+        ))
+    return replace(base, legs=tuple(legs))

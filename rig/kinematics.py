@@ -1,0 +1,242 @@
+"""Inverse and forward kinematics of the 3-PRS, valid for any (as-built) geometry.
+
+Each leg imposes two constraints on the spherical joint centre S_i = p + R b_i
+(b_i in the platform frame): it lies in the plane through the revolute circle
+centre c_i(q_i) normal to the axis s_r,i, and at distance l_i from that centre:
+
+    r_plane,i = (S_i - c_i) . s_r,i = 0
+    r_len,i   = |S_i - c_i| - l_i   = 0
+
+Six equations: given q they fix the platform pose (forward kinematics); given
+height and tilt they fix q and the parasitic x, y and torsion (inverse
+kinematics).  Both are solved by Newton's method with analytic Jacobians, no
+symmetry assumption, to ~1e-12 mm.
+
+Orientation for the inverse problem uses tilt-and-torsion angles:
+R = Rz(phi) Ry(theta) Rz(-phi) Rz(sigma), theta the tilt, phi its azimuth,
+sigma the torsion.  Units: mm, rad.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import Geometry
+
+
+class UnreachablePose(ValueError):
+    """A pose or actuator vector outside the workspace, or a singular one."""
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """Platform pose: world point = R @ x_platform + p (mm)."""
+    R: np.ndarray
+    p: np.ndarray
+
+    def matrix(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R, self.p
+        return T
+
+    @property
+    def tilt(self) -> float:
+        """Angle (rad) between the platform normal and world z."""
+        return float(np.arccos(np.clip(self.R[2, 2], -1.0, 1.0)))
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+
+
+def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation matrix of rotation vector w (rad)."""
+    th = np.linalg.norm(w)
+    if th < 1e-15:
+        return np.eye(3) + _skew(w)
+    k = _skew(w / th)
+    return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def tilt_torsion(theta: float, phi: float, sigma: float) -> np.ndarray:
+    """R = Rz(phi) Ry(theta) Rz(-phi) Rz(sigma)."""
+    return rot_z(phi) @ rot_y(theta) @ rot_z(sigma - phi)
+
+
+def joint_centres(geom: Geometry, pose: Pose) -> np.ndarray:
+    """(3, 3) spherical joint centres in world, mm."""
+    return pose.p + geom.joints_platform @ pose.R.T
+
+
+def _leg_vectors(geom: Geometry, pose: Pose, q: np.ndarray):
+    S = joint_centres(geom, pose)
+    c = np.array([leg.axis_point(qi) for leg, qi in zip(geom.legs, q)])
+    e = S - c
+    return S, e
+
+
+def residuals(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
+    """(6,) constraint residuals (mm): 3 plane then 3 length residuals."""
+    _, e = _leg_vectors(geom, pose, q)
+    sr = np.array([leg.axis_dir for leg in geom.legs])
+    L = np.array([leg.leg_length for leg in geom.legs])
+    return np.concatenate([np.einsum("ij,ij->i", e, sr), np.linalg.norm(e, axis=1) - L])
+
+
+def _pose_jacobian(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
+    """d residuals / d(p, w) with R <- exp(w) R: (6, 6)."""
+    S, e = _leg_vectors(geom, pose, q)
+    sr = np.array([leg.axis_dir for leg in geom.legs])
+    u = e / np.linalg.norm(e, axis=1, keepdims=True)
+    J = np.zeros((6, 6))
+    for i in range(3):
+        dS = np.hstack([np.eye(3), -_skew(S[i] - pose.p)])   # dS_i/d(p, w)
+        J[i] = sr[i] @ dS
+        J[3 + i] = u[i] @ dS
+    return J
+
+
+def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) -> Pose:
+    """Platform pose for commanded actuator displacements q (3,), mm.
+
+    Newton's method on the six constraints from ``initial`` (default: level
+    platform at the height the legs allow).  Raises UnreachablePose outside
+    the travel, without convergence, or at a (near-)singular configuration.
+    """
+    q = np.asarray(q, dtype=float)
+    if check:
+        _check_travel(geom, q)
+    if initial is None:
+        initial = _level_guess(geom, q)
+    R, p = initial.R.copy(), initial.p.copy()
+    for _ in range(60):
+        pose = Pose(R, p)
+        r = residuals(geom, pose, q)
+        J = _pose_jacobian(geom, pose, q)
+        try:
+            dx = -np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            raise UnreachablePose(f"forward kinematics singular at q = {q.round(6).tolist()} mm") from None
+        p = p + dx[:3]
+        R = rotvec_to_matrix(dx[3:]) @ R
+        if np.abs(dx).max() < 1e-13 or (np.abs(r).max() < 1e-12 and np.abs(dx).max() < 1e-10):
+            break
+    pose = Pose(R, p)
+    if np.abs(residuals(geom, pose, q)).max() > 1e-9:
+        raise UnreachablePose(f"forward kinematics did not converge at q = {q.round(6).tolist()} mm")
+    if check:
+        check_pose(geom, pose, q)
+    return pose
+
+
+def _level_guess(geom: Geometry, q: np.ndarray) -> Pose:
+    """Level platform at the mean height the legs reach (a Newton start)."""
+    b = geom.joints_platform
+    z = []
+    for leg, qi, bi in zip(geom.legs, q, b):
+        c = leg.axis_point(qi)
+        h = np.hypot(*(bi[:2] - c[:2]))
+        z.append(c[2] + np.sqrt(max(leg.leg_length ** 2 - h ** 2, 1.0)))
+    return Pose(np.eye(3), np.array([0.0, 0.0, float(np.mean(z))]))
+
+
+def inverse(geom: Geometry, z: float, theta: float, phi: float = 0.0,
+            check: bool = True) -> tuple[np.ndarray, Pose]:
+    """Actuator displacements q (3,) and full pose for height z (mm), tilt theta about azimuth phi (rad).
+
+    The parasitic x, y and torsion sigma come out of the solution.  Raises
+    UnreachablePose if the pose is outside the workspace or singular.
+    """
+    if check and np.degrees(abs(theta)) > geom.max_tilt_deg + 1e-9:
+        raise UnreachablePose(f"tilt {np.degrees(theta):.3f} deg exceeds max_tilt_deg {geom.max_tilt_deg:g}")
+    x = np.zeros(6)                        # x, y, sigma, q1, q2, q3
+    x[3:] = geom.q_home
+    b = geom.joints_platform
+    sp = np.array([leg.rail_dir for leg in geom.legs])
+    sr = np.array([leg.axis_dir for leg in geom.legs])
+    for _ in range(60):
+        R = tilt_torsion(theta, phi, x[2])
+        pose = Pose(R, np.array([x[0], x[1], z]))
+        q = x[3:]
+        S, e = _leg_vectors(geom, pose, q)
+        r = residuals(geom, pose, q)
+        u = e / np.linalg.norm(e, axis=1, keepdims=True)
+        J = np.zeros((6, 6))
+        dS_dsigma = (R @ _skew(np.array([0, 0, 1.0])) @ b.T).T    # (3 legs, 3)
+        for i in range(3):
+            for row, n in ((i, sr[i]), (3 + i, u[i])):
+                J[row, 0], J[row, 1] = n[0], n[1]
+                J[row, 2] = n @ dS_dsigma[i]
+                J[row, 3 + i] = -n @ sp[i]
+        try:
+            dx = -np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            raise UnreachablePose(f"inverse kinematics singular at z = {z:g} mm, tilt {np.degrees(theta):g} deg") from None
+        x = x + dx
+        if np.abs(dx).max() < 1e-13:
+            break
+    pose = Pose(tilt_torsion(theta, phi, x[2]), np.array([x[0], x[1], z]))
+    q = x[3:].copy()
+    if np.abs(residuals(geom, pose, q)).max() > 1e-9:
+        raise UnreachablePose(f"no inverse kinematics solution at z = {z:g} mm, tilt {np.degrees(theta):g} deg")
+    if check:
+        _check_travel(geom, q)
+        check_pose(geom, pose, q)
+    return q, pose
+
+
+def _check_travel(geom: Geometry, q: np.ndarray) -> None:
+    if q.shape != (3,) or not np.all(np.isfinite(q)):
+        raise UnreachablePose(f"q must be 3 finite displacements in mm, got {q.tolist()}")
+    bad = (q < geom.q_min - 1e-9) | (q > geom.q_max + 1e-9)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise UnreachablePose(f"actuator {i + 1} at {q[i]:.6g} mm is outside its travel "
+                              f"[{geom.q_min:g}, {geom.q_max:g}] mm")
+
+
+def leg_elevations(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
+    """(3,) angle (rad) of each leg above the plane normal to world z."""
+    _, e = _leg_vectors(geom, pose, q)
+    return np.arcsin(e[:, 2] / np.linalg.norm(e, axis=1))
+
+
+def condition_numbers(geom: Geometry, pose: Pose, q: np.ndarray) -> tuple[float, float]:
+    """(forward, inverse) singularity indicators: cond of d r/d pose and of d r_len/d q."""
+    Jp = _pose_jacobian(geom, pose, q)
+    _, e = _leg_vectors(geom, pose, q)
+    u = e / np.linalg.norm(e, axis=1, keepdims=True)
+    dq = np.abs([u[i] @ leg.rail_dir for i, leg in enumerate(geom.legs)])
+    return float(np.linalg.cond(Jp)), float(dq.max() / max(dq.min(), 1e-300))
+
+
+def check_pose(geom: Geometry, pose: Pose, q: np.ndarray) -> None:
+    """Raise UnreachablePose if the pose breaks a workspace or singularity limit."""
+    if np.degrees(pose.tilt) > geom.max_tilt_deg + 1e-9:
+        raise UnreachablePose(f"platform tilt {np.degrees(pose.tilt):.3f} deg exceeds "
+                              f"max_tilt_deg {geom.max_tilt_deg:g} at q = {np.round(q, 6).tolist()} mm")
+    el = np.degrees(leg_elevations(geom, pose, q))
+    if el.min() < geom.min_leg_elevation_deg:
+        i = int(np.argmin(el))
+        raise UnreachablePose(f"leg {i + 1} elevation {el[i]:.3f} deg is below min_leg_elevation_deg "
+                              f"{geom.min_leg_elevation_deg:g} (near singular) at q = {np.round(q, 6).tolist()} mm")
+    # the spherical joint must lie inward of its carriage (the assembled branch)
+    _, e = _leg_vectors(geom, pose, q)
+    for i, leg in enumerate(geom.legs):
+        if e[i] @ leg.rail_dir <= 0:
+            raise UnreachablePose(f"leg {i + 1} is past vertical (inverse singularity) at q = {np.round(q, 6).tolist()} mm")
+    cf, _ = condition_numbers(geom, pose, q)
+    if cf > 1e6:
+        raise UnreachablePose(f"forward singularity (condition {cf:.3g}) at q = {np.round(q, 6).tolist()} mm")

@@ -1,0 +1,288 @@
+"""Scene specification: the TOML file that describes one virtual laboratory.
+
+Every section is a frozen dataclass whose fields are the TOML keys; the
+dataclass field metadata carries the allowed range, so the schema lives in one
+place.  The loader validates every key: a missing key, a wrong type, an
+out-of-range value or an unknown key raises :class:`SceneError` with a one-line
+message that names the file, the key and what was expected.
+
+Units: millimetres and degrees as the key names say (``*_mm``, ``*_deg``);
+the world frame is the manipulator base frame of DESIGN.md (z up, leg 1 on +x).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+_REQUIRED = dataclasses.MISSING
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used; the message is one line."""
+
+
+def _f(default: Any = _REQUIRED, *, gt: float | None = None, ge: float | None = None,
+       lt: float | None = None, le: float | None = None, n: int | None = None,
+       choices: tuple | None = None, doc: str = "") -> Any:
+    """Field with its validation rule in the metadata."""
+    meta = dict(gt=gt, ge=ge, lt=lt, le=le, n=n, choices=choices, doc=doc)
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda d=tuple(default): d, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Manipulator:
+    """Design (nominal) geometry of the 3-PRS, reproduction geometry of DESIGN.md."""
+    rail_radius_mm: float = _f(gt=0, doc="radial distance of revolute axis i at q = 0")
+    rail_azimuth_deg: tuple[float, ...] = _f(n=3, doc="azimuth of leg i about +z")
+    axis_height_mm: float = _f(doc="z of the revolute axes")
+    leg_length_mm: float = _f(gt=0)
+    platform_radius_mm: float = _f(gt=0)
+    q_min_mm: float = _f()
+    q_max_mm: float = _f()
+    q_home_mm: float = _f(doc="Phase II hold position, mid travel")
+    max_tilt_deg: float = _f(gt=0, lt=90, doc="workspace limit on platform tilt")
+    min_leg_elevation_deg: float = _f(ge=0, lt=90, doc="singularity margin: leg above the base plane")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Tolerances:
+    """Standard deviations of the manufacturing and assembly errors (0: ideal)."""
+    rail_direction_deg: float = _f(0.0, ge=0, le=5)
+    rail_position_mm: float = _f(0.0, ge=0, le=10)
+    revolute_axis_deg: float = _f(0.0, ge=0, le=5)
+    leg_length_mm: float = _f(0.0, ge=0, le=10)
+    platform_joint_mm: float = _f(0.0, ge=0, le=10)
+    actuator_offset_mm: float = _f(0.0, ge=0, le=10)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Bodies:
+    """Sizes of the rigid bodies' meshes (mm); markers sit on these surfaces."""
+    leg_radius_mm: float = _f(12.0, gt=0)
+    platform_thickness_mm: float = _f(16.0, gt=0)
+    platform_margin_mm: float = _f(25.0, ge=0, doc="disc radius beyond the spherical joints")
+    carriage_size_mm: tuple[float, ...] = _f((70.0, 90.0, 36.0), n=3,
+                                              doc="along rail, across rail, height")
+    rail_size_mm: tuple[float, ...] = _f((50.0, 24.0), n=2, doc="width, height below the carriage")
+    rail_margin_mm: float = _f(60.0, ge=0, doc="rail length beyond the travel at each end")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Markers:
+    """Marker counts per body (paper's Figure 4 by default) and marker size."""
+    diameter_mm: float = _f(14.0, gt=0, le=50)
+    stem_length_mm: float = _f(8.0, ge=0, le=100)
+    platform: int = _f(3, ge=0, le=20)
+    leg: int = _f(3, ge=0, le=20)
+    carriage: int = _f(2, ge=0, le=20)
+    rail: int = _f(2, ge=0, le=20)
+    layout_seed: int = _f(0, ge=0, doc="added to the scene seed for the marker layout")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Schedule:
+    """Capture plan: Phase I and II captures per session, validation poses."""
+    phase1_captures: int = _f(5, ge=1, le=200)
+    phase2_captures: int = _f(5, ge=1, le=200)
+    validation_captures: int = _f(5, ge=0, le=500)
+    phase2_margin_mm: float = _f(0.0, ge=0, doc="kept from each end of the free leg's allowed travel")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Render:
+    samples: int = _f(32, ge=1, le=4096)
+    glints: bool = _f(True)
+    strobe_radius_mm: float = _f(40.0, gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sensor:
+    """IR sensor model (used by reconstruction/sensor.py)."""
+    frames: int = _f(120, ge=1, le=10000)
+    rate_hz: float = _f(60.0, gt=0)
+    electrons_per_unit: float = _f(20000.0, gt=0)
+    full_well_e: float = _f(30000.0, gt=0)
+    read_noise_e: float = _f(15.0, ge=0)
+    adc_bits: int = _f(10, ge=1, le=16)
+    gain: float = _f(1.0, gt=0)
+    dark_e: float = _f(0.0, ge=0)
+    noise: bool = _f(True, doc="false: noise-free frames (for accuracy studies)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Blobs:
+    threshold: float = _f(0.15, gt=0, lt=1)
+    min_area_px: int = _f(4, ge=1)
+    max_area_px: int = _f(400, ge=1)
+    min_circularity: float = _f(0.6, ge=0, le=1)
+    saturation_reject: bool = _f(True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraSpec:
+    """One IR camera.  Looks from position to target with world +z up."""
+    name: str = _f()
+    position_mm: tuple[float, ...] = _f(n=3)
+    target_mm: tuple[float, ...] = _f(n=3)
+    lens_mm: float = _f(gt=0)
+    shift_x: float = _f(0.0, gt=-1, lt=1)
+    shift_y: float = _f(0.0, gt=-1, lt=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Cameras:
+    width: int = _f(659, ge=8)
+    height: int = _f(493, ge=8)
+    pixel_um: float = _f(9.9, gt=0)
+    camera: tuple[CameraSpec, ...] = _f(doc="[[cameras.camera]] tables")
+
+    @property
+    def sensor_width_mm(self) -> float:
+        return self.width * self.pixel_um * 1e-3
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scene:
+    name: str = _f()
+    seed: int = _f(ge=0)
+    manipulator: Manipulator = _f()
+    cameras: Cameras = _f()
+    tolerances: Tolerances = _f(None)
+    bodies: Bodies = _f(None)
+    markers: Markers = _f(None)
+    schedule: Schedule = _f(None)
+    render: Render = _f(None)
+    sensor: Sensor = _f(None)
+    blobs: Blobs = _f(None)
+    path: str = field(default="", compare=False)
+
+
+# ---------------------------------------------------------------- loading
+
+def _expect(meta: dict, base: str) -> str:
+    parts = [base]
+    for k, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+        if meta.get(k) is not None:
+            parts.append(f"{sym} {meta[k]:g}")
+    return " ".join(parts)
+
+
+def _check_range(where: str, v: float, meta: dict) -> None:
+    ok = ((meta["gt"] is None or v > meta["gt"]) and (meta["ge"] is None or v >= meta["ge"])
+          and (meta["lt"] is None or v < meta["lt"]) and (meta["le"] is None or v <= meta["le"]))
+    if not ok or (isinstance(v, float) and not math.isfinite(v)):
+        raise SceneError(f"{where}: expected {_expect(meta, 'a value')}, got {v!r}")
+
+
+def _scalar(where: str, v: Any, tp: type, meta: dict) -> Any:
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise SceneError(f"{where}: expected true or false, got {v!r}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise SceneError(f"{where}: expected {_expect(meta, 'an integer')}, got {v!r}")
+        _check_range(where, v, meta)
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise SceneError(f"{where}: expected {_expect(meta, 'a number')}, got {v!r}")
+        _check_range(where, float(v), meta)
+        return float(v)
+    if tp is str:
+        if not isinstance(v, str) or not v.strip():
+            raise SceneError(f"{where}: expected a non-empty string, got {v!r}")
+        return v
+    raise TypeError(tp)
+
+
+def _build(cls: type, data: Any, where: str, file: str) -> Any:
+    """Validate ``data`` (a TOML table) against dataclass ``cls``."""
+    label = f"{file}: [{where}]" if where else file
+    if not isinstance(data, dict):
+        raise SceneError(f"{label}: expected a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in dataclasses.fields(cls) if f.name != "path"}
+    for k in data:
+        if k not in known:
+            raise SceneError(f"{file}: unknown key '{where + '.' if where else ''}{k}' "
+                             f"(expected one of: {', '.join(known)})")
+    out = {}
+    for name, f in known.items():
+        key = f"{where}.{name}" if where else name
+        at = f"{file}: key '{key}'"
+        tp = hints[name]
+        if name not in data:
+            if dataclasses.is_dataclass(tp) and f.default is None:
+                out[name] = _build(tp, {}, key, file)   # an optional section
+                continue
+            if f.default is _REQUIRED and f.default_factory is _REQUIRED:
+                raise SceneError(f"{at}: missing ({f.metadata.get('doc') or 'required'})")
+            continue
+        v = data[name]
+        if dataclasses.is_dataclass(tp):
+            out[name] = _build(tp, v, key, file)
+        elif typing.get_origin(tp) is tuple:
+            (inner,) = {a for a in typing.get_args(tp) if a is not Ellipsis}
+            n = f.metadata.get("n")
+            if dataclasses.is_dataclass(inner):
+                if not isinstance(v, list) or not v:
+                    raise SceneError(f"{at}: expected one or more tables, got {v!r}")
+                out[name] = tuple(_build(inner, item, f"{key}[{i}]", file) for i, item in enumerate(v))
+            else:
+                if not isinstance(v, list) or (n is not None and len(v) != n):
+                    want = f"a list of {n} numbers" if n else "a list"
+                    raise SceneError(f"{at}: expected {want}, got {v!r}")
+                out[name] = tuple(_scalar(f"{at}[{i}]", x, inner, f.metadata) for i, x in enumerate(v))
+        else:
+            out[name] = _scalar(at, v, tp, f.metadata)
+    return cls(**out)
+
+
+def _cross_checks(s: Scene, file: str) -> None:
+    m = s.manipulator
+    if not m.q_min_mm < m.q_max_mm:
+        raise SceneError(f"{file}: key 'manipulator.q_max_mm': expected > q_min_mm ({m.q_min_mm:g}), got {m.q_max_mm:g}")
+    if not m.q_min_mm <= m.q_home_mm <= m.q_max_mm:
+        raise SceneError(f"{file}: key 'manipulator.q_home_mm': expected within [q_min_mm, q_max_mm], got {m.q_home_mm:g}")
+    reach = m.rail_radius_mm - m.q_max_mm - m.platform_radius_mm
+    if reach >= m.leg_length_mm or m.rail_radius_mm - m.q_min_mm - m.platform_radius_mm >= m.leg_length_mm:
+        raise SceneError(f"{file}: key 'manipulator.leg_length_mm': expected longer than the horizontal "
+                         f"reach over the travel, got {m.leg_length_mm:g}")
+    names = [c.name for c in s.cameras.camera]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SceneError(f"{file}: key 'cameras.camera.name': expected unique names, got duplicate {dup[0]!r}")
+    for i, c in enumerate(s.cameras.camera):
+        if math.dist(c.position_mm, c.target_mm) < 1.0:
+            raise SceneError(f"{file}: key 'cameras.camera[{i}].target_mm': expected a point away from position_mm")
+    if s.blobs.min_area_px > s.blobs.max_area_px:
+        raise SceneError(f"{file}: key 'blobs.max_area_px': expected >= min_area_px, got {s.blobs.max_area_px}")
+
+
+def parse_scene(text: str, file: str = "<scene>") -> Scene:
+    """Parse and validate scene TOML text; ``file`` names it in errors."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{file}: not valid TOML: {e}") from None
+    scene = _build(Scene, data, "", file)
+    _cross_checks(scene, file)
+    return dataclasses.replace(scene, path=file)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Load and validate a scene file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise SceneError(f"{p}: cannot read scene file: {e.strerror}") from None
+    return parse_scene(text, str(p))

@@ -1,0 +1,101 @@
+"""Capture schedules: the commanded actuator values of each static capture.
+
+- Phase I (``phase1.k``): all carriages together over the full travel, from the
+  lowest platform elevation (k = 1, q = q_min) to the highest.
+- Phase II (``phase2.<l>.k``): session l moves leg l over its allowed travel
+  while the other two hold at q_home (mid travel).  The allowed travel is what
+  the *design* model says is reachable (the operator plans with the nominal
+  model), less ``phase2_margin_mm`` at each end.
+- Validation (``validation.k``): seeded random commanded q, kept when the
+  design model reaches them inside the workspace.
+
+Schedules hold commanded values only; poses come from the forward kinematics
+of whichever geometry (design or as-built) is being simulated.  Units: mm.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import Geometry, stable_rng
+from .kinematics import UnreachablePose, forward
+from .scene import Scene
+
+
+@dataclass(frozen=True, eq=False)
+class Capture:
+    """A static capture: id, kind ('phase1'|'phase2'|'validation'), session (leg for Phase II), q (3,) mm."""
+    id: str
+    kind: str
+    q: np.ndarray
+    session: int = 0
+    frame: int = 0
+
+
+def _reachable(geom: Geometry, q) -> bool:
+    try:
+        forward(geom, q)
+    except UnreachablePose:
+        return False
+    return True
+
+
+def phase2_travel(geom: Geometry, leg: int, margin: float = 0.0, step: float = 0.5) -> tuple[float, float]:
+    """Allowed travel [lo, hi] (mm) of leg (0-based) with the others at q_home, by the given model."""
+    qs = np.arange(geom.q_min, geom.q_max + 1e-9, step)
+    ok = []
+    for v in qs:
+        q = np.full(3, geom.q_home)
+        q[leg] = v
+        ok.append(_reachable(geom, q))
+    ok = np.array(ok)
+    if not ok.any():
+        raise UnreachablePose(f"Phase II session {leg + 1}: no reachable position of leg {leg + 1}")
+    # the connected reachable interval that contains the home position
+    h = int(np.argmin(np.abs(qs - geom.q_home)))
+    lo = hi = h
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    while hi < len(qs) - 1 and ok[hi + 1]:
+        hi += 1
+    a, b = qs[lo] + margin, qs[hi] - margin
+    if not a < b:
+        raise UnreachablePose(f"Phase II session {leg + 1}: margin leaves no travel")
+    return float(a), float(b)
+
+
+def phase1(scene: Scene, design: Geometry) -> list[Capture]:
+    n = scene.schedule.phase1_captures
+    return [Capture(f"phase1.{k + 1}", "phase1", np.full(3, v))
+            for k, v in enumerate(np.linspace(design.q_min, design.q_max, n))]
+
+
+def phase2(scene: Scene, design: Geometry) -> list[Capture]:
+    n = scene.schedule.phase2_captures
+    out = []
+    for leg in range(3):
+        lo, hi = phase2_travel(design, leg, scene.schedule.phase2_margin_mm)
+        for k, v in enumerate(np.linspace(lo, hi, n)):
+            q = np.full(3, design.q_home)
+            q[leg] = v
+            out.append(Capture(f"phase2.{leg + 1}.{k + 1}", "phase2", q, session=leg + 1))
+    return out
+
+
+def validation(scene: Scene, design: Geometry, max_draws: int = 100000) -> list[Capture]:
+    rng = stable_rng(scene.seed, "validation")
+    out = []
+    for _ in range(max_draws):
+        if len(out) == scene.schedule.validation_captures:
+            break
+        q = rng.uniform(design.q_min, design.q_max, 3)
+        if _reachable(design, q):
+            out.append(Capture(f"validation.{len(out) + 1}", "validation", q))
+    return out
+
+
+def manipulator_captures(scene: Scene, design: Geometry) -> list[Capture]:
+    """Phase I, Phase II and validation captures, numbered by animation frame (1-based)."""
+    caps = phase1(scene, design) + phase2(scene, design) + validation(scene, design)
+    return [Capture(c.id, c.kind, c.q, c.session, frame=k + 1) for k, c in enumerate(caps)]
