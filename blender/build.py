@@ -111,7 +111,12 @@ def build_markers(scene, job, bodies, me):
         a[:3, :3] = rotation_z_to(m["normal"])
         a[:3, 3] = np.array(m["position_mm"]) * MM
         ob.matrix_basis = to_blender(a)
-        ob.visible_shadow = False
+        # retroreflective emission is seen by camera rays only: no mirror images in
+        # the metal, no shadows (only the strobe light lights the parts)
+        for attr in ("visible_diffuse", "visible_glossy", "visible_transmission",
+                     "visible_volume_scatter", "visible_shadow"):
+            if hasattr(ob, attr):
+                setattr(ob, attr, False)
         objs[m["label"]] = ob
     return objs
 

@@ -1,8 +1,10 @@
 """Cycles settings for the IR look and the per-image render loop.
 
 Deterministic: Cycles CPU, fixed samples, no adaptive sampling, no denoising,
-seed = (job seed + crc32("<capture>/<camera>")) mod 2**31, no metadata stamps
-(so re-rendering an image gives the same bytes). EXR: float32, RGB, ZIP.
+seed = (job seed + crc32("<capture>/<camera>")) mod 2**31, no metadata stamps and
+Cycles' render-time header fields stripped (exrmeta.py), so re-rendering an image
+gives the same bytes. EXR: float32, RGB (R = G = B), ZIP, full 659 x 493 even
+when only a border region is rendered (the rest is exactly 0).
 """
 
 import os
@@ -11,6 +13,8 @@ import time
 import zlib
 
 import bpy
+
+import exrmeta
 
 
 def image_seed(job_seed, capture_id, camera):
@@ -57,9 +61,9 @@ def configure(scene, job):
     _set(cy, "time_limit", 0.0)
     _set(cy, "pixel_filter_type", "GAUSSIAN")
     _set(cy, "filter_width", 1.5)
-    cy.max_bounces = 1
+    cy.max_bounces = 0
     _set(cy, "diffuse_bounces", 0)
-    _set(cy, "glossy_bounces", 1)
+    _set(cy, "glossy_bounces", 0)
     _set(cy, "transmission_bounces", 0)
     _set(cy, "volume_bounces", 0)
     _set(cy, "transparent_max_bounces", 0)
@@ -101,6 +105,7 @@ def render_one(scene, out_path):
         bpy.ops.render.render(write_still=True)
         if not os.path.exists(tmp):
             raise RuntimeError("Blender did not write %s" % tmp)
+        exrmeta.strip_volatile(tmp)
         os.replace(tmp, out_path)
     finally:
         if os.path.exists(tmp):

@@ -43,6 +43,13 @@ def _check_writable(path):
         raise OutputError("cannot write output directory %s: %s" % (path, e.strerror or e))
 
 
+def _region(border, W, H):
+    if border == ():
+        return "empty"
+    x0, x1, y0, y1 = border
+    return "%dx%d px" % (round((x1 - x0) * W), round((y1 - y0) * H))
+
+
 def run(job_path):
     from job import load_job
     job = load_job(job_path)
@@ -122,8 +129,11 @@ def run(job_path):
         cameras.aim_strobe(strobe, cam_objs[cam], c)
         materials.set_marker_gain(marker_mat, c["strobe"]["strength"])
         scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
+        W, H = job["resolution"]
+        border = cameras.render_border(scene, cam, cam_objs[cam], W, H)
+        cameras.set_border(scene, border, W, H)
         dt = render.timed(render.render_one, scene, out)
-        render.log("%s %.2f s" % (tag, dt))
+        render.log("%s %.2f s" % (tag, dt) + ("" if border is None else " (region %s)" % _region(border, W, H)))
     return 0
 
 

@@ -6,7 +6,7 @@ from typing import Sequence
 
 def _num(x: float, digits: int) -> str:
     s = f"{x:.{digits}f}"
-    return s[1:] if s.lstrip("-0.") == "" else s     # no "-0.0000"
+    return s[1:] if s.startswith("-") and s.lstrip("-0.") == "" else s   # no "-0.0000"
 
 
 def _vec(v: Sequence[float], digits: int) -> str:

@@ -33,7 +33,8 @@ class BlobConfig:
     threshold: fraction of full scale; min_area_px / max_area_px: area gates
     (px); min_circularity: roundness gate (eigenvalue ratio); saturation_reject:
     saturated blobs are invalid; saturation_level: fraction of full scale that
-    counts as saturated.
+    counts as saturated; weight_floor: centroid weights are I - weight_floor
+    (fraction of full scale) over the 1-px dilated blob (not a scene key).
     """
 
     threshold: float = 0.15
@@ -42,6 +43,7 @@ class BlobConfig:
     min_circularity: float = 0.6
     saturation_reject: bool = True
     saturation_level: float = 0.999
+    weight_floor: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
@@ -117,43 +119,116 @@ def _eig_ratio(cxx, cyy, cxy):
         return np.where(l1 > 0, np.maximum(l2, 0) / l1, 0.0), l1, l2
 
 
-def _split_two(xs, ys, w, cfg: BlobConfig):
-    """2-means split of one elongated blob's pixels. Returns list of
-    (x, y, area, circ) for the two halves, or None when the halves are not round."""
+def _split_two(xs, ys, w, core, cfg: BlobConfig):
+    """2-means split of one elongated group (pixel coords xs, ys, weights w,
+    core = pixel >= threshold). Returns [(x, y, core_area, circularity)] * 2,
+    or None when a half is too small or not round (then the group is rejected)."""
     pts = np.stack([xs, ys], 1)
-    c = np.average(pts, axis=0, weights=w)
-    cov = np.cov((pts - c).T, aweights=w)
+    c = pts[core].mean(axis=0)
+    cov = np.cov((pts[core] - c).T)
     ev, evec = np.linalg.eigh(cov)
     e1 = evec[:, 1]
     s = np.sqrt(max(ev[1] - ev[0], 1e-9))
     cent = np.stack([c - s * e1, c + s * e1])
-    for _ in range(10):
+    a = np.zeros(len(xs), int)
+    for _ in range(20):
         d = ((pts[:, None, :] - cent[None]) ** 2).sum(-1)
         a = np.argmin(d, axis=1)
-        new = np.stack([np.average(pts[a == k], axis=0, weights=w[a == k]) if np.any(a == k) else cent[k] for k in (0, 1)])
-        if np.allclose(new, cent, atol=1e-6):
+        new = cent.copy()
+        for k in (0, 1):
+            m = (a == k) & core
+            if m.any():
+                new[k] = pts[m].mean(axis=0)
+        if np.allclose(new, cent, atol=1e-9):
             break
         cent = new
     out = []
     for k in (0, 1):
-        m = a == k
+        m = (a == k) & core
         area = int(m.sum())
         if area < cfg.min_area_px:
             return None
-        px, py, pw = xs[m], ys[m], np.ones(area)
+        px, py = xs[m], ys[m]
         mx, my = px.mean(), py.mean()
         r, _, _ = _eig_ratio(np.array([((px - mx) ** 2).mean()]), np.array([((py - my) ** 2).mean()]),
                              np.array([((px - mx) * (py - my)).mean()]))
-        # a half of a merged pair is a disc cut by a chord: accept a looser gate
+        # half of an overlapping pair is a disc cut by a chord: looser gate
         if r[0] < 0.5 * cfg.min_circularity:
             return None
-        ww = w[m]
-        out.append((float(np.average(px, weights=ww)), float(np.average(py, weights=ww)), area, float(r[0])))
+        mw = a == k
+        ww = w[mw]
+        if ww.sum() <= 0:
+            return None
+        out.append((float(np.average(xs[mw], weights=ww)), float(np.average(ys[mw], weights=ww)), area, float(r[0])))
     return out
 
 
+def _round_stats(px, py):
+    mx, my = px.mean(), py.mean()
+    dx, dy = px - mx, py - my
+    r, _, _ = _eig_ratio(np.array([(dx * dx).mean()]), np.array([(dy * dy).mean()]), np.array([(dx * dy).mean()]))
+    return float(r[0])
+
+
+def _separate(xs, ys, w, core, cfg: BlobConfig):
+    """Resolve one non-round tile group. First exact 8-connected components of
+    its cores (markers that are merely close); each must pass the gates on its
+    own. A single elongated component (overlapping markers) goes to the 2-means
+    split (flag SPLIT). Returns [(x, y, area, circularity, flags)] or None."""
+    cx, cy = xs[core].astype(np.int64), ys[core].astype(np.int64)
+    x0, y0 = cx.min(), cy.min()
+    crop = np.zeros((cy.max() - y0 + 3, cx.max() - x0 + 3), np.uint8)
+    crop[cy - y0 + 1, cx - x0 + 1] = 1
+    n, lab = cv2.connectedComponents(crop, connectivity=8, ltype=cv2.CV_32S)
+    if n - 1 >= 2:
+        # assign every (dilated) pixel to the nearest core component
+        cl = lab[cy - y0 + 1, cx - x0 + 1]
+        # dilated pixels belong to the (max-label) component among their neighbours
+        big = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8))
+        iy = np.clip(ys.astype(np.int64) - y0 + 1, 0, crop.shape[0] - 1)
+        ix = np.clip(xs.astype(np.int64) - x0 + 1, 0, crop.shape[1] - 1)
+        owner = big[iy, ix].astype(np.int64)
+        out = []
+        for k in range(1, n):
+            m = cl == k
+            area = int(m.sum())
+            if area < cfg.min_area_px:
+                continue  # a stray noise pixel next to a blob: ignore it
+            if area > cfg.max_area_px:
+                return None
+            circ = _round_stats(cx[m].astype(float), cy[m].astype(float))
+            if circ < cfg.min_circularity:
+                sub = owner == k
+                halves = _split_two(xs[sub], ys[sub], w[sub], core[sub], cfg) if area >= 2 * cfg.min_area_px else None
+                if halves is None:
+                    return None
+                out += [(*h, SPLIT) for h in halves]
+                continue
+            sub = owner == k
+            ww = w[sub]
+            out.append((float(np.average(xs[sub], weights=ww)), float(np.average(ys[sub], weights=ww)), area, circ, 0))
+        return out or None
+    if core.sum() < 2 * cfg.min_area_px:
+        return None
+    halves = _split_two(xs, ys, w, core, cfg)
+    return None if halves is None else [(*h, SPLIT) for h in halves]
+
+
+_TILE = 4
+_NB = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+
+
 def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
-    """Detect marker blobs in a (H, W) float32 image (fraction of full scale)."""
+    """Detect marker blobs in a (H, W) float32 image (fraction of full scale).
+
+    Sparse and vectorised: one full-image pass finds the pixels >= threshold
+    (the blob cores); connected groups come from a 4x4-tile occupancy image
+    (cv2.connectedComponents on 1/16 of the pixels), so markers closer than a few
+    px form one group, which the roundness gate then sends to the 2-means split.
+    Centroid weights are I - weight_floor over the cores dilated by one pixel
+    (the anti-aliased edge below the threshold is included, which removes most of
+    the threshold bias of the centroid).
+    """
     cfg = cfg or BlobConfig()
     img = np.asarray(image)
     if img.ndim != 2:
@@ -161,63 +236,83 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
     if img.dtype != np.float32:
         img = img.astype(np.float32)
     H, W = img.shape
-    thr = np.float32(cfg.threshold)
-    mask = cv2.compare(img, float(thr), cv2.CMP_GE)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+    flat = img.reshape(-1)
     rejected = {"small": 0, "large": 0, "border": 0, "merged": 0}
-    if n <= 1:
+    hit = np.flatnonzero(flat >= np.float32(cfg.threshold))
+    if hit.size == 0:
         b = Blobs.empty()
         b.rejected = rejected
         return b
-    nz = cv2.findNonZero(mask)[:, 0, :]
-    xs = nz[:, 0].astype(np.float64)
-    ys = nz[:, 1].astype(np.float64)
-    lab = labels[nz[:, 1], nz[:, 0]]
-    val = img[nz[:, 1], nz[:, 0]].astype(np.float64)
-    w = val - float(thr) + 1e-6  # background-subtracted weight (> 0 for all pixels)
-    sw, mx, my, _, _, _ = _moments(lab, xs, ys, w, n)
-    _, _, _, bxx, byy, bxy = _moments(lab, xs, ys, np.ones_like(w), n)
+    hy = hit // W
+    hx = hit - hy * W
+    T = _TILE
+    nty, ntx = (H + T - 1) // T, (W + T - 1) // T
+    occ = np.zeros((nty, ntx), np.uint8)
+    occ[hy // T, hx // T] = 1
+    n, lab = cv2.connectedComponents(occ, connectivity=8, ltype=cv2.CV_32S)
+    clab = lab[hy // T, hx // T]
+    # 1-px dilation of the cores (deduplicated through a scratch index image)
+    ny = (hy[:, None] + _NB[None, :, 0]).ravel()
+    nx = (hx[:, None] + _NB[None, :, 1]).ravel()
+    nl = np.repeat(clab, 9)
+    inb = (ny >= 0) & (ny < H) & (nx >= 0) & (nx < W)
+    ny, nx, nl = ny[inb], nx[inb], nl[inb]
+    nidx = ny * W + nx
+    scratch = np.empty(H * W, np.int32)
+    order = np.arange(nidx.size, dtype=np.int32)
+    scratch[nidx[::-1]] = order[::-1]
+    first = scratch[nidx] == order
+    nidx, ny, nx, nl = nidx[first], ny[first], nx[first], nl[first]
+    val = flat[nidx].astype(np.float64)
+    w = np.maximum(val - cfg.weight_floor, 0.0)
+    xs = nx.astype(np.float64)
+    ys = ny.astype(np.float64)
+    sw, mx, my, _, _, _ = _moments(nl, xs, ys, w, n)
+    # binary moments, area, border and peak from the cores
+    cxs, cys = hx.astype(np.float64), hy.astype(np.float64)
+    area, _, _, bxx, byy, bxy = _moments(clab, cxs, cys, np.ones(hit.size), n)
+    area = np.rint(area).astype(np.int64)
     circ, _, _ = _eig_ratio(bxx, byy, bxy)
+    onb = ((hx == 0) | (hy == 0) | (hx == W - 1) | (hy == H - 1)).astype(np.float64)
+    border = np.bincount(clab, onb, n) > 0
+    hv = flat[hit]
     peak = np.zeros(n)
-    np.maximum.at(peak, lab, val)
-    area = stats[:, cv2.CC_STAT_AREA]
-    x0, y0 = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
-    x1, y1 = x0 + stats[:, cv2.CC_STAT_WIDTH], y0 + stats[:, cv2.CC_STAT_HEIGHT]
-    border = (x0 == 0) | (y0 == 0) | (x1 == W) | (y1 == H)
+    o = np.argsort(clab, kind="stable")
+    starts = np.searchsorted(clab[o], np.arange(n))
+    nonempty = area > 0
+    peak[nonempty] = np.maximum.reduceat(hv[o], starts[nonempty])
     small = area < cfg.min_area_px
     large = area > cfg.max_area_px
-    ids = np.arange(1, n)
-    rejected["small"] = int(small[1:].sum())
-    rejected["large"] = int((large[1:] & ~small[1:]).sum())
-    rejected["border"] = int((border[1:] & ~small[1:] & ~large[1:]).sum())
-    ok = ~small & ~large & ~border
+    ok = nonempty & ~small & ~large & ~border
     ok[0] = False
+    rejected["small"] = int((nonempty & small)[1:].sum())
+    rejected["large"] = int((nonempty & large & ~small)[1:].sum())
+    rejected["border"] = int((nonempty & border & ~small & ~large)[1:].sum())
     sat = peak >= cfg.saturation_level
     round_ = circ >= cfg.min_circularity
-    good = ids[ok[1:] & round_[1:]]
-    out_x = [mx[good]]
-    out_y = [my[good]]
-    out_a = [area[good]]
-    out_c = [circ[good]]
-    out_p = [peak[good]]
+    ids = np.arange(n)
+    good = ids[ok & round_]
+    out_x, out_y, out_a, out_c, out_p = [mx[good]], [my[good]], [area[good]], [circ[good]], [peak[good]]
     out_f = [np.where(sat[good], SATURATED, 0).astype(np.uint8)]
-    merged = ids[ok[1:] & ~round_[1:]]
+    merged = ids[ok & ~round_]
     if merged.size:
-        order = np.argsort(lab, kind="stable")
-        starts = np.searchsorted(lab[order], merged)
-        for k, s0 in zip(merged, starts):
-            sel = order[s0 : s0 + area[k]]
-            halves = _split_two(xs[sel], ys[sel], w[sel], cfg) if area[k] >= 2 * cfg.min_area_px else None
-            if halves is None:
+        core_of = val >= cfg.threshold
+        order_nl = np.argsort(nl, kind="stable")
+        st = np.searchsorted(nl[order_nl], merged)
+        en = np.searchsorted(nl[order_nl], merged, side="right")
+        for k, a0, a1 in zip(merged, st, en):
+            sel = order_nl[a0:a1]
+            parts = _separate(xs[sel], ys[sel], w[sel], core_of[sel], cfg)
+            if parts is None:
                 rejected["merged"] += 1
                 continue
-            for hx, hy, ha, hc in halves:
-                out_x.append(np.array([hx]))
-                out_y.append(np.array([hy]))
+            for hx_, hy_, ha, hc, fl in parts:
+                out_x.append(np.array([hx_]))
+                out_y.append(np.array([hy_]))
                 out_a.append(np.array([ha]))
                 out_c.append(np.array([hc]))
                 out_p.append(np.array([peak[k]]))
-                out_f.append(np.array([SPLIT | (SATURATED if sat[k] else 0)], np.uint8))
+                out_f.append(np.array([fl | (SATURATED if sat[k] else 0)], np.uint8))
     flags = np.concatenate(out_f)
     valid = np.ones(flags.size, bool)
     if cfg.saturation_reject:

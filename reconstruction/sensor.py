@@ -39,9 +39,9 @@ class SensorModel:
 
     frames: int = 120
     rate_hz: float = 60.0
-    electrons_per_unit: float = 20000.0
-    full_well_e: float = 30000.0
-    read_noise_e: float = 15.0
+    electrons_per_unit: float = 200.0
+    full_well_e: float = 300.0
+    read_noise_e: float = 2.0
     adc_bits: int = 10
     gain: float = 1.0
     dark_e: float = 0.0
@@ -102,7 +102,7 @@ class SensorModel:
         dn *= np.float32(1.0 / self.max_dn)
         return dn
 
-    def support(self, radiance: np.ndarray, floor: float, n_sigma: float = 7.0) -> np.ndarray:
+    def support(self, radiance: np.ndarray, floor: float, n_sigma: float = 5.0) -> np.ndarray:
         """Flat indices of pixels that can reach `floor` (fraction of full scale)
         in a frame with more than negligible probability (mean + n_sigma sigma)."""
         mu = np.minimum(self.mean_electrons(radiance), self.full_well_e).ravel()
@@ -123,7 +123,7 @@ class SensorModel:
         With `floor` (fraction of full scale, e.g. the blob threshold), only the
         pixels that can reach the floor are simulated (see `support`); the rest
         are 0. Blob detection on such frames is identical to dense frames for any
-        threshold >= floor (to n_sigma = 7), and it is much faster.
+        threshold >= floor (to n_sigma = 5), and it is much faster.
         The yielded array is reused between frames: copy it to keep it.
         """
         radiance = np.asarray(radiance, dtype=np.float32)

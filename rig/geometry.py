@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, replace
+from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,6 +46,16 @@ class LegGeometry:
         return self.rail_origin + d * self.rail_dir
 
 
+class LegArrays(NamedTuple):
+    """The three legs stacked row-wise, for vectorised kinematics."""
+    c0: np.ndarray    # (3, 3) rail origins
+    sp: np.ndarray    # (3, 3) rail directions
+    sr: np.ndarray    # (3, 3) revolute axis directions
+    L: np.ndarray     # (3,) leg lengths
+    b: np.ndarray     # (3, 3) platform joints
+    off: np.ndarray   # (3,) actuator zero offsets
+
+
 @dataclass(frozen=True, eq=False)
 class Geometry:
     """The whole manipulator plus its travel and workspace limits."""
@@ -62,6 +74,12 @@ class Geometry:
     @property
     def q_offsets(self) -> np.ndarray:
         return np.array([leg.q_offset for leg in self.legs])
+
+    @cached_property
+    def arrays(self) -> LegArrays:
+        L = self.legs
+        return LegArrays(*(np.array([getattr(leg, k) for leg in L], dtype=float) for k in
+                           ("rail_origin", "rail_dir", "axis_dir", "leg_length", "joint_platform", "q_offset")))
 
 
 def design_geometry(scene: Scene) -> Geometry:

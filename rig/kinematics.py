@@ -25,6 +25,12 @@ import numpy as np
 from .geometry import Geometry
 
 
+# Scaled forward condition number beyond which a pose counts as singular: over
+# the ideal workspace the median is ~4 and the 99th percentile ~40, and near
+# 100 two assembly modes come within a fraction of a millimetre of each other.
+MAX_FORWARD_CONDITION = 50.0
+
+
 class UnreachablePose(ValueError):
     """A pose or actuator vector outside the workspace, or a singular one."""
 
@@ -81,31 +87,37 @@ def joint_centres(geom: Geometry, pose: Pose) -> np.ndarray:
 
 
 def _leg_vectors(geom: Geometry, pose: Pose, q: np.ndarray):
-    S = joint_centres(geom, pose)
-    c = np.array([leg.axis_point(qi) for leg, qi in zip(geom.legs, q)])
-    e = S - c
-    return S, e
+    """Joint centres S (3,3) and circle-centre-to-joint vectors e (3,3), mm."""
+    a = geom.arrays
+    S = pose.p + a.b @ pose.R.T
+    c = a.c0 + (np.asarray(q, dtype=float) + a.off)[:, None] * a.sp
+    return S, S - c
 
 
 def residuals(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
     """(6,) constraint residuals (mm): 3 plane then 3 length residuals."""
     _, e = _leg_vectors(geom, pose, q)
-    sr = np.array([leg.axis_dir for leg in geom.legs])
-    L = np.array([leg.leg_length for leg in geom.legs])
-    return np.concatenate([np.einsum("ij,ij->i", e, sr), np.linalg.norm(e, axis=1) - L])
+    a = geom.arrays
+    return np.concatenate([np.einsum("ij,ij->i", e, a.sr), np.linalg.norm(e, axis=1) - a.L])
+
+
+def _residuals_and_jacobian(geom: Geometry, pose: Pose, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (6,) and d residuals / d(p, w) with R <- exp(w) R, (6, 6).
+
+    For a row n . S_i: d/dp = n, d/dw = (R b_i) x n.
+    """
+    S, e = _leg_vectors(geom, pose, q)
+    a = geom.arrays
+    norm = np.linalg.norm(e, axis=1)
+    u = e / norm[:, None]
+    lever = S - pose.p
+    J = np.block([[a.sr, np.cross(lever, a.sr)], [u, np.cross(lever, u)]])
+    r = np.concatenate([np.einsum("ij,ij->i", e, a.sr), norm - a.L])
+    return r, J
 
 
 def _pose_jacobian(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
-    """d residuals / d(p, w) with R <- exp(w) R: (6, 6)."""
-    S, e = _leg_vectors(geom, pose, q)
-    sr = np.array([leg.axis_dir for leg in geom.legs])
-    u = e / np.linalg.norm(e, axis=1, keepdims=True)
-    J = np.zeros((6, 6))
-    for i in range(3):
-        dS = np.hstack([np.eye(3), -_skew(S[i] - pose.p)])   # dS_i/d(p, w)
-        J[i] = sr[i] @ dS
-        J[3 + i] = u[i] @ dS
-    return J
+    return _residuals_and_jacobian(geom, pose, q)[1]
 
 
 def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) -> Pose:
@@ -119,12 +131,34 @@ def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) 
     if check:
         _check_travel(geom, q)
     if initial is None:
-        initial = _level_guess(geom, q)
+        # homotopy from the level pose of equal displacements (where the level
+        # guess is nearly exact) to q, so Newton stays on the assembled branch;
+        # a step that fails is halved
+        qm = np.full(3, q.mean())
+        pose = _solve_pose(geom, qm, _level_guess(geom, qm))
+        s, ds = 0.0, min(1.0, 10.0 / max(np.abs(q - qm).max(), 1e-12))
+        while s < 1.0:
+            t = min(1.0, s + ds)
+            try:
+                pose = _solve_pose(geom, qm + t * (q - qm), pose)
+            except UnreachablePose:
+                ds /= 2
+                if ds < 1e-2:
+                    raise
+                continue
+            s, ds = t, min(2 * ds, 0.25)
+    else:
+        pose = _solve_pose(geom, q, initial)
+    if check:
+        check_pose(geom, pose, q)
+    return pose
+
+
+def _solve_pose(geom: Geometry, q: np.ndarray, initial: Pose) -> Pose:
+    """Newton's method on the six constraints for fixed q, from ``initial``."""
     R, p = initial.R.copy(), initial.p.copy()
     for _ in range(60):
-        pose = Pose(R, p)
-        r = residuals(geom, pose, q)
-        J = _pose_jacobian(geom, pose, q)
+        r, J = _residuals_and_jacobian(geom, Pose(R, p), q)
         try:
             dx = -np.linalg.solve(J, r)
         except np.linalg.LinAlgError:
@@ -136,8 +170,6 @@ def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) 
     pose = Pose(R, p)
     if np.abs(residuals(geom, pose, q)).max() > 1e-9:
         raise UnreachablePose(f"forward kinematics did not converge at q = {q.round(6).tolist()} mm")
-    if check:
-        check_pose(geom, pose, q)
     return pose
 
 
@@ -214,8 +246,14 @@ def leg_elevations(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
 
 
 def condition_numbers(geom: Geometry, pose: Pose, q: np.ndarray) -> tuple[float, float]:
-    """(forward, inverse) singularity indicators: cond of d r/d pose and of d r_len/d q."""
+    """(forward, inverse) singularity indicators.
+
+    forward: condition number of d residuals / d pose with the rotation columns
+    scaled by the platform radius (so both are mm); inverse: spread of the
+    actuator-to-leg transmission |u_i . s_p,i|.
+    """
     Jp = _pose_jacobian(geom, pose, q)
+    Jp[:, 3:] /= np.linalg.norm(geom.joints_platform, axis=1).mean()
     _, e = _leg_vectors(geom, pose, q)
     u = e / np.linalg.norm(e, axis=1, keepdims=True)
     dq = np.abs([u[i] @ leg.rail_dir for i, leg in enumerate(geom.legs)])
@@ -238,5 +276,6 @@ def check_pose(geom: Geometry, pose: Pose, q: np.ndarray) -> None:
         if e[i] @ leg.rail_dir <= 0:
             raise UnreachablePose(f"leg {i + 1} is past vertical (inverse singularity) at q = {np.round(q, 6).tolist()} mm")
     cf, _ = condition_numbers(geom, pose, q)
-    if cf > 1e6:
-        raise UnreachablePose(f"forward singularity (condition {cf:.3g}) at q = {np.round(q, 6).tolist()} mm")
+    if cf > MAX_FORWARD_CONDITION:
+        raise UnreachablePose(f"near a forward singularity (condition {cf:.3g} > {MAX_FORWARD_CONDITION:g}) "
+                              f"at q = {np.round(q, 6).tolist()} mm")

@@ -42,26 +42,32 @@ def _reachable(geom: Geometry, q) -> bool:
 
 
 def phase2_travel(geom: Geometry, leg: int, margin: float = 0.0, step: float = 0.5) -> tuple[float, float]:
-    """Allowed travel [lo, hi] (mm) of leg (0-based) with the others at q_home, by the given model."""
-    qs = np.arange(geom.q_min, geom.q_max + 1e-9, step)
-    ok = []
-    for v in qs:
-        q = np.full(3, geom.q_home)
-        q[leg] = v
-        ok.append(_reachable(geom, q))
-    ok = np.array(ok)
-    if not ok.any():
-        raise UnreachablePose(f"Phase II session {leg + 1}: no reachable position of leg {leg + 1}")
-    # the connected reachable interval that contains the home position
-    h = int(np.argmin(np.abs(qs - geom.q_home)))
-    lo = hi = h
-    while lo > 0 and ok[lo - 1]:
-        lo -= 1
-    while hi < len(qs) - 1 and ok[hi + 1]:
-        hi += 1
-    a, b = qs[lo] + margin, qs[hi] - margin
+    """Allowed travel [lo, hi] (mm) of leg (0-based) with the others at q_home, by the given model.
+
+    Walks out from the home position in both directions, warm-starting each
+    forward solution from the last, until the travel ends or a workspace or
+    singularity limit is hit.
+    """
+    ends = []
+    home = forward(geom, np.full(3, geom.q_home))
+    for direction, limit in ((-1.0, geom.q_min), (1.0, geom.q_max)):
+        v, pose = geom.q_home, home
+        while True:
+            nxt = max(limit, v - step) if direction < 0 else min(limit, v + step)
+            if nxt == v:
+                break
+            q = np.full(3, geom.q_home)
+            q[leg] = nxt
+            try:
+                pose = forward(geom, q, initial=pose)
+            except UnreachablePose:
+                break
+            v = nxt
+        ends.append(v)
+    a, b = ends[0] + margin, ends[1] - margin
     if not a < b:
-        raise UnreachablePose(f"Phase II session {leg + 1}: margin leaves no travel")
+        raise UnreachablePose(f"Phase II session {leg + 1}: no travel left for leg {leg + 1} "
+                              f"(allowed [{ends[0]:g}, {ends[1]:g}] mm, margin {margin:g} mm)")
     return float(a), float(b)
 
 

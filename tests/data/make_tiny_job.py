@@ -58,12 +58,19 @@ def main():
          "shapes": [{"kind": "cylinder", "radius_mm": 90.0, "length_mm": 15.0, "matrix": L(T())}]},
     ]
     up = [0.0, 0.0, 1.0]
+    axis = np.array([-math.sin(leg_tilt), 0.0, math.cos(leg_tilt)])   # leg axis in the leg frame
+    n_up = np.array([math.cos(leg_tilt), 0.0, math.sin(leg_tilt)])    # perpendicular, upward
+
+    def leg_marker(label, u):
+        p = np.array([0.0, 0.0, 20.0]) + u * leg_len * axis + (10.0 + 8.0 + 7.0) * n_up
+        return {"label": label, "body": "leg1", "position_mm": [float(v) for v in p],
+                "normal": [float(v) for v in n_up]}
+
     markers = [
         {"label": "platform.1", "body": "platform", "position_mm": [60.0, 0.0, 22.5], "normal": up},
         {"label": "platform.2", "body": "platform", "position_mm": [-30.0, 52.0, 22.5], "normal": up},
         {"label": "platform.3", "body": "platform", "position_mm": [-30.0, -52.0, 22.5], "normal": up},
-        {"label": "leg1.1", "body": "leg1", "position_mm": [-50.0, 20.0, 80.0], "normal": [0.0, 1.0, 0.0]},
-        {"label": "leg1.2", "body": "leg1", "position_mm": [-140.0, 20.0, 180.0], "normal": [0.0, 1.0, 0.0]},
+        leg_marker("leg1.1", 0.3), leg_marker("leg1.2", 0.75),
         {"label": "carriage1.1", "body": "carriage1", "position_mm": [20.0, 20.0, 35.0], "normal": up},
         {"label": "carriage1.2", "body": "carriage1", "position_mm": [20.0, -20.0, 35.0], "normal": up},
         {"label": "rail1.1", "body": "rail1", "position_mm": [180.0, 0.0, 15.0], "normal": up},
@@ -78,13 +85,16 @@ def main():
                      "rotation": L(look_at(C, target)),
                      "strobe": {"radius_mm": 40.0, "strength": 1.0}})
     caps = []
-    for k, q in enumerate((0.0, 40.0)):
+    for k, q in enumerate((0.0, -40.0)):
+        # leg pivots so that its top stays on the platform rim
+        tilt = math.asin((284.0 - q - 83.0) / leg_len)
+        z_top = leg_len * math.cos(tilt)
         poses = {
             "base": T(),
             "rail1": T(250.0, 0.0, 0.0),
             "carriage1": T(250.0 + 34.0 - q, 0.0, 0.0),
-            "leg1": T(250.0 + 34.0 - q, 0.0, 0.0, rot_y(0.05 * k)),
-            "platform": T(0.0, 0.0, 230.0 + 10.0 * k),
+            "leg1": T(250.0 + 34.0 - q, 0.0, 0.0, rot_y(-(tilt - leg_tilt))),
+            "platform": T(0.0, 0.0, z_top),
         }
         caps.append({"id": "phase1.%d" % (k + 1), "frame": k + 1, "cameras": ["cam1", "cam2"],
                      "bodies": {n: L(m) for n, m in poses.items()}})

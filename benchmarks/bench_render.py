@@ -1,0 +1,193 @@
+"""Render cost and centroid accuracy of blender/render_job.py.
+
+    .venv/bin/python benchmarks/bench_render.py [--runtime bpy|blender] [--samples 16]
+                                                [--curve 4,8,16,32,64,128] [--quick]
+
+1. Seconds per camera-frame at 659 x 493 (median over the images of a job, the
+   first image of each job excluded as warm-up) for
+   - a manipulator-like scene (3 rails, carriages, legs, platform, base; 24 markers,
+     the paper's Figure 4 layout; 8 cameras on a 2.2 m ring; glints on), target 0.6 s
+   - the same markers without manipulator meshes (markers_only), target 0.2 s
+2. Centroid error (intensity-weighted centroid vs projection of the true marker
+   centre, isolated blobs) vs Cycles samples on a markers-only grid that fills
+   the image (98 markers, off-axis up to the corners, depth 1.7-2.4 m), plus the
+   manipulator scene's markers.
+"""
+
+import argparse
+import json
+import math
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+import blob_helper as bh  # noqa: E402
+from test_blender_render import command, grid_job  # noqa: E402
+
+TIME_RE = re.compile(r"^\[(\d+)/(\d+)\] (\S+)/(\S+) ([0-9.]+) s")
+
+
+def T(R=None, p=(0.0, 0.0, 0.0)):
+    m = np.eye(4)
+    if R is not None:
+        m[:3, :3] = R
+    m[:3, 3] = p
+    return m
+
+
+def rot_z(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def rot_y(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def look_at(C, target):
+    C, target = np.asarray(C, float), np.asarray(target, float)
+    back = (C - target) / np.linalg.norm(C - target)
+    right = np.cross([0.0, 0.0, 1.0], back)
+    right /= np.linalg.norm(right)
+    return np.column_stack([right, np.cross(back, right), back])
+
+
+def L(m):
+    return [[float(v) for v in r] for r in np.asarray(m)]
+
+
+def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
+    """3-PRS-like scene: rail i along radial direction at 0/240/120 deg."""
+    leg_len, r_p, q_home = 306.555, 82.8996, 60.0
+    bodies = [{"name": "base", "parent": None,
+               "shapes": [{"kind": "cylinder", "radius_mm": 420.0, "length_mm": 20.0, "matrix": L(T(p=(0, 0, -50.0)))}]},
+              {"name": "platform", "parent": None,
+               "shapes": [{"kind": "cylinder", "radius_mm": 100.0, "length_mm": 15.0, "matrix": L(T())}]}]
+    up = [0.0, 0.0, 1.0]
+    markers = [{"label": "platform.%d" % (j + 1), "body": "platform",
+                "position_mm": [60.0 * math.cos(a), 60.0 * math.sin(a), 22.5], "normal": up}
+               for j, a in enumerate((math.pi / 3, math.pi, -math.pi / 3))]
+    angles = [0.0, math.radians(240), math.radians(120)]
+    for i in range(3):
+        n = i + 1
+        bodies.append({"name": "rail%d" % n, "parent": None,
+                       "shapes": [{"kind": "box", "size_mm": [420.0, 50.0, 30.0], "matrix": L(T(p=(0, 0, -15.0)))}]})
+        bodies.append({"name": "carriage%d" % n, "parent": "rail%d" % n,
+                       "shapes": [{"kind": "box", "size_mm": [70.0, 70.0, 30.0], "matrix": L(T(p=(0, 0, 15.0)))}]})
+        bodies.append({"name": "leg%d" % n, "parent": "carriage%d" % n,
+                       "shapes": [{"kind": "cylinder", "radius_mm": 12.0, "length_mm": leg_len,
+                                   "matrix": L(T(p=(0, 0, leg_len / 2)))}]})
+        markers += [{"label": "rail%d.%d" % (n, j + 1), "body": "rail%d" % n,
+                     "position_mm": [x, 0.0, 15.0], "normal": up} for j, x in enumerate((-180.0, 180.0))]
+        markers += [{"label": "carriage%d.%d" % (n, j + 1), "body": "carriage%d" % n,
+                     "position_mm": [0.0, y, 45.0], "normal": up} for j, y in enumerate((-22.0, 22.0))]
+        # leg frame: z along the leg, x perpendicular (outward/up side)
+        markers += [{"label": "leg%d.%d" % (n, j + 1), "body": "leg%d" % n,
+                     "position_mm": [12.0 + 15.0, 0.0, u * leg_len], "normal": [1.0, 0.0, 0.0]}
+                    for j, u in enumerate((0.25, 0.5, 0.75))]
+    caps = []
+    for k in range(n_captures):
+        q = [q_home + 30.0 * math.sin(k + i) for i in range(3)]
+        poses = {"base": T(), "platform": None}
+        S = []
+        for i in range(3):
+            n = i + 1
+            Rz = rot_z(angles[i])
+            rail_c = 344.545 - 60.0
+            carriage_r = 344.545 - q[i]
+            poses["rail%d" % n] = T(Rz, Rz @ [rail_c, 0, 0])
+            poses["carriage%d" % n] = T(Rz, Rz @ [carriage_r, 0, 0])
+            dx = carriage_r - r_p
+            tilt = math.asin(max(-1.0, min(1.0, dx / leg_len)))
+            # leg local z tilted toward the centre; local x points outward/up
+            poses["leg%d" % n] = T(Rz @ rot_y(-tilt), Rz @ [carriage_r, 0, 0])
+            S.append(leg_len * math.cos(tilt))
+        poses["platform"] = T(p=(0, 0, float(np.mean(S))))
+        caps.append({"id": "bench.%d" % (k + 1), "frame": k + 1, "cameras": [],
+                     "bodies": {b: L(m) for b, m in poses.items()}})
+    cams = []
+    for c in range(8):
+        a = 2 * math.pi * c / 8 + 0.2
+        C = [2200.0 * math.cos(a), 2200.0 * math.sin(a), 1200.0 if c % 2 else 1700.0]
+        cams.append({"name": "cam%d" % (c + 1), "lens_mm": 12.0, "sensor_width_mm": 6.5241,
+                     "position_mm": C, "rotation": L(look_at(C, [0.0, 0.0, 120.0])),
+                     "strobe": {"radius_mm": 40.0, "strength": 1.0}})
+    for cap in caps:
+        cap["cameras"] = [c["name"] for c in cams]
+    return {"version": 1, "run_dir": run_dir, "samples": samples, "seed": 2009, "resolution": [659, 493],
+            "blend_file": None, "write_truth": True, "markers_only": markers_only, "glints": True,
+            "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
+            "bodies": bodies, "markers": markers, "cameras": cams, "captures": caps}
+
+
+def run(runtime, job, workdir):
+    os.makedirs(workdir, exist_ok=True)
+    path = os.path.join(workdir, "job.json")
+    with open(path, "w") as f:
+        json.dump(job, f)
+    p = subprocess.run(command(runtime, path), capture_output=True, text=True)
+    if p.returncode:
+        raise SystemExit("render failed:\n" + p.stdout[-2000:] + p.stderr[-2000:])
+    times = [float(m.group(5)) for m in (TIME_RE.match(ln) for ln in p.stdout.splitlines()) if m]
+    return times
+
+
+def centroid_stats(run_dir):
+    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    r = []
+    renders = os.path.join(run_dir, "renders")
+    for cap in sorted(os.listdir(renders)):
+        with open(os.path.join(run_dir, "truth", "markers", cap + ".json")) as f:
+            mk = json.load(f)["markers"]
+        for fn in sorted(os.listdir(os.path.join(renders, cap))):
+            e, _ = bh.match_markers(bh.read_exr(os.path.join(renders, cap, fn)), cams[fn[:-4]], mk)
+            r += [math.hypot(*v) for v in e.values()]
+    r = np.array(r)
+    return len(r), float(np.sqrt(np.mean(r ** 2))) if len(r) else float("nan"), float(r.max()) if len(r) else float("nan")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runtime", choices=["bpy", "blender"], default="bpy")
+    ap.add_argument("--samples", type=int, default=None, help="samples for the cost runs (default: blender/job.py default)")
+    ap.add_argument("--curve", default="4,8,16,32,64,128")
+    ap.add_argument("--captures", type=int, default=2)
+    ap.add_argument("--skip-cost", action="store_true")
+    ap.add_argument("--skip-curve", action="store_true")
+    a = ap.parse_args()
+    sys.path.insert(0, os.path.join(ROOT, "blender"))
+    import job as J
+    samples = a.samples or J.DEFAULT_SAMPLES
+    tmp = tempfile.mkdtemp(prefix="bench_render_")
+    print("runtime %s, %d cores, work dir %s" % (a.runtime, os.cpu_count(), tmp))
+    if not a.skip_cost:
+        for label, mo, target in (("manipulator", False, 0.6), ("markers-only", True, 0.2)):
+            d = os.path.join(tmp, label)
+            times = run(a.runtime, manipulator_job(os.path.join(d, "RUN"), samples, mo, a.captures), d)
+            med = statistics.median(times[1:] if len(times) > 2 else times)
+            n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
+            print("cost %-12s samples %3d: %.3f s / camera-frame (median of %d; min %.3f, max %.3f; target %.1f s)"
+                  "  centroids: %d isolated, RMS %.4f px, max %.4f px"
+                  % (label, samples, med, len(times), min(times), max(times), target, n, rms, mx))
+    if not a.skip_curve:
+        print("centroid error vs samples (markers-only grid, 98 markers over the whole image):")
+        for s in [int(x) for x in a.curve.split(",") if x]:
+            d = os.path.join(tmp, "curve%d" % s)
+            job = grid_job(os.path.join(d, "RUN"))
+            job["samples"] = s
+            job["captures"][0]["cameras"] = ["cam1"]
+            times = run(a.runtime, job, d)
+            n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
+            print("  samples %4d: RMS %.4f px  max %.4f px  (n=%d)  %.2f s/frame" % (s, rms, mx, n, times[0]))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,263 @@
+"""Reconstruct one static capture: images -> sensor frames -> blobs -> masks ->
+per-camera blob tracks -> correspondence (once, on the mean centroids) ->
+per-frame triangulation -> 120-frame mean, scatter and covariance -> labels.
+
+Units: mm (world = manipulator base frame, z up), px. The per-blob centroid
+sigma is measured from the frame-to-frame scatter of that blob in the capture
+(floored at sigma_min_px); the covariance of the mean is per-frame covariance /
+n_frames plus a systematic centroid floor sigma_sys_px (centroid bias that
+does not average out over frames), propagated through the same normal matrix.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .blobs import BlobConfig, Blobs, detect_blobs
+from .camera import Camera, CameraGroup
+from .correspondence import MatchConfig, match_views
+from .labelling import LabelConfig, label_points
+from .masks import CameraMask, apply_masks
+from .sensor import SensorModel, frame_rng
+from .triangulation import refine_points
+
+__all__ = ["ReconConfig", "CaptureResult", "reconstruct_capture", "link_blobs"]
+
+
+@dataclass
+class ReconConfig:
+    link_px: float = 1.0          # max centroid motion between frames of a static capture (px)
+    min_presence: float = 0.5     # a blob must be seen in this fraction of frames
+    sigma_min_px: float = 0.005   # floor of the measured per-blob sigma (px)
+    sigma_sys_px: float = 0.004   # systematic centroid error floor for the mean (px)
+    split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
+    outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
+    match: MatchConfig = field(default_factory=MatchConfig)
+    label: LabelConfig = field(default_factory=LabelConfig)
+
+
+@dataclass
+class CaptureResult:
+    capture: str
+    markers: dict
+    unlabelled: list
+    frames: int
+    scatter_mm: dict
+    warnings: list
+    points: np.ndarray = field(repr=False, default=None)          # (P,3) mean xyz mm
+    per_frame: np.ndarray = field(repr=False, default=None)       # (F,P,3) mm
+    tracks: np.ndarray = field(repr=False, default=None)          # (P,C) blob-track ids
+    blob_sigma: dict = field(repr=False, default_factory=dict)    # camera -> (n,) px
+
+    def to_json(self) -> dict:
+        return {
+            "capture": self.capture,
+            "markers": self.markers,
+            "unlabelled": self.unlabelled,
+            "frames": self.frames,
+            "scatter_mm": self.scatter_mm,
+            "warnings": self.warnings,
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Atomic write of to_json() (RUN/reconstruction/<capture>.json)."""
+        path = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".recon.", suffix=".tmp", dir=folder)
+        with os.fdopen(fd, "w") as fh:
+            json.dump(self.to_json(), fh, indent=1)
+        os.replace(tmp, path)
+
+
+def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):
+    """Link the blobs of a static capture's frames into per-blob tracks.
+
+    Returns xy (F, n, 2) px (NaN where missing), flags (n,) OR of the flags.
+    """
+    F = len(frames)
+    refs: list[np.ndarray] = []
+    obs: list[dict] = []
+    fl: list[int] = []
+    for f, b in enumerate(frames):
+        xy = b.xy
+        if len(xy) == 0:
+            continue
+        if refs:
+            tree = cKDTree(np.array(refs))
+            d, k = tree.query(xy, distance_upper_bound=link_px)
+        else:
+            d, k = np.full(len(xy), np.inf), np.zeros(len(xy), int)
+        taken = set()
+        for i in range(len(xy)):
+            if np.isfinite(d[i]) and k[i] not in taken and f not in obs[k[i]]:
+                j = int(k[i])
+                taken.add(j)
+            else:
+                refs.append(xy[i].copy())
+                obs.append({})
+                fl.append(0)
+                j = len(refs) - 1
+            obs[j][f] = xy[i]
+            fl[j] |= int(b.flags[i])
+    n = len(refs)
+    out = np.full((F, n, 2), np.nan)
+    for j in range(n):
+        for f, v in obs[j].items():
+            out[f, j] = v
+    keep = np.isfinite(out[..., 0]).sum(0) >= max(1, int(np.ceil(min_presence * F)))
+    return out[:, keep], np.array(fl, np.uint8)[keep] if n else np.zeros(0, np.uint8)
+
+
+def reconstruct_capture(
+    images: Mapping[str, np.ndarray],
+    cameras: list[Camera],
+    sensor: SensorModel,
+    blob_cfg: BlobConfig | None = None,
+    masks: Mapping[str, CameraMask] | None = None,
+    templates: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    priors: Mapping[str, np.ndarray] | None = None,
+    seed: int = 0,
+    capture: str = "capture",
+    cfg: ReconConfig | None = None,
+) -> CaptureResult:
+    """Reconstruct a static capture from noise-free radiance images {camera: (H,W)}."""
+    blob_cfg = blob_cfg or BlobConfig()
+    cfg = cfg or ReconConfig()
+    warnings: list[str] = []
+    cams = [c for c in cameras]
+    C = len(cams)
+    F = sensor.frames
+    per_cam_xy: list[np.ndarray] = []
+    per_cam_flags: list[np.ndarray] = []
+    floor = min(blob_cfg.threshold, blob_cfg.weight_floor) if blob_cfg.weight_floor > 0 else None
+    for cam in cams:
+        img = images.get(cam.name)
+        if img is None:
+            warnings.append(f"capture {capture!r} camera {cam.name!r}: no image")
+            per_cam_xy.append(np.full((F, 0, 2), np.nan))
+            per_cam_flags.append(np.zeros(0, np.uint8))
+            continue
+        if img.shape != (cam.height, cam.width):
+            warnings.append(f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped")
+            per_cam_xy.append(np.full((F, 0, 2), np.nan))
+            per_cam_flags.append(np.zeros(0, np.uint8))
+            continue
+        rng = frame_rng(seed, capture, cam.name)
+        fb = []
+        nsat = 0
+        for frame in sensor.iter_frames(img, rng, floor=floor):
+            b = apply_masks(detect_blobs(frame, blob_cfg), cam.name, masks)
+            nsat += int((~b.valid).sum())
+            fb.append(b.select(b.valid))
+        if nsat:
+            warnings.append(f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames")
+        xy, fl = link_blobs(fb, cfg.link_px, cfg.min_presence)
+        if xy.shape[1] == 0:
+            warnings.append(f"capture {capture!r} camera {cam.name!r}: no blobs")
+        # distorted -> ideal px
+        shp = xy.shape
+        ideal = cam.undistort_points(xy.reshape(-1, 2)).reshape(shp) if shp[1] else xy
+        per_cam_xy.append(ideal)
+        per_cam_flags.append(fl)
+    # per-blob sigma from the frame-to-frame scatter (pooled x, y)
+    sig = []
+    mean_pts = []
+    for xy, fl in zip(per_cam_xy, per_cam_flags):
+        with np.errstate(invalid="ignore"):
+            m = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
+            s = np.sqrt(np.nanmean(np.nanvar(xy, axis=0, ddof=1), axis=-1)) if xy.shape[1] and F > 1 else np.full(xy.shape[1], cfg.sigma_min_px)
+        s = np.maximum(np.nan_to_num(s, nan=cfg.sigma_min_px), cfg.sigma_min_px)
+        s = np.where((fl & 2) > 0, s * cfg.split_sigma_factor, s)
+        sig.append(s)
+        mean_pts.append(m)
+    group = CameraGroup(cams)
+    tracks, w2 = match_views(group, mean_pts, cfg.match, sigma_px=float(np.median(np.concatenate(sig))) if any(len(s) for s in sig) else 0.05)
+    warnings += [f"capture {capture!r}: {w}" for w in w2 if "no blobs" not in w]
+    P = len(tracks)
+    if P == 0:
+        warnings.append(f"capture {capture!r}: no 3D points reconstructed")
+        return CaptureResult(capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {})
+    # per-frame observations (C, F*P, 2) and sigmas
+    uvF = np.full((C, F, P, 2), np.nan)
+    sgF = np.ones((C, P))
+    for c in range(C):
+        s = tracks[:, c] >= 0
+        if np.any(s):
+            uvF[c][:, s] = per_cam_xy[c][:, tracks[s, c]]
+            sgF[c, s] = sig[c][tracks[s, c]]
+    nobs = np.zeros((C, P))
+    for c in range(C):
+        s = tracks[:, c] >= 0
+        if np.any(s):
+            nobs[c, s] = np.isfinite(per_cam_xy[c][:, tracks[s, c], 0]).sum(0)
+    # outlier views (occluded / crescent / split blobs): the mean centroid of a
+    # view disagrees with the others by more than its sigma of the mean allows
+    sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
+    n_dropped = 0
+    for _ in range(C):
+        uvm = np.full((C, P, 2), np.nan)
+        for c in range(C):
+            s = tracks[:, c] >= 0
+            uvm[c, s] = mean_pts[c][tracks[s, c]]
+        tm = refine_points(cams, uvm, sigma=sig_mean, iterations=8)
+        rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean  # (C,P)
+        rn = np.where(np.isfinite(rn), rn, -1.0)
+        worst = np.argmax(rn, axis=0)
+        bad = (rn[worst, np.arange(P)] > cfg.outlier_sigma) & ((tracks >= 0).sum(1) > 2)
+        if not np.any(bad):
+            break
+        tracks[np.flatnonzero(bad), worst[bad]] = -1
+        n_dropped += int(bad.sum())
+    if n_dropped:
+        warnings.append(f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
+    uvF = np.full((C, F, P, 2), np.nan)
+    for c in range(C):
+        s = tracks[:, c] >= 0
+        if np.any(s):
+            uvF[c][:, s] = per_cam_xy[c][:, tracks[s, c]]
+    uvm[~np.isfinite(uvm)] = np.nan
+    tm_frame = refine_points(cams, uvm, X0=np.nan_to_num(tm.X), sigma=sgF, iterations=0)
+    X0 = np.tile(np.nan_to_num(tm.X), (F, 1))
+    tf = refine_points(cams, uvF.reshape(C, F * P, 2), X0=X0, sigma=np.tile(sgF, (1, F)), iterations=3)
+    Xf = tf.X.reshape(F, P, 3)
+    nfr = np.isfinite(Xf[..., 0]).sum(0)
+    with np.errstate(invalid="ignore"):
+        Xmean = np.nanmean(Xf, axis=0)
+        std = np.nanstd(Xf, axis=0, ddof=1)
+    # covariance of the mean: per-frame (at the mean point) / n + systematic floor
+    sys = refine_points(cams, uvm, X0=np.nan_to_num(tm.X), sigma=np.full_like(sgF, cfg.sigma_sys_px), iterations=0)
+    cov_frame = tm_frame.cov
+    cov_mean = cov_frame / np.maximum(nfr, 1)[:, None, None] + sys.cov
+    pts_out = []
+    for p in range(P):
+        pts_out.append({
+            "xyz": Xmean[p].tolist(),
+            "cov": cov_mean[p].tolist(),
+            "n_views": int(tm.n_views[p]),
+            "rms_px": float(tm.rms_px[p]),
+            "scatter_mm": std[p].tolist(),
+            "frames": int(nfr[p]),
+        })
+    labels = {}
+    unl = list(range(P))
+    if templates:
+        lr = label_points(Xmean, templates, priors, cfg.label)
+        labels = {lb: i for lb, i in lr.labels.items()}
+        unl = lr.unlabelled
+        warnings += [f"capture {capture!r}: {w}" for w in lr.warnings]
+    markers = {lb: pts_out[i] for lb, i in sorted(labels.items())}
+    unlabelled = [pts_out[i] for i in unl]
+    scatter = {
+        "std_mean_mm": np.nanmean(std, axis=0).tolist(),
+        "std_max_mm": np.nanmax(std, axis=0).tolist(),
+        "range_max_mm": float(np.nanmax(np.abs(Xf - Xmean[None]))) if P else 0.0,
+    }
+    return CaptureResult(capture, markers, unlabelled, F, scatter, warnings, Xmean, Xf, tracks,
+                         {c.name: s for c, s in zip(cams, sig)})

@@ -1,0 +1,140 @@
+"""Label unlabelled 3D points into rigid bodies from marker templates.
+
+templates: {body: {label: xyz in the body frame (mm)}}. A body's pairwise
+inter-marker distances are invariant, so candidate point sets are found by
+distance signatures (tolerance dist_tol_mm), then rigidly fitted (Kabsch) with
+an RMS residual gate (fit_tol_mm). Priors {label: xyz_world (mm)} (nominal model
+or the previous capture) break symmetries and identify 2-marker bodies; a
+candidate whose points lie further than prior_radius_mm from their priors is
+refused. Bodies with 3+ markers may be matched with one marker missing only
+when priors support it. Each point gets at most one label; a point that fits
+nothing stays unlabelled.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations, permutations
+from typing import Mapping
+
+import numpy as np
+
+__all__ = ["LabelConfig", "LabelResult", "label_points", "kabsch"]
+
+
+@dataclass
+class LabelConfig:
+    dist_tol_mm: float = 2.0
+    fit_tol_mm: float = 1.0
+    prior_radius_mm: float = 50.0
+    prior_weight: float = 1.0
+    ambiguity_margin: float = 0.5
+
+
+@dataclass
+class LabelResult:
+    """labels: {label: point index}; unlabelled: point indices; bodies:
+    {body: {"rms_mm", "n"}}; warnings."""
+
+    labels: dict
+    unlabelled: list
+    bodies: dict
+    warnings: list
+
+
+def kabsch(A: np.ndarray, B: np.ndarray):
+    """R, t minimising |R A_i + t - B_i| (A, B (n,3)); returns R, t, rms (mm)."""
+    ca, cb = A.mean(0), B.mean(0)
+    Hm = (A - ca).T @ (B - cb)
+    U, _, Vt = np.linalg.svd(Hm)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1, 1, d]) @ U.T
+    t = cb - R @ ca
+    rms = float(np.sqrt(((A @ R.T + t - B) ** 2).sum(1).mean()))
+    return R, t, rms
+
+
+def label_points(
+    points: np.ndarray,
+    templates: Mapping[str, Mapping[str, np.ndarray]],
+    priors: Mapping[str, np.ndarray] | None = None,
+    cfg: LabelConfig | None = None,
+) -> LabelResult:
+    """Label points (M,3) mm. Returns LabelResult (indices into points)."""
+    cfg = cfg or LabelConfig()
+    P = np.asarray(points, float).reshape(-1, 3)
+    M = len(P)
+    priors = {k: np.asarray(v, float) for k, v in (priors or {}).items()}
+    D = np.linalg.norm(P[:, None] - P[None], axis=2) if M else np.zeros((0, 0))
+    cands = []  # (n_markers, score, body, {label: idx}, rms)
+    warnings: list[str] = []
+    for body, tmpl in templates.items():
+        labels = list(tmpl)
+        T = np.array([tmpl[l] for l in labels], float)
+        n = len(labels)
+        sizes = [n] + ([n - 1] if n >= 3 else [])
+        for k in sizes:
+            if k < 2 or M < k:
+                continue
+            for sub in combinations(range(n), k):
+                need_prior = k == 2 or k < n
+                if need_prior and not all(labels[s] in priors for s in sub):
+                    continue
+                Ts = T[list(sub)]
+                Dt = np.linalg.norm(Ts[:, None] - Ts[None], axis=2)
+                # candidate ordered tuples by distance signature
+                first, second = np.nonzero(np.abs(D - Dt[0, 1]) < cfg.dist_tol_mm)
+                tuples = [[a, b] for a, b in zip(first, second) if a != b]
+                for j in range(2, k):
+                    ext = []
+                    for tup in tuples:
+                        okc = np.ones(M, bool)
+                        for q, pi in enumerate(tup):
+                            okc &= np.abs(D[pi] - Dt[q, j]) < cfg.dist_tol_mm
+                        okc[tup] = False
+                        ext += [tup + [c] for c in np.flatnonzero(okc)]
+                    tuples = ext
+                for tup in tuples:
+                    X = P[tup]
+                    if k >= 3:
+                        _, _, rms = kabsch(Ts, X)
+                        if rms > cfg.fit_tol_mm:
+                            continue
+                    else:
+                        rms = abs(np.linalg.norm(X[0] - X[1]) - Dt[0, 1]) / 2
+                    pen = 0.0
+                    far = False
+                    for s, pi in zip(sub, tup):
+                        lb = labels[s]
+                        if lb in priors:
+                            dd = np.linalg.norm(P[pi] - priors[lb])
+                            far |= dd > cfg.prior_radius_mm
+                            pen += (dd / cfg.prior_radius_mm) ** 2
+                    if far:
+                        continue
+                    score = rms / cfg.fit_tol_mm + cfg.prior_weight * pen / k
+                    cands.append((k, score, body, {labels[s]: int(pi) for s, pi in zip(sub, tup)}, rms))
+    cands.sort(key=lambda c: (-c[0], c[1]))
+    used = np.zeros(M, bool)
+    done_bodies: set[str] = set()
+    out: dict[str, int] = {}
+    bodies: dict[str, dict] = {}
+    for i, (k, score, body, asg, rms) in enumerate(cands):
+        if body in done_bodies or any(used[p] for p in asg.values()):
+            continue
+        # ambiguity: another assignment of the same point set to this body scoring as well
+        pset = set(asg.values())
+        rivals = [c for c in cands[i + 1:] if c[2] == body and c[0] == k and set(c[3].values()) == pset
+                  and c[3] != asg and c[1] - score < cfg.ambiguity_margin]
+        if rivals and not any(l in priors for l in asg):
+            warnings.append(f"body {body!r}: symmetric template, labels ambiguous without priors; left unlabelled")
+            done_bodies.add(body)
+            continue
+        done_bodies.add(body)
+        for lb, p in asg.items():
+            out[lb] = p
+            used[p] = True
+        bodies[body] = {"rms_mm": rms, "n": k}
+    for body in templates:
+        if body not in bodies:
+            warnings.append(f"body {body!r}: not found")
+    return LabelResult(out, [int(i) for i in np.flatnonzero(~used)], bodies, warnings)

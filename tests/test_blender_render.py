@@ -1,0 +1,295 @@
+"""blender/render_job.py end to end, in both runtimes (bpy 5.0 module and Blender 3.4).
+
+Renders the hand-made job tests/data/tiny_job.json (5 bodies, 9 markers, 2
+cameras, 2 captures) and a generated markers-only grid spanning the whole
+image (off-axis markers, varying depth, another camera's strobe ring in view);
+checks blob centroids against the projection of the exported truth, truth file
+conventions, resumability (byte-identical re-render), and error handling.
+"""
+
+import copy
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import blob_helper as bh  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCRIPT = os.path.join(ROOT, "blender", "render_job.py")
+TINY = os.path.join(ROOT, "tests", "data", "tiny_job.json")
+BLENDER = os.environ.get("PRS_BLENDER", shutil.which("blender") or "/usr/bin/blender")
+RUNTIMES = ["bpy", "blender"]
+RMS_PX, MAX_PX = 0.05, 0.15
+
+
+def command(runtime, job_path):
+    if runtime == "bpy":
+        return [sys.executable, SCRIPT, job_path]
+    return [BLENDER, "-b", "--factory-startup", "--python-exit-code", "1", "--python", SCRIPT, "--", job_path]
+
+
+def run_job(runtime, job, workdir, name="job.json", check=True):
+    os.makedirs(workdir, exist_ok=True)
+    path = os.path.join(workdir, name)
+    with open(path, "w") as f:
+        json.dump(job, f)
+    p = subprocess.run(command(runtime, path), capture_output=True, text=True, timeout=900)
+    if check and p.returncode != 0:
+        raise AssertionError("%s failed (%d):\n%s\n%s" % (runtime, p.returncode, p.stdout[-3000:], p.stderr[-3000:]))
+    return p
+
+
+def tiny_job(run_dir, **over):
+    with open(TINY) as f:
+        job = json.load(f)
+    job["run_dir"] = str(run_dir)
+    job.update(over)
+    return job
+
+
+def grid_job(run_dir):
+    """Markers-only: cam1 2 m from a grid of markers that fills its image; cam2 faces cam1."""
+    markers = []
+    k = 0
+    for i, x in enumerate(np.linspace(-500.0, 500.0, 11)):
+        for j, z in enumerate(np.linspace(-360.0, 360.0, 9)):
+            if i == 5 and j == 4:
+                continue                            # leave the centre free: cam2's ring shows there
+            y = (-300.0, 0.0, 400.0)[(i + j) % 3]   # depth 1.7, 2.0, 2.4 m
+            s = (2000.0 + y) / 2000.0               # keep the grid filling the view at every depth
+            k += 1
+            markers.append({"label": "grid.%d" % k, "body": "grid",
+                            "position_mm": [x * s, y, z * s], "normal": [0.0, -1.0, 0.0]})
+    eye = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
+    cams = [
+        {"name": "cam1", "lens_mm": 12.0, "sensor_width_mm": 6.5241, "shift_x": 0.0, "shift_y": 0.0,
+         "position_mm": [0.0, -2000.0, 0.0], "rotation": [[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]],
+         "strobe": {"radius_mm": 40.0, "strength": 1.0}},
+        {"name": "cam2", "lens_mm": 12.0, "sensor_width_mm": 6.5241, "shift_x": 0.0, "shift_y": 0.0,
+         "position_mm": [0.0, 3000.0, 0.0], "rotation": [[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]],
+         "strobe": {"radius_mm": 40.0, "strength": 1.0}},
+    ]
+    return {"version": 1, "run_dir": str(run_dir), "samples": 32, "seed": 7, "resolution": [659, 493],
+            "blend_file": None, "write_truth": True, "markers_only": True, "glints": True,
+            "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
+            "bodies": [{"name": "grid", "parent": None, "shapes": []}],
+            "markers": markers, "cameras": cams,
+            "captures": [{"id": "grid", "frame": 1, "cameras": ["cam1"], "bodies": {"grid": eye}}]}
+
+
+def centroid_errors(run_dir):
+    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    errs, per_image = [], {}
+    renders = os.path.join(run_dir, "renders")
+    for cap in sorted(os.listdir(renders)):
+        with open(os.path.join(run_dir, "truth", "markers", cap + ".json")) as f:
+            mk = json.load(f)["markers"]
+        for fn in sorted(os.listdir(os.path.join(renders, cap))):
+            cam = fn[:-4]
+            img = bh.read_exr(os.path.join(renders, cap, fn))
+            assert img.shape == (493, 659)
+            e, b = bh.match_markers(img, cams[cam], mk)
+            per_image[(cap, cam)] = (e, b)
+            errs.extend(e.values())
+    e = np.array(errs).reshape(-1, 2)
+    r = np.hypot(e[:, 0], e[:, 1])
+    return r, per_image
+
+
+def sha(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def tree_hashes(run_dir):
+    out = {}
+    for dp, _, fns in os.walk(os.path.join(run_dir, "renders")):
+        for fn in fns:
+            out[os.path.relpath(os.path.join(dp, fn), run_dir)] = sha(os.path.join(dp, fn))
+    return out
+
+
+@pytest.fixture(scope="module", params=RUNTIMES)
+def tiny_run(request, tmp_path_factory):
+    runtime = request.param
+    base = tmp_path_factory.mktemp("tiny_" + runtime)
+    run_dir = base / "RUN"
+    # pre-existing poses.json entry of another capture must survive the merge
+    (run_dir / "truth").mkdir(parents=True)
+    (run_dir / "truth" / "poses.json").write_text(json.dumps({"other.1": {"x": [[1.0]]}}))
+    job = tiny_job(run_dir, blend_file="scene.blend")
+    p = run_job(runtime, job, str(base))
+    return runtime, str(base), str(run_dir), job, p
+
+
+@pytest.fixture(scope="module", params=RUNTIMES)
+def grid_run(request, tmp_path_factory):
+    runtime = request.param
+    base = tmp_path_factory.mktemp("grid_" + runtime)
+    job = grid_job(base / "RUN")
+    run_job(runtime, job, str(base))
+    return runtime, str(base / "RUN"), job
+
+
+def test_tiny_outputs_and_progress(tiny_run):
+    runtime, _, run_dir, job, p = tiny_run
+    for cap in job["captures"]:
+        for cam in cap["cameras"]:
+            assert os.path.isfile(os.path.join(run_dir, "renders", cap["id"], cam + ".exr"))
+    assert "[1/4] phase1.1/cam1" in p.stdout and "[4/4] phase1.2/cam2" in p.stdout
+    assert os.path.getsize(os.path.join(run_dir, "scene.blend")) > 10000
+    leftovers = [fn for dp, _, fns in os.walk(run_dir) for fn in fns if fn.startswith(".")]
+    assert leftovers == []
+
+
+def test_tiny_centroids(tiny_run):
+    runtime, _, run_dir, job, _ = tiny_run
+    r, per_image = centroid_errors(run_dir)
+    print("\n%s tiny: %d isolated markers, RMS %.4f px, max %.4f px" % (runtime, len(r), np.sqrt(np.mean(r ** 2)), r.max()))
+    assert len(r) >= 12, {k: sorted(v[0]) for k, v in per_image.items()}
+    assert np.sqrt(np.mean(r ** 2)) < RMS_PX
+    assert r.max() < MAX_PX
+
+
+def test_tiny_truth_conventions(tiny_run):
+    runtime, _, run_dir, job, _ = tiny_run
+    with open(os.path.join(run_dir, "truth", "cameras.json")) as f:
+        cams = json.load(f)
+    assert [c["name"] for c in cams] == [c["name"] for c in job["cameras"]]
+    for c, jc in zip(cams, job["cameras"]):
+        W, H = 659, 493
+        assert (c["width"], c["height"]) == (W, H) and c["dist"] == [0, 0, 0, 0, 0]
+        K = np.array(c["K"])
+        f = jc["lens_mm"] * W / jc["sensor_width_mm"]
+        assert np.allclose(K, [[f, 0, (W - 1) / 2 - jc["shift_x"] * W], [0, f, (H - 1) / 2 + jc["shift_y"] * W], [0, 0, 1]])
+        R = np.array(c["R"])
+        Rbw = np.array(jc["rotation"])
+        assert np.allclose(R, np.diag([1, -1, -1]) @ Rbw.T, atol=1e-6)
+        C = -R.T @ np.array(c["t"])
+        assert np.allclose(C, jc["position_mm"], atol=1e-3)
+    # markers: body pose * body-frame position
+    for cap in job["captures"]:
+        with open(os.path.join(run_dir, "truth", "markers", cap["id"] + ".json")) as f:
+            mk = json.load(f)
+        assert mk["capture"] == cap["id"]
+        for m in job["markers"]:
+            M = np.array(cap["bodies"][m["body"]])
+            want = M[:3, :3] @ m["position_mm"] + M[:3, 3]
+            assert np.allclose(mk["markers"][m["label"]], want, atol=1e-3), m["label"]
+    with open(os.path.join(run_dir, "truth", "poses.json")) as f:
+        poses = json.load(f)
+    assert "other.1" in poses
+    for cap in job["captures"]:
+        for b, M in cap["bodies"].items():
+            assert np.allclose(poses[cap["id"]][b], M, atol=1e-3)
+
+
+def test_grid_offaxis_centroids_and_ring(grid_run):
+    runtime, run_dir, job = grid_run
+    r, per_image = centroid_errors(run_dir)
+    assert len(r) > 0, "no marker blobs matched"
+    e, b = per_image[("grid", "cam1")]
+    n = len(job["markers"])
+    print("\n%s grid: %d/%d markers, RMS %.4f px, max %.4f px" % (runtime, len(r), n, np.sqrt(np.mean(r ** 2)), r.max()))
+    assert len(r) >= n - 4                      # all but perhaps a few cut by the image edge
+    assert np.sqrt(np.mean(r ** 2)) < RMS_PX
+    assert r.max() < MAX_PX
+    # the only other blob is cam2's strobe ring, centred on cam2's projection
+    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    uv, _ = bh.project(cams["cam1"], [job["cameras"][1]["position_mm"]])
+    d = np.hypot(b[:, 0] - uv[0, 0], b[:, 1] - uv[0, 1])
+    assert d.min() < 0.5 and b[np.argmin(d), 3] > 1.0      # bright ring blob
+    assert len(b) <= n + 1
+
+
+def test_resume_rerenders_only_missing_and_is_byte_identical(tiny_run, tmp_path):
+    runtime, base, run_dir, job, _ = tiny_run
+    first = tree_hashes(run_dir)
+    run2 = tmp_path / "RUN"
+    shutil.copytree(run_dir, run2)
+    victim = os.path.join(str(run2), "renders", "phase1.2", "cam1.exr")
+    os.remove(victim)
+    mtimes = {k: os.stat(os.path.join(str(run2), k)).st_mtime_ns for k in first if os.path.exists(os.path.join(str(run2), k))}
+    job2 = dict(job, run_dir=str(run2))
+    p = run_job(runtime, job2, str(tmp_path))
+    assert "3 already present" in p.stdout, p.stdout[-2000:]
+    rendered = [ln for ln in p.stdout.splitlines() if ln.startswith("[") and " s" in ln and "skipped" not in ln]
+    assert len(rendered) == 1 and "phase1.2/cam1" in rendered[0]
+    assert tree_hashes(str(run2)) == first
+    for k, t in mtimes.items():
+        assert os.stat(os.path.join(str(run2), k)).st_mtime_ns == t     # untouched
+
+
+@pytest.mark.parametrize("runtime", RUNTIMES)
+def test_bad_job_missing_key(runtime, tmp_path):
+    job = tiny_job(tmp_path / "RUN")
+    del job["cameras"][1]["lens_mm"]
+    p = run_job(runtime, job, str(tmp_path), name="bad.json", check=False)
+    assert p.returncode == 2
+    msg = [ln for ln in p.stderr.splitlines() if "error" in ln]
+    assert msg and "lens_mm" in msg[0] and "bad.json" in msg[0] and "cameras[1]" in msg[0]
+    assert not (tmp_path / "RUN").exists()
+
+
+@pytest.mark.parametrize("mutate,key", [
+    (lambda j: j.pop("captures"), "captures"),
+    (lambda j: j["captures"][0]["bodies"].pop("leg1"), "leg1"),
+    (lambda j: j["markers"][0].update(body="nope"), "markers[0].body"),
+    (lambda j: j["bodies"][0]["shapes"][0]["matrix"][0].__setitem__(0, 2.0), "bodies[0].shapes[0].matrix"),
+    (lambda j: j.update(samples=0), "samples"),
+])
+def test_bad_job_variants_bpy(mutate, key, tmp_path):
+    job = tiny_job(tmp_path / "RUN")
+    mutate(job)
+    p = run_job("bpy", job, str(tmp_path), check=False)
+    assert p.returncode == 2 and key in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+@pytest.mark.parametrize("runtime", RUNTIMES)
+def test_unwritable_output_dir(runtime, tmp_path):
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("x")
+    job = tiny_job(blocker / "RUN")
+    p = run_job(runtime, job, str(tmp_path), check=False)
+    assert p.returncode == 3
+    assert "cannot write output directory" in p.stderr and str(blocker) in p.stderr, p.stderr
+
+
+def test_unwritable_output_dir_permissions(tmp_path):
+    if os.geteuid() == 0:
+        # root ignores permission bits; the not-a-directory case above covers the path
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        job = tiny_job(ro / "RUN")
+        job["run_dir"] = "/proc/RUN"              # never writable, even for root
+        p = run_job("bpy", job, str(tmp_path), check=False)
+    else:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        os.chmod(ro, 0o555)
+        job = tiny_job(ro / "RUN")
+        p = run_job("bpy", job, str(tmp_path), check=False)
+        os.chmod(ro, 0o755)
+    assert p.returncode == 3 and "cannot write output directory" in p.stderr, p.stderr
+
+
+def test_job_schema_module_without_blender():
+    sys.path.insert(0, os.path.join(ROOT, "blender"))
+    try:
+        import job as J
+    finally:
+        sys.path.pop(0)
+    with open(TINY) as f:
+        raw = json.load(f)
+    j = J.validate_job(copy.deepcopy(raw), TINY)
+    assert [b["name"] for b in j["bodies"]].index("rail1") < [b["name"] for b in j["bodies"]].index("carriage1")
+    raw["bodies"][1]["parent"] = "leg1"              # rail1 -> leg1 -> carriage1 -> rail1
+    with pytest.raises(J.JobError, match="cycle"):
+        J.validate_job(raw, TINY)

@@ -1,0 +1,110 @@
+"""Sensor model, blob centroids, merged blobs, masks."""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from reconstruction.blobs import SATURATED, SPLIT, BlobConfig, detect_blobs
+from reconstruction.camera import Camera
+from reconstruction.masks import build_mask
+from reconstruction.sensor import SensorModel, frame_rng
+from reconstruction.synthetic import camera_ring, render_markers
+
+CAM = Camera("c", 659, 493, [[1212, 0, 329], [0, 1212, 246], [0, 0, 1]])
+
+
+def disc_image(centres, r=4.2, peak=0.7, W=659, H=493):
+    cam = Camera("c", W, H, [[1000, 0, 0], [0, 1000, 0], [0, 0, 1]])
+    # extra_discs draws in pixels directly
+    return render_markers(cam, np.zeros((0, 3)), extra_discs=[(x, y, r, peak) for x, y in centres])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(20, 600), st.floats(20, 450), st.floats(3.0, 6.0))
+def test_centroid_accuracy_noise_free(x, y, r):
+    b = detect_blobs(disc_image([(x, y)], r=r))
+    assert len(b) == 1
+    # anti-aliased disc (8x8 supersampling): centroid within 0.01 px of truth;
+    # the residual is the supersampling of the edge, not the detector
+    assert abs(b.x[0] - x) < 0.01 and abs(b.y[0] - y) < 0.01
+    assert b.circularity[0] > 0.7  # pixelised small discs: ~0.8, gate is 0.6
+
+
+def test_sensor_noise_gives_paper_like_centroid_scatter():
+    img = disc_image([(100.3, 200.7), (400.6, 100.2)])
+    s = SensorModel()
+    xy = np.array([detect_blobs(f).xy for f in s.iter_frames(img, frame_rng(1, "cap", "cam"), floor=0.01)])
+    sd = xy.std(axis=0)
+    # the default sensor is tuned for a per-frame centroid std of 0.02-0.05 px
+    assert np.all((sd > 0.015) & (sd < 0.06)), sd
+    # and unbiased: 120-frame mean within 4 standard errors (+ 0.005 px render floor)
+    assert np.all(np.abs(xy.mean(0) - [[100.3, 200.7], [400.6, 100.2]]) < 4 * sd / np.sqrt(120) + 0.005)
+
+
+def test_sparse_frames_equal_dense_statistics():
+    img = disc_image([(100.3, 200.7)])
+    s = SensorModel()
+    dense = s.simulate(img, frame_rng(0, "a"), n_frames=3)
+    sparse = s.simulate(img, frame_rng(0, "a"), n_frames=3, floor=0.01)
+    assert dense.shape == sparse.shape == (3, 493, 659)
+    # background of dense frames never reaches the blob threshold
+    assert (dense[:, :150, :] >= 0.15).sum() == 0
+    assert abs(detect_blobs(dense[0]).x[0] - detect_blobs(sparse[0]).x[0]) < 0.2
+
+
+def test_sensor_saturation_and_quantisation():
+    s = SensorModel(read_noise_e=0.0)
+    f = next(s.iter_frames(np.full((4, 4), 10.0, np.float32), frame_rng(0)))
+    assert np.all(f == 1.0)
+    levels = np.unique(next(s.iter_frames(np.random.default_rng(0).random((50, 50)).astype(np.float32), frame_rng(0))))
+    assert np.allclose(levels * s.max_dn, np.round(levels * s.max_dn))
+
+
+def test_merged_blobs_split_never_averaged():
+    # two markers 6 px apart, radius 4.2: overlapping -> one component
+    img = disc_image([(200.0, 200.0), (206.0, 200.0)])
+    b = detect_blobs(img)
+    assert len(b) == 2 and np.all(b.flags & SPLIT)
+    xs = np.sort(b.x)
+    # split centroids are biased by the overlap but each within 0.6 px of its marker,
+    # never the average (203)
+    assert abs(xs[0] - 200) < 0.6 and abs(xs[1] - 206) < 0.6
+
+
+def test_close_but_separate_blobs_are_exact():
+    img = disc_image([(200.0, 200.0), (211.0, 201.0)])
+    b = detect_blobs(img)
+    assert len(b) == 2 and not np.any(b.flags & SPLIT)
+    o = np.argsort(b.x)
+    assert np.allclose(b.xy[o], [[200, 200], [211, 201]], atol=0.01)
+
+
+def test_three_way_merge_rejected_and_border_clipped():
+    img = disc_image([(300, 300), (305, 300), (310, 300), (1.5, 100)])
+    b = detect_blobs(img)
+    # the triple merge cannot be split into two round halves; the clipped blob is rejected
+    assert np.all(np.abs(b.x - 305) > 1.0) and len(b) <= 2
+    assert b.rejected["border"] == 1
+
+
+def test_saturated_blob_centroided_and_flagged():
+    img = disc_image([(150.25, 150.75)], peak=3.0)
+    frame = SensorModel(read_noise_e=0).expected(img)
+    b = detect_blobs(frame)
+    assert len(b) == 1 and b.flags[0] & SATURATED and not b.valid[0]
+    assert abs(b.x[0] - 150.25) < 0.02 and abs(b.y[0] - 150.75) < 0.02
+    b2 = detect_blobs(frame, BlobConfig(saturation_reject=False))
+    assert b2.valid[0]
+
+
+def test_mask_drops_stray_blobs():
+    stray = disc_image([(50.0, 60.0)], r=3, peak=1.0)
+    m = build_mask([detect_blobs(stray)], dilate_px=3.0)
+    later = disc_image([(50.5, 60.2), (300, 300)])
+    b = m.apply(detect_blobs(later))
+    assert len(b) == 1 and abs(b.x[0] - 300) < 0.01 and b.rejected["masked"] == 1
+
+
+def test_bad_image_shape():
+    with pytest.raises(ValueError, match="expected a \\(H, W\\) image"):
+        detect_blobs(np.zeros((3, 4, 5), np.float32))
+    assert len(detect_blobs(np.zeros((493, 659), np.float32))) == 0
