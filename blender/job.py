@@ -10,8 +10,8 @@ Schema (version 1)::
       "version": 1,
       "run_dir": "/abs/path/RUN",        # outputs go under it (relative paths are
                                           # taken relative to the job file's folder)
-      "samples": 32,                      # Cycles samples per pixel (fixed: no adaptive
-                                          # sampling, no denoising)
+      "samples": 16,                      # optional (default DEFAULT_SAMPLES): Cycles samples
+                                          # per pixel (fixed: no adaptive sampling, no denoising)
       "seed": 2009,                       # base seed; the Cycles seed of one image is
                                           # (seed + crc32("<capture>/<camera>")) mod 2**31
       "resolution": [659, 493],           # [W, H] pixels, 100 %, pixel aspect 1
@@ -70,6 +70,7 @@ import os
 MM = 0.001  # metres per millimetre
 
 DEFAULT_STROBE = {"radius_mm": 40.0, "strength": 1.0}
+DEFAULT_SAMPLES = 16     # from benchmarks/bench_render.py: centroid error stops improving here
 
 
 class JobError(Exception):
@@ -180,7 +181,7 @@ def validate_job(raw, path="<job>"):
     if not os.path.isabs(run_dir):
         run_dir = os.path.join(os.path.dirname(path), run_dir)
     job["run_dir"] = os.path.normpath(run_dir)
-    job["samples"] = c.integer(raw, "samples", "", minimum=1)
+    job["samples"] = c.integer(raw, "samples", "", DEFAULT_SAMPLES, minimum=1)
     job["seed"] = c.integer(raw, "seed", "", minimum=0)
     res, full = c.get(raw, "resolution", "")
     if (not isinstance(res, list) or len(res) != 2

@@ -1,0 +1,19 @@
+"""Kinematic calibration of the 3-PRS from labelled marker observations.
+
+Public API:
+    calibrate(method, observations, schedule, design_scene) -> dict   (api)
+    evaluate(params, truth_params) -> dict                            (api)
+    Observations, load_reconstruction, load_exact_markers              (observations)
+    check_plan, PlanError                                             (plan)
+    calibrate_paper (paper), calibrate_ml, cramer_rao (ml), validate (validation)
+"""
+from .api import calibrate, evaluate
+from .ml import calibrate_ml, cramer_rao
+from .observations import Observations, from_arrays, load_exact_markers, load_reconstruction
+from .paper import calibrate_paper
+from .plan import PlanError, check_plan
+from .validation import pose_errors, validate
+
+__all__ = ["calibrate", "evaluate", "Observations", "from_arrays", "load_exact_markers",
+           "load_reconstruction", "calibrate_paper", "calibrate_ml", "cramer_rao", "PlanError",
+           "check_plan", "pose_errors", "validate"]

@@ -111,6 +111,9 @@ class Problem:
         return th
 
     def solve_poses(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = th.tobytes()
+        if self.poses is not None and getattr(self, "_pose_key", None) == key:
+            return self._pose_arrays
         geom = self.model.geometry(th)
         out = []
         for k, q in enumerate(self.q):
@@ -121,7 +124,9 @@ class Problem:
                 pose = forward(geom, q, check=False)      # level start; raises if truly unreachable
             out.append(pose)
         self.poses = out
-        return np.array([p.R for p in out]), np.array([p.p for p in out])
+        self._pose_key = key
+        self._pose_arrays = (np.array([p.R for p in out]), np.array([p.p for p in out]))
+        return self._pose_arrays
 
     def residuals_full(self, th: np.ndarray) -> np.ndarray:
         R, p = self.solve_poses(th)
@@ -259,7 +264,9 @@ def _rank_fix(prob: Problem, names: list[str], tol: float = 1e-9) -> list[str]:
     J = prob.jacobian(prob.th0[prob.free])
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
-    _, Rq, piv = scipy.linalg.qr(J / nrm, mode="economic", pivoting=True)
+    # pivoted QR of the small triangular factor (same pivots as on J, far cheaper)
+    R0 = np.linalg.qr(J / nrm, mode="r")
+    _, Rq, piv = scipy.linalg.qr(R0, pivoting=True)
     d = np.abs(np.diag(Rq))
     rank = int((d > tol * d[0]).sum())
     if rank == len(prob.free):

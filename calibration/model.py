@@ -49,6 +49,14 @@ def tangent_basis(v: np.ndarray) -> np.ndarray:
     return np.array([t1, np.cross(v, t1)])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (faster than np.cross for small arrays)."""
+    a, b = np.broadcast_arrays(a, b)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
@@ -149,12 +157,12 @@ class Model:
             x = SP[i]
             z = UP - (UP @ x) * x
             z /= np.linalg.norm(z)
-            Rr = np.stack([x, np.cross(z, x), z], axis=1)
+            Rr = np.stack([x, cross(z, x), z], axis=1)
             fr[f"carriage{i + 1}"] = (np.broadcast_to(Rr, (C, 3, 3)), c[:, i])
             xl = e[:, i] / ne[:, i, None]
             yl = SR[i][None] - (xl @ SR[i])[:, None] * xl
             yl /= np.linalg.norm(yl, axis=1, keepdims=True)
-            fr[f"leg{i + 1}"] = (np.stack([xl, yl, np.cross(xl, yl)], axis=2), c[:, i])
+            fr[f"leg{i + 1}"] = (np.stack([xl, yl, cross(xl, yl)], axis=2), c[:, i])
         return fr, g
 
     def predict(self, th: np.ndarray, R: np.ndarray, p: np.ndarray, q: np.ndarray):

@@ -34,8 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-# stages register themselves here (render, reconstruct, calibrate, ...)
-_extra_commands: list = []
+def _extra():
+    from . import stage_render
+    return [stage_render.register]
+
+
+# stages register their sub-commands here (render, reconstruct, calibrate, ...)
+_extra_commands: list = _extra()
 
 
 def main(argv: list[str] | None = None) -> int:

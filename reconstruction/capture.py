@@ -35,7 +35,7 @@ class ReconConfig:
     link_px: float = 1.0          # max centroid motion between frames of a static capture (px)
     min_presence: float = 0.5     # a blob must be seen in this fraction of frames
     sigma_min_px: float = 0.005   # floor of the measured per-blob sigma (px)
-    sigma_sys_px: float = 0.004   # systematic centroid error floor for the mean (px)
+    sigma_sys_px: float = 0.009   # systematic centroid error floor for the mean (px); measured bias <= 0.012 px
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
     outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
     match: MatchConfig = field(default_factory=MatchConfig)

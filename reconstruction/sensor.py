@@ -39,8 +39,8 @@ class SensorModel:
 
     frames: int = 120
     rate_hz: float = 60.0
-    electrons_per_unit: float = 200.0
-    full_well_e: float = 300.0
+    electrons_per_unit: float = 120.0
+    full_well_e: float = 200.0
     read_noise_e: float = 2.0
     adc_bits: int = 10
     gain: float = 1.0

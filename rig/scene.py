@@ -107,9 +107,11 @@ class Sensor:
     """IR sensor model (used by reconstruction/sensor.py)."""
     frames: int = _f(120, ge=1, le=10000)
     rate_hz: float = _f(60.0, gt=0)
-    electrons_per_unit: float = _f(20000.0, gt=0)
-    full_well_e: float = _f(30000.0, gt=0)
-    read_noise_e: float = _f(15.0, ge=0)
+    # effective values: they give a centroid scatter of ~0.03 px, hence a per-frame
+    # 3D scatter of the order of the paper's +-0.2 mm (reconstruction tests)
+    electrons_per_unit: float = _f(120.0, gt=0)
+    full_well_e: float = _f(200.0, gt=0)
+    read_noise_e: float = _f(2.0, ge=0)
     adc_bits: int = _f(10, ge=1, le=16)
     gain: float = _f(1.0, gt=0)
     dark_e: float = _f(0.0, ge=0)

@@ -1,0 +1,64 @@
+"""Validation on held-out captures: predicted vs measured platform pose.
+
+For each validation capture the model predicts the platform pose from the
+COMMANDED q by forward kinematics; the measured pose is the rigid fit (Kabsch)
+of the model's own platform marker template (platform-frame positions, mm) to
+the observed platform markers.  Both are in the model's platform frame, so
+the comparison needs no truth.  Errors: position of the platform-frame origin
+(mm) and rotation angle of R_pred^T R_meas (deg); summarised as mean, RMS, max.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from rig.geometry import Geometry
+from rig.kinematics import Pose, UnreachablePose, forward
+from rig.schedules import Capture
+
+from .geometric import kabsch
+from .observations import Observations
+
+
+def measured_pose(template: dict[str, np.ndarray], markers: dict[str, np.ndarray]) -> Pose:
+    """Platform pose from observed markers by rigid fit of the template (>= 3 common labels)."""
+    labs = [lab for lab in template if lab in markers]
+    if len(labs) < 3:
+        raise ValueError(f"need 3 platform markers for a pose, got {len(labs)}")
+    R, t = kabsch(np.array([template[l] for l in labs]), np.array([markers[l] for l in labs]))
+    return Pose(R, t)
+
+
+def _summary(v: np.ndarray) -> dict:
+    v = np.asarray(v, dtype=float)
+    if v.size == 0:
+        return {"mean": None, "rms": None, "max": None, "n": 0}
+    return {"mean": float(v.mean()), "rms": float(np.sqrt(np.mean(v ** 2))), "max": float(v.max()), "n": int(v.size)}
+
+
+def pose_errors(geom: Geometry, template: dict[str, np.ndarray], obs: Observations,
+                captures: list[Capture]) -> dict:
+    """Per-capture and summary pose errors of ``geom`` on ``captures`` (mm, deg)."""
+    per, dp, da = {}, [], []
+    for c in captures:
+        if c.id not in obs.markers:
+            continue
+        meas = measured_pose(template, obs.markers[c.id])
+        try:
+            pred = forward(geom, c.q, check=False)
+        except UnreachablePose as e:
+            per[c.id] = {"error": str(e)}
+            continue
+        e_p = float(np.linalg.norm(pred.p - meas.p))
+        cosang = (np.trace(pred.R.T @ meas.R) - 1) / 2
+        e_a = float(np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))))
+        per[c.id] = {"position_mm": e_p, "orientation_deg": e_a}
+        dp.append(e_p)
+        da.append(e_a)
+    return {"position_mm": _summary(dp), "orientation_deg": _summary(da), "captures": per}
+
+
+def validate(obs: Observations, captures: list[Capture], nominal: tuple[Geometry, dict],
+             calibrated: tuple[Geometry, dict]) -> dict:
+    """{"nominal": ..., "calibrated": ...} pose errors; each model is (geometry, platform template)."""
+    val = [c for c in captures if c.kind == "validation"]
+    return {"nominal": pose_errors(*nominal, obs, val), "calibrated": pose_errors(*calibrated, obs, val)}

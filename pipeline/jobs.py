@@ -1,0 +1,133 @@
+"""Render jobs: everything Blender needs, solved beforehand by rig/ (DESIGN.md).
+
+A job is data: body world matrices per capture from the as-built forward
+kinematics at the commanded q, marker layout in the body frames, body shapes,
+and the cameras as Blender parameters.  The schema is documented in
+``blender/job.py``.  Units: mm; world = base frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reconstruction.camera import Camera
+from rig.bodies import body_names, body_transforms, parent_of, shapes
+from rig.geometry import Geometry, as_built_geometry, design_geometry
+from rig.kinematics import forward
+from rig.markers import MarkerSet, marker_set
+from rig.scene import CameraSpec, Scene
+from rig.schedules import Capture, manipulator_captures
+
+MASK_CAPTURE = "mask"     # the masking capture: manipulator at home, no markers
+
+
+def blender_rotation(position, target) -> np.ndarray:
+    """Blender camera-to-world rotation R_bw looking from position to target, world z up.
+
+    Columns: camera X (right), Y (up), Z (back: the camera looks down -Z).
+    A camera looking straight down or up takes world +y as its up.
+    """
+    f = np.asarray(target, float) - np.asarray(position, float)
+    f /= np.linalg.norm(f)
+    up = np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(f, up)
+    x /= np.linalg.norm(x)
+    z = -f
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
+def nominal_camera(spec: CameraSpec, scene: Scene) -> Camera:
+    """The camera a scene specifies, in the OpenCV convention of DESIGN.md.
+
+    fx = fy = lens * W / sensor_width, cx = (W-1)/2 - shift_x W,
+    cy = (H-1)/2 + shift_y W, R = diag(1,-1,-1) R_bw^T, t = -R C.
+    """
+    c = scene.cameras
+    W, H = c.width, c.height
+    f = spec.lens_mm * W / c.sensor_width_mm
+    K = np.array([[f, 0, (W - 1) / 2 - spec.shift_x * W], [0, f, (H - 1) / 2 + spec.shift_y * W], [0, 0, 1.0]])
+    R = np.diag([1.0, -1.0, -1.0]) @ blender_rotation(spec.position_mm, spec.target_mm).T
+    return Camera(spec.name, W, H, K, np.zeros(5), R, -R @ np.asarray(spec.position_mm, float))
+
+
+@dataclass(frozen=True, eq=False)
+class Lab:
+    """The simulated laboratory of one scene: design and as-built geometry, markers, captures."""
+    scene: Scene
+    design: Geometry
+    built: Geometry
+    markers: MarkerSet
+    captures: tuple[Capture, ...]
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> "Lab":
+        design = design_geometry(scene)
+        # markers are glued where the nominal plan puts them, in the body frames
+        return cls(scene, design, as_built_geometry(scene), marker_set(scene, design),
+                   tuple(manipulator_captures(scene, design)))
+
+    def transforms(self, capture: Capture) -> dict[str, np.ndarray]:
+        """World 4x4 of every body (mm) for a capture, by the as-built kinematics."""
+        pose = forward(self.built, capture.q)
+        return body_transforms(self.built, capture.q, pose)
+
+    def capture(self, cid: str) -> Capture:
+        for c in self.all_captures():
+            if c.id == cid:
+                return c
+        raise ValueError(f"unknown capture '{cid}' (known: {', '.join(c.id for c in self.all_captures())})")
+
+    def all_captures(self) -> list[Capture]:
+        mask = Capture(MASK_CAPTURE, "mask", np.full(3, self.design.q_home), frame=0)
+        return [mask, *self.captures]
+
+
+def _m(T: np.ndarray) -> list:
+    return np.asarray(T, float).tolist()
+
+
+def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: list[str],
+               samples: int, blend_file: str | None = "scene.blend", markers_only: bool = False) -> dict:
+    """The render job (JSON-ready) for some captures and cameras of a lab."""
+    sc = lab.scene
+    shp = shapes(sc, lab.built)
+    specs = {c.name: c for c in sc.cameras.camera}
+    for n in camera_names:
+        if n not in specs:
+            raise ValueError(f"unknown camera '{n}' (scene {sc.path} has: {', '.join(specs)})")
+    caps = []
+    for cid in capture_ids:
+        c = lab.capture(cid)
+        entry = {"id": c.id, "frame": c.frame, "cameras": list(camera_names),
+                 "bodies": {b: _m(T) for b, T in lab.transforms(c).items()}}
+        if c.kind == "mask":
+            entry["hide_markers"] = True
+        caps.append(entry)
+    return {
+        "version": 1,
+        "run_dir": str(Path(run_dir).resolve()),
+        "samples": samples,
+        "seed": sc.seed,
+        "resolution": [sc.cameras.width, sc.cameras.height],
+        "blend_file": blend_file,
+        "write_truth": True,
+        "markers_only": markers_only,
+        "glints": sc.render.glints,
+        "marker": {"diameter_mm": sc.markers.diameter_mm, "stem_length_mm": sc.markers.stem_length_mm,
+                   "stem_diameter_mm": 3.0},
+        "bodies": [{"name": b, "parent": parent_of(b), "shapes": [s.to_json() for s in shp[b]]}
+                   for b in body_names()],
+        "markers": [{"label": lab_, "body": body, "position_mm": p.tolist(), "normal": n.tolist()}
+                    for lab_, body, p, n in zip(lab.markers.labels, lab.markers.bodies,
+                                                lab.markers.local, lab.markers.normals)],
+        "cameras": [{"name": n, "lens_mm": specs[n].lens_mm, "sensor_width_mm": sc.cameras.sensor_width_mm,
+                     "shift_x": specs[n].shift_x, "shift_y": specs[n].shift_y,
+                     "position_mm": list(specs[n].position_mm),
+                     "rotation": blender_rotation(specs[n].position_mm, specs[n].target_mm).tolist(),
+                     "strobe": {"radius_mm": sc.render.strobe_radius_mm, "strength": 1.0}}
+                    for n in camera_names],
+        "captures": caps,
+    }
