@@ -1,11 +1,11 @@
-"""IR cameras, their strobe rings, and the strobe light.
+"""IR cameras and their strobe rings; truth camera export and render regions.
 
 Each camera gets a flat emissive annulus (outer radius strobe.radius_mm, inner
 0.45 x that) around the lens, 2 mm behind the camera centre and facing forward
 (-Z of the camera): other cameras see it as a bright blob, its own camera cannot
-(it lies behind the image plane). One point light (the strobe) is moved to the
-rendering camera for each render and given that camera's strobe strength, so
-only the rendering camera's strobe lights the scene.
+(it lies behind the image plane). The strobe's lighting of markers and parts is
+in the materials (materials.py): radiance from the rendering camera's strobe,
+with that camera's strength, set per render.
 """
 
 import bpy
@@ -18,7 +18,6 @@ import meshes
 
 RING_BEHIND_M = 0.002
 RING_INNER_FRACTION = 0.45
-STROBE_POWER_W = 1.0          # point-light power per unit strobe strength
 CLIP_START_M = 0.01
 CLIP_END_M = 100.0
 
@@ -67,25 +66,6 @@ def build_cameras(scene, job):
                 setattr(ring, attr, False)
     scene.camera = objs[job["cameras"][0]["name"]]
     return objs
-
-
-def build_strobe(scene):
-    light = bpy.data.lights.new("strobe", "POINT")
-    light.energy = STROBE_POWER_W
-    if hasattr(light, "shadow_soft_size"):
-        light.shadow_soft_size = 0.02
-    if hasattr(light, "use_soft_falloff"):
-        light.use_soft_falloff = False
-    ob = bpy.data.objects.new("strobe", light)
-    scene.collection.objects.link(ob)
-    return ob
-
-
-def aim_strobe(strobe, cam_obj, cam):
-    strobe.matrix_world = cam_obj.matrix_world.copy()
-    strobe.data.energy = STROBE_POWER_W * cam["strobe"]["strength"]
-    if hasattr(strobe.data, "shadow_soft_size"):
-        strobe.data.shadow_soft_size = 0.5 * cam["strobe"]["radius_mm"] * MM
 
 
 def truth_camera(name, cam_obj, W, H):

@@ -1,5 +1,10 @@
 """IR materials: retroreflective markers, IR-dark (optionally glinting) parts, strobe rings.
 
+Everything is an emission shader (no lights, no light sampling, zero bounces):
+the only light in an IR mocap image is the rendering camera's own strobe, which
+sits at the camera centre, so the radiance of every surface is a function of
+the facing ratio and the camera distance alone (see part_material).
+
 Marker radiance (white emission, no light sampling):
 
     L = gain * |dot(I, N)| / d^2        d = camera distance in metres (Camera Data 'View Distance')
@@ -17,10 +22,9 @@ import bpy
 
 MARKER_GAIN_NODE = "strobe_gain"
 RING_RADIANCE = 2.0          # radiance of a strobe ring seen from the front, per unit strength
-PART_ALBEDO = 0.02           # IR-dark anodised / painted parts
-METAL_COLOR = 0.9            # machined aluminium reflectance for the glint lobe
-METAL_ROUGHNESS = 0.12
-METAL_WEIGHT = 0.5
+PART_DIFFUSE = 0.002         # IR-dark parts: radiance at 2 m, facing, relative to a marker (1.0)
+GLINT_PEAK = 0.6             # machined-aluminium glint: radiance of a facet facing the camera at 2 m
+GLINT_ALPHA = 0.15           # GGX alpha of the glint lobe (half-width ~5 deg: thin lines on rods)
 
 
 def _new_material(name):
@@ -85,28 +89,54 @@ def marker_material():
     return mat
 
 
-def set_marker_gain(mat, strength):
-    mat.node_tree.nodes[MARKER_GAIN_NODE].outputs[0].default_value = 4.0 * float(strength)
+def set_strobe_gain(mats, strength):
+    """Per render: the rendering camera's strobe strength on every strobe-lit material."""
+    for mat in mats:
+        node = mat.node_tree.nodes[MARKER_GAIN_NODE]
+        v = 4.0 * float(strength)
+        if node.outputs[0].default_value != v:
+            node.outputs[0].default_value = v
 
 
 def part_material(glints):
+    """IR-dark parts lit by the rendering camera's strobe, as emission (no light sampling).
+
+    The strobe sits at the camera centre, so light and view directions coincide:
+    every visible point is lit (no visible shadows) and the half vector is the
+    view direction. Lambertian + GGX radiance then depend only on
+    c = |dot(I, N)| and the distance d:
+        L = gain * (PART_DIFFUSE * c + GLINT_PEAK * Dn(c)) / d^2,
+        Dn(c) = (a^2 / (c^2 (a^2 - 1) + 1))^2   (GGX NDF normalised to 1 at c = 1)
+    which is what Cycles would compute for a point light at the camera (up to the
+    Fresnel and shadowing-masking factors, ~constant near the highlight), at the
+    cost of an emission shader. gain = 4 * strobe strength as for the markers.
+    """
     mat, nt, out = _new_material("IR_dark_metal" if glints else "IR_dark")
-    dif = nt.nodes.new("ShaderNodeBsdfDiffuse")
-    dif.inputs["Color"].default_value = (PART_ALBEDO, PART_ALBEDO, PART_ALBEDO, 1.0)
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    cam = nt.nodes.new("ShaderNodeCameraData")
+    dot = nt.nodes.new("ShaderNodeVectorMath")
+    dot.operation = "DOT_PRODUCT"
+    nt.links.new(geo.outputs["Incoming"], dot.inputs[0])
+    nt.links.new(geo.outputs["Normal"], dot.inputs[1])
+    c = _math(nt, "ABSOLUTE", dot.outputs["Value"])
+    rad = _math(nt, "MULTIPLY", c, PART_DIFFUSE)
     if glints:
-        try:
-            glo = nt.nodes.new("ShaderNodeBsdfGlossy")
-        except RuntimeError:
-            glo = nt.nodes.new("ShaderNodeBsdfAnisotropic")
-        glo.inputs["Color"].default_value = (METAL_COLOR, METAL_COLOR, METAL_COLOR, 1.0)
-        glo.inputs["Roughness"].default_value = METAL_ROUGHNESS
-        mix = nt.nodes.new("ShaderNodeMixShader")
-        mix.inputs[0].default_value = METAL_WEIGHT
-        nt.links.new(dif.outputs[0], mix.inputs[1])
-        nt.links.new(glo.outputs[0], mix.inputs[2])
-        nt.links.new(mix.outputs[0], out.inputs["Surface"])
-    else:
-        nt.links.new(dif.outputs[0], out.inputs["Surface"])
+        a2 = GLINT_ALPHA ** 2
+        c2 = _math(nt, "MULTIPLY", c, c)
+        t = _math(nt, "ADD", _math(nt, "MULTIPLY", c2, a2 - 1.0), 1.0)
+        q = _math(nt, "DIVIDE", a2, t)
+        dn = _math(nt, "MULTIPLY", q, q)
+        rad = _math(nt, "ADD", rad, _math(nt, "MULTIPLY", dn, GLINT_PEAK))
+    gain = nt.nodes.new("ShaderNodeValue")
+    gain.name = MARKER_GAIN_NODE
+    gain.outputs[0].default_value = 4.0
+    d2 = _math(nt, "MULTIPLY", cam.outputs["View Distance"], cam.outputs["View Distance"])
+    strength = _math(nt, "DIVIDE", _math(nt, "MULTIPLY", rad, gain.outputs[0]), d2)
+    em = nt.nodes.new("ShaderNodeEmission")
+    em.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    nt.links.new(strength, em.inputs["Strength"])
+    nt.links.new(em.outputs[0], out.inputs["Surface"])
+    _no_light_sampling(mat)
     return mat
 
 

@@ -81,11 +81,11 @@ def run(job_path):
     materials.black_world(scene)
     part_mat = materials.part_material(job["glints"])
     marker_mat = materials.marker_material()
-    stem_mat = part_mat
+    stem_mat = materials.part_material(False)       # black plastic marker base: no glints
+    strobe_mats = [part_mat, marker_mat, stem_mat]
     bodies = build.build_bodies(scene, job, part_mat)
     marker_objs = build.build_markers(scene, job, bodies, build.marker_mesh(job, marker_mat, stem_mat))
     cam_objs = cameras.build_cameras(scene, job)
-    strobe = cameras.build_strobe(scene)
     bpy.context.view_layer.update()
 
     keyframe = job["blend_file"] is not None
@@ -126,8 +126,7 @@ def run(job_path):
             posed = cap
         c = cams_by_name[cam]
         scene.camera = cam_objs[cam]
-        cameras.aim_strobe(strobe, cam_objs[cam], c)
-        materials.set_marker_gain(marker_mat, c["strobe"]["strength"])
+        materials.set_strobe_gain(strobe_mats, c["strobe"]["strength"])
         scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
         W, H = job["resolution"]
         border = cameras.render_border(scene, cam, cam_objs[cam], W, H)

@@ -392,8 +392,8 @@ def cramer_rao(design: Geometry, truth: Geometry, truth_local: dict[str, np.ndar
 
     truth_local: {label: body-frame position} of the true markers; isotropic sigma (mm).
     """
-    labs = labels or sorted(truth_local, key=lambda s: (MODEL_BODIES.index(body_of(s)), int(s.rsplit(".", 1)[1])))
-    labs = [l for l in labs if body_of(l) in MODEL_BODIES]
+    labs = [l for l in (labels or truth_local) if body_of(l) in MODEL_BODIES]
+    labs = sorted(labs, key=lambda s: (MODEL_BODIES.index(body_of(s)), int(s.rsplit(".", 1)[1])))
     layout = MarkerLayout(labs, [body_of(s) for s in labs])
     model, th = build_model(design, layout, truth)
     for n, lab in enumerate(labs):

@@ -35,8 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra():
-    from . import stage_render
-    return [stage_render.register]
+    from . import stage_reconstruct, stage_render
+    return [stage_render.register, stage_reconstruct.register]
 
 
 # stages register their sub-commands here (render, reconstruct, calibrate, ...)

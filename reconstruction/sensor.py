@@ -34,7 +34,8 @@ class SensorModel:
     electrons_per_unit: mean electrons per pixel per frame at radiance 1.0;
     full_well_e: saturation (e); read_noise_e: Gaussian read noise sigma (e);
     adc_bits: ADC bit depth; gain: digital multiplier; dark_e: mean dark
-    electrons per pixel per frame.
+    electrons per pixel per frame; noise: False gives noise-free frames (the
+    clipped, unquantised expected image) for accuracy studies.
     """
 
     frames: int = 120
@@ -45,6 +46,7 @@ class SensorModel:
     adc_bits: int = 10
     gain: float = 1.0
     dark_e: float = 0.0
+    noise: bool = True
 
     def __post_init__(self) -> None:
         if int(self.frames) < 1:
@@ -130,6 +132,11 @@ class SensorModel:
         if radiance.ndim != 2:
             raise ValueError(f"radiance must be (H, W), got shape {radiance.shape}")
         n = self.frames if n_frames is None else int(n_frames)
+        if not self.noise:
+            clean = self.expected(radiance)
+            for _ in range(n):
+                yield clean
+            return
         if floor is None:
             lam = self.mean_electrons(radiance)
             for _ in range(n):

@@ -1,0 +1,123 @@
+"""`prs-mocap reconstruct RUN`: renders -> labelled 3D markers per capture.
+
+Honest inputs only: the renders, the cameras (estimated by default; truth only
+behind ``--cameras truth``), the design (nominal) scene and the commanded q of
+each capture.  Labelling uses the design marker templates, with the design
+model's marker positions at the commanded q as weak priors (what an operator
+knows of where each body should be).  Writes RUN/reconstruction/<capture>.json
+atomically; captures already reconstructed with the same cameras are skipped.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from reconstruction.blobs import BlobConfig, detect_blobs
+from reconstruction.camera import load_cameras
+from reconstruction.capture import CaptureResult, reconstruct_capture
+from reconstruction.exr import ExrError, read_render
+from reconstruction.masks import build_masks, load_masks, save_masks
+from reconstruction.sensor import SensorModel, frame_rng
+from rig.bodies import body_transforms
+from rig.kinematics import forward
+from rig.scene import load_scene
+
+from .fileio import read_json, write_json
+from .jobs import MASK_CAPTURE, Lab
+
+
+def camera_file(run: Path, which: str) -> Path:
+    if which == "truth":
+        return run / "truth" / "cameras.json"
+    if which == "estimated":
+        return run / "cameras" / "estimated.json"
+    raise ValueError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
+
+
+def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:
+    return (SensorModel(**dataclasses.asdict(scene.sensor)), BlobConfig(**dataclasses.asdict(scene.blobs)))
+
+
+def make_masks(run: Path, cameras, sensor: SensorModel, blob_cfg: BlobConfig, seed: int) -> dict:
+    """Per-camera masks of stray blobs from the masking capture (no markers in the volume)."""
+    path = run / "reconstruction" / "masks.json"
+    if path.exists():
+        return load_masks(path)
+    if not (run / "renders" / MASK_CAPTURE).is_dir():
+        return {}
+    per_cam = {}
+    for cam in cameras:
+        try:
+            img = read_render(run, MASK_CAPTURE, cam.name)
+        except ExrError:
+            continue
+        rng = frame_rng(seed, MASK_CAPTURE, cam.name)
+        # a few frames suffice: strays are static and bright
+        per_cam[cam.name] = [detect_blobs(f, blob_cfg) for f in sensor.iter_frames(img, rng, n_frames=10)]
+    masks = build_masks(per_cam)
+    save_masks(path, masks)
+    return masks
+
+
+def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[str] | None = None,
+                    log=print) -> list[str]:
+    """Reconstruct every rendered manipulator capture of RUN; returns the ids written."""
+    scene = load_scene(run / "scene.toml")
+    lab = Lab.from_scene(scene)
+    cam_path = camera_file(run, cameras_from)
+    cams = load_cameras(cam_path)
+    sensor, blob_cfg = sensor_and_blobs(scene)
+    masks = make_masks(run, cams, sensor, blob_cfg, scene.seed)
+    templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
+    out_dir = run / "reconstruction"
+    stamp = {"cameras": cameras_from, "camera_file_mtime": cam_path.stat().st_mtime_ns}
+    stamp_path = out_dir / "cameras_used.json"
+    if stamp_path.exists() and read_json(stamp_path) != stamp:
+        for old in out_dir.glob("*.*.json"):     # other cameras: redo every capture
+            old.unlink()
+    write_json(stamp_path, stamp)
+    written = []
+    todo = [c for c in lab.captures if captures is None or c.id in captures]
+    for k, cap in enumerate(todo, start=1):
+        out = out_dir / f"{cap.id}.json"
+        if out.exists():
+            continue
+        images, problems = {}, []
+        for cam in cams:
+            try:
+                images[cam.name] = read_render(run, cap.id, cam.name)
+            except ExrError as e:
+                problems.append(str(e))
+        if not images:
+            log(f"  [{k}/{len(todo)}] {cap.id}: no renders, skipped")
+            continue
+        for msg in problems:     # a bad image loses that view only
+            log(f"  warning: {msg}")
+        # design-model priors at the commanded q: where each marker should roughly be
+        nominal = lab.markers.world(body_transforms(lab.design, cap.q, forward(lab.design, cap.q, check=False)))
+        priors = dict(zip(lab.markers.labels, nominal))
+        res: CaptureResult = reconstruct_capture(images, cams, sensor, blob_cfg, masks, templates, priors,
+                                                 seed=scene.seed, capture=cap.id)
+        res.save(out)
+        written.append(cap.id)
+        log(f"  [{k}/{len(todo)}] {cap.id}: {len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
+            + (f", {len(res.warnings)} warnings" if res.warnings else ""))
+    return written
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reconstruct", help="labelled 3D markers of every capture of RUN")
+    p.add_argument("run", type=Path)
+    p.add_argument("--cameras", default="estimated", choices=["estimated", "truth"])
+    p.add_argument("--captures", help="comma-separated capture ids (default: all rendered)")
+
+    def _run(a: argparse.Namespace) -> int:
+        ids = a.captures.split(",") if a.captures else None
+        done = reconstruct_run(a.run, a.cameras, ids)
+        print(f"reconstructed {len(done)} captures into {a.run / 'reconstruction'}")
+        return 0
+
+    p.set_defaults(func=_run)
