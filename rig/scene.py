@@ -151,6 +151,36 @@ class Cameras:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Wand:
+    """Dynamic calibration wand: two markers at a known centre distance, waved
+    through a box (world mm) for ``frames`` captures ``wand.<k>`` (k = 1..frames)."""
+    length_mm: float = _f(240.0, gt=0, le=2000, doc="marker centre to marker centre")
+    frames: int = _f(150, ge=2, le=5000)
+    volume_min_mm: tuple[float, ...] = _f((-450.0, -450.0, 0.0), n=3)
+    volume_max_mm: tuple[float, ...] = _f((450.0, 450.0, 500.0), n=3)
+    marker_diameter_mm: float = _f(14.0, gt=0, le=50)
+    rod_diameter_mm: float = _f(6.0, gt=0, le=50)
+    seed: int = _f(0, ge=0, doc="added to the scene seed for the wand wave")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LFrame:
+    """Static calibration L-frame: markers on two perpendicular arms of unequal
+    lengths; its frame (origin at the arms' corner on the floor, x along the long
+    arm, z up) is placed at ``offset_mm`` rotated by ``yaw_deg`` about world z.
+    Offset 0 and yaw 0 (default): the L-frame axes ARE the world (base) frame."""
+    x_arm_markers_mm: tuple[float, ...] = _f((0.0, 160.0, 400.0),
+                                             doc="marker x positions on the x arm (0: corner)")
+    y_arm_markers_mm: tuple[float, ...] = _f((110.0, 260.0), doc="marker y positions on the y arm")
+    marker_height_mm: float = _f(26.0, gt=0, le=500, doc="z of the marker centres in the L-frame frame")
+    marker_diameter_mm: float = _f(14.0, gt=0, le=50)
+    bar_width_mm: float = _f(25.0, gt=0)
+    bar_height_mm: float = _f(12.0, gt=0)
+    offset_mm: tuple[float, ...] = _f((0.0, 0.0, 0.0), n=3)
+    yaw_deg: float = _f(0.0, ge=-360, le=360)
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scene:
     name: str = _f()
     seed: int = _f(ge=0)
@@ -163,6 +193,8 @@ class Scene:
     render: Render = _f(None)
     sensor: Sensor = _f(None)
     blobs: Blobs = _f(None)
+    wand: Wand = _f(None)
+    lframe: LFrame = _f(None)
     path: str = field(default="", compare=False)
 
 
@@ -265,6 +297,18 @@ def _cross_checks(s: Scene, file: str) -> None:
     for i, c in enumerate(s.cameras.camera):
         if math.dist(c.position_mm, c.target_mm) < 1.0:
             raise SceneError(f"{file}: key 'cameras.camera[{i}].target_mm': expected a point away from position_mm")
+    for i, (lo, hi) in enumerate(zip(s.wand.volume_min_mm, s.wand.volume_max_mm)):
+        if not lo < hi:
+            raise SceneError(f"{file}: key 'wand.volume_max_mm[{i}]': expected > volume_min_mm[{i}] ({lo:g}), got {hi:g}")
+    lf = s.lframe
+    if len(lf.x_arm_markers_mm) + len(lf.y_arm_markers_mm) < 4 or len(lf.y_arm_markers_mm) < 1:
+        raise SceneError(f"{file}: key 'lframe.y_arm_markers_mm': expected >= 4 L-frame markers in all, "
+                         f"at least one on the y arm")
+    if any(v < 0 for v in lf.x_arm_markers_mm) or any(v <= 0 for v in lf.y_arm_markers_mm):
+        raise SceneError(f"{file}: key 'lframe.x_arm_markers_mm': expected positions >= 0 (y arm: > 0)")
+    if max(lf.x_arm_markers_mm) <= max(lf.y_arm_markers_mm):
+        raise SceneError(f"{file}: key 'lframe.x_arm_markers_mm': expected the x arm longer than the y arm "
+                         f"(unequal arms make the L-frame unambiguous)")
     if s.blobs.min_area_px > s.blobs.max_area_px:
         raise SceneError(f"{file}: key 'blobs.max_area_px': expected >= min_area_px, got {s.blobs.max_area_px}")
 

@@ -6,17 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-# Table 1, "CAD Model" column, as printed
-TABLE1 = {
-    "s_p": [[-1, 0, 0], [0.5, 0.8660, 0], [0.5, -0.8660, 0]],
-    "s_r": [[0, 1, 0], [-0.8660, 0.5, 0], [0.8660, 0.5, 0]],
-    "A": [[344.545, 0, 0], [-689.09, 0, 0], [-689.09, 0, 0]],
-    "S": [[82.8996, 0, 230.9006], [-41.4498, -71.7953, 230.9006], [-41.4498, 71.7953, 230.9006]],
-    "l": [306.555, 306.555, 306.555],
-    "r_p": 82.8996,
-    "alpha_deg": 120.0000,
-    "beta_deg": 240.0000,
-}
+from pipeline.paper_table import TABLE1
 
 
 def printed_digits(x: float) -> int:

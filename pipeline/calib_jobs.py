@@ -1,0 +1,121 @@
+"""Render jobs and truth for the camera-calibration captures (wand wave, L-frame).
+
+Two jobs in the schema of blender/job.py, each with only its calibration object
+(no manipulator): ``wand`` (a thin rod with two markers; captures ``wand.<k>``,
+k = 1..N; a deliberate extension of DESIGN's single ``wand`` capture id: a wand
+wave is a dynamic capture, one rendered image per frame and camera) and
+``lframe`` (box arms and their markers, one static capture ``lframe``).
+Cameras exactly as pipeline/jobs.py gives them (blender_rotation).  Truth
+(RUN/truth/markers/<capture>.json, RUN/truth/poses.json, RUN/truth/cameras.json)
+comes from rig/ in float64 and is for tests and evaluation only.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAND_STEM_MM, WandWave, lframe,
+                                     lframe_shapes, lframe_stem_mm, wand_shapes, wand_wave)
+from rig.scene import Scene
+
+from .fileio import read_json, write_json
+from .jobs import blender_rotation, nominal_camera
+from .render import run_job
+
+# first frame numbers (blend-file keyframes) of the calibration captures
+WAND_FRAME0 = 10000
+LFRAME_FRAME = 9000
+
+
+def _cameras(scene: Scene, names: list[str]) -> list[dict]:
+    specs = {c.name: c for c in scene.cameras.camera}
+    for n in names:
+        if n not in specs:
+            raise ValueError(f"unknown camera '{n}' (scene {scene.path} has: {', '.join(specs)})")
+    return [{"name": n, "lens_mm": specs[n].lens_mm, "sensor_width_mm": scene.cameras.sensor_width_mm,
+             "shift_x": specs[n].shift_x, "shift_y": specs[n].shift_y,
+             "position_mm": list(specs[n].position_mm),
+             "rotation": blender_rotation(specs[n].position_mm, specs[n].target_mm).tolist(),
+             "strobe": {"radius_mm": scene.render.strobe_radius_mm, "strength": 1.0}} for n in names]
+
+
+def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
+    return {"version": 1, "run_dir": str(Path(run).resolve()), "samples": int(samples), "seed": scene.seed,
+            "resolution": [scene.cameras.width, scene.cameras.height], "blend_file": None,
+            "write_truth": False, "markers_only": False,
+            "glints": False,            # matte calibration objects: no stray specular blobs
+            "cameras": _cameras(scene, names)}
+
+
+def wand_job(scene: Scene, run: Path, wave: WandWave, samples: int, camera_names: list[str] | None = None) -> dict:
+    names = camera_names or [c.name for c in scene.cameras.camera]
+    job = _base(scene, run, samples, names)
+    job["marker"] = {"diameter_mm": scene.wand.marker_diameter_mm, "stem_length_mm": WAND_STEM_MM,
+                     "stem_diameter_mm": min(3.0, scene.wand.rod_diameter_mm)}
+    job["bodies"] = [{"name": WAND_BODY, "parent": None, "shapes": wand_shapes(scene)}]
+    job["markers"] = [{"label": f"wand.{j + 1}", "body": WAND_BODY, "position_mm": p.tolist(),
+                       "normal": [0.0, 0.0, 1.0 if p[2] > 0 else -1.0]} for j, p in enumerate(wave.local)]
+    job["captures"] = [{"id": cid, "frame": WAND_FRAME0 + k, "cameras": list(names),
+                        "bodies": {WAND_BODY: T.tolist()}} for k, (cid, T) in enumerate(zip(wave.ids, wave.poses))]
+    return job
+
+
+def lframe_job(scene: Scene, run: Path, samples: int, camera_names: list[str] | None = None) -> dict:
+    names = camera_names or [c.name for c in scene.cameras.camera]
+    lf = lframe(scene)
+    job = _base(scene, run, samples, names)
+    job["marker"] = {"diameter_mm": scene.lframe.marker_diameter_mm, "stem_length_mm": lframe_stem_mm(scene),
+                     "stem_diameter_mm": 3.0}
+    job["bodies"] = [{"name": LFRAME_BODY, "parent": None, "shapes": lframe_shapes(scene)}]
+    job["markers"] = [{"label": lab, "body": LFRAME_BODY, "position_mm": p.tolist(), "normal": [0.0, 0.0, 1.0]}
+                      for lab, p in zip(lf.labels, lf.local)]
+    job["captures"] = [{"id": LFRAME_CAPTURE, "frame": LFRAME_FRAME, "cameras": list(names),
+                        "bodies": {LFRAME_BODY: lf.placement.tolist()}}]
+    return job
+
+
+def write_calibration_truth(scene: Scene, run: Path, wave: WandWave, camera_names: list[str] | None = None) -> None:
+    """RUN/truth/markers/wand.<k>.json, lframe.json, poses and cameras (float64, from rig/)."""
+    names = camera_names or [c.name for c in scene.cameras.camera]
+    truth = Path(run) / "truth"
+    specs = {c.name: c for c in scene.cameras.camera}
+    write_json(truth / "cameras.json", [nominal_camera(specs[n], scene).to_dict() for n in names])
+    poses_path = truth / "poses.json"
+    poses = read_json(poses_path, "truth poses") if poses_path.exists() else {}
+    for cid, T, X in zip(wave.ids, wave.poses, wave.markers):
+        write_json(truth / "markers" / f"{cid}.json",
+                   {"capture": cid, "markers": {"wand.1": X[0].tolist(), "wand.2": X[1].tolist()}})
+        poses[cid] = {WAND_BODY: T.tolist()}
+    lf = lframe(scene)
+    write_json(truth / "markers" / f"{LFRAME_CAPTURE}.json",
+               {"capture": LFRAME_CAPTURE, "markers": {lab: p.tolist() for lab, p in zip(lf.labels, lf.world)}})
+    poses[LFRAME_CAPTURE] = {LFRAME_BODY: lf.placement.tolist()}
+    write_json(poses_path, poses)
+
+
+def render_calibration(scene_path: str, run: Path, blender: str | None = None, samples: int | None = None,
+                       frames: int | None = None, camera_names: list[str] | None = None,
+                       truth_only: bool = False) -> WandWave:
+    """Write and run the wand and L-frame jobs into RUN (renders skip existing files: resumable).
+
+    ``frames`` overrides ``[wand] frames`` (tests); returns the wand wave.
+    """
+    from .stage_render import prepare_run
+    run = Path(run)
+    scene = prepare_run(scene_path, run)
+    wave = wand_wave(scene, frames)
+    n = samples or scene.render.samples
+    write_calibration_truth(scene, run, wave, camera_names)
+    jobs = [("calib_wand", wand_job(scene, run, wave, n, camera_names)),
+            ("calib_lframe", lframe_job(scene, run, n, camera_names))]
+    for name, job in jobs:
+        path = run / "jobs" / f"{name}.json"
+        write_json(path, job)
+        if not truth_only:
+            run_job(path, blender)
+    return wave
+
+
+def wand_ids(scene: Scene, frames: int | None = None) -> list[str]:
+    """Capture ids of the scene's wand wave (without solving the poses)."""
+    n = scene.wand.frames if frames is None else frames
+    return [f"wand.{k}" for k in range(1, n + 1)]

@@ -1,0 +1,94 @@
+"""Error figures of every stage against RUN/truth (evaluation only).
+
+- cameras: estimated vs truth camera centres (mm), orientations (deg), focal (%)
+- reconstruction: per capture, 3D error of labelled markers (mm), misses
+  (markers in truth not reconstructed), mislabels (a label placed on a point
+  nearer another marker's truth than its own)
+- calibration: parameter errors of each method's parameters file
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from reconstruction.camera import load_cameras
+
+from .fileio import read_json
+
+
+def camera_errors(estimated: list, truth: list) -> dict:
+    """Per camera: centre error (mm), rotation error (deg), focal error (%), principal point (px)."""
+    tr = {c.name: c for c in truth}
+    out = {}
+    for c in estimated:
+        t = tr.get(c.name)
+        if t is None:
+            continue
+        dR = c.R @ t.R.T
+        ang = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
+        out[c.name] = {
+            "centre_mm": float(np.linalg.norm(c.center - t.center)),
+            "rotation_deg": float(ang),
+            "focal_pct": float(100 * max(abs(c.K[0, 0] / t.K[0, 0] - 1), abs(c.K[1, 1] / t.K[1, 1] - 1))),
+            "principal_px": float(np.hypot(c.K[0, 2] - t.K[0, 2], c.K[1, 2] - t.K[1, 2])),
+        }
+    return out
+
+
+def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
+    """Labelled-marker 3D errors of every reconstructed capture against truth markers."""
+    rec_dir, truth_dir = run / "reconstruction", run / "truth" / "markers"
+    per = {}
+    all_err = []
+    misses = mislabels = 0
+    for f in sorted(rec_dir.glob("*.json")):
+        if f.name in ("masks.json", "cameras_used.json"):
+            continue
+        rec = read_json(f, "reconstruction")
+        tp = truth_dir / f.name
+        if not tp.exists():
+            continue
+        truth = {k: np.asarray(v) for k, v in read_json(tp, "truth markers")["markers"].items()}
+        labels = list(truth)
+        T = np.array([truth[k] for k in labels])
+        errs, bad = [], []
+        for lab, m in rec["markers"].items():
+            x = np.asarray(m["xyz"])
+            if lab not in truth:
+                bad.append(lab)
+                continue
+            nearest = labels[int(np.argmin(np.linalg.norm(T - x, axis=1)))]
+            if nearest != lab:
+                bad.append(lab)
+            errs.append(float(np.linalg.norm(x - truth[lab])))
+        miss = sorted(set(truth) - set(rec["markers"]))
+        misses += len(miss)
+        mislabels += len(bad)
+        all_err += errs
+        e = np.array(errs) if errs else np.zeros(0)
+        per[rec["capture"]] = {
+            "n_labelled": len(errs), "rms_mm": float(np.sqrt(np.mean(e ** 2))) if e.size else None,
+            "max_mm": float(e.max()) if e.size else None, "missing": miss, "mislabelled": bad,
+            "scatter_mm": rec.get("scatter_mm"),
+        }
+    e = np.array(all_err)
+    return {
+        "captures": per,
+        "rms_mm": float(np.sqrt(np.mean(e ** 2))) if e.size else None,
+        "max_mm": float(e.max()) if e.size else None,
+        "misses": misses, "mislabels": mislabels,
+    }
+
+
+def evaluate_run(run: Path) -> dict:
+    """Every stage's error figures that the run has produced."""
+    out: dict = {}
+    est, tru = run / "cameras" / "estimated.json", run / "truth" / "cameras.json"
+    if est.exists() and tru.exists():
+        ce = camera_errors(load_cameras(est), load_cameras(tru))
+        out["cameras"] = {"per_camera": ce, **{
+            f"max_{k}": max(v[k] for v in ce.values()) for k in ("centre_mm", "rotation_deg", "focal_pct")}}
+    if (run / "reconstruction").is_dir():
+        out["reconstruction"] = reconstruction_errors(run)
+    return out

@@ -1,0 +1,211 @@
+"""Camera-calibration objects, as a Vicon system uses them: the L-frame and the wand.
+
+- The L-frame (static capture ``lframe``): markers on two perpendicular arms of
+  unequal lengths lying on the base plane.  Its frame: origin at the corner of
+  the arms on the floor, x along the long arm, y along the short arm, z up; the
+  marker centres are at z = ``marker_height_mm``.  It is placed in the world by
+  ``[lframe] offset_mm`` and ``yaw_deg`` (default: identity, so the L-frame axes
+  ARE the world frame of DESIGN.md).  Labels ``lframe.<j>``: the x-arm markers in
+  the order given, then the y-arm markers.
+- The wand (dynamic capture, ``[wand] frames`` captures ``wand.<k>``, k = 1..N):
+  two markers ``wand.1``, ``wand.2`` at +-length/2 on the body z axis, joined by a
+  thin rod.  Poses are seeded and random: centre and direction uniform (direction
+  on the sphere, so the wave is not planar), both marker centres inside the
+  ``[wand]`` volume box, and both markers inside the image of at least
+  ``min_views`` of the scene's cameras (nominal look-at cameras).
+
+Units: mm, world = manipulator base frame.  numpy only.
+"""
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+WAND_BODY = "wand"
+LFRAME_BODY = "lframe"
+WAND_CAPTURE = "wand"          # wand frame k is capture "wand.<k>"
+LFRAME_CAPTURE = "lframe"
+WAND_STEM_MM = 2.0             # stem between the rod end and the wand marker sphere
+
+
+def wand_capture_id(k: int) -> str:
+    return f"{WAND_CAPTURE}.{k}"
+
+
+def _rng(scene: Scene, what: str) -> np.random.Generator:
+    return np.random.default_rng([scene.seed, scene.wand.seed, zlib.crc32(what.encode())])
+
+
+def _rot_z_to(d: np.ndarray, roll: float = 0.0) -> np.ndarray:
+    """Rotation whose third column is unit vector d (first column rolled by ``roll``)."""
+    d = d / np.linalg.norm(d)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, d)
+    x /= np.linalg.norm(x)
+    y = np.cross(d, x)
+    c, s = math.cos(roll), math.sin(roll)
+    return np.column_stack([c * x + s * y, -s * x + c * y, d])
+
+
+# ------------------------------------------------------------------ L-frame
+
+@dataclass(frozen=True, eq=False)
+class LFrameModel:
+    labels: tuple[str, ...]
+    local: np.ndarray          # (n, 3) marker centres in the L-frame frame (mm)
+    placement: np.ndarray      # 4x4 L-frame frame -> world (mm)
+
+    @property
+    def world(self) -> np.ndarray:
+        """(n, 3) marker centres in the world (mm)."""
+        return self.local @ self.placement[:3, :3].T + self.placement[:3, 3]
+
+
+def lframe(scene: Scene) -> LFrameModel:
+    lf = scene.lframe
+    pts = [(x, 0.0, lf.marker_height_mm) for x in lf.x_arm_markers_mm]
+    pts += [(0.0, y, lf.marker_height_mm) for y in lf.y_arm_markers_mm]
+    local = np.array(pts, float)
+    a = math.radians(lf.yaw_deg)
+    T = np.eye(4)
+    T[:3, :3] = [[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]]
+    T[:3, 3] = lf.offset_mm
+    return LFrameModel(tuple(f"lframe.{j + 1}" for j in range(len(local))), local, T)
+
+
+def lframe_stem_mm(scene: Scene) -> float:
+    lf = scene.lframe
+    stem = lf.marker_height_mm - lf.bar_height_mm - lf.marker_diameter_mm / 2
+    if stem < 0:
+        raise ValueError(f"[lframe] marker_height_mm ({lf.marker_height_mm:g}) is below the bar top plus the "
+                         f"marker radius ({lf.bar_height_mm + lf.marker_diameter_mm / 2:g})")
+    return stem
+
+
+def lframe_shapes(scene: Scene) -> list[dict]:
+    """Box arms in the L-frame body frame (render-job shape layout)."""
+    lf = scene.lframe
+    w, h = lf.bar_width_mm, lf.bar_height_mm
+    lx = max(lf.x_arm_markers_mm) + w          # from -w/2 to max + w/2
+    ly = max(lf.y_arm_markers_mm) + w / 2      # from w/2 to max + w/2
+    Tx = np.eye(4)
+    Tx[:3, 3] = (lx / 2 - w / 2, 0.0, h / 2)
+    Ty = np.eye(4)
+    Ty[:3, 3] = (0.0, w / 2 + ly / 2, h / 2)
+    return [{"kind": "box", "size_mm": [lx, w, h], "matrix": Tx.tolist()},
+            {"kind": "box", "size_mm": [w, ly, h], "matrix": Ty.tolist()}]
+
+
+# ------------------------------------------------------------------ wand
+
+@dataclass(frozen=True, eq=False)
+class WandWave:
+    """poses[k-1] is the 4x4 world matrix (mm) of the wand body in capture wand.<k>."""
+    length_mm: float
+    poses: np.ndarray          # (N, 4, 4)
+
+    @property
+    def ids(self) -> list[str]:
+        return [wand_capture_id(k + 1) for k in range(len(self.poses))]
+
+    @property
+    def local(self) -> np.ndarray:
+        h = self.length_mm / 2
+        return np.array([[0.0, 0.0, h], [0.0, 0.0, -h]])
+
+    @property
+    def markers(self) -> np.ndarray:
+        """(N, 2, 3) world marker centres (mm): [:, 0] is wand.1, [:, 1] wand.2."""
+        return np.einsum("nij,mj->nmi", self.poses[:, :3, :3], self.local) + self.poses[:, None, :3, 3]
+
+    @property
+    def centres(self) -> np.ndarray:
+        return self.poses[:, :3, 3]
+
+    @property
+    def directions(self) -> np.ndarray:
+        return self.poses[:, :3, 2]
+
+
+def wand_shapes(scene: Scene) -> list[dict]:
+    w = scene.wand
+    rod = w.length_mm - 2 * (w.marker_diameter_mm / 2 + WAND_STEM_MM)
+    if rod <= 0:
+        raise ValueError(f"[wand] length_mm ({w.length_mm:g}) too short for its markers")
+    return [{"kind": "cylinder", "radius_mm": w.rod_diameter_mm / 2, "length_mm": rod, "matrix": np.eye(4).tolist()}]
+
+
+def _look_at_projector(scene: Scene):
+    """Nominal pinhole projection of every scene camera (numpy only, for visibility)."""
+    c = scene.cameras
+    W, H = c.width, c.height
+    cams = []
+    for spec in c.camera:
+        C = np.asarray(spec.position_mm, float)
+        f = np.asarray(spec.target_mm, float) - C
+        f /= np.linalg.norm(f)
+        up = np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(f, up)
+        x /= np.linalg.norm(x)
+        y = np.cross(f, x)
+        R = np.stack([x, y, f])
+        fx = spec.lens_mm * W / c.sensor_width_mm
+        cx, cy = (W - 1) / 2 - spec.shift_x * W, (H - 1) / 2 + spec.shift_y * W
+        cams.append((R, C, fx, cx, cy))
+
+    def n_views(X: np.ndarray, margin: float) -> int:
+        n = 0
+        for R, C, fx, cx, cy in cams:
+            Xc = (X - C) @ R.T
+            if np.any(Xc[:, 2] <= 0):
+                continue
+            u = fx * Xc[:, 0] / Xc[:, 2] + cx
+            v = fx * Xc[:, 1] / Xc[:, 2] + cy
+            if np.all((u >= margin) & (u <= W - 1 - margin) & (v >= margin) & (v <= H - 1 - margin)):
+                n += 1
+        return n
+
+    return n_views
+
+
+def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margin_px: float = 12.0,
+              planar_z_mm: float | None = None) -> WandWave:
+    """The seeded wand wave of a scene (``frames`` overrides ``[wand] frames``).
+
+    ``planar_z_mm`` (tests only): a degenerate wave, every wand horizontal with its
+    centre at that height, i.e. all marker positions in one plane.
+    """
+    w = scene.wand
+    n = w.frames if frames is None else int(frames)
+    lo, hi = np.asarray(w.volume_min_mm, float), np.asarray(w.volume_max_mm, float)
+    rng = _rng(scene, "wand")
+    n_views = _look_at_projector(scene)
+    h = w.length_mm / 2
+    poses = []
+    tries = 0
+    while len(poses) < n:
+        tries += 1
+        if tries > 10000 + 200 * n:
+            raise ValueError(f"[wand]: cannot place {n} wand poses inside the volume seen by >= {min_views} "
+                             f"cameras (volume too small for the wand length?)")
+        c = rng.uniform(lo, hi)
+        d = rng.standard_normal(3)
+        if planar_z_mm is not None:
+            c[2] = planar_z_mm
+            d[2] = 0.0
+        d /= np.linalg.norm(d)
+        X = np.array([c + h * d, c - h * d])
+        if np.any(X < lo) or np.any(X > hi):
+            continue
+        if n_views(X, margin_px) < min_views:
+            continue
+        T = np.eye(4)
+        T[:3, :3] = _rot_z_to(d, rng.uniform(0, 2 * math.pi))
+        T[:3, 3] = c
+        poses.append(T)
+    return WandWave(w.length_mm, np.array(poses))

@@ -1,0 +1,43 @@
+"""Shared fixtures: one small real render of the default scene, made once per session."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+# the masking capture, the lowest and highest Phase I poses and one tilted Phase II pose
+CHAIN_CAPTURES = "mask,phase1.1,phase1.5,phase2.1.1"
+
+
+def prs_mocap(*args: str, check: bool = True, **kw) -> subprocess.CompletedProcess:
+    """Run the command line as a user would (same interpreter, repo root as cwd)."""
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True, check=check, **kw)
+
+
+@pytest.fixture(scope="session")
+def rendered_run(tmp_path_factory) -> Path:
+    """RUN with a few captures of scenes/vandriel2009.toml rendered by the bpy module, all 8 cameras."""
+    run = tmp_path_factory.mktemp("chain") / "run"
+    p = prs_mocap("render", "scenes/vandriel2009.toml", "--out", str(run), "--captures", CHAIN_CAPTURES,
+                  check=False)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    return run
+
+
+def clone_run(src: Path, dst: Path, scene_edit=None) -> Path:
+    """A second RUN sharing src's renders and truth (symlinks), optionally with an edited scene."""
+    dst.mkdir(parents=True)
+    for name in ("renders", "truth", "jobs"):
+        if (src / name).exists():
+            os.symlink(src / name, dst / name)
+    text = (src / "scene.toml").read_text()
+    (dst / "scene.toml").write_text(scene_edit(text) if scene_edit else text)
+    if (src / "cameras").exists():
+        shutil.copytree(src / "cameras", dst / "cameras")
+    return dst
