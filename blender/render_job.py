@@ -10,6 +10,7 @@ Existing outputs are skipped, so a killed job can be re-run to finish it.
 """
 
 import os
+import re
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -43,6 +44,32 @@ def _check_writable(path):
         raise OutputError("cannot write output directory %s: %s" % (path, e.strerror or e))
 
 
+_TMP_RE = re.compile(r"^\..+\.tmp(\d+)(\.exr)?$")
+
+
+def _remove_stale_tmp(folder):
+    """Delete temp files left by killed jobs (their pid is gone); keep live ones."""
+    if not os.path.isdir(folder):
+        return
+    for fn in os.listdir(folder):
+        m = _TMP_RE.match(fn)
+        if not m:
+            continue
+        pid = int(m.group(1))
+        try:
+            os.kill(pid, 0)
+            alive = pid != os.getpid()
+        except ProcessLookupError:
+            alive = False
+        except OSError:
+            alive = True
+        if not alive:
+            try:
+                os.remove(os.path.join(folder, fn))
+            except OSError:
+                pass
+
+
 def _region(border, W, H):
     if border == ():
         return "empty"
@@ -72,6 +99,7 @@ def run(job_path):
     for cap in job["captures"]:
         if cap["cameras"]:
             _check_writable(os.path.join(renders, cap["id"]))
+            _remove_stale_tmp(os.path.join(renders, cap["id"]))
     if job["write_truth"]:
         _check_writable(os.path.join(run_dir, "truth", "markers"))
 

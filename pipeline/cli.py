@@ -35,8 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra():
-    from . import stage_reconstruct, stage_render
-    return [stage_render.register, stage_reconstruct.register]
+    from . import stage_calibrate, stage_reconstruct, stage_render
+    return [stage_render.register, stage_reconstruct.register, stage_calibrate.register]
 
 
 # stages register their sub-commands here (render, reconstruct, calibrate, ...)

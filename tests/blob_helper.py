@@ -55,18 +55,25 @@ def project(cam, X):
     return uvw[:, :2] / uvw[:, 2:3], Xc[:, 2]
 
 
-def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0):
+def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0,
+                  marker_diameter_mm=None, min_area_frac=0.0):
     """Match truth markers {label: xyz} to blobs; keep isolated ones.
 
     Returns (errors: {label: (dx, dy)}, blob table). A marker counts when its
     nearest blob is within max_dist px and no other blob is within `isolation`
-    blob diameters of it."""
+    blob diameters of it. With marker_diameter_mm and min_area_frac > 0, blobs
+    smaller than min_area_frac of the expected disc (partly occluded markers)
+    are left out too."""
     b = blobs(img, threshold)
     labels = sorted(markers)
     uv, z = project(cam, [markers[k] for k in labels])
     W, H = cam["width"], cam["height"]
     errs = {}
-    for lab, p, depth in zip(labels, uv, z):
+    for k, (lab, p, depth) in enumerate(zip(labels, uv, z)):
+        near = np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1])
+        near[k] = np.inf
+        if len(b) and near.min() < isolation * np.median(b[:, 4]):
+            continue                          # another marker projects close by (overlap)
         if depth <= 0 or not (5 <= p[0] <= W - 6 and 5 <= p[1] <= H - 6) or len(b) == 0:
             continue
         d = np.hypot(b[:, 0] - p[0], b[:, 1] - p[1])
@@ -77,6 +84,11 @@ def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0
         if len(others):
             sep = np.hypot(others[:, 0] - b[i, 0], others[:, 1] - b[i, 1])
             if sep.min() < isolation * b[i, 4] + others[np.argmin(sep), 4] / 2:
+                continue
+        if min_area_frac > 0 and marker_diameter_mm:
+            f = cam["K"][0][0]
+            expected = np.pi * (0.5 * f * marker_diameter_mm / depth) ** 2
+            if b[i, 2] < min_area_frac * expected:
                 continue
         errs[lab] = (b[i, 0] - p[0], b[i, 1] - p[1])
     return errs, b

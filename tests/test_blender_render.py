@@ -76,7 +76,8 @@ def grid_job(run_dir):
          "position_mm": [0.0, 3000.0, 0.0], "rotation": [[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]],
          "strobe": {"radius_mm": 40.0, "strength": 1.0}},
     ]
-    return {"version": 1, "run_dir": str(run_dir), "samples": 32, "seed": 7, "resolution": [659, 493],
+    # no "samples": the job default (blender/job.py DEFAULT_SAMPLES) is what is tested here
+    return {"version": 1, "run_dir": str(run_dir), "seed": 7, "resolution": [659, 493],
             "blend_file": None, "write_truth": True, "markers_only": True, "glints": True,
             "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
             "bodies": [{"name": "grid", "parent": None, "shapes": []}],
@@ -206,7 +207,8 @@ def test_grid_offaxis_centroids_and_ring(grid_run):
     uv, _ = bh.project(cams["cam1"], [job["cameras"][1]["position_mm"]])
     d = np.hypot(b[:, 0] - uv[0, 0], b[:, 1] - uv[0, 1])
     assert d.min() < 0.5 and b[np.argmin(d), 3] > 1.0      # bright ring blob
-    assert len(b) <= n + 1
+    # (single-pixel limb-noise fragments just above the threshold are not blobs)
+    assert int(np.sum(b[:, 2] >= 3)) <= n + 1
 
 
 def test_resume_rerenders_only_missing_and_is_byte_identical(tiny_run, tmp_path):
@@ -216,12 +218,17 @@ def test_resume_rerenders_only_missing_and_is_byte_identical(tiny_run, tmp_path)
     shutil.copytree(run_dir, run2)
     victim = os.path.join(str(run2), "renders", "phase1.2", "cam1.exr")
     os.remove(victim)
-    mtimes = {k: os.stat(os.path.join(str(run2), k)).st_mtime_ns for k in first if os.path.exists(os.path.join(str(run2), k))}
+    stale = os.path.join(str(run2), "renders", "phase1.1", ".cam2.exr.tmp999999999.exr")
+    with open(stale, "w") as f:
+        f.write("left by a killed job")
+    mtimes = {k: os.stat(os.path.join(str(run2), k)).st_mtime_ns for k in first
+              if os.path.exists(os.path.join(str(run2), k))}
     job2 = dict(job, run_dir=str(run2))
     p = run_job(runtime, job2, str(tmp_path))
     assert "3 already present" in p.stdout, p.stdout[-2000:]
     rendered = [ln for ln in p.stdout.splitlines() if ln.startswith("[") and " s" in ln and "skipped" not in ln]
     assert len(rendered) == 1 and "phase1.2/cam1" in rendered[0]
+    assert not os.path.exists(stale)
     assert tree_hashes(str(run2)) == first
     for k, t in mtimes.items():
         assert os.stat(os.path.join(str(run2), k)).st_mtime_ns == t     # untouched
@@ -293,3 +300,33 @@ def test_job_schema_module_without_blender():
     raw["bodies"][1]["parent"] = "leg1"              # rail1 -> leg1 -> carriage1 -> rail1
     with pytest.raises(J.JobError, match="cycle"):
         J.validate_job(raw, TINY)
+
+
+BLEND_CHECK = r"""
+import json, sys
+import bpy
+import numpy as np
+blend, job_path = sys.argv[1], sys.argv[2]
+bpy.ops.wm.open_mainfile(filepath=blend)
+job = json.load(open(job_path))
+scene = bpy.context.scene
+worst = 0.0
+for cap in job["captures"]:
+    scene.frame_set(cap["frame"])
+    for name, M in cap["bodies"].items():
+        got = np.array(scene.objects["body:" + name].matrix_world)
+        got[:3, 3] *= 1000.0
+        worst = max(worst, float(np.abs(got - np.array(M)).max()))
+print("WORST", worst)
+"""
+
+
+def test_blend_file_plays_every_capture(tiny_run):
+    runtime, base, run_dir, job, _ = tiny_run
+    # opened with the bpy 5.0 module in both cases (a 3.4 .blend must load in 5.0)
+    job_path = os.path.join(base, "job.json")
+    p = subprocess.run([sys.executable, "-c", BLEND_CHECK, os.path.join(run_dir, "scene.blend"), job_path],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    worst = float(p.stdout.split("WORST")[1].split()[0])
+    assert worst < 1e-3

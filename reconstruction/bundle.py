@@ -1,0 +1,168 @@
+"""Wand bundle adjustment: cameras (intrinsics fx, fy, cx, cy, k1, k2 and
+extrinsics) and wand poses (centre + direction, length fixed) by
+scipy.optimize.least_squares with a sparse Jacobian and a robust loss.
+
+Observations: blob centroids (distorted px) of wand marker m (0: +L/2 end,
+1: -L/2 end) in frame f seen by camera c.  Marker X = centre_f + (+-L/2) d_f,
+d_f = R0_f normalize([a_f, b_f, 1]) (gnomonic parametrisation around the
+initial direction: no pole).  The gauge: camera ``fixed`` keeps its extrinsics
+(rotation and position), the wand length fixes the scale.
+
+Units: mm, px.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+
+from .camera import Camera
+
+__all__ = ["WandObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
+
+N_INTR = 6   # fx, fy, cx, cy, k1, k2
+N_EXTR = 6   # rvec, t
+N_FRAME = 5  # centre, a, b
+
+
+@dataclass
+class WandObs:
+    """Flat list of observations: cam (N,), frame (N,), marker (N,) in {0, 1}, uv (N, 2) px."""
+    cam: np.ndarray
+    frame: np.ndarray
+    marker: np.ndarray
+    uv: np.ndarray
+
+    def select(self, keep: np.ndarray) -> "WandObs":
+        return WandObs(self.cam[keep], self.frame[keep], self.marker[keep], self.uv[keep])
+
+    def __len__(self) -> int:
+        return int(self.cam.size)
+
+
+@dataclass
+class BundleResult:
+    cameras: list[Camera]
+    centres: np.ndarray        # (F, 3) mm
+    directions: np.ndarray     # (F, 3) unit
+    residuals: np.ndarray      # (N, 2) px, projection - observation
+    cost: float
+    nfev: int
+    status: str
+
+
+def rodrigues(rvec: np.ndarray) -> np.ndarray:
+    """Batched Rodrigues: (n,3) -> (n,3,3)."""
+    rvec = np.atleast_2d(rvec)
+    th = np.linalg.norm(rvec, axis=1)
+    k = rvec / np.where(th > 1e-15, th, 1.0)[:, None]
+    Kx = np.zeros((len(rvec), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2] = -k[:, 2], k[:, 1]
+    Kx[:, 1, 0], Kx[:, 1, 2] = k[:, 2], -k[:, 0]
+    Kx[:, 2, 0], Kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    return np.eye(3) + s * Kx + (1 - c) * (Kx @ Kx)
+
+
+def rot_z_to(d: np.ndarray) -> np.ndarray:
+    """Batched rotations whose third column is the unit vector d (n,3) -> (n,3,3)."""
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    helper = np.where(np.abs(d[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    x = np.cross(helper, d)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(d, x)
+    return np.stack([x, y, d], axis=2)
+
+
+def project_params(rvec, t, intr, X):
+    """Per-observation projection: rvec (N,3), t (N,3), intr (N,6), X (N,3) -> (N,2) px."""
+    R = rodrigues(rvec)
+    Xc = np.einsum("nij,nj->ni", R, X) + t
+    z = Xc[:, 2]
+    zs = np.where(z > 1e-6, z, 1e-6)
+    x, y = Xc[:, 0] / zs, Xc[:, 1] / zs
+    r2 = x * x + y * y
+    rad = 1 + r2 * (intr[:, 4] + r2 * intr[:, 5])
+    return np.stack([intr[:, 0] * x * rad + intr[:, 2], intr[:, 1] * y * rad + intr[:, 3]], axis=1)
+
+
+class _Layout:
+    def __init__(self, C: int, F: int, fixed: int):
+        self.C, self.F, self.fixed = C, F, fixed
+        self.free = [c for c in range(C) if c != fixed]
+        self.extr_col = {c: N_EXTR * k for k, c in enumerate(self.free)}
+        self.intr0 = N_EXTR * len(self.free)
+        self.frame0 = self.intr0 + N_INTR * C
+        self.n = self.frame0 + N_FRAME * F
+
+
+def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, directions: np.ndarray,
+                  length_mm: float, fixed: int = 0, loss: str = "soft_l1", f_scale_px: float = 0.1,
+                  max_nfev: int = 200, fix_distortion: bool = False) -> BundleResult:
+    """Refine cameras and wand poses; see the module docstring."""
+    C, F = len(cameras), len(centres)
+    L = _Layout(C, F, fixed)
+    R0f = rot_z_to(np.asarray(directions, float))
+    rv0 = np.array([cv2.Rodrigues(c.R)[0].ravel() for c in cameras])
+    t0 = np.array([c.t for c in cameras])
+    x0 = np.zeros(L.n)
+    for c in L.free:
+        x0[L.extr_col[c]:L.extr_col[c] + 3] = rv0[c]
+        x0[L.extr_col[c] + 3:L.extr_col[c] + 6] = t0[c]
+    for c, cam in enumerate(cameras):
+        x0[L.intr0 + N_INTR * c:L.intr0 + N_INTR * (c + 1)] = [cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2],
+                                                               cam.dist[0], cam.dist[1]]
+    fr = x0[L.frame0:].reshape(F, N_FRAME)
+    fr[:, :3] = centres
+    sign = np.where(obs.marker == 0, 0.5, -0.5) * length_mm
+    cam_i, frm_i = obs.cam, obs.frame
+    dist_cols = []
+    if fix_distortion:
+        dist_cols = [L.intr0 + N_INTR * c + k for c in range(C) for k in (4, 5)]
+
+    def unpack(x):
+        rv, tt = rv0.copy(), t0.copy()
+        for c in L.free:
+            rv[c] = x[L.extr_col[c]:L.extr_col[c] + 3]
+            tt[c] = x[L.extr_col[c] + 3:L.extr_col[c] + 6]
+        intr = x[L.intr0:L.frame0].reshape(C, N_INTR)
+        f = x[L.frame0:].reshape(F, N_FRAME)
+        v = np.concatenate([f[:, 3:5], np.ones((F, 1))], axis=1)
+        d = np.einsum("fij,fj->fi", R0f, v / np.linalg.norm(v, axis=1, keepdims=True))
+        return rv, tt, intr, f[:, :3], d
+
+    def resid(x):
+        if dist_cols:
+            x = x.copy()
+            x[dist_cols] = 0.0
+        rv, tt, intr, cen, d = unpack(x)
+        X = cen[frm_i] + sign[:, None] * d[frm_i]
+        return (project_params(rv[cam_i], tt[cam_i], intr[cam_i], X) - obs.uv).ravel()
+
+    N = len(obs)
+    cols = [L.intr0 + N_INTR * cam_i[:, None] + np.arange(N_INTR), L.frame0 + N_FRAME * frm_i[:, None] + np.arange(N_FRAME)]
+    ec = np.array([L.extr_col.get(c, -1) for c in range(C)])[cam_i]
+    ecols = ec[:, None] + np.arange(N_EXTR)
+    ecols[ec < 0] = -1
+    cols.append(ecols)
+    cc = np.concatenate(cols, axis=1)                       # (N, 17)
+    rr = np.repeat(np.arange(N), cc.shape[1]).reshape(N, -1)
+    ok = cc >= 0
+    r_all = np.concatenate([2 * rr[ok], 2 * rr[ok] + 1])
+    c_all = np.concatenate([cc[ok], cc[ok]])
+    S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(2 * N, L.n))
+    res = least_squares(resid, x0, jac_sparsity=S.tocsr(), loss=loss, f_scale=f_scale_px, x_scale="jac",
+                        method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10)
+    x = res.x
+    if dist_cols:
+        x[dist_cols] = 0.0
+    rv, tt, intr, cen, d = unpack(x)
+    cams = []
+    for c, cam in enumerate(cameras):
+        fx, fy, cx, cy, k1, k2 = intr[c]
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        cams.append(Camera(cam.name, cam.width, cam.height, K, [k1, k2, 0, 0, 0], rodrigues(rv[c])[0], tt[c]))
+    return BundleResult(cams, cen, d, resid(x).reshape(-1, 2), float(res.cost), int(res.nfev), res.message)

@@ -1,0 +1,507 @@
+"""Camera calibration from a wand wave and an L-frame, as a Vicon system does it.
+
+No camera truth enters: the cameras start from the NOMINAL intrinsics of the
+scene (fx = fy = lens * W / sensor_width, cx = (W-1)/2, cy = (H-1)/2, no
+distortion) and know nothing of their poses.
+
+1. 2D labelling: a camera's wand frame is used when it holds exactly two blobs
+   (else dropped for that camera).  The two wand markers look alike, so which
+   blob is which is resolved by epipolar geometry (below).
+2. Pairwise relative poses: for each camera pair, the midpoints of the two blobs
+   (one unambiguous correspondence per frame, a few px off the projected wand
+   centre) give a rough essential matrix (RANSAC); it picks the blob assignment
+   per frame; the labelled markers give the essential matrix (cv2.findEssentialMat,
+   cv2.recoverPose on normalised points) and the wand length its scale.
+3. Chaining: maximum spanning tree of the camera graph weighted by the number
+   of inlier frames a pair shares; the root camera is the gauge.
+4. Global labelling per frame (epipolar consistency with the cameras labelled
+   before), wand poses by triangulation (centre + direction).
+5. Bundle adjustment (reconstruction/bundle.py) over fx, fy, cx, cy, k1, k2 and
+   extrinsics of every camera and all wand poses with the length fixed; robust
+   loss, outlier rejection and relabelling, then a final pass.
+6. L-frame: its markers are triangulated with the calibrated cameras, identified
+   by their distance pattern, and the rigid transform to their known world
+   coordinates (Umeyama) is applied to all cameras: the world frame is the
+   L-frame's (DESIGN.md base frame).  The similarity scale is reported; a scale
+   off by more than the tolerance means the wand length or the L-frame is wrong.
+
+Degenerate input raises CalibrationError naming the problem: a camera that sees
+no wand frame, a camera not connected to the others, all wand positions in one
+plane, an inconsistent wand length.
+
+Units: mm, px.  Observations: uv (C, F, 2, 2) distorted px, NaN where camera c
+dropped frame f; the order of the two blobs is arbitrary.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .blobs import Blobs
+from .bundle import BundleResult, WandObs, bundle_adjust
+from .camera import Camera
+from .lframe import LFrameError, fit_lframe, triangulate_lframe
+from .triangulation import refine_points, triangulate_dlt
+
+__all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
+           "label_frames", "calibrate_wand", "calibrate_cameras", "wand_lengths", "transform_cameras",
+           "format_report"]
+
+
+class CalibrationError(ValueError):
+    """Degenerate or inconsistent calibration input; the message names the problem."""
+
+
+@dataclass
+class WandCalConfig:
+    min_frames_warn: int = 20        # a camera seeing fewer wand frames gets a warning (Vicon-like)
+    min_pair_frames: int = 8         # frames a camera pair must share to give an edge
+    min_camera_frames: int = 6       # below: the camera cannot be calibrated (error)
+    planar_min_std_mm: float = 15.0  # smallest principal std of the wand marker positions
+    mid_ransac_px: float = 8.0       # RANSAC gate of the rough midpoint essential matrix
+    ransac_px: float = 1.0           # RANSAC gate of the labelled essential matrix
+    f_scale_px: float = 0.1          # robust-loss scale of the bundle adjustment
+    outlier_px: float = 0.5          # absolute floor of the outlier gate
+    outlier_sigma: float = 6.0       # robust-sigma multiple of the outlier gate
+    lframe_scale_tol: float = 0.003  # |scale - 1| above: wand length or L-frame inconsistent
+    max_nfev: int = 100
+
+
+@dataclass
+class WandCalibration:
+    cameras: list[Camera]
+    report: dict
+    uv: np.ndarray = field(repr=False, default=None)          # (C, F, 2, 2) labelled observations used
+    centres: np.ndarray = field(repr=False, default=None)     # (F, 3) wand centres (final frame), NaN = unused
+    directions: np.ndarray = field(repr=False, default=None)
+    warnings: list = field(default_factory=list)
+
+
+# ------------------------------------------------------------------ input
+
+def wand_uv(blobs: list[list[Blobs | None]]) -> np.ndarray:
+    """blobs[c][f] (valid blobs of camera c in wand frame f, or None) -> uv (C, F, 2, 2):
+    the frame is kept for that camera only when it holds exactly two blobs."""
+    C, F = len(blobs), len(blobs[0]) if blobs else 0
+    uv = np.full((C, F, 2, 2), np.nan)
+    for c in range(C):
+        for f, b in enumerate(blobs[c]):
+            if b is not None and len(b) == 2:
+                uv[c, f] = b.xy
+    return uv
+
+
+def nominal_intrinsics(name: str, width: int, height: int, lens_mm: float, sensor_width_mm: float) -> Camera:
+    """A camera with the nominal lens intrinsics and no pose (R = I, t = 0)."""
+    f = lens_mm * width / sensor_width_mm
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+    return Camera(name, width, height, K)
+
+
+# ------------------------------------------------------------------ geometry helpers
+
+def _norm_pts(cam: Camera, uv: np.ndarray) -> np.ndarray:
+    shp = uv.shape
+    flat = uv.reshape(-1, 2)
+    out = np.full_like(flat, np.nan)
+    ok = np.all(np.isfinite(flat), axis=1)
+    if np.any(ok):
+        out[ok] = cam.pixel_to_normalized(flat[ok])
+    return out.reshape(shp)
+
+
+def _skew(t):
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+
+
+def _sampson(E: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Sampson distance^2 of normalised points a (n,2) in view 1, b (n,2) in view 2 (b^T E a = 0)."""
+    ah = np.hstack([a, np.ones((len(a), 1))])
+    bh = np.hstack([b, np.ones((len(b), 1))])
+    Ea = ah @ E.T
+    Etb = bh @ E
+    num = np.einsum("ni,ni->n", bh, Ea) ** 2
+    return num / (Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Etb[:, 0] ** 2 + Etb[:, 1] ** 2)
+
+
+def _relative(a: Camera, b: Camera):
+    R = b.R @ a.R.T
+    return R, b.t - R @ a.t
+
+
+def label_frames(cameras: list[Camera], uv: np.ndarray, order: list[int] | None = None) -> np.ndarray:
+    """Consistent marker labels across cameras per frame: the first camera (in
+    ``order``) that sees a frame keeps its blob order; every other camera takes
+    the order with the smaller Sampson error against the cameras labelled before.
+    Returns a copy of uv with the two blobs swapped where needed."""
+    C, F = uv.shape[:2]
+    order = list(range(C)) if order is None else order
+    xn = np.stack([_norm_pts(cameras[c], uv[c]) for c in range(C)])
+    E = {}
+    for i in range(C):
+        for j in range(C):
+            if i != j:
+                R, t = _relative(cameras[i], cameras[j])
+                E[i, j] = _skew(t / max(np.linalg.norm(t), 1e-12)) @ R
+    out = uv.copy()
+    seen = np.all(np.isfinite(uv), axis=(2, 3))
+    done = np.zeros((C, F), bool)
+    for c in order:
+        prev = [p for p in order if p != c and np.any(done[p])]
+        fs = np.flatnonzero(seen[c])
+        cost = np.zeros((2, fs.size))
+        nref = np.zeros(fs.size)
+        for p in prev:
+            m = done[p, fs]
+            if not np.any(m):
+                continue
+            ff = fs[m]
+            a0, a1 = xn[p, ff, 0], xn[p, ff, 1]
+            b0, b1 = xn[c, ff, 0], xn[c, ff, 1]
+            cost[0, m] += _sampson(E[p, c], a0, b0) + _sampson(E[p, c], a1, b1)
+            cost[1, m] += _sampson(E[p, c], a0, b1) + _sampson(E[p, c], a1, b0)
+            nref[m] += 1
+        swap = (nref > 0) & (cost[1] < cost[0])
+        sf = fs[swap]
+        out[c, sf] = uv[c, sf][:, ::-1]
+        xn[c, sf] = xn[c, sf][:, ::-1]
+        done[c, fs] = True
+    return out
+
+
+def _triangulate_wand(cameras: list[Camera], uv: np.ndarray, refine: bool = True):
+    """Labelled uv (C, F, 2, 2) -> marker points (F, 2, 3) mm (NaN for < 2 views), each marker independently."""
+    C, F = uv.shape[:2]
+    ideal = np.full((C, F * 2, 2), np.nan)
+    for c in range(C):
+        flat = uv[c].reshape(-1, 2)
+        ok = np.all(np.isfinite(flat), axis=1)
+        if np.any(ok):
+            ideal[c, ok] = cameras[c].undistort_points(flat[ok])
+    if refine:
+        tr = refine_points(cameras, ideal, iterations=6)
+        X = tr.X
+        X[tr.n_views < 2] = np.nan
+    else:
+        X = triangulate_dlt(cameras, ideal)
+    return X.reshape(F, 2, 3)
+
+
+def wand_lengths(cameras: list[Camera], uv: np.ndarray, labelled: bool = False) -> np.ndarray:
+    """Wand length per frame (mm) from both markers triangulated independently (NaN where unseen)."""
+    if not labelled:
+        uv = label_frames(cameras, uv)
+    X = _triangulate_wand(cameras, uv)
+    return np.linalg.norm(X[:, 0] - X[:, 1], axis=1)
+
+
+def transform_cameras(cameras: list[Camera], R: np.ndarray, t: np.ndarray, scale: float = 1.0) -> list[Camera]:
+    """Cameras re-expressed after the point map X' = scale R X + t (the image is unchanged)."""
+    out = []
+    for c in cameras:
+        Rn = c.R @ R.T
+        tn = scale * c.t - Rn @ t
+        out.append(Camera(c.name, c.width, c.height, c.K, c.dist, Rn, tn))
+    return out
+
+
+# ------------------------------------------------------------------ initialisation
+
+@dataclass
+class _Edge:
+    i: int
+    j: int
+    R: np.ndarray
+    t: np.ndarray       # metric (wand length)
+    weight: int
+
+
+def _pair(ci: Camera, cj: Camera, xi: np.ndarray, xj: np.ndarray, L: float, cfg: WandCalConfig) -> _Edge | None:
+    """Relative pose of camera j w.r.t. i from labelled-later wand blobs; xi, xj (S, 2, 2) normalised."""
+    fi = 0.5 * (ci.K[0, 0] + cj.K[0, 0])
+    mid_i, mid_j = xi.mean(1), xj.mean(1)
+    Em, mm = cv2.findEssentialMat(mid_i, mid_j, np.eye(3), method=cv2.RANSAC, prob=0.999,
+                                  threshold=cfg.mid_ransac_px / fi)
+    if Em is None or Em.shape[0] < 3:
+        return None
+    Em = Em[:3]
+    c0 = _sampson(Em, xi[:, 0], xj[:, 0]) + _sampson(Em, xi[:, 1], xj[:, 1])
+    c1 = _sampson(Em, xi[:, 0], xj[:, 1]) + _sampson(Em, xi[:, 1], xj[:, 0])
+    swap = c1 < c0
+    clear = np.maximum(c0, c1) > 16 * np.minimum(c0, c1)   # the assignment is not ambiguous
+    xj = np.where(swap[:, None, None], xj[:, ::-1], xj)
+    xi, xj = xi[clear], xj[clear]
+    S = len(xi)
+    if S < cfg.min_pair_frames:
+        return None
+    a = np.concatenate([xi[:, 0], xi[:, 1]])
+    b = np.concatenate([xj[:, 0], xj[:, 1]])
+    E, mask = cv2.findEssentialMat(a, b, np.eye(3), method=cv2.RANSAC, prob=0.9999, threshold=cfg.ransac_px / fi)
+    if E is None or E.shape[0] < 3:
+        return None
+    E = E[:3]
+    n, R, t, mask2 = cv2.recoverPose(E, a, b, np.eye(3), mask=mask.copy())
+    inl = mask2.ravel() > 0
+    both = inl[:S] & inl[S:]
+    if both.sum() < cfg.min_pair_frames:
+        return None
+    P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = np.hstack([R, t])
+    Xh = cv2.triangulatePoints(P1, P2, a.T, b.T)
+    X = (Xh[:3] / Xh[3]).T
+    lengths = np.linalg.norm(X[:S] - X[S:], axis=1)[both]
+    s = L / np.median(lengths)
+    return _Edge(-1, -1, R, t.ravel() * s, int(both.sum()))
+
+
+def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalConfig):
+    C = len(nominal)
+    seen = np.all(np.isfinite(uv), axis=(2, 3))            # (C, F)
+    xn = np.stack([_norm_pts(nominal[c], uv[c]) for c in range(C)])
+    edges: dict[tuple[int, int], _Edge] = {}
+    for i in range(C):
+        for j in range(i + 1, C):
+            S = np.flatnonzero(seen[i] & seen[j])
+            if S.size < cfg.min_pair_frames:
+                continue
+            e = _pair(nominal[i], nominal[j], xn[i, S], xn[j, S], L, cfg)
+            if e is not None:
+                e.i, e.j = i, j
+                edges[i, j] = e
+    # maximum spanning tree (Prim), root = the camera with the largest total edge weight
+    tot = np.zeros(C)
+    for (i, j), e in edges.items():
+        tot[i] += e.weight
+        tot[j] += e.weight
+    root = int(np.argmax(tot))
+    R = {root: np.eye(3)}
+    t = {root: np.zeros(3)}
+    order = [root]
+    while True:
+        best = None
+        for (i, j), e in edges.items():
+            if (i in R) != (j in R) and (best is None or e.weight > best.weight):
+                best = e
+        if best is None:
+            break
+        if best.i in R:   # X_j = R_ij X_i + t_ij
+            a, b, Rr, tr = best.i, best.j, best.R, best.t
+        else:
+            a, b, Rr, tr = best.j, best.i, best.R.T, -best.R.T @ best.t
+        R[b] = Rr @ R[a]
+        t[b] = Rr @ t[a] + tr
+        order.append(b)
+    missing = [nominal[c].name for c in range(C) if c not in R]
+    if missing:
+        raise CalibrationError(f"camera(s) {', '.join(repr(m) for m in missing)} share fewer than "
+                               f"{cfg.min_pair_frames} usable wand frames with the other cameras: "
+                               f"cannot be calibrated (wave the wand where they can see it)")
+    cams = [Camera(n.name, n.width, n.height, n.K, n.dist, R[c], t[c]) for c, n in enumerate(nominal)]
+    return cams, order, root, edges
+
+
+def _planarity(X: np.ndarray, cfg: WandCalConfig, where: str) -> float:
+    P = X.reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) < 4:
+        raise CalibrationError(f"wand: only {len(P)} marker positions reconstructed ({where})")
+    sd = np.sqrt(np.linalg.eigvalsh(np.cov(P.T)))
+    if sd[0] < cfg.planar_min_std_mm:
+        raise CalibrationError(f"wand positions are (nearly) in one plane: smallest principal spread "
+                               f"{sd[0]:.1f} mm < {cfg.planar_min_std_mm:g} mm ({where}); wave the wand through "
+                               f"the whole volume, at varied heights and orientations")
+    return float(sd[0])
+
+
+def _obs(uv: np.ndarray, use: np.ndarray) -> WandObs:
+    c, f = np.nonzero(use)
+    cam = np.repeat(c, 2)
+    frm = np.repeat(f, 2)
+    mk = np.tile([0, 1], c.size)
+    return WandObs(cam, frm, mk, uv[cam, frm, mk])
+
+
+def _swap_by_projection(cams: list[Camera], uv: np.ndarray, use: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, int]:
+    """Swap the blobs of an observation when the other order fits the wand projection better."""
+    out = uv.copy()
+    n = 0
+    for c, cam in enumerate(cams):
+        fs = np.flatnonzero(use[c])
+        if fs.size == 0:
+            continue
+        p0 = cam.project(X[fs, 0])
+        p1 = cam.project(X[fs, 1])
+        o = uv[c, fs]
+        e0 = np.linalg.norm(o[:, 0] - p0, axis=1) + np.linalg.norm(o[:, 1] - p1, axis=1)
+        e1 = np.linalg.norm(o[:, 1] - p0, axis=1) + np.linalg.norm(o[:, 0] - p1, axis=1)
+        sw = fs[e1 < e0]
+        out[c, sw] = uv[c, sw][:, ::-1]
+        n += sw.size
+    return out, n
+
+
+def _per_camera(cams: list[Camera], obs: WandObs, res: np.ndarray, X: np.ndarray, keep: np.ndarray, C: int):
+    rep = []
+    for c, cam in enumerate(cams):
+        m = (obs.cam == c) & keep
+        r = res[m]
+        if m.sum() == 0:
+            rep.append({"camera": cam.name, "frames": 0, "image_rms_px": None, "world_rms_mm": None})
+            continue
+        rays = cam.rays(obs.uv[m])
+        P = X[obs.frame[m], obs.marker[m]] - cam.center
+        perp = P - (P * rays).sum(1, keepdims=True) * rays
+        rep.append({"camera": cam.name, "frames": int(np.unique(obs.frame[m]).size),
+                    "image_rms_px": float(np.sqrt((r ** 2).sum(1).mean())),
+                    "world_rms_mm": float(np.sqrt((perp ** 2).sum(1).mean())),
+                    "fx": float(cam.K[0, 0]), "fy": float(cam.K[1, 1]), "cx": float(cam.K[0, 2]),
+                    "cy": float(cam.K[1, 2]), "k1": float(cam.dist[0]), "k2": float(cam.dist[1])})
+    return rep
+
+
+def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
+                   cfg: WandCalConfig | None = None) -> WandCalibration:
+    """Calibrate cameras from a wand wave (no L-frame: the gauge is the root camera's frame).
+
+    nominal: cameras with the nominal intrinsics (their poses are ignored); uv (C, F, 2, 2).
+    """
+    cfg = cfg or WandCalConfig()
+    uv = np.asarray(uv, float)
+    C, F = uv.shape[:2]
+    if C != len(nominal):
+        raise ValueError(f"wand observations for {C} cameras, {len(nominal)} cameras given")
+    warnings: list[str] = []
+    seen = np.all(np.isfinite(uv), axis=(2, 3))
+    for c, cam in enumerate(nominal):
+        n = int(seen[c].sum())
+        if n == 0:
+            raise CalibrationError(f"camera {cam.name!r} sees no wand frame (no frame with exactly two blobs): "
+                                   f"check it is connected, aimed at the volume and not blinded")
+        if n < cfg.min_camera_frames:
+            raise CalibrationError(f"camera {cam.name!r} sees only {n} wand frames (< {cfg.min_camera_frames}): "
+                                   f"cannot be calibrated")
+    cams, order, root, edges = _initialise([Camera(n.name, n.width, n.height, n.K) for n in nominal], uv,
+                                           length_mm, cfg)
+    uvl = label_frames(cams, uv, order)
+    X = _triangulate_wand(cams, uvl, refine=True)
+    _planarity(X, cfg, "initial reconstruction")
+    use = seen & np.all(np.isfinite(X), axis=(1, 2))[None, :]
+    stats = {}
+    res: BundleResult | None = None
+    for it in range(3):
+        valid_f = use.sum(0) >= 2
+        use &= valid_f[None, :]
+        fidx = np.flatnonzero(valid_f)
+        remap = -np.ones(F, int)
+        remap[fidx] = np.arange(fidx.size)
+        obs = _obs(uvl, use)
+        obs.frame = remap[obs.frame]
+        cen = X[fidx].mean(1)
+        d = X[fidx, 0] - X[fidx, 1]
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        res = bundle_adjust(cams, obs, cen, d, length_mm, fixed=root, f_scale_px=cfg.f_scale_px,
+                            max_nfev=cfg.max_nfev)
+        cams = res.cameras
+        Xf = np.full((F, 2, 3), np.nan)
+        Xf[fidx, 0] = res.centres + 0.5 * length_mm * res.directions
+        Xf[fidx, 1] = res.centres - 0.5 * length_mm * res.directions
+        X = Xf
+        e = np.linalg.norm(res.residuals, axis=1)
+        sig = 1.4826 * np.median(e) / 1.1774 if e.size else 0.0   # Rayleigh median -> per-axis sigma
+        gate = max(cfg.outlier_px, cfg.outlier_sigma * sig)
+        # per observation (camera, frame): worst of its two markers
+        ob_c, ob_f = obs.cam[::2], fidx[obs.frame[::2]]
+        worst = np.maximum(e[::2], e[1::2])
+        uvl, nsw = _swap_by_projection(cams, uvl, use, X)
+        bad = worst > gate
+        stats = {"iteration": it + 1, "gate_px": gate, "dropped": int(bad.sum()), "swapped": nsw,
+                 "rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "nfev": res.nfev}
+        if not np.any(bad) and nsw == 0:
+            break
+        use[ob_c[bad], ob_f[bad]] = False
+    assert res is not None
+    spread = _planarity(X, cfg, "after bundle adjustment")
+    # final report on the last bundle (observations used in it)
+    keep = np.ones(len(obs), bool)
+    Xb = X[fidx]
+    per = _per_camera(cams, obs, res.residuals, Xb, keep, C)
+    for p in per:
+        if p["frames"] < cfg.min_frames_warn:
+            warnings.append(f"camera {p['camera']!r} sees only {p['frames']} wand frames (< {cfg.min_frames_warn}): "
+                            f"its calibration is weak")
+    used = np.zeros_like(uvl)
+    used[:] = np.nan
+    used[use] = uvl[use]
+    lengths = wand_lengths(cams, used, labelled=True)
+    dl = lengths[np.isfinite(lengths)] - length_mm
+    report = {
+        "cameras": per,
+        "wand": {"length_mm": length_mm, "frames": int(F), "frames_used": int((use.sum(0) >= 2).sum()),
+                 "length_error_mean_mm": float(dl.mean()) if dl.size else None,
+                 "length_error_rms_mm": float(np.sqrt((dl ** 2).mean())) if dl.size else None,
+                 "smallest_principal_spread_mm": spread},
+        "bundle": {"rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "observations": int(len(obs)),
+                   "root_camera": nominal[root].name, **stats},
+        "spanning_tree": [nominal[c].name for c in order],
+        "warnings": warnings,
+    }
+    centres = np.full((F, 3), np.nan)
+    dirs = np.full((F, 3), np.nan)
+    centres[fidx], dirs[fidx] = res.centres, res.directions
+    return WandCalibration(cams, report, used, centres, dirs, warnings)
+
+
+def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
+                      lframe_pts: list[np.ndarray] | None, lframe_world: np.ndarray | None,
+                      cfg: WandCalConfig | None = None) -> WandCalibration:
+    """Wand wave, then the L-frame sets the world frame (see the module docstring).
+
+    lframe_pts: per camera (n_c, 2) distorted px of the L-frame's blobs (mean
+    centroids over the static frames), unlabelled; lframe_world (n, 3) mm.
+    """
+    cfg = cfg or WandCalConfig()
+    cal = calibrate_wand(nominal, uv, length_mm, cfg)
+    if lframe_pts is None:
+        cal.report["lframe"] = None
+        cal.warnings.append("no L-frame: cameras are in the frame of the root camera")
+        return cal
+    X, nv = triangulate_lframe(cal.cameras, lframe_pts)
+    try:
+        fit = fit_lframe(X, np.asarray(lframe_world, float), scale_tol=cfg.lframe_scale_tol)
+    except LFrameError as e:
+        raise CalibrationError(str(e)) from None
+    cams = transform_cameras(cal.cameras, fit.R, fit.t)
+    Xw = fit.measured @ fit.R.T + fit.t
+    cal.cameras = cams
+    cal.centres = cal.centres @ fit.R.T + fit.t
+    cal.directions = cal.directions @ fit.R.T
+    cal.report["lframe"] = {"markers": int(len(lframe_world)), "points_reconstructed": int(len(X)),
+                            "scale": fit.scale, "scale_error_percent": 100 * (fit.scale - 1),
+                            "rms_mm": fit.rms_mm,
+                            "residuals_mm": (np.asarray(lframe_world) - Xw).tolist()}
+    return cal
+
+
+def format_report(report: dict) -> str:
+    """The Vicon-like calibration table."""
+    lines = [f"{'camera':<10} {'frames':>6} {'image px':>9} {'world mm':>9} {'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8} {'k1':>8}"]
+    for p in report["cameras"]:
+        if not p["frames"]:
+            lines.append(f"{p['camera']:<10} {0:>6}")
+            continue
+        lines.append(f"{p['camera']:<10} {p['frames']:>6} {p['image_rms_px']:>9.4f} {p['world_rms_mm']:>9.4f} "
+                     f"{p['fx']:>9.2f} {p['fy']:>9.2f} {p['cx']:>8.2f} {p['cy']:>8.2f} {p['k1']:>8.4f}")
+    w = report["wand"]
+    lines.append(f"wand {w['length_mm']:g} mm: {w['frames_used']}/{w['frames']} frames; length error "
+                 f"mean {w['length_error_mean_mm']:+.4f} mm, RMS {w['length_error_rms_mm']:.4f} mm")
+    b = report["bundle"]
+    lines.append(f"bundle: RMS {b['rms_px']:.4f} px over {b['observations']} observations (root {b['root_camera']})")
+    lf = report.get("lframe")
+    if lf:
+        lines.append(f"L-frame: {lf['markers']} markers, residual RMS {lf['rms_mm']:.4f} mm, "
+                     f"scale {lf['scale']:.6f} ({lf['scale_error_percent']:+.3f} %)")
+    for wn in report.get("warnings", []):
+        lines.append(f"warning: {wn}")
+    return "\n".join(lines)
