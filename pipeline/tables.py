@@ -53,3 +53,60 @@ def format_evaluation(ev: dict) -> str:
         if v:
             lines.append(f"  validation: {json.dumps(v)[:300]}")
     return "\n".join(lines) or "nothing to evaluate yet"
+
+
+def _rows_of(params: dict) -> list[tuple[str, list[float]]]:
+    """(row name, values) in Table 1 order; vectors as lists, scalars as 1-lists."""
+    rows = []
+    for key in ("s_p", "s_r", "A", "S"):
+        for i, v in enumerate(params[key], start=1):
+            rows.append((f"{key}{i}", list(v)))
+    for i, v in enumerate(params["l"], start=1):
+        rows.append((f"l{i}", [v]))
+    rows += [("r_p", [params["r_p"]]), ("alpha", [params["alpha_deg"]]), ("beta", [params["beta_deg"]])]
+    return rows
+
+
+def _cell(v: Sequence[float], digits: int) -> str:
+    """Scalars bare, vectors bracketed."""
+    return _num(v[0], digits) if len(v) == 1 else _vec(v, digits)
+
+
+def table1_comparison(paper: dict, truth: dict, methods: dict[str, dict], digits: int = 4) -> list[list[str]]:
+    """Rows [parameter, paper, truth, <method>..., <method> error...] as strings.
+
+    The error columns are estimate - truth (vector components), with +- the
+    method's standard error where it reports one.
+    """
+    head = ["parameter", "paper (Table 1)", "truth"] + [f"{m}" for m in methods] + [f"{m} - truth" for m in methods]
+    out = [head]
+    t_rows = _rows_of(truth)
+    p_rows = dict(_rows_of(paper))
+    m_rows = {m: dict(_rows_of(p)) for m, p in methods.items()}
+    se_rows = {m: dict(_rows_of(p["standard_errors"])) if "standard_errors" in p else {} for m, p in methods.items()}
+    for name, tv in t_rows:
+        row = [name, _cell(p_rows[name], digits), _cell(tv, digits)]
+        row += [_cell(m_rows[m][name], digits) for m in methods]
+        for m in methods:
+            err = [a - b for a, b in zip(m_rows[m][name], tv)]
+            se = se_rows[m].get(name)
+            s = _cell(err, digits)
+            if se is not None:
+                s += " +- " + _cell(se, digits)
+            row.append(s)
+        out.append(row)
+    return out
+
+
+def format_grid(rows: list[list[str]]) -> str:
+    """Plain-text table with aligned columns."""
+    w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * x for x in w))
+    return "\n".join(lines)
+
+
+def markdown_grid(rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
+    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(lines)
