@@ -134,6 +134,7 @@ def run(job_path):
             frames = [c["frame"] for c in job["captures"]]
             scene.frame_start, scene.frame_end = min(frames), max(frames)
         blend = os.path.join(run_dir, job["blend_file"])
+        os.makedirs(os.path.dirname(blend), exist_ok=True)
         tmp = os.path.join(os.path.dirname(blend), ".tmp%d.%s" % (os.getpid(), os.path.basename(blend)))
         bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
         os.replace(tmp, blend)

@@ -35,8 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra():
-    from . import stage_calibrate, stage_reconstruct, stage_render
-    return [stage_render.register, stage_reconstruct.register, stage_calibrate.register]
+    from . import report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render
+    return [stage_render.register, stage_reconstruct.register, stage_calibrate.register,
+            stage_calibrate_cameras.register, report.register]
 
 
 # stages register their sub-commands here (render, reconstruct, calibrate, ...)

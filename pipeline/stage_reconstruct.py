@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,7 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     masks = make_masks(run, cams, sensor, blob_cfg, scene.seed)
     templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
     out_dir = run / "reconstruction"
-    stamp = {"cameras": cameras_from, "camera_file_mtime": cam_path.stat().st_mtime_ns}
+    stamp = {"cameras": cameras_from, "camera_file_sha256": hashlib.sha256(cam_path.read_bytes()).hexdigest()}
     stamp_path = out_dir / "cameras_used.json"
     if stamp_path.exists() and read_json(stamp_path) != stamp:
         for old in out_dir.glob("*.*.json"):     # other cameras: redo every capture

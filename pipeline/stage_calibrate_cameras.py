@@ -1,0 +1,144 @@
+"""`prs-mocap calibrate-cameras RUN`: wand wave + L-frame renders -> RUN/cameras/estimated.json.
+
+Honest inputs only (never RUN/truth): RUN/scene.toml for the nominal lens and
+sensor (initial intrinsics), the known wand length and the known L-frame marker
+coordinates; the renders RUN/renders/wand.<k>/<camera>.exr (one noisy sensor
+frame per wand frame: the wand moves, a dynamic capture) and
+RUN/renders/lframe/<camera>.exr (static: mean centroids over the [sensor]
+frames).  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
+[k1, k2, 0, 0, 0]) and RUN/cameras/report.json, and prints the report table.
+
+`prs-mocap render-calibration SCENE --out RUN` writes and renders the wand and
+L-frame jobs (resumable: existing renders are skipped).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import re
+from pathlib import Path
+
+import numpy as np
+
+from reconstruction.blobs import BlobConfig, Blobs, detect_blobs
+from reconstruction.camera import save_cameras
+from reconstruction.capture import link_blobs
+from reconstruction.exr import ExrError, read_render
+from reconstruction.masks import apply_masks, load_masks
+from reconstruction.sensor import SensorModel, frame_rng
+from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
+                                             nominal_intrinsics, wand_uv)
+from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
+from rig.scene import Scene, load_scene
+
+from .fileio import write_json
+
+_WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
+
+
+def sensor_model(scene: Scene) -> SensorModel:
+    names = {f.name for f in dataclasses.fields(SensorModel)}
+    return SensorModel(**{k: v for k, v in dataclasses.asdict(scene.sensor).items() if k in names})
+
+
+def blob_config(scene: Scene) -> BlobConfig:
+    names = {f.name for f in dataclasses.fields(BlobConfig)}
+    return BlobConfig(**{k: v for k, v in dataclasses.asdict(scene.blobs).items() if k in names})
+
+
+def _frames(scene: Scene, sensor: SensorModel, img: np.ndarray, rng, n: int, floor: float | None):
+    if not getattr(scene.sensor, "noise", True):
+        f = sensor.expected(img)
+        for _ in range(n):
+            yield f
+        return
+    yield from sensor.iter_frames(img, rng, n_frames=n, floor=floor)
+
+
+def wand_captures(run: Path) -> list[str]:
+    """The rendered wand frames wand.<k>, in k order."""
+    d = run / "renders"
+    ks = sorted(int(m.group(1)) for p in d.iterdir() if p.is_dir() and (m := _WAND_RE.match(p.name))) if d.is_dir() else []
+    return [f"{WAND_CAPTURE}.{k}" for k in ks]
+
+
+def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
+    run = Path(run)
+    scene = load_scene(run / "scene.toml")
+    sc = scene.cameras
+    names = [c.name for c in sc.camera]
+    nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
+    sensor, bcfg = sensor_model(scene), blob_config(scene)
+    floor = min(bcfg.threshold, bcfg.weight_floor) if bcfg.weight_floor > 0 else None
+    mpath = run / "reconstruction" / "masks.json"
+    masks = load_masks(mpath) if mpath.exists() else None
+    ids = wand_captures(run)
+    if not ids:
+        raise FileNotFoundError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
+    blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
+    for f, cid in enumerate(ids):
+        for c, cam in enumerate(names):
+            try:
+                img = read_render(run, cid, cam)
+            except ExrError:
+                continue
+            frame = next(_frames(scene, sensor, img, frame_rng(scene.seed, cid, cam), 1, floor))
+            b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
+            blobs[c][f] = b.select(b.valid)
+    uv = wand_uv(blobs)
+    log(f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
+        + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names)))
+    lf_pts = None
+    if (run / "renders" / LFRAME_CAPTURE).is_dir():
+        lf_pts = []
+        for cam in names:
+            try:
+                img = read_render(run, LFRAME_CAPTURE, cam)
+            except ExrError:
+                lf_pts.append(np.zeros((0, 2)))
+                continue
+            fb = []
+            for fr in _frames(scene, sensor, img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), sensor.frames, floor):
+                b = apply_masks(detect_blobs(fr, bcfg), cam, masks)
+                fb.append(b.select(b.valid))
+            xy, _ = link_blobs(fb, 1.0, 0.5)
+            with np.errstate(invalid="ignore"):
+                lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
+    else:
+        log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
+    cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).world if lf_pts else None, cfg)
+    cal.report["wand"]["captures"] = ids
+    save_cameras(run / "cameras" / "estimated.json", cal.cameras)
+    write_json(run / "cameras" / "report.json", cal.report)
+    log(format_report(cal.report))
+    return cal
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate-cameras", help="wand + L-frame camera calibration of RUN")
+    p.add_argument("run", type=Path)
+
+    def _run(a: argparse.Namespace) -> int:
+        calibrate_run(a.run)
+        print(f"wrote {a.run / 'cameras' / 'estimated.json'} and report.json")
+        return 0
+
+    p.set_defaults(func=_run)
+
+    r = sub.add_parser("render-calibration", help="render the wand wave and the L-frame of SCENE into RUN")
+    r.add_argument("scene")
+    r.add_argument("--out", required=True, type=Path, help="run directory")
+    r.add_argument("--blender", help="render with this Blender binary instead of the bpy module")
+    r.add_argument("--samples", type=int, help="Cycles samples (default: the scene's [render] samples)")
+    r.add_argument("--frames", type=int, help="wand frames (default: the scene's [wand] frames)")
+    r.add_argument("--truth-only", action="store_true", help="write jobs and RUN/truth, render nothing")
+
+    def _render(a: argparse.Namespace) -> int:
+        from .calib_jobs import render_calibration
+        if a.samples is not None and a.samples < 1:
+            raise ValueError(f"--samples must be >= 1, got {a.samples}")
+        wave = render_calibration(a.scene, a.out, a.blender, a.samples, a.frames, truth_only=a.truth_only)
+        print(f"{'described' if a.truth_only else 'rendered'} {len(wave.poses)} wand frames and the L-frame into {a.out}")
+        return 0
+
+    r.set_defaults(func=_render)
