@@ -1,0 +1,94 @@
+"""`prs-mocap run SCENE --out RUN`: the user's whole job in one command, resumable.
+
+Stages: render (masking capture, Phase I, Phase II, validation; wand wave and
+L-frame), calibrate the cameras, reconstruct, calibrate the manipulator by
+the paper's method and by ML, evaluate, report.  Each stage leaves a marker
+in RUN/.stages/ when it completes, so a rerun after a kill skips finished
+stages; within a stage, renders and reconstructions already on disk are
+skipped too.  Stage wall times go to RUN/results/timings.json.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from .fileio import read_json, write_json
+from .paper_table import TABLE1
+from .tables import format_grid, table1_comparison
+
+
+def _stages(scene_path: str, run: Path, blender: str | None, samples: int | None):
+    from . import calib_jobs, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render
+
+    return [
+        ("render manipulator", lambda: stage_render.render(scene_path, run, blender=blender, samples=samples)),
+        ("render wand and L-frame", lambda: calib_jobs.render_calibration(scene_path, run, blender=blender,
+                                                                           samples=samples)),
+        ("calibrate cameras", lambda: stage_calibrate_cameras.calibrate_run(run)),
+        ("reconstruct", lambda: stage_reconstruct.reconstruct_run(run, "estimated")),
+        ("calibrate (paper)", lambda: stage_calibrate.calibrate_run(run, "paper")),
+        ("calibrate (ml)", lambda: stage_calibrate.calibrate_run(run, "ml")),
+        ("evaluate", lambda: stage_calibrate.evaluate_all(run)),
+        ("report", lambda: report.build_report(run)),
+    ]
+
+
+def run_all(scene_path: str, run: Path, blender: str | None = None, samples: int | None = None) -> dict:
+    """Run every stage not yet done; returns {stage: seconds} of this invocation."""
+    from .stage_render import prepare_run
+
+    prepare_run(scene_path, run)
+    marks = run / ".stages"
+    marks.mkdir(parents=True, exist_ok=True)
+    timings_path = run / "results" / "timings.json"
+    timings = read_json(timings_path) if timings_path.exists() else {}
+    stages = _stages(scene_path, run, blender, samples)
+    t_all = time.monotonic()
+    for k, (name, fn) in enumerate(stages, start=1):
+        mark = marks / name.replace(" ", "_").replace("(", "").replace(")", "")
+        bar = "#" * k + "." * (len(stages) - k)
+        if mark.exists():
+            print(f"[{bar}] {k}/{len(stages)} {name}: done already", flush=True)
+            continue
+        print(f"[{bar}] {k}/{len(stages)} {name} ...", flush=True)
+        t0 = time.monotonic()
+        fn()
+        timings[name] = round(time.monotonic() - t0, 2)
+        write_json(timings_path, timings)
+        mark.write_text("done\n")
+        print(f"    {name}: {timings[name]:.1f} s", flush=True)
+    print(f"run finished in {time.monotonic() - t_all:.1f} s (stage times in {timings_path})")
+    return timings
+
+
+def summary(run: Path) -> str:
+    """The Table-1 comparison and the headline figures of a finished run."""
+    res = run / "results"
+    lines = []
+    truth_p = run / "truth" / "parameters.json"
+    methods = {m: read_json(res / f"parameters_{m}.json") for m in ("paper", "ml")
+               if (res / f"parameters_{m}.json").exists()}
+    if truth_p.exists() and methods:
+        lines.append(format_grid(table1_comparison(TABLE1, read_json(truth_p), methods)))
+    ev_p = res / "evaluation.json"
+    if ev_p.exists():
+        from .tables import format_evaluation
+        lines += ["", format_evaluation(read_json(ev_p))]
+    lines.append(f"\nreport: {res / 'report.html'}")
+    return "\n".join(lines)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="the whole chain on SCENE into RUN (resumable)")
+    p.add_argument("scene")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--blender", help="render with this Blender binary instead of the bpy module")
+    p.add_argument("--samples", type=int, help="Cycles samples (default: the scene's)")
+
+    def _run(a):
+        run_all(a.scene, a.out, a.blender, a.samples)
+        print(summary(a.out))
+        return 0
+
+    p.set_defaults(func=_run)
