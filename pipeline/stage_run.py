@@ -2,7 +2,7 @@
 
 Stages: render (masking capture, Phase I, Phase II, validation; wand wave and
 L-frame), calibrate the cameras, reconstruct, calibrate the manipulator by
-the paper's method and by ML, evaluate, report.  Each stage leaves a marker
+the paper's method and by ML, evaluate, report, export (C3D, aniposelib TOML).  Each stage leaves a marker
 in RUN/.stages/ when it completes, so a rerun after a kill skips finished
 stages; within a stage, renders and reconstructions already on disk are
 skipped too.  Stage wall times go to RUN/results/timings.json.
@@ -19,7 +19,13 @@ from .tables import format_grid, table1_comparison
 
 
 def _stages(scene_path: str, run: Path, blender: str | None, samples: int | None):
-    from . import calib_jobs, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render
+    from . import calib_jobs, exports, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render
+    from .jobs import Lab
+    from rig.scene import load_scene
+
+    def export():
+        scene = load_scene(run / "scene.toml")
+        return exports.export_run(run, [c.id for c in Lab.from_scene(scene).captures], scene.sensor.rate_hz)
 
     return [
         ("render manipulator", lambda: stage_render.render(scene_path, run, blender=blender, samples=samples)),
@@ -31,6 +37,7 @@ def _stages(scene_path: str, run: Path, blender: str | None, samples: int | None
         ("calibrate (ml)", lambda: stage_calibrate.calibrate_run(run, "ml")),
         ("evaluate", lambda: stage_calibrate.evaluate_all(run)),
         ("report", lambda: report.build_report(run)),
+        ("export", export),
     ]
 
 

@@ -1,0 +1,91 @@
+"""Exports for other tools: marker trajectories as C3D, cameras in aniposelib's TOML layout.
+
+C3D: one frame per reconstructed capture, in capture order (Phase I, Phase II,
+validation), points in mm with their labels; a marker not reconstructed in a
+capture is written as NaN with residual -1 (C3D's "invalid").  The capture ids
+of the frames are in the EVENT-free parameter PRS_MOCAP:CAPTURES.
+Cameras: aniposelib's calibration TOML ([cam_<k>] name, size, matrix,
+distortions, rotation (Rodrigues vector), translation; [metadata]).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import ezc3d
+import numpy as np
+
+from reconstruction.camera import Camera
+
+from .fileio import read_json
+
+
+def reconstructed_trajectories(run: Path, capture_ids: list[str]) -> tuple[list[str], list[str], np.ndarray]:
+    """(captures present, labels, (3, n_labels, n_frames) mm with NaN where missing)."""
+    recs = [(c, read_json(run / "reconstruction" / f"{c}.json")) for c in capture_ids
+            if (run / "reconstruction" / f"{c}.json").exists()]
+    labels = sorted({lab for _, r in recs for lab in r["markers"]})
+    X = np.full((3, len(labels), len(recs)), np.nan)
+    for f, (_, r) in enumerate(recs):
+        for j, lab in enumerate(labels):
+            if lab in r["markers"]:
+                X[:, j, f] = r["markers"][lab]["xyz"]
+    return [c for c, _ in recs], labels, X
+
+
+def write_c3d(path: Path, labels: list[str], X: np.ndarray, rate_hz: float, captures: list[str]) -> None:
+    """Write (3, n, f) mm points with labels to a C3D file (atomic)."""
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(rate_hz)]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    pts = np.ones((4, len(labels), X.shape[2]))
+    pts[:3] = X
+    c["data"]["points"] = pts
+    # residuals: 0 valid, -1 invalid
+    res = np.where(np.isnan(X).any(axis=0), -1.0, 0.0)[None]
+    c["data"]["meta_points"] = {"residuals": res, "camera_masks": np.zeros((7, len(labels), X.shape[2]), bool)}
+    c.add_parameter("PRS_MOCAP", "CAPTURES", list(captures))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.c3d")
+    c.write(str(tmp))
+    os.replace(tmp, path)
+
+
+def anipose_toml(cams: list[Camera]) -> str:
+    """Cameras in aniposelib's CameraGroup.dump() TOML layout."""
+    def arr(a) -> str:
+        a = np.asarray(a, float)
+        if a.ndim == 1:
+            return "[ " + ", ".join(repr(float(x)) for x in a) + ",]"
+        return "[ " + ", ".join(arr(r) for r in a) + ",]"
+
+    out = []
+    for k, c in enumerate(cams):
+        rvec, _ = cv2.Rodrigues(np.asarray(c.R, float))
+        out += [f"[cam_{k}]", f'name = "{c.name}"', f"size = [ {c.width}, {c.height},]",
+                f"matrix = {arr(c.K)}", f"distortions = {arr(c.dist)}", f"rotation = {arr(rvec.ravel())}",
+                f"translation = {arr(c.t)}", ""]
+    out += ["[metadata]", 'units = "mm"', 'source = "prs-mocap"', ""]
+    return "\n".join(out)
+
+
+def export_run(run: Path, capture_ids: list[str], rate_hz: float) -> list[Path]:
+    """RUN/results/markers.c3d and RUN/results/cameras_anipose.toml (what the run has)."""
+    from reconstruction.camera import load_cameras
+
+    written = []
+    caps, labels, X = reconstructed_trajectories(run, capture_ids)
+    if caps:
+        p = run / "results" / "markers.c3d"
+        write_c3d(p, labels, X, rate_hz, caps)
+        written.append(p)
+    cam_file = run / "cameras" / "estimated.json"
+    if cam_file.exists():
+        p = run / "results" / "cameras_anipose.toml"
+        tmp = p.with_name(f".{p.name}.tmp")
+        tmp.write_text(anipose_toml(load_cameras(cam_file)))
+        tmp.replace(p)
+        written.append(p)
+    return written
