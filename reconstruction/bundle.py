@@ -155,7 +155,8 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     c_all = np.concatenate([cc[ok], cc[ok]])
     S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(2 * N, L.n))
     res = least_squares(resid, x0, jac_sparsity=S.tocsr(), loss=loss, f_scale=f_scale_px, x_scale="jac",
-                        method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10)
+                        method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10,
+                        tr_solver="lsmr", tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 5000})
     x = res.x
     if dist_cols:
         x[dist_cols] = 0.0

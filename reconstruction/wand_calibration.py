@@ -193,6 +193,13 @@ def wand_lengths(cameras: list[Camera], uv: np.ndarray, labelled: bool = False) 
     """Wand length per frame (mm) from both markers triangulated independently (NaN where unseen)."""
     if not labelled:
         uv = label_frames(cameras, uv)
+        seen = np.all(np.isfinite(uv), axis=(2, 3))
+        for _ in range(3):       # fix the views whose labels disagree with the majority
+            X = _triangulate_wand(cameras, uv)
+            ok = seen & np.all(np.isfinite(X), axis=(1, 2))[None, :]
+            uv, n = _swap_by_projection(cameras, uv, ok, np.nan_to_num(X))
+            if n == 0:
+                break
     X = _triangulate_wand(cameras, uv)
     return np.linalg.norm(X[:, 0] - X[:, 1], axis=1)
 
