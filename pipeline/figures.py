@@ -108,3 +108,18 @@ def parameter_errors(rows: list[tuple[str, float, float | None]], path: Path, ti
     ax.set_xlabel("estimate - truth (mm), bars: 1 standard error")
     ax.set_title(title)
     return _save(fig, path)
+
+
+def contact_sheet(images: dict[str, np.ndarray], path: Path, title: str, cols: int = 4) -> Path:
+    """The raw IR views of one capture side by side (gamma 0.5 so dark parts show)."""
+    names = list(images)
+    rows = int(np.ceil(len(names) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.05 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, n in zip(axes.flat, names):
+        ax.imshow(np.clip(images[n], 0, 1) ** 0.5, cmap="gray", vmin=0, vmax=1)
+        ax.set_title(n, fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.subplots_adjust(wspace=0.03, hspace=0.15)
+    return _save(fig, path)
