@@ -1,59 +1,146 @@
 """Throughput of the reconstruction: eight 659x493 images -> labelled 3D points,
 in multi-camera frames per second, with the time per stage.
 
-Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames]
+The same frames go through the current reconstruction package and, for a
+before/after comparison in one run, through the package as it was at a git
+revision (default: BASELINE_REV, the last commit before the vectorisation),
+materialised from `git show` into a temporary package. Frames are interleaved
+(baseline, current, baseline, ...) so that load drift on a shared machine hits
+both alike; wall and process-CPU times are both reported (CPU time is the
+fairer figure when other processes compete for the cores). The two outputs are
+compared frame by frame (labels and 3D points).
+
+Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline]
 """
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import os
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 
-from reconstruction.blobs import detect_blobs
-from reconstruction.correspondence import _gather, match_views
-from reconstruction.labelling import label_points
-from reconstruction.sensor import SensorModel, frame_rng
-from reconstruction.synthetic import camera_ring, random_markers, render_markers
-from reconstruction.triangulation import refine_points
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
+from reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
+
+BASELINE_REV = "0a07ac8"
+STAGES = ("blobs", "undistort", "correspondence", "triangulation", "labelling")
+MODULES = ("__init__", "camera", "blobs", "masks", "triangulation", "correspondence", "labelling")
 
 
-def main(n=20):
+def load_baseline(rev: str, tmp: str):
+    """Import reconstruction/ at git revision `rev` as package `reconstruction_baseline`."""
+    pkg = os.path.join(tmp, "reconstruction_baseline")
+    os.makedirs(pkg, exist_ok=True)
+    for m in MODULES:
+        src = subprocess.run(["git", "-C", ROOT, "show", f"{rev}:reconstruction/{m}.py"],
+                             check=True, capture_output=True, text=True).stdout
+        with open(os.path.join(pkg, f"{m}.py"), "w") as fh:
+            fh.write(src)
+    spec = importlib.util.spec_from_file_location("reconstruction_baseline", os.path.join(pkg, "__init__.py"),
+                                                  submodule_search_locations=[pkg])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["reconstruction_baseline"] = mod
+    spec.loader.exec_module(mod)
+    return {m: importlib.import_module(f"reconstruction_baseline.{m}") for m in MODULES[1:]}
+
+
+def current():
+    return {m: importlib.import_module(f"reconstruction.{m}") for m in MODULES[1:]}
+
+
+def run_frame(mods, cams, images, templates, priors, wall, cpu):
+    detect = mods["blobs"].detect_blobs
+    match = mods["correspondence"].match_views
+    gather = mods["correspondence"]._gather
+    refine = mods["triangulation"].refine_points
+    label = mods["labelling"].label_points
+
+    def tick(stage, t, c):
+        wall[stage] += time.perf_counter() - t
+        cpu[stage] += time.process_time() - c
+        return time.perf_counter(), time.process_time()
+
+    t, c = time.perf_counter(), time.process_time()
+    bl = [detect(im) for im in images]
+    t, c = tick("blobs", t, c)
+    pts = [cam.undistort_points(b.xy) for cam, b in zip(cams, bl)]
+    t, c = tick("undistort", t, c)
+    T, _ = match(cams, pts)
+    t, c = tick("correspondence", t, c)
+    tri = refine(cams, gather(pts, T), sigma=0.03, iterations=4)
+    t, c = tick("triangulation", t, c)
+    res = label(tri.X, templates, priors)
+    tick("labelling", t, c)
+    return {lb: tri.X[i] for lb, i in res.labels.items()}
+
+
+def report(name, n, wall, cpu):
+    tw, tc = sum(wall.values()), sum(cpu.values())
+    print(f"{name}: {n / tw:7.1f} frames/s wall, {n / tc:7.1f} frames/s CPU "
+          f"({1e3 * tw / n:.2f} ms / {1e3 * tc / n:.2f} ms per 8-camera frame)")
+    for k in STAGES:
+        print(f"  {k:15s} {1e3 * wall[k] / n:8.2f} ms wall {1e3 * cpu[k] / n:8.2f} ms CPU  ({100 * wall[k] / tw:4.1f} %)")
+    return tw, tc
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("n", nargs="?", type=int, default=20, help="multi-camera frames (default 20)")
+    ap.add_argument("--baseline", default=BASELINE_REV, help=f"git revision to compare with (default {BASELINE_REV})")
+    ap.add_argument("--no-baseline", action="store_true", help="time the current package only")
+    a = ap.parse_args(argv)
+    n = a.n
     cams = camera_ring()
     rng = np.random.default_rng(0)
     X = random_markers(rng, 30)
     templates = {f"b{i}": {f"b{i}.{j}": X[3 * i + j] for j in range(3)} for i in range(10)}
-    priors = {l: p for t in templates.values() for l, p in t.items()}
+    priors = {lb: p for t in templates.values() for lb, p in t.items()}
     sensor = SensorModel()
     t0 = time.perf_counter()
     frames = {c.name: sensor.simulate(render_markers(c, X), frame_rng(0, "bench", c.name), n, floor=0.05) for c in cams}
     t_sim = (time.perf_counter() - t0) / n
-    st = {"blobs": 0.0, "undistort": 0.0, "correspondence": 0.0, "triangulation": 0.0, "labelling": 0.0}
-    npts = []
+    runs = {"current": current()}
+    if not a.no_baseline:
+        tmp = tempfile.mkdtemp(prefix="bench_recon_")
+        try:
+            runs = {f"baseline {a.baseline}": load_baseline(a.baseline, tmp), **runs}
+        except (subprocess.CalledProcessError, FileNotFoundError) as exc:
+            print(f"(no baseline: git show {a.baseline} failed: {exc})")
+    wall = {k: dict.fromkeys(STAGES, 0.0) for k in runs}
+    cpu = {k: dict.fromkeys(STAGES, 0.0) for k in runs}
+    out = {k: [] for k in runs}
+    for k, mods in runs.items():  # warm-up (imports, caches)
+        run_frame(mods, cams, [frames[c.name][0] for c in cams], templates, priors,
+                  dict.fromkeys(STAGES, 0.0), dict.fromkeys(STAGES, 0.0))
     for f in range(n):
-        t = time.perf_counter()
-        bl = [detect_blobs(frames[c.name][f]) for c in cams]
-        st["blobs"] += time.perf_counter() - t
-        t = time.perf_counter()
-        pts = [c.undistort_points(b.xy) for c, b in zip(cams, bl)]
-        st["undistort"] += time.perf_counter() - t
-        t = time.perf_counter()
-        T, _ = match_views(cams, pts)
-        st["correspondence"] += time.perf_counter() - t
-        t = time.perf_counter()
-        tri = refine_points(cams, _gather(pts, T), sigma=0.03, iterations=4)
-        st["triangulation"] += time.perf_counter() - t
-        t = time.perf_counter()
-        res = label_points(tri.X, templates, priors)
-        st["labelling"] += time.perf_counter() - t
-        npts.append(len(res.labels))
-    total = sum(st.values())
-    print(f"frames: {n}, markers: 30, cameras: 8 (659x493)")
-    print(f"throughput (per-frame full pipeline): {n / total:.1f} multi-camera frames/s")
-    for k, v in st.items():
-        print(f"  {k:15s} {1e3 * v / n:8.2f} ms/frame  ({100 * v / total:4.1f} %)")
-    print(f"  per image blob detection: {1e3 * st['blobs'] / n / 8:.3f} ms")
-    print(f"labelled points per frame: {np.mean(npts):.1f} / 30")
+        images = [frames[c.name][f] for c in cams]
+        for k, mods in runs.items():
+            out[k].append(run_frame(mods, cams, images, templates, priors, wall[k], cpu[k]))
+    print(f"frames: {n}, markers: 30, cameras: 8 (659x493), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    tot = {k: report(k, n, wall[k], cpu[k]) for k in runs}
+    cur = out["current"]
+    print(f"labelled points per frame: {np.mean([len(o) for o in cur]):.1f} / 30")
+    if len(runs) == 2:
+        base = next(k for k in runs if k != "current")
+        same = all(o1.keys() == o2.keys() for o1, o2 in zip(out[base], cur))
+        dmax = max((np.abs(o1[lb] - o2[lb]).max() for o1, o2 in zip(out[base], cur) for lb in o1 if lb in o2),
+                   default=0.0)
+        print(f"same labels as the baseline in every frame: {same}; max |dX| {dmax:.2e} mm")
+        tw0, tc0 = tot[base]
+        tw1, tc1 = tot["current"]
+        print(f"speed-up: {tw0 / tw1:.1f}x wall, {tc0 / tc1:.1f}x CPU; per stage (CPU): "
+              + ", ".join(f"{k} {cpu[base][k] / max(cpu['current'][k], 1e-12):.1f}x" for k in STAGES))
     print(f"(sensor simulation, not part of the camera pipeline: {1e3 * t_sim:.1f} ms per 8-camera frame)")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 20)
+    main()

@@ -133,9 +133,15 @@ def local_matrices(job, capture):
     return out
 
 
-def pose(scene, job, bodies, capture, keyframe=False):
-    """Put every body at its capture pose; optionally keyframe at capture['frame']."""
+def pose(scene, job, bodies, capture, keyframe=False, markers=None):
+    """Put every body at its capture pose; optionally keyframe at capture['frame'].
+
+    markers: {label: object}; hidden from the render when the capture says
+    hide_markers (the masking capture of the empty volume).
+    """
     scene.frame_set(capture["frame"])
+    for ob in (markers or {}).values():
+        ob.hide_render = bool(capture.get("hide_markers", False))
     loc = local_matrices(job, capture)
     for b in job["bodies"]:
         ob = bodies[b["name"]]

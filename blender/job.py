@@ -19,6 +19,8 @@ Schema (version 1)::
                                           # capture keyframed at capture["frame"]
       "write_truth": true,                # optional (default true): RUN/truth/cameras.json,
                                           # truth/markers/<capture>.json, truth/poses.json
+      "write_visibility": true,           # optional (default true): RUN/truth/visibility/
+                                          # <capture>.json, {camera: [labels seen]} by ray casts
       "markers_only": false,              # optional (default false): no manipulator meshes
       "glints": true,                     # optional (default true): glossy metal component
                                           # on the IR-dark parts (stray specular blobs)
@@ -49,7 +51,9 @@ Schema (version 1)::
       "captures": [
         {"id": "phase1.1", "frame": 1,    # frame: unique int >= 0 (keyframe in blend_file)
          "cameras": ["cam1", ...],        # cameras to render for this capture
-         "bodies": {"rail1": M, ...}}     # 4x4 row-major WORLD matrix (mm) of EVERY body
+         "bodies": {"rail1": M, ...},     # 4x4 row-major WORLD matrix (mm) of EVERY body
+         "hide_markers": false}           # optional: true renders the capture without any
+                                          # marker (the masking capture of the empty volume)
       ]
     }
 
@@ -193,6 +197,7 @@ def validate_job(raw, path="<job>"):
         c.fail(full, "expected a file name or null")
     job["blend_file"] = bf
     job["write_truth"] = c.boolean(raw, "write_truth", "", True)
+    job["write_visibility"] = c.boolean(raw, "write_visibility", "", True)
     job["markers_only"] = c.boolean(raw, "markers_only", "", False)
     job["glints"] = c.boolean(raw, "glints", "", True)
 
@@ -347,6 +352,7 @@ def validate_job(raw, path="<job>"):
         for n in bm:
             if n not in names:
                 c.fail("%s.%s" % (bfull, n), "unknown body %r" % n)
-        caps.append({"id": cid, "frame": frame, "cameras": list(cl), "bodies": poses})
+        hide = c.boolean(cp, "hide_markers", w, False)
+        caps.append({"id": cid, "frame": frame, "cameras": list(cl), "bodies": poses, "hide_markers": hide})
     job["captures"] = caps
     return job

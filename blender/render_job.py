@@ -102,6 +102,8 @@ def run(job_path):
             _remove_stale_tmp(os.path.join(renders, cap["id"]))
     if job["write_truth"]:
         _check_writable(os.path.join(run_dir, "truth", "markers"))
+    if job["write_visibility"]:
+        _check_writable(os.path.join(run_dir, "truth", "visibility"))
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -119,11 +121,14 @@ def run(job_path):
     keyframe = job["blend_file"] is not None
     poses = {}
     for cap in job["captures"]:
-        build.pose(scene, job, bodies, cap, keyframe=keyframe)
+        build.pose(scene, job, bodies, cap, keyframe=keyframe, markers=marker_objs)
         if job["write_truth"]:
             truth.write_json_atomic(os.path.join(run_dir, "truth", "markers", cap["id"] + ".json"),
-                                    truth.markers_truth(job, marker_objs, cap["id"]))
+                                    truth.markers_truth(job, marker_objs, cap["id"], cap["hide_markers"]))
             poses[cap["id"]] = truth.poses_truth(job, bodies)
+        if job["write_visibility"]:
+            truth.write_json_atomic(os.path.join(run_dir, "truth", "visibility", cap["id"] + ".json"),
+                                    truth.visibility_truth(job, cam_objs, marker_objs, cap))
     if job["write_truth"]:
         truth.write_json_atomic(os.path.join(run_dir, "truth", "cameras.json"),
                                 truth.cameras_truth(job, cam_objs))
@@ -151,7 +156,7 @@ def run(job_path):
             render.log("%s skipped (exists)" % tag)
             continue
         if posed is not cap:
-            build.pose(scene, job, bodies, cap)
+            build.pose(scene, job, bodies, cap, markers=marker_objs)
             posed = cap
         c = cams_by_name[cam]
         scene.camera = cam_objs[cam]

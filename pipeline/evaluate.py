@@ -2,7 +2,8 @@
 
 - cameras: estimated vs truth camera centres (mm), orientations (deg), focal (%)
 - reconstruction: per capture, 3D error of labelled markers (mm), misses
-  (markers in truth not reconstructed), mislabels (a label placed on a point
+  (markers that two or more cameras see, by Blender's ray casts in
+  truth/visibility, not reconstructed), mislabels (a label placed on a point
   nearer another marker's truth than its own)
 - calibration: parameter errors of each method's parameters file
 """
@@ -62,7 +63,15 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
             if nearest != lab:
                 bad.append(lab)
             errs.append(float(np.linalg.norm(x - truth[lab])))
-        miss = sorted(set(truth) - set(rec["markers"]))
+        expected = set(truth)
+        vis_path = run / "truth" / "visibility" / f.name
+        if vis_path.exists():     # only markers that two or more cameras could see count as misses
+            seen: dict[str, int] = {}
+            for labs in read_json(vis_path, "truth visibility")["cameras"].values():
+                for lab in labs:
+                    seen[lab] = seen.get(lab, 0) + 1
+            expected = {lab for lab in truth if seen.get(lab, 0) >= min_views_truth}
+        miss = sorted(expected - set(rec["markers"]))
         misses += len(miss)
         mislabels += len(bad)
         all_err += errs
@@ -70,6 +79,7 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
         per[rec["capture"]] = {
             "n_labelled": len(errs), "rms_mm": float(np.sqrt(np.mean(e ** 2))) if e.size else None,
             "max_mm": float(e.max()) if e.size else None, "missing": miss, "mislabelled": bad,
+            "seen_by_fewer_than_2": len(truth) - len(expected),
             "scatter_mm": rec.get("scatter_mm"),
         }
     e = np.array(all_err)

@@ -58,7 +58,8 @@ def _frames(scene: Scene, sensor: SensorModel, img: np.ndarray, rng, n: int, flo
 def wand_captures(run: Path) -> list[str]:
     """The rendered wand frames wand.<k>, in k order."""
     d = run / "renders"
-    ks = sorted(int(m.group(1)) for p in d.iterdir() if p.is_dir() and (m := _WAND_RE.match(p.name))) if d.is_dir() else []
+    ks = sorted(int(m.group(1)) for p in d.iterdir()
+                if p.is_dir() and (m := _WAND_RE.match(p.name)) and any(p.glob("*.exr"))) if d.is_dir() else []
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
 
 

@@ -80,7 +80,7 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
         for old in out_dir.glob("*.*.json"):     # other cameras: redo every capture
             old.unlink()
     write_json(stamp_path, stamp)
-    written = []
+    written, unrendered = [], []
     todo = [c for c in lab.captures if captures is None or c.id in captures]
     for k, cap in enumerate(todo, start=1):
         out = out_dir / f"{cap.id}.json"
@@ -93,7 +93,7 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
             except ExrError as e:
                 problems.append(str(e))
         if not images:
-            log(f"  [{k}/{len(todo)}] {cap.id}: no renders, skipped")
+            unrendered.append(cap.id)
             continue
         for msg in problems:     # a bad image loses that view only
             log(f"  warning: {msg}")
@@ -106,6 +106,8 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
         written.append(cap.id)
         log(f"  [{k}/{len(todo)}] {cap.id}: {len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
             + (f", {len(res.warnings)} warnings" if res.warnings else ""))
+    if unrendered:
+        log(f"  {len(unrendered)} captures have no renders yet: {', '.join(unrendered)}")
     return written
 
 

@@ -15,6 +15,8 @@ saturation_reject they are marked invalid (kept in the output, valid=False).
 """
 from __future__ import annotations
 
+import math
+import threading
 from dataclasses import dataclass, field, fields
 
 import cv2
@@ -119,55 +121,66 @@ def _eig_ratio(cxx, cyy, cxy):
         return np.where(l1 > 0, np.maximum(l2, 0) / l1, 0.0), l1, l2
 
 
+def _circ(cxx: float, cyy: float, cxy: float) -> float:
+    """Scalar _eig_ratio: min/max eigenvalue ratio of a 2x2 second-moment matrix."""
+    tr = cxx + cyy
+    disc = math.sqrt(max((cxx - cyy) ** 2 / 4 + cxy * cxy, 0.0))
+    l1 = tr / 2 + disc
+    l2 = tr / 2 - disc
+    return max(l2, 0.0) / l1 if l1 > 0 else 0.0
+
+
+def _wmean(v: np.ndarray, w: np.ndarray) -> float:
+    return float(np.dot(v, w) / w.sum())
+
+
 def _split_two(xs, ys, w, core, cfg: BlobConfig):
     """2-means split of one elongated group (pixel coords xs, ys, weights w,
     core = pixel >= threshold). Returns [(x, y, core_area, circularity)] * 2,
     or None when a half is too small or not round (then the group is rejected)."""
-    pts = np.stack([xs, ys], 1)
-    c = pts[core].mean(axis=0)
-    cov = np.cov((pts[core] - c).T)
+    cxs, cys = xs[core], ys[core]
+    c = np.array([cxs.sum() / cxs.size, cys.sum() / cys.size])
+    cov = np.cov(np.stack([cxs - c[0], cys - c[1]]))
     ev, evec = np.linalg.eigh(cov)
     e1 = evec[:, 1]
     s = np.sqrt(max(ev[1] - ev[0], 1e-9))
     cent = np.stack([c - s * e1, c + s * e1])
-    a = np.zeros(len(xs), int)
+    a = np.zeros(len(xs), bool)
     for _ in range(20):
-        d = ((pts[:, None, :] - cent[None]) ** 2).sum(-1)
-        a = np.argmin(d, axis=1)
+        d0 = (xs - cent[0, 0]) ** 2 + (ys - cent[0, 1]) ** 2
+        d1 = (xs - cent[1, 0]) ** 2 + (ys - cent[1, 1]) ** 2
+        a = d1 < d0  # argmin: ties to the first centre
         new = cent.copy()
-        for k in (0, 1):
-            m = (a == k) & core
-            if m.any():
-                new[k] = pts[m].mean(axis=0)
-        if np.allclose(new, cent, atol=1e-9):
+        for k, m in ((0, ~a & core), (1, a & core)):
+            nm = np.count_nonzero(m)
+            if nm:
+                new[k, 0] = xs[m].sum() / nm
+                new[k, 1] = ys[m].sum() / nm
+        if np.all(np.abs(new - cent) <= 1e-9 + 1e-5 * np.abs(cent)):  # np.allclose(new, cent, atol=1e-9)
             break
         cent = new
     out = []
     for k in (0, 1):
-        m = (a == k) & core
-        area = int(m.sum())
+        mw = a if k else ~a
+        m = mw & core
+        area = int(np.count_nonzero(m))
         if area < cfg.min_area_px:
             return None
-        px, py = xs[m], ys[m]
-        mx, my = px.mean(), py.mean()
-        r, _, _ = _eig_ratio(np.array([((px - mx) ** 2).mean()]), np.array([((py - my) ** 2).mean()]),
-                             np.array([((px - mx) * (py - my)).mean()]))
+        r = _round_stats(xs[m], ys[m])
         # half of an overlapping pair is a disc cut by a chord: looser gate
-        if r[0] < 0.5 * cfg.min_circularity:
+        if r < 0.5 * cfg.min_circularity:
             return None
-        mw = a == k
         ww = w[mw]
         if ww.sum() <= 0:
             return None
-        out.append((float(np.average(xs[mw], weights=ww)), float(np.average(ys[mw], weights=ww)), area, float(r[0])))
+        out.append((_wmean(xs[mw], ww), _wmean(ys[mw], ww), area, r))
     return out
 
 
 def _round_stats(px, py):
-    mx, my = px.mean(), py.mean()
-    dx, dy = px - mx, py - my
-    r, _, _ = _eig_ratio(np.array([(dx * dx).mean()]), np.array([(dy * dy).mean()]), np.array([(dx * dy).mean()]))
-    return float(r[0])
+    n = px.size
+    dx, dy = px - px.sum() / n, py - py.sum() / n
+    return _circ(float(np.dot(dx, dx)) / n, float(np.dot(dy, dy)) / n, float(np.dot(dx, dy)) / n)
 
 
 def _separate(xs, ys, w, core, cfg: BlobConfig):
@@ -206,7 +219,7 @@ def _separate(xs, ys, w, core, cfg: BlobConfig):
                 continue
             sub = owner == k
             ww = w[sub]
-            out.append((float(np.average(xs[sub], weights=ww)), float(np.average(ys[sub], weights=ww)), area, circ, 0))
+            out.append((_wmean(xs[sub], ww), _wmean(ys[sub], ww), area, circ, 0))
         return out or None
     if core.sum() < 2 * cfg.min_area_px:
         return None
@@ -215,6 +228,17 @@ def _separate(xs, ys, w, core, cfg: BlobConfig):
 
 
 _TILE = 4
+_LOCAL = threading.local()
+
+
+def _scratch(size: int) -> np.ndarray:
+    """A reusable per-thread int32 index image (contents are never read before
+    being written: see the deduplication in detect_blobs)."""
+    buf = getattr(_LOCAL, "buf", None)
+    if buf is None or buf.size < size:
+        buf = _LOCAL.buf = np.empty(size, np.int32)
+    return buf[:size]
+
 _NB = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
 
 
@@ -258,7 +282,7 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
     inb = (ny >= 0) & (ny < H) & (nx >= 0) & (nx < W)
     ny, nx, nl = ny[inb], nx[inb], nl[inb]
     nidx = ny * W + nx
-    scratch = np.empty(H * W, np.int32)
+    scratch = _scratch(H * W)
     order = np.arange(nidx.size, dtype=np.int32)
     scratch[nidx[::-1]] = order[::-1]
     first = scratch[nidx] == order

@@ -3,6 +3,13 @@ triangulation, support gathering and greedy track selection with ghost rejection
 
 Input: per camera ideal (undistorted) blob centroids (n_c, 2) px.
 Output: tracks (T, C) int array of blob indices (-1 = not seen), best first.
+
+Vectorised: the symmetric epipolar distances of all blob pairs of all camera
+pairs are computed at once on padded (C, n_max) arrays, the surviving pairs are
+triangulated together (2-view linear least squares), their support in the other
+views is gathered in one (C, M, n_max) distance pass, and candidates with the
+same support set (the up to C(C-1)/2 pairs of one marker) are refined and
+ranked once.
 """
 from __future__ import annotations
 
@@ -11,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import Camera, CameraGroup
-from .triangulation import project_ideal, refine_points, triangulate_dlt
+from .triangulation import _geom, _solve3, _to_cam, refine_points
 
 __all__ = ["MatchConfig", "match_views"]
 
@@ -33,31 +40,71 @@ class MatchConfig:
     volume_max: tuple[float, float, float] | None = None
 
 
+_PAIR_CACHE: dict = {}
+
+
+def _pairs(group: CameraGroup):
+    """(pi, pj, F (npairs,3,3)) for all camera pairs i < j, cached by camera parameters."""
+    cl = group.cameras
+    key = b"".join(c.K.tobytes() + c.R.tobytes() + c.t.tobytes() for c in cl)
+    v = _PAIR_CACHE.get(key)
+    if v is None:
+        C = len(cl)
+        pi, pj = np.triu_indices(C, 1)
+        F = np.stack([group.F(int(i), int(j)) for i, j in zip(pi, pj)]) if pi.size else np.zeros((0, 3, 3))
+        if len(_PAIR_CACHE) > 64:
+            _PAIR_CACHE.clear()
+        v = _PAIR_CACHE[key] = (pi, pj, F)
+    return v
+
+
 def _epipolar_candidates(group: CameraGroup, pts: list[np.ndarray], gate: float):
-    ca, ia, cb, ib = [], [], [], []
+    """All blob pairs (ca, ia, cb, ib), ca < cb, with symmetric epipolar
+    distance < gate (px), ordered by camera pair, then ia, then ib."""
     C = len(pts)
-    for i in range(C):
-        if len(pts[i]) == 0:
-            continue
-        hi = np.hstack([pts[i], np.ones((len(pts[i]), 1))])
-        for j in range(i + 1, C):
-            if len(pts[j]) == 0:
-                continue
-            hj = np.hstack([pts[j], np.ones((len(pts[j]), 1))])
-            F = group.F(i, j)
-            lj = hi @ F.T  # lines in j (n_i,3)
-            li = hj @ F  # lines in i (n_j,3)
-            dj = np.abs(lj @ hj.T) / np.linalg.norm(lj[:, :2], axis=1)[:, None]
-            di = np.abs(hi @ li.T) / np.linalg.norm(li[:, :2], axis=1)[None, :]
-            a, b = np.nonzero(np.maximum(di, dj) < gate)
-            ca.append(np.full(a.size, i))
-            ia.append(a)
-            cb.append(np.full(a.size, j))
-            ib.append(b)
-    if not ca:
-        z = np.zeros(0, int)
+    n = np.array([len(p) for p in pts])
+    nmax = int(n.max()) if C else 0
+    z = np.zeros(0, int)
+    if nmax == 0 or C < 2:
         return z, z, z, z
-    return tuple(np.concatenate(v) for v in (ca, ia, cb, ib))
+    hom = np.zeros((C, nmax, 3))
+    valid = np.zeros((C, nmax), bool)
+    for c, p in enumerate(pts):
+        hom[c, : len(p), :2] = p
+        valid[c, : len(p)] = True
+    hom[..., 2] = 1.0
+    pi, pj, F = _pairs(group)
+    hi, hj = hom[pi], hom[pj]  # (P,n,3)
+    lj = np.matmul(hi, F.transpose(0, 2, 1))  # lines in j of the blobs of i (P,n,3)
+    li = np.matmul(hj, F)  # lines in i of the blobs of j (P,n,3)
+    num = np.abs(np.matmul(lj, hj.transpose(0, 2, 1)))  # (P,n_i,n_j) |x_j^T F x_i|
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nj = np.sqrt(lj[..., 0] ** 2 + lj[..., 1] ** 2)  # (P,n_i)
+        ni = np.sqrt(li[..., 0] ** 2 + li[..., 1] ** 2)  # (P,n_j)
+        d = num / np.minimum(nj[:, :, None], ni[:, None, :])  # max of the two distances
+    keep = (d < gate) & valid[pi][:, :, None] & valid[pj][:, None, :]
+    p, a, b = np.nonzero(keep)
+    return pi[p], a, pj[p], b
+
+
+def _dlt2(g, ca, xa, cb, xb):
+    """2-view linear triangulation (inhomogeneous least squares in normalised
+    coordinates) of M pairs: cameras ca, cb (M,), ideal px xa, xb (M,2)."""
+    Kinv, P = g.Kinv, g.P
+    rows = []
+    for c, x in ((ca, xa), (cb, xb)):
+        Ki = Kinv[c]
+        u = Ki[:, 0, 0] * x[:, 0] + Ki[:, 0, 1] * x[:, 1] + Ki[:, 0, 2]
+        v = Ki[:, 1, 1] * x[:, 1] + Ki[:, 1, 2]
+        Pc = P[c]
+        rows.append(u[:, None] * Pc[:, 2] - Pc[:, 0])
+        rows.append(v[:, None] * Pc[:, 2] - Pc[:, 1])
+    A = np.stack(rows, axis=1)  # (M,4,4)
+    B = A[:, :, :3]
+    At = B.transpose(0, 2, 1)
+    X, det = _solve3(np.matmul(At, B), -np.matmul(At, A[:, :, 3:])[:, :, 0])
+    X[~(np.abs(det) > 0)] = np.nan
+    return X
 
 
 def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
@@ -84,74 +131,113 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
     M = ca.size
     if M == 0:
         return np.zeros((0, C), int), warnings
-    # 2-view DLT of all candidates
-    uv2 = np.full((C, M, 2), np.nan)
-    uv2[ca, np.arange(M)] = np.stack([pts[c][i] for c, i in zip(ca, ia)]) if M else 0
-    uv2[cb, np.arange(M)] = np.stack([pts[c][i] for c, i in zip(cb, ib)])
-    X = triangulate_dlt(cl, uv2)
-    proj = project_ideal(cl, X)  # (C,M,2)
+    n = np.array([len(p) for p in pts])
+    nmax = int(n.max())
+    pad = np.full((C, nmax, 2), np.nan)
+    for c, p in enumerate(pts):
+        pad[c, : len(p)] = p
+    g = _geom(cl)
+    # 2-view triangulation of all candidates
+    X = _dlt2(g, ca, pad[ca, ia], cb, pad[cb, ib])
     ok = np.all(np.isfinite(X), axis=1)
-    ok &= np.isfinite(proj[ca, np.arange(M), 0]) & np.isfinite(proj[cb, np.arange(M), 0])
+    Xc = _to_cam(g, np.where(ok[:, None], X, 0.0))  # (C,M,3)
+    ar = np.arange(M)
+    ok &= (Xc[ca, ar, 2] > 0) & (Xc[cb, ar, 2] > 0)
     if cfg.volume_min is not None:
         ok &= np.all(X >= np.asarray(cfg.volume_min), axis=1)
     if cfg.volume_max is not None:
         ok &= np.all(X <= np.asarray(cfg.volume_max), axis=1)
-    # support in every camera
-    sup = np.full((M, C), -1, int)
-    sup[np.arange(M), ca] = ia
-    sup[np.arange(M), cb] = ib
-    for c in range(C):
-        if len(pts[c]) == 0:
-            continue
-        d = np.linalg.norm(proj[c][:, None, :] - pts[c][None], axis=2)  # (M,n_c)
-        d = np.where(np.isfinite(d), d, np.inf)
-        k = np.argmin(d, axis=1)
-        near = d[np.arange(M), k] < cfg.support_px
-        other = (ca != c) & (cb != c)
-        sel = near & other
-        sup[sel, c] = k[sel]
-    nv = (sup >= 0).sum(1)
-    # refine candidates with all support for a score
-    uvs = np.full((C, M, 2), np.nan)
-    cc, mm = np.nonzero(sup.T >= 0)
-    uvs[cc, mm] = np.stack([pts[c][sup[m, c]] for c, m in zip(cc, mm)])
-    tri = refine_points(cl, uvs, X0=np.where(np.isfinite(X), X, 0.0), sigma=1.0, iterations=2)
+    good = np.flatnonzero(ok)
+    if good.size == 0:
+        return np.zeros((0, C), int), warnings
+    # support in every camera, for the candidates that can be used: nearest
+    # blob to the projection, |p - q|^2 = |p|^2 + |q|^2 - 2 p.q as one batched matmul
+    Xg = Xc[:, good]
+    zc = Xg[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = Xg[..., 0] / zc
+        y = Xg[..., 1] / zc
+    proj = np.stack([g.fx * x + g.sk * y + g.cx, g.fy * y + g.cy], axis=-1)  # (C,G,2)
+    proj[(zc <= 0) | ~np.isfinite(proj).all(-1)] = 1e9  # behind / degenerate: never near
+    q = np.where(np.isfinite(pad), pad, -1e9)  # padding: never near
+    qq = (q * q).sum(-1)
+    d2 = np.matmul(proj, q.transpose(0, 2, 1))  # (C,G,nmax)
+    d2 *= -2.0
+    d2 += qq[:, None, :]
+    k = np.argmin(d2, axis=2)  # (C,G)
+    dmin = np.take_along_axis(d2, k[..., None], 2)[..., 0] + (proj * proj).sum(-1)
+    near = np.sqrt(np.maximum(dmin, 0.0)) < cfg.support_px
+    G = good.size
+    sup = np.where(near, k, -1).T  # (G,C)
+    gr = np.arange(G)
+    sup[gr, ca[good]] = ia[good]
+    sup[gr, cb[good]] = ib[good]
+    # candidates with the same support set (one marker seen by many pairs) are one
+    base = nmax + 1
+    if C * np.log2(base) < 62:  # rows as integer keys (one 1-D unique)
+        key = (sup + 1) @ (base ** np.arange(C, dtype=np.int64))
+        _, first = np.unique(key, return_index=True)
+        uniq = sup[first]
+    else:
+        uniq, first = np.unique(sup, axis=0, return_index=True)
+    U = len(uniq)
+    nv = (uniq >= 0).sum(1)
+    # refine each distinct support set once (from the first of its candidates) for a score
+    uvs = np.full((C, U, 2), np.nan)
+    cc, mm = np.nonzero(uniq.T >= 0)
+    uvs[cc, mm] = pad[cc, uniq[mm, cc]]
+    tri = refine_points(cl, uvs, X0=X[good[first]], sigma=1.0, iterations=2)
     rms = np.where(np.isfinite(tri.rms_px), tri.rms_px, np.inf)
-    order = np.lexsort((rms, -nv))
-    order = order[ok[order]]
-    used = [np.zeros(len(p), bool) for p in pts]
-    # epipolar partner counts, for the 2-view ghost test
+    # rank like the candidates: (views desc, rms asc), ties by first candidate
+    order = np.lexsort((first, rms, -nv))
+    # greedy selection (plain Python on small rows: cheaper than numpy calls)
+    used = [[False] * (int(nc) + 1) for nc in n]  # index -1 -> the always-used sentinel
+    for u_ in used:
+        u_[-1] = True
+    rows = uniq.tolist()
+    nvl = nv.tolist()
+    cal, ial, cbl, ibl = ca.tolist(), ia.tolist(), cb.tolist(), ib.tolist()
+    by_pair: dict[int, list[int]] = {}
+    for q, (c1, c2) in enumerate(zip(cal, cbl)):
+        by_pair.setdefault(c1 * C + c2, []).append(q)
     tracks = []
-    pair_key = ca * C + cb
-    for m in order:
-        members = [(c, sup[m, c]) for c in range(C) if sup[m, c] >= 0 and not used[c][sup[m, c]]]
-        if len(members) < max(cfg.min_views, 2):
+    starts = []  # the refined candidate each track came from (start of its final refinement)
+    two_view = cfg.two_view
+    min_members = max(cfg.min_views, 2)
+    crange = range(C)
+    for m in order.tolist():
+        row = rows[m]
+        members = [c for c in crange if row[c] >= 0 and not used[c][row[c]]]
+        if len(members) < min_members:
             continue
         if len(members) == 2:
-            if not cfg.two_view or nv[m] > 2:
+            if not two_view or nvl[m] > 2:
                 continue  # originally supported by more views, now explained by other tracks: ghost
-            (c1, b1), (c2, b2) = members
-            same = pair_key == (min(c1, c2) * C + max(c1, c2))
-            p1 = same & (((ca == c1) & (ia == b1)) | ((cb == c1) & (ib == b1)))
-            p2 = same & (((ca == c2) & (ia == b2)) | ((cb == c2) & (ib == b2)))
-            # free partners only
-            def free(mask):
-                idx = np.flatnonzero(mask)
-                return sum(1 for q in idx if not used[ca[q]][ia[q]] and not used[cb[q]][ib[q]])
-            if free(p1) != 1 or free(p2) != 1:
+            c1, c2 = members
+            b1, b2 = row[c1], row[c2]
+            # free epipolar partners of each blob in this camera pair
+            u1, u2 = used[c1], used[c2]
+            f1 = f2 = 0
+            for q in by_pair.get(c1 * C + c2, ()):
+                if not u1[ial[q]] and not u2[ibl[q]]:
+                    f1 += ial[q] == b1
+                    f2 += ibl[q] == b2
+            if f1 != 1 or f2 != 1:
                 continue
-        row = np.full(C, -1, int)
-        for c, b in members:
-            row[c] = b
-            used[c][b] = True
-        tracks.append(row)
+        out = [-1] * C
+        for c in members:
+            out[c] = row[c]
+            used[c][row[c]] = True
+        tracks.append(out)
+        starts.append(m)
     if not tracks:
         return np.zeros((0, C), int), warnings
     T = np.array(tracks)
+    Xs = tri.X[starts]
     # final refinement with rms gate: drop the worst view while rms too high
     for _ in range(C):
         uvt = _gather(pts, T)
-        tri = refine_points(cl, uvt, sigma=1.0, iterations=4)
+        tri = refine_points(cl, uvt, X0=Xs, sigma=1.0, iterations=4)
         bad = ~(tri.rms_px <= cfg.max_rms_px)
         if not np.any(bad):
             break
@@ -162,7 +248,8 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
                 T[ti, int(np.argmax(r))] = -1
             else:
                 T[ti] = -1
-        T = T[(T >= 0).sum(1) >= 2]
+        keep = (T >= 0).sum(1) >= 2
+        T, Xs = T[keep], tri.X[keep]
         if len(T) == 0:
             break
     return T, warnings

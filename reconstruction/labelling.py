@@ -59,19 +59,40 @@ def label_points(
     priors: Mapping[str, np.ndarray] | None = None,
     cfg: LabelConfig | None = None,
 ) -> LabelResult:
-    """Label points (M,3) mm. Returns LabelResult (indices into points)."""
+    """Label points (M,3) mm. Returns LabelResult (indices into points).
+
+    Candidates are pruned by the prior gate before any distance test: a
+    template marker with a prior can only be matched by the points within
+    prior_radius_mm of it (the same candidates survive as with the gate applied
+    last), then extended marker by marker along the template's distance
+    signature, and only the surviving tuples are rigidly fitted.
+    """
     cfg = cfg or LabelConfig()
     P = np.asarray(points, float).reshape(-1, 3)
     M = len(P)
     priors = {k: np.asarray(v, float) for k, v in (priors or {}).items()}
-    D = np.linalg.norm(P[:, None] - P[None], axis=2) if M else np.zeros((0, 0))
+    D = np.sqrt(((P[:, None] - P[None]) ** 2).sum(-1)) if M else np.zeros((0, 0))
     cands = []  # (n_markers, score, body, {label: idx}, rms)
     warnings: list[str] = []
+    tol = cfg.dist_tol_mm
+    everyone = np.ones(M, bool)
+    # prior gate per labelled marker: distance of every point to the prior
+    plabels = [lb for tmpl in templates.values() for lb in tmpl if lb in priors]
+    if plabels and M:
+        PR = np.array([priors[lb] for lb in plabels], float).reshape(-1, 3)
+        pd = np.sqrt(((P[None] - PR[:, None]) ** 2).sum(-1))  # (L,M)
+        pdist = dict(zip(plabels, pd))
+        pnear = dict(zip(plabels, pd <= cfg.prior_radius_mm))
+    else:
+        pdist, pnear = {}, {}
+    Dl = D.tolist()
+    near_idx = {lb: np.flatnonzero(m).tolist() for lb, m in pnear.items()}
     for body, tmpl in templates.items():
         labels = list(tmpl)
         T = np.array([tmpl[l] for l in labels], float)
         n = len(labels)
         sizes = [n] + ([n - 1] if n >= 3 else [])
+        Dfull = np.sqrt(((T[:, None] - T[None]) ** 2).sum(-1)).tolist()
         for k in sizes:
             if k < 2 or M < k:
                 continue
@@ -79,40 +100,53 @@ def label_points(
                 need_prior = k == 2 or k < n
                 if need_prior and not all(labels[s] in priors for s in sub):
                     continue
-                Ts = T[list(sub)]
-                Dt = np.linalg.norm(Ts[:, None] - Ts[None], axis=2)
-                # candidate ordered tuples by distance signature
-                first, second = np.nonzero(np.abs(D - Dt[0, 1]) < cfg.dist_tol_mm)
-                tuples = [[a, b] for a, b in zip(first, second) if a != b]
+                sl = list(sub)
+                Dt = [[Dfull[i][j] for j in sl] for i in sl]
+                lsub = [labels[s] for s in sub]
+                # candidate ordered tuples by distance signature, inside the prior gates
+                if lsub[0] in near_idx and lsub[1] in near_idx:
+                    d01 = Dt[0][1]
+                    tuples = [[a, b] for a in near_idx[lsub[0]] for b in near_idx[lsub[1]]
+                              if a != b and abs(Dl[a][b] - d01) < tol]
+                else:
+                    m0 = np.flatnonzero(pnear.get(lsub[0], everyone))
+                    sig = np.abs(D[m0] - Dt[0][1]) < tol
+                    sig &= pnear.get(lsub[1], everyone)[None, :]
+                    sig[np.arange(m0.size), m0] = False
+                    a_, b_ = np.nonzero(sig)
+                    tuples = [[a, b] for a, b in zip(m0[a_].tolist(), b_.tolist())]
                 for j in range(2, k):
                     ext = []
-                    for tup in tuples:
-                        okc = np.ones(M, bool)
-                        for q, pi in enumerate(tup):
-                            okc &= np.abs(D[pi] - Dt[q, j]) < cfg.dist_tol_mm
-                        okc[tup] = False
-                        ext += [tup + [c] for c in np.flatnonzero(okc)]
+                    if lsub[j] in near_idx:
+                        cj = near_idx[lsub[j]]
+                        for tup in tuples:
+                            ext += [tup + [c] for c in cj if c not in tup
+                                    and all(abs(Dl[pi][c] - Dt[q][j]) < tol for q, pi in enumerate(tup))]
+                    else:
+                        for tup in tuples:
+                            okc = pnear.get(lsub[j], everyone).copy()
+                            for q, pi in enumerate(tup):
+                                okc &= np.abs(D[pi] - Dt[q][j]) < tol
+                            okc[tup] = False
+                            ext += [tup + [c] for c in np.flatnonzero(okc).tolist()]
                     tuples = ext
+                if not tuples:
+                    continue
+                Ts = T[sl]
                 for tup in tuples:
-                    X = P[tup]
                     if k >= 3:
-                        _, _, rms = kabsch(Ts, X)
+                        _, _, rms = kabsch(Ts, P[tup])
                         if rms > cfg.fit_tol_mm:
                             continue
                     else:
-                        rms = abs(np.linalg.norm(X[0] - X[1]) - Dt[0, 1]) / 2
+                        rms = abs(Dl[tup[0]][tup[1]] - Dt[0][1]) / 2
                     pen = 0.0
-                    far = False
-                    for s, pi in zip(sub, tup):
-                        lb = labels[s]
-                        if lb in priors:
-                            dd = np.linalg.norm(P[pi] - priors[lb])
-                            far |= dd > cfg.prior_radius_mm
-                            pen += (dd / cfg.prior_radius_mm) ** 2
-                    if far:
-                        continue
+                    for lb, pi in zip(lsub, tup):
+                        dd = pdist.get(lb)
+                        if dd is not None:
+                            pen += (float(dd[pi]) / cfg.prior_radius_mm) ** 2
                     score = rms / cfg.fit_tol_mm + cfg.prior_weight * pen / k
-                    cands.append((k, score, body, {labels[s]: int(pi) for s, pi in zip(sub, tup)}, rms))
+                    cands.append((k, score, body, {lb: int(pi) for lb, pi in zip(lsub, tup)}, rms))
     cands.sort(key=lambda c: (-c[0], c[1]))
     used = np.zeros(M, bool)
     done_bodies: set[str] = set()

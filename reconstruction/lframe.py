@@ -104,7 +104,7 @@ def fit_lframe(points: np.ndarray, known_world: np.ndarray, scale_tol: float = 0
     X = points[idx]
     s, _, _ = umeyama(X, known_world, with_scale=True)
     if abs(s - 1) > scale_tol:
-        raise LFrameError(f"wand length or L-frame inconsistent: scale off by {100 * (s - 1):+.2f} % "
+        raise LFrameError(f"wand length or L-frame inconsistent: scale off by {100 * (1 / s - 1):+.2f} % "
                           f"(L-frame reconstructed {1 / s:.4f} x its known size; tolerance {100 * scale_tol:g} %)")
     _, R, t = umeyama(X, known_world, with_scale=False)
     res = known_world - (X @ R.T + t)

@@ -16,23 +16,60 @@ from .camera import Camera
 __all__ = ["triangulate_dlt", "refine_points", "Triangulated", "project_ideal"]
 
 
+class _Geom:
+    """Stacked camera arrays (C,3,3) R, (C,3) t, (C,3,3) K and derived terms."""
+
+    __slots__ = ("R", "t", "K", "RT", "Kinv", "P", "fx", "fy", "sk", "cx", "cy")
+
+    def __init__(self, cams):
+        self.R = np.stack([c.R for c in cams])
+        self.t = np.stack([c.t for c in cams])
+        self.K = np.stack([c.K for c in cams])
+        self.RT = np.ascontiguousarray(self.R.transpose(0, 2, 1))
+        self.Kinv = np.linalg.inv(self.K)
+        self.P = np.concatenate([self.R, self.t[:, :, None]], axis=2)  # (C,3,4) normalised
+        K = self.K
+        self.fx, self.fy, self.sk = K[:, 0, 0, None], K[:, 1, 1, None], K[:, 0, 1, None]
+        self.cx, self.cy = K[:, 0, 2, None], K[:, 1, 2, None]
+
+
+_GEOM_CACHE: dict = {}
+
+
+def _geom(cams) -> _Geom:
+    """Cached stacked arrays, keyed by the cameras' parameters (not identity:
+    cameras being optimised in place get fresh arrays)."""
+    cams = getattr(cams, "cameras", cams)
+    key = b"".join(c.K.tobytes() + c.R.tobytes() + c.t.tobytes() for c in cams)
+    g = _GEOM_CACHE.get(key)
+    if g is None:
+        if len(_GEOM_CACHE) > 64:
+            _GEOM_CACHE.clear()
+        g = _GEOM_CACHE[key] = _Geom(cams)
+    return g
+
+
 def _stack(cams: list[Camera]):
-    R = np.stack([c.R for c in cams])
-    t = np.stack([c.t for c in cams])
-    K = np.stack([c.K for c in cams])
-    return R, t, K
+    g = _geom(cams)
+    return g.R, g.t, g.K
+
+
+def _to_cam(g: _Geom, X: np.ndarray) -> np.ndarray:
+    """World points (N,3) -> camera frames (C,N,3)."""
+    return np.matmul(X[None], g.RT) + g.t[:, None, :]
 
 
 def project_ideal(cams: list[Camera], X: np.ndarray) -> np.ndarray:
     """World points (N,3) mm -> ideal pixels (C,N,2) (no distortion)."""
-    R, t, K = _stack(cams)
-    Xc = np.einsum("cij,nj->cni", R, X) + t[:, None, :]
+    g = _geom(cams)
+    X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+    Xc = _to_cam(g, X)
     with np.errstate(divide="ignore", invalid="ignore"):
         x = Xc[..., 0] / Xc[..., 2]
         y = Xc[..., 1] / Xc[..., 2]
-    u = K[:, 0, 0, None] * x + K[:, 0, 1, None] * y + K[:, 0, 2, None]
-    v = K[:, 1, 1, None] * y + K[:, 1, 2, None]
-    out = np.stack([u, v], -1)
+    out = np.empty(Xc.shape[:2] + (2,))
+    out[..., 0] = g.fx * x + g.sk * y + g.cx
+    out[..., 1] = g.fy * y + g.cy
     out[Xc[..., 2] <= 0] = np.nan
     return out
 
@@ -40,17 +77,20 @@ def project_ideal(cams: list[Camera], X: np.ndarray) -> np.ndarray:
 def triangulate_dlt(cams: list[Camera], uv: np.ndarray) -> np.ndarray:
     """Linear DLT on normalised coordinates. uv: (C,N,2) ideal px, NaN = unseen.
     Returns (N,3) mm; NaN where fewer than 2 views."""
-    R, t, K = _stack(cams)
+    g = _geom(cams)
     C, N, _ = uv.shape
     seen = np.all(np.isfinite(uv), axis=-1)  # (C,N)
-    Kinv = np.linalg.inv(K)
+    Kinv = g.Kinv
     # normalised coordinates
-    xn = np.einsum("cij,cnj->cni", Kinv[:, :2, :], np.concatenate([np.nan_to_num(uv), np.ones((C, N, 1))], -1))
-    P = np.concatenate([R, t[:, :, None]], axis=2)  # (C,3,4)
-    A1 = xn[..., 0, None] * P[:, None, 2, :] - P[:, None, 0, :]  # (C,N,4)
-    A2 = xn[..., 1, None] * P[:, None, 2, :] - P[:, None, 1, :]
-    A = np.concatenate([A1, A2], axis=0) * np.concatenate([seen, seen], 0)[..., None]  # (2C,N,4)
-    A = np.transpose(A, (1, 0, 2))  # (N,2C,4)
+    uv0 = np.nan_to_num(uv)
+    xn0 = Kinv[:, 0, 0, None] * uv0[..., 0] + Kinv[:, 0, 1, None] * uv0[..., 1] + Kinv[:, 0, 2, None]
+    xn1 = Kinv[:, 1, 0, None] * uv0[..., 0] + Kinv[:, 1, 1, None] * uv0[..., 1] + Kinv[:, 1, 2, None]
+    P = g.P  # (C,3,4)
+    sf = seen.astype(np.float64)[..., None]
+    A = np.empty((N, 2 * C, 4))
+    At = A.reshape(N, C, 2, 4).transpose(1, 0, 2, 3)  # (C,N,2,4) view
+    At[:, :, 0, :] = (xn0[..., None] * P[:, None, 2, :] - P[:, None, 0, :]) * sf
+    At[:, :, 1, :] = (xn1[..., None] * P[:, None, 2, :] - P[:, None, 1, :]) * sf
     # scale columns for conditioning (mm vs 1)
     s = np.array([1e-3, 1e-3, 1e-3, 1.0])
     _, _, Vt = np.linalg.svd(A * s, full_matrices=False)
@@ -59,6 +99,33 @@ def triangulate_dlt(cams: list[Camera], uv: np.ndarray) -> np.ndarray:
         X = h[:, :3] / h[:, 3:4]
     X[seen.sum(0) < 2] = np.nan
     return X
+
+
+def _adj3(H: np.ndarray):
+    """Adjugate (N,3,3) and determinant (N,) of a batch of 3x3 matrices."""
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    d, e, f = H[:, 1, 0], H[:, 1, 1], H[:, 1, 2]
+    p, q, r = H[:, 2, 0], H[:, 2, 1], H[:, 2, 2]
+    A00 = e * r - f * q
+    A01 = c * q - b * r
+    A02 = b * f - c * e
+    A10 = f * p - d * r
+    A11 = a * r - c * p
+    A12 = c * d - a * f
+    A20 = d * q - e * p
+    A21 = b * p - a * q
+    A22 = a * e - b * d
+    det = a * A00 + b * A10 + c * A20
+    adj = np.stack([A00, A01, A02, A10, A11, A12, A20, A21, A22], axis=1).reshape(-1, 3, 3)
+    return adj, det
+
+
+def _solve3(H: np.ndarray, g: np.ndarray):
+    """Batched 3x3 solve H x = g by the adjugate; returns (x, det)."""
+    adj, det = _adj3(H)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = np.matmul(adj, g[:, :, None])[:, :, 0] / det[:, None]
+    return x, det
 
 
 @dataclass
@@ -85,7 +152,8 @@ def refine_points(
     """Gauss-Newton minimisation of the weighted reprojection error, batched over
     points. uv (C,N,2) ideal px (NaN unseen), sigma (C,N) or scalar px, X0 (N,3)
     initial mm (DLT when None). cov = (J^T W J)^-1 at the solution."""
-    R, t, K = _stack(cams)
+    gm = _geom(cams)
+    R = gm.R
     C, N, _ = uv.shape
     seen = np.all(np.isfinite(uv), axis=-1)
     sig = np.broadcast_to(np.asarray(sigma, float), (C, N))
@@ -94,39 +162,48 @@ def refine_points(
     X = triangulate_dlt(cams, uv) if X0 is None else np.array(X0, float, copy=True)
     bad = ~np.all(np.isfinite(X), axis=1)
     X[bad] = 0.0
-    fx, fy, sk = K[:, 0, 0, None], K[:, 1, 1, None], K[:, 0, 1, None]
-    cx, cy = K[:, 0, 2, None], K[:, 1, 2, None]
+    fx, fy, sk = gm.fx, gm.fy, gm.sk
+    cx, cy = gm.cx, gm.cy
     H = np.zeros((N, 3, 3))
+    # J in (N, C, 2, 3) layout so that J^T W J is one batched matmul
+    J = np.empty((N, C, 2, 3))
+    Jc = J.transpose(1, 0, 2, 3)  # (C,N,2,3) view
+    r = np.empty((C, N, 2))
+    wT = np.repeat(wgt.T, 2, axis=1)  # (N, 2C)
+    R0, R1, R2 = R[:, None, 0, :], R[:, None, 1, :], R[:, None, 2, :]  # (C,1,3)
     for it in range(iterations + 1):
-        Xc = np.einsum("cij,nj->cni", R, X) + t[:, None, :]
+        Xc = _to_cam(gm, X)
         z = Xc[..., 2]
         zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
-        x, y = Xc[..., 0] / zs, Xc[..., 1] / zs
-        u = fx * x + sk * y + cx
-        v = fy * y + cy
-        r = np.stack([obs[..., 0] - u, obs[..., 1] - v], -1)  # (C,N,2)
-        # d(u,v)/dXc
-        Ju = np.stack([fx / zs, sk / zs, -(fx * x + sk * y) / zs], -1)
-        Jv = np.stack([np.zeros_like(zs), fy / zs, -fy * y / zs], -1)
-        Ju = np.einsum("cnk,ckj->cnj", Ju, R)
-        Jv = np.einsum("cnk,ckj->cnj", Jv, R)
-        H = np.einsum("cn,cni,cnj->nij", wgt, Ju, Ju) + np.einsum("cn,cni,cnj->nij", wgt, Jv, Jv)
+        iz = 1.0 / zs
+        x, y = Xc[..., 0] * iz, Xc[..., 1] * iz
+        fxx = fx * x + sk * y
+        r[..., 0] = obs[..., 0] - (fxx + cx)
+        r[..., 1] = obs[..., 1] - (fy * y + cy)
+        # d(u,v)/dX = d(u,v)/dXc R
+        a0, a1, a2 = (fx * iz)[..., None], (sk * iz)[..., None], (-fxx * iz)[..., None]
+        Jc[:, :, 0, :] = a0 * R0 + a1 * R1 + a2 * R2
+        b1, b2 = (fy * iz)[..., None], (-fy * y * iz)[..., None]
+        Jc[:, :, 1, :] = b1 * R1 + b2 * R2
+        J2 = J.reshape(N, 2 * C, 3)
+        JtW = J2.transpose(0, 2, 1) * wT[:, None, :]  # (N,3,2C)
+        H = np.matmul(JtW, J2)
         if it == iterations:
             break
-        g = np.einsum("cn,cni->ni", wgt * r[..., 0], Ju) + np.einsum("cn,cni->ni", wgt * r[..., 1], Jv)
-        ok = np.linalg.det(H) > 1e-30
-        dx = np.zeros_like(X)
-        if np.any(ok):
-            dx[ok] = np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+        rT = r.transpose(1, 0, 2).reshape(N, 2 * C, 1)
+        g = np.matmul(JtW, rT)[..., 0]
+        dx, det = _solve3(H, g)
+        ok = det > 1e-30
+        dx[~ok] = 0.0
         X = X + dx
         if np.nanmax(np.abs(dx), initial=0.0) < 1e-7:
             # one more pass to get residuals/H at the final X
             iterations = it + 1
     nv = seen.sum(0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cov = np.full((N, 3, 3), np.nan)
-        ok = (nv >= 2) & (np.linalg.det(H) > 1e-30)
-        cov[ok] = np.linalg.inv(H[ok])
+        adj, det = _adj3(H)
+        ok = (nv >= 2) & (det > 1e-30)
+        cov = np.where(ok[:, None, None], adj / np.where(ok, det, 1.0)[:, None, None], np.nan)
         r2 = np.where(seen, (r**2).sum(-1), 0.0)
         rms = np.sqrt(r2.sum(0) / np.maximum(nv, 1))
         chi2 = (wgt * r2).sum(0)

@@ -1,0 +1,214 @@
+"""Camera calibration from a wand wave and an L-frame (reconstruction/wand_calibration.py).
+
+Synthetic tests project the scene's wand wave and L-frame through "true" cameras
+whose intrinsics differ from the nominal lens (focal ~1 %, principal point ~4 px,
+radial distortion k1, k2 ~0.05), add centroid noise and shuffle the two wand
+blobs, and run the full calibrate path starting from the NOMINAL intrinsics.
+The rendered test goes through bpy, the sensor model and blob detection.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.jobs import nominal_camera
+from reconstruction.camera import Camera, load_cameras
+from reconstruction.wand_calibration import (CalibrationError, calibrate_cameras, nominal_intrinsics,
+                                             wand_lengths)
+from rig.calibration_objects import lframe, wand_wave
+from rig.scene import load_scene
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENE = ROOT / "scenes" / "vandriel2009.toml"
+NOISE_PX = 0.03          # per-frame centroid noise of the sensor model (DESIGN, [sensor])
+HELD_OUT = 40
+
+
+def _angle_deg(Ra, Rb):
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene(SCENE)
+
+
+def true_cameras(scene, seed=1):
+    rng = np.random.default_rng(seed)
+    out = []
+    for spec in scene.cameras.camera:
+        c = nominal_camera(spec, scene)
+        K = c.K.copy()
+        K[0, 0] *= 1 + rng.normal(0, 0.01)
+        K[1, 1] = K[0, 0] * (1 + rng.normal(0, 0.001))
+        K[0, 2] += rng.normal(0, 4)
+        K[1, 2] += rng.normal(0, 4)
+        out.append(Camera(c.name, c.width, c.height, K, [rng.normal(0, 0.05), rng.normal(0, 0.05), 0, 0, 0], c.R, c.t))
+    return out
+
+
+def nominal(scene):
+    sc = scene.cameras
+    return [nominal_intrinsics(s.name, sc.width, sc.height, s.lens_mm, sc.sensor_width_mm) for s in sc.camera]
+
+
+def observe(cams, X, sigma, rng):
+    """uv (C, F, 2, 2): exactly two blobs inside the image and apart (else dropped), random blob order."""
+    F = len(X)
+    uv = np.full((len(cams), F, 2, 2), np.nan)
+    for c, cam in enumerate(cams):
+        p = cam.project(X.reshape(-1, 3)).reshape(F, 2, 2) + rng.normal(0, sigma, (F, 2, 2))
+        ok = np.all(cam.in_image(p.reshape(-1, 2), 5).reshape(F, 2), 1) & (np.linalg.norm(p[:, 0] - p[:, 1], axis=1) > 12)
+        sw = rng.random(F) < 0.5
+        p[sw] = p[sw][:, ::-1]
+        uv[c, ok] = p[ok]
+    return uv
+
+
+def lframe_obs(cams, scene, sigma, rng):
+    # static capture: the mean centroid over the 120 frames
+    W = lframe(scene).world
+    return [cam.project(W) + rng.normal(0, sigma / np.sqrt(scene.sensor.frames), (len(W), 2)) for cam in cams]
+
+
+def errors(est, truth):
+    dC = [float(np.linalg.norm(a.center - b.center)) for a, b in zip(est, truth)]
+    dA = [_angle_deg(a.R, b.R) for a, b in zip(est, truth)]
+    dF = [float(100 * abs(a.K[0, 0] / b.K[0, 0] - 1)) for a, b in zip(est, truth)]
+    return np.array(dC), np.array(dA), np.array(dF)
+
+
+def run_synthetic(scene, frames, sigma, seed=2, length=None, uv_edit=None, planar=None):
+    truth = true_cameras(scene)
+    rng = np.random.default_rng(seed)
+    wave = wand_wave(scene, frames + HELD_OUT, planar_z_mm=planar)
+    uv = observe(truth, wave.markers, sigma, rng)
+    if uv_edit is not None:
+        uv_edit(uv)
+    cal = calibrate_cameras(nominal(scene), uv[:, :frames], length or scene.wand.length_mm,
+                            lframe_obs(truth, scene, sigma, rng), lframe(scene).world)
+    return cal, truth, uv[:, frames:]
+
+
+@pytest.fixture(scope="module")
+def noisy(scene):
+    return run_synthetic(scene, 300, NOISE_PX)
+
+
+def test_noise_free_is_exact(scene):
+    """Without noise the chain recovers the true cameras: any error left is a bug, not statistics."""
+    cal, truth, held = run_synthetic(scene, 100, 0.0)
+    dC, dA, dF = errors(cal.cameras, truth)
+    assert cal.report["bundle"]["rms_px"] < 1e-4
+    assert dC.max() < 0.05 and dA.max() < 0.002 and dF.max() < 0.001, (dC, dA, dF)
+    k = np.array([[c.dist[0], c.dist[1]] for c in cal.cameras]) - np.array([[c.dist[0], c.dist[1]] for c in truth])
+    assert np.abs(k).max() < 1e-4
+    lengths = wand_lengths(cal.cameras, held)
+    assert np.nanmax(np.abs(lengths - scene.wand.length_mm)) < 1e-3
+
+
+def test_noisy_calibration_accuracy(scene, noisy):
+    """0.03 px centroid noise, 300 wand frames, intrinsics + k1, k2 free.
+
+    Tolerances: the centre error is mostly along the viewing axis and is the
+    focal-length error times the distance (0.05 % x 2.1 m = 1 mm); the
+    orientation error is mostly the principal-point error over fx (0.5 px / 1212 px
+    = 0.024 deg), a correlation the wand wave cannot break at this noise.  Both
+    are statistical (test_noise_free_is_exact gives ~0).  What matters downstream,
+    3D lengths, is checked on held-out frames to 0.05 mm."""
+    cal, truth, held = noisy
+    dC, dA, dF = errors(cal.cameras, truth)
+    rep = cal.report
+    assert rep["bundle"]["rms_px"] < 0.05                   # ~ sqrt(2) x 0.03 px
+    for p in rep["cameras"]:
+        assert p["frames"] >= 200 and p["image_rms_px"] < 0.05 and p["world_rms_mm"] < 0.15
+    assert dC.max() < 1.5, dC
+    assert np.sqrt((dC ** 2).mean()) < 1.0, dC
+    assert dA.max() < 0.04, dA
+    assert dF.max() < 0.1, dF
+    assert abs(rep["lframe"]["scale"] - 1) < 2e-4
+    assert rep["lframe"]["rms_mm"] < 0.05
+    lengths = wand_lengths(cal.cameras, held)
+    dl = lengths[np.isfinite(lengths)] - scene.wand.length_mm
+    assert dl.size >= HELD_OUT - 2
+    assert abs(dl.mean()) < 0.03 and np.sqrt((dl ** 2).mean()) < 0.05, dl
+    assert abs(rep["wand"]["length_error_mean_mm"]) < 0.01
+
+
+def test_l_frame_sets_world_frame(scene, noisy):
+    """The L-frame lies on the base plane: the calibrated cameras reproject it where the truth does."""
+    cal, truth, _ = noisy
+    W = lframe(scene).world
+    for a, b in zip(cal.cameras, truth):
+        assert np.abs(a.project(W) - b.project(W)).max() < 0.1
+
+
+def test_planar_wave_is_detected(scene):
+    with pytest.raises(CalibrationError, match="one plane"):
+        run_synthetic(scene, 100, NOISE_PX, planar=250.0)
+
+
+def test_blind_camera_is_named(scene):
+    def blind(uv):
+        uv[3] = np.nan
+    with pytest.raises(CalibrationError, match="camera 'cam4' sees no wand frame"):
+        run_synthetic(scene, 60, NOISE_PX, uv_edit=blind)
+
+
+def test_wrong_wand_length_is_detected(scene):
+    with pytest.raises(CalibrationError, match=r"wand length or L-frame inconsistent: scale off by \+4\.\d+ %"):
+        run_synthetic(scene, 60, NOISE_PX, length=250.0)
+
+
+def test_few_frames_warning(scene):
+    def few(uv):
+        seen = np.flatnonzero(np.isfinite(uv[1, :60, 0, 0]))
+        uv[1, seen[15:]] = np.nan
+    cal, _, _ = run_synthetic(scene, 60, NOISE_PX, uv_edit=few)
+    assert any("'cam2' sees only 15 wand frames" in w for w in cal.report["warnings"])
+
+
+# ------------------------------------------------------------------ rendered, through bpy
+
+RENDER_FRAMES = 40
+RENDER_SAMPLES = 4
+
+
+def test_rendered_wand_calibration(tmp_path):
+    """Render the real scene's wand wave (RENDER_FRAMES frames, RENDER_SAMPLES samples: about
+    2.5x faster than blender/job.py's DEFAULT_SAMPLES = 16 at a somewhat larger centroid
+    error) and L-frame, calibrate through `prs-mocap calibrate-cameras` with RUN/truth
+    removed, and compare with the truth cameras (pipeline.jobs.nominal_camera).
+
+    Tolerances: 40 frames (vs 300 in the synthetic test) and rendered centroids
+    (noise + small rendering bias) give ~3x the synthetic errors; 3 mm centre,
+    0.1 deg, 0.3 % focal are still far below what a wrong chain gives (cm, degrees,
+    percent), and 3D wand lengths must hold to 0.15 mm."""
+    from pipeline.calib_jobs import render_calibration
+    from pipeline.cli import main
+
+    run = tmp_path / "run"
+    t0 = time.time()
+    render_calibration(str(SCENE), run, samples=RENDER_SAMPLES, frames=RENDER_FRAMES)
+    render_s = time.time() - t0
+    truth = load_cameras(run / "truth" / "cameras.json")
+    shutil.move(run / "truth", tmp_path / "truth")        # the stage must not need it
+    assert main(["calibrate-cameras", str(run)]) == 0
+    est = load_cameras(run / "cameras" / "estimated.json")
+    assert [c.name for c in est] == [c.name for c in truth]
+    dC, dA, dF = errors(est, truth)
+    print(f"render {render_s:.0f} s; centre {dC.max():.3f} mm, angle {dA.max():.4f} deg, focal {dF.max():.4f} %")
+    from pipeline.fileio import read_json
+    rep = read_json(run / "cameras" / "report.json")
+    assert rep["bundle"]["rms_px"] < 0.1
+    assert dC.max() < 3.0, dC
+    assert dA.max() < 0.1, dA
+    assert dF.max() < 0.3, dF
+    assert abs(rep["wand"]["length_error_mean_mm"]) < 0.05
+    assert rep["wand"]["length_error_rms_mm"] < 0.15
+    assert abs(rep["lframe"]["scale_error_percent"]) < 0.05
