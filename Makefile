@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 SCENE  ?= scenes/vandriel2009.toml
 RUN    ?= runs/default
 
-.PHONY: run test bench venv blender clean
+.PHONY: run test bench venv system-deps clean
 
 venv: $(STAMP)
 
@@ -21,20 +21,22 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
-# Debian's blender (3.4 on Debian 12) and its numpy, for the `blender -b` route.
-blender:
-	@if ! command -v blender >/dev/null || ! /usr/bin/python3 -c 'import numpy' 2>/dev/null; then \
-	  echo "installing Debian's blender and python3-numpy"; \
-	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q blender python3-numpy; \
+# Debian packages the tests use: blender (3.4 on Debian 12) with its numpy for
+# the `blender -b` route, chromium to open the HTML report headless.
+system-deps:
+	@if ! command -v blender >/dev/null || ! /usr/bin/python3 -c 'import numpy' 2>/dev/null \
+	    || ! command -v chromium >/dev/null; then \
+	  echo "installing Debian's blender, python3-numpy and chromium"; \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q blender python3-numpy chromium; \
 	fi
 
 run: venv
 	$(VENV)/bin/prs-mocap run $(SCENE) --out $(RUN)
 
-test: venv blender
+test: venv system-deps
 	$(PY) -m pytest -q
 
-bench: venv blender
+bench: venv system-deps
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:

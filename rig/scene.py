@@ -161,6 +161,9 @@ class Wand:
     marker_diameter_mm: float = _f(14.0, gt=0, le=50)
     rod_diameter_mm: float = _f(6.0, gt=0, le=50)
     seed: int = _f(0, ge=0, doc="added to the scene seed for the wand wave")
+    # a moving wand is seen in single sensor frames (~0.05 px centroid noise), so
+    # the render's sampling noise at 8 samples (~0.02 px) is not what limits it
+    samples: int = _f(8, ge=1, le=4096, doc="Cycles samples of the wand renders")
 
 
 @dataclass(frozen=True, kw_only=True)

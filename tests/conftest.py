@@ -31,11 +31,13 @@ def rendered_run(tmp_path_factory) -> Path:
 
 
 def clone_run(src: Path, dst: Path, scene_edit=None) -> Path:
-    """A second RUN sharing src's renders and truth (symlinks), optionally with an edited scene."""
+    """A second RUN sharing src's renders (symlink) with copies of its truth and jobs,
+    optionally with an edited scene."""
     dst.mkdir(parents=True)
-    for name in ("renders", "truth", "jobs"):
+    os.symlink(src / "renders", dst / "renders")
+    for name in ("truth", "jobs"):
         if (src / name).exists():
-            os.symlink(src / name, dst / name)
+            shutil.copytree(src / name, dst / name)
     text = (src / "scene.toml").read_text()
     (dst / "scene.toml").write_text(scene_edit(text) if scene_edit else text)
     if (src / "cameras").exists():
