@@ -13,7 +13,6 @@ import numpy as np
 from mathutils import Matrix
 
 from job import MM
-import materials
 import meshes
 
 

@@ -43,7 +43,7 @@ from rig.kinematics import Pose, UnreachablePose, forward
 from rig.truth import truth_parameters
 
 from .geometric import GeometricEstimate, geometric_estimates, kabsch
-from .model import B_, KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
+from .model import KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
 from .observations import Observations, body_of
 from .plan import Plan, check_plan
 

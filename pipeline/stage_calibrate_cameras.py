@@ -14,45 +14,26 @@ L-frame jobs (resumable: existing renders are skipped).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import re
 from pathlib import Path
 
 import numpy as np
 
-from reconstruction.blobs import BlobConfig, Blobs, detect_blobs
+from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import save_cameras
 from reconstruction.capture import link_blobs
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import apply_masks, load_masks
-from reconstruction.sensor import SensorModel, frame_rng
+from reconstruction.sensor import frame_rng
 from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
                                              nominal_intrinsics, wand_uv)
 from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
-from rig.scene import Scene, load_scene
+from rig.scene import load_scene
 
 from .fileio import write_json
+from .stage_reconstruct import sensor_and_blobs
 
 _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
-
-
-def sensor_model(scene: Scene) -> SensorModel:
-    names = {f.name for f in dataclasses.fields(SensorModel)}
-    return SensorModel(**{k: v for k, v in dataclasses.asdict(scene.sensor).items() if k in names})
-
-
-def blob_config(scene: Scene) -> BlobConfig:
-    names = {f.name for f in dataclasses.fields(BlobConfig)}
-    return BlobConfig(**{k: v for k, v in dataclasses.asdict(scene.blobs).items() if k in names})
-
-
-def _frames(scene: Scene, sensor: SensorModel, img: np.ndarray, rng, n: int, floor: float | None):
-    if not getattr(scene.sensor, "noise", True):
-        f = sensor.expected(img)
-        for _ in range(n):
-            yield f
-        return
-    yield from sensor.iter_frames(img, rng, n_frames=n, floor=floor)
 
 
 def wand_captures(run: Path) -> list[str]:
@@ -69,7 +50,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     sc = scene.cameras
     names = [c.name for c in sc.camera]
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
-    sensor, bcfg = sensor_model(scene), blob_config(scene)
+    sensor, bcfg = sensor_and_blobs(scene)
     floor = min(bcfg.threshold, bcfg.weight_floor) if bcfg.weight_floor > 0 else None
     mpath = run / "reconstruction" / "masks.json"
     masks = load_masks(mpath) if mpath.exists() else None
@@ -83,7 +64,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
                 img = read_render(run, cid, cam)
             except ExrError:
                 continue
-            frame = next(_frames(scene, sensor, img, frame_rng(scene.seed, cid, cam), 1, floor))
+            frame = next(sensor.iter_frames(img, frame_rng(scene.seed, cid, cam), n_frames=1, floor=floor))
             b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
             blobs[c][f] = b.select(b.valid)
     uv = wand_uv(blobs)
@@ -99,7 +80,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
                 lf_pts.append(np.zeros((0, 2)))
                 continue
             fb = []
-            for fr in _frames(scene, sensor, img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), sensor.frames, floor):
+            for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor):
                 b = apply_masks(detect_blobs(fr, bcfg), cam, masks)
                 fb.append(b.select(b.valid))
             xy, _ = link_blobs(fb, 1.0, 0.5)

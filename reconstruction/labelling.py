@@ -13,7 +13,7 @@ nothing stays unlabelled.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations, permutations
+from itertools import combinations
 from typing import Mapping
 
 import numpy as np

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from calibration import calibrate, evaluate
-from calibration.ml import calibrate_ml, flatten_params, key_names, setup_problem
+from calibration.ml import flatten_params, key_names, setup_problem
 from calibration.model import N_KIN
 from calibration.plan import check_plan
 from calibration.simulate import exact_marker_array, simulate_observations

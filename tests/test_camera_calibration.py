@@ -8,7 +8,6 @@ The rendered test goes through bpy, the sensor model and blob detection.
 """
 from __future__ import annotations
 
-import os
 import shutil
 import time
 from pathlib import Path

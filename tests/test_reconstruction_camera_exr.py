@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from reconstruction.camera import Camera, CameraFileError, load_cameras, save_cameras, fundamental_matrix
-from reconstruction.exr import ExrError, read_exr, read_render, write_exr
+from reconstruction.camera import CameraFileError, load_cameras, save_cameras, fundamental_matrix
+from reconstruction.exr import ExrError, read_render, write_exr
 from reconstruction.synthetic import camera_ring
 
 

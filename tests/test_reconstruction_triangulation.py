@@ -1,10 +1,9 @@
 """Correspondence without labels, ghosts, DLT + refinement, covariance honesty,
 labelling and the capture entry point."""
 import numpy as np
-import pytest
 from hypothesis import given, settings, strategies as st
 
-from reconstruction.correspondence import MatchConfig, _gather, match_views
+from reconstruction.correspondence import match_views
 from reconstruction.labelling import label_points
 from reconstruction.synthetic import camera_ring, random_markers, render_markers
 from reconstruction.triangulation import project_ideal, refine_points, triangulate_dlt

@@ -4,7 +4,6 @@ from __future__ import annotations
 import shutil
 import subprocess
 
-import numpy as np
 import pytest
 
 from tests.conftest import clone_run, prs_mocap

@@ -1,0 +1,71 @@
+"""The whole chain, `prs-mocap run`, on a small capture plan: images in, parameters out.
+
+Then the chain after rendering is run again in a second RUN whose truth/ has
+been deleted: every result file must come out byte-identical, which shows
+that nothing after rendering reads the truth.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import prs_mocap
+
+SCENE = "tests/data/mini.toml"
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory) -> tuple[Path, str]:
+    run = tmp_path_factory.mktemp("e2e") / "run"
+    p = prs_mocap("run", SCENE, "--out", str(run), check=False)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return run, p.stdout
+
+
+def test_run_prints_table1_and_writes_every_stage(chain):
+    run, out = chain
+    assert "paper (Table 1)" in out and "A2" in out and "report:" in out
+    for f in ("cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
+              "results/parameters_ml.json", "results/evaluation.json", "results/report.html",
+              "results/report.md", "results/markers.c3d", "results/cameras_anipose.toml", "results/timings.json"):
+        assert (run / f).exists(), f
+
+
+def test_rerun_is_resumable_and_does_nothing(chain):
+    run, _ = chain
+    p = prs_mocap("run", SCENE, "--out", str(run))
+    assert p.stdout.count("done already") == 9
+
+
+def test_chain_accuracy_through_the_images(chain):
+    run, _ = chain
+    ev = json.loads((run / "results" / "evaluation.json").read_text())
+    rec = ev["reconstruction"]
+    print(json.dumps({k: v for k, v in rec.items() if k != "captures"}), json.dumps(ev["cameras"])[:400])
+    assert rec["misses"] == 0 and rec["mislabels"] == 0
+    # estimated cameras from a 60-frame wand wave: labelled markers to a tenth of a millimetre
+    assert rec["rms_mm"] < 0.1
+    ml = ev["calibration"]["ml"]["errors"]
+    print("ML errors", json.dumps(ml)[:600])
+    # the smallest plan the calibration accepts, through estimated cameras: joints to 0.5 mm,
+    # unit vectors to 0.05 deg (the full default plan does better; see the issue note)
+    assert ml["max_point_mm"] < 0.5 and ml["max_axis_deg"] < 0.05
+
+
+def test_results_do_not_depend_on_truth(chain, tmp_path):
+    run, _ = chain
+    blind = tmp_path / "blind"
+    blind.mkdir()
+    for name in ("renders", "jobs"):
+        shutil.copytree(run / name, blind / name)
+    shutil.copy(run / "scene.toml", blind / "scene.toml")
+    assert not (blind / "truth").exists()
+    for args in (["calibrate-cameras", str(blind)], ["reconstruct", str(blind)],
+                 ["calibrate", str(blind), "--method", "paper"], ["calibrate", str(blind), "--method", "ml"]):
+        prs_mocap(*args)
+    for f in ["cameras/estimated.json", "results/parameters_paper.json", "results/parameters_ml.json"] + \
+            [str(p.relative_to(run)) for p in sorted((run / "reconstruction").glob("*.json"))]:
+        assert (blind / f).read_bytes() == (run / f).read_bytes(), f
