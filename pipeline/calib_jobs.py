@@ -53,7 +53,7 @@ def wand_job(scene: Scene, run: Path, wave: WandWave, samples: int, camera_names
                      "stem_diameter_mm": min(3.0, scene.wand.rod_diameter_mm)}
     job["bodies"] = [{"name": WAND_BODY, "parent": None, "shapes": wand_shapes(scene)}]
     job["markers"] = [{"label": f"wand.{j + 1}", "body": WAND_BODY, "position_mm": p.tolist(),
-                       "normal": [0.0, 0.0, 1.0 if p[2] > 0 else -1.0]} for j, p in enumerate(wave.local)]
+                       "normal": [1.0, 0.0, 0.0]} for j, p in enumerate(wave.local)]     # stems up from the rod
     job["captures"] = [{"id": cid, "frame": WAND_FRAME0 + k, "cameras": list(names),
                         "bodies": {WAND_BODY: T.tolist()}} for k, (cid, T) in enumerate(zip(wave.ids, wave.poses))]
     return job

@@ -19,7 +19,6 @@ from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
 from rig.scene import load_scene
 
-from . import figures
 from .fileio import read_json
 from .jobs import Lab
 from .paper_table import TABLE1
@@ -82,6 +81,7 @@ def _validation_rows(ev: dict) -> list[list[str]] | None:
 
 def make_figures(run: Path, ev: dict) -> dict[str, Path]:
     """Draw what the run has; returns {title: png path}."""
+    from . import figures          # matplotlib only when a report is drawn
     out: dict[str, Path] = {}
     fig_dir = run / "results" / "figures"
     scene = load_scene(run / "scene.toml")

@@ -41,17 +41,6 @@ def _rng(scene: Scene, what: str) -> np.random.Generator:
     return np.random.default_rng([scene.seed, scene.wand.seed, zlib.crc32(what.encode())])
 
 
-def _rot_z_to(d: np.ndarray, roll: float = 0.0) -> np.ndarray:
-    """Rotation whose third column is unit vector d (first column rolled by ``roll``)."""
-    d = d / np.linalg.norm(d)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, d)
-    x /= np.linalg.norm(x)
-    y = np.cross(d, x)
-    c, s = math.cos(roll), math.sin(roll)
-    return np.column_stack([c * x + s * y, -s * x + c * y, d])
-
-
 # ------------------------------------------------------------------ L-frame
 
 @dataclass(frozen=True, eq=False)
@@ -132,12 +121,22 @@ class WandWave:
         return self.poses[:, :3, 2]
 
 
-def wand_shapes(scene: Scene) -> list[dict]:
+def wand_rod_offset_mm(scene: Scene) -> float:
+    """Distance from the marker axis to the rod axis (mm): the rod sits below the markers."""
     w = scene.wand
-    rod = w.length_mm - 2 * (w.marker_diameter_mm / 2 + WAND_STEM_MM)
-    if rod <= 0:
-        raise ValueError(f"[wand] length_mm ({w.length_mm:g}) too short for its markers")
-    return [{"kind": "cylinder", "radius_mm": w.rod_diameter_mm / 2, "length_mm": rod, "matrix": np.eye(4).tolist()}]
+    return WAND_STEM_MM + w.marker_diameter_mm / 2 + w.rod_diameter_mm / 2
+
+
+def wand_shapes(scene: Scene) -> list[dict]:
+    """A T-style wand: the markers sit on short stems on top (+x) of a rod along z,
+    so that a camera above the wand never sees the rod across a marker (a rod
+    between the markers would bite into the far marker's image and bias the
+    wand length)."""
+    w = scene.wand
+    T = np.eye(4)
+    T[0, 3] = -wand_rod_offset_mm(scene)
+    return [{"kind": "cylinder", "radius_mm": w.rod_diameter_mm / 2, "length_mm": w.length_mm + w.marker_diameter_mm,
+             "matrix": T.tolist()}]
 
 
 def _look_at_projector(scene: Scene):
@@ -173,6 +172,9 @@ def _look_at_projector(scene: Scene):
     return n_views
 
 
+MAX_WAND_ELEVATION_SIN = 0.7
+
+
 def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margin_px: float = 12.0,
               planar_z_mm: float | None = None) -> WandWave:
     """The seeded wand wave of a scene (``frames`` overrides ``[wand] frames``).
@@ -199,13 +201,17 @@ def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margi
             c[2] = planar_z_mm
             d[2] = 0.0
         d /= np.linalg.norm(d)
+        if abs(d[2]) > MAX_WAND_ELEVATION_SIN:    # held within ~45 deg of level, markers up
+            continue
         X = np.array([c + h * d, c - h * d])
         if np.any(X < lo) or np.any(X > hi):
             continue
         if n_views(X, margin_px) < min_views:
             continue
         T = np.eye(4)
-        T[:3, :3] = _rot_z_to(d, rng.uniform(0, 2 * math.pi))
+        x = np.array([0.0, 0.0, 1.0]) - d[2] * d       # marker side faces up, toward the cameras
+        x /= np.linalg.norm(x)
+        T[:3, :3] = np.column_stack([x, np.cross(d, x), d])
         T[:3, 3] = c
         poses.append(T)
     return WandWave(w.length_mm, np.array(poses))
