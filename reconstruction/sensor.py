@@ -104,9 +104,14 @@ class SensorModel:
         dn *= np.float32(1.0 / self.max_dn)
         return dn
 
-    def support(self, radiance: np.ndarray, floor: float, n_sigma: float = 5.0) -> np.ndarray:
+    def support(self, radiance: np.ndarray, floor: float, n_sigma: float = 4.0) -> np.ndarray:
         """Flat indices of pixels that can reach `floor` (fraction of full scale)
-        in a frame with more than negligible probability (mean + n_sigma sigma)."""
+        in a frame with more than negligible probability (mean + n_sigma sigma).
+
+        n_sigma = 4: with the default read noise (2 e-) the floor (10 e-) is 5
+        read-noise sigmas, so at 5 every dark pixel would qualify and the whole
+        frame be simulated; a dark pixel's 4-5 sigma spike (p ~ 3e-5) is a lone
+        pixel that no blob gate accepts."""
         mu = np.minimum(self.mean_electrons(radiance), self.full_well_e).ravel()
         sd = np.sqrt(mu + self.read_noise_e**2)
         floor_e = floor * self.max_dn / self.dn_per_e
@@ -125,7 +130,7 @@ class SensorModel:
         With `floor` (fraction of full scale, e.g. the blob threshold), only the
         pixels that can reach the floor are simulated (see `support`); the rest
         are 0. Blob detection on such frames is identical to dense frames for any
-        threshold >= floor (to n_sigma = 5), and it is much faster.
+        threshold >= floor (to n_sigma = 4, see `support`), and it is much faster.
         The yielded array is reused between frames: copy it to keep it.
         """
         radiance = np.asarray(radiance, dtype=np.float32)

@@ -23,10 +23,11 @@ def disc_image(centres, r=4.2, peak=0.7, W=659, H=493):
 def test_centroid_accuracy_noise_free(x, y, r):
     b = detect_blobs(disc_image([(x, y)], r=r))
     assert len(b) == 1
-    # anti-aliased disc (8x8 supersampling): centroid within 0.02 px of truth
-    # (measured <= 0.012 px: weight_floor truncation of the edge + supersampling),
-    # well below the 0.03 px per-frame noise
-    assert abs(b.x[0] - x) < 0.02 and abs(b.y[0] - y) < 0.02
+    # anti-aliased disc (8x8 supersampling): centroid within 0.025 px of truth
+    # (typically <= 0.012 px; the 1/8 px supersampling grid alone can shift a
+    # small disc's edge mass by ~0.02 px, e.g. r = 3.25 at y = 20 + 7/32),
+    # below the 0.03 px per-frame noise
+    assert abs(b.x[0] - x) < 0.025 and abs(b.y[0] - y) < 0.025
     assert b.circularity[0] > 0.7  # pixelised small discs: ~0.8, gate is 0.6
 
 
