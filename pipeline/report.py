@@ -37,7 +37,7 @@ def _camera_rows(run: Path, ev: dict) -> list[list[str]] | None:
     errs = ev.get("cameras", {}).get("per_camera", {})
     if not rep and not errs:
         return None
-    per = (rep or {}).get("cameras", {})
+    per = {c["camera"]: c for c in (rep or {}).get("cameras", [])}
     names = list(per) or list(errs)
     rows = [["camera", "image error (px RMS)", "world error (mm)", "wand frames", "centre error (mm)",
              "rotation error (deg)", "focal error (%)"]]

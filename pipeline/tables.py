@@ -1,7 +1,6 @@
 """Plain-text tables of parameters in the layout of the paper's Table 1."""
 from __future__ import annotations
 
-import json
 from typing import Sequence
 
 
@@ -50,8 +49,11 @@ def format_evaluation(ev: dict) -> str:
         lines.append(f"calibration {method}: max point error {e['max_point_mm']:.4f} mm, "
                      f"max axis error {e['max_axis_deg']:.5f} deg")
         v = entry.get("validation")
-        if v:
-            lines.append(f"  validation: {json.dumps(v)[:300]}")
+        if v and "nominal" in v and "calibrated" in v:
+            n, c = v["nominal"], v["calibrated"]
+            lines.append(f"  validation pose error (RMS): nominal model {n['position_mm']['rms']:.4f} mm "
+                         f"{n['orientation_deg']['rms']:.5f} deg -> calibrated {c['position_mm']['rms']:.4f} mm "
+                         f"{c['orientation_deg']['rms']:.5f} deg")
     return "\n".join(lines) or "nothing to evaluate yet"
 
 
