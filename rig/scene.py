@@ -155,7 +155,7 @@ class Wand:
     """Dynamic calibration wand: two markers at a known centre distance, waved
     through a box (world mm) for ``frames`` captures ``wand.<k>`` (k = 1..frames)."""
     length_mm: float = _f(240.0, gt=0, le=2000, doc="marker centre to marker centre")
-    frames: int = _f(100, ge=2, le=5000)
+    frames: int = _f(300, ge=2, le=5000)   # 100 gave 1.5 mm, 0.056 deg; 300: < 1 mm, 0.03 deg
     volume_min_mm: tuple[float, ...] = _f((-450.0, -450.0, 0.0), n=3)
     volume_max_mm: tuple[float, ...] = _f((450.0, 450.0, 500.0), n=3)
     marker_diameter_mm: float = _f(14.0, gt=0, le=50)
