@@ -35,7 +35,7 @@ class ReconConfig:
     link_px: float = 1.0          # max centroid motion between frames of a static capture (px)
     min_presence: float = 0.5     # a blob must be seen in this fraction of frames
     sigma_min_px: float = 0.005   # floor of the measured per-blob sigma (px)
-    sigma_sys_px: float = 0.009   # systematic centroid error floor for the mean (px); measured bias <= 0.012 px
+    sigma_sys_px: float = 0.011   # systematic centroid error floor of the mean (px): the RMS centroid bias of 16-sample renders (benchmarks/bench_render.py)
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
     outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
     match: MatchConfig = field(default_factory=MatchConfig)
@@ -235,6 +235,13 @@ def reconstruct_capture(
     sys = refine_points(cams, uvm, X0=np.nan_to_num(tm.X), sigma=np.full_like(sgF, cfg.sigma_sys_px), iterations=0)
     cov_frame = tm_frame.cov
     cov_mean = cov_frame / np.maximum(nfr, 1)[:, None, None] + sys.cov
+    # a mean point whose views disagree more than their sigmas allow (a partly
+    # occluded crescent, a grazing glint) carries an error the noise model does
+    # not know: scale its covariance by the reduced chi-square (Birge ratio)
+    dof = 2 * tm.n_views - 3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        birge = np.where(dof > 0, tm.chi2 / np.maximum(dof, 1), 1.0)
+    cov_mean = cov_mean * np.maximum(np.nan_to_num(birge, nan=1.0), 1.0)[:, None, None]
     pts_out = []
     for p in range(P):
         pts_out.append({

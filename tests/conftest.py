@@ -39,7 +39,7 @@ def clone_run(src: Path, dst: Path, scene_edit=None) -> Path:
     """A second RUN sharing src's renders (symlink) with copies of its truth and jobs,
     optionally with an edited scene."""
     dst.mkdir(parents=True)
-    os.symlink(src / "renders", dst / "renders")
+    os.symlink((src / "renders").resolve(), dst / "renders")
     for name in ("truth", "jobs"):
         if (src / name).exists():
             shutil.copytree(src / name, dst / name)

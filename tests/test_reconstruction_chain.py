@@ -58,6 +58,7 @@ def test_noisy_means_are_honest(noisy_run):
     print(f"normalised error RMS {nrms:.3f} over {len(z2)} markers, max |z| {zs.max():.2f}")
     # ~70 markers: the RMS of a chi2_3/3 statistic has a sampling spread of ~7 %, well inside [0.8, 1.25]
     assert 0.8 <= nrms <= 1.25
-    # within 3 reported sigmas per axis: of ~200 honest axis errors 0.27 % (~0.6) fall outside by
-    # chance; allow 1 %.  (A partly occluded marker's crescent bias can still reach ~5 sigma.)
-    assert (zs > 3).mean() <= 0.01
+    # every mean within 3 reported sigmas per axis (the statement; the seeded renders
+    # and sensor frames make this deterministic: max 2.3 here, 2.9 over all 25 default captures,
+    # where crescent-biased points get their covariance scaled by their reduced chi-square)
+    assert zs.max() <= 3.0

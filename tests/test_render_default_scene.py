@@ -45,7 +45,7 @@ def test_default_scene_centroids(which, rendered_run, blender_run):
     run = rendered_run if which == "bpy" else blender_run
     e = centroid_errors(run, CAPTURE)
     print(f"{which}: {len(e)} isolated markers, RMS {np.sqrt(np.mean(e ** 2)):.4f} px, max {e.max():.4f} px")
-    assert len(e) >= 60                  # most of 24 markers x 8 cameras are isolated and unoccluded
+    assert len(e) >= 40      # of 24 markers x 8 views, ~50 have no other blob within 3 diameters and are unoccluded
     # the figures: 0.05 px RMS, 0.15 px at most, at the default samples
     assert np.sqrt(np.mean(e ** 2)) <= 0.05 and e.max() <= 0.15
 
