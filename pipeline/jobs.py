@@ -14,6 +14,7 @@ import numpy as np
 
 from reconstruction.camera import Camera
 from rig.bodies import body_names, body_transforms, parent_of, shapes
+from rig.cameras import blender_rotation, opencv_camera
 from rig.geometry import Geometry, as_built_geometry, design_geometry
 from rig.kinematics import forward
 from rig.markers import MarkerSet, marker_set
@@ -23,34 +24,10 @@ from rig.schedules import Capture, manipulator_captures
 MASK_CAPTURE = "mask"     # the masking capture: manipulator at home, no markers
 
 
-def blender_rotation(position, target) -> np.ndarray:
-    """Blender camera-to-world rotation R_bw looking from position to target, world z up.
-
-    Columns: camera X (right), Y (up), Z (back: the camera looks down -Z).
-    A camera looking straight down or up takes world +y as its up.
-    """
-    f = np.asarray(target, float) - np.asarray(position, float)
-    f /= np.linalg.norm(f)
-    up = np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(f, up)
-    x /= np.linalg.norm(x)
-    z = -f
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])
-
-
 def nominal_camera(spec: CameraSpec, scene: Scene) -> Camera:
-    """The camera a scene specifies, in the OpenCV convention of DESIGN.md.
-
-    fx = fy = lens * W / sensor_width, cx = (W-1)/2 - shift_x W,
-    cy = (H-1)/2 + shift_y W, R = diag(1,-1,-1) R_bw^T, t = -R C.
-    """
-    c = scene.cameras
-    W, H = c.width, c.height
-    f = spec.lens_mm * W / c.sensor_width_mm
-    K = np.array([[f, 0, (W - 1) / 2 - spec.shift_x * W], [0, f, (H - 1) / 2 + spec.shift_y * W], [0, 0, 1.0]])
-    R = np.diag([1.0, -1.0, -1.0]) @ blender_rotation(spec.position_mm, spec.target_mm).T
-    return Camera(spec.name, W, H, K, np.zeros(5), R, -R @ np.asarray(spec.position_mm, float))
+    """The camera a scene specifies, in the OpenCV convention of DESIGN.md (rig.cameras)."""
+    K, R, t = opencv_camera(spec, scene.cameras)
+    return Camera(spec.name, scene.cameras.width, scene.cameras.height, K, np.zeros(5), R, t)
 
 
 @dataclass(frozen=True, eq=False)

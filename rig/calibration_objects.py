@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .cameras import opencv_camera
 from .scene import Scene
 
 WAND_BODY = "wand"
@@ -145,17 +146,8 @@ def _look_at_projector(scene: Scene):
     W, H = c.width, c.height
     cams = []
     for spec in c.camera:
-        C = np.asarray(spec.position_mm, float)
-        f = np.asarray(spec.target_mm, float) - C
-        f /= np.linalg.norm(f)
-        up = np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
-        x = np.cross(f, up)
-        x /= np.linalg.norm(x)
-        y = np.cross(f, x)
-        R = np.stack([x, y, f])
-        fx = spec.lens_mm * W / c.sensor_width_mm
-        cx, cy = (W - 1) / 2 - spec.shift_x * W, (H - 1) / 2 + spec.shift_y * W
-        cams.append((R, C, fx, cx, cy))
+        K, R, t = opencv_camera(spec, c)
+        cams.append((R, np.asarray(spec.position_mm, float), K[0, 0], K[0, 2], K[1, 2]))
 
     def n_views(X: np.ndarray, margin: float) -> int:
         n = 0
