@@ -66,27 +66,36 @@ def _math(nt, op, a=None, b=None):
     return n.outputs[0]
 
 
-def marker_material():
-    mat, nt, out = _new_material("IR_marker")
+def _strobe_lit(name, radiance):
+    """Emission material lit by the rendering camera's strobe at the camera centre.
+
+    radiance(nt, c) builds the radiance at 2 m-normalised gain from c = |dot(I, N)|;
+    the result is scaled by the strobe gain node and falls with 1/d^2.
+    """
+    mat, nt, out = _new_material(name)
     geo = nt.nodes.new("ShaderNodeNewGeometry")
     cam = nt.nodes.new("ShaderNodeCameraData")
     dot = nt.nodes.new("ShaderNodeVectorMath")
     dot.operation = "DOT_PRODUCT"
     nt.links.new(geo.outputs["Incoming"], dot.inputs[0])
     nt.links.new(geo.outputs["Normal"], dot.inputs[1])
-    facing = _math(nt, "ABSOLUTE", dot.outputs["Value"])
+    rad = radiance(nt, _math(nt, "ABSOLUTE", dot.outputs["Value"]))
     gain = nt.nodes.new("ShaderNodeValue")
     gain.name = MARKER_GAIN_NODE
     gain.outputs[0].default_value = 4.0
     d2 = _math(nt, "MULTIPLY", cam.outputs["View Distance"], cam.outputs["View Distance"])
-    num = _math(nt, "MULTIPLY", facing, gain.outputs[0])
-    strength = _math(nt, "DIVIDE", num, d2)
+    strength = _math(nt, "DIVIDE", _math(nt, "MULTIPLY", rad, gain.outputs[0]), d2)
     em = nt.nodes.new("ShaderNodeEmission")
     em.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
     nt.links.new(strength, em.inputs["Strength"])
     nt.links.new(em.outputs[0], out.inputs["Surface"])
     _no_light_sampling(mat)
     return mat
+
+
+def marker_material():
+    """Retroreflective marker: radiance proportional to |dot(I, N)| (limb darkening)."""
+    return _strobe_lit("IR_marker", lambda nt, c: c)
 
 
 def set_strobe_gain(mats, strength):
@@ -111,33 +120,18 @@ def part_material(glints):
     Fresnel and shadowing-masking factors, ~constant near the highlight), at the
     cost of an emission shader. gain = 4 * strobe strength as for the markers.
     """
-    mat, nt, out = _new_material("IR_dark_metal" if glints else "IR_dark")
-    geo = nt.nodes.new("ShaderNodeNewGeometry")
-    cam = nt.nodes.new("ShaderNodeCameraData")
-    dot = nt.nodes.new("ShaderNodeVectorMath")
-    dot.operation = "DOT_PRODUCT"
-    nt.links.new(geo.outputs["Incoming"], dot.inputs[0])
-    nt.links.new(geo.outputs["Normal"], dot.inputs[1])
-    c = _math(nt, "ABSOLUTE", dot.outputs["Value"])
-    rad = _math(nt, "MULTIPLY", c, PART_DIFFUSE)
-    if glints:
-        a2 = GLINT_ALPHA ** 2
-        c2 = _math(nt, "MULTIPLY", c, c)
-        t = _math(nt, "ADD", _math(nt, "MULTIPLY", c2, a2 - 1.0), 1.0)
-        q = _math(nt, "DIVIDE", a2, t)
-        dn = _math(nt, "MULTIPLY", q, q)
-        rad = _math(nt, "ADD", rad, _math(nt, "MULTIPLY", dn, GLINT_PEAK))
-    gain = nt.nodes.new("ShaderNodeValue")
-    gain.name = MARKER_GAIN_NODE
-    gain.outputs[0].default_value = 4.0
-    d2 = _math(nt, "MULTIPLY", cam.outputs["View Distance"], cam.outputs["View Distance"])
-    strength = _math(nt, "DIVIDE", _math(nt, "MULTIPLY", rad, gain.outputs[0]), d2)
-    em = nt.nodes.new("ShaderNodeEmission")
-    em.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    nt.links.new(strength, em.inputs["Strength"])
-    nt.links.new(em.outputs[0], out.inputs["Surface"])
-    _no_light_sampling(mat)
-    return mat
+    def radiance(nt, c):
+        rad = _math(nt, "MULTIPLY", c, PART_DIFFUSE)
+        if glints:
+            a2 = GLINT_ALPHA ** 2
+            c2 = _math(nt, "MULTIPLY", c, c)
+            t = _math(nt, "ADD", _math(nt, "MULTIPLY", c2, a2 - 1.0), 1.0)
+            q = _math(nt, "DIVIDE", a2, t)
+            dn = _math(nt, "MULTIPLY", q, q)
+            rad = _math(nt, "ADD", rad, _math(nt, "MULTIPLY", dn, GLINT_PEAK))
+        return rad
+
+    return _strobe_lit("IR_dark_metal" if glints else "IR_dark", radiance)
 
 
 def ring_material(name, strength):
