@@ -88,61 +88,108 @@ def truth_camera(name, cam_obj, W, H):
 
 
 BORDER_PAD_PX = 4
+# Cost of one extra region render (Cycles call, EXR write and read-back, ~10 ms)
+# in pixel-samples of black background (~0.12 us each): below this saving, two
+# regions are rendered as their bounding rectangle.
+REGION_OVERHEAD_PIXEL_SAMPLES = 80000
+MARKER_PREFIX = "marker:"
 
 
-def render_border(scene, cam_name, cam_obj, W, H):
-    """Pixel region that can be non-black for this camera, as Blender border fractions.
-
-    The world is black, so only pixels covered by some renderable mesh (plus the
-    pixel filter's reach) can be non-zero. Returns (min_x, max_x, min_y, max_y)
-    in Blender's border convention (y from the bottom), None for the full frame,
-    or () when nothing is in view. Pixels outside the region are exactly 0,
-    as in a full-frame render.
-    """
+def _pixel_rects(scene, cam_name, cam_obj, W, H):
+    """[(rect, is_marker)] for every renderable mesh in view: rect = (x0, x1, y0, y1),
+    the pixels (Blender raster, y up, x1 and y1 exclusive) of its projected bounding
+    box padded for the pixel filter; None if a mesh straddles the camera plane."""
     cam = truth_camera(cam_name, cam_obj, W, H)
     K, R, t = (np.array(cam[k]) for k in ("K", "R", "t"))
     dg = bpy.context.evaluated_depsgraph_get()
-    u0 = v0 = np.inf
-    u1 = v1 = -np.inf
     near = cam_obj.data.clip_start / MM
+    rects = []
     for ob in scene.objects:
         if ob.type != "MESH" or ob.hide_render or not getattr(ob, "visible_camera", True):
             continue
         ev = ob.evaluated_get(dg)
         mw = np.array(ev.matrix_world, dtype=np.float64)
         bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64)
-        pw = (bb @ mw[:3, :3].T + mw[:3, 3]) / MM
-        pc = pw @ R.T + t
+        pc = ((bb @ mw[:3, :3].T + mw[:3, 3]) / MM) @ R.T + t
         z = pc[:, 2]
         if np.all(z <= near):
             continue                      # entirely behind the camera (e.g. its own ring)
         if np.any(z <= near):
             return None                   # straddles the camera plane: be conservative
         uv = (pc @ K.T)[:, :2] / z[:, None]
-        u0, v0 = min(u0, uv[:, 0].min()), min(v0, uv[:, 1].min())
-        u1, v1 = max(u1, uv[:, 0].max()), max(v1, uv[:, 1].max())
-    if not np.isfinite(u0):
-        return ()
-    # OpenCV pixel centres are integers: pixel i spans [i-0.5, i+0.5] -> Blender raster i..i+1
-    x0 = max(0, int(np.floor(u0 + 0.5)) - BORDER_PAD_PX)
-    x1 = min(W, int(np.ceil(u1 + 0.5)) + BORDER_PAD_PX)
-    yb0 = max(0, int(np.floor(H - (v1 + 0.5))) - BORDER_PAD_PX)
-    yb1 = min(H, int(np.ceil(H - (v0 + 0.5))) + BORDER_PAD_PX)
-    if x0 >= x1 or yb0 >= yb1:
-        return ()
-    if x0 == 0 and yb0 == 0 and x1 == W and yb1 == H:
+        # OpenCV pixel centres are integers: pixel i spans [i-0.5, i+0.5] -> Blender raster i..i+1
+        x0 = max(0, int(np.floor(uv[:, 0].min() + 0.5)) - BORDER_PAD_PX)
+        x1 = min(W, int(np.ceil(uv[:, 0].max() + 0.5)) + BORDER_PAD_PX)
+        y0 = max(0, int(np.floor(H - (uv[:, 1].max() + 0.5))) - BORDER_PAD_PX)
+        y1 = min(H, int(np.ceil(H - (uv[:, 1].min() + 0.5))) + BORDER_PAD_PX)
+        if x0 < x1 and y0 < y1:
+            rects.append(((x0, x1, y0, y1), ob.name.startswith(MARKER_PREFIX)))
+    return rects
+
+
+def merge_rects(rects, overhead_px):
+    """Greedy merge: join the pair whose bounding rectangle saves most
+    (area(a) + area(b) + overhead_px - area(a u b)) while some pair saves >= 0.
+    Overlapping rectangles may remain (they render the same pixels twice)."""
+    r = np.array(rects, dtype=np.int64).reshape(-1, 4)
+    while len(r) > 1:
+        x0 = np.minimum(r[:, None, 0], r[None, :, 0])
+        x1 = np.maximum(r[:, None, 1], r[None, :, 1])
+        y0 = np.minimum(r[:, None, 2], r[None, :, 2])
+        y1 = np.maximum(r[:, None, 3], r[None, :, 3])
+        area = (r[:, 1] - r[:, 0]) * (r[:, 3] - r[:, 2])
+        saving = area[:, None] + area[None, :] + overhead_px - (x1 - x0) * (y1 - y0)
+        np.fill_diagonal(saving, -1)
+        i, j = np.unravel_index(np.argmax(saving), saving.shape)
+        if saving[i, j] < 0:
+            break
+        union = (x0[i, j], x1[i, j], y0[i, j], y1[i, j])
+        r = np.vstack([np.delete(r, [i, j], axis=0), union])
+    return [tuple(int(v) for v in row) for row in r]
+
+
+def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples):
+    """Pixel regions that can be non-black for this camera, with their Cycles samples.
+
+    The world is black, so only pixels covered by some renderable mesh (plus the
+    pixel filter's reach) can be non-zero. Markers' regions get ``samples`` (their
+    centroids are the measurement), the rest (IR-dark parts, strobe rings)
+    ``part_samples``. Returns [(rect, samples)] with rect = (x0, x1, y0, y1) pixel
+    indices in Blender's raster (y from the bottom, x1 and y1 exclusive), ordered
+    so that marker regions come last (they are composited over the parts);
+    None for one full-frame render at ``samples``; [] when nothing is in view.
+    A pixel's value depends only on its own samples (Cycles seeds each pixel from
+    its image coordinates), not on the region it is rendered in.
+    """
+    rects = _pixel_rects(scene, cam_name, cam_obj, W, H)
+    if rects is None:
         return None
-    return (x0 / W, x1 / W, yb0 / H, yb1 / H)
+    if part_samples == samples:
+        groups = [([r for r, _ in rects], samples)]
+    else:
+        groups = [([r for r, m in rects if not m], part_samples), ([r for r, m in rects if m], samples)]
+    out = []
+    for group, n in groups:
+        if group:
+            out += [(r, n) for r in merge_rects(group, REGION_OVERHEAD_PIXEL_SAMPLES / n)]
+    if out == [((0, W, 0, H), samples)]:
+        return None
+    return out
 
 
-def set_border(scene, border, W, H):
+def set_border(scene, rect, W, H, crop=False):
+    """Render only the pixels rect = (x0, x1, y0, y1) (None: the full frame), into
+    a full-size image (zeros elsewhere) or, with crop, an image of the rect alone.
+
+    Blender truncates border * size to whole pixels; the half-pixel offset makes
+    that exact despite the float32 border fractions.
+    """
     r = scene.render
-    r.use_crop_to_border = False
-    if border is None:
+    r.use_crop_to_border = bool(crop and rect is not None)
+    if rect is None:
         r.use_border = False
         return
-    if border == ():
-        # nothing in view: render a 1-pixel corner region (the image stays black)
-        border = (0.0, 1.0 / W, 0.0, 1.0 / H)
+    x0, x1, y0, y1 = rect
     r.use_border = True
-    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = border
+    r.border_min_x, r.border_max_x = min(1.0, (x0 + 0.5) / W), min(1.0, (x1 + 0.5) / W)
+    r.border_min_y, r.border_max_y = min(1.0, (y0 + 0.5) / H), min(1.0, (y1 + 0.5) / H)

@@ -12,6 +12,12 @@ Schema (version 1)::
                                           # taken relative to the job file's folder)
       "samples": 16,                      # optional (default DEFAULT_SAMPLES): Cycles samples
                                           # per pixel (fixed: no adaptive sampling, no denoising)
+                                          # where a marker can be (its projected bounding box)
+      "part_samples": 4,                  # optional (default: samples): Cycles samples of the
+                                          # other pixels (IR-dark parts, glints, strobe rings)
+      "regions": true,                    # optional (default true): render only the pixels
+                                          # meshes can cover (cameras.render_regions); false
+                                          # renders every image as one full frame at samples
       "seed": 2009,                       # base seed; the Cycles seed of one image is
                                           # (seed + crc32("<capture>/<camera>")) mod 2**31
       "resolution": [659, 493],           # [W, H] pixels, 100 %, pixel aspect 1
@@ -186,6 +192,10 @@ def validate_job(raw, path="<job>"):
         run_dir = os.path.join(os.path.dirname(path), run_dir)
     job["run_dir"] = os.path.normpath(run_dir)
     job["samples"] = c.integer(raw, "samples", "", DEFAULT_SAMPLES, minimum=1)
+    job["part_samples"] = c.integer(raw, "part_samples", "", job["samples"], minimum=1)
+    if job["part_samples"] > job["samples"]:
+        c.fail("part_samples", "%d is more than samples (%d)" % (job["part_samples"], job["samples"]))
+    job["regions"] = c.boolean(raw, "regions", "", True)
     job["seed"] = c.integer(raw, "seed", "", minimum=0)
     res, full = c.get(raw, "resolution", "")
     if (not isinstance(res, list) or len(res) != 2

@@ -13,7 +13,9 @@ import time
 import zlib
 
 import bpy
+import numpy as np
 
+import cameras
 import exrmeta
 
 
@@ -98,8 +100,7 @@ def configure(scene, job):
 
 def render_one(scene, out_path):
     """Render the current scene state to out_path atomically (tmp in same folder + os.replace)."""
-    d = os.path.dirname(out_path)
-    tmp = os.path.join(d, ".%s.tmp%d.exr" % (os.path.basename(out_path), os.getpid()))
+    tmp = _tmp_path(out_path)
     scene.render.filepath = tmp
     try:
         bpy.ops.render.render(write_still=True)
@@ -110,6 +111,68 @@ def render_one(scene, out_path):
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def _tmp_path(out_path, tag=""):
+    d = os.path.dirname(out_path)
+    return os.path.join(d, ".%s%s.tmp%d.exr" % (os.path.basename(out_path), tag, os.getpid()))
+
+
+def render_regions(scene, regions, out_path, W, H):
+    """Render the regions of cameras.render_regions (None: full frame, []: nothing
+    in view) into one full-size EXR at out_path, atomically.
+
+    Each region is rendered on its own, with its samples, and copied into the
+    image in order (marker regions last, over the parts they overlap). A region
+    render is exactly 0 outside its border and every pixel's value depends only
+    on its own samples, so with equal samples the result equals one render of
+    the whole frame, bit for bit (tests/test_blender_render.py).
+    """
+    cy = scene.cycles
+    full = cy.samples
+    if regions is None or len(regions) <= 1:
+        rect, n = regions[0] if regions else (None if regions is None else (0, 1, 0, 1), full)
+        cy.samples = n
+        cameras.set_border(scene, rect, W, H)
+        try:
+            render_one(scene, out_path)
+        finally:
+            cy.samples = full
+        return
+    parts = []
+    acc = np.zeros((H, W, 4), dtype=np.float32)
+    try:
+        for k, (rect, n) in enumerate(regions):
+            part = _tmp_path(out_path, ".r%d" % k)
+            parts.append(part)
+            cy.samples = n
+            cameras.set_border(scene, rect, W, H, crop=True)
+            render_one(scene, part)
+            x0, x1, y0, y1 = rect
+            img = bpy.data.images.load(part, check_existing=False)
+            try:
+                if tuple(img.size) != (x1 - x0, y1 - y0):
+                    raise RuntimeError("region %r of %s rendered as %r pixels" % (rect, out_path, tuple(img.size)))
+                buf = np.empty((y1 - y0) * (x1 - x0) * 4, dtype=np.float32)
+                img.pixels.foreach_get(buf)
+            finally:
+                bpy.data.images.remove(img)
+            acc[y0:y1, x0:x1] = buf.reshape(y1 - y0, x1 - x0, 4)
+        img = bpy.data.images.new("composite", W, H, alpha=True, float_buffer=True)
+        try:
+            img.pixels.foreach_set(acc.ravel())
+            tmp = _tmp_path(out_path)
+            parts.append(tmp)
+            img.save_render(tmp, scene=scene)
+        finally:
+            bpy.data.images.remove(img)
+        exrmeta.strip_volatile(tmp)
+        os.replace(tmp, out_path)
+    finally:
+        cy.samples = full
+        for p in parts:
+            if os.path.exists(p):
+                os.remove(p)
 
 
 def log(msg):

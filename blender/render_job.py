@@ -70,11 +70,11 @@ def _remove_stale_tmp(folder):
                 pass
 
 
-def _region(border, W, H):
-    if border == ():
+def _region(regions):
+    if not regions:
         return "empty"
-    x0, x1, y0, y1 = border
-    return "%dx%d px" % (round((x1 - x0) * W), round((y1 - y0) * H))
+    area = sum((x1 - x0) * (y1 - y0) for (x0, x1, y0, y1), _n in regions)
+    return "%d region%s, %d px" % (len(regions), "" if len(regions) == 1 else "s", area)
 
 
 def run(job_path):
@@ -163,10 +163,10 @@ def run(job_path):
         materials.set_strobe_gain(strobe_mats, c["strobe"]["strength"])
         scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
         W, H = job["resolution"]
-        border = cameras.render_border(scene, cam, cam_objs[cam], W, H)
-        cameras.set_border(scene, border, W, H)
-        dt = render.timed(render.render_one, scene, out)
-        render.log("%s %.2f s" % (tag, dt) + ("" if border is None else " (region %s)" % _region(border, W, H)))
+        regions = (cameras.render_regions(scene, cam, cam_objs[cam], W, H, job["samples"], job["part_samples"])
+                   if job["regions"] else None)
+        dt = render.timed(render.render_regions, scene, regions, out, W, H)
+        render.log("%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions)))
     return 0
 
 

@@ -39,7 +39,8 @@ def _cameras(scene: Scene, names: list[str]) -> list[dict]:
 
 
 def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
-    return {"version": 1, "run_dir": str(Path(run).resolve()), "samples": int(samples), "seed": scene.seed,
+    return {"version": 1, "run_dir": str(Path(run).resolve()), "samples": int(samples),
+            "part_samples": min(int(samples), scene.render.part_samples), "seed": scene.seed,
             "resolution": [scene.cameras.width, scene.cameras.height], "blend_file": None,
             "write_truth": False, "markers_only": False,
             "glints": False,            # matte calibration objects: no stray specular blobs

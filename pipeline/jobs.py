@@ -87,6 +87,7 @@ def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: li
         "version": 1,
         "run_dir": str(Path(run_dir).resolve()),
         "samples": samples,
+        "part_samples": min(samples, sc.render.part_samples),
         "seed": sc.seed,
         "resolution": [sc.cameras.width, sc.cameras.height],
         "blend_file": blend_file,

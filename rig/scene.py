@@ -97,7 +97,11 @@ class Schedule:
 
 @dataclass(frozen=True, kw_only=True)
 class Render:
+    """Cycles settings. Samples are per pixel where a marker can be (its centroid
+    is the measurement; render error ~0.007 px RMS at 32, benchmarks/bench_render.py),
+    part_samples elsewhere (IR-dark parts, glints, strobe rings; never above samples)."""
     samples: int = _f(32, ge=1, le=4096)
+    part_samples: int = _f(4, ge=1, le=4096)
     glints: bool = _f(True)
     strobe_radius_mm: float = _f(40.0, gt=0)
 

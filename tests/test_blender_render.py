@@ -330,3 +330,54 @@ def test_blend_file_plays_every_capture(tiny_run):
     assert p.returncode == 0, p.stderr[-2000:]
     worst = float(p.stdout.split("WORST")[1].split()[0])
     assert worst < 1e-3
+
+
+def _images(run_dir):
+    renders = os.path.join(run_dir, "renders")
+    return {(cap, fn[:-4]): bh.read_exr(os.path.join(renders, cap, fn))
+            for cap in sorted(os.listdir(renders)) for fn in sorted(os.listdir(os.path.join(renders, cap)))}
+
+
+@pytest.mark.parametrize("runtime", RUNTIMES)
+def test_region_renders_equal_full_frame(runtime, tmp_path):
+    """Region rendering (several cropped Cycles renders composited) is exact:
+    with part_samples == samples it gives the full-frame render bit for bit, and
+    with part_samples = 1 every pixel near a marker still has the full samples
+    while the parts' pixels elsewhere do not."""
+    full = tiny_job(tmp_path / "full", regions=False, write_visibility=False)
+    same = tiny_job(tmp_path / "same", write_visibility=False)
+    low = tiny_job(tmp_path / "low", part_samples=1, write_visibility=False)
+    run_job(runtime, full, str(tmp_path / "full"))
+    p = run_job(runtime, same, str(tmp_path / "same"))
+    q = run_job(runtime, low, str(tmp_path / "low"))
+    assert "regions," in p.stdout and "regions," in q.stdout, p.stdout   # compositing exercised
+    ref, a, b = _images(full["run_dir"]), _images(same["run_dir"]), _images(low["run_dir"])
+    assert ref.keys() == a.keys() == b.keys() and len(ref) == 4
+    cams = bh.load_cameras(os.path.join(full["run_dir"], "truth", "cameras.json"))
+    n_near = 0
+    for (cap, cam), img in ref.items():
+        assert np.array_equal(a[(cap, cam)], img), (cap, cam)
+        with open(os.path.join(full["run_dir"], "truth", "markers", cap + ".json")) as f:
+            mk = json.load(f)["markers"]
+        near = np.zeros(img.shape, bool)
+        uv, z = bh.project(cams[cam], list(mk.values()))
+        for (u, v), depth in zip(uv, z):
+            if depth <= 0:
+                continue
+            ui, vi = int(round(u)), int(round(v))
+            if 3 <= ui < img.shape[1] - 3 and 3 <= vi < img.shape[0] - 3:
+                near[vi - 3:vi + 4, ui - 3:ui + 4] = True       # well inside the marker's region
+        n_near += int(near.sum())
+        assert np.array_equal(b[(cap, cam)][near], img[near]), (cap, cam)
+        assert np.all(b[(cap, cam)][img == 0] == 0)              # nothing appears where nothing is
+    assert n_near > 500
+    lit = [(k, img) for k, img in ref.items()]
+    assert any(not np.array_equal(b[k], img) for k, img in lit)  # the parts got 1 sample
+
+
+def test_part_samples_above_samples_rejected(tmp_path):
+    sys.path.insert(0, os.path.join(ROOT, "blender"))
+    from job import JobError, validate_job
+    job = tiny_job(tmp_path, part_samples=64)
+    with pytest.raises(JobError, match="part_samples"):
+        validate_job(job, "tiny_job.json")
