@@ -46,7 +46,7 @@ from .lframe import LFrameError, fit_lframe, triangulate_lframe
 from .triangulation import refine_points, triangulate_dlt
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
-           "label_frames", "calibrate_wand", "calibrate_cameras", "wand_lengths", "transform_cameras",
+           "label_frames", "calibrate_wand", "calibrate_cameras", "wand_lengths", "held_out_lengths", "transform_cameras",
            "format_report"]
 
 
@@ -67,6 +67,8 @@ class WandCalConfig:
     outlier_sigma: float = 6.0       # robust-sigma multiple of the outlier gate
     lframe_scale_tol: float = 0.003  # |scale - 1| above: wand length or L-frame inconsistent
     max_nfev: int = 100
+    held_out_every: int = 10         # every n-th wand frame is left out of the bundle and
+                                     # checks the wand length afterwards (0: none held out)
 
 
 @dataclass
@@ -202,6 +204,19 @@ def wand_lengths(cameras: list[Camera], uv: np.ndarray, labelled: bool = False) 
                 break
     X = _triangulate_wand(cameras, uv)
     return np.linalg.norm(X[:, 0] - X[:, 1], axis=1)
+
+
+def held_out_lengths(cameras: list[Camera], uv: np.ndarray, length_mm: float) -> dict:
+    """Wand-length errors (mm) of wand frames the calibration did not use (uv (C, F, 2, 2))."""
+    if uv.shape[1] == 0:
+        return {"frames": 0, "frames_measured": 0, "length_error_mean_mm": None, "length_error_rms_mm": None,
+                "length_error_max_mm": None}
+    dl = wand_lengths(cameras, uv) - length_mm
+    dl = dl[np.isfinite(dl)]
+    return {"frames": int(uv.shape[1]), "frames_measured": int(dl.size),
+            "length_error_mean_mm": float(dl.mean()) if dl.size else None,
+            "length_error_rms_mm": float(np.sqrt((dl ** 2).mean())) if dl.size else None,
+            "length_error_max_mm": float(np.abs(dl).max()) if dl.size else None}
 
 
 def transform_cameras(cameras: list[Camera], R: np.ndarray, t: np.ndarray, scale: float = 1.0) -> list[Camera]:
@@ -469,7 +484,14 @@ def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     centroids over the static frames), unlabelled; lframe_world (n, 3) mm.
     """
     cfg = cfg or WandCalConfig()
-    cal = calibrate_wand(nominal, uv, length_mm, cfg)
+    uv = np.asarray(uv, float)
+    held = np.zeros(uv.shape[1], bool)
+    if cfg.held_out_every > 1:
+        held[cfg.held_out_every - 1::cfg.held_out_every] = True
+    train = uv.copy()
+    train[:, held] = np.nan
+    cal = calibrate_wand(nominal, train, length_mm, cfg)
+    cal.report["wand"]["held_out"] = held_out_lengths(cal.cameras, uv[:, held], length_mm)
     if lframe_pts is None:
         cal.report["lframe"] = None
         cal.warnings.append("no L-frame: cameras are in the frame of the root camera")
@@ -503,6 +525,11 @@ def format_report(report: dict) -> str:
     w = report["wand"]
     lines.append(f"wand {w['length_mm']:g} mm: {w['frames_used']}/{w['frames']} frames; length error "
                  f"mean {w['length_error_mean_mm']:+.4f} mm, RMS {w['length_error_rms_mm']:.4f} mm")
+    h = w.get("held_out")
+    if h and h["frames_measured"]:
+        lines.append(f"held-out wand frames: {h['frames_measured']}/{h['frames']} measured; length error "
+                     f"mean {h['length_error_mean_mm']:+.4f} mm, RMS {h['length_error_rms_mm']:.4f} mm, "
+                     f"max {h['length_error_max_mm']:.4f} mm")
     b = report["bundle"]
     lines.append(f"bundle: RMS {b['rms_px']:.4f} px over {b['observations']} observations (root {b['root_camera']})")
     lf = report.get("lframe")

@@ -137,6 +137,9 @@ def test_noisy_calibration_accuracy(scene, noisy):
     assert dl.size >= HELD_OUT - 2
     assert abs(dl.mean()) < 0.03 and np.sqrt((dl ** 2).mean()) < 0.05, dl
     assert abs(rep["wand"]["length_error_mean_mm"]) < 0.01
+    h = rep["wand"]["held_out"]                              # every 10th frame, left out of the bundle
+    assert h["frames"] == 30 and h["frames_measured"] >= 28, h
+    assert abs(h["length_error_mean_mm"]) < 0.03 and h["length_error_rms_mm"] < 0.05, h
 
 
 def test_l_frame_sets_world_frame(scene, noisy):
@@ -165,11 +168,14 @@ def test_wrong_wand_length_is_detected(scene):
 
 
 def test_few_frames_warning(scene):
+    kept = []
+
     def few(uv):
         seen = np.flatnonzero(np.isfinite(uv[1, :60, 0, 0]))
         uv[1, seen[15:]] = np.nan
+        kept.extend(f for f in seen[:15] if f % 10 != 9)       # every 10th frame is held out
     cal, _, _ = run_synthetic(scene, 60, NOISE_PX, uv_edit=few)
-    assert any("'cam2' sees only 15 wand frames" in w for w in cal.report["warnings"])
+    assert any(f"'cam2' sees only {len(kept)} wand frames" in w for w in cal.report["warnings"]), cal.report["warnings"]
 
 
 # ------------------------------------------------------------------ rendered, through bpy
