@@ -1,10 +1,13 @@
 """Render cost and centroid accuracy of blender/render_job.py.
 
-    .venv/bin/python benchmarks/bench_render.py [--runtime bpy|blender] [--samples 16]
-                                                [--curve 4,8,16,32,64,128] [--quick]
+    .venv/bin/python benchmarks/bench_render.py [--runtime bpy|blender] [--samples 32]
+                                                [--part-samples 4] [--curve 4,8,16,32,64,128]
 
 1. Seconds per camera-frame at 659 x 493 (median over the images of a job, the
-   first image of each job excluded as warm-up) for
+   first image of each job excluded as warm-up), in one run for each of three
+   ways of rendering (full frame; the regions meshes can cover, all at
+   --samples; the regions with the parts at --part-samples, the pipeline's
+   default), with the speed-up over the full frame, for
    - a manipulator-like scene (3 rails, carriages, legs, platform, base; 24 markers,
      the paper's Figure 4 layout; 8 cameras on a 2.2 m ring; glints on), target 0.6 s
    - the same markers without manipulator meshes (markers_only), target 0.2 s
@@ -159,26 +162,33 @@ def centroid_stats(run_dir):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runtime", choices=["bpy", "blender"], default="bpy")
-    ap.add_argument("--samples", type=int, default=None, help="samples for the cost runs (default: blender/job.py default)")
+    ap.add_argument("--samples", type=int, default=32, help="samples for the cost runs (default: the scenes' [render] samples)")
+    ap.add_argument("--part-samples", type=int, default=4, help="samples of the parts' regions (default: [render] part_samples)")
     ap.add_argument("--curve", default="4,8,16,32,64,128")
     ap.add_argument("--captures", type=int, default=2)
     ap.add_argument("--skip-cost", action="store_true")
     ap.add_argument("--skip-curve", action="store_true")
     a = ap.parse_args()
     sys.path.insert(0, os.path.join(ROOT, "blender"))
-    import job as J
-    samples = a.samples or J.DEFAULT_SAMPLES
+    samples = a.samples
     tmp = tempfile.mkdtemp(prefix="bench_render_")
     print("runtime %s, %d cores, work dir %s" % (a.runtime, os.cpu_count(), tmp))
     if not a.skip_cost:
+        modes = (("full frame", {"regions": False}), ("regions", {}),
+                 ("regions, parts %d" % a.part_samples, {"part_samples": min(a.part_samples, samples)}))
         for label, mo, target in (("manipulator", False, 0.6), ("markers-only", True, 0.2)):
-            d = os.path.join(tmp, label)
-            times = run(a.runtime, manipulator_job(os.path.join(d, "RUN"), samples, mo, a.captures), d)
-            med = statistics.median(times[1:] if len(times) > 2 else times)
-            n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
-            print("cost %-12s samples %3d: %.3f s / camera-frame (median of %d; min %.3f, max %.3f; target %.1f s)"
-                  "  centroids: %d isolated, RMS %.4f px, max %.4f px"
-                  % (label, samples, med, len(times), min(times), max(times), target, n, rms, mx))
+            ref = None
+            for mode, over in modes:
+                d = os.path.join(tmp, label + "_" + str(len(mode)))
+                job = manipulator_job(os.path.join(d, "RUN"), samples, mo, a.captures)
+                job.update(over)
+                times = run(a.runtime, job, d)
+                med = statistics.median(times[1:] if len(times) > 2 else times)
+                ref = ref or med
+                n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
+                print("cost %-12s samples %3d, %-17s: %.3f s / camera-frame (median of %d; min %.3f, max %.3f; "
+                      "target %.1f s; x%.1f faster than full frame)  centroids: %d isolated, RMS %.4f px, max %.4f px"
+                      % (label, samples, mode, med, len(times), min(times), max(times), target, ref / med, n, rms, mx))
     if not a.skip_curve:
         print("centroid error vs samples (markers-only grid, 98 markers over the whole image):")
         for s in [int(x) for x in a.curve.split(",") if x]:

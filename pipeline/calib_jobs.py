@@ -106,7 +106,7 @@ def render_calibration(scene_path: str, run: Path, blender: str | None = None, s
     wave = wand_wave(scene, frames)
     write_calibration_truth(scene, run, wave, camera_names)
     jobs = [("calib_wand", wand_job(scene, run, wave, samples or scene.wand.samples, camera_names)),
-            ("calib_lframe", lframe_job(scene, run, samples or scene.render.samples, camera_names))]
+            ("calib_lframe", lframe_job(scene, run, samples or scene.lframe.samples, camera_names))]
     for name, job in jobs:
         path = run / "jobs" / f"{name}.json"
         write_json(path, job)

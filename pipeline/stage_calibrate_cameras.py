@@ -111,7 +111,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("scene")
     r.add_argument("--out", required=True, type=Path, help="run directory")
     r.add_argument("--blender", help="render with this Blender binary instead of the bpy module")
-    r.add_argument("--samples", type=int, help="Cycles samples (default: the scene's [render] samples)")
+    r.add_argument("--samples", type=int, help="Cycles samples of both captures (default: [wand] samples, [lframe] samples)")
     r.add_argument("--frames", type=int, help="wand frames (default: the scene's [wand] frames)")
     r.add_argument("--truth-only", action="store_true", help="write jobs and RUN/truth, render nothing")
 

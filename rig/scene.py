@@ -159,9 +159,12 @@ class Wand:
     """Dynamic calibration wand: two markers at a known centre distance, waved
     through a box (world mm) for ``frames`` captures ``wand.<k>`` (k = 1..frames)."""
     length_mm: float = _f(240.0, gt=0, le=2000, doc="marker centre to marker centre")
-    frames: int = _f(300, ge=2, le=5000)   # 100 gave 1.5 mm, 0.056 deg; 300: < 1 mm, 0.03 deg
-    volume_min_mm: tuple[float, ...] = _f((-450.0, -450.0, 0.0), n=3)
-    volume_max_mm: tuple[float, ...] = _f((450.0, 450.0, 500.0), n=3)
+    # rendered default scene: a +-450 x 500 mm box, 300 frames gave 0.94 mm, 0.032 deg
+    # (principal point and rotation trade off while the wand stays mid-image); a box
+    # that reaches the image edges, +-650 x 700 mm, 500 frames: 0.66 mm, 0.019 deg
+    frames: int = _f(400, ge=2, le=5000)
+    volume_min_mm: tuple[float, ...] = _f((-650.0, -650.0, 0.0), n=3)
+    volume_max_mm: tuple[float, ...] = _f((650.0, 650.0, 700.0), n=3)
     marker_diameter_mm: float = _f(14.0, gt=0, le=50)
     rod_diameter_mm: float = _f(6.0, gt=0, le=50)
     seed: int = _f(0, ge=0, doc="added to the scene seed for the wand wave")
@@ -185,6 +188,10 @@ class LFrame:
     bar_height_mm: float = _f(12.0, gt=0)
     offset_mm: tuple[float, ...] = _f((0.0, 0.0, 0.0), n=3)
     yaw_deg: float = _f(0.0, ge=-360, le=360)
+    # one static capture sets the world frame of every camera, so its render error
+    # (0.007 px at 32 samples, ~0.005 px floor) is not averaged away: 256 samples
+    # took the L-frame fit residual from 0.012 to 0.008 mm (rendered default scene)
+    samples: int = _f(256, ge=1, le=4096, doc="Cycles samples of the L-frame render")
 
 
 @dataclass(frozen=True, kw_only=True)
