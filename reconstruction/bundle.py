@@ -8,6 +8,12 @@ d_f = R0_f normalize([a_f, b_f, 1]) (gnomonic parametrisation around the
 initial direction: no pole).  The gauge: camera ``fixed`` keeps its extrinsics
 (rotation and position), the wand length fixes the scale.
 
+Optionally a static rigid object of known shape (the L-frame: marker
+coordinates in its own frame) seen in one static capture joins the adjustment
+with its 6-dof pose free; its residuals are weighted by ``StaticObs.weight``
+(wand sigma over its mean-centroid sigma), so the cameras must also agree on
+where its precisely known markers are.
+
 Units: mm, px.
 """
 from __future__ import annotations
@@ -21,7 +27,7 @@ from scipy.sparse import coo_matrix
 
 from .camera import Camera
 
-__all__ = ["WandObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
+__all__ = ["WandObs", "StaticObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
 
 N_INTR = 6   # fx, fy, cx, cy, k1, k2
 N_EXTR = 6   # rvec, t
@@ -44,6 +50,20 @@ class WandObs:
 
 
 @dataclass
+class StaticObs:
+    """A rigid object of known shape in one static capture: marker ``marker`` (index
+    into ``local``, (M, 3) mm in the object frame) seen by camera ``cam`` at ``uv``
+    (K, 2) distorted px; initial pose object -> gauge frame X = R(rvec0) x + t0."""
+    local: np.ndarray
+    cam: np.ndarray
+    marker: np.ndarray
+    uv: np.ndarray
+    rvec0: np.ndarray
+    t0: np.ndarray
+    weight: float = 1.0
+
+
+@dataclass
 class BundleResult:
     cameras: list[Camera]
     centres: np.ndarray        # (F, 3) mm
@@ -52,6 +72,9 @@ class BundleResult:
     cost: float
     nfev: int
     status: str
+    static_R: np.ndarray | None = None          # object -> gauge frame rotation
+    static_t: np.ndarray | None = None          # (3,) mm
+    static_residuals: np.ndarray | None = None  # (K, 2) px, unweighted
 
 
 def rodrigues(rvec: np.ndarray) -> np.ndarray:
@@ -90,21 +113,23 @@ def project_params(rvec, t, intr, X):
 
 
 class _Layout:
-    def __init__(self, C: int, F: int, fixed: int):
+    def __init__(self, C: int, F: int, fixed: int, static: bool = False):
         self.C, self.F, self.fixed = C, F, fixed
         self.free = [c for c in range(C) if c != fixed]
         self.extr_col = {c: N_EXTR * k for k, c in enumerate(self.free)}
         self.intr0 = N_EXTR * len(self.free)
         self.frame0 = self.intr0 + N_INTR * C
-        self.n = self.frame0 + N_FRAME * F
+        self.static0 = self.frame0 + N_FRAME * F
+        self.n = self.static0 + (6 if static else 0)
 
 
 def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, directions: np.ndarray,
                   length_mm: float, fixed: int = 0, loss: str = "soft_l1", f_scale_px: float = 0.1,
-                  max_nfev: int = 200, fix_distortion: bool = False) -> BundleResult:
-    """Refine cameras and wand poses; see the module docstring."""
+                  max_nfev: int = 200, fix_distortion: bool = False,
+                  static: StaticObs | None = None) -> BundleResult:
+    """Refine cameras and wand poses (and the static object's pose); see the module docstring."""
     C, F = len(cameras), len(centres)
-    L = _Layout(C, F, fixed)
+    L = _Layout(C, F, fixed, static is not None)
     R0f = rot_z_to(np.asarray(directions, float))
     rv0 = np.array([cv2.Rodrigues(c.R)[0].ravel() for c in cameras])
     t0 = np.array([c.t for c in cameras])
@@ -115,8 +140,11 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     for c, cam in enumerate(cameras):
         x0[L.intr0 + N_INTR * c:L.intr0 + N_INTR * (c + 1)] = [cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2],
                                                                cam.dist[0], cam.dist[1]]
-    fr = x0[L.frame0:].reshape(F, N_FRAME)
+    fr = x0[L.frame0:L.static0].reshape(F, N_FRAME)
     fr[:, :3] = centres
+    if static is not None:
+        x0[L.static0:L.static0 + 3] = np.asarray(static.rvec0, float).ravel()
+        x0[L.static0 + 3:L.static0 + 6] = np.asarray(static.t0, float).ravel()
     sign = np.where(obs.marker == 0, 0.5, -0.5) * length_mm
     cam_i, frm_i = obs.cam, obs.frame
     dist_cols = []
@@ -129,7 +157,7 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
             rv[c] = x[L.extr_col[c]:L.extr_col[c] + 3]
             tt[c] = x[L.extr_col[c] + 3:L.extr_col[c] + 6]
         intr = x[L.intr0:L.frame0].reshape(C, N_INTR)
-        f = x[L.frame0:].reshape(F, N_FRAME)
+        f = x[L.frame0:L.static0].reshape(F, N_FRAME)
         v = np.concatenate([f[:, 3:5], np.ones((F, 1))], axis=1)
         d = np.einsum("fij,fj->fi", R0f, v / np.linalg.norm(v, axis=1, keepdims=True))
         return rv, tt, intr, f[:, :3], d
@@ -140,7 +168,16 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
             x[dist_cols] = 0.0
         rv, tt, intr, cen, d = unpack(x)
         X = cen[frm_i] + sign[:, None] * d[frm_i]
-        return (project_params(rv[cam_i], tt[cam_i], intr[cam_i], X) - obs.uv).ravel()
+        r = (project_params(rv[cam_i], tt[cam_i], intr[cam_i], X) - obs.uv).ravel()
+        if static is None:
+            return r
+        return np.concatenate([r, static.weight * static_resid(x, rv, tt, intr).ravel()])
+
+    def static_resid(x, rv, tt, intr):
+        Ro = rodrigues(x[L.static0:L.static0 + 3])[0]
+        Xs = static.local[static.marker] @ Ro.T + x[L.static0 + 3:L.static0 + 6]
+        sc = static.cam
+        return project_params(rv[sc], tt[sc], intr[sc], Xs) - static.uv
 
     N = len(obs)
     cols = [L.intr0 + N_INTR * cam_i[:, None] + np.arange(N_INTR), L.frame0 + N_FRAME * frm_i[:, None] + np.arange(N_FRAME)]
@@ -153,7 +190,19 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     ok = cc >= 0
     r_all = np.concatenate([2 * rr[ok], 2 * rr[ok] + 1])
     c_all = np.concatenate([cc[ok], cc[ok]])
-    S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(2 * N, L.n))
+    n_rows = 2 * N
+    if static is not None:
+        K = len(static.cam)
+        sec = np.array([L.extr_col.get(c, -1) for c in range(C)])[static.cam]
+        scols = np.concatenate([L.intr0 + N_INTR * static.cam[:, None] + np.arange(N_INTR),
+                                np.where(sec[:, None] >= 0, sec[:, None] + np.arange(N_EXTR), -1),
+                                np.broadcast_to(L.static0 + np.arange(6), (K, 6))], axis=1)
+        srr = np.repeat(np.arange(K), scols.shape[1]).reshape(K, -1)
+        sok = scols >= 0
+        r_all = np.concatenate([r_all, n_rows + 2 * srr[sok], n_rows + 2 * srr[sok] + 1])
+        c_all = np.concatenate([c_all, scols[sok], scols[sok]])
+        n_rows += 2 * K
+    S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(n_rows, L.n))
     res = least_squares(resid, x0, jac_sparsity=S.tocsr(), loss=loss, f_scale=f_scale_px, x_scale="jac",
                         method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10,
                         tr_solver="lsmr", tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 5000})
@@ -166,4 +215,9 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
         fx, fy, cx, cy, k1, k2 = intr[c]
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
         cams.append(Camera(cam.name, cam.width, cam.height, K, [k1, k2, 0, 0, 0], rodrigues(rv[c])[0], tt[c]))
-    return BundleResult(cams, cen, d, resid(x).reshape(-1, 2), float(res.cost), int(res.nfev), res.message)
+    out = BundleResult(cams, cen, d, resid(x)[:2 * N].reshape(-1, 2), float(res.cost), int(res.nfev), res.message)
+    if static is not None:
+        out.static_R = rodrigues(x[L.static0:L.static0 + 3])[0]
+        out.static_t = x[L.static0 + 3:L.static0 + 6].copy()
+        out.static_residuals = static_resid(x, rv, tt, intr)
+    return out

@@ -38,6 +38,7 @@ class ReconConfig:
     sigma_sys_px: float = 0.011   # systematic centroid error floor of the mean (px): the RMS centroid bias of 16-sample renders (benchmarks/bench_render.py)
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
     outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
+    full_presence: float = 0.95   # a view seen in fewer frames is a partial view (below)
     match: MatchConfig = field(default_factory=MatchConfig)
     label: LabelConfig = field(default_factory=LabelConfig)
 
@@ -197,6 +198,20 @@ def reconstruct_capture(
         s = tracks[:, c] >= 0
         if np.any(s):
             nobs[c, s] = np.isfinite(per_cam_xy[c][:, tracks[s, c], 0]).sum(0)
+    # partial views: a blob that comes and goes under the sensor noise is at the
+    # edge of visibility, most often a crescent of a partly occluded marker whose
+    # centroid is off by tenths of a pixel while its frame-to-frame scatter makes it
+    # look merely noisy (the residual gate below would keep it); drop it where the
+    # point keeps two or more views seen in (nearly) every frame
+    partial = (tracks >= 0) & (nobs.T < cfg.full_presence * F)
+    full = ((tracks >= 0) & ~partial).sum(1) >= 2
+    drop = partial & full[:, None]
+    n_partial = int(drop.sum())
+    tracks[drop] = -1
+    nobs[drop.T] = 0
+    if n_partial:
+        warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
+                        f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
     # outlier views (occluded / crescent / split blobs): the mean centroid of a
     # view disagrees with the others by more than its sigma of the mean allows
     sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)

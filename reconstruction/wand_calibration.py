@@ -40,9 +40,9 @@ import cv2
 import numpy as np
 
 from .blobs import Blobs
-from .bundle import BundleResult, WandObs, bundle_adjust
+from .bundle import BundleResult, StaticObs, WandObs, bundle_adjust
 from .camera import Camera
-from .lframe import LFrameError, fit_lframe, triangulate_lframe
+from .lframe import LFrameError, fit_lframe, identify_markers, triangulate_lframe
 from .triangulation import refine_points, triangulate_dlt
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
@@ -69,6 +69,10 @@ class WandCalConfig:
     max_nfev: int = 100
     held_out_every: int = 10         # every n-th wand frame is left out of the bundle and
                                      # checks the wand length afterwards (0: none held out)
+    lframe_in_bundle: bool = True    # final bundle with the L-frame's markers (known shape, pose free)
+    lframe_sigma_px: float = 0.008   # L-frame mean centroids: sensor noise / sqrt(120 frames)
+                                     # ~0.004 px and the 256-sample render error ~0.005 px
+    lframe_match_px: float = 1.5     # projected identified L-frame marker to its blob
 
 
 @dataclass
@@ -491,26 +495,81 @@ def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     train = uv.copy()
     train[:, held] = np.nan
     cal = calibrate_wand(nominal, train, length_mm, cfg)
-    cal.report["wand"]["held_out"] = held_out_lengths(cal.cameras, uv[:, held], length_mm)
     if lframe_pts is None:
         cal.report["lframe"] = None
         cal.warnings.append("no L-frame: cameras are in the frame of the root camera")
-        return cal
-    X, nv = triangulate_lframe(cal.cameras, lframe_pts)
+    else:
+        _apply_lframe(cal, nominal, lframe_pts, np.asarray(lframe_world, float), length_mm, cfg)
+    cal.report["wand"]["held_out"] = held_out_lengths(cal.cameras, uv[:, held], length_mm)
+    return cal
+
+
+def _lframe_observations(cams: list[Camera], pts: list[np.ndarray], X: np.ndarray, tol_px: float):
+    """Label each camera's L-frame blobs by the nearest projection of the identified
+    markers X (n, 3), mutual nearest within tol_px: (cam, marker, uv) arrays."""
+    cam_i, mk_i, uvs = [], [], []
+    for c, cam in enumerate(cams):
+        p = np.asarray(pts[c], float).reshape(-1, 2)
+        if not len(p):
+            continue
+        d = np.linalg.norm(cam.project(X)[:, None] - p[None], axis=2)        # (n, n_c)
+        for m in range(len(X)):
+            j = int(np.argmin(d[m]))
+            if d[m, j] < tol_px and int(np.argmin(d[:, j])) == m:
+                cam_i.append(c)
+                mk_i.append(m)
+                uvs.append(p[j])
+    return np.array(cam_i, int), np.array(mk_i, int), np.array(uvs, float).reshape(-1, 2)
+
+
+def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndarray], world: np.ndarray,
+                  length_mm: float, cfg: WandCalConfig) -> None:
+    """L-frame: identify its markers (distance pattern), check the wand length
+    against its size, optionally refine cameras and wand poses together with its
+    markers (its pose free, its shape known), then move everything to its frame."""
+    X, _ = triangulate_lframe(cal.cameras, pts)
     try:
-        fit = fit_lframe(X, np.asarray(lframe_world, float), scale_tol=cfg.lframe_scale_tol)
+        fit = fit_lframe(X, world, scale_tol=cfg.lframe_scale_tol)
     except LFrameError as e:
         raise CalibrationError(str(e)) from None
-    cams = transform_cameras(cal.cameras, fit.R, fit.t)
-    Xw = fit.measured @ fit.R.T + fit.t
-    cal.cameras = cams
-    cal.centres = cal.centres @ fit.R.T + fit.t
-    cal.directions = cal.directions @ fit.R.T
-    cal.report["lframe"] = {"markers": int(len(lframe_world)), "points_reconstructed": int(len(X)),
+    # pose of the L-frame (world) in the gauge frame: x_gauge = Ro x_world + to
+    Ro, to = fit.R.T, -fit.R.T @ fit.t
+    joint = None
+    if cfg.lframe_in_bundle:
+        cam_i, mk_i, luv = _lframe_observations(cal.cameras, pts, fit.measured, cfg.lframe_match_px)
+        fidx = np.flatnonzero(np.all(np.isfinite(cal.centres), axis=1))
+        uvf = cal.uv[:, fidx]
+        obs = _obs(uvf, np.all(np.isfinite(uvf), axis=(2, 3)))
+        sigma_wand = cal.report["bundle"]["rms_px"] / np.sqrt(2.0)
+        weight = float(sigma_wand / cfg.lframe_sigma_px)
+        static = StaticObs(world, cam_i, mk_i, luv, cv2.Rodrigues(Ro)[0].ravel(), to, weight)
+        root = [c.name for c in nominal].index(cal.report["bundle"]["root_camera"])
+        res = bundle_adjust(cal.cameras, obs, cal.centres[fidx], cal.directions[fidx], length_mm, fixed=root,
+                            f_scale_px=cfg.f_scale_px, max_nfev=cfg.max_nfev, static=static)
+        Ro, to = res.static_R, res.static_t
+        cal.cameras = res.cameras
+        cal.centres[fidx], cal.directions[fidx] = res.centres, res.directions
+        Xb = np.stack([res.centres + 0.5 * length_mm * res.directions,
+                       res.centres - 0.5 * length_mm * res.directions], axis=1)
+        cal.report["cameras"] = _per_camera(res.cameras, obs, res.residuals, Xb, np.ones(len(obs), bool),
+                                            len(nominal))
+        cal.report["bundle"]["with_lframe"] = {
+            "observations": int(len(cam_i)), "weight": weight, "nfev": res.nfev,
+            "wand_rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())),
+            "lframe_rms_px": float(np.sqrt((res.static_residuals ** 2).sum(1).mean())) if len(cam_i) else None}
+        joint = cal.report["bundle"]["with_lframe"]
+    # world = Ro^T (gauge - to)
+    R, t = Ro.T, -Ro.T @ to
+    cal.cameras = transform_cameras(cal.cameras, R, t)
+    cal.centres = cal.centres @ R.T + t
+    cal.directions = cal.directions @ R.T
+    Xw, _ = triangulate_lframe(cal.cameras, pts)
+    idx, _ = identify_markers(Xw, world)
+    resid = world - Xw[idx]
+    cal.report["lframe"] = {"markers": int(len(world)), "points_reconstructed": int(len(X)),
                             "scale": fit.scale, "scale_error_percent": 100 * (fit.scale - 1),
-                            "rms_mm": fit.rms_mm,
-                            "residuals_mm": (np.asarray(lframe_world) - Xw).tolist()}
-    return cal
+                            "rms_mm": float(np.sqrt((resid ** 2).sum(1).mean())),
+                            "residuals_mm": resid.tolist(), "in_bundle": joint is not None}
 
 
 def format_report(report: dict) -> str:

@@ -125,7 +125,8 @@ def test_noisy_calibration_accuracy(scene, noisy):
     rep = cal.report
     assert rep["bundle"]["rms_px"] < 0.05                   # ~ sqrt(2) x 0.03 px
     for p in rep["cameras"]:
-        assert p["frames"] >= 200 and p["image_rms_px"] < 0.05 and p["world_rms_mm"] < 0.15
+        # the wave fills the images, so a camera sees ~60 % of the 270 bundle frames
+        assert p["frames"] >= 140 and p["image_rms_px"] < 0.05 and p["world_rms_mm"] < 0.15
     assert dC.max() < 1.5, dC
     assert np.sqrt((dC ** 2).mean()) < 1.0, dC
     assert dA.max() < 0.04, dA
