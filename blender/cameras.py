@@ -164,14 +164,21 @@ def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples):
     rects = _pixel_rects(scene, cam_name, cam_obj, W, H)
     if rects is None:
         return None
-    if part_samples == samples:
-        groups = [([r for r, _ in rects], samples)]
-    else:
-        groups = [([r for r, m in rects if not m], part_samples), ([r for r, m in rects if m], samples)]
-    out = []
-    for group, n in groups:
-        if group:
-            out += [(r, n) for r in merge_rects(group, REGION_OVERHEAD_PIXEL_SAMPLES / n)]
+    def plan(groups):
+        out = []
+        for group, n in groups:
+            if group:
+                out += [(r, n) for r in merge_rects(group, REGION_OVERHEAD_PIXEL_SAMPLES / n)]
+        return out
+
+    def cost(p):
+        return sum((r[1] - r[0]) * (r[3] - r[2]) * n + REGION_OVERHEAD_PIXEL_SAMPLES for r, n in p)
+
+    out = plan([([r for r, _ in rects], samples)])
+    if part_samples != samples:     # parts at fewer samples, unless one render is cheaper (a wand)
+        split = plan([([r for r, m in rects if not m], part_samples), ([r for r, m in rects if m], samples)])
+        if cost(split) < cost(out):
+            out = split
     if out == [((0, W, 0, H), samples)]:
         return None
     return out
