@@ -210,17 +210,29 @@ def wand_lengths(cameras: list[Camera], uv: np.ndarray, labelled: bool = False) 
     return np.linalg.norm(X[:, 0] - X[:, 1], axis=1)
 
 
-def held_out_lengths(cameras: list[Camera], uv: np.ndarray, length_mm: float) -> dict:
-    """Wand-length errors (mm) of wand frames the calibration did not use (uv (C, F, 2, 2))."""
+def held_out_lengths(cameras: list[Camera], uv: np.ndarray, length_mm: float, min_views: int = 4) -> dict:
+    """Wand-length errors (mm) of wand frames the calibration did not use (uv (C, F, 2, 2)).
+
+    The mean (with its standard error) is the calibration's scale error; the RMS
+    of one frame is mostly the single-frame centroid noise (a moving wand is seen
+    once), so it is also given over the frames both markers of which at least
+    ``min_views`` cameras see."""
+    none = {"frames": int(uv.shape[1]), "frames_measured": 0, "length_error_mean_mm": None,
+            "length_error_sem_mm": None, "length_error_rms_mm": None, "length_error_max_mm": None,
+            "min_views": min_views, "frames_min_views": 0, "length_error_rms_min_views_mm": None}
     if uv.shape[1] == 0:
-        return {"frames": 0, "frames_measured": 0, "length_error_mean_mm": None, "length_error_rms_mm": None,
-                "length_error_max_mm": None}
+        return none
     dl = wand_lengths(cameras, uv) - length_mm
-    dl = dl[np.isfinite(dl)]
-    return {"frames": int(uv.shape[1]), "frames_measured": int(dl.size),
-            "length_error_mean_mm": float(dl.mean()) if dl.size else None,
-            "length_error_rms_mm": float(np.sqrt((dl ** 2).mean())) if dl.size else None,
-            "length_error_max_mm": float(np.abs(dl).max()) if dl.size else None}
+    views = np.all(np.isfinite(uv), axis=(2, 3)).sum(0)
+    ok = np.isfinite(dl)
+    d, dv = dl[ok], dl[ok & (views >= min_views)]
+    if not d.size:
+        return none
+    return {**none, "frames_measured": int(d.size), "length_error_mean_mm": float(d.mean()),
+            "length_error_sem_mm": float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else None,
+            "length_error_rms_mm": float(np.sqrt((d ** 2).mean())), "length_error_max_mm": float(np.abs(d).max()),
+            "frames_min_views": int(dv.size),
+            "length_error_rms_min_views_mm": float(np.sqrt((dv ** 2).mean())) if dv.size else None}
 
 
 def transform_cameras(cameras: list[Camera], R: np.ndarray, t: np.ndarray, scale: float = 1.0) -> list[Camera]:
@@ -586,9 +598,13 @@ def format_report(report: dict) -> str:
                  f"mean {w['length_error_mean_mm']:+.4f} mm, RMS {w['length_error_rms_mm']:.4f} mm")
     h = w.get("held_out")
     if h and h["frames_measured"]:
+        sem = f" +- {h['length_error_sem_mm']:.4f}" if h["length_error_sem_mm"] is not None else ""
         lines.append(f"held-out wand frames: {h['frames_measured']}/{h['frames']} measured; length error "
-                     f"mean {h['length_error_mean_mm']:+.4f} mm, RMS {h['length_error_rms_mm']:.4f} mm, "
+                     f"mean {h['length_error_mean_mm']:+.4f}{sem} mm, RMS {h['length_error_rms_mm']:.4f} mm, "
                      f"max {h['length_error_max_mm']:.4f} mm")
+        if h["frames_min_views"]:
+            lines.append(f"  seen by >= {h['min_views']} cameras: {h['frames_min_views']} frames, "
+                         f"RMS {h['length_error_rms_min_views_mm']:.4f} mm")
     b = report["bundle"]
     lines.append(f"bundle: RMS {b['rms_px']:.4f} px over {b['observations']} observations (root {b['root_camera']})")
     lf = report.get("lframe")

@@ -161,8 +161,9 @@ class Wand:
     length_mm: float = _f(240.0, gt=0, le=2000, doc="marker centre to marker centre")
     # rendered default scene: a +-450 x 500 mm box, 300 frames gave 0.94 mm, 0.032 deg
     # (principal point and rotation trade off while the wand stays mid-image); a box
-    # that reaches the image edges, +-650 x 700 mm, 500 frames: 0.66 mm, 0.019 deg
-    frames: int = _f(400, ge=2, le=5000)
+    # that reaches the image edges, +-650 x 700 mm, 500 frames: 0.66 mm, 0.019 deg;
+    # the rest is the principal point, held by the number of frames (a Vicon wave has thousands)
+    frames: int = _f(800, ge=2, le=5000)
     volume_min_mm: tuple[float, ...] = _f((-650.0, -650.0, 0.0), n=3)
     volume_max_mm: tuple[float, ...] = _f((650.0, 650.0, 700.0), n=3)
     marker_diameter_mm: float = _f(14.0, gt=0, le=50)

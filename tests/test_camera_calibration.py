@@ -181,22 +181,21 @@ def test_few_frames_warning(scene):
 
 # ------------------------------------------------------------------ rendered, through bpy
 
-RENDER_FRAMES = 40
-RENDER_SAMPLES = 4
+RENDER_FRAMES = 160
+RENDER_SAMPLES = None      # the scene's: [wand] samples 8, [lframe] samples 256
 
 
 def test_rendered_wand_calibration(tmp_path):
-    """Render the real scene's wand wave (RENDER_FRAMES frames, RENDER_SAMPLES samples: about
-    2.5x faster than blender/job.py's DEFAULT_SAMPLES = 16 at a somewhat larger centroid
-    error) and L-frame, calibrate through `prs-mocap calibrate-cameras` with RUN/truth
-    removed, and compare with the truth cameras (pipeline.jobs.nominal_camera).
+    """Render the real scene's wand wave (RENDER_FRAMES frames at its [wand] samples) and
+    L-frame, calibrate through `prs-mocap calibrate-cameras` with RUN/truth removed, and
+    compare with the truth cameras (pipeline.jobs.nominal_camera).
 
-    Tolerances: rendered centroids carry ~0.08 px per axis (one noisy frame per wand
-    frame, 4 samples, small rendering bias) vs 0.03 px in the synthetic test, and 40
-    frames vs 300: measured here 3.4 mm centre, 0.15 deg, 0.2 % focal, 0.12 px RMS
-    (60 frames at 16 samples: 3.0 mm, 0.12 deg, 0.14 %, 0.11 px).  The bounds are ~2x
-    that; a broken chain (wrong labels, wrong gauge, wrong scale) gives cm, degrees
-    and percent.  3D wand lengths must hold to 0.25 mm RMS.
+    Tolerances: measured here 0.72 mm centre, 0.044 deg, 0.028 % focal, ~0.06 px RMS
+    with 160 frames (the default 800 give 0.46 mm, 0.013 deg, 0.024 %: the orientation
+    error is the principal point's, which the number of frames holds).  The bounds are
+    ~2x that; a broken chain (wrong labels, wrong gauge, wrong scale) gives cm, degrees
+    and percent.  The mean 3D wand length (scale) must hold to 0.03 mm (~4 standard
+    errors of ~130 frames of 0.08 mm single-frame scatter).
     """
     from pipeline.calib_jobs import render_calibration
     from pipeline.cli import main
@@ -214,10 +213,11 @@ def test_rendered_wand_calibration(tmp_path):
     print(f"render {render_s:.0f} s; centre {dC.max():.3f} mm, angle {dA.max():.4f} deg, focal {dF.max():.4f} %")
     from pipeline.fileio import read_json
     rep = read_json(run / "cameras" / "report.json")
-    assert rep["bundle"]["rms_px"] < 0.2
-    assert dC.max() < 6.0, dC
-    assert dA.max() < 0.3, dA
-    assert dF.max() < 0.5, dF
-    assert abs(rep["wand"]["length_error_mean_mm"]) < 0.1
-    assert rep["wand"]["length_error_rms_mm"] < 0.25
-    assert abs(rep["lframe"]["scale_error_percent"]) < 0.2
+    assert rep["bundle"]["rms_px"] < 0.1
+    assert dC.max() < 1.5, dC
+    assert dA.max() < 0.1, dA
+    assert dF.max() < 0.06, dF
+    assert abs(rep["wand"]["length_error_mean_mm"]) < 0.03
+    assert rep["wand"]["length_error_rms_mm"] < 0.15
+    assert abs(rep["lframe"]["scale_error_percent"]) < 0.05
+    assert rep["lframe"]["in_bundle"] and rep["lframe"]["rms_mm"] < 0.03
