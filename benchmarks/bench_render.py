@@ -151,9 +151,9 @@ def centroid_stats(run_dir):
         with open(os.path.join(run_dir, "truth", "markers", cap + ".json")) as f:
             mk = json.load(f)["markers"]
         for fn in sorted(os.listdir(os.path.join(renders, cap))):
-            # isolated, not partly occluded (blob area >= 80 % of the expected disc)
+            # isolated, not partly occluded (blob area >= 90 % of the expected disc)
             e, _ = bh.match_markers(bh.read_exr(os.path.join(renders, cap, fn)), cams[fn[:-4]], mk,
-                                    marker_diameter_mm=14.0, min_area_frac=0.8)
+                                    marker_diameter_mm=14.0, min_area_frac=0.9)
             r += [math.hypot(*v) for v in e.values()]
     r = np.array(r)
     return len(r), float(np.sqrt(np.mean(r ** 2))) if len(r) else float("nan"), float(r.max()) if len(r) else float("nan")

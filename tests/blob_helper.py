@@ -70,15 +70,18 @@ def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0
     W, H = cam["width"], cam["height"]
     errs = {}
     for k, (lab, p, depth) in enumerate(zip(labels, uv, z)):
-        near = np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1])
-        near[k] = np.inf
-        if len(b) and near.min() < isolation * np.median(b[:, 4]):
-            continue                          # another marker projects close by (overlap)
         if depth <= 0 or not (5 <= p[0] <= W - 6 and 5 <= p[1] <= H - 6) or len(b) == 0:
             continue
         d = np.hypot(b[:, 0] - p[0], b[:, 1] - p[1])
         i = int(np.argmin(d))
         if d[i] > max_dist:
+            continue
+        near = np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1])
+        near[k] = np.inf
+        # another marker projects close by (overlap): within `isolation` diameters of
+        # this marker's blob or disc (not the median blob, which small glints pull down)
+        size = max(b[i, 4], cam["K"][0][0] * marker_diameter_mm / depth if marker_diameter_mm else 0.0)
+        if near.min() < isolation * size:
             continue
         others = np.delete(b, i, axis=0)
         if len(others):

@@ -26,7 +26,8 @@ def centroid_errors(run: Path, capture: str) -> np.ndarray:
     out = []
     for name, cam in cams.items():
         img = bh.read_exr(run / "renders" / capture / f"{name}.exr")
-        errs, _ = bh.match_markers(img, cam, markers, marker_diameter_mm=14.0, min_area_frac=0.85)
+        # a blob under 90 % of the disc is a partly occluded crescent (0.86 of it is 1.1 px off)
+        errs, _ = bh.match_markers(img, cam, markers, marker_diameter_mm=14.0, min_area_frac=0.9)
         out += [np.hypot(*e) for e in errs.values()]
     return np.array(out)
 
@@ -51,8 +52,10 @@ def test_default_scene_centroids(which, rendered_run, blender_run):
 
 
 def _hashes(run: Path) -> dict[str, str]:
+    """Final renders only: a killed job leaves hidden temp files (.<camera>.exr...tmp<pid>.exr),
+    which the next run removes."""
     return {str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted((run / "renders").rglob("*.exr"))}
+            for p in sorted((run / "renders").rglob("*.exr")) if not p.name.startswith(".")}
 
 
 def test_killed_render_resumes_with_identical_files(tmp_path):
@@ -65,8 +68,8 @@ def test_killed_render_resumes_with_identical_files(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *args, "--out", str(cut)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     t0 = time.monotonic()
-    while not list((cut / "renders").rglob("*.exr")) and time.monotonic() - t0 < 300:
-        time.sleep(0.05)
+    while not ((cut / "renders").is_dir() and _hashes(cut)) and time.monotonic() - t0 < 300:
+        time.sleep(0.05)                           # until the first final image lands
     os.killpg(proc.pid, signal.SIGKILL)            # the job and its Blender child, mid-render
     proc.wait()
     done = _hashes(cut)
@@ -75,3 +78,4 @@ def test_killed_render_resumes_with_identical_files(tmp_path):
     p = prs_mocap(*args, "--out", str(cut))
     assert p.stdout.count("skipped (exists)") == len(done)
     assert _hashes(cut) == ref
+    assert not [q for q in (cut / "renders").rglob("*") if q.name.startswith(".")]   # temp files cleaned
