@@ -4,7 +4,9 @@ Deterministic: Cycles CPU, fixed samples, no adaptive sampling, no denoising,
 seed = (job seed + crc32("<capture>/<camera>")) mod 2**31, no metadata stamps and
 Cycles' render-time header fields stripped (exrmeta.py), so re-rendering an image
 gives the same bytes. EXR: float32, RGB (R = G = B), ZIP, full 659 x 493 even
-when only a border region is rendered (the rest is exactly 0).
+when only some regions are rendered (cropped renders composited; the rest is
+exactly 0). A composited image is written through a Blender image
+(``save_render``), so its header lacks Cycles' sample-count attribute.
 """
 
 import os
