@@ -14,7 +14,11 @@ L-frame jobs (resumable: existing renders are skipped).
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
 import re
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +48,21 @@ def wand_captures(run: Path) -> list[str]:
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
 
 
+def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor, masks, cid: str) -> list[Blobs | None]:
+    """Valid blobs of one wand frame in every camera (one noisy sensor frame each; None: no image)."""
+    out: list[Blobs | None] = []
+    for cam in names:
+        try:
+            img = read_render(run, cid, cam)
+        except ExrError:
+            out.append(None)
+            continue
+        frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor))
+        b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
+        out.append(b.select(b.valid))
+    return out
+
+
 def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
     run = Path(run)
     scene = load_scene(run / "scene.toml")
@@ -58,15 +77,16 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     if not ids:
         raise FileNotFoundError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
     blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
-    for f, cid in enumerate(ids):
-        for c, cam in enumerate(names):
-            try:
-                img = read_render(run, cid, cam)
-            except ExrError:
-                continue
-            frame = next(sensor.iter_frames(img, frame_rng(scene.seed, cid, cam), n_frames=1, floor=floor))
-            b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
-            blobs[c][f] = b.select(b.valid)
+    task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor, masks)
+    workers = min(os.cpu_count() or 1, 8)
+    if workers > 1 and len(ids) > 50:     # images are independent: spread them over the cores
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            per_frame = list(pool.map(task, ids, chunksize=max(1, len(ids) // (8 * workers))))
+    else:
+        per_frame = [task(cid) for cid in ids]
+    for f, row in enumerate(per_frame):
+        for c, b in enumerate(row):
+            blobs[c][f] = b
     uv = wand_uv(blobs)
     log(f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
         + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names)))
