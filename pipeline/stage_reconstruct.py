@@ -12,6 +12,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -63,16 +66,56 @@ def make_masks(run: Path, cameras, sensor: SensorModel, blob_cfg: BlobConfig, se
     return masks
 
 
+_CTX: dict = {}
+
+
+def _init_context(run: Path, cam_path: Path, masks: dict) -> None:
+    """Per-process state of the capture tasks (also used in-process)."""
+    scene = load_scene(run / "scene.toml")
+    lab = Lab.from_scene(scene)
+    sensor, blob_cfg = sensor_and_blobs(scene)
+    templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
+    _CTX.update(run=run, scene=scene, lab=lab, cams=load_cameras(cam_path), sensor=sensor, blob_cfg=blob_cfg,
+                masks=masks, templates=templates)
+
+
+def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
+    """Reconstruct capture cid into RUN/reconstruction/<cid>.json (atomic).
+    Returns (cid, summary or None if it has no renders, image problems)."""
+    x = _CTX
+    run, lab, cams = x["run"], x["lab"], x["cams"]
+    cap = lab.capture(cid)
+    images, problems = {}, []
+    for cam in cams:
+        try:
+            images[cam.name] = read_render(run, cap.id, cam.name)
+        except ExrError as e:
+            problems.append(str(e))
+    if not images:
+        return cid, None, []
+    # design-model priors at the commanded q: where each marker should roughly be
+    nominal = lab.markers.world(body_transforms(lab.design, cap.q, forward(lab.design, cap.q, check=False)))
+    priors = dict(zip(lab.markers.labels, nominal))
+    res: CaptureResult = reconstruct_capture(images, cams, x["sensor"], x["blob_cfg"], x["masks"], x["templates"],
+                                             priors, seed=x["scene"].seed, capture=cap.id)
+    res.save(run / "reconstruction" / f"{cap.id}.json")
+    return cid, (f"{len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
+                 + (f", {len(res.warnings)} warnings" if res.warnings else "")), problems
+
+
 def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[str] | None = None,
                     log=print) -> list[str]:
-    """Reconstruct every rendered manipulator capture of RUN; returns the ids written."""
+    """Reconstruct every rendered manipulator capture of RUN; returns the ids written.
+
+    Captures are independent and are spread over the cores (spawned workers);
+    the results do not depend on how (each capture's sensor noise is seeded by
+    its id)."""
     scene = load_scene(run / "scene.toml")
     lab = Lab.from_scene(scene)
     cam_path = camera_file(run, cameras_from)
     cams = load_cameras(cam_path)
     sensor, blob_cfg = sensor_and_blobs(scene)
     masks = make_masks(run, cams, sensor, blob_cfg, scene.seed)
-    templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
     out_dir = run / "reconstruction"
     stamp = {"cameras": cameras_from, "camera_file_sha256": hashlib.sha256(cam_path.read_bytes()).hexdigest()}
     stamp_path = out_dir / "cameras_used.json"
@@ -80,32 +123,30 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
         for old in out_dir.glob("*.*.json"):     # other cameras: redo every capture
             old.unlink()
     write_json(stamp_path, stamp)
+    todo = [c.id for c in lab.captures if (captures is None or c.id in captures)]
+    todo = [cid for cid in todo if not (out_dir / f"{cid}.json").exists()]
+    workers = min(os.cpu_count() or 1, 8, len(todo))
     written, unrendered = [], []
-    todo = [c for c in lab.captures if captures is None or c.id in captures]
-    for k, cap in enumerate(todo, start=1):
-        out = out_dir / f"{cap.id}.json"
-        if out.exists():
-            continue
-        images, problems = {}, []
-        for cam in cams:
-            try:
-                images[cam.name] = read_render(run, cap.id, cam.name)
-            except ExrError as e:
-                problems.append(str(e))
-        if not images:
-            unrendered.append(cap.id)
-            continue
-        for msg in problems:     # a bad image loses that view only
-            log(f"  warning: {msg}")
-        # design-model priors at the commanded q: where each marker should roughly be
-        nominal = lab.markers.world(body_transforms(lab.design, cap.q, forward(lab.design, cap.q, check=False)))
-        priors = dict(zip(lab.markers.labels, nominal))
-        res: CaptureResult = reconstruct_capture(images, cams, sensor, blob_cfg, masks, templates, priors,
-                                                 seed=scene.seed, capture=cap.id)
-        res.save(out)
-        written.append(cap.id)
-        log(f"  [{k}/{len(todo)}] {cap.id}: {len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
-            + (f", {len(res.warnings)} warnings" if res.warnings else ""))
+    if workers > 1:
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_context, initargs=(run, cam_path, masks))
+        results = pool.map(_reconstruct_one, todo)
+    else:
+        pool = None
+        _init_context(run, cam_path, masks)
+        results = map(_reconstruct_one, todo)
+    try:
+        for k, (cid, summary, problems) in enumerate(results, start=1):
+            for msg in problems:     # a bad image loses that view only
+                log(f"  warning: {msg}")
+            if summary is None:
+                unrendered.append(cid)
+                continue
+            written.append(cid)
+            log(f"  [{k}/{len(todo)}] {cid}: {summary}")
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     if unrendered:
         log(f"  {len(unrendered)} captures have no renders yet: {', '.join(unrendered)}")
     return written
