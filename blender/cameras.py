@@ -164,6 +164,7 @@ def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples):
     rects = _pixel_rects(scene, cam_name, cam_obj, W, H)
     if rects is None:
         return None
+
     def plan(groups):
         out = []
         for group, n in groups:

@@ -132,8 +132,12 @@ def render_regions(scene, regions, out_path, W, H):
     """
     cy = scene.cycles
     full = cy.samples
-    if regions is None or len(regions) <= 1:
-        rect, n = regions[0] if regions else (None if regions is None else (0, 1, 0, 1), full)
+    if regions is None:
+        regions = [(None, full)]
+    elif not regions:
+        regions = [((0, 1, 0, 1), full)]     # nothing in view: one black pixel keeps the file whole
+    if len(regions) == 1:
+        (rect, n), = regions
         cy.samples = n
         cameras.set_border(scene, rect, W, H)
         try:

@@ -14,10 +14,7 @@ L-frame jobs (resumable: existing renders are skipped).
 from __future__ import annotations
 
 import argparse
-import multiprocessing
-import os
 import re
-from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
 
@@ -36,6 +33,7 @@ from rig.scene import load_scene
 
 from .fileio import write_json
 from .stage_reconstruct import sensor_and_blobs
+from .workers import map_in_workers
 
 _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
 
@@ -78,13 +76,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
         raise FileNotFoundError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
     blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
     task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor, masks)
-    workers = min(os.cpu_count() or 1, 8)
-    if workers > 1 and len(ids) > 50:     # images are independent: spread them over the cores
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            per_frame = list(pool.map(task, ids, chunksize=max(1, len(ids) // (8 * workers))))
-    else:
-        per_frame = [task(cid) for cid in ids]
-    for f, row in enumerate(per_frame):
+    # frames are independent: over the cores once there are enough to pay for the workers
+    for f, row in enumerate(map_in_workers(task, ids, min_items=50)):
         for c, b in enumerate(row):
             blobs[c][f] = b
     uv = wand_uv(blobs)

@@ -12,9 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +28,7 @@ from rig.scene import load_scene
 
 from .fileio import read_json, write_json
 from .jobs import MASK_CAPTURE, Lab
+from .workers import map_in_workers
 
 
 def camera_file(run: Path, which: str) -> Path:
@@ -66,17 +64,20 @@ def make_masks(run: Path, cameras, sensor: SensorModel, blob_cfg: BlobConfig, se
     return masks
 
 
-_CTX: dict = {}
+_CTX: dict = {}       # state of the capture tasks in this process
 
 
-def _init_context(run: Path, cam_path: Path, masks: dict) -> None:
-    """Per-process state of the capture tasks (also used in-process)."""
+def _context(run: Path, cam_path: Path) -> dict:
     scene = load_scene(run / "scene.toml")
     lab = Lab.from_scene(scene)
     sensor, blob_cfg = sensor_and_blobs(scene)
     templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
-    _CTX.update(run=run, scene=scene, lab=lab, cams=load_cameras(cam_path), sensor=sensor, blob_cfg=blob_cfg,
-                masks=masks, templates=templates)
+    return dict(run=run, scene=scene, lab=lab, cams=load_cameras(cam_path), sensor=sensor, blob_cfg=blob_cfg,
+                templates=templates)
+
+
+def _init_worker(run: Path, cam_path: Path, masks: dict) -> None:
+    _CTX.update(_context(run, cam_path), masks=masks)
 
 
 def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
@@ -110,12 +111,10 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     Captures are independent and are spread over the cores (spawned workers);
     the results do not depend on how (each capture's sensor noise is seeded by
     its id)."""
-    scene = load_scene(run / "scene.toml")
-    lab = Lab.from_scene(scene)
     cam_path = camera_file(run, cameras_from)
-    cams = load_cameras(cam_path)
-    sensor, blob_cfg = sensor_and_blobs(scene)
-    masks = make_masks(run, cams, sensor, blob_cfg, scene.seed)
+    ctx = _context(run, cam_path)
+    lab = ctx["lab"]
+    masks = make_masks(run, ctx["cams"], ctx["sensor"], ctx["blob_cfg"], ctx["scene"].seed)
     out_dir = run / "reconstruction"
     stamp = {"cameras": cameras_from, "camera_file_sha256": hashlib.sha256(cam_path.read_bytes()).hexdigest()}
     stamp_path = out_dir / "cameras_used.json"
@@ -125,28 +124,17 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     write_json(stamp_path, stamp)
     todo = [c.id for c in lab.captures if (captures is None or c.id in captures)]
     todo = [cid for cid in todo if not (out_dir / f"{cid}.json").exists()]
-    workers = min(os.cpu_count() or 1, 8, len(todo))
+    _CTX.update(ctx, masks=masks)        # serial case; spawned workers build their own
     written, unrendered = [], []
-    if workers > 1:
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_context, initargs=(run, cam_path, masks))
-        results = pool.map(_reconstruct_one, todo)
-    else:
-        pool = None
-        _init_context(run, cam_path, masks)
-        results = map(_reconstruct_one, todo)
-    try:
-        for k, (cid, summary, problems) in enumerate(results, start=1):
-            for msg in problems:     # a bad image loses that view only
-                log(f"  warning: {msg}")
-            if summary is None:
-                unrendered.append(cid)
-                continue
-            written.append(cid)
-            log(f"  [{k}/{len(todo)}] {cid}: {summary}")
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+    results = map_in_workers(_reconstruct_one, todo, initializer=_init_worker, initargs=(run, cam_path, masks))
+    for k, (cid, summary, problems) in enumerate(results, start=1):
+        for msg in problems:     # a bad image loses that view only
+            log(f"  warning: {msg}")
+        if summary is None:
+            unrendered.append(cid)
+            continue
+        written.append(cid)
+        log(f"  [{k}/{len(todo)}] {cid}: {summary}")
     if unrendered:
         log(f"  {len(unrendered)} captures have no renders yet: {', '.join(unrendered)}")
     return written

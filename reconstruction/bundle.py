@@ -112,6 +112,28 @@ def project_params(rvec, t, intr, X):
     return np.stack([intr[:, 0] * x * rad + intr[:, 2], intr[:, 1] * y * rad + intr[:, 3]], axis=1)
 
 
+def _camera_cols(L: "_Layout", cam: np.ndarray) -> np.ndarray:
+    """(n, 12) parameter columns of the cameras of n observations: intrinsics, then
+    extrinsics (-1 for the fixed camera's, which are not parameters)."""
+    ec = np.array([L.extr_col.get(c, -1) for c in range(L.C)])[cam]
+    ecols = np.where(ec[:, None] >= 0, ec[:, None] + np.arange(N_EXTR), -1)
+    return np.concatenate([L.intr0 + N_INTR * cam[:, None] + np.arange(N_INTR), ecols], axis=1)
+
+
+def _sparsity(blocks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, int]:
+    """Jacobian sparsity entries of stacked observation blocks, each (n, k) parameter
+    columns (-1: none) of observations with two residual rows (u, v)."""
+    rows, cols, r0 = [], [], 0
+    for cc in blocks:
+        n = len(cc)
+        rr = np.repeat(np.arange(n), cc.shape[1]).reshape(n, -1)
+        ok = cc >= 0
+        rows += [r0 + 2 * rr[ok], r0 + 2 * rr[ok] + 1]
+        cols += [cc[ok], cc[ok]]
+        r0 += 2 * n
+    return np.concatenate(rows), np.concatenate(cols), r0
+
+
 class _Layout:
     def __init__(self, C: int, F: int, fixed: int, static: bool = False):
         self.C, self.F, self.fixed = C, F, fixed
@@ -180,28 +202,13 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
         return project_params(rv[sc], tt[sc], intr[sc], Xs) - static.uv
 
     N = len(obs)
-    cols = [L.intr0 + N_INTR * cam_i[:, None] + np.arange(N_INTR), L.frame0 + N_FRAME * frm_i[:, None] + np.arange(N_FRAME)]
-    ec = np.array([L.extr_col.get(c, -1) for c in range(C)])[cam_i]
-    ecols = ec[:, None] + np.arange(N_EXTR)
-    ecols[ec < 0] = -1
-    cols.append(ecols)
-    cc = np.concatenate(cols, axis=1)                       # (N, 17)
-    rr = np.repeat(np.arange(N), cc.shape[1]).reshape(N, -1)
-    ok = cc >= 0
-    r_all = np.concatenate([2 * rr[ok], 2 * rr[ok] + 1])
-    c_all = np.concatenate([cc[ok], cc[ok]])
-    n_rows = 2 * N
+    blocks = [np.concatenate([_camera_cols(L, cam_i), L.frame0 + N_FRAME * frm_i[:, None] + np.arange(N_FRAME)],
+                             axis=1)]
     if static is not None:
         K = len(static.cam)
-        sec = np.array([L.extr_col.get(c, -1) for c in range(C)])[static.cam]
-        scols = np.concatenate([L.intr0 + N_INTR * static.cam[:, None] + np.arange(N_INTR),
-                                np.where(sec[:, None] >= 0, sec[:, None] + np.arange(N_EXTR), -1),
-                                np.broadcast_to(L.static0 + np.arange(6), (K, 6))], axis=1)
-        srr = np.repeat(np.arange(K), scols.shape[1]).reshape(K, -1)
-        sok = scols >= 0
-        r_all = np.concatenate([r_all, n_rows + 2 * srr[sok], n_rows + 2 * srr[sok] + 1])
-        c_all = np.concatenate([c_all, scols[sok], scols[sok]])
-        n_rows += 2 * K
+        blocks.append(np.concatenate([_camera_cols(L, static.cam),
+                                      np.broadcast_to(L.static0 + np.arange(6), (K, 6))], axis=1))
+    r_all, c_all, n_rows = _sparsity(blocks)
     S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(n_rows, L.n))
     res = least_squares(resid, x0, jac_sparsity=S.tocsr(), loss=loss, f_scale=f_scale_px, x_scale="jac",
                         method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10,

@@ -380,6 +380,12 @@ def _swap_by_projection(cams: list[Camera], uv: np.ndarray, use: np.ndarray, X: 
     return out, n
 
 
+def _wand_markers(res: BundleResult, length_mm: float) -> np.ndarray:
+    """(F, 2, 3) marker positions (mm) of the bundle's wand poses: centre +- L/2 direction."""
+    half = 0.5 * length_mm * res.directions
+    return np.stack([res.centres + half, res.centres - half], axis=1)
+
+
 def _per_camera(cams: list[Camera], obs: WandObs, res: np.ndarray, X: np.ndarray, keep: np.ndarray, C: int):
     rep = []
     for c, cam in enumerate(cams):
@@ -443,8 +449,7 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
                             max_nfev=cfg.max_nfev)
         cams = res.cameras
         Xf = np.full((F, 2, 3), np.nan)
-        Xf[fidx, 0] = res.centres + 0.5 * length_mm * res.directions
-        Xf[fidx, 1] = res.centres - 0.5 * length_mm * res.directions
+        Xf[fidx] = _wand_markers(res, length_mm)
         X = Xf
         e = np.linalg.norm(res.residuals, axis=1)
         sig = 1.4826 * np.median(e) / 1.1774 if e.size else 0.0   # Rayleigh median -> per-axis sigma
@@ -561,9 +566,8 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
         Ro, to = res.static_R, res.static_t
         cal.cameras = res.cameras
         cal.centres[fidx], cal.directions[fidx] = res.centres, res.directions
-        Xb = np.stack([res.centres + 0.5 * length_mm * res.directions,
-                       res.centres - 0.5 * length_mm * res.directions], axis=1)
-        cal.report["cameras"] = _per_camera(res.cameras, obs, res.residuals, Xb, np.ones(len(obs), bool),
+        cal.report["cameras"] = _per_camera(res.cameras, obs, res.residuals, _wand_markers(res, length_mm),
+                                            np.ones(len(obs), bool),
                                             len(nominal))
         cal.report["bundle"]["with_lframe"] = {
             "observations": int(len(cam_i)), "weight": weight, "nfev": res.nfev,
