@@ -68,7 +68,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     names = [c.name for c in sc.camera]
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
-    floor = min(bcfg.threshold, bcfg.weight_floor) if bcfg.weight_floor > 0 else None
+    floor = bcfg.frame_floor()
     mpath = run / "reconstruction" / "masks.json"
     masks = load_masks(mpath) if mpath.exists() else None
     ids = wand_captures(run)
@@ -96,7 +96,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
             for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor):
                 b = apply_masks(detect_blobs(fr, bcfg), cam, masks)
                 fb.append(b.select(b.valid))
-            xy, _ = link_blobs(fb, 1.0, 0.5)
+            xy, _, _ = link_blobs(fb, 1.0, 0.5)
             with np.errstate(invalid="ignore"):
                 lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
     else:

@@ -5,8 +5,9 @@ Centroids in distorted pixels, pixel centres on integer coordinates.
 
 Per blob: x, y (px), area (px), circularity (min/max eigenvalue ratio of the
 binary second moments: 1 = round, 0 = a line), peak (fraction of full scale),
-flags (bit set: SATURATED, SPLIT). Weights are background subtracted:
-w = I - threshold over the component's pixels.
+flags (bit set: SATURATED, SPLIT), flux (sum of the centroid weights, fraction
+of full scale x px). Weights are background subtracted: w = I - weight_floor
+over the component's pixels dilated by one pixel.
 Merged blobs (elongated: circularity < min_circularity) are split in two by
 2-means on their pixels when both halves are round enough, else rejected;
 they are never averaged into one point. Blobs touching the image border are
@@ -36,7 +37,15 @@ class BlobConfig:
     (px); min_circularity: roundness gate (eigenvalue ratio); saturation_reject:
     saturated blobs are invalid; saturation_level: fraction of full scale that
     counts as saturated; weight_floor: centroid weights are I - weight_floor
-    (fraction of full scale) over the 1-px dilated blob (not a scene key).
+    (fraction of full scale) over the 1-px dilated blob; support_floor: the
+    sensor simulates only the pixels that can reach it (frame_floor); neither
+    is a scene key.
+
+    weight_floor 0: any floor cuts the faint rim of the disc unevenly with the
+    pixel phase. On the rendered default scene 0.05 left a centroid bias of
+    0.0124 px RMS on clean views (err < 0.03 px), 0.02 left 0.0097 px and 0 left
+    0.0069 px; the rim pixels' read noise costs ~0.01 px per frame (a blob's
+    frame-to-frame scatter is ~0.03 px).
     """
 
     threshold: float = 0.15
@@ -45,7 +54,8 @@ class BlobConfig:
     min_circularity: float = 0.6
     saturation_reject: bool = True
     saturation_level: float = 0.999
-    weight_floor: float = 0.05
+    weight_floor: float = 0.0
+    support_floor: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
@@ -54,6 +64,10 @@ class BlobConfig:
             raise ValueError("[blobs] need 1 <= min_area_px <= max_area_px")
         if not 0.0 <= self.min_circularity <= 1.0:
             raise ValueError("[blobs] min_circularity must be in [0, 1]")
+
+    def frame_floor(self) -> float | None:
+        """The sensor's simulation floor (SensorModel.iter_frames floor), or None: every pixel."""
+        return min(self.threshold, self.support_floor) if self.support_floor > 0 else None
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "BlobConfig":
@@ -76,6 +90,7 @@ class Blobs:
     peak: np.ndarray
     flags: np.ndarray
     valid: np.ndarray
+    flux: np.ndarray
     rejected: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -89,13 +104,13 @@ class Blobs:
     def select(self, keep: np.ndarray) -> "Blobs":
         return Blobs(
             self.x[keep], self.y[keep], self.area[keep], self.circularity[keep],
-            self.peak[keep], self.flags[keep], self.valid[keep], dict(self.rejected),
+            self.peak[keep], self.flags[keep], self.valid[keep], self.flux[keep], dict(self.rejected),
         )
 
     @staticmethod
     def empty() -> "Blobs":
         z = np.zeros(0)
-        return Blobs(z, z, z.astype(np.int32), z, z, z.astype(np.uint8), z.astype(bool), {})
+        return Blobs(z, z, z.astype(np.int32), z, z, z.astype(np.uint8), z.astype(bool), z, {})
 
 
 def _moments(lab, xs, ys, w, n):
@@ -136,7 +151,7 @@ def _wmean(v: np.ndarray, w: np.ndarray) -> float:
 
 def _split_two(xs, ys, w, core, cfg: BlobConfig):
     """2-means split of one elongated group (pixel coords xs, ys, weights w,
-    core = pixel >= threshold). Returns [(x, y, core_area, circularity)] * 2,
+    core = pixel >= threshold). Returns [(x, y, core_area, circularity, flux)] * 2,
     or None when a half is too small or not round (then the group is rejected)."""
     cxs, cys = xs[core], ys[core]
     c = np.array([cxs.sum() / cxs.size, cys.sum() / cys.size])
@@ -173,7 +188,7 @@ def _split_two(xs, ys, w, core, cfg: BlobConfig):
         ww = w[mw]
         if ww.sum() <= 0:
             return None
-        out.append((_wmean(xs[mw], ww), _wmean(ys[mw], ww), area, r))
+        out.append((_wmean(xs[mw], ww), _wmean(ys[mw], ww), area, r, float(ww.sum())))
     return out
 
 
@@ -187,7 +202,7 @@ def _separate(xs, ys, w, core, cfg: BlobConfig):
     """Resolve one non-round tile group. First exact 8-connected components of
     its cores (markers that are merely close); each must pass the gates on its
     own. A single elongated component (overlapping markers) goes to the 2-means
-    split (flag SPLIT). Returns [(x, y, area, circularity, flags)] or None."""
+    split (flag SPLIT). Returns [(x, y, area, circularity, flux, flags)] or None."""
     cx, cy = xs[core].astype(np.int64), ys[core].astype(np.int64)
     x0, y0 = cx.min(), cy.min()
     crop = np.zeros((cy.max() - y0 + 3, cx.max() - x0 + 3), np.uint8)
@@ -219,7 +234,7 @@ def _separate(xs, ys, w, core, cfg: BlobConfig):
                 continue
             sub = owner == k
             ww = w[sub]
-            out.append((_wmean(xs[sub], ww), _wmean(ys[sub], ww), area, circ, 0))
+            out.append((_wmean(xs[sub], ww), _wmean(ys[sub], ww), area, circ, float(ww.sum()), 0))
         return out or None
     if core.sum() < 2 * cfg.min_area_px:
         return None
@@ -318,6 +333,7 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
     good = ids[ok & round_]
     out_x, out_y, out_a, out_c, out_p = [mx[good]], [my[good]], [area[good]], [circ[good]], [peak[good]]
     out_f = [np.where(sat[good], SATURATED, 0).astype(np.uint8)]
+    out_w = [sw[good]]
     merged = ids[ok & ~round_]
     if merged.size:
         core_of = val >= cfg.threshold
@@ -330,12 +346,13 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
             if parts is None:
                 rejected["merged"] += 1
                 continue
-            for hx_, hy_, ha, hc, fl in parts:
+            for hx_, hy_, ha, hc, hw, fl in parts:
                 out_x.append(np.array([hx_]))
                 out_y.append(np.array([hy_]))
                 out_a.append(np.array([ha]))
                 out_c.append(np.array([hc]))
                 out_p.append(np.array([peak[k]]))
+                out_w.append(np.array([hw]))
                 out_f.append(np.array([fl | (SATURATED if sat[k] else 0)], np.uint8))
     flags = np.concatenate(out_f)
     valid = np.ones(flags.size, bool)
@@ -343,5 +360,5 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
         valid &= (flags & SATURATED) == 0
     return Blobs(
         np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_a).astype(np.int32),
-        np.concatenate(out_c), np.concatenate(out_p), flags, valid, rejected,
+        np.concatenate(out_c), np.concatenate(out_p), flags, valid, np.concatenate(out_w), rejected,
     )

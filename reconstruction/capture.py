@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from .blobs import BlobConfig, Blobs, detect_blobs
 from .camera import Camera, CameraGroup
 from .correspondence import MatchConfig, match_views
+from .flux import flux_outliers, window_flux
 from .labelling import LabelConfig, label_points
 from .masks import CameraMask, apply_masks
 from .sensor import SensorModel, frame_rng
@@ -35,10 +36,17 @@ class ReconConfig:
     link_px: float = 1.0          # max centroid motion between frames of a static capture (px)
     min_presence: float = 0.5     # a blob must be seen in this fraction of frames
     sigma_min_px: float = 0.005   # floor of the measured per-blob sigma (px)
-    sigma_sys_px: float = 0.011   # systematic centroid error floor of the mean (px): the RMS centroid bias of 16-sample renders (benchmarks/bench_render.py)
+    # systematic centroid error floor of the mean (px): the render's own centroid
+    # bias, 0.0069-0.0074 px RMS on clean views of the 32-sample default renders
+    # (reconstruction/blobs.py, weight_floor); 0.011 px before weight_floor 0
+    sigma_sys_px: float = 0.0075
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
     outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
     full_presence: float = 0.95   # a view seen in fewer frames is a partial view (below)
+    # views of one marker agree in normalised flux to 0.44 % RMS on the rendered
+    # default scene, so 1.5 % is a 3.4-sigma gate (reconstruction/flux.py); 0: off
+    flux_tol: float = 0.015
+    flux_margin_px: float = 2.5   # flux window radius = core radius + this (px)
     match: MatchConfig = field(default_factory=MatchConfig)
     label: LabelConfig = field(default_factory=LabelConfig)
 
@@ -80,12 +88,14 @@ class CaptureResult:
 def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):
     """Link the blobs of a static capture's frames into per-blob tracks.
 
-    Returns xy (F, n, 2) px (NaN where missing), flags (n,) OR of the flags.
+    Returns xy (F, n, 2) px (NaN where missing), flags (n,) OR of the flags,
+    area (n,) mean core area (px) over the frames that see the blob.
     """
     F = len(frames)
     refs: list[np.ndarray] = []
     obs: list[dict] = []
     fl: list[int] = []
+    area: list[float] = []
     for f, b in enumerate(frames):
         xy = b.xy
         if len(xy) == 0:
@@ -104,16 +114,21 @@ def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):
                 refs.append(xy[i].copy())
                 obs.append({})
                 fl.append(0)
+                area.append(0.0)
                 j = len(refs) - 1
             obs[j][f] = xy[i]
             fl[j] |= int(b.flags[i])
+            area[j] += float(b.area[i])
     n = len(refs)
     out = np.full((F, n, 2), np.nan)
     for j in range(n):
         for f, v in obs[j].items():
             out[f, j] = v
-    keep = np.isfinite(out[..., 0]).sum(0) >= max(1, int(np.ceil(min_presence * F)))
-    return out[:, keep], np.array(fl, np.uint8)[keep] if n else np.zeros(0, np.uint8)
+    seen = np.isfinite(out[..., 0]).sum(0)
+    keep = seen >= max(1, int(np.ceil(min_presence * F)))
+    if not n:
+        return out[:, keep], np.zeros(0, np.uint8), np.zeros(0)
+    return out[:, keep], np.array(fl, np.uint8)[keep], (np.array(area) / np.maximum(seen, 1))[keep]
 
 
 def reconstruct_capture(
@@ -137,31 +152,41 @@ def reconstruct_capture(
     F = sensor.frames
     per_cam_xy: list[np.ndarray] = []
     per_cam_flags: list[np.ndarray] = []
-    floor = min(blob_cfg.threshold, blob_cfg.weight_floor) if blob_cfg.weight_floor > 0 else None
+    per_cam_flux: list[np.ndarray] = []   # (n,) window flux of each blob track on the mean frame
+    floor = blob_cfg.frame_floor()
     for cam in cams:
         img = images.get(cam.name)
         if img is None:
             warnings.append(f"capture {capture!r} camera {cam.name!r}: no image")
             per_cam_xy.append(np.full((F, 0, 2), np.nan))
             per_cam_flags.append(np.zeros(0, np.uint8))
+            per_cam_flux.append(np.zeros(0))
             continue
         if img.shape != (cam.height, cam.width):
             warnings.append(f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped")
             per_cam_xy.append(np.full((F, 0, 2), np.nan))
             per_cam_flags.append(np.zeros(0, np.uint8))
+            per_cam_flux.append(np.zeros(0))
             continue
         rng = frame_rng(seed, capture, cam.name)
         fb = []
         nsat = 0
+        acc = np.zeros(img.shape, np.float64)
         for frame in sensor.iter_frames(img, rng, floor=floor):
+            acc += frame
             b = apply_masks(detect_blobs(frame, blob_cfg), cam.name, masks)
             nsat += int((~b.valid).sum())
             fb.append(b.select(b.valid))
         if nsat:
             warnings.append(f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames")
-        xy, fl = link_blobs(fb, cfg.link_px, cfg.min_presence)
+        xy, fl, area = link_blobs(fb, cfg.link_px, cfg.min_presence)
         if xy.shape[1] == 0:
             warnings.append(f"capture {capture!r} camera {cam.name!r}: no blobs")
+        # the window holds the blob's core, its anti-aliased rim and the sensor's
+        # faint fringe: core radius + flux_margin_px
+        with np.errstate(invalid="ignore"):
+            centre = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
+        per_cam_flux.append(window_flux(acc / max(F, 1), centre, np.sqrt(area / np.pi) + cfg.flux_margin_px))
         # distorted -> ideal px
         shp = xy.shape
         ideal = cam.undistort_points(xy.reshape(-1, 2)).reshape(shp) if shp[1] else xy
@@ -212,6 +237,32 @@ def reconstruct_capture(
     if n_partial:
         warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
                         f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
+    # photometric test (reconstruction/flux.py): a view whose flux, normalised for
+    # distance and field angle, disagrees with the marker's other views is partly
+    # hidden or has a neighbour's light in it
+    n_flux = 0
+    if cfg.flux_tol > 0:
+        uvm = np.full((C, P, 2), np.nan)
+        flux = np.full((C, P), np.nan)
+        for c in range(C):
+            s = tracks[:, c] >= 0
+            uvm[c, s] = mean_pts[c][tracks[s, c]]
+            flux[c, s] = per_cam_flux[c][tracks[s, c]]
+        X0 = refine_points(cams, uvm, sigma=np.full((C, P), cfg.sigma_sys_px), iterations=3).X
+        dist = np.full((C, P), np.nan)
+        cos_t = np.full((C, P), np.nan)
+        for c, cam in enumerate(cams):
+            Xc = cam.to_camera(np.nan_to_num(X0))
+            dist[c] = np.linalg.norm(Xc, axis=1)
+            cos_t[c] = Xc[:, 2] / np.maximum(dist[c], 1e-9)
+        odd = flux_outliers(np.where(tracks.T >= 0, flux, np.nan), dist, cos_t, cfg.flux_tol)
+        odd &= np.isfinite(X0[:, 0])[None, :]
+        n_flux = int(odd.sum())
+        tracks[odd.T] = -1
+        nobs[odd] = 0
+    if n_flux:
+        warnings.append(f"capture {capture!r}: {n_flux} view(s) dropped whose blob flux disagrees with "
+                        f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)")
     # outlier views (occluded / crescent / split blobs): the mean centroid of a
     # view disagrees with the others by more than its sigma of the mean allows
     sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
