@@ -131,6 +131,17 @@ def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):
     return out[:, keep], np.array(fl, np.uint8)[keep], (np.array(area) / np.maximum(seen, 1))[keep]
 
 
+def _gather(tracks: np.ndarray, per_cam: list[np.ndarray], tail: tuple = (), fill: float = np.nan) -> np.ndarray:
+    """(C, P, *tail) array: per_cam[c][tracks[p, c]] where camera c sees point p
+    (tracks (P, C) >= 0), fill elsewhere."""
+    P, C = tracks.shape
+    out = np.full((C, P, *tail), fill)
+    for c in range(C):
+        s = tracks[:, c] >= 0
+        out[c, s] = per_cam[c][tracks[s, c]]
+    return out
+
+
 def reconstruct_capture(
     images: Mapping[str, np.ndarray],
     cameras: list[Camera],
@@ -171,9 +182,15 @@ def reconstruct_capture(
         rng = frame_rng(seed, capture, cam.name)
         fb = []
         nsat = 0
-        acc = np.zeros(img.shape, np.float64)
-        for frame in sensor.iter_frames(img, rng, floor=floor):
-            acc += frame
+        # frame sum for the flux test, over the pixels the sensor simulates (the
+        # others are 0 in every frame): ~1/100 of the image
+        pix = sensor.simulated_pixels(img, floor)
+        acc = np.zeros(img.size)
+        for frame in sensor.iter_frames(img, rng, floor=floor, pixels=pix):
+            if pix is None:
+                acc += frame.reshape(-1)
+            else:
+                acc[pix] += frame.reshape(-1)[pix]
             b = apply_masks(detect_blobs(frame, blob_cfg), cam.name, masks)
             nsat += int((~b.valid).sum())
             fb.append(b.select(b.valid))
@@ -186,7 +203,8 @@ def reconstruct_capture(
         # faint fringe: core radius + flux_margin_px
         with np.errstate(invalid="ignore"):
             centre = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
-        per_cam_flux.append(window_flux(acc / max(F, 1), centre, np.sqrt(area / np.pi) + cfg.flux_margin_px))
+        per_cam_flux.append(window_flux(acc.reshape(img.shape) / max(F, 1), centre,
+                                        np.sqrt(area / np.pi) + cfg.flux_margin_px))
         # distorted -> ideal px
         shp = xy.shape
         ideal = cam.undistort_points(xy.reshape(-1, 2)).reshape(shp) if shp[1] else xy
@@ -210,14 +228,8 @@ def reconstruct_capture(
     if P == 0:
         warnings.append(f"capture {capture!r}: no 3D points reconstructed")
         return CaptureResult(capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {})
-    # per-frame observations (C, F*P, 2) and sigmas
-    uvF = np.full((C, F, P, 2), np.nan)
-    sgF = np.ones((C, P))
-    for c in range(C):
-        s = tracks[:, c] >= 0
-        if np.any(s):
-            uvF[c][:, s] = per_cam_xy[c][:, tracks[s, c]]
-            sgF[c, s] = sig[c][tracks[s, c]]
+    # per-view centroid sigmas (px) and frame counts, (C, P)
+    sgF = _gather(tracks, sig, fill=1.0)
     nobs = np.zeros((C, P))
     for c in range(C):
         s = tracks[:, c] >= 0
@@ -242,20 +254,14 @@ def reconstruct_capture(
     # hidden or has a neighbour's light in it
     n_flux = 0
     if cfg.flux_tol > 0:
-        uvm = np.full((C, P, 2), np.nan)
-        flux = np.full((C, P), np.nan)
-        for c in range(C):
-            s = tracks[:, c] >= 0
-            uvm[c, s] = mean_pts[c][tracks[s, c]]
-            flux[c, s] = per_cam_flux[c][tracks[s, c]]
-        X0 = refine_points(cams, uvm, sigma=np.full((C, P), cfg.sigma_sys_px), iterations=3).X
+        X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
         dist = np.full((C, P), np.nan)
         cos_t = np.full((C, P), np.nan)
         for c, cam in enumerate(cams):
             Xc = cam.to_camera(np.nan_to_num(X0))
             dist[c] = np.linalg.norm(Xc, axis=1)
             cos_t[c] = Xc[:, 2] / np.maximum(dist[c], 1e-9)
-        odd = flux_outliers(np.where(tracks.T >= 0, flux, np.nan), dist, cos_t, cfg.flux_tol)
+        odd = flux_outliers(_gather(tracks, per_cam_flux), dist, cos_t, cfg.flux_tol)
         odd &= np.isfinite(X0[:, 0])[None, :]
         n_flux = int(odd.sum())
         tracks[odd.T] = -1
@@ -268,10 +274,7 @@ def reconstruct_capture(
     sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
     n_dropped = 0
     for _ in range(C):
-        uvm = np.full((C, P, 2), np.nan)
-        for c in range(C):
-            s = tracks[:, c] >= 0
-            uvm[c, s] = mean_pts[c][tracks[s, c]]
+        uvm = _gather(tracks, mean_pts, (2,))
         tm = refine_points(cams, uvm, sigma=sig_mean, iterations=8)
         rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean  # (C,P)
         rn = np.where(np.isfinite(rn), rn, -1.0)

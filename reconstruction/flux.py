@@ -61,12 +61,10 @@ def flux_outliers(flux: np.ndarray, dist_mm: np.ndarray, cos_theta: np.ndarray,
     n = np.where(np.isfinite(n), n, np.nan)
     C, P = n.shape
     cam = np.zeros(C)
-    pt = np.zeros(P)
     has = np.isfinite(n)
-    with np.errstate(invalid="ignore"):
-        for _ in range(polish):
-            pt = _nanmedian(n - cam[:, None], axis=0)
-            cam = np.nan_to_num(_nanmedian(n - pt[None, :], axis=1))
+    for _ in range(polish):
+        pt = _nanmedian(n - cam[:, None], axis=0)
+        cam = np.nan_to_num(_nanmedian(n - pt[None, :], axis=1))
     out = np.zeros((C, P), bool)
     r = n - cam[:, None]
     for p in range(P):

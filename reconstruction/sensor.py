@@ -117,6 +117,13 @@ class SensorModel:
         floor_e = floor * self.max_dn / self.dn_per_e
         return np.flatnonzero(mu + n_sigma * sd + 0.5 / self.dn_per_e >= floor_e)
 
+    def simulated_pixels(self, radiance: np.ndarray, floor: float | None) -> np.ndarray | None:
+        """Flat indices of the pixels iter_frames(radiance, floor=floor) can make
+        non-zero (the rest stay 0 in every frame); None: any pixel can."""
+        if floor is None or not self.noise:
+            return None
+        return self.support(np.asarray(radiance, dtype=np.float32), floor)
+
     def iter_frames(
         self,
         radiance: np.ndarray,
@@ -124,6 +131,7 @@ class SensorModel:
         n_frames: int | None = None,
         floor: float | None = None,
         chunk: int = 16,
+        pixels: np.ndarray | None = None,
     ) -> Iterator[np.ndarray]:
         """Yield `n_frames` (default self.frames) noisy frames (H, W) float32.
 
@@ -131,6 +139,7 @@ class SensorModel:
         pixels that can reach the floor are simulated (see `support`); the rest
         are 0. Blob detection on such frames is identical to dense frames for any
         threshold >= floor (to n_sigma = 4, see `support`), and it is much faster.
+        `pixels`: simulated_pixels(radiance, floor) when the caller has it already.
         The yielded array is reused between frames: copy it to keep it.
         """
         radiance = np.asarray(radiance, dtype=np.float32)
@@ -147,7 +156,7 @@ class SensorModel:
             for _ in range(n):
                 yield self._digitise(lam, rng)
             return
-        idx = self.support(radiance, floor)
+        idx = self.support(radiance, floor) if pixels is None else pixels
         lam = self.mean_electrons(radiance).ravel()[idx]
         out = np.zeros(radiance.shape, np.float32)
         flat = out.reshape(-1)
