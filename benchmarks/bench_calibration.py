@@ -35,7 +35,8 @@ from calibration.ml import calibrate_ml, cramer_rao, flatten_params, key_names  
 from calibration.paper import calibrate_paper  # noqa: E402
 from calibration.plan import check_plan  # noqa: E402
 from calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
-from rig.geometry import as_built_geometry, design_geometry  # noqa: E402
+from rig.as_built import as_built_geometry  # noqa: E402
+from rig.geometry import design_geometry  # noqa: E402
 from rig.markers import marker_set  # noqa: E402
 from rig.scene import load_scene  # noqa: E402
 from rig.schedules import manipulator_captures  # noqa: E402

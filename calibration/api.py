@@ -1,19 +1,18 @@
 """Entry points for the pipeline: calibrate() and evaluate().
 
-calibrate(method, observations, schedule, design_scene) -> JSON-ready dict with
+calibrate(method, observations, schedule, design) -> JSON-ready dict with
 the DESIGN.md parameter keys (s_p, s_r, A, S, l, r_p, alpha_deg, beta_deg)
 plus method extras.  It sees only the observations, the schedule (commanded
-q) and the design scene.  evaluate(params, truth) compares with truth
+q) and the design (rig.design.Design: geometry as drawn, markers as designed).  evaluate(params, truth) compares with truth
 (used by `prs-mocap evaluate`, tests and benchmarks only).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from rig.geometry import design_geometry
-from rig.markers import marker_set
+from rig.design import Design
 from rig.scene import Scene
-from rig.schedules import Capture, manipulator_captures
+from rig.schedules import Capture
 
 from .geometric import geometric_estimates, geometric_parameters
 from .ml import calibrate_ml
@@ -39,18 +38,20 @@ def _jsonable(x):
 
 
 def calibrate(method: str, observations: Observations, schedule: list[Capture] | None,
-              design_scene: Scene) -> dict:
+              design: Design | Scene) -> dict:
     """Identify the parameters by ``method`` ('paper' | 'ml' | 'geometric').
 
-    schedule: the captures (commanded q); default: the design schedule of the
-    scene.  The 'ml' result carries a "validation" extra (nominal vs
-    calibrated model on the observed validation captures, if any).
+    design: what the user knows (a Scene stands for its design part, for
+    tests); schedule: the captures (commanded q); default: the design's plan.
+    The 'ml' result carries a "validation" extra (nominal vs calibrated model
+    on the observed validation captures, if any).
     """
     if method not in METHODS:
         raise ValueError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
-    design = design_geometry(design_scene)
+    if isinstance(design, Scene):
+        design = Design.from_scene(design)
     if schedule is None:
-        schedule = manipulator_captures(design_scene, design)
+        schedule = list(design.captures)
     if method == "paper":
         return _jsonable(calibrate_paper(observations, schedule))
     if method == "geometric":
@@ -58,13 +59,14 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
         out = geometric_parameters(geometric_estimates(observations, plan))
         out["details"] = {"method": "geometric"}
         return _jsonable(out)
-    res = calibrate_ml(observations, schedule, design)
+    geom = design.geometry
+    res = calibrate_ml(observations, schedule, geom)
     out = res.params
-    out["model"]["design_rail_origin"] = [l.rail_origin.tolist() for l in design.legs]
+    out["model"]["design_rail_origin"] = [l.rail_origin.tolist() for l in geom.legs]
     val_caps = [c for c in schedule if c.kind == "validation" and c.id in observations.markers]
     if val_caps:
-        nominal_t = {k: np.asarray(v) for k, v in marker_set(design_scene, design).templates()["platform"].items()}
-        v = validate(observations, val_caps, (design, nominal_t), (res.geometry, res.templates["platform"]))
+        nominal_t = design.templates()["platform"]
+        v = validate(observations, val_caps, (geom, nominal_t), (res.geometry, res.templates["platform"]))
         out["validation"] = v
     out["details"] = {"method": "ml"}
     return _jsonable(out)

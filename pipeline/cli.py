@@ -10,7 +10,7 @@ from rig.scene import SceneError, load_scene
 
 
 def _cmd_truth(a: argparse.Namespace) -> int:
-    from rig.geometry import as_built_geometry
+    from rig.as_built import as_built_geometry
     from rig.truth import truth_parameters
 
     params = truth_parameters(as_built_geometry(load_scene(a.scene)))
@@ -35,8 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra():
-    from . import report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render, stage_run
-    return [stage_render.register, stage_reconstruct.register, stage_calibrate.register,
+    from . import evaluate, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render, stage_run
+    return [stage_render.register, stage_reconstruct.register, stage_calibrate.register, evaluate.register,
             stage_calibrate_cameras.register, report.register, stage_run.register]
 
 

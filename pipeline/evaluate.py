@@ -9,13 +9,16 @@
 """
 from __future__ import annotations
 
+import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 
+from calibration.api import evaluate
 from reconstruction.camera import load_cameras
 
-from .fileio import read_json
+from .fileio import read_json, write_json
 
 
 def camera_errors(estimated: list, truth: list) -> dict:
@@ -102,3 +105,37 @@ def evaluate_run(run: Path) -> dict:
     if (run / "reconstruction").is_dir():
         out["reconstruction"] = reconstruction_errors(run)
     return out
+
+
+def evaluate_all(run: Path) -> dict:
+    """Stage errors plus each method's parameter errors; writes RUN/results/evaluation.json."""
+    ev = evaluate_run(run)
+    truth_path = run / "truth" / "parameters.json"
+    if truth_path.exists():
+        truth = read_json(truth_path, "truth parameters")
+        for f in sorted((run / "results").glob("parameters_*.json")):
+            method = f.stem.removeprefix("parameters_")
+            params = read_json(f, "parameters")
+            entry = {"errors": evaluate(params, truth)}
+            if "validation" in params:
+                entry["validation"] = params["validation"]
+            ev.setdefault("calibration", {})[method] = entry
+    write_json(run / "results" / "evaluation.json", ev)
+    return ev
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser("evaluate", help="errors of every stage against RUN/truth")
+    e.add_argument("run", type=Path)
+    e.add_argument("--json", action="store_true")
+
+    def _ev(a):
+        ev = evaluate_all(a.run)
+        if a.json:
+            print(json.dumps(ev, indent=1))
+        else:
+            from .tables import format_evaluation
+            print(format_evaluation(ev))
+        return 0
+
+    e.set_defaults(func=_ev)

@@ -9,21 +9,25 @@ from pathlib import Path
 from typing import Any
 
 
-def write_json(path: str | Path, data: Any, indent: int | None = 1) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (parents created)."""
+def write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (parents created)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=indent)
-            f.write("\n")
+            f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_json(path: str | Path, data: Any, indent: int | None = 1) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (parents created)."""
+    write_text(path, json.dumps(data, indent=indent) + "\n")
 
 
 def read_json(path: str | Path, what: str = "file") -> Any:

@@ -15,13 +15,14 @@ import numpy as np
 from reconstruction.camera import Camera
 from rig.bodies import body_names, body_transforms, parent_of, shapes
 from rig.cameras import blender_rotation, opencv_camera
-from rig.geometry import Geometry, as_built_geometry, design_geometry
+from rig.as_built import as_built_geometry, glued_markers
+from rig.design import MASK_CAPTURE, Design
+from rig.geometry import Geometry
 from rig.kinematics import forward
-from rig.markers import MarkerSet, marker_set
+from rig.markers import MarkerSet
 from rig.scene import CameraSpec, Scene
-from rig.schedules import Capture, manipulator_captures
+from rig.schedules import Capture
 
-MASK_CAPTURE = "mask"     # the masking capture: manipulator at home, no markers
 
 
 def nominal_camera(spec: CameraSpec, scene: Scene) -> Camera:
@@ -32,19 +33,22 @@ def nominal_camera(spec: CameraSpec, scene: Scene) -> Camera:
 
 @dataclass(frozen=True, eq=False)
 class Lab:
-    """The simulated laboratory of one scene: design and as-built geometry, markers, captures."""
+    """The simulated laboratory of one scene (render side only): the design its
+    user knows (written to RUN/design.toml and RUN/plan.json) and the as-built
+    truth it is rendered from (manipulator with its tolerances, markers as glued)."""
     scene: Scene
-    design: Geometry
+    design: Design
     built: Geometry
-    markers: MarkerSet
-    captures: tuple[Capture, ...]
+    markers: MarkerSet          # as glued (body frames, mm); design.markers as designed
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "Lab":
-        design = design_geometry(scene)
-        # markers are glued where the nominal plan puts them, in the body frames
-        return cls(scene, design, as_built_geometry(scene), marker_set(scene, design),
-                   tuple(manipulator_captures(scene, design)))
+        design = Design.from_scene(scene)
+        return cls(scene, design, as_built_geometry(scene), glued_markers(scene, design.markers))
+
+    @property
+    def captures(self) -> tuple[Capture, ...]:
+        return self.design.captures
 
     def transforms(self, capture: Capture) -> dict[str, np.ndarray]:
         """World 4x4 of every body (mm) for a capture, by the as-built kinematics."""
@@ -58,8 +62,12 @@ class Lab:
         raise ValueError(f"unknown capture '{cid}' (known: {', '.join(c.id for c in self.all_captures())})")
 
     def all_captures(self) -> list[Capture]:
-        mask = Capture(MASK_CAPTURE, "mask", np.full(3, self.design.q_home), frame=0)
-        return [mask, *self.captures]
+        return [mask_capture(self.design), *self.captures]
+
+
+def mask_capture(design: Design) -> Capture:
+    """The masking capture: the manipulator at home with no markers."""
+    return Capture(MASK_CAPTURE, "mask", np.full(3, design.geometry.q_home), frame=0)
 
 
 def _m(T: np.ndarray) -> list:

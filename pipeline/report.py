@@ -17,10 +17,9 @@ import numpy as np
 
 from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
-from rig.scene import load_scene
+from rig.design import load_run_design
 
-from .fileio import read_json
-from .jobs import Lab
+from .fileio import read_json, write_text
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
 from .tables import markdown_grid, table1_comparison
@@ -84,7 +83,7 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
     from . import figures          # matplotlib only when a report is drawn
     out: dict[str, Path] = {}
     fig_dir = run / "results" / "figures"
-    scene = load_scene(run / "scene.toml")
+    design = load_run_design(run)
     cam_path = run / "cameras" / "estimated.json"
     if not cam_path.exists():
         cam_path = run / "truth" / "cameras.json"
@@ -92,8 +91,7 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
         return out
     cams = load_cameras(cam_path)
     truth_cams = load_cameras(run / "truth" / "cameras.json") if (run / "truth" / "cameras.json").exists() else None
-    lab = Lab.from_scene(scene)
-    shown = next((c.id for c in lab.captures if (run / "reconstruction" / f"{c.id}.json").exists()), None)
+    shown = next((c.id for c in design.captures if (run / "reconstruction" / f"{c.id}.json").exists()), None)
     markers = {}
     if shown:
         rec = read_json(run / "reconstruction" / f"{shown}.json")
@@ -106,7 +104,7 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
                 images[c.name] = read_render(run, shown, c.name)
             except ExrError:
                 pass
-        _, blob_cfg = sensor_and_blobs(scene)
+        _, blob_cfg = sensor_and_blobs(design.scene)
         out[f"IR frames of {shown}"] = figures.ir_frames(images, cams, markers, blob_cfg,
                                                           fig_dir / "ir_frames.png", f"capture {shown}")
     rec = ev.get("reconstruction", {}).get("captures", {})
@@ -163,7 +161,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
         md += [markdown_grid(rows), ""] if rows else ["(not available)", ""]
     md += ["## Figures", ""] + [f"![{t}](figures/{p.name})" for t, p in figs.items()]
     md_path = res / "report.md"
-    _atomic_text(md_path, "\n".join(md) + "\n")
+    write_text(md_path, "\n".join(md) + "\n")
     h = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
          "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
          "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;font-family:monospace}"
@@ -182,15 +180,8 @@ def build_report(run: Path) -> tuple[Path, Path]:
         h.append(f"<h3>{html.escape(t)}</h3><img alt='{html.escape(t)}' src='data:image/png;base64,{data}'>")
     h.append("</body></html>")
     html_path = res / "report.html"
-    _atomic_text(html_path, "\n".join(h))
+    write_text(html_path, "\n".join(h))
     return md_path, html_path
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

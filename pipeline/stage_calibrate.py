@@ -1,35 +1,47 @@
-"""`prs-mocap calibrate` and `prs-mocap evaluate`.
+"""`prs-mocap calibrate`: marker observations -> the manipulator's parameters.
 
 calibrate: marker observations (RUN/reconstruction, or the exact markers of
 RUN/truth/markers behind ``--markers truth``, as the paper's CAD test) plus the
-commanded q of the design schedule and the design scene -> parameters.
-evaluate: every stage's errors against RUN/truth -> RUN/results/evaluation.json.
+commanded q of RUN/plan.json and the design of RUN/design.toml -> parameters.
 """
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from calibration.api import calibrate, evaluate
+from calibration.api import calibrate
 from calibration.observations import load_exact_markers, load_reconstruction
-from rig.scene import load_scene
+from rig.design import load_run_design
 
-from .evaluate import evaluate_run
 from .fileio import read_json, write_json
-from .jobs import Lab
 
 
-def calibrate_run(run: Path, method: str, markers: str = "reconstructed") -> Path:
-    """Calibrate the manipulator of RUN by ``method``; returns the parameters file."""
-    scene = load_scene(run / "scene.toml")
-    lab = Lab.from_scene(scene)
-    ids = [c.id for c in lab.captures]
+def reconstruction_cameras(run: Path) -> str:
+    """Which cameras RUN/reconstruction was made with ('estimated' or 'truth'), from its stamp."""
+    stamp = run / "reconstruction" / "cameras_used.json"
+    if not stamp.exists():
+        raise FileNotFoundError(f"{stamp}: not found (run `prs-mocap reconstruct {run}` first)")
+    return str(read_json(stamp, "reconstruction camera stamp").get("cameras"))
+
+
+def calibrate_run(run: Path, method: str, markers: str = "reconstructed", cameras: str = "estimated") -> Path:
+    """Calibrate the manipulator of RUN by ``method``; returns the parameters file.
+
+    Reconstructions made with other cameras than ``cameras`` are refused: the
+    truth cameras only behind an explicit ``cameras="truth"``."""
+    design = load_run_design(run)
+    ids = [c.id for c in design.captures]
+    inputs = {"markers": markers}
     if markers == "reconstructed":
         src = run / "reconstruction"
         files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
         if not files:
             raise FileNotFoundError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
+        used = reconstruction_cameras(run)
+        if used != cameras:
+            raise ValueError(f"{src} was reconstructed with the {used} cameras; calibrate accepts it only with "
+                             f"`--cameras {used}` (default: estimated)")
+        inputs["cameras"] = used
         obs = load_reconstruction(files)
     elif markers == "truth":
         src = run / "truth" / "markers"
@@ -40,29 +52,12 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed") -> Pat
     else:
         raise ValueError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
-    schedule = [c for c in lab.captures if c.id in seen]
-    params = calibrate(method, obs, schedule, scene)
-    params.setdefault("details", {})["markers"] = markers
+    schedule = [c for c in design.captures if c.id in seen]
+    params = calibrate(method, obs, schedule, design)
+    params.setdefault("details", {}).update(inputs)
     out = run / "results" / f"parameters_{method}.json"
     write_json(out, params)
     return out
-
-
-def evaluate_all(run: Path) -> dict:
-    """Stage errors plus each method's parameter errors; writes RUN/results/evaluation.json."""
-    ev = evaluate_run(run)
-    truth_path = run / "truth" / "parameters.json"
-    if truth_path.exists():
-        truth = read_json(truth_path, "truth parameters")
-        for f in sorted((run / "results").glob("parameters_*.json")):
-            method = f.stem.removeprefix("parameters_")
-            params = read_json(f, "parameters")
-            entry = {"errors": evaluate(params, truth)}
-            if "validation" in params:
-                entry["validation"] = params["validation"]
-            ev.setdefault("calibration", {})[method] = entry
-    write_json(run / "results" / "evaluation.json", ev)
-    return ev
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,24 +65,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run", type=Path)
     p.add_argument("--method", default="ml", choices=["paper", "ml", "geometric"])
     p.add_argument("--markers", default="reconstructed", choices=["reconstructed", "truth"])
+    p.add_argument("--cameras", default="estimated", choices=["estimated", "truth"],
+                   help="the cameras the reconstruction must have been made with")
 
     def _cal(a):
-        out = calibrate_run(a.run, a.method, a.markers)
+        out = calibrate_run(a.run, a.method, a.markers, a.cameras)
         print(f"wrote {out}")
         return 0
 
     p.set_defaults(func=_cal)
-    e = sub.add_parser("evaluate", help="errors of every stage against RUN/truth")
-    e.add_argument("run", type=Path)
-    e.add_argument("--json", action="store_true")
-
-    def _ev(a):
-        ev = evaluate_all(a.run)
-        if a.json:
-            print(json.dumps(ev, indent=1))
-        else:
-            from .tables import format_evaluation
-            print(format_evaluation(ev))
-        return 0
-
-    e.set_defaults(func=_ev)

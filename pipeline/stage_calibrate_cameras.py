@@ -1,6 +1,6 @@
 """`prs-mocap calibrate-cameras RUN`: wand wave + L-frame renders -> RUN/cameras/estimated.json.
 
-Honest inputs only (never RUN/truth): RUN/scene.toml for the nominal lens and
+Honest inputs only (never RUN/truth): RUN/design.toml for the nominal lens and
 sensor (initial intrinsics), the known wand length and the known L-frame marker
 coordinates; the renders RUN/renders/wand.<k>/<camera>.exr (one noisy sensor
 frame per wand frame: the wand moves, a dynamic capture) and
@@ -29,7 +29,7 @@ from reconstruction.sensor import frame_rng
 from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
                                              nominal_intrinsics, wand_uv)
 from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
-from rig.scene import load_scene
+from rig.design import load_run_design
 
 from .fileio import write_json
 from .stage_reconstruct import sensor_and_blobs
@@ -63,7 +63,7 @@ def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floo
 
 def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
     run = Path(run)
-    scene = load_scene(run / "scene.toml")
+    scene = load_run_design(run).scene
     sc = scene.cameras
     names = [c.name for c in sc.camera]
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]

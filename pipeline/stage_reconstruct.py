@@ -1,8 +1,8 @@
 """`prs-mocap reconstruct RUN`: renders -> labelled 3D markers per capture.
 
 Honest inputs only: the renders, the cameras (estimated by default; truth only
-behind ``--cameras truth``), the design (nominal) scene and the commanded q of
-each capture.  Labelling uses the design marker templates, with the design
+behind ``--cameras truth``), the design (RUN/design.toml) and the commanded q of
+each capture (RUN/plan.json).  Labelling uses the design marker templates, with the design
 model's marker positions at the commanded q as weak priors (what an operator
 knows of where each body should be).  Writes RUN/reconstruction/<capture>.json
 atomically; captures already reconstructed with the same cameras are skipped.
@@ -23,11 +23,10 @@ from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import build_masks, load_masks, save_masks
 from reconstruction.sensor import SensorModel, frame_rng
 from rig.bodies import body_transforms
+from rig.design import MASK_CAPTURE, load_run_design
 from rig.kinematics import forward
-from rig.scene import load_scene
 
 from .fileio import read_json, write_json
-from .jobs import MASK_CAPTURE, Lab
 from .workers import map_in_workers
 
 
@@ -68,12 +67,10 @@ _CTX: dict = {}       # state of the capture tasks in this process
 
 
 def _context(run: Path, cam_path: Path) -> dict:
-    scene = load_scene(run / "scene.toml")
-    lab = Lab.from_scene(scene)
-    sensor, blob_cfg = sensor_and_blobs(scene)
-    templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
-    return dict(run=run, scene=scene, lab=lab, cams=load_cameras(cam_path), sensor=sensor, blob_cfg=blob_cfg,
-                templates=templates)
+    design = load_run_design(run)
+    sensor, blob_cfg = sensor_and_blobs(design.scene)
+    return dict(run=run, design=design, cams=load_cameras(cam_path), sensor=sensor, blob_cfg=blob_cfg,
+                templates=design.templates())
 
 
 def _init_worker(run: Path, cam_path: Path, masks: dict) -> None:
@@ -84,8 +81,8 @@ def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
     """Reconstruct capture cid into RUN/reconstruction/<cid>.json (atomic).
     Returns (cid, summary or None if it has no renders, image problems)."""
     x = _CTX
-    run, lab, cams = x["run"], x["lab"], x["cams"]
-    cap = lab.capture(cid)
+    run, design, cams = x["run"], x["design"], x["cams"]
+    cap = design.capture(cid)
     images, problems = {}, []
     for cam in cams:
         try:
@@ -95,10 +92,11 @@ def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
     if not images:
         return cid, None, []
     # design-model priors at the commanded q: where each marker should roughly be
-    nominal = lab.markers.world(body_transforms(lab.design, cap.q, forward(lab.design, cap.q, check=False)))
-    priors = dict(zip(lab.markers.labels, nominal))
+    g = design.geometry
+    nominal = design.markers.world(body_transforms(g, cap.q, forward(g, cap.q, check=False)))
+    priors = dict(zip(design.markers.labels, nominal))
     res: CaptureResult = reconstruct_capture(images, cams, x["sensor"], x["blob_cfg"], x["masks"], x["templates"],
-                                             priors, seed=x["scene"].seed, capture=cap.id)
+                                             priors, seed=design.scene.seed, capture=cap.id)
     res.save(run / "reconstruction" / f"{cap.id}.json")
     return cid, (f"{len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
                  + (f", {len(res.warnings)} warnings" if res.warnings else "")), problems
@@ -113,8 +111,8 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     its id)."""
     cam_path = camera_file(run, cameras_from)
     ctx = _context(run, cam_path)
-    lab = ctx["lab"]
-    masks = make_masks(run, ctx["cams"], ctx["sensor"], ctx["blob_cfg"], ctx["scene"].seed)
+    design = ctx["design"]
+    masks = make_masks(run, ctx["cams"], ctx["sensor"], ctx["blob_cfg"], design.scene.seed)
     out_dir = run / "reconstruction"
     stamp = {"cameras": cameras_from, "camera_file_sha256": hashlib.sha256(cam_path.read_bytes()).hexdigest()}
     stamp_path = out_dir / "cameras_used.json"
@@ -122,7 +120,7 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
         for old in out_dir.glob("*.*.json"):     # other cameras: redo every capture
             old.unlink()
     write_json(stamp_path, stamp)
-    todo = [c.id for c in lab.captures if (captures is None or c.id in captures)]
+    todo = [c.id for c in design.captures if (captures is None or c.id in captures)]
     todo = [cid for cid in todo if not (out_dir / f"{cid}.json").exists()]
     _CTX.update(ctx, masks=masks)        # serial case; spawned workers build their own
     written, unrendered = [], []

@@ -6,9 +6,10 @@ import fnmatch
 import zlib
 from pathlib import Path
 
+from rig.design import Design, design_files
 from rig.scene import Scene, load_scene
 
-from .fileio import write_json
+from .fileio import write_json, write_text
 from .jobs import Lab, render_job
 from .render import run_job
 from .truth_export import write_truth
@@ -28,7 +29,8 @@ def select(patterns: str | None, names: list[str], what: str) -> list[str]:
 
 
 def prepare_run(scene_path: str, run: Path) -> Scene:
-    """Load the scene and copy it into RUN/scene.toml (refusing to mix two scenes in one run)."""
+    """Load the scene and copy it into RUN/scene.toml (refusing to mix two scenes in one run);
+    write what its user knows, RUN/design.toml and RUN/plan.json (rig/design.py)."""
     scene = load_scene(scene_path)
     text = Path(scene_path).read_text()
     dest = run / "scene.toml"
@@ -39,6 +41,10 @@ def prepare_run(scene_path: str, run: Path) -> Scene:
         tmp = dest.with_suffix(".toml.tmp")
         tmp.write_text(text)
         tmp.replace(dest)
+    design = Design.from_scene(scene)
+    toml, plan = design_files(scene, design.markers, design.captures)
+    write_text(run / "design.toml", toml)
+    write_text(run / "plan.json", plan)
     return scene
 
 

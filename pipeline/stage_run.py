@@ -1,8 +1,10 @@
-"""`prs-mocap run SCENE --out RUN`: the user's whole job in one command, resumable.
+"""`prs-mocap run SCENE --out RUN` and `prs-mocap analyse RUN`, resumable.
 
-Stages: render (masking capture, Phase I, Phase II, validation; wand wave and
-L-frame), calibrate the cameras, reconstruct, calibrate the manipulator by
-the paper's method and by ML, evaluate, report, export (C3D, aniposelib TOML).  Each stage leaves a marker
+run: render (masking capture, Phase I, Phase II, validation; wand wave and
+L-frame), then the analysis.  analyse (the analysis side alone, from
+RUN/renders, RUN/design.toml and RUN/plan.json): calibrate the cameras,
+reconstruct, calibrate the manipulator by the paper's method and by ML,
+evaluate (only when RUN/truth exists), report, export (C3D, aniposelib TOML).  Each stage leaves a marker
 in RUN/.stages/ when it completes, so a rerun after a kill skips finished
 stages; within a stage, renders and reconstructions already on disk are
 skipped too.  Stage wall times go to RUN/results/timings.json.
@@ -18,39 +20,58 @@ from .paper_table import TABLE1
 from .tables import format_grid, table1_comparison
 
 
-def _stages(scene_path: str, run: Path, blender: str | None, samples: int | None):
-    from . import calib_jobs, exports, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render
-    from .jobs import Lab
-    from rig.scene import load_scene
+ANALYSIS_INPUTS = ("renders", "design.toml", "plan.json")
 
-    def export():
-        scene = load_scene(run / "scene.toml")
-        return exports.export_run(run, [c.id for c in Lab.from_scene(scene).captures], scene.sensor.rate_hz)
 
+def _render_stages(scene_path: str, run: Path, blender: str | None, samples: int | None) -> list[tuple]:
+    from . import calib_jobs, stage_render
     return [
         ("render manipulator", lambda: stage_render.render(scene_path, run, blender=blender, samples=samples)),
         ("render wand and L-frame", lambda: calib_jobs.render_calibration(scene_path, run, blender=blender,
                                                                            samples=samples)),
+    ]
+
+
+def _analysis_stages(run: Path) -> list[tuple]:
+    """The analysis side: reads only RUN/renders, design.toml, plan.json and its own outputs;
+    evaluates only when RUN/truth exists."""
+    from . import evaluate, exports, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct
+    from rig.design import load_run_design
+
+    def export():
+        design = load_run_design(run)
+        return exports.export_run(run, [c.id for c in design.captures], design.scene.sensor.rate_hz)
+
+    def evaluate_if_truth():
+        if (run / "truth").is_dir():
+            return evaluate.evaluate_all(run)
+        print("    no RUN/truth: nothing to evaluate against", flush=True)
+
+    return [
         ("calibrate cameras", lambda: stage_calibrate_cameras.calibrate_run(run)),
         ("reconstruct", lambda: stage_reconstruct.reconstruct_run(run, "estimated")),
         ("calibrate (paper)", lambda: stage_calibrate.calibrate_run(run, "paper")),
         ("calibrate (ml)", lambda: stage_calibrate.calibrate_run(run, "ml")),
-        ("evaluate", lambda: stage_calibrate.evaluate_all(run)),
+        ("evaluate", evaluate_if_truth),
         ("report", lambda: report.build_report(run)),
         ("export", export),
     ]
 
 
-def run_all(scene_path: str, run: Path, blender: str | None = None, samples: int | None = None) -> dict:
-    """Run every stage not yet done; returns {stage: seconds} of this invocation."""
-    from .stage_render import prepare_run
+def check_analysis_inputs(run: Path) -> None:
+    """Stop with a clear message when one of the analysis side's inputs is missing."""
+    missing = [n for n in ANALYSIS_INPUTS if not (run / n).exists()]
+    if missing:
+        raise FileNotFoundError(f"{run}: missing {', '.join(missing)} (the analysis reads only "
+                                f"{', '.join(ANALYSIS_INPUTS)}; `prs-mocap render` writes them)")
 
-    prepare_run(scene_path, run)
+
+def run_stages(run: Path, stages: list[tuple]) -> dict:
+    """Run every stage not yet done (marks in RUN/.stages); returns {stage: seconds} of the run."""
     marks = run / ".stages"
     marks.mkdir(parents=True, exist_ok=True)
     timings_path = run / "results" / "timings.json"
     timings = read_json(timings_path) if timings_path.exists() else {}
-    stages = _stages(scene_path, run, blender, samples)
     t_all = time.monotonic()
     for k, (name, fn) in enumerate(stages, start=1):
         mark = marks / name.replace(" ", "_").replace("(", "").replace(")", "")
@@ -67,6 +88,20 @@ def run_all(scene_path: str, run: Path, blender: str | None = None, samples: int
         print(f"    {name}: {timings[name]:.1f} s", flush=True)
     print(f"run finished in {time.monotonic() - t_all:.1f} s (stage times in {timings_path})")
     return timings
+
+
+def analyse(run: Path) -> dict:
+    """`prs-mocap analyse RUN`: the analysis side only."""
+    check_analysis_inputs(run)
+    return run_stages(run, _analysis_stages(run))
+
+
+def run_all(scene_path: str, run: Path, blender: str | None = None, samples: int | None = None) -> dict:
+    """render + analyse + evaluate + report, every stage not yet done; returns {stage: seconds}."""
+    from .stage_render import prepare_run
+
+    prepare_run(scene_path, run)
+    return run_stages(run, _render_stages(scene_path, run, blender, samples) + _analysis_stages(run))
 
 
 def summary(run: Path) -> str:
@@ -99,3 +134,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         return 0
 
     p.set_defaults(func=_run)
+
+    a = sub.add_parser("analyse", help="the analysis side only: from RUN/renders, design.toml, plan.json")
+    a.add_argument("run", type=Path)
+
+    def _analyse(args):
+        analyse(args.run)
+        print(summary(args.run))
+        return 0
+
+    a.set_defaults(func=_analyse)

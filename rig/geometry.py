@@ -1,4 +1,4 @@
-"""3-PRS geometry: design (nominal) and as-built, in the world (base) frame.
+"""3-PRS geometry: the data model and the design (nominal) manipulator, in the world (base) frame.
 
 Each leg is a prismatic rail, a carriage carrying a revolute axis, and a leg of
 fixed length ending in a spherical joint on the platform.  The revolute axis is
@@ -7,13 +7,16 @@ it (so the leg length is that circle's radius): at true actuator displacement
 ``d`` the centre is ``rail_origin + d * rail_dir``.  The commanded displacement
 ``q`` relates to the true one by ``d = q + q_offset`` (actuator zero offset).
 
+The as-built manipulator (seeded tolerances) is built on the render side only,
+by :mod:`rig.as_built`.
+
 Units: mm; directions are unit vectors; world frame of DESIGN.md (z up, leg 1
 on +x, leg 2 at 240 deg, leg 3 at 120 deg).
 """
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
 
@@ -104,43 +107,3 @@ def stable_rng(*keys: int | str) -> np.random.Generator:
     """A numpy Generator seeded from ints and strings (strings by CRC32, stable across runs)."""
     ints = [k if isinstance(k, int) else zlib.crc32(k.encode()) for k in keys]
     return np.random.default_rng(ints)
-
-
-def _tilt(v: np.ndarray, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
-    """Rotate unit v by a N(0, sigma) angle about a random axis perpendicular to v."""
-    if sigma_rad == 0.0:
-        return v
-    w = np.cross(v, rng.normal(size=3))
-    w /= np.linalg.norm(w)
-    ang = rng.normal(0.0, sigma_rad)
-    out = np.cos(ang) * v + np.sin(ang) * np.cross(w, v)
-    return out / np.linalg.norm(out)
-
-
-def as_built_geometry(scene: Scene) -> Geometry:
-    """The design with seeded manufacturing and assembly errors ([tolerances] sigmas).
-
-    The same scene and seed always give the same manipulator.  Errors: rail
-    direction and position, revolute axis misalignment, leg length, platform
-    joint positions, actuator zero offsets.  With all sigmas 0 it equals the
-    design.
-    """
-    tol = scene.tolerances
-    base = design_geometry(scene)
-    legs = []
-    for i, leg in enumerate(base.legs):
-        rng = stable_rng(scene.seed, "as_built", i)
-        # draw every error even when its sigma is 0, so each sigma moves only its own error
-        e = rng.normal(size=(6, 3))
-        rail_dir = _tilt(leg.rail_dir, np.radians(tol.rail_direction_deg), rng)
-        axis_dir = _tilt(leg.axis_dir, np.radians(tol.revolute_axis_deg), rng)
-        legs.append(replace(
-            leg,
-            rail_origin=leg.rail_origin + tol.rail_position_mm * e[0],
-            rail_dir=rail_dir,
-            axis_dir=axis_dir,
-            leg_length=leg.leg_length + tol.leg_length_mm * e[1, 0],
-            joint_platform=leg.joint_platform + tol.platform_joint_mm * e[2],
-            q_offset=tol.actuator_offset_mm * e[3, 0],
-        ))
-    return replace(base, legs=tuple(legs))

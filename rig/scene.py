@@ -84,6 +84,7 @@ class Markers:
     carriage: int = _f(2, ge=0, le=20)
     rail: int = _f(2, ge=0, le=20)
     layout_seed: int = _f(0, ge=0, doc="added to the scene seed for the marker layout")
+    placement_mm: float = _f(0.0, ge=0, le=10, doc="sigma of each marker centre's gluing error, per axis")
 
 
 @dataclass(frozen=True, kw_only=True)

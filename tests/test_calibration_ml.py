@@ -16,7 +16,8 @@ from calibration.model import N_KIN
 from calibration.plan import check_plan
 from calibration.simulate import exact_marker_array, simulate_observations
 from rig.bodies import body_transforms
-from rig.geometry import as_built_geometry, design_geometry
+from rig.as_built import as_built_geometry
+from rig.geometry import design_geometry
 from rig.kinematics import forward
 from rig.markers import marker_set
 from rig.scene import load_scene

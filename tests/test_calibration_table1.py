@@ -15,7 +15,8 @@ import pytest
 
 from calibration import calibrate
 from calibration.simulate import simulate_observations
-from rig.geometry import as_built_geometry, design_geometry
+from rig.as_built import as_built_geometry
+from rig.geometry import design_geometry
 from rig.scene import load_scene
 from rig.schedules import manipulator_captures
 

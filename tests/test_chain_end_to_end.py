@@ -55,17 +55,37 @@ def test_chain_accuracy_through_the_images(chain):
     assert ml["max_point_mm"] < 0.5 and ml["max_axis_deg"] < 0.05
 
 
-def test_results_do_not_depend_on_truth(chain, tmp_path):
+def test_blind_analysis_gives_identical_results(chain, tmp_path):
+    """Only what a user has (images, design, commanded q) gives the same result files."""
     run, _ = chain
     blind = tmp_path / "blind"
     blind.mkdir()
-    for name in ("renders", "jobs"):
-        shutil.copytree(run / name, blind / name)
-    shutil.copy(run / "scene.toml", blind / "scene.toml")
-    assert not (blind / "truth").exists()
-    for args in (["calibrate-cameras", str(blind)], ["reconstruct", str(blind)],
-                 ["calibrate", str(blind), "--method", "paper"], ["calibrate", str(blind), "--method", "ml"]):
-        prs_mocap(*args)
-    for f in ["cameras/estimated.json", "results/parameters_paper.json", "results/parameters_ml.json"] + \
-            [str(p.relative_to(run)) for p in sorted((run / "reconstruction").glob("*.json"))]:
+    shutil.copytree(run / "renders", blind / "renders")
+    for name in ("design.toml", "plan.json"):
+        shutil.copy(run / name, blind / name)
+    p = prs_mocap("analyse", str(blind), check=False)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert not (blind / "truth").exists() and "nothing to evaluate against" in p.stdout
+    results = ["cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
+               "results/parameters_ml.json", "results/markers.c3d"] + \
+        [str(f.relative_to(run)) for f in sorted((run / "reconstruction").glob("*.json"))]
+    assert len(results) > 8
+    for f in results:
         assert (blind / f).read_bytes() == (run / f).read_bytes(), f
+
+
+def test_design_holds_no_truth(chain):
+    """design.toml has no tolerances and no seed that could rebuild the as-built rig."""
+    import tomllib
+    run, _ = chain
+    design = tomllib.loads((run / "design.toml").read_text())
+    scene = tomllib.loads((run / "scene.toml").read_text())
+    assert "tolerances" not in design and "seed" not in design and "render" not in design
+    assert design["noise_seed"] != scene["seed"]
+    assert "offset_mm" not in design["lframe"] and "layout_seed" not in design["markers"]
+
+
+def test_analyse_names_a_missing_input(tmp_path):
+    (tmp_path / "renders").mkdir()
+    p = prs_mocap("analyse", str(tmp_path), check=False)
+    assert p.returncode == 2 and "design.toml" in p.stderr and "plan.json" in p.stderr

@@ -4,7 +4,8 @@ from itertools import combinations
 import numpy as np
 
 from rig.bodies import body_names, body_transforms, parent_of
-from rig.geometry import as_built_geometry, design_geometry
+from rig.as_built import as_built_geometry
+from rig.geometry import design_geometry
 from rig.kinematics import forward, joint_centres
 from rig.markers import marker_set
 from rig.scene import load_scene
