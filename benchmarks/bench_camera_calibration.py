@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         os.symlink(run / "renders", clone / "renders")
         for name in ("truth", "jobs"):
             shutil.copytree(run / name, clone / name)
-        shutil.copy(run / "scene.toml", clone / "scene.toml")
+        for name in ("scene.toml", "design.toml", "plan.json"):
+            shutil.copy(run / name, clone / name)
         t0 = time.perf_counter()
         ids = sorted(p.stem for p in (run / "reconstruction").glob("phase*.json"))
         reconstruct_run(clone, "truth", ids, log=lambda m: None)

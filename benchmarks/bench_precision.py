@@ -44,9 +44,9 @@ SCENES = ("scenes/vandriel2009.toml", "scenes/cartesian3.toml")
 
 
 def _inputs(scene, lab, cap):
-    templates = {b: {k: np.asarray(v) for k, v in t.items()} for b, t in lab.markers.templates().items()}
-    nominal = lab.markers.world(body_transforms(lab.design, cap.q, forward(lab.design, cap.q, check=False)))
-    return templates, dict(zip(lab.markers.labels, nominal))
+    d = lab.design
+    nominal = d.markers.world(body_transforms(d.geometry, cap.q, forward(d.geometry, cap.q, check=False)))
+    return d.templates(), dict(zip(d.markers.labels, nominal))
 
 
 def synthetic(scene_path: str, capture: str):

@@ -74,7 +74,8 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
 
 def _angle_deg(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
-    c = abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))      # axes: sign-free
+    # signed: a flipped s_p (or an s_r against its sign convention) is a 180 deg error
+    c = (a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 

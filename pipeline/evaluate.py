@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from calibration.api import evaluate
+from calibration.validation import geometry_from_parameters, truth_pose_errors
 from reconstruction.camera import load_cameras
+from rig.design import load_run_design
 
 from .fileio import read_json, write_json
 
@@ -107,6 +109,32 @@ def evaluate_run(run: Path) -> dict:
     return out
 
 
+def true_joint_centres(run: Path, truth: dict) -> dict[str, np.ndarray]:
+    """{capture: (3, 3) true spherical joint centres (world mm)} from truth/poses.json."""
+    poses_path = run / "truth" / "poses.json"
+    if not poses_path.exists():
+        return {}
+    b = np.asarray(truth["as_built"]["joint_platform"], float)
+    out = {}
+    for cid, bodies in read_json(poses_path, "truth poses").items():
+        if "platform" in bodies:
+            T = np.asarray(bodies["platform"], float)
+            out[cid] = b @ T[:3, :3].T + T[:3, 3]
+    return out
+
+
+def validation_against_truth(run: Path, params: dict, truth: dict) -> dict | None:
+    """Nominal and calibrated models' platform poses on the validation captures against
+    the TRUE poses (world frame), position and orientation of the joint frame."""
+    design = load_run_design(run)
+    val = [c for c in design.captures if c.kind == "validation"]
+    joints = true_joint_centres(run, truth)
+    if not val or not any(c.id in joints for c in val):
+        return None
+    models = {"nominal": design.geometry, "calibrated": geometry_from_parameters(params, design.geometry)}
+    return {k: truth_pose_errors(g, joints, val) for k, g in models.items()}
+
+
 def evaluate_all(run: Path) -> dict:
     """Stage errors plus each method's parameter errors; writes RUN/results/evaluation.json."""
     ev = evaluate_run(run)
@@ -119,6 +147,9 @@ def evaluate_all(run: Path) -> dict:
             entry = {"errors": evaluate(params, truth)}
             if "validation" in params:
                 entry["validation"] = params["validation"]
+            vt = validation_against_truth(run, params, truth)
+            if vt:
+                entry["validation_truth"] = vt
             ev.setdefault("calibration", {})[method] = entry
     write_json(run / "results" / "evaluation.json", ev)
     return ev

@@ -66,15 +66,18 @@ def _recon_rows(ev: dict) -> list[list[str]] | None:
 
 
 def _validation_rows(ev: dict) -> list[list[str]] | None:
-    rows = [["method", "model", "position RMS (mm)", "position max (mm)", "orientation RMS (deg)", "orientation max (deg)"]]
+    rows = [["method", "against", "model", "position RMS (mm)", "position max (mm)", "orientation RMS (deg)",
+             "orientation max (deg)"]]
     for m, entry in ev.get("calibration", {}).items():
-        v = entry.get("validation")
-        if not v:
-            continue
-        for model in ("nominal", "calibrated"):
-            if model in v:
-                p, o = v[model]["position_mm"], v[model]["orientation_deg"]
-                rows.append([m, model, f"{p['rms']:.4f}", f"{p['max']:.4f}", f"{o['rms']:.5f}", f"{o['max']:.5f}"])
+        for key, against in (("validation", "measured poses (model's own frame)"),
+                             ("validation_truth", "TRUE poses (world frame)")):
+            v = entry.get(key)
+            for model in ("nominal", "calibrated"):
+                if v and model in v:
+                    p, o = v[model]["position_mm"], v[model]["orientation_deg"]
+                    if p["n"]:
+                        rows.append([m, against, model, f"{p['rms']:.4f}", f"{p['max']:.4f}", f"{o['rms']:.5f}",
+                                     f"{o['max']:.5f}"])
     return rows if len(rows) > 1 else None
 
 
@@ -151,8 +154,10 @@ def build_report(run: Path) -> tuple[Path, Path]:
     sections.append(("Camera calibration", _camera_rows(run, ev), "From RUN/cameras/report.json and evaluation.json."))
     sections.append(("Reconstruction", _recon_rows(ev), "Labelled markers against truth marker centres."))
     sections.append(("Validation", _validation_rows(ev),
-                     "Platform pose predicted from commanded q, against the measured pose, before (nominal) "
-                     "and after (calibrated) calibration."))
+                     "Platform pose predicted from commanded q by the nominal (design) and the calibrated model. "
+                     "Against measured poses: the rigid fit of the model's own platform markers (no truth needed; "
+                     "an error common to model and measurement cancels). Against TRUE poses: the frame of the "
+                     "spherical joints from RUN/truth, in the world (L-frame) frame (evaluation only)."))
     figs = make_figures(run, ev)
     title = f"PRS-Mocap report: {run.name}"
     md = [f"# {title}", ""]

@@ -35,16 +35,22 @@ def rendered_run(tmp_path_factory) -> Path:
     return run
 
 
-def clone_run(src: Path, dst: Path, scene_edit=None) -> Path:
-    """A second RUN sharing src's renders (symlink) with copies of its truth and jobs,
-    optionally with an edited scene."""
+def clone_run(src: Path, dst: Path, design_edit: dict | None = None) -> Path:
+    """A second RUN sharing src's renders (symlink) with copies of its scene, design, plan,
+    truth and jobs; ``design_edit`` ({section: {key: value}}) changes keys of design.toml,
+    what the analysis side reads."""
+    import tomllib
+
+    from rig.design import dump_toml
     dst.mkdir(parents=True)
     os.symlink((src / "renders").resolve(), dst / "renders")
-    for name in ("truth", "jobs"):
+    for name in ("truth", "jobs", "cameras"):
         if (src / name).exists():
             shutil.copytree(src / name, dst / name)
-    text = (src / "scene.toml").read_text()
-    (dst / "scene.toml").write_text(scene_edit(text) if scene_edit else text)
-    if (src / "cameras").exists():
-        shutil.copytree(src / "cameras", dst / "cameras")
+    for name in ("scene.toml", "plan.json"):
+        shutil.copy(src / name, dst / name)
+    design = tomllib.loads((src / "design.toml").read_text())
+    for sec, kv in (design_edit or {}).items():
+        design[sec].update(kv)
+    (dst / "design.toml").write_text(dump_toml(design))
     return dst

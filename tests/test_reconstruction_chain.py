@@ -10,8 +10,7 @@ from pipeline.evaluate import reconstruction_errors
 from tests.conftest import clone_run, prs_mocap
 
 
-def _noise_free(text: str) -> str:
-    return text + "\n[sensor]\nnoise = false\nframes = 2\n"
+_noise_free = {"sensor": {"noise": False, "frames": 2}}
 
 
 @pytest.fixture(scope="module")
