@@ -109,6 +109,36 @@ def evaluate_run(run: Path) -> dict:
     return out
 
 
+def normalised_errors(params: dict, truth: dict) -> dict | None:
+    """(estimate - truth) / standard error over the first-order parameters: the
+    components of A (but y, 0 by definition), S, l, r_p, and of s_p and s_r across
+    each vector (its component along itself is second order).  None without SEs."""
+    se = params.get("standard_errors")
+    if not se:
+        return None
+    z, names = [], []
+    for key in ("s_p", "s_r", "A", "S"):
+        for i in range(3):
+            est, tru, s_ = (np.asarray(d[key][i], float) for d in (params, truth, se))
+            for j in range(3):
+                if (key in ("s_p", "s_r") and j == int(np.argmax(np.abs(tru)))) or (key == "A" and j == 1):
+                    continue
+                if s_[j] > 0:
+                    z.append((est[j] - tru[j]) / s_[j])
+                    names.append(f"{key}[{i}].{'xyz'[j]}")
+    for i in range(3):
+        if se["l"][i] > 0:
+            z.append((params["l"][i] - truth["l"][i]) / se["l"][i])
+            names.append(f"l[{i}]")
+    if se["r_p"] > 0:
+        z.append((params["r_p"] - truth["r_p"]) / se["r_p"])
+        names.append("r_p")
+    z = np.asarray(z)
+    k = int(np.argmax(np.abs(z)))
+    return {"rms": float(np.sqrt(np.mean(z ** 2))), "max_abs": float(np.abs(z[k])), "worst": names[k],
+            "n": int(z.size), "per_parameter": dict(zip(names, z.round(3).tolist()))}
+
+
 def true_joint_centres(run: Path, truth: dict) -> dict[str, np.ndarray]:
     """{capture: (3, 3) true spherical joint centres (world mm)} from truth/poses.json."""
     poses_path = run / "truth" / "poses.json"
@@ -147,6 +177,9 @@ def evaluate_all(run: Path) -> dict:
             entry = {"errors": evaluate(params, truth)}
             if "validation" in params:
                 entry["validation"] = params["validation"]
+            ne = normalised_errors(params, truth)
+            if ne:
+                entry["normalised_error"] = ne
             vt = validation_against_truth(run, params, truth)
             if vt:
                 entry["validation_truth"] = vt

@@ -18,7 +18,8 @@ import numpy as np
 
 from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import load_cameras
-from reconstruction.capture import CaptureResult, reconstruct_capture
+from reconstruction.capture import CaptureResult, ReconConfig, reconstruct_capture
+from reconstruction.labelling import LabelConfig
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import build_masks, load_masks, save_masks
 from reconstruction.sensor import SensorModel, frame_rng
@@ -69,8 +70,9 @@ _CTX: dict = {}       # state of the capture tasks in this process
 def _context(run: Path, cam_path: Path) -> dict:
     design = load_run_design(run)
     sensor, blob_cfg = sensor_and_blobs(design.scene)
+    recon_cfg = ReconConfig(label=LabelConfig.for_placement(design.scene.markers.placement_mm))
     return dict(run=run, design=design, cams=load_cameras(cam_path), sensor=sensor, blob_cfg=blob_cfg,
-                templates=design.templates())
+                templates=design.templates(), recon_cfg=recon_cfg)
 
 
 def _init_worker(run: Path, cam_path: Path, masks: dict) -> None:
@@ -96,7 +98,7 @@ def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
     nominal = design.markers.world(body_transforms(g, cap.q, forward(g, cap.q, check=False)))
     priors = dict(zip(design.markers.labels, nominal))
     res: CaptureResult = reconstruct_capture(images, cams, x["sensor"], x["blob_cfg"], x["masks"], x["templates"],
-                                             priors, seed=design.scene.seed, capture=cap.id)
+                                             priors, seed=design.scene.seed, capture=cap.id, cfg=x["recon_cfg"])
     res.save(run / "reconstruction" / f"{cap.id}.json")
     return cid, (f"{len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
                  + (f", {len(res.warnings)} warnings" if res.warnings else "")), problems

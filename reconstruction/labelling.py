@@ -29,6 +29,15 @@ class LabelConfig:
     prior_weight: float = 1.0
     ambiguity_margin: float = 0.5
 
+    @classmethod
+    def for_placement(cls, sigma_mm: float) -> "LabelConfig":
+        """Tolerances for markers glued within sigma_mm (per axis) of their designed spot:
+        a distance between two of them is off by N(0, 2 sigma^2), so the distance gate
+        widens by 5 sigma (3.5 of its sigma); a 3-marker rigid fit's RMS is ~0.6 sigma,
+        so the fit gate by 3 sigma.  sigma 0 gives the defaults (render noise only)."""
+        base = cls()
+        return cls(dist_tol_mm=base.dist_tol_mm + 5.0 * sigma_mm, fit_tol_mm=base.fit_tol_mm + 3.0 * sigma_mm)
+
 
 @dataclass
 class LabelResult:

@@ -45,7 +45,8 @@ MASK_CAPTURE = "mask"     # the masking capture: manipulator at home, no markers
 _USER_KEYS: dict[str, tuple[str, ...] | None] = {
     "manipulator": None,           # None: every key of the section
     "bodies": None,
-    "markers": ("diameter_mm", "stem_length_mm", "platform", "leg", "carriage", "rail"),
+    # placement_mm is the gluing spec (a sigma the user works to), not the draws
+    "markers": ("diameter_mm", "stem_length_mm", "platform", "leg", "carriage", "rail", "placement_mm"),
     "schedule": None,
     "sensor": None,
     "blobs": None,

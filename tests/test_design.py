@@ -9,6 +9,7 @@ import pytest
 
 from rig.as_built import as_built_geometry, glued_markers
 from rig.design import Design, DesignError, design_files, load_design, parse_plan
+from rig.kinematics import forward
 from rig.scene import SceneError, load_scene
 
 BUILT = load_scene("scenes/as_built.toml")
@@ -89,3 +90,25 @@ def test_bad_design_names_the_file_and_key(tmp_path):
     (tmp_path / "plan.json").unlink()
     with pytest.raises(DesignError, match="plan.json: plan file not found"):
         load_design(p, tmp_path / "plan.json")
+
+
+@pytest.mark.parametrize("seed", [4242, 7, 99])
+def test_markers_glued_by_hand_are_labelled_from_the_design(seed):
+    """Labelling by the DESIGNED templates copes with 1 mm gluing errors (every capture,
+    every marker right), given the gluing spec in design.toml; seeds beyond the scene's."""
+    import dataclasses
+
+    from pipeline.jobs import Lab
+    from reconstruction.labelling import LabelConfig, label_points
+    from rig.bodies import body_transforms
+    sc = dataclasses.replace(BUILT, seed=seed)
+    lab = Lab.from_scene(sc)
+    d = lab.design
+    cfg = LabelConfig.for_placement(sc.markers.placement_mm)
+    assert sc.markers.placement_mm == 1.0
+    for cap in d.captures:
+        X = lab.markers.world(lab.transforms(cap))            # where the glued markers really are
+        g = d.geometry
+        prior = d.markers.world(body_transforms(g, cap.q, forward(g, cap.q, check=False)))
+        res = label_points(X, d.templates(), dict(zip(d.markers.labels, prior)), cfg)
+        assert {lb: int(i) for lb, i in res.labels.items()} == {lb: k for k, lb in enumerate(d.markers.labels)}, cap.id
