@@ -23,7 +23,8 @@ from reconstruction.labelling import LabelConfig
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import build_masks, load_masks, save_masks
 from reconstruction.sensor import SensorModel, frame_rng
-from rig.bodies import body_transforms
+from reconstruction.occlusion import Solid
+from rig.bodies import body_transforms, shapes
 from rig.design import MASK_CAPTURE, load_run_design
 from rig.kinematics import forward
 
@@ -67,6 +68,16 @@ def make_masks(run: Path, cameras, sensor: SensorModel, blob_cfg: BlobConfig, se
 _CTX: dict = {}       # state of the capture tasks in this process
 
 
+def design_solids(design, T: dict[str, np.ndarray]) -> list[Solid]:
+    """The design's bodies (boxes, cylinders) at body transforms T, world mm."""
+    out = []
+    for body, lst in shapes(design.scene, design.geometry).items():
+        for sh in lst:
+            half = (np.array(sh.size_mm) / 2 if sh.kind == "box" else np.array([sh.radius_mm, sh.length_mm / 2]))
+            out.append(Solid(sh.kind, T[body] @ sh.matrix, half))
+    return out
+
+
 def _context(run: Path, cam_path: Path) -> dict:
     design = load_run_design(run)
     sensor, blob_cfg = sensor_and_blobs(design.scene)
@@ -95,10 +106,12 @@ def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
         return cid, None, []
     # design-model priors at the commanded q: where each marker should roughly be
     g = design.geometry
-    nominal = design.markers.world(body_transforms(g, cap.q, forward(g, cap.q, check=False)))
-    priors = dict(zip(design.markers.labels, nominal))
+    T = body_transforms(g, cap.q, forward(g, cap.q, check=False))
+    priors = dict(zip(design.markers.labels, design.markers.world(T)))
     res: CaptureResult = reconstruct_capture(images, cams, x["sensor"], x["blob_cfg"], x["masks"], x["templates"],
-                                             priors, seed=design.scene.seed, capture=cap.id, cfg=x["recon_cfg"])
+                                             priors, seed=design.scene.seed, capture=cap.id, cfg=x["recon_cfg"],
+                                             solids=design_solids(design, T),
+                                             marker_radius_mm=design.scene.markers.diameter_mm / 2)
     res.save(run / "reconstruction" / f"{cap.id}.json")
     return cid, (f"{len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
                  + (f", {len(res.warnings)} warnings" if res.warnings else "")), problems

@@ -25,6 +25,7 @@ from .correspondence import MatchConfig, match_views
 from .flux import flux_outliers, window_flux
 from .labelling import LabelConfig, label_points
 from .masks import CameraMask, apply_masks
+from .occlusion import Solid, clearance_mm, glint_clearance_mm
 from .sensor import SensorModel, frame_rng
 from .triangulation import refine_points
 
@@ -47,6 +48,13 @@ class ReconConfig:
     # default scene, so 1.5 % is a 3.4-sigma gate (reconstruction/flux.py); 0: off
     flux_tol: float = 0.015
     flux_margin_px: float = 2.5   # flux window radius = core radius + this (px)
+    # views a known solid may cut into (reconstruction/occlusion.py), from the design
+    # bodies at the commanded pose: on the rendered default scene, isolated leg-marker
+    # views with a solid within 5 mm of the silhouette cone had 0.02-0.4 px centroid
+    # errors (0.0095 px RMS at 5-10 mm); with a cylinder's strobe glint within 4 mm of
+    # the disc 0.012-0.12 px RMS (0.0074 px at 4-7 mm, 0.0071 px beyond 20 mm)
+    hidden_margin_mm: float = 5.0
+    glint_margin_mm: float = 4.0
     match: MatchConfig = field(default_factory=MatchConfig)
     label: LabelConfig = field(default_factory=LabelConfig)
 
@@ -153,8 +161,13 @@ def reconstruct_capture(
     seed: int = 0,
     capture: str = "capture",
     cfg: ReconConfig | None = None,
+    solids: list[Solid] | None = None,
+    marker_radius_mm: float = 7.0,
 ) -> CaptureResult:
-    """Reconstruct a static capture from noise-free radiance images {camera: (H,W)}."""
+    """Reconstruct a static capture from noise-free radiance images {camera: (H,W)}.
+
+    solids: the bodies where the design and the commanded pose put them (world, mm);
+    views they may partly hide or glint into are dropped (ReconConfig.hidden_margin_mm)."""
     blob_cfg = blob_cfg or BlobConfig()
     cfg = cfg or ReconConfig()
     warnings: list[str] = []
@@ -249,12 +262,33 @@ def reconstruct_capture(
     if n_partial:
         warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
                         f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
+    X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
+    n_hidden = 0
+    if solids:
+        centres = np.array([c.center for c in cams])
+        okX = np.isfinite(X0).all(axis=1)
+        clear = np.full((C, P), np.inf)
+        if okX.any():
+            Xo = X0[okX]
+            clear[:, okX] = np.minimum(clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.hidden_margin_mm,
+                                       glint_clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.glint_margin_mm)
+        risky = (clear < 0) & (tracks.T >= 0)
+        # drop the riskiest first, while the point keeps two views
+        for p in np.flatnonzero(risky.any(axis=0)):
+            for c in np.argsort(clear[:, p]):
+                if not risky[c, p] or (tracks[p] >= 0).sum() <= 2:
+                    break
+                tracks[p, c] = -1
+                nobs[c, p] = 0
+                n_hidden += 1
+    if n_hidden:
+        warnings.append(f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
+                        f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)")
     # photometric test (reconstruction/flux.py): a view whose flux, normalised for
     # distance and field angle, disagrees with the marker's other views is partly
     # hidden or has a neighbour's light in it
     n_flux = 0
     if cfg.flux_tol > 0:
-        X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
         dist = np.full((C, P), np.nan)
         cos_t = np.full((C, P), np.nan)
         for c, cam in enumerate(cams):
