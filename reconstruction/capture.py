@@ -276,8 +276,10 @@ def reconstruct_capture(
         # drop the riskiest first, while the point keeps two views
         for p in np.flatnonzero(risky.any(axis=0)):
             for c in np.argsort(clear[:, p]):
-                if not risky[c, p] or (tracks[p] >= 0).sum() <= 2:
+                if (tracks[p] >= 0).sum() <= 2:
                     break
+                if not risky[c, p]:
+                    continue
                 tracks[p, c] = -1
                 nobs[c, p] = 0
                 n_hidden += 1
