@@ -1,13 +1,11 @@
 """The whole chain, `prs-mocap run`, on a small capture plan: images in, parameters out.
 
-Then the chain after rendering is run again in a second RUN whose truth/ has
-been deleted: every result file must come out byte-identical, which shows
-that nothing after rendering reads the truth.
+(The blind analysis, from renders, design.toml and plan.json alone, is tested on
+the as-built scene in tests/test_chain_as_built.py.)
 """
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
@@ -53,25 +51,6 @@ def test_chain_accuracy_through_the_images(chain):
     # the smallest plan the calibration accepts, through estimated cameras: joints to 0.5 mm,
     # unit vectors to 0.05 deg (the full default plan does better; see the issue note)
     assert ml["max_point_mm"] < 0.5 and ml["max_axis_deg"] < 0.05
-
-
-def test_blind_analysis_gives_identical_results(chain, tmp_path):
-    """Only what a user has (images, design, commanded q) gives the same result files."""
-    run, _ = chain
-    blind = tmp_path / "blind"
-    blind.mkdir()
-    shutil.copytree(run / "renders", blind / "renders")
-    for name in ("design.toml", "plan.json"):
-        shutil.copy(run / name, blind / name)
-    p = prs_mocap("analyse", str(blind), check=False)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    assert not (blind / "truth").exists() and "nothing to evaluate against" in p.stdout
-    results = ["cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
-               "results/parameters_ml.json", "results/markers.c3d"] + \
-        [str(f.relative_to(run)) for f in sorted((run / "reconstruction").glob("*.json"))]
-    assert len(results) > 8
-    for f in results:
-        assert (blind / f).read_bytes() == (run / f).read_bytes(), f
 
 
 def test_design_holds_no_truth(chain):

@@ -1,0 +1,80 @@
+"""The as-built lab through the images, from what a user has: a manipulator built
+within tolerances, markers glued by hand, a small capture plan
+(tests/data/as_built_mini.toml).  The analysis reads only renders, design.toml
+and plan.json (`prs-mocap analyse`); the truth judges it."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import prs_mocap
+
+SCENE = "tests/data/as_built_mini.toml"
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("as_built") / "run"
+    p = prs_mocap("run", SCENE, "--out", str(run), check=False)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return run
+
+
+@pytest.fixture(scope="module")
+def ev(chain) -> dict:
+    return json.loads((chain / "results" / "evaluation.json").read_text())
+
+
+def test_glued_markers_are_all_labelled(ev):
+    rec = ev["reconstruction"]
+    assert rec["misses"] == 0 and rec["mislabels"] == 0
+    # 100-frame wand wave: labelled markers to a few hundredths of a millimetre (0.020 measured)
+    assert rec["rms_mm"] < 0.04
+
+
+def test_calibrated_model_predicts_the_true_poses(ev):
+    """Issue 13's targets on the true platform poses: 0.03 mm and 0.01 deg after
+    calibration (0.012 mm, 0.0078 deg measured), the nominal model far off."""
+    vt = ev["calibration"]["ml"]["validation_truth"]
+    print(json.dumps({k: (v["position_rms_mm"], v["orientation_rms_deg"]) for k, v in vt.items()}))
+    assert vt["calibrated"]["position_rms_mm"] <= 0.03 and vt["calibrated"]["orientation_rms_deg"] <= 0.01
+    assert vt["nominal"]["position_rms_mm"] > 0.3          # 0.5 mm tolerances: the design is no model
+    paper = ev["calibration"]["paper"]["validation_truth"]["calibrated"]
+    assert paper["position_rms_mm"] > vt["calibrated"]["position_rms_mm"]
+
+
+def test_ml_beats_the_paper_and_its_errors_are_honest(ev):
+    ml, paper = (ev["calibration"][m]["errors"] for m in ("ml", "paper"))
+    # the points the plan identifies well: ML ahead on every one
+    for key in ("S_mm", "l_mm"):
+        assert np.all(np.abs(ml[key]) < np.abs(paper[key])), key
+    assert abs(ml["r_p_mm"]) < abs(paper["r_p_mm"]) and ml["A_mm"][0] < paper["A_mm"][0]
+    ne = ev["calibration"]["ml"]["normalised_error"]
+    print(json.dumps({k: v for k, v in ne.items() if k != "per_parameter"}))
+    # A_2, A_3 (Cramer-Rao ~0.3 mm on this plan) are judged by the standard errors:
+    # over the 31 first-order parameters error / SE has an RMS in 0.7-1.4 (the issue's
+    # band; ~2.5 sigma of an RMS of 31 unit normals) and no |z| beyond 3.5
+    assert 0.7 <= ne["rms"] <= 1.4 and ne["max_abs"] < 3.5 and ne["n"] == 31
+
+
+def test_blind_analysis_gives_identical_results(chain, tmp_path):
+    """Only what a user has (images, design, commanded q) gives the same result files."""
+    run = chain
+    blind = tmp_path / "blind"
+    blind.mkdir()
+    shutil.copytree(run / "renders", blind / "renders")
+    for name in ("design.toml", "plan.json"):
+        shutil.copy(run / name, blind / name)
+    p = prs_mocap("analyse", str(blind), check=False)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert not (blind / "truth").exists() and "nothing to evaluate against" in p.stdout
+    results = ["cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
+               "results/parameters_ml.json", "results/markers.c3d"] + \
+        [str(f.relative_to(run)) for f in sorted((run / "reconstruction").glob("*.json"))]
+    assert len(results) > 8
+    for f in results:
+        assert (blind / f).read_bytes() == (run / f).read_bytes(), f
