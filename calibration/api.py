@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.errors import UsageError
 from rig.geometry import design_geometry
 from rig.markers import marker_set
 from rig.scene import Scene
@@ -47,7 +48,7 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
     calibrated model on the observed validation captures, if any).
     """
     if method not in METHODS:
-        raise ValueError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
+        raise UsageError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
     design = design_geometry(design_scene)
     if schedule is None:
         schedule = manipulator_captures(design_scene, design)

@@ -23,6 +23,8 @@ from typing import Iterable
 
 import numpy as np
 
+from common.errors import MissingFileError, RunFileError
+
 
 def body_of(label: str) -> str:
     """Body name of a marker label (``leg2.3`` -> ``leg2``)."""
@@ -80,11 +82,11 @@ def _read(path: Path) -> dict:
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: marker file not found") from None
+        raise MissingFileError(f"{path}: marker file not found") from None
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: marker file is not valid JSON ({e})") from None
+        raise RunFileError(f"{path}: marker file is not valid JSON ({e})") from None
     if not isinstance(data, dict) or "markers" not in data:
-        raise ValueError(f"{path}: expected an object with 'capture' and 'markers'")
+        raise RunFileError(f"{path}: expected an object with 'capture' and 'markers'")
     return data
 
 
@@ -108,12 +110,12 @@ def load_reconstruction(src: str | Path | Iterable[str | Path],
         for lab, rec in d["markers"].items():
             xyz = np.asarray(rec["xyz"] if isinstance(rec, dict) else rec, dtype=float)
             if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
-                raise ValueError(f"{p}: marker {lab!r}: expected 3 finite coordinates")
+                raise RunFileError(f"{p}: marker {lab!r}: expected 3 finite coordinates")
             mk[lab] = xyz
             if isinstance(rec, dict) and rec.get("cov") is not None:
                 c = np.asarray(rec["cov"], dtype=float)
                 if c.shape != (3, 3):
-                    raise ValueError(f"{p}: marker {lab!r}: cov must be 3x3")
+                    raise RunFileError(f"{p}: marker {lab!r}: cov must be 3x3")
                 cv[lab] = c
         markers[cid] = mk
         if cv:

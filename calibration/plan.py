@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.errors import MocapError
 from rig.schedules import Capture
 
 from .observations import Observations
@@ -25,7 +26,7 @@ MIN_TRAVEL_MM = 1.0          # a "moving" leg must travel at least this much
 BODIES = ("platform",) + tuple(f"{b}{i}" for i in (1, 2, 3) for b in ("leg", "carriage"))
 
 
-class PlanError(ValueError):
+class PlanError(MocapError, ValueError):
     """The capture plan or the observations cannot identify the parameters."""
 
 

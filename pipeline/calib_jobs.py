@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from common.errors import UsageError
 from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAND_STEM_MM, WandWave, lframe,
                                      lframe_shapes, lframe_stem_mm, wand_shapes, wand_wave)
 from rig.scene import Scene
@@ -30,7 +31,7 @@ def _cameras(scene: Scene, names: list[str]) -> list[dict]:
     specs = {c.name: c for c in scene.cameras.camera}
     for n in names:
         if n not in specs:
-            raise ValueError(f"unknown camera '{n}' (scene {scene.path} has: {', '.join(specs)})")
+            raise UsageError(f"unknown camera '{n}' (scene {scene.path} has: {', '.join(specs)})")
     return [{"name": n, "lens_mm": specs[n].lens_mm, "sensor_width_mm": scene.cameras.sensor_width_mm,
              "shift_x": specs[n].shift_x, "shift_y": specs[n].shift_y,
              "position_mm": list(specs[n].position_mm),

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
-from rig.kinematics import UnreachablePose
-from rig.scene import SceneError, load_scene
+from common.errors import MocapError, RenderInterrupted
+from rig.scene import load_scene
 
 
 def _cmd_truth(a: argparse.Namespace) -> int:
@@ -44,13 +45,28 @@ def _extra():
 _extra_commands: list = _extra()
 
 
+def _sigterm(signum, _frame):
+    raise SystemExit(128 + signum)       # unwinds: finally blocks and worker pools clean up
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Exit 0 ok; 2 a domain error (MocapError: one line naming the file, key or
+    capture); 128 + signal when stopped by SIGINT/SIGTERM.  Any other exception
+    is a bug and keeps its traceback."""
     args = build_parser().parse_args(argv)
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _sigterm)
     try:
         return args.func(args)
-    except (SceneError, UnreachablePose, FileNotFoundError, ValueError, RuntimeError) as e:
+    except RenderInterrupted as e:
+        print(f"prs-mocap {args.cmd}: {e}", file=sys.stderr)
+        return 128 + e.signum
+    except MocapError as e:
         print(f"prs-mocap {args.cmd}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"prs-mocap {args.cmd}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 128 + signal.SIGINT
 
 
 if __name__ == "__main__":

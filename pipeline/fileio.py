@@ -8,6 +8,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from common.errors import MissingFileError, RunFileError
+
 
 def write_json(path: str | Path, data: Any, indent: int | None = 1) -> None:
     """Write ``data`` as JSON to ``path`` atomically (parents created)."""
@@ -32,6 +34,6 @@ def read_json(path: str | Path, what: str = "file") -> Any:
     try:
         return json.loads(p.read_text())
     except FileNotFoundError:
-        raise FileNotFoundError(f"{p}: {what} not found") from None
+        raise MissingFileError(f"{p}: {what} not found") from None
     except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: {what} is not valid JSON ({e})") from None
+        raise RunFileError(f"{p}: {what} is not valid JSON ({e})") from None

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import UsageError
 from reconstruction.camera import Camera
 from rig.bodies import body_names, body_transforms, parent_of, shapes
 from rig.cameras import blender_rotation, opencv_camera
@@ -55,7 +56,7 @@ class Lab:
         for c in self.all_captures():
             if c.id == cid:
                 return c
-        raise ValueError(f"unknown capture '{cid}' (known: {', '.join(c.id for c in self.all_captures())})")
+        raise UsageError(f"unknown capture '{cid}' (known: {', '.join(c.id for c in self.all_captures())})")
 
     def all_captures(self) -> list[Capture]:
         mask = Capture(MASK_CAPTURE, "mask", np.full(3, self.design.q_home), frame=0)
@@ -74,7 +75,7 @@ def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: li
     specs = {c.name: c for c in sc.cameras.camera}
     for n in camera_names:
         if n not in specs:
-            raise ValueError(f"unknown camera '{n}' (scene {sc.path} has: {', '.join(specs)})")
+            raise UsageError(f"unknown camera '{n}' (scene {sc.path} has: {', '.join(specs)})")
     caps = []
     for cid in capture_ids:
         c = lab.capture(cid)

@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from common.errors import MissingFileError, UsageError
 from calibration.api import calibrate, evaluate
 from calibration.observations import load_exact_markers, load_reconstruction
 from rig.scene import load_scene
@@ -29,16 +30,16 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed") -> Pat
         src = run / "reconstruction"
         files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
         if not files:
-            raise FileNotFoundError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
+            raise MissingFileError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
         obs = load_reconstruction(files)
     elif markers == "truth":
         src = run / "truth" / "markers"
         files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
         if not files:
-            raise FileNotFoundError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
+            raise MissingFileError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
         obs = load_exact_markers(files)
     else:
-        raise ValueError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
+        raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in lab.captures if c.id in seen]
     params = calibrate(method, obs, schedule, scene)

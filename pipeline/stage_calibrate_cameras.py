@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import save_cameras
 from reconstruction.capture import link_blobs
@@ -73,7 +74,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     masks = load_masks(mpath) if mpath.exists() else None
     ids = wand_captures(run)
     if not ids:
-        raise FileNotFoundError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
+        raise MissingFileError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
     blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
     task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor, masks)
     # frames are independent: over the cores once there are enough to pay for the workers
@@ -131,7 +132,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     def _render(a: argparse.Namespace) -> int:
         from .calib_jobs import render_calibration
         if a.samples is not None and a.samples < 1:
-            raise ValueError(f"--samples must be >= 1, got {a.samples}")
+            raise UsageError(f"--samples must be >= 1, got {a.samples}")
         wave = render_calibration(a.scene, a.out, a.blender, a.samples, a.frames, truth_only=a.truth_only)
         print(f"{'described' if a.truth_only else 'rendered'} {len(wave.poses)} wand frames and the L-frame into {a.out}")
         return 0

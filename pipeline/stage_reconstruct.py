@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import UsageError
 from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import load_cameras
 from reconstruction.capture import CaptureResult, reconstruct_capture
@@ -36,7 +37,7 @@ def camera_file(run: Path, which: str) -> Path:
         return run / "truth" / "cameras.json"
     if which == "estimated":
         return run / "cameras" / "estimated.json"
-    raise ValueError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
+    raise UsageError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
 
 
 def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:

@@ -6,6 +6,7 @@ import fnmatch
 import zlib
 from pathlib import Path
 
+from common.errors import UsageError
 from rig.scene import Scene, load_scene
 
 from .fileio import write_json
@@ -22,7 +23,7 @@ def select(patterns: str | None, names: list[str], what: str) -> list[str]:
     for pat in (p.strip() for p in patterns.split(",") if p.strip()):
         hit = [n for n in names if fnmatch.fnmatchcase(n, pat)]
         if not hit:
-            raise ValueError(f"no {what} matches '{pat}' (known: {', '.join(names)})")
+            raise UsageError(f"no {what} matches '{pat}' (known: {', '.join(names)})")
         out += [n for n in hit if n not in out]
     return out
 
@@ -33,7 +34,7 @@ def prepare_run(scene_path: str, run: Path) -> Scene:
     text = Path(scene_path).read_text()
     dest = run / "scene.toml"
     if dest.exists() and dest.read_text() != text:
-        raise ValueError(f"{run} already holds another scene ({dest}); use a new --out directory")
+        raise UsageError(f"{run} already holds another scene ({dest}); use a new --out directory")
     run.mkdir(parents=True, exist_ok=True)
     if not dest.exists():
         tmp = dest.with_suffix(".toml.tmp")
@@ -72,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     def _run(a: argparse.Namespace) -> int:
         if a.samples is not None and a.samples < 1:
-            raise ValueError(f"--samples must be >= 1, got {a.samples}")
+            raise UsageError(f"--samples must be >= 1, got {a.samples}")
         ids = render(a.scene, a.out, a.captures, a.cameras, a.blender, a.samples, a.truth_only)
         print(f"{'described' if a.truth_only else 'rendered'} {len(ids)} captures into {a.out}")
         return 0

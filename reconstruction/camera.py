@@ -20,6 +20,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from common.errors import MocapError
+
 __all__ = [
     "Camera",
     "CameraGroup",
@@ -30,7 +32,7 @@ __all__ = [
 ]
 
 
-class CameraFileError(ValueError):
+class CameraFileError(MocapError, ValueError):
     """Bad camera file or camera description (message names file and key)."""
 
 

@@ -6,10 +6,12 @@ import os
 import numpy as np
 import OpenEXR
 
+from common.errors import MocapError
+
 __all__ = ["ExrError", "read_exr", "read_render", "write_exr"]
 
 
-class ExrError(IOError):
+class ExrError(MocapError, IOError):
     """A render is missing, corrupt or has no usable channel."""
 
 

@@ -12,6 +12,8 @@ from itertools import permutations
 
 import numpy as np
 
+from common.errors import MocapError
+
 from .camera import Camera
 from .correspondence import MatchConfig, match_views
 from .triangulation import refine_points
@@ -19,7 +21,7 @@ from .triangulation import refine_points
 __all__ = ["umeyama", "identify_markers", "triangulate_lframe", "LFrameFit", "fit_lframe", "LFrameError"]
 
 
-class LFrameError(ValueError):
+class LFrameError(MocapError, ValueError):
     """The L-frame capture cannot be used (message names the problem)."""
 
 

@@ -14,6 +14,8 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
+from common.errors import RunFileError
+
 from .blobs import Blobs
 
 __all__ = ["CameraMask", "build_mask", "build_masks", "apply_masks", "save_masks", "load_masks"]
@@ -102,4 +104,4 @@ def load_masks(path: str | os.PathLike) -> dict[str, CameraMask]:
             for k, v in data.items()
         }
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise ValueError(f"{path}: bad mask file ({exc})") from None
+        raise RunFileError(f"{path}: bad mask file ({exc})") from None

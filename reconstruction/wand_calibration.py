@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from common.errors import MocapError
+
 from .blobs import Blobs
 from .bundle import BundleResult, StaticObs, WandObs, bundle_adjust
 from .camera import Camera
@@ -50,7 +52,7 @@ __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "n
            "format_report"]
 
 
-class CalibrationError(ValueError):
+class CalibrationError(MocapError, ValueError):
     """Degenerate or inconsistent calibration input; the message names the problem."""
 
 

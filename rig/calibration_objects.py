@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cameras import opencv_camera
-from .scene import Scene
+from .scene import Scene, SceneError
 
 WAND_BODY = "wand"
 LFRAME_BODY = "lframe"
@@ -72,7 +72,7 @@ def lframe_stem_mm(scene: Scene) -> float:
     lf = scene.lframe
     stem = lf.marker_height_mm - lf.bar_height_mm - lf.marker_diameter_mm / 2
     if stem < 0:
-        raise ValueError(f"[lframe] marker_height_mm ({lf.marker_height_mm:g}) is below the bar top plus the "
+        raise SceneError(f"[lframe] marker_height_mm ({lf.marker_height_mm:g}) is below the bar top plus the "
                          f"marker radius ({lf.bar_height_mm + lf.marker_diameter_mm / 2:g})")
     return stem
 
@@ -185,7 +185,7 @@ def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margi
     while len(poses) < n:
         tries += 1
         if tries > 10000 + 200 * n:
-            raise ValueError(f"[wand]: cannot place {n} wand poses inside the volume seen by >= {min_views} "
+            raise SceneError(f"[wand]: cannot place {n} wand poses inside the volume seen by >= {min_views} "
                              f"cameras (volume too small for the wand length?)")
         c = rng.uniform(lo, hi)
         d = rng.standard_normal(3)

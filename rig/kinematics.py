@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.errors import MocapError
 from .geometry import Geometry
 
 
@@ -31,7 +32,7 @@ from .geometry import Geometry
 MAX_FORWARD_CONDITION = 50.0
 
 
-class UnreachablePose(ValueError):
+class UnreachablePose(MocapError, ValueError):
     """A pose or actuator vector outside the workspace, or a singular one."""
 
 

@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from .geometry import Geometry, stable_rng
-from .scene import Scene
+from .scene import Scene, SceneError
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,7 +75,7 @@ def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, bo
         pts.append(p)
         nrm.append(nv)
     if len(pts) < n:
-        raise ValueError(f"cannot place {n} markers on body '{body}' three diameters apart: "
+        raise SceneError(f"cannot place {n} markers on body '{body}' three diameters apart: "
                          f"lower the marker count or the diameter in [markers]")
     return np.array(pts).reshape(n, 3), np.array(nrm).reshape(n, 3)
 

@@ -19,10 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common.errors import MocapError
+
 _REQUIRED = dataclasses.MISSING
 
 
-class SceneError(ValueError):
+class SceneError(MocapError, ValueError):
     """A scene file that cannot be used; the message is one line."""
 
 

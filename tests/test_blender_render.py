@@ -381,3 +381,35 @@ def test_part_samples_above_samples_rejected(tmp_path):
     job = tiny_job(tmp_path, part_samples=64)
     with pytest.raises(JobError, match="part_samples"):
         validate_job(job, "tiny_job.json")
+
+
+def test_blender_route_survives_foreign_python_on_path(tmp_path, monkeypatch):
+    """Debian's Blender takes its Python home from the first python3.X on PATH: a
+    bare venv (no numpy) first on PATH broke `--blender /usr/bin/blender` with
+    "No module named 'numpy'".  pipeline.render launches Blender with its own
+    environment (blender_env), so the render succeeds and is the same image."""
+    from pipeline.render import blender_env, run_job as pipeline_run_job
+
+    venv = tmp_path / "foreign"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    probe = subprocess.run([str(venv / "bin" / "python3"), "-c", "import numpy"], capture_output=True, text=True)
+    assert probe.returncode != 0 and "numpy" in probe.stderr          # really a Python without numpy
+    monkeypatch.setenv("PATH", str(venv / "bin") + os.pathsep + os.environ["PATH"])
+    monkeypatch.setenv("VIRTUAL_ENV", str(venv))
+    monkeypatch.setenv("PYTHONPATH", str(venv))
+    job = tiny_job(tmp_path / "RUN", samples=4, write_truth=False, write_visibility=False)
+    job["captures"] = job["captures"][:1]
+    job["captures"][0]["cameras"] = ["cam1"]
+    path = tmp_path / "job.json"
+    path.write_text(json.dumps(job))
+    # the raw command with the inherited environment fails as the user saw it
+    raw = subprocess.run(command("blender", str(path)), capture_output=True, text=True, timeout=600)
+    assert raw.returncode != 0 and "No module named 'numpy'" in raw.stdout + raw.stderr
+    env = blender_env(BLENDER)
+    assert "VIRTUAL_ENV" not in env and "PYTHONPATH" not in env
+    assert env["PATH"].split(os.pathsep).index(str(venv / "bin")) > env["PATH"].split(os.pathsep).index("/usr/bin")
+    lines = []
+    pipeline_run_job(path, BLENDER, on_line=lines.append)
+    img = bh.read_exr(str(tmp_path / "RUN" / "renders" / "phase1.1" / "cam1.exr"))
+    assert img.shape == (493, 659) and float(img.max()) > 0.5, lines[-20:]    # lit marker blobs rendered
+    assert any("[1/1] phase1.1/cam1" in ln for ln in lines)

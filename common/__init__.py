@@ -1,0 +1,1 @@
+"""Pieces every layer may import (stdlib only): the domain-error base class."""
