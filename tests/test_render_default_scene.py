@@ -58,24 +58,116 @@ def _hashes(run: Path) -> dict[str, str]:
             for p in sorted((run / "renders").rglob("*.exr")) if not p.name.startswith(".")}
 
 
-def test_killed_render_resumes_with_identical_files(tmp_path):
-    args = ["render", "scenes/vandriel2009.toml", "--captures", "phase1.1,phase1.2", "--cameras", "cam1,cam2"]
-    whole = tmp_path / "whole"
-    prs_mocap(*args, "--out", str(whole))
+ARGS = ["render", "scenes/vandriel2009.toml", "--captures", "phase1.1,phase1.2", "--cameras", "cam1,cam2"]
+
+
+@pytest.fixture(scope="module")
+def whole_render(tmp_path_factory) -> dict[str, str]:
+    """Hashes of the four images of ARGS rendered without interruption."""
+    whole = tmp_path_factory.mktemp("whole") / "run"
+    prs_mocap(*ARGS, "--out", str(whole))
     ref = _hashes(whole)
     assert len(ref) == 4
-    cut = tmp_path / "cut"
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *args, "--out", str(cut)], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    return ref
+
+
+def _descendants(pid: int) -> set[int]:
+    """Pids of every live process below pid (from /proc)."""
+    kids: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            kids.setdefault(ppid, []).append(int(d.name))
+    out, todo = set(), [pid]
+    while todo:
+        for k in kids.get(todo.pop(), []):
+            out.add(k)
+            todo.append(k)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _interrupt_after_first_image(argv: list[str], run: Path, sig: int, group: bool) -> tuple[int, set[int], str]:
+    """Start prs-mocap argv, wait for the first final image in run, send sig to the
+    command (group: to its whole process group, as the old test's SIGKILL did);
+    returns (exit code, pids that were below the command, its stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *argv], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     t0 = time.monotonic()
-    while not ((cut / "renders").is_dir() and _hashes(cut)) and time.monotonic() - t0 < 300:
+    while not ((run / "renders").is_dir() and _hashes(run)) and time.monotonic() - t0 < 600:
         time.sleep(0.05)                           # until the first final image lands
-    os.killpg(proc.pid, signal.SIGKILL)            # the job and its Blender child, mid-render
-    proc.wait()
+    below = _descendants(proc.pid)
+    assert below, "no render child was running"
+    if group:
+        os.killpg(proc.pid, sig)                   # the job and its Blender child, mid-render
+    else:
+        os.kill(proc.pid, sig)                     # the command only: it must stop its child itself
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, below, err
+
+
+def _no_partial_files(run: Path) -> list[Path]:
+    return [q for q in run.rglob("*") if q.name.startswith(".") and "tmp" in q.name]
+
+
+@pytest.mark.parametrize("sig,group", [(signal.SIGKILL, True), (signal.SIGTERM, False), (signal.SIGINT, False)],
+                         ids=["SIGKILL-group", "SIGTERM", "SIGINT"])
+def test_killed_render_resumes_with_identical_files(sig, group, whole_render, tmp_path):
+    ref = whole_render
+    cut = tmp_path / "cut"
+    code, below, err = _interrupt_after_first_image([*ARGS, "--out", str(cut)], cut, sig, group)
+    assert not [p for p in below if _alive(p)], "render child survived"
     done = _hashes(cut)
     assert 1 <= len(done) < 4
     assert all(ref[k] == v for k, v in done.items())  # finished images are whole and final
-    p = prs_mocap(*args, "--out", str(cut))
+    if not group:
+        # SIGTERM / Ctrl-C: a clean stop, exit 128 + signal, one line, nothing partial left behind
+        assert code == 128 + sig, err
+        assert "rerun the same command to resume" in err and "Traceback" not in err, err
+        assert not _no_partial_files(cut)
+    p = prs_mocap(*ARGS, "--out", str(cut))
     assert p.stdout.count("skipped (exists)") == len(done)
     assert _hashes(cut) == ref
-    assert not [q for q in (cut / "renders").rglob("*") if q.name.startswith(".")]   # temp files cleaned
+    assert not _no_partial_files(cut)              # temp files of a SIGKILLed job cleaned by the rerun
+
+
+def test_sigterm_on_run_stops_blender_and_rerun_resumes(tmp_path):
+    """`prs-mocap run` through Debian's Blender, SIGTERM mid-render: no Blender left,
+    no partial file, the render stage not marked done; the rerun skips the finished
+    images (then is stopped the same way)."""
+    run = tmp_path / "run"
+    argv = ["run", "scenes/vandriel2009.toml", "--out", str(run), "--blender", "/usr/bin/blender"]
+    code, below, err = _interrupt_after_first_image(argv, run, signal.SIGTERM, group=False)
+    assert code == 128 + signal.SIGTERM, err
+    assert not [p for p in below if _alive(p)], "Blender survived the SIGTERM"
+    assert not _no_partial_files(run)
+    assert not (run / ".stages" / "render_manipulator").exists()
+    done = _hashes(run)
+    assert done
+    for name in done:
+        assert bh.read_exr(run / name).shape == (493, 659)      # whole files
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *argv], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    seen = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        seen.append(line)
+        if "skipped (exists)" in line and sum("skipped (exists)" in s for s in seen) == len(done):
+            break
+    below = _descendants(proc.pid)
+    os.kill(proc.pid, signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert sum("skipped (exists)" in s for s in seen) == len(done), "".join(seen[-20:])
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert not [p for p in below if _alive(p)]
+    assert not _no_partial_files(run)
