@@ -13,15 +13,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from common.errors import UsageError
 from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAND_STEM_MM, WandWave, lframe,
-                                     lframe_shapes, lframe_stem_mm, wand_shapes, wand_wave)
+                                     lframe_shapes, lframe_stem_mm, lframe_strays, wand_shapes, wand_wave)
 from rig.scene import Scene
 
 from .fileio import read_json, write_json
 from .jobs import blender_rotation, nominal_camera
 from .render import run_job
 
+STRAY_BODY = "stray"      # [lframe] stray_markers: reflections the analysis does not know of
 # first frame numbers (blend-file keyframes) of the calibration captures
 WAND_FRAME0 = 10000
 LFRAME_FRAME = 9000
@@ -72,6 +75,12 @@ def lframe_job(scene: Scene, run: Path, samples: int, camera_names: list[str] | 
                       for lab, p in zip(lf.labels, lf.local)]
     job["captures"] = [{"id": LFRAME_CAPTURE, "frame": LFRAME_FRAME, "cameras": list(names),
                         "bodies": {LFRAME_BODY: lf.placement.tolist()}}]
+    strays = lframe_strays(scene)
+    if len(strays):          # stray reflections: loose markers on a shapeless body at the world origin
+        job["bodies"].append({"name": STRAY_BODY, "parent": None, "shapes": []})
+        job["markers"] += [{"label": f"{STRAY_BODY}.{j + 1}", "body": STRAY_BODY, "position_mm": p.tolist(),
+                            "normal": [0.0, 0.0, 1.0]} for j, p in enumerate(strays)]
+        job["captures"][0]["bodies"][STRAY_BODY] = np.eye(4).tolist()
     return job
 
 
@@ -88,8 +97,11 @@ def write_calibration_truth(scene: Scene, run: Path, wave: WandWave, camera_name
                    {"capture": cid, "markers": {"wand.1": X[0].tolist(), "wand.2": X[1].tolist()}})
         poses[cid] = {WAND_BODY: T.tolist()}
     lf = lframe(scene)
-    write_json(truth / "markers" / f"{LFRAME_CAPTURE}.json",
-               {"capture": LFRAME_CAPTURE, "markers": {lab: p.tolist() for lab, p in zip(lf.labels, lf.world)}})
+    lf_truth = {"capture": LFRAME_CAPTURE, "markers": {lab: p.tolist() for lab, p in zip(lf.labels, lf.world)}}
+    strays = lframe_strays(scene)
+    if len(strays):
+        lf_truth["strays"] = strays.tolist()
+    write_json(truth / "markers" / f"{LFRAME_CAPTURE}.json", lf_truth)
     poses[LFRAME_CAPTURE] = {LFRAME_BODY: lf.placement.tolist()}
     write_json(poses_path, poses)
 

@@ -5,7 +5,10 @@ sensor (initial intrinsics), the known wand length and the known L-frame marker
 coordinates; the renders RUN/renders/wand.<k>/<camera>.exr (one noisy sensor
 frame per wand frame: the wand moves, a dynamic capture) and
 RUN/renders/lframe/<camera>.exr (static: mean centroids over the [sensor]
-frames).  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
+frames).  Stray light is masked with the calibration session's own masks
+(blobs static through the wave: reconstruction/masks.py says why), never with
+the manipulator's masking capture, so the result does not depend on whether
+`reconstruct` ran first.  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
 [k1, k2, 0, 0, 0]) and RUN/cameras/report.json, and prints the report table.
 
 `prs-mocap render-calibration SCENE --out RUN` writes and renders the wand and
@@ -25,7 +28,7 @@ from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import save_cameras
 from reconstruction.capture import link_blobs
 from reconstruction.exr import ExrError, read_render
-from reconstruction.masks import apply_masks, load_masks
+from reconstruction.masks import apply_masks, static_masks
 from reconstruction.sensor import frame_rng
 from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
                                              nominal_intrinsics, wand_uv)
@@ -47,8 +50,8 @@ def wand_captures(run: Path) -> list[str]:
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
 
 
-def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor, masks, cid: str) -> list[Blobs | None]:
-    """Valid blobs of one wand frame in every camera (one noisy sensor frame each; None: no image)."""
+def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor, cid: str) -> list[Blobs | None]:
+    """Every blob of one wand frame in every camera (one noisy sensor frame each; None: no image)."""
     out: list[Blobs | None] = []
     for cam in names:
         try:
@@ -57,9 +60,15 @@ def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floo
             out.append(None)
             continue
         frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor))
-        b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
-        out.append(b.select(b.valid))
+        out.append(detect_blobs(frame, bcfg))
     return out
+
+
+def _masked_valid(b: Blobs | None, cam: str, masks) -> Blobs | None:
+    if b is None:
+        return None
+    b = apply_masks(b, cam, masks)
+    return b.select(b.valid)
 
 
 def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
@@ -70,17 +79,18 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
     floor = bcfg.frame_floor()
-    mpath = run / "reconstruction" / "masks.json"
-    masks = load_masks(mpath) if mpath.exists() else None
     ids = wand_captures(run)
     if not ids:
         raise MissingFileError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
     blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
-    task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor, masks)
+    task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor)
     # frames are independent: over the cores once there are enough to pay for the workers
     for f, row in enumerate(map_in_workers(task, ids, min_items=50)):
         for c, b in enumerate(row):
             blobs[c][f] = b
+    # the calibration session's own masks (reconstruction/masks.py: what a mask means)
+    masks = static_masks(dict(zip(names, blobs)))
+    blobs = [[_masked_valid(b, cam, masks) for b in row] for cam, row in zip(names, blobs)]
     uv = wand_uv(blobs)
     log(f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
         + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names)))
@@ -104,6 +114,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
     cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).world if lf_pts else None, cfg)
     cal.report["wand"]["captures"] = ids
+    cal.report["wand"]["static_masks"] = {cam: int(len(m.radii)) for cam, m in masks.items()}
     save_cameras(run / "cameras" / "estimated.json", cal.cameras)
     write_json(run / "cameras" / "report.json", cal.report)
     log(format_report(cal.report))

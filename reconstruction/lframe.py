@@ -8,7 +8,6 @@ is reported as a scale error rather than as a failed identification.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import permutations
 
 import numpy as np
 
@@ -43,31 +42,82 @@ def _pd(X: np.ndarray) -> np.ndarray:
     return np.linalg.norm(X[:, None] - X[None], axis=-1)
 
 
+def _mismatch(dp: np.ndarray, idx: np.ndarray, iu, dkn: np.ndarray) -> np.ndarray:
+    """Relative RMS distance mismatch (M,) of assignments idx (M, n): pairwise point
+    distances over their mean against the known ones over theirs."""
+    d = dp[idx[:, iu[0]], idx[:, iu[1]]]
+    return np.sqrt(np.mean((d / d.mean(1, keepdims=True) - dkn) ** 2, axis=1))
+
+
+def _candidates(dp: np.ndarray, dk: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every assignment (M, n) of points to known markers whose mismatch can be <= tol.
+
+    An assignment with mismatch e <= tol has every normalised distance within
+    delta = tol sqrt(n(n-1)/2) of the known one.  Anchored on the known pair
+    (a, b) of the longest distance (normalised length ky >= 1), every distance
+    ratio d_kj / d_ab is then within delta (ky + kx) / (ky (ky - delta)) of the
+    known ratio, which the search below enforces marker by marker: anchor pairs
+    P^2, then one P-wide vectorised extension per further marker.  Cost
+    O(n P^3) at most, O(n P^2) in practice (few partial assignments survive),
+    against P! / (P - n)! for trying every permutation.  Returns (assignments,
+    column order: known marker of each column)."""
+    n, P = len(dk), len(dp)
+    iu = np.triu_indices(n, 1)
+    mean_k = dk[iu].mean()
+    delta = tol * np.sqrt(len(iu[0]))
+    a, b = np.unravel_index(np.argmax(np.where(np.eye(n, dtype=bool), -1, dk)), dk.shape)
+    ky = dk[a, b] / mean_k
+    ratio = dk / dk[a, b]
+    bound = (np.inf * np.ones_like(dk) if ky <= delta
+             else delta * (ky + dk / mean_k) / (ky * (ky - delta)) + 1e-12)
+    order = [int(a), int(b)] + [j for j in range(n) if j not in (a, b)]
+    p, q = np.nonzero(~np.eye(P, dtype=bool) & (dp > 0))
+    A = np.stack([p, q], 1)
+    for col, j in enumerate(order[2:], start=2):
+        if not len(A):
+            break
+        ref = dp[A[:, 0], A[:, 1]][:, None]            # anchor distance of each partial assignment
+        ok = np.ones((len(A), P), bool)
+        for k in range(col):
+            kk = order[k]
+            ok &= np.abs(dp[A[:, k]] / ref - ratio[kk, j]) <= bound[kk, j]
+            ok[np.arange(len(A)), A[:, k]] = False      # one point per marker
+        r, c = np.nonzero(ok)
+        A = np.concatenate([A[r], c[:, None]], 1)
+    return (A if A.shape[1] == n else np.zeros((0, n), int)), np.array(order)
+
+
 def identify_markers(points: np.ndarray, known: np.ndarray, tol: float = 0.02) -> tuple[np.ndarray, float]:
     """Indices idx (len(known),) with points[idx[j]] = known marker j, by the
     scale-free distance pattern; returns (idx, relative RMS distance mismatch).
-    Raises LFrameError when no assignment fits to ``tol`` (relative) or two do."""
+    Raises LFrameError when no assignment fits to ``tol`` (relative) or two do.
+
+    Stray points (glints, other reflective objects) are allowed: the search
+    (_candidates) is polynomial in their number and finds every assignment that
+    can fit to ``tol``, so the result is that of trying every permutation."""
+    points, known = np.asarray(points, float).reshape(-1, 3), np.asarray(known, float)
     P, n = len(points), len(known)
     if P < n:
         raise LFrameError(f"L-frame: {P} markers reconstructed, {n} expected")
-    dk = _pd(known)
+    dk, dp = _pd(known), _pd(points)
     iu = np.triu_indices(n, 1)
     dkn = dk[iu] / dk[iu].mean()
-    dp = _pd(points)
-    best, second, arg = np.inf, np.inf, None
-    for perm in permutations(range(P), n):
-        d = dp[np.ix_(perm, perm)][iu]
-        e = float(np.sqrt(np.mean((d / d.mean() - dkn) ** 2)))
-        if e < best:
-            best, second, arg = e, best, perm
-        elif e < second:
-            second = e
+    cols, order = _candidates(dp, dk, tol)
+    cand = np.empty_like(cols)
+    cand[:, order] = cols                              # back to the known markers' order
+    if not len(cand):
+        raise LFrameError(f"L-frame: no subset of the {P} reconstructed markers matches the L-frame's distance "
+                          f"pattern (every relative mismatch > {tol:g})")
+    e = _mismatch(dp, cand, iu, dkn)
+    k = np.argsort(e, kind="stable")
+    best = float(e[k[0]])
+    second = float(e[k[1]]) if len(k) > 1 else np.inf
     if best > tol:
         raise LFrameError(f"L-frame: no subset of the {P} reconstructed markers matches the L-frame's distance "
                           f"pattern (best relative mismatch {best:.3g} > {tol:g})")
     if second < 2 * best + 1e-3 and second < tol:
         raise LFrameError("L-frame: marker identification is ambiguous (two assignments fit the distance pattern)")
-    return np.array(arg), best
+    return cand[k[0]], best
 
 
 def triangulate_lframe(cameras: list[Camera], pts: list[np.ndarray], sigma_px: float = 0.02):

@@ -1,8 +1,21 @@
-"""Camera masks from a masking capture of the empty volume (like Vicon auto-mask).
+"""Camera masks: discs (x, y, r in px) per camera around stray light, like Vicon's
+auto-mask.  Blobs whose centroid falls inside a disc are dropped.
 
-A mask is a set of discs (x, y, r in px) per camera around every blob seen in
-the masking capture (other cameras' strobes, glints). Blobs of later captures
-whose centroid falls inside a disc are dropped.
+What a mask means (issue 17): a mask belongs to a session, the light sources in
+the volume while it is made, and is applied to the captures of that session only.
+
+- Manipulator session: the masking capture (``mask``: the manipulator in the
+  volume, markers hidden) shows other cameras' strobes and the glints of the
+  manipulator's parts; its masks (``build_masks``, RUN/reconstruction/masks.json)
+  apply to the manipulator's captures.
+- Camera-calibration session: the wand wave and the L-frame are captured
+  without the manipulator (a Vicon user calibrates an emptied volume, masking it
+  just before the wave).  Its masks come from the wave itself
+  (``static_masks``): a blob at the same pixel in most wand frames does not
+  move with the wand, so it is stray light (another camera's strobe), which is
+  what an auto-mask of the empty volume would hold.  They apply to the wand
+  frames and the L-frame capture.  So the camera calibration depends only on the
+  calibration renders, never on whether ``reconstruct`` ran first.
 """
 from __future__ import annotations
 
@@ -10,15 +23,17 @@ import json
 import os
 import tempfile
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from common.errors import RunFileError
 
 from .blobs import Blobs
 
-__all__ = ["CameraMask", "build_mask", "build_masks", "apply_masks", "save_masks", "load_masks"]
+__all__ = ["CameraMask", "build_mask", "build_masks", "static_mask", "static_masks", "apply_masks", "save_masks",
+           "load_masks"]
 
 
 @dataclass
@@ -75,6 +90,41 @@ def build_masks(blobs_by_camera: Mapping[str, Iterable[Blobs]], dilate_px: float
     return {name: build_mask(bl, dilate_px) for name, bl in blobs_by_camera.items()}
 
 
+def static_mask(frames_blobs: Sequence[Blobs | None], min_fraction: float = 0.5, radius_px: float = 1.0,
+                dilate_px: float = 3.0) -> CameraMask:
+    """Mask of the blobs that stay put through a moving-object capture (one camera).
+
+    frames_blobs: every blob (valid or not) of each frame, None where the camera
+    has no image.  A blob is static when blobs within ``radius_px`` of it occur in
+    at least ``min_fraction`` of the frames with an image (a moving wand marker
+    crosses a given pixel in a few frames at most).  Discs as in build_mask, at
+    the mean centroid of each static cluster, radius of its largest blob."""
+    frames = [b for b in frames_blobs if b is not None]
+    if not frames or not any(len(b) for b in frames):
+        return CameraMask()
+    xy = np.concatenate([b.xy for b in frames])
+    area = np.concatenate([np.asarray(b.area, float) for b in frames])
+    frame = np.repeat(np.arange(len(frames)), [len(b) for b in frames])
+    near = cKDTree(xy).query_ball_point(xy, radius_px)
+    n_frames = np.array([len(np.unique(frame[k])) for k in near])
+    static = np.flatnonzero(n_frames >= min_fraction * len(frames))
+    centers, radii, taken = [], [], np.zeros(len(xy), bool)
+    for i in static[np.argsort(-n_frames[static], kind="stable")]:
+        if taken[i]:
+            continue
+        members = np.asarray(near[i])
+        members = members[~taken[members]]
+        taken[members] = True
+        centers.append(xy[members].mean(0))
+        radii.append(np.sqrt(area[members].max() / np.pi) + dilate_px)
+    return CameraMask(np.array(centers).reshape(-1, 2), np.array(radii))
+
+
+def static_masks(blobs_by_camera: Mapping[str, Sequence[Blobs | None]], **kw) -> dict[str, CameraMask]:
+    """{camera: [Blobs or None per frame]} -> {camera: static_mask}."""
+    return {name: static_mask(bl, **kw) for name, bl in blobs_by_camera.items()}
+
+
 def apply_masks(blobs: Blobs, camera: str, masks: Mapping[str, CameraMask] | None) -> Blobs:
     """Apply the mask of `camera` if there is one."""
     if not masks or camera not in masks:
@@ -89,9 +139,16 @@ def save_masks(path: str | os.PathLike, masks: Mapping[str, CameraMask]) -> None
     os.makedirs(folder, exist_ok=True)
     data = {k: {"centers": m.centers.tolist(), "radii": m.radii.tolist()} for k, m in masks.items()}
     fd, tmp = tempfile.mkstemp(prefix=".masks.", suffix=".tmp", dir=folder)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh)
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def load_masks(path: str | os.PathLike) -> dict[str, CameraMask]:

@@ -68,6 +68,26 @@ def lframe(scene: Scene) -> LFrameModel:
     return LFrameModel(tuple(f"lframe.{j + 1}" for j in range(len(local))), local, T)
 
 
+def lframe_strays(scene: Scene, clearance_mm: float = 60.0) -> np.ndarray:
+    """(k, 3) world centres (mm) of ``[lframe] stray_markers`` stray reflective markers:
+    seeded, in a box around the L-frame (its frame: x -300..700, y -400..500,
+    z marker height..400), at least clearance_mm from the L-frame's markers and
+    from each other, so each is its own blob."""
+    lf, model = scene.lframe, lframe(scene)
+    rng = _rng(scene, "lframe strays")
+    pts: list[np.ndarray] = []
+    lo, hi = np.array([-300.0, -400.0, lf.marker_height_mm]), np.array([700.0, 500.0, 400.0])
+    for _ in range(1000 * max(1, lf.stray_markers)):
+        if len(pts) == lf.stray_markers:
+            break
+        p = rng.uniform(lo, hi)
+        taken = np.concatenate([model.local, np.array(pts).reshape(-1, 3)])
+        if np.linalg.norm(taken - p, axis=1).min() >= clearance_mm:
+            pts.append(p)
+    local = np.array(pts).reshape(-1, 3)
+    return local @ model.placement[:3, :3].T + model.placement[:3, 3]
+
+
 def lframe_stem_mm(scene: Scene) -> float:
     lf = scene.lframe
     stem = lf.marker_height_mm - lf.bar_height_mm - lf.marker_diameter_mm / 2

@@ -195,6 +195,9 @@ class LFrame:
     # (0.007 px at 32 samples, ~0.005 px floor) is not averaged away: 256 samples
     # took the L-frame fit residual from 0.012 to 0.008 mm (rendered default scene)
     samples: int = _f(256, ge=1, le=4096, doc="Cycles samples of the L-frame render")
+    # stray reflections in the L-frame capture (render side only: the analysis is
+    # not told): loose markers of another object near the L-frame, seeded
+    stray_markers: int = _f(0, ge=0, le=64, doc="stray reflective markers rendered in the L-frame capture")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -185,10 +185,43 @@ RENDER_FRAMES = 160
 RENDER_SAMPLES = None      # the scene's: [wand] samples 8, [lframe] samples 256
 
 
-def test_rendered_wand_calibration(tmp_path):
+STRAYS = 6                 # [lframe] stray_markers of the rendered test: loose markers near the L-frame
+
+
+@pytest.fixture(scope="module")
+def rendered_calibration(tmp_path_factory):
+    """The real scene with STRAYS stray markers in the L-frame capture: wand wave
+    (RENDER_FRAMES frames), L-frame and the manipulator's masking capture, through bpy."""
+    from pipeline.calib_jobs import render_calibration
+    from tests.conftest import prs_mocap
+
+    base = tmp_path_factory.mktemp("calib")
+    scene_path = base / "strays.toml"
+    scene_path.write_text(SCENE.read_text() + f"\n[lframe]\nstray_markers = {STRAYS}\n")
+    run = base / "run"
+    t0 = time.time()
+    render_calibration(str(scene_path), run, samples=RENDER_SAMPLES, frames=RENDER_FRAMES)
+    render_s = time.time() - t0
+    p = prs_mocap("render", str(scene_path), "--out", str(run), "--captures", "mask", check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return run, render_s
+
+
+def _analysis_copy(src: Path, dst: Path, with_truth_cameras: bool = False) -> Path:
+    """The renders (linked) and scene of src; no truth unless the truth cameras are asked for."""
+    dst.mkdir(parents=True)
+    (dst / "renders").symlink_to((src / "renders").resolve())
+    shutil.copy(src / "scene.toml", dst / "scene.toml")
+    if with_truth_cameras:
+        (dst / "truth").mkdir()
+        shutil.copy(src / "truth" / "cameras.json", dst / "truth" / "cameras.json")
+    return dst
+
+
+def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     """Render the real scene's wand wave (RENDER_FRAMES frames at its [wand] samples) and
-    L-frame, calibrate through `prs-mocap calibrate-cameras` with RUN/truth removed, and
-    compare with the truth cameras (pipeline.jobs.nominal_camera).
+    L-frame (with STRAYS stray markers), calibrate through `prs-mocap calibrate-cameras`
+    without RUN/truth, and compare with the truth cameras (pipeline.jobs.nominal_camera).
 
     Tolerances: measured here 0.72 mm centre, 0.044 deg, 0.028 % focal, ~0.06 px RMS
     with 160 frames (the default 800 give 0.46 mm, 0.013 deg, 0.024 %: the orientation
@@ -197,15 +230,11 @@ def test_rendered_wand_calibration(tmp_path):
     and percent.  The mean 3D wand length (scale) must hold to 0.03 mm (~4 standard
     errors of ~130 frames of 0.08 mm single-frame scatter).
     """
-    from pipeline.calib_jobs import render_calibration
     from pipeline.cli import main
 
-    run = tmp_path / "run"
-    t0 = time.time()
-    render_calibration(str(SCENE), run, samples=RENDER_SAMPLES, frames=RENDER_FRAMES)
-    render_s = time.time() - t0
-    truth = load_cameras(run / "truth" / "cameras.json")
-    shutil.move(run / "truth", tmp_path / "truth")        # the stage must not need it
+    src, render_s = rendered_calibration
+    truth = load_cameras(src / "truth" / "cameras.json")
+    run = _analysis_copy(src, tmp_path / "run")          # the stage must not need RUN/truth
     assert main(["calibrate-cameras", str(run)]) == 0
     est = load_cameras(run / "cameras" / "estimated.json")
     assert [c.name for c in est] == [c.name for c in truth]
@@ -221,3 +250,81 @@ def test_rendered_wand_calibration(tmp_path):
     assert rep["wand"]["length_error_rms_mm"] < 0.15
     assert abs(rep["lframe"]["scale_error_percent"]) < 0.05
     assert rep["lframe"]["in_bundle"] and rep["lframe"]["rms_mm"] < 0.03
+    # the strays reached the identification and did not fool it (rms_mm above: right markers)
+    assert rep["lframe"]["points_reconstructed"] >= len(lframe(load_scene(run / "scene.toml")).labels) + STRAYS // 2
+
+
+def test_rendered_lframe_strays_identified(rendered_calibration):
+    """Triangulate the rendered L-frame capture (STRAYS stray markers) with the truth
+    cameras: the strays are reconstructed as points, and identification picks the
+    five L-frame markers, each within 0.5 mm of its truth (mean centroids of 0.01 px
+    give ~0.02 mm; a wrong assignment is >= 100 mm off)."""
+    from pipeline.stage_reconstruct import sensor_and_blobs
+    from reconstruction.blobs import detect_blobs
+    from reconstruction.capture import link_blobs
+    from reconstruction.exr import read_render
+    from reconstruction.lframe import identify_markers, triangulate_lframe
+    from reconstruction.sensor import frame_rng
+
+    run, _ = rendered_calibration
+    scene = load_scene(run / "scene.toml")
+    truth = load_cameras(run / "truth" / "cameras.json")
+    sensor, bcfg = sensor_and_blobs(scene)
+    pts = []
+    for cam in truth:
+        img = read_render(run, "lframe", cam.name)
+        fb = [b.select(b.valid) for b in (detect_blobs(f, bcfg) for f in
+                                         sensor.iter_frames(img, frame_rng(scene.seed, "lframe", cam.name), n_frames=10))]
+        xy, _, _ = link_blobs(fb, 1.0, 0.5)
+        pts.append(np.nanmean(xy, axis=0))
+    X, n_views = triangulate_lframe(truth, pts)
+    known = lframe(scene).world
+    strays = np.array(json_load(run / "truth" / "markers" / "lframe.json")["strays"])
+    assert len(strays) == STRAYS
+    d_stray = np.linalg.norm(X[:, None] - strays[None], axis=-1).min(0)
+    assert int((d_stray < 1.0).sum()) >= STRAYS // 2, d_stray      # strays really are in the capture
+    idx, mismatch = identify_markers(X, known)
+    err = np.linalg.norm(X[idx] - known, axis=1)
+    print(f"L-frame with strays: {len(X)} points, {int((d_stray < 1).sum())} strays reconstructed; "
+          f"marker errors {np.round(err, 3)} mm, mismatch {mismatch:.2e}")
+    assert err.max() < 0.5, err
+
+
+def json_load(path: Path):
+    import json
+    return json.loads(Path(path).read_text())
+
+
+def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration, tmp_path):
+    """calibrate-cameras alone, and reconstruct (which makes the manipulator's masks,
+    RUN/reconstruction/masks.json) then calibrate-cameras: identical estimated.json
+    and report.json.  The calibration session masks its own static blobs."""
+    from tests.conftest import prs_mocap
+
+    src, _ = rendered_calibration
+    a = _analysis_copy(src, tmp_path / "a")
+    p = prs_mocap("calibrate-cameras", str(a), check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    b = _analysis_copy(src, tmp_path / "b", with_truth_cameras=True)
+    p = prs_mocap("reconstruct", str(b), "--cameras", "truth", check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    masks = json_load(b / "reconstruction" / "masks.json")
+    assert sum(len(m["radii"]) for m in masks.values()) > 0       # the manipulator's masks exist and are not empty
+    p = prs_mocap("calibrate-cameras", str(b), check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    # a manipulator mask with many glints, some where wand blobs are (the default
+    # scene's has 2 discs, which a 160-frame wave happens to miss): still no effect
+    c = _analysis_copy(src, tmp_path / "c")
+    from reconstruction.masks import CameraMask, save_masks
+    truth = {cam.name: cam for cam in load_cameras(src / "truth" / "cameras.json")}
+    wand = np.array([list(json_load(src / "truth" / "markers" / f"wand.{k}.json")["markers"].values())
+                     for k in range(1, 21)]).reshape(-1, 3)
+    save_masks(c / "reconstruction" / "masks.json",
+               {n: CameraMask(cam.project(wand), np.full(len(wand), 5.0)) for n, cam in truth.items()})
+    p = prs_mocap("calibrate-cameras", str(c), check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    for name in ("estimated.json", "report.json"):
+        assert (a / "cameras" / name).read_bytes() == (b / "cameras" / name).read_bytes(), name
+        assert (a / "cameras" / name).read_bytes() == (c / "cameras" / name).read_bytes(), name
+    rep = json_load(a / "cameras" / "report.json")
+    print("static masks per camera:", rep["wand"]["static_masks"])
