@@ -49,41 +49,72 @@ def _mismatch(dp: np.ndarray, idx: np.ndarray, iu, dkn: np.ndarray) -> np.ndarra
     return np.sqrt(np.mean((d / d.mean(1, keepdims=True) - dkn) ** 2, axis=1))
 
 
+_CHUNK = 2_000_000     # (partial assignments x points) per vectorised block: bounded memory
+
+
+def _extend(A, Sdk, Sdd, Skk, dp, assigned, j, ratio, bound, kn, lsq_max):
+    """Extend partial assignments A (M, k) of known markers ``assigned`` by every point
+    that can be known marker j (the bounds of _candidates); returns the extended
+    rows and their pair sums."""
+    M, P = len(A), len(dp)
+    ref = dp[A[:, 0], A[:, 1]][:, None]                # anchor distance of each partial assignment
+    ok = np.ones((M, P), bool)
+    sdk, sdd, skk = np.repeat(Sdk[:, None], P, 1), np.repeat(Sdd[:, None], P, 1), Skk.copy()
+    for k, kk in enumerate(assigned):
+        d = dp[A[:, k]]                                # (M, P): each candidate's distance to marker kk's point
+        ok &= np.abs(d / ref - ratio[kk, j]) <= bound[kk, j]
+        ok[np.arange(M), A[:, k]] = False              # one point per marker
+        sdk += d * kn[kk, j]
+        sdd += d ** 2
+        skk += kn[kk, j] ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok &= skk[:, None] - sdk ** 2 / sdd <= lsq_max
+    r, c = np.nonzero(ok)
+    return np.concatenate([A[r], c[:, None]], 1), sdk[r, c], sdd[r, c], skk[r]
+
+
 def _candidates(dp: np.ndarray, dk: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     """Every assignment (M, n) of points to known markers whose mismatch can be <= tol.
 
-    An assignment with mismatch e <= tol has every normalised distance within
-    delta = tol sqrt(n(n-1)/2) of the known one.  Anchored on the known pair
-    (a, b) of the longest distance (normalised length ky >= 1), every distance
-    ratio d_kj / d_ab is then within delta (ky + kx) / (ky (ky - delta)) of the
-    known ratio, which the search below enforces marker by marker: anchor pairs
-    P^2, then one P-wide vectorised extension per further marker.  Cost
-    O(n P^3) at most, O(n P^2) in practice (few partial assignments survive),
-    against P! / (P - n)! for trying every permutation.  Returns (assignments,
-    column order: known marker of each column)."""
+    Built marker by marker from anchor pairs (P^2 ordered pairs of points for the
+    known pair (a, b) of the longest distance), each step one P-wide vectorised
+    extension, pruned by two bounds that no assignment of mismatch <= tol can
+    break:
+
+    - ratios: mismatch e <= tol puts every normalised distance within
+      delta = tol sqrt(m) (m = n(n-1)/2 pairs) of the known one, so every ratio
+      d_kj / d_ab lies within delta (ky + kx) / (ky (ky - delta)) of the known
+      ratio (ky >= 1: the anchor's normalised length, kx the other's);
+    - least squares: over the pairs assigned so far, sum (s d - k)^2 minimised
+      over the scale s (Skk - Sdk^2 / Sdd) is at most m e^2, since the full
+      mismatch is that sum at s = 1 / mean(d) plus the pairs still to come.
+
+    Cost O(n P^3) at most per step, and far fewer survive each step than the
+    P! / (P - n)! permutations.  Returns (assignments, column order: the known
+    marker of each column)."""
     n, P = len(dk), len(dp)
     iu = np.triu_indices(n, 1)
+    m = len(iu[0])
     mean_k = dk[iu].mean()
-    delta = tol * np.sqrt(len(iu[0]))
+    kn = dk / mean_k
+    delta = tol * np.sqrt(m)
     a, b = np.unravel_index(np.argmax(np.where(np.eye(n, dtype=bool), -1, dk)), dk.shape)
-    ky = dk[a, b] / mean_k
+    ky = kn[a, b]
     ratio = dk / dk[a, b]
-    bound = (np.inf * np.ones_like(dk) if ky <= delta
-             else delta * (ky + dk / mean_k) / (ky * (ky - delta)) + 1e-12)
+    bound = np.full_like(dk, np.inf) if ky <= delta else delta * (ky + kn) / (ky * (ky - delta)) + 1e-12
+    lsq_max = m * tol ** 2 * (1 + 1e-9)
     order = [int(a), int(b)] + [j for j in range(n) if j not in (a, b)]
     p, q = np.nonzero(~np.eye(P, dtype=bool) & (dp > 0))
     A = np.stack([p, q], 1)
+    d0 = dp[p, q]
+    Sdk, Sdd, Skk = d0 * ky, d0 ** 2, np.full(len(A), ky ** 2)     # sums over the assigned pairs
     for col, j in enumerate(order[2:], start=2):
-        if not len(A):
+        parts = [_extend(A[i:i + chunk], Sdk[i:i + chunk], Sdd[i:i + chunk], Skk[i:i + chunk], dp, order[:col], j,
+                         ratio, bound, kn, lsq_max)
+                 for chunk in [max(1, _CHUNK // P)] for i in range(0, len(A), chunk)]
+        if not parts:
             break
-        ref = dp[A[:, 0], A[:, 1]][:, None]            # anchor distance of each partial assignment
-        ok = np.ones((len(A), P), bool)
-        for k in range(col):
-            kk = order[k]
-            ok &= np.abs(dp[A[:, k]] / ref - ratio[kk, j]) <= bound[kk, j]
-            ok[np.arange(len(A)), A[:, k]] = False      # one point per marker
-        r, c = np.nonzero(ok)
-        A = np.concatenate([A[r], c[:, None]], 1)
+        A, Sdk, Sdd, Skk = (np.concatenate(x) for x in zip(*parts))
     return (A if A.shape[1] == n else np.zeros((0, n), int)), np.array(order)
 
 
