@@ -9,13 +9,13 @@ distortions, rotation (Rodrigues vector), translation; [metadata]).
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import ezc3d
 import numpy as np
 
+from common.atomic import atomic_path, write_text_atomic
 from reconstruction.camera import Camera
 
 from .fileio import read_json
@@ -47,10 +47,8 @@ def write_c3d(path: Path, labels: list[str], X: np.ndarray, rate_hz: float, capt
     res = np.where(np.isnan(X).any(axis=0), -1.0, 0.0)[None]
     c["data"]["meta_points"] = {"residuals": res, "camera_masks": np.zeros((7, len(labels), X.shape[2]), bool)}
     c.add_parameter("PRS_MOCAP", "CAPTURES", list(captures))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.c3d")
-    c.write(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".c3d") as tmp:
+        c.write(str(tmp))
 
 
 def anipose_toml(cams: list[Camera]) -> str:
@@ -84,8 +82,6 @@ def export_run(run: Path, capture_ids: list[str], rate_hz: float) -> list[Path]:
     cam_file = run / "cameras" / "estimated.json"
     if cam_file.exists():
         p = run / "results" / "cameras_anipose.toml"
-        tmp = p.with_name(f".{p.name}.tmp")
-        tmp.write_text(anipose_toml(load_cameras(cam_file)))
-        tmp.replace(p)
+        write_text_atomic(p, anipose_toml(load_cameras(cam_file)))
         written.append(p)
     return written

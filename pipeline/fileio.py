@@ -3,29 +3,16 @@ so a reader never sees a half-written file and a killed writer loses nothing."""
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from common.atomic import write_text_atomic
 from common.errors import MissingFileError, RunFileError
 
 
 def write_json(path: str | Path, data: Any, indent: int | None = 1) -> None:
     """Write ``data`` as JSON to ``path`` atomically (parents created)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=indent)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(data, indent=indent) + "\n")
 
 
 def read_json(path: str | Path, what: str = "file") -> Any:

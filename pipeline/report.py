@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.atomic import write_text_atomic
 from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
 from rig.scene import load_scene
@@ -187,10 +188,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    write_text_atomic(path, text)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

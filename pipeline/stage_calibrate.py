@@ -11,9 +11,9 @@ import argparse
 import json
 from pathlib import Path
 
-from common.errors import MissingFileError, UsageError
 from calibration.api import calibrate, evaluate
 from calibration.observations import load_exact_markers, load_reconstruction
+from common.errors import MissingFileError, UsageError
 from rig.scene import load_scene
 
 from .evaluate import evaluate_run

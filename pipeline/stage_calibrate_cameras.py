@@ -50,18 +50,29 @@ def wand_captures(run: Path) -> list[str]:
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
 
 
-def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor, cid: str) -> list[Blobs | None]:
-    """Every blob of one wand frame in every camera (one noisy sensor frame each; None: no image)."""
+def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor,
+                      cid: str) -> tuple[list[Blobs | None], list[str]]:
+    """Every blob of one wand frame in every camera (one noisy sensor frame each; None:
+    no usable image) and the image problems (a missing or corrupt image drops that view)."""
     out: list[Blobs | None] = []
+    problems = []
     for cam in names:
         try:
             img = read_render(run, cid, cam)
-        except ExrError:
+        except ExrError as e:
             out.append(None)
+            problems.append(str(e))
             continue
         frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor))
         out.append(detect_blobs(frame, bcfg))
-    return out
+    return out, problems
+
+
+def _warn_views(problems: list[str], log, limit: int = 5) -> None:
+    for msg in problems[:limit]:
+        log(f"  warning: {msg}; view dropped")
+    if len(problems) > limit:
+        log(f"  warning: {len(problems) - limit} more unusable wand images; views dropped")
 
 
 def _masked_valid(b: Blobs | None, cam: str, masks) -> Blobs | None:
@@ -85,9 +96,12 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
     task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor)
     # frames are independent: over the cores once there are enough to pay for the workers
-    for f, row in enumerate(map_in_workers(task, ids, min_items=50)):
+    problems: list[str] = []
+    for f, (row, bad) in enumerate(map_in_workers(task, ids, min_items=50)):
+        problems += bad
         for c, b in enumerate(row):
             blobs[c][f] = b
+    _warn_views(problems, log)
     # the calibration session's own masks (reconstruction/masks.py: what a mask means)
     masks = static_masks(dict(zip(names, blobs)))
     blobs = [[_masked_valid(b, cam, masks) for b in row] for cam, row in zip(names, blobs)]
@@ -100,7 +114,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
         for cam in names:
             try:
                 img = read_render(run, LFRAME_CAPTURE, cam)
-            except ExrError:
+            except ExrError as e:
+                log(f"  warning: {e}; L-frame view dropped")
                 lf_pts.append(np.zeros((0, 2)))
                 continue
             fb = []

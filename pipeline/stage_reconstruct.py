@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import UsageError
+from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import load_cameras
 from reconstruction.capture import CaptureResult, reconstruct_capture
@@ -113,6 +113,9 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     the results do not depend on how (each capture's sensor noise is seeded by
     its id)."""
     cam_path = camera_file(run, cameras_from)
+    if not cam_path.is_file():
+        raise MissingFileError(f"{cam_path}: camera file not found (run `prs-mocap calibrate-cameras {run}` first, "
+                               f"or give --cameras truth)")
     ctx = _context(run, cam_path)
     lab = ctx["lab"]
     masks = make_masks(run, ctx["cams"], ctx["sensor"], ctx["blob_cfg"], ctx["scene"].seed)

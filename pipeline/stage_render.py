@@ -6,6 +6,7 @@ import fnmatch
 import zlib
 from pathlib import Path
 
+from common.atomic import write_text_atomic
 from common.errors import UsageError
 from rig.scene import Scene, load_scene
 
@@ -37,9 +38,7 @@ def prepare_run(scene_path: str, run: Path) -> Scene:
         raise UsageError(f"{run} already holds another scene ({dest}); use a new --out directory")
     run.mkdir(parents=True, exist_ok=True)
     if not dest.exists():
-        tmp = dest.with_suffix(".toml.tmp")
-        tmp.write_text(text)
-        tmp.replace(dest)
+        write_text_atomic(dest, text)
     return scene
 
 

@@ -13,6 +13,8 @@ import argparse
 import time
 from pathlib import Path
 
+from common.atomic import write_text_atomic
+
 from .fileio import read_json, write_json
 from .paper_table import TABLE1
 from .tables import format_grid, table1_comparison
@@ -63,7 +65,7 @@ def run_all(scene_path: str, run: Path, blender: str | None = None, samples: int
         fn()
         timings[name] = round(time.monotonic() - t0, 2)
         write_json(timings_path, timings)
-        mark.write_text("done\n")
+        write_text_atomic(mark, "done\n")
         print(f"    {name}: {timings[name]:.1f} s", flush=True)
     print(f"run finished in {time.monotonic() - t_all:.1f} s (stage times in {timings_path})")
     return timings

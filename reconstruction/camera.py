@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from common.atomic import write_text_atomic
 from common.errors import MocapError
 
 __all__ = [
@@ -314,16 +314,4 @@ def load_cameras(path: str | os.PathLike) -> list[Camera]:
 
 def save_cameras(path: str | os.PathLike, cams: Sequence[Camera]) -> None:
     """Write cameras atomically (temporary file in the same folder + os.replace)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".cameras.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump([c.to_dict() for c in cams], fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, json.dumps([c.to_dict() for c in cams], indent=2) + "\n")

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from typing import Mapping
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from common.atomic import write_text_atomic
 
 from .blobs import BlobConfig, Blobs, detect_blobs
 from .camera import Camera, CameraGroup
@@ -76,13 +77,7 @@ class CaptureResult:
 
     def save(self, path: str | os.PathLike) -> None:
         """Atomic write of to_json() (RUN/reconstruction/<capture>.json)."""
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".recon.", suffix=".tmp", dir=folder)
-        with os.fdopen(fd, "w") as fh:
-            json.dump(self.to_json(), fh, indent=1)
-        os.replace(tmp, path)
+        write_text_atomic(path, json.dumps(self.to_json(), indent=1))
 
 
 def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):

@@ -6,6 +6,7 @@ import os
 import numpy as np
 import OpenEXR
 
+from common.atomic import atomic_path
 from common.errors import MocapError
 
 __all__ = ["ExrError", "read_exr", "read_render", "write_exr"]
@@ -53,9 +54,7 @@ def read_render(run_dir: str | os.PathLike, capture: str, camera: str) -> np.nda
 
 def write_exr(path: str | os.PathLike, image: np.ndarray, channel: str = "Y") -> None:
     """Write a (H, W) float32 image as a single-channel EXR (tests, tools). Atomic."""
-    path = os.fspath(path)
-    tmp = path + ".tmp.exr"
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with OpenEXR.File(header, {channel: np.ascontiguousarray(image, dtype=np.float32)}) as f:
-        f.write(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".exr") as tmp, \
+            OpenEXR.File(header, {channel: np.ascontiguousarray(image, dtype=np.float32)}) as f:
+        f.write(str(tmp))

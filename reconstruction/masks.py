@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from common.atomic import write_text_atomic
 from common.errors import RunFileError
 
 from .blobs import Blobs
@@ -134,21 +134,8 @@ def apply_masks(blobs: Blobs, camera: str, masks: Mapping[str, CameraMask] | Non
 
 def save_masks(path: str | os.PathLike, masks: Mapping[str, CameraMask]) -> None:
     """JSON {camera: {"centers": [[x, y], ...], "radii": [...]}} (px), atomic write."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
     data = {k: {"centers": m.centers.tolist(), "radii": m.radii.tolist()} for k, m in masks.items()}
-    fd, tmp = tempfile.mkstemp(prefix=".masks.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    write_text_atomic(path, json.dumps(data))
 
 
 def load_masks(path: str | os.PathLike) -> dict[str, CameraMask]:
