@@ -328,3 +328,39 @@ def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration,
         assert (a / "cameras" / name).read_bytes() == (c / "cameras" / name).read_bytes(), name
     rep = json_load(a / "cameras" / "report.json")
     print("static masks per camera:", rep["wand"]["static_masks"])
+
+
+def test_damaged_calibration_images_drop_views_with_warnings(rendered_calibration, tmp_path):
+    """A truncated wand image, a wand frame folder with one camera missing and an
+    L-frame capture with one camera missing: calibrate-cameras warns, naming each
+    file, drops those views and still calibrates (the cameras within the rendered
+    test's bounds)."""
+    from pipeline.fileio import read_json
+    from tests.conftest import prs_mocap
+
+    src, _ = rendered_calibration
+    run = tmp_path / "run"
+    (run / "renders").mkdir(parents=True)
+    shutil.copy(src / "scene.toml", run / "scene.toml")
+    damaged = {"wand.3": "cam2", "wand.4": "cam6", "lframe": "cam5"}
+    for cap in sorted(p.name for p in (src / "renders").iterdir()):
+        if cap not in damaged:
+            (run / "renders" / cap).symlink_to((src / "renders" / cap).resolve())
+            continue
+        (run / "renders" / cap).mkdir()
+        for exr in (src / "renders" / cap).glob("*.exr"):
+            if exr.stem != damaged[cap]:
+                (run / "renders" / cap / exr.name).symlink_to(exr.resolve())
+    bad = run / "renders" / "wand.3" / "cam2.exr"
+    bad.write_bytes((src / "renders" / "wand.3" / "cam2.exr").read_bytes()[:1000])
+    p = prs_mocap("calibrate-cameras", str(run), check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    warn = [ln for ln in p.stdout.splitlines() if ln.strip().startswith("warning:")]
+    assert len(warn) == 3, p.stdout[-3000:]
+    assert any(str(bad) in w and "cannot read EXR" in w for w in warn), warn
+    assert any(str(run / "renders" / "wand.4" / "cam6.exr") in w and "not found" in w for w in warn), warn
+    assert any(str(run / "renders" / "lframe" / "cam5.exr") in w and "L-frame view dropped" in w for w in warn), warn
+    est, truth = load_cameras(run / "cameras" / "estimated.json"), load_cameras(src / "truth" / "cameras.json")
+    dC, dA, dF = errors(est, truth)
+    assert dC.max() < 1.5 and dA.max() < 0.1 and dF.max() < 0.06, (dC, dA, dF)
+    assert read_json(run / "cameras" / "report.json")["lframe"]["rms_mm"] < 0.03

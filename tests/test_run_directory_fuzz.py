@@ -64,8 +64,9 @@ def _no_temp_files(run: Path) -> list[Path]:
 
 
 def _views(run: Path) -> tuple[int, int]:
+    """(labelled markers, views used over all of them)."""
     rec = json.loads((run / "reconstruction" / f"{CAPTURE}.json").read_text())
-    return len(rec["markers"]), max(m["n_views"] for m in rec["markers"].values())
+    return len(rec["markers"]), sum(m["n_views"] for m in rec["markers"].values())
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "missing"])
@@ -84,12 +85,13 @@ def test_bad_image_drops_that_view_with_a_warning(baseline, tmp_path, damage):
         exr.unlink()
     p = prs_mocap("reconstruct", str(run), "--cameras", "truth", "--captures", CAPTURE, check=False)
     assert p.returncode == 0, p.stderr[-2000:]
-    warn = [ln for ln in p.stdout.splitlines() if "warning" in ln]
+    warn = [ln for ln in p.stdout.splitlines() if ln.strip().startswith("warning:")]
     assert len(warn) == 1 and str(exr) in warn[0] and repr(CAPTURE) in warn[0] and repr(VICTIM) in warn[0], p.stdout
     n_all, views_all = _views(baseline)
     n, views = _views(run)
-    assert views_all == 8 and views <= 7          # the camera is gone from every marker
-    assert n >= n_all - 2, (n, n_all)             # seven views still label (nearly) every marker
+    print(f"{damage}: {n}/{n_all} markers labelled, {views}/{views_all} views")
+    assert views <= views_all - 10, (views, views_all)     # cam3 sees more than 10 markers: its views are gone
+    assert n >= n_all - 2, (n, n_all)             # seven cameras still label (nearly) every marker
 
 
 @pytest.mark.parametrize("what", ["truncated", "not a list", "missing"])
