@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.errors import UsageError
 from rig.design import Design
 from rig.scene import Scene
 from rig.schedules import Capture
@@ -47,7 +48,7 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
     on the observed validation captures, if any).
     """
     if method not in METHODS:
-        raise ValueError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
+        raise UsageError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
     if isinstance(design, Scene):
         design = Design.from_scene(design)
     if schedule is None:

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from common.atomic import write_text_atomic
 from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
 from rig.design import load_run_design
 
-from .fileio import read_json, write_text
+from .fileio import read_json
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
 from .tables import markdown_grid, table1_comparison
@@ -166,7 +167,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
         md += [markdown_grid(rows), ""] if rows else ["(not available)", ""]
     md += ["## Figures", ""] + [f"![{t}](figures/{p.name})" for t, p in figs.items()]
     md_path = res / "report.md"
-    write_text(md_path, "\n".join(md) + "\n")
+    write_text_atomic(md_path, "\n".join(md) + "\n")
     h = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
          "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
          "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;font-family:monospace}"
@@ -185,7 +186,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
         h.append(f"<h3>{html.escape(t)}</h3><img alt='{html.escape(t)}' src='data:image/png;base64,{data}'>")
     h.append("</body></html>")
     html_path = res / "report.html"
-    write_text(html_path, "\n".join(h))
+    write_text_atomic(html_path, "\n".join(h))
     return md_path, html_path
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from calibration.api import calibrate
 from calibration.observations import load_exact_markers, load_reconstruction
+from common.errors import MissingFileError, UsageError
 from rig.design import load_run_design
 
 from .fileio import read_json, write_json
@@ -20,7 +21,7 @@ def reconstruction_cameras(run: Path) -> str:
     """Which cameras RUN/reconstruction was made with ('estimated' or 'truth'), from its stamp."""
     stamp = run / "reconstruction" / "cameras_used.json"
     if not stamp.exists():
-        raise FileNotFoundError(f"{stamp}: not found (run `prs-mocap reconstruct {run}` first)")
+        raise MissingFileError(f"{stamp}: not found (run `prs-mocap reconstruct {run}` first)")
     return str(read_json(stamp, "reconstruction camera stamp").get("cameras"))
 
 
@@ -36,10 +37,10 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         src = run / "reconstruction"
         files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
         if not files:
-            raise FileNotFoundError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
+            raise MissingFileError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
         used = reconstruction_cameras(run)
         if used != cameras:
-            raise ValueError(f"{src} was reconstructed with the {used} cameras; calibrate accepts it only with "
+            raise UsageError(f"{src} was reconstructed with the {used} cameras; calibrate accepts it only with "
                              f"`--cameras {used}` (default: estimated)")
         inputs["cameras"] = used
         obs = load_reconstruction(files)
@@ -47,10 +48,10 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         src = run / "truth" / "markers"
         files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
         if not files:
-            raise FileNotFoundError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
+            raise MissingFileError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
         obs = load_exact_markers(files)
     else:
-        raise ValueError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
+        raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in design.captures if c.id in seen]
     params = calibrate(method, obs, schedule, design)

@@ -5,7 +5,10 @@ sensor (initial intrinsics), the known wand length and the known L-frame marker
 coordinates; the renders RUN/renders/wand.<k>/<camera>.exr (one noisy sensor
 frame per wand frame: the wand moves, a dynamic capture) and
 RUN/renders/lframe/<camera>.exr (static: mean centroids over the [sensor]
-frames).  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
+frames).  Stray light is masked with the calibration session's own masks
+(blobs static through the wave: reconstruction/masks.py says why), never with
+the manipulator's masking capture, so the result does not depend on whether
+`reconstruct` ran first.  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
 [k1, k2, 0, 0, 0]) and RUN/cameras/report.json, and prints the report table.
 
 `prs-mocap render-calibration SCENE --out RUN` writes and renders the wand and
@@ -20,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import save_cameras
 from reconstruction.capture import link_blobs
 from reconstruction.exr import ExrError, read_render
-from reconstruction.masks import apply_masks, load_masks
+from reconstruction.masks import apply_masks, static_masks
 from reconstruction.sensor import frame_rng
 from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
                                              nominal_intrinsics, wand_uv)
@@ -46,19 +50,36 @@ def wand_captures(run: Path) -> list[str]:
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
 
 
-def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor, masks, cid: str) -> list[Blobs | None]:
-    """Valid blobs of one wand frame in every camera (one noisy sensor frame each; None: no image)."""
+def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floor,
+                      cid: str) -> tuple[list[Blobs | None], list[str]]:
+    """Every blob of one wand frame in every camera (one noisy sensor frame each; None:
+    no usable image) and the image problems (a missing or corrupt image drops that view)."""
     out: list[Blobs | None] = []
+    problems = []
     for cam in names:
         try:
             img = read_render(run, cid, cam)
-        except ExrError:
+        except ExrError as e:
             out.append(None)
+            problems.append(str(e))
             continue
         frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor))
-        b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
-        out.append(b.select(b.valid))
-    return out
+        out.append(detect_blobs(frame, bcfg))
+    return out, problems
+
+
+def _warn_views(problems: list[str], log, limit: int = 5) -> None:
+    for msg in problems[:limit]:
+        log(f"  warning: {msg}; view dropped")
+    if len(problems) > limit:
+        log(f"  warning: {len(problems) - limit} more unusable wand images; views dropped")
+
+
+def _masked_valid(b: Blobs | None, cam: str, masks) -> Blobs | None:
+    if b is None:
+        return None
+    b = apply_masks(b, cam, masks)
+    return b.select(b.valid)
 
 
 def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
@@ -69,17 +90,21 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
     floor = bcfg.frame_floor()
-    mpath = run / "reconstruction" / "masks.json"
-    masks = load_masks(mpath) if mpath.exists() else None
     ids = wand_captures(run)
     if not ids:
-        raise FileNotFoundError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
+        raise MissingFileError(f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first")
     blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
-    task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor, masks)
+    task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor)
     # frames are independent: over the cores once there are enough to pay for the workers
-    for f, row in enumerate(map_in_workers(task, ids, min_items=50)):
+    problems: list[str] = []
+    for f, (row, bad) in enumerate(map_in_workers(task, ids, min_items=50)):
+        problems += bad
         for c, b in enumerate(row):
             blobs[c][f] = b
+    _warn_views(problems, log)
+    # the calibration session's own masks (reconstruction/masks.py: what a mask means)
+    masks = static_masks(dict(zip(names, blobs)))
+    blobs = [[_masked_valid(b, cam, masks) for b in row] for cam, row in zip(names, blobs)]
     uv = wand_uv(blobs)
     log(f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
         + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names)))
@@ -89,7 +114,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
         for cam in names:
             try:
                 img = read_render(run, LFRAME_CAPTURE, cam)
-            except ExrError:
+            except ExrError as e:
+                log(f"  warning: {e}; L-frame view dropped")
                 lf_pts.append(np.zeros((0, 2)))
                 continue
             fb = []
@@ -103,6 +129,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
     cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).world if lf_pts else None, cfg)
     cal.report["wand"]["captures"] = ids
+    cal.report["wand"]["static_masks"] = {cam: int(len(m.radii)) for cam, m in masks.items()}
     save_cameras(run / "cameras" / "estimated.json", cal.cameras)
     write_json(run / "cameras" / "report.json", cal.report)
     log(format_report(cal.report))
@@ -131,7 +158,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     def _render(a: argparse.Namespace) -> int:
         from .calib_jobs import render_calibration
         if a.samples is not None and a.samples < 1:
-            raise ValueError(f"--samples must be >= 1, got {a.samples}")
+            raise UsageError(f"--samples must be >= 1, got {a.samples}")
         wave = render_calibration(a.scene, a.out, a.blender, a.samples, a.frames, truth_only=a.truth_only)
         print(f"{'described' if a.truth_only else 'rendered'} {len(wave.poses)} wand frames and the L-frame into {a.out}")
         return 0

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import load_cameras
 from reconstruction.capture import CaptureResult, ReconConfig, reconstruct_capture
@@ -37,7 +38,7 @@ def camera_file(run: Path, which: str) -> Path:
         return run / "truth" / "cameras.json"
     if which == "estimated":
         return run / "cameras" / "estimated.json"
-    raise ValueError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
+    raise UsageError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
 
 
 def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:
@@ -125,6 +126,9 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     the results do not depend on how (each capture's sensor noise is seeded by
     its id)."""
     cam_path = camera_file(run, cameras_from)
+    if not cam_path.is_file():
+        raise MissingFileError(f"{cam_path}: camera file not found (run `prs-mocap calibrate-cameras {run}` first, "
+                               f"or give --cameras truth)")
     ctx = _context(run, cam_path)
     design = ctx["design"]
     masks = make_masks(run, ctx["cams"], ctx["sensor"], ctx["blob_cfg"], design.scene.seed)

@@ -6,10 +6,12 @@ import fnmatch
 import zlib
 from pathlib import Path
 
+from common.atomic import write_text_atomic
+from common.errors import UsageError
 from rig.design import Design, design_files
 from rig.scene import Scene, load_scene
 
-from .fileio import write_json, write_text
+from .fileio import write_json
 from .jobs import Lab, render_job
 from .render import run_job
 from .truth_export import write_truth
@@ -23,7 +25,7 @@ def select(patterns: str | None, names: list[str], what: str) -> list[str]:
     for pat in (p.strip() for p in patterns.split(",") if p.strip()):
         hit = [n for n in names if fnmatch.fnmatchcase(n, pat)]
         if not hit:
-            raise ValueError(f"no {what} matches '{pat}' (known: {', '.join(names)})")
+            raise UsageError(f"no {what} matches '{pat}' (known: {', '.join(names)})")
         out += [n for n in hit if n not in out]
     return out
 
@@ -35,16 +37,14 @@ def prepare_run(scene_path: str, run: Path) -> Scene:
     text = Path(scene_path).read_text()
     dest = run / "scene.toml"
     if dest.exists() and dest.read_text() != text:
-        raise ValueError(f"{run} already holds another scene ({dest}); use a new --out directory")
+        raise UsageError(f"{run} already holds another scene ({dest}); use a new --out directory")
     run.mkdir(parents=True, exist_ok=True)
     if not dest.exists():
-        tmp = dest.with_suffix(".toml.tmp")
-        tmp.write_text(text)
-        tmp.replace(dest)
+        write_text_atomic(dest, text)
     design = Design.from_scene(scene)
     toml, plan = design_files(scene, design.markers, design.captures)
-    write_text(run / "design.toml", toml)
-    write_text(run / "plan.json", plan)
+    write_text_atomic(run / "design.toml", toml)
+    write_text_atomic(run / "plan.json", plan)
     return scene
 
 
@@ -78,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     def _run(a: argparse.Namespace) -> int:
         if a.samples is not None and a.samples < 1:
-            raise ValueError(f"--samples must be >= 1, got {a.samples}")
+            raise UsageError(f"--samples must be >= 1, got {a.samples}")
         ids = render(a.scene, a.out, a.captures, a.cameras, a.blender, a.samples, a.truth_only)
         print(f"{'described' if a.truth_only else 'rendered'} {len(ids)} captures into {a.out}")
         return 0

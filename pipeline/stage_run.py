@@ -15,6 +15,10 @@ import argparse
 import time
 from pathlib import Path
 
+from common.atomic import write_text_atomic
+
+from common.errors import MissingFileError
+
 from .fileio import read_json, write_json
 from .paper_table import TABLE1
 from .tables import format_grid, table1_comparison
@@ -62,7 +66,7 @@ def check_analysis_inputs(run: Path) -> None:
     """Stop with a clear message when one of the analysis side's inputs is missing."""
     missing = [n for n in ANALYSIS_INPUTS if not (run / n).exists()]
     if missing:
-        raise FileNotFoundError(f"{run}: missing {', '.join(missing)} (the analysis reads only "
+        raise MissingFileError(f"{run}: missing {', '.join(missing)} (the analysis reads only "
                                 f"{', '.join(ANALYSIS_INPUTS)}; `prs-mocap render` writes them)")
 
 
@@ -84,7 +88,7 @@ def run_stages(run: Path, stages: list[tuple]) -> dict:
         fn()
         timings[name] = round(time.monotonic() - t0, 2)
         write_json(timings_path, timings)
-        mark.write_text("done\n")
+        write_text_atomic(mark, "done\n")
         print(f"    {name}: {timings[name]:.1f} s", flush=True)
     print(f"run finished in {time.monotonic() - t_all:.1f} s (stage times in {timings_path})")
     return timings

@@ -86,7 +86,7 @@ class Design:
         for c in self.captures:
             if c.id == cid:
                 return c
-        raise ValueError(f"unknown capture '{cid}' (the plan has: {', '.join(c.id for c in self.captures)})")
+        raise DesignError(f"unknown capture '{cid}' (the plan has: {', '.join(c.id for c in self.captures)})")
 
     def templates(self) -> dict[str, dict[str, np.ndarray]]:
         """{body: {label: designed position in the body frame (mm)}}: labelling templates."""
