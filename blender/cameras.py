@@ -1,5 +1,9 @@
 """IR cameras and their strobe rings; truth camera export and render regions.
 
+A camera with a "lens" in the job is Cycles' panoramic FISHEYE_LENS_POLYNOMIAL
+(the distortion comes from the ray generation, as a real lens bends rays); its
+projection (regions, visibility) goes through the same polynomial.
+
 Each camera gets a flat emissive annulus (outer radius strobe.radius_mm, inner
 0.45 x that) around the lens, 2 mm behind the camera centre and facing forward
 (-Z of the camera): other cameras see it as a bright blob, its own camera cannot
@@ -7,6 +11,8 @@ Each camera gets a flat emissive annulus (outer radius strobe.radius_mm, inner
 in the materials (materials.py): radiance from the rendering camera's strobe,
 with that camera's strength, set per render.
 """
+
+import math
 
 import bpy
 import numpy as np
@@ -42,6 +48,8 @@ def build_cameras(scene, job):
         data.lens = c["lens_mm"]
         data.shift_x = c["shift_x"]
         data.shift_y = c["shift_y"]
+        if c.get("lens"):
+            set_lens_polynomial(data, c["lens"]["polynomial"], W, H)
         data.clip_start = CLIP_START_M
         data.clip_end = CLIP_END_M
         if hasattr(data, "dof"):
@@ -68,6 +76,64 @@ def build_cameras(scene, job):
     return objs
 
 
+def _lens_owner(data):
+    """Where the panorama settings live: the camera data (Blender >= 4), data.cycles (3.x)."""
+    return data if hasattr(data, "panorama_type") else data.cycles
+
+
+def set_lens_polynomial(data, poly, W, H):
+    """A lens rendered by Cycles' ray generation: panoramic FISHEYE_LENS_POLYNOMIAL, ray
+    angle theta = -(k0 + k1 r + .. + k4 r^4) at sensor radius r (mm).  Horizontal
+    sensor fit with sensor_height = width H / W: square pixels, as the perspective camera."""
+    data.type = "PANO"
+    data.sensor_height = data.sensor_width * H / W
+    # a panoramic camera's shift_y is in image heights (the perspective one's in widths,
+    # measured: tests/test_lens_render.py): keep the job's meaning, shift_y * W pixels
+    data.shift_y = data.shift_y * W / H
+    own = _lens_owner(data)
+    own.panorama_type = "FISHEYE_LENS_POLYNOMIAL"
+    own.fisheye_fov = math.pi          # no field-of-view cut inside the image
+    for i, k in enumerate(poly):
+        setattr(own, "fisheye_polynomial_k%d" % i, float(k))
+
+
+def lens_polynomial(data):
+    """[k0..k4] of a FISHEYE_LENS_POLYNOMIAL camera (as Blender stores them), else None."""
+    if data.type != "PANO":
+        return None
+    own = _lens_owner(data)
+    if own.panorama_type != "FISHEYE_LENS_POLYNOMIAL":
+        raise ValueError("camera %s: panorama type %s is not supported" % (data.name, own.panorama_type))
+    return [float(getattr(own, "fisheye_polynomial_k%d" % i)) for i in range(5)]
+
+
+def _r_of_theta(poly, theta):
+    """Sensor radius (mm) of ray angle theta: Newton on theta(r) = -(k0 + k1 r + ..)."""
+    k = np.asarray(poly, dtype=np.float64)
+    r = theta / -k[1]
+    for _ in range(30):
+        f = -(k[0] + r * (k[1] + r * (k[2] + r * (k[3] + r * k[4])))) - theta
+        df = -(k[1] + r * (2 * k[2] + r * (3 * k[3] + r * 4 * k[4])))
+        step = f / df
+        r = r - step
+        if np.max(np.abs(step), initial=0.0) < 1e-13:
+            break
+    return r
+
+
+def project_camera_points(cam, pc):
+    """Camera-frame points pc (n, 3) mm with z > 0 (OpenCV axes) -> pixels (n, 2),
+    through the lens of a truth_camera dict (pinhole, or its "lens" polynomial)."""
+    K = np.array(cam["K"], dtype=np.float64)
+    lens = cam.get("lens")
+    if not lens:
+        return (pc @ K.T)[:, :2] / pc[:, 2:3]
+    rho = np.hypot(pc[:, 0], pc[:, 1])
+    r_px = _r_of_theta(lens["polynomial"], np.arctan2(rho, pc[:, 2])) / lens["pixel_mm"]
+    s = np.where(rho > 0, r_px / np.where(rho > 0, rho, 1.0), 0.0)
+    return np.stack([K[0, 2] + s * pc[:, 0], K[1, 2] + s * pc[:, 1]], axis=1)
+
+
 def truth_camera(name, cam_obj, W, H):
     """OpenCV camera dict from the evaluated Blender camera (DESIGN.md conventions)."""
     d = cam_obj.data
@@ -81,13 +147,23 @@ def truth_camera(name, cam_obj, W, H):
     t = -R @ C
     f = d.lens * W / d.sensor_width
     cx = (W - 1) / 2.0 - d.shift_x * W
-    cy = (H - 1) / 2.0 + d.shift_y * W
+    cy = (H - 1) / 2.0 + d.shift_y * (H if d.type == "PANO" else W)     # see set_lens_polynomial
     K = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]
-    return {"name": name, "width": W, "height": H, "K": K,
-            "dist": [0.0, 0.0, 0.0, 0.0, 0.0], "R": R.tolist(), "t": t.tolist()}
+    out = {"name": name, "width": W, "height": H, "K": K,
+           "dist": [0.0, 0.0, 0.0, 0.0, 0.0], "R": R.tolist(), "t": t.tolist()}
+    poly = lens_polynomial(d)
+    if poly is not None:       # K is then the lens' paraxial pinhole, the projection the polynomial's
+        out["lens"] = {"model": "fisheye_lens_polynomial", "polynomial": poly, "pixel_mm": d.sensor_width / W,
+                       "principal_point_px": [cx, cy]}
+    return out
 
 
 BORDER_PAD_PX = 4
+# the 12 edges of a Blender bound_box (corner indices) and the points sampled on each
+# under a lens polynomial: a 5 px bend over a 100 px edge deviates < 0.01 px from its chords
+EDGES = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
+                  (0, 4), (1, 5), (2, 6), (3, 7)])
+EDGE_T = np.linspace(0.0, 1.0, 9)
 # Cost of one extra region render (Cycles call, EXR write and read-back, ~10 ms)
 # in pixel-samples of black background (~0.12 us each): below this saving, two
 # regions are rendered as their bounding rectangle.
@@ -100,7 +176,8 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
     the pixels (Blender raster, y up, x1 and y1 exclusive) of its projected bounding
     box padded for the pixel filter; None if a mesh straddles the camera plane."""
     cam = truth_camera(cam_name, cam_obj, W, H)
-    K, R, t = (np.array(cam[k]) for k in ("K", "R", "t"))
+    R, t = (np.array(cam[k]) for k in ("R", "t"))
+    lensed = "lens" in cam
     dg = bpy.context.evaluated_depsgraph_get()
     near = cam_obj.data.clip_start / MM
     rects = []
@@ -110,13 +187,16 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
         ev = ob.evaluated_get(dg)
         mw = np.array(ev.matrix_world, dtype=np.float64)
         bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64)
+        if lensed:    # a bent image of a box is bounded by the images of its edges: sample them
+            bb = (bb[EDGES[:, 0], None] * (1 - EDGE_T[None, :, None])
+                  + bb[EDGES[:, 1], None] * EDGE_T[None, :, None]).reshape(-1, 3)
         pc = ((bb @ mw[:3, :3].T + mw[:3, 3]) / MM) @ R.T + t
         z = pc[:, 2]
         if np.all(z <= near):
             continue                      # entirely behind the camera (e.g. its own ring)
         if np.any(z <= near):
             return None                   # straddles the camera plane: be conservative
-        uv = (pc @ K.T)[:, :2] / z[:, None]
+        uv = project_camera_points(cam, pc)
         # OpenCV pixel centres are integers: pixel i spans [i-0.5, i+0.5] -> Blender raster i..i+1
         x0 = max(0, int(np.floor(uv[:, 0].min() + 0.5)) - BORDER_PAD_PX)
         x1 = min(W, int(np.ceil(uv[:, 0].max() + 0.5)) + BORDER_PAD_PX)

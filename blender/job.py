@@ -51,6 +51,10 @@ Schema (version 1)::
          "position_mm": [x, y, z],        # camera centre, world
          "rotation": R_bw,                # 3x3 row-major camera-to-world rotation: its
                                           # columns are the camera's X right, Y up, Z back
+         "lens": {"polynomial": [k0, .., k4]},  # optional (default: a perspective camera):
+                                          # Cycles' FISHEYE_LENS_POLYNOMIAL, ray angle
+                                          # theta = -(k0 + k1 r + .. + k4 r^4) (rad) at sensor
+                                          # radius r (mm) from the shifted centre
          "strobe": {"radius_mm": 40.0,    # optional; outer radius of the strobe ring
                     "strength": 1.0}}     # relative strobe intensity: 1.0 gives a marker
       ],                                  # facing the camera at 2 m a peak radiance of 1.0
@@ -315,7 +319,15 @@ def validate_job(raw, path="<job>"):
             "radius_mm": c.number(strobe_raw, "radius_mm", sfull, DEFAULT_STROBE["radius_mm"], positive=True),
             "strength": c.number(strobe_raw, "strength", sfull, DEFAULT_STROBE["strength"], nonneg=True),
         }
+        lens_raw, lfull = c.get(cm, "lens", w, None)
+        lens = None
+        if lens_raw is not None:
+            poly = c.vector(lens_raw, "polynomial", lfull, n=5)
+            if not poly[1] < 0:
+                c.fail(lfull + ".polynomial", "expected k1 < 0 (theta = -(k0 + k1 r + ...)), got %r" % poly[1])
+            lens = {"polynomial": poly}
         cams.append({
+            "lens": lens,
             "name": name,
             "lens_mm": c.number(cm, "lens_mm", w, positive=True),
             "sensor_width_mm": c.number(cm, "sensor_width_mm", w, positive=True),

@@ -82,7 +82,7 @@ def visibility_truth(job, cam_objs, marker_objs, capture):
     out = {}
     for name in capture["cameras"]:
         cam = cameras.truth_camera(name, _evaluated(cam_objs[name]), W, H)
-        K, R, t = (np.array(cam[k]) for k in ("K", "R", "t"))
+        R, t = (np.array(cam[k]) for k in ("R", "t"))
         C = np.array(_evaluated(cam_objs[name]).matrix_world.translation, dtype=np.float64)
         seen = []
         for lab, ob in marker_objs.items():
@@ -90,7 +90,7 @@ def visibility_truth(job, cam_objs, marker_objs, capture):
             pc = R @ (X / MM) + t
             if pc[2] <= 0:
                 continue
-            u, v = (K @ pc)[:2] / pc[2]
+            u, v = cameras.project_camera_points(cam, pc[None])[0]
             if not (-0.5 <= u <= W - 0.5 and -0.5 <= v <= H - 0.5):
                 continue
             d = X - C

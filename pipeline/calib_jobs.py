@@ -5,7 +5,7 @@ Two jobs in the schema of blender/job.py, each with only its calibration object
 k = 1..N; a deliberate extension of DESIGN's single ``wand`` capture id: a wand
 wave is a dynamic capture, one rendered image per frame and camera) and
 ``lframe`` (box arms and their markers, one static capture ``lframe``).
-Cameras exactly as pipeline/jobs.py gives them (blender_rotation).  Truth
+Cameras as drawn (rig/drawn_cameras.py), exactly as pipeline/jobs.py gives them.  Truth
 (RUN/truth/markers/<capture>.json, RUN/truth/poses.json, RUN/truth/cameras.json)
 comes from rig/ in float64 and is for tests and evaluation only.
 """
@@ -14,12 +14,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAND_STEM_MM, WandWave, lframe,
-                                     lframe_shapes, lframe_stem_mm, wand_shapes, wand_wave)
+                                     lframe_shapes, lframe_stem_mm, wand_shapes, wand_wave, world_from_base)
+from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 
 from .fileio import read_json, write_json
-from .jobs import blender_rotation, nominal_camera
 from .render import run_job
+from .truth_export import write_cameras
 
 # first frame numbers (blend-file keyframes) of the calibration captures
 WAND_FRAME0 = 10000
@@ -27,15 +28,11 @@ LFRAME_FRAME = 9000
 
 
 def _cameras(scene: Scene, names: list[str]) -> list[dict]:
-    specs = {c.name: c for c in scene.cameras.camera}
+    drawn = drawn_by_name(scene)
     for n in names:
-        if n not in specs:
-            raise ValueError(f"unknown camera '{n}' (scene {scene.path} has: {', '.join(specs)})")
-    return [{"name": n, "lens_mm": specs[n].lens_mm, "sensor_width_mm": scene.cameras.sensor_width_mm,
-             "shift_x": specs[n].shift_x, "shift_y": specs[n].shift_y,
-             "position_mm": list(specs[n].position_mm),
-             "rotation": blender_rotation(specs[n].position_mm, specs[n].target_mm).tolist(),
-             "strobe": {"radius_mm": scene.render.strobe_radius_mm, "strength": 1.0}} for n in names]
+        if n not in drawn:
+            raise ValueError(f"unknown camera '{n}' (scene {scene.path} has: {', '.join(drawn)})")
+    return [drawn[n].job_entry(scene.render.strobe_radius_mm) for n in names]
 
 
 def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
@@ -75,21 +72,25 @@ def lframe_job(scene: Scene, run: Path, samples: int, camera_names: list[str] | 
 
 
 def write_calibration_truth(scene: Scene, run: Path, wave: WandWave, camera_names: list[str] | None = None) -> None:
-    """RUN/truth/markers/wand.<k>.json, lframe.json, poses and cameras (float64, from rig/)."""
+    """RUN/truth/markers/wand.<k>.json, lframe.json, poses and cameras (float64, from rig/;
+    world frame: the L-frame's, so its markers are at their L-frame coordinates)."""
     names = camera_names or [c.name for c in scene.cameras.camera]
     truth = Path(run) / "truth"
-    specs = {c.name: c for c in scene.cameras.camera}
-    write_json(truth / "cameras.json", [nominal_camera(specs[n], scene).to_dict() for n in names])
+    write_cameras(scene, run, names)
+    Tw = world_from_base(scene)
+    Rw, tw = Tw[:3, :3], Tw[:3, 3]
     poses_path = truth / "poses.json"
     poses = read_json(poses_path, "truth poses") if poses_path.exists() else {}
     for cid, T, X in zip(wave.ids, wave.poses, wave.markers):
+        Xw = X @ Rw.T + tw
         write_json(truth / "markers" / f"{cid}.json",
-                   {"capture": cid, "markers": {"wand.1": X[0].tolist(), "wand.2": X[1].tolist()}})
-        poses[cid] = {WAND_BODY: T.tolist()}
+                   {"capture": cid, "markers": {"wand.1": Xw[0].tolist(), "wand.2": Xw[1].tolist()}})
+        poses[cid] = {WAND_BODY: (Tw @ T).tolist()}
     lf = lframe(scene)
+    world = lf.world @ Rw.T + tw
     write_json(truth / "markers" / f"{LFRAME_CAPTURE}.json",
-               {"capture": LFRAME_CAPTURE, "markers": {lab: p.tolist() for lab, p in zip(lf.labels, lf.world)}})
-    poses[LFRAME_CAPTURE] = {LFRAME_BODY: lf.placement.tolist()}
+               {"capture": LFRAME_CAPTURE, "markers": {lab: p.tolist() for lab, p in zip(lf.labels, world)}})
+    poses[LFRAME_CAPTURE] = {LFRAME_BODY: (Tw @ lf.placement).tolist()}
     write_json(poses_path, poses)
 
 

@@ -2,8 +2,10 @@
 
 A job is data: body world matrices per capture from the as-built forward
 kinematics at the commanded q, marker layout in the body frames, body shapes,
-and the cameras as Blender parameters.  The schema is documented in
-``blender/job.py``.  Units: mm; world = base frame.
+and the cameras as drawn ([camera_tolerances], rig/drawn_cameras.py) as Blender
+parameters, lens polynomial included.  The schema is documented in
+``blender/job.py``.  Units: mm; jobs are in the base frame (the truth files in
+the world frame, pipeline/truth_export.py).
 """
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ import numpy as np
 
 from reconstruction.camera import Camera
 from rig.bodies import body_names, body_transforms, parent_of, shapes
-from rig.cameras import blender_rotation, opencv_camera
+from rig.cameras import opencv_camera
+from rig.drawn_cameras import drawn_by_name
 from rig.geometry import Geometry, as_built_geometry, design_geometry
 from rig.kinematics import forward
 from rig.markers import MarkerSet, marker_set
@@ -71,10 +74,10 @@ def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: li
     """The render job (JSON-ready) for some captures and cameras of a lab."""
     sc = lab.scene
     shp = shapes(sc, lab.built)
-    specs = {c.name: c for c in sc.cameras.camera}
+    drawn = drawn_by_name(sc)          # the cameras as built, not as specified
     for n in camera_names:
-        if n not in specs:
-            raise ValueError(f"unknown camera '{n}' (scene {sc.path} has: {', '.join(specs)})")
+        if n not in drawn:
+            raise ValueError(f"unknown camera '{n}' (scene {sc.path} has: {', '.join(drawn)})")
     caps = []
     for cid in capture_ids:
         c = lab.capture(cid)
@@ -101,11 +104,6 @@ def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: li
         "markers": [{"label": lab_, "body": body, "position_mm": p.tolist(), "normal": n.tolist()}
                     for lab_, body, p, n in zip(lab.markers.labels, lab.markers.bodies,
                                                 lab.markers.local, lab.markers.normals)],
-        "cameras": [{"name": n, "lens_mm": specs[n].lens_mm, "sensor_width_mm": sc.cameras.sensor_width_mm,
-                     "shift_x": specs[n].shift_x, "shift_y": specs[n].shift_y,
-                     "position_mm": list(specs[n].position_mm),
-                     "rotation": blender_rotation(specs[n].position_mm, specs[n].target_mm).tolist(),
-                     "strobe": {"radius_mm": sc.render.strobe_radius_mm, "strength": 1.0}}
-                    for n in camera_names],
+        "cameras": [drawn[n].job_entry(sc.render.strobe_radius_mm) for n in camera_names],
         "captures": caps,
     }

@@ -1,34 +1,45 @@
 """Ground truth written from rig/ (RUN/truth): read only by `evaluate` and tests.
 
 Blender writes cameras.json, markers/ and poses.json itself when it renders
-(from the Blender scene, which pins the camera conventions); ``--truth-only``
-writes the same files from rig/ without rendering.  parameters.json always
-comes from here.
+(from the Blender scene, which pins the camera conventions); the pipeline's jobs
+leave that off and write every file from rig/ in float64.  All truth is in the
+world frame (the L-frame's, rig.calibration_objects.world_from_base); Blender
+renders in the base frame.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
+from rig.calibration_objects import world_from_base
+from rig.drawn_cameras import drawn_by_name
+from rig.scene import Scene
 from rig.truth import truth_parameters
 
 from .fileio import read_json, write_json
-from .jobs import Lab, nominal_camera
+from .jobs import Lab
 
 
 def write_parameters(lab: Lab, run: Path) -> None:
-    write_json(run / "truth" / "parameters.json", truth_parameters(lab.built))
+    write_json(run / "truth" / "parameters.json", truth_parameters(lab.built, world_from_base(lab.scene)))
+
+
+def write_cameras(scene: Scene, run: Path, camera_names: list[str]) -> None:
+    """RUN/truth/cameras.json: the drawn cameras in the world frame (best OpenCV fit
+    plus the exact rendered lens, rig/drawn_cameras.py)."""
+    drawn, Tw = drawn_by_name(scene), world_from_base(scene)
+    write_json(run / "truth" / "cameras.json", [drawn[n].truth_dict(Tw) for n in camera_names])
 
 
 def write_truth(lab: Lab, run: Path, capture_ids: list[str], camera_names: list[str]) -> None:
-    """cameras.json, markers/<capture>.json and poses.json for the given captures."""
+    """cameras.json, markers/<capture>.json and poses.json (world frame) for the given captures."""
     truth = run / "truth"
-    specs = {c.name: c for c in lab.scene.cameras.camera}
-    write_json(truth / "cameras.json", [nominal_camera(specs[n], lab.scene).to_dict() for n in camera_names])
+    write_cameras(lab.scene, run, camera_names)
+    Tw = world_from_base(lab.scene)
     poses_path = truth / "poses.json"
     poses = read_json(poses_path, "truth poses") if poses_path.exists() else {}
     for cid in capture_ids:
         c = lab.capture(cid)
-        T = lab.transforms(c)
+        T = {b: Tw @ M for b, M in lab.transforms(c).items()}
         markers = {} if c.kind == "mask" else lab.markers.world_dict(T)
         write_json(truth / "markers" / f"{cid}.json", {"capture": cid, "markers": markers})
         poses[cid] = {b: M.tolist() for b, M in T.items()}

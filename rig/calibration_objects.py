@@ -3,9 +3,9 @@
 - The L-frame (static capture ``lframe``): markers on two perpendicular arms of
   unequal lengths lying on the base plane.  Its frame: origin at the corner of
   the arms on the floor, x along the long arm, y along the short arm, z up; the
-  marker centres are at z = ``marker_height_mm``.  It is placed in the world by
-  ``[lframe] offset_mm`` and ``yaw_deg`` (default: identity, so the L-frame axes
-  ARE the world frame of DESIGN.md).  Labels ``lframe.<j>``: the x-arm markers in
+  marker centres are at z = ``marker_height_mm``.  It is placed on the base frame by
+  ``[lframe] offset_mm`` and ``yaw_deg`` plus seeded hand-placement errors; its
+  frame IS the world frame of DESIGN.md (identity placement: the base frame).  Labels ``lframe.<j>``: the x-arm markers in
   the order given, then the y-arm markers.
 - The wand (dynamic capture, ``[wand] frames`` captures ``wand.<k>``, k = 1..N):
   two markers ``wand.1``, ``wand.2`` at +-length/2 on the body z axis, joined by a
@@ -48,24 +48,42 @@ def _rng(scene: Scene, what: str) -> np.random.Generator:
 class LFrameModel:
     labels: tuple[str, ...]
     local: np.ndarray          # (n, 3) marker centres in the L-frame frame (mm)
-    placement: np.ndarray      # 4x4 L-frame frame -> world (mm)
+    placement: np.ndarray      # 4x4 L-frame frame -> base frame (mm)
 
     @property
     def world(self) -> np.ndarray:
-        """(n, 3) marker centres in the world (mm)."""
+        """(n, 3) marker centres in the base frame (mm); in the world frame they are ``local``."""
         return self.local @ self.placement[:3, :3].T + self.placement[:3, 3]
 
 
+def _axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle_rad) * Kx + (1 - math.cos(angle_rad)) * Kx @ Kx
+
+
 def lframe(scene: Scene) -> LFrameModel:
+    """The scene's L-frame; ``placement`` (L-frame frame -> base frame) is the nominal
+    ``offset_mm``/``yaw_deg`` with the seeded hand-placement errors: x, y offset, yaw
+    and a tilt about a random horizontal axis (an uneven floor)."""
     lf = scene.lframe
     pts = [(x, 0.0, lf.marker_height_mm) for x in lf.x_arm_markers_mm]
     pts += [(0.0, y, lf.marker_height_mm) for y in lf.y_arm_markers_mm]
     local = np.array(pts, float)
-    a = math.radians(lf.yaw_deg)
+    # every error is drawn even when its sigma is 0, so each sigma moves only its own error
+    e = np.random.default_rng([scene.seed, zlib.crc32(b"lframe placement")]).standard_normal(5)
+    a = math.radians(lf.yaw_deg + lf.placement_yaw_deg * e[2])
+    tilt_axis = np.array([math.cos(e[3]), math.sin(e[3]), 0.0])
     T = np.eye(4)
-    T[:3, :3] = [[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]]
-    T[:3, 3] = lf.offset_mm
+    T[:3, :3] = _axis_angle(tilt_axis, math.radians(lf.placement_tilt_deg * e[4])) @ \
+        np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    T[:3, 3] = np.asarray(lf.offset_mm, float) + lf.placement_offset_mm * np.array([e[0], e[1], 0.0])
     return LFrameModel(tuple(f"lframe.{j + 1}" for j in range(len(local))), local, T)
+
+
+def world_from_base(scene: Scene) -> np.ndarray:
+    """4x4 base frame -> world frame (the L-frame's, DESIGN.md): every truth file is in it."""
+    return np.linalg.inv(lframe(scene).placement)
 
 
 def lframe_stem_mm(scene: Scene) -> float:

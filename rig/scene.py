@@ -143,6 +143,21 @@ class CameraSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class CameraTolerances:
+    """Errors of the lab's cameras against the nominal [cameras] section, drawn per
+    camera with the scene seed (render side only: the nominal values stay what the
+    user knows, the truth is the drawn camera).  0 everywhere: ideal pinholes."""
+    focal_pct: float = _f(0.0, ge=0, le=10, doc="sigma of the focal length error (%)")
+    principal_point_px: float = _f(0.0, ge=0, le=50, doc="sigma of each principal point coordinate (px)")
+    # a 12 mm machine-vision lens on a 659 x 493 sensor bends a corner point by a few px;
+    # the signs alternate over the cameras (even index barrel, odd pincushion)
+    distortion_corner_px: float = _f(0.0, ge=0, le=30, doc="radial distortion at the image corner (px)")
+    distortion_spread: float = _f(0.25, ge=0, lt=1, doc="relative half-range of that magnitude over the cameras")
+    position_mm: float = _f(0.0, ge=0, le=100, doc="sigma of each camera-centre coordinate (mm)")
+    rotation_deg: float = _f(0.0, ge=0, le=10, doc="sigma of the mounting rotation (deg, random axis)")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Cameras:
     width: int = _f(659, ge=8)
     height: int = _f(493, ge=8)
@@ -178,8 +193,9 @@ class Wand:
 class LFrame:
     """Static calibration L-frame: markers on two perpendicular arms of unequal
     lengths; its frame (origin at the arms' corner on the floor, x along the long
-    arm, z up) is placed at ``offset_mm`` rotated by ``yaw_deg`` about world z.
-    Offset 0 and yaw 0 (default): the L-frame axes ARE the world (base) frame."""
+    arm, z up) is placed at ``offset_mm`` rotated by ``yaw_deg`` about the base z,
+    plus the seeded ``placement_*`` errors.  The world frame is the L-frame's (as a
+    Vicon system defines it); all placement values 0 (default): it is the base frame."""
     x_arm_markers_mm: tuple[float, ...] = _f((0.0, 160.0, 400.0),
                                              doc="marker x positions on the x arm (0: corner)")
     y_arm_markers_mm: tuple[float, ...] = _f((110.0, 260.0), doc="marker y positions on the y arm")
@@ -189,6 +205,11 @@ class LFrame:
     bar_height_mm: float = _f(12.0, gt=0)
     offset_mm: tuple[float, ...] = _f((0.0, 0.0, 0.0), n=3)
     yaw_deg: float = _f(0.0, ge=-360, le=360)
+    # laid by hand (seeded draws; 0: exactly at offset_mm, yaw_deg): the world frame is
+    # the L-frame's, so these move every truth file against the base frame
+    placement_offset_mm: float = _f(0.0, ge=0, le=100, doc="sigma of the x and y placement error (mm)")
+    placement_yaw_deg: float = _f(0.0, ge=0, le=10, doc="sigma of the yaw placement error (deg)")
+    placement_tilt_deg: float = _f(0.0, ge=0, le=2, doc="sigma of the tilt of an uneven floor (deg)")
     # one static capture sets the world frame of every camera, so its render error
     # (0.007 px at 32 samples, ~0.005 px floor) is not averaged away: 256 samples
     # took the L-frame fit residual from 0.012 to 0.008 mm (rendered default scene)
@@ -202,6 +223,7 @@ class Scene:
     manipulator: Manipulator = _f()
     cameras: Cameras = _f()
     tolerances: Tolerances = _f(None)
+    camera_tolerances: CameraTolerances = _f(None)
     bodies: Bodies = _f(None)
     markers: Markers = _f(None)
     schedule: Schedule = _f(None)

@@ -11,7 +11,8 @@ Conventions of DESIGN.md:
 - r_p: mean distance of S[i] from their centroid.
 - alpha_deg, beta_deg: directed angles about +z from s_p[0] to s_p[2] and from
   s_p[0] to s_p[1], in [0, 360).
-Units: mm, degrees in the *_deg keys.
+Units: mm, degrees in the *_deg keys; every vector in the world frame (the
+L-frame's), which is the base frame when the L-frame lies exactly on it.
 """
 from __future__ import annotations
 
@@ -50,16 +51,21 @@ def point_line_distance(p: np.ndarray, a: np.ndarray, d: np.ndarray) -> float:
     return float(np.linalg.norm(np.cross(p - a, d)))
 
 
-def truth_parameters(geom: Geometry) -> dict:
-    """The paper's parameters of ``geom`` plus the as-built extras (JSON-ready)."""
+def truth_parameters(geom: Geometry, world_from_base: np.ndarray | None = None) -> dict:
+    """The paper's parameters of ``geom`` plus the as-built extras (JSON-ready), in the
+    world frame: ``world_from_base`` (4x4; None: identity) maps the base frame, where
+    ``geom`` lives, to the world (L-frame) frame where the parameters are measured."""
+    Tw = np.eye(4) if world_from_base is None else np.asarray(world_from_base, float)
+    Rw, tw = Tw[:3, :3], Tw[:3, 3]
     q_ref = np.full(3, geom.q_min)
     q_home = np.full(3, geom.q_home)
     home = forward(geom, q_home)
-    S = joint_centres(geom, home)
-    s_p = [leg.rail_dir / np.linalg.norm(leg.rail_dir) for leg in geom.legs]
-    s_r = [canonical_axis(leg.axis_dir) for leg in geom.legs]
-    A = [axis_point_on_xz(leg.axis_point(q_ref[i]), leg.axis_dir) for i, leg in enumerate(geom.legs)]
-    l = [point_line_distance(S[i], leg.axis_point(q_home[i]), leg.axis_dir) for i, leg in enumerate(geom.legs)]
+    S = joint_centres(geom, home) @ Rw.T + tw
+    s_p = [Rw @ leg.rail_dir / np.linalg.norm(leg.rail_dir) for leg in geom.legs]
+    s_r = [canonical_axis(Rw @ leg.axis_dir) for leg in geom.legs]
+    A = [axis_point_on_xz(Rw @ leg.axis_point(q_ref[i]) + tw, Rw @ leg.axis_dir) for i, leg in enumerate(geom.legs)]
+    l = [point_line_distance(S[i], Rw @ leg.axis_point(q_home[i]) + tw, Rw @ leg.axis_dir)
+         for i, leg in enumerate(geom.legs)]
     P = S.mean(axis=0)
     s_p, s_r, A, S = ([np.asarray(v) + 0.0 for v in x] for x in (s_p, s_r, A, S))  # no -0.0 in files
     return {
@@ -72,10 +78,11 @@ def truth_parameters(geom: Geometry) -> dict:
         "alpha_deg": directed_angle_deg(s_p[0], s_p[2]),
         "beta_deg": directed_angle_deg(s_p[0], s_p[1]),
         "as_built": {
-            "rail_origin": [leg.rail_origin.tolist() for leg in geom.legs],
+            "rail_origin": [(Rw @ leg.rail_origin + tw).tolist() for leg in geom.legs],
             "joint_platform": geom.joints_platform.tolist(),
             "leg_length": [leg.leg_length for leg in geom.legs],
             "q_offset": geom.q_offsets.tolist(),
-            "home_pose": home.matrix().tolist(),
+            "home_pose": (Tw @ home.matrix()).tolist(),
+            "world_from_base": Tw.tolist(),
         },
     }

@@ -4,10 +4,16 @@
 """
 
 import json
+import os
+import sys
 
 import cv2
 import numpy as np
 import OpenEXR
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)      # rig.lens (numpy only) for lensed truth cameras
 
 
 def read_exr(path):
@@ -48,9 +54,17 @@ def load_cameras(path):
 
 
 def project(cam, X):
-    """OpenCV pinhole, no distortion: pixel = K (R X + t). X: (n, 3) mm."""
+    """The exact rendered projection of a truth camera dict: its "lens" polynomial
+    (rig/lens.py) when it has one, else the OpenCV pinhole pixel = K (R X + t)
+    (no distortion). X: (n, 3) mm. Returns (pixels (n, 2), depths (n,))."""
     X = np.atleast_2d(np.asarray(X, dtype=np.float64))
     Xc = X @ np.asarray(cam["R"]).T + np.asarray(cam["t"])
+    lens = cam.get("lens") or {}
+    if lens.get("model") == "fisheye_lens_polynomial":
+        from rig.lens import PolynomialLens
+        cx, cy = lens["principal_point_px"]
+        uv = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"], cx, cy).project_camera(Xc)
+        return uv, Xc[:, 2]
     uvw = Xc @ np.asarray(cam["K"]).T
     return uvw[:, :2] / uvw[:, 2:3], Xc[:, 2]
 

@@ -1,0 +1,119 @@
+"""The lens that Cycles renders: Blender's FISHEYE_LENS_POLYNOMIAL camera (numpy only).
+
+Cycles maps the sensor position of a pixel (mm from the sensor centre, radius r)
+to a ray at angle theta from the optical axis, in the plane of that position:
+
+    theta(r) = -(k0 + k1 r + k2 r^2 + k3 r^3 + k4 r^4)      (rad, r in mm)
+
+(negated coefficients: with theta(r)'s own fit the image is point-mirrored;
+tests/test_lens_render.py checks the convention on renders).  So the exact
+projection of a camera-frame point (OpenCV axes: x right, y down, z forward) is
+
+    theta = atan2(|(x, y)|, z);  r = theta^-1(theta);  pixel = c + (r / pixel_mm) (x, y) / |(x, y)|
+
+with c the principal point (px, pixel centres on integers).  A Brown radial
+lens r_d = f tan(theta) (1 + k1 tan^2(theta)) (px) is reproduced by fitting the
+polynomial to it (``fit_polynomial``); the OpenCV model closest to a polynomial
+over the image is ``opencv_fit``.  Coefficients are rounded to float32, the
+precision Cycles keeps, so the polynomial here IS the rendered one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+N_COEFF = 5
+
+
+def theta_of_r(coeffs: np.ndarray, r_mm: np.ndarray) -> np.ndarray:
+    """Ray angle (rad) of sensor radius r (mm) for Blender coefficients k0..k4."""
+    k = np.asarray(coeffs, float)
+    return -(k[0] + r_mm * (k[1] + r_mm * (k[2] + r_mm * (k[3] + r_mm * k[4]))))
+
+
+def r_of_theta(coeffs: np.ndarray, theta: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """Sensor radius (mm) of ray angle theta (rad): Newton on theta_of_r (monotonic over the image)."""
+    k = np.asarray(coeffs, float)
+    theta = np.asarray(theta, float)
+    r = theta / -k[1]
+    for _ in range(iterations):
+        f = theta_of_r(k, r) - theta
+        df = -(k[1] + r * (2 * k[2] + r * (3 * k[3] + r * 4 * k[4])))
+        step = f / df
+        r = r - step
+        if np.nanmax(np.abs(step), initial=0.0) < 1e-13:
+            break
+    return r
+
+
+def fit_polynomial(f_px: float, k1: float, pixel_mm: float, r_max_px: float) -> np.ndarray:
+    """Blender coefficients (k0 = 0, k1..k4; float32-exact) of the Brown radial lens
+    r_d = f tan(theta) (1 + k1 tan^2 theta) (px), least squares in theta over the
+    sensor radii 0 .. r_max_px (px)."""
+    # theta samples whose Brown radius covers 0 .. r_max_px (Newton on tan(theta))
+    rd = np.linspace(0.0, r_max_px, 4001)
+    u = rd / f_px
+    for _ in range(50):
+        u = u - (u * (1 + k1 * u * u) - rd / f_px) / (1 + 3 * k1 * u * u)
+    theta = np.arctan(u)
+    r_mm = rd * pixel_mm
+    A = np.stack([r_mm, r_mm ** 2, r_mm ** 3, r_mm ** 4], axis=1)
+    a, *_ = np.linalg.lstsq(A, theta, rcond=None)
+    return np.concatenate([[0.0], -a]).astype(np.float32).astype(float)
+
+
+@dataclass(frozen=True)
+class PolynomialLens:
+    """A rendered lens: Blender coefficients, pixel pitch (mm), principal point (px)."""
+    coeffs: np.ndarray
+    pixel_mm: float
+    cx: float
+    cy: float
+
+    def project_camera(self, Xc: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3) mm (OpenCV axes) -> pixels (N, 2); NaN behind the camera."""
+        Xc = np.asarray(Xc, float).reshape(-1, 3)
+        rho = np.hypot(Xc[:, 0], Xc[:, 1])
+        theta = np.arctan2(rho, Xc[:, 2])
+        r_px = r_of_theta(self.coeffs, theta) / self.pixel_mm
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.where(rho > 0, r_px / np.where(rho > 0, rho, 1.0), 0.0)
+        uv = np.stack([self.cx + s * Xc[:, 0], self.cy + s * Xc[:, 1]], axis=1)
+        uv[Xc[:, 2] <= 0] = np.nan
+        return uv
+
+    def normalized(self, uv: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) -> undistorted normalised coordinates (N, 2) (x/z, y/z of the ray)."""
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        d = uv - [self.cx, self.cy]
+        r_px = np.hypot(d[:, 0], d[:, 1])
+        tan_t = np.tan(theta_of_r(self.coeffs, r_px * self.pixel_mm))
+        s = np.where(r_px > 0, tan_t / np.where(r_px > 0, r_px, 1.0), 0.0)
+        return d * s[:, None]
+
+
+def image_grid(width: int, height: int, n: int = 41) -> np.ndarray:
+    """(n * m, 2) pixel centres on a grid covering the whole image, corners included."""
+    m = max(2, int(round(n * height / width)))
+    u, v = np.meshgrid(np.linspace(0, width - 1, n), np.linspace(0, height - 1, m))
+    return np.stack([u.ravel(), v.ravel()], axis=1)
+
+
+def opencv_fit(lens: PolynomialLens, width: int, height: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The OpenCV camera closest to the lens over the image: K (principal point kept,
+    fx = fy) and dist (k1, k2, 0, 0, k3), by linear least squares of the radius
+    r_px = f t (1 + k1 t^2 + k2 t^4 + k3 t^6), t = tan(theta), over ``image_grid``.
+    Returns K, dist and the fit's residual {rms_px, max_px} over that grid."""
+    uv = image_grid(width, height)
+    xn = lens.normalized(uv)
+    t = np.hypot(xn[:, 0], xn[:, 1])
+    r = np.hypot(uv[:, 0] - lens.cx, uv[:, 1] - lens.cy)
+    A = np.stack([t, t ** 3, t ** 5, t ** 7], axis=1)
+    a, *_ = np.linalg.lstsq(A, r, rcond=None)
+    res = A @ a - r
+    f = a[0]
+    K = np.array([[f, 0.0, lens.cx], [0.0, f, lens.cy], [0.0, 0.0, 1.0]])
+    dist = np.array([a[1] / f, a[2] / f, 0.0, 0.0, a[3] / f])
+    return K, dist, {"rms_px": float(np.sqrt(np.mean(res ** 2))), "max_px": float(np.abs(res).max()),
+                     "grid_points": int(len(uv))}

@@ -1,0 +1,122 @@
+"""Lens distortion rendered by Cycles' ray generation, in both runtimes.
+
+The markers-only grid of tests/test_blender_render.py (98 markers filling the
+image up to its corners, depth 1.7-2.4 m) seen by two cameras at the same place
+with lenses fitted to Brown lenses of about 4 px at the image corner, one barrel
+(k1 < 0, principal point shifted) and one pincushion (k1 > 0): the isolated
+markers' intensity-weighted centroids must lie on the exact lens projection
+(rig/lens.py) as closely as today's pinhole figures, near the corners as well as
+in the centre, and 4 px away from the pinhole projection there (so the test
+fails if the lens is ignored or its sign convention flipped).
+"""
+
+import copy
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import blob_helper as bh  # noqa: E402
+from test_blender_render import RUNTIMES, grid_job, run_job  # noqa: E402
+
+from rig.lens import PolynomialLens, fit_polynomial, theta_of_r  # noqa: E402
+
+W, H = 659, 493
+PIXEL_MM = 6.5241 / W
+F_PX = 12.0 / PIXEL_MM
+HALF_DIAG = np.hypot(W / 2, H / 2)
+CORNER_PX = 4.0
+# the acceptance figure of issue 12: today's pinhole figure at 32 samples is ~0.007 px
+RMS_PX = 0.015
+SAMPLES = 32
+SHIFT = (0.004, -0.003)          # principal point 2.6 px left, 2.0 px up of the centre
+
+
+def k1_for(corner_px, sign):
+    u = HALF_DIAG / F_PX
+    return sign * corner_px / (F_PX * u ** 3)
+
+
+def lens_job(run_dir):
+    job = grid_job(run_dir)
+    job["samples"] = SAMPLES
+    job["write_visibility"] = False
+    cam1 = job["cameras"][0]
+    barrel = copy.deepcopy(cam1)
+    barrel.update(name="barrel", shift_x=SHIFT[0], shift_y=SHIFT[1],
+                  lens={"polynomial": fit_polynomial(F_PX, k1_for(CORNER_PX, -1), PIXEL_MM, 1.25 * HALF_DIAG).tolist()})
+    pin = copy.deepcopy(cam1)
+    pin.update(name="pincushion",
+               lens={"polynomial": fit_polynomial(F_PX, k1_for(CORNER_PX, 1), PIXEL_MM, 1.25 * HALF_DIAG).tolist()})
+    job["cameras"] += [barrel, pin]
+    job["captures"][0]["cameras"] = ["barrel", "pincushion"]
+    return job
+
+
+@pytest.fixture(scope="module", params=RUNTIMES)
+def lens_run(request, tmp_path_factory):
+    base = tmp_path_factory.mktemp("lens_" + request.param)
+    job = lens_job(base / "RUN")
+    run_job(request.param, job, str(base))
+    return request.param, str(base / "RUN"), job
+
+
+def test_lens_polynomial_reproduces_brown_lens():
+    """The fitted polynomial is the Brown lens to < 0.01 px over the image (rig/lens.py)."""
+    for sign in (-1, 1):
+        k1 = k1_for(CORNER_PX, sign)
+        poly = fit_polynomial(F_PX, k1, PIXEL_MM, 1.25 * HALF_DIAG)
+        r = np.linspace(0, HALF_DIAG, 400)
+        t = np.tan(theta_of_r(poly, r * PIXEL_MM))
+        assert np.abs(F_PX * t * (1 + k1 * t * t) - r).max() < 0.01
+        # about CORNER_PX of distortion at the corner, inward for barrel
+        d = HALF_DIAG - F_PX * np.tan(theta_of_r(poly, HALF_DIAG * PIXEL_MM))
+        assert abs(abs(d) - CORNER_PX) < 0.2 and np.sign(d) == sign
+
+
+def test_lensed_centroids_on_exact_projection(lens_run):
+    runtime, run_dir, job = lens_run
+    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    mk = {m["label"]: (np.array(m["position_mm"])) for m in job["markers"]}   # grid body at identity
+    for name in ("barrel", "pincushion"):
+        cam = cams[name]
+        assert cam["lens"]["model"] == "fisheye_lens_polynomial"
+        img = bh.read_exr(os.path.join(run_dir, "renders", "grid", name + ".exr"))
+        errs, _ = bh.match_markers(img, cam, mk)
+        labels = sorted(errs)
+        e = np.array([errs[k] for k in labels])
+        r = np.hypot(e[:, 0], e[:, 1])
+        uv, _ = bh.project(cam, [mk[k] for k in labels])
+        cx, cy = cam["lens"]["principal_point_px"]
+        rad = np.hypot(uv[:, 0] - cx, uv[:, 1] - cy)
+        outer = rad > 0.8 * HALF_DIAG
+        pin, _ = bh.project({k: v for k, v in cam.items() if k != "lens"}, [mk[k] for k in labels])
+        bend = np.hypot(*(uv - pin).T)
+        rms, rms_out = np.sqrt(np.mean(r ** 2)), np.sqrt(np.mean(r[outer] ** 2))
+        print("\n%s %s: %d markers, RMS %.4f px (max %.4f); %d beyond 80 %% of the half-diagonal: "
+              "RMS %.4f px; lens bend there %.2f-%.2f px"
+              % (runtime, name, len(r), rms, r.max(), outer.sum(), rms_out, bend[outer].min(), bend[outer].max()))
+        assert len(r) >= 80                 # isolated markers over the whole image
+        assert outer.sum() >= 6
+        assert bend[outer].max() > 2.5      # the lens matters there: a pinhole would be off by this
+        assert rms < RMS_PX and rms_out < RMS_PX
+        assert r.max() < 4 * RMS_PX
+
+
+def test_lens_job_schema_rejects_positive_k1():
+    """theta = -(k0 + k1 r + ..): a positive k1 would mirror the image (blender/job.py)."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "blender"))
+    import json
+    import tempfile
+
+    from job import JobError, load_job
+    job = lens_job("/tmp/none")
+    job["cameras"][2]["lens"]["polynomial"][1] = 0.08
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "job.json")
+        with open(p, "w") as f:
+            json.dump(job, f)
+        with pytest.raises(JobError, match=r"cameras\[2\]\.lens\.polynomial"):
+            load_job(p)
