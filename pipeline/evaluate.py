@@ -1,6 +1,8 @@
 """Error figures of every stage against RUN/truth (evaluation only).
 
-- cameras: estimated vs truth camera centres (mm), orientations (deg), focal (%)
+- cameras: estimated vs truth camera centres (mm), orientations (deg), focal (%),
+  model error (px: estimated vs exact rendered projection over the image),
+  principal point and distortion errors (px)
 - reconstruction: per capture, 3D error of labelled markers (mm), misses
   (markers that two or more cameras see, by Blender's ray casts in
   truth/visibility, not reconstructed), mislabels (a label placed on a point
@@ -13,14 +15,72 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruction.camera import load_cameras
+from reconstruction.camera import Camera, load_cameras
+from rig.lens import PolynomialLens, image_grid
 
 from .fileio import read_json
 
 
-def camera_errors(estimated: list, truth: list) -> dict:
-    """Per camera: centre error (mm), rotation error (deg), focal error (%), principal point (px)."""
+def _true_lens(d: dict, cam: Camera):
+    """(normalised-coordinates function of pixels, focal px, principal point) of a truth
+    camera dict: its exact rendered lens when it has one, else its OpenCV model."""
+    lens = d.get("lens") or {}
+    if lens.get("model") == "fisheye_lens_polynomial":
+        pl = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"], *lens["principal_point_px"])
+        return pl.normalized, float(lens["focal_px"]), np.array([pl.cx, pl.cy])
+    f = float(lens.get("focal_px", cam.K[0, 0]))
+    return cam.pixel_to_normalized, f, cam.K[:2, 2].copy()
+
+
+def model_error(est: Camera, true_dict: dict, true_cam: Camera) -> dict:
+    """Estimated against true projection over a grid covering the whole image: each
+    grid pixel back-projected by the true camera to its working distance (depth of
+    the scene's target; the truth file's lens.working_distance_mm) and projected by
+    the estimated one (intrinsics, distortion and pose, world frame).  Also the
+    principal point error and the radial distortion curves' difference (px) from
+    the centre out to the image corner."""
+    normalized, f_true, c_true = _true_lens(true_dict, true_cam)
+    W, H = true_cam.width, true_cam.height
+    grid = image_grid(W, H)
+    z = float((true_dict.get("lens") or {}).get("working_distance_mm") or np.linalg.norm(true_cam.center))
+    xn = normalized(grid)
+    Xc = np.hstack([xn * z, np.full((len(xn), 1), z)])
+    X = (Xc - true_cam.t) @ true_cam.R           # R^T (Xc - t)
+    e = np.linalg.norm(est.project(X) - grid, axis=1)
+    # radial distortion displacement (distorted - ideal radius) along the half-diagonal
+    r_corner = float(np.hypot(max(c_true[0] + 0.5, W - 0.5 - c_true[0]), max(c_true[1] + 0.5, H - 0.5 - c_true[1])))
+    r = np.linspace(0.0, r_corner, 200)
+    d_true = r - f_true * np.hypot(*normalized(c_true + np.stack([r, 0 * r], 1)).T)
+    fe = est.K[0, 0]
+    d_est = r - fe * np.hypot(*est.pixel_to_normalized(est.K[:2, 2] + np.stack([r, 0 * r], 1)).T)
+    dd = d_est - d_true
+    return {"model_error_px": {"rms": float(np.sqrt(np.mean(e ** 2))), "max": float(e.max()),
+                               "grid_points": int(len(grid)), "working_distance_mm": z},
+            "principal_point_error_px": float(np.hypot(*(est.K[:2, 2] - c_true))),
+            "distortion_error_px": {"rms": float(np.sqrt(np.mean(dd ** 2))), "max": float(np.abs(dd).max()),
+                                    "corner_true_px": float(d_true[-1]), "corner_estimated_px": float(d_est[-1])}}
+
+
+def world_frame_error(estimated: list, truth: list) -> dict:
+    """The common rigid error G of the estimated world frame (X_est = G X_true): rotation
+    from the cameras' orientations (mean of R_true^T R_est = G^T, projected on SO(3)),
+    translation from their centres; reported as the angle (deg) and the origin's offset (mm)."""
     tr = {c.name: c for c in truth}
+    pairs = [(c, tr[c.name]) for c in estimated if c.name in tr]
+    M = sum(t.R.T @ c.R for c, t in pairs)
+    U, _, Vt = np.linalg.svd(M)
+    GT = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    G = GT.T
+    g = np.mean([c.center - G @ t.center for c, t in pairs], axis=0)
+    ang = np.degrees(np.arccos(np.clip((np.trace(G) - 1) / 2, -1.0, 1.0)))
+    return {"rotation_deg": float(ang), "origin_mm": float(np.linalg.norm(g)), "offset_mm": g.tolist()}
+
+
+def camera_errors(estimated: list, truth: list, truth_dicts: list | None = None) -> dict:
+    """Per camera: centre error (mm), rotation error (deg), focal error (%), principal
+    point (px, against the OpenCV fit) and, with the truth files' dicts, the model error."""
+    tr = {c.name: c for c in truth}
+    td = {d["name"]: d for d in truth_dicts or []}
     out = {}
     for c in estimated:
         t = tr.get(c.name)
@@ -34,6 +94,8 @@ def camera_errors(estimated: list, truth: list) -> dict:
             "focal_pct": float(100 * max(abs(c.K[0, 0] / t.K[0, 0] - 1), abs(c.K[1, 1] / t.K[1, 1] - 1))),
             "principal_px": float(np.hypot(c.K[0, 2] - t.K[0, 2], c.K[1, 2] - t.K[1, 2])),
         }
+        if c.name in td:
+            out[c.name].update(model_error(c, td[c.name], t))
     return out
 
 
@@ -96,9 +158,15 @@ def evaluate_run(run: Path) -> dict:
     out: dict = {}
     est, tru = run / "cameras" / "estimated.json", run / "truth" / "cameras.json"
     if est.exists() and tru.exists():
-        ce = camera_errors(load_cameras(est), load_cameras(tru))
+        ce = camera_errors(load_cameras(est), load_cameras(tru), read_json(tru, "truth cameras"))
         out["cameras"] = {"per_camera": ce, **{
             f"max_{k}": max(v[k] for v in ce.values()) for k in ("centre_mm", "rotation_deg", "focal_pct")}}
+        out["cameras"]["world_frame"] = world_frame_error(load_cameras(est), load_cameras(tru))
+        if ce and all("model_error_px" in v for v in ce.values()):
+            out["cameras"]["max_model_error_px"] = max(v["model_error_px"]["rms"] for v in ce.values())
+            out["cameras"]["max_model_error_max_px"] = max(v["model_error_px"]["max"] for v in ce.values())
+            out["cameras"]["max_principal_point_error_px"] = max(v["principal_point_error_px"] for v in ce.values())
+            out["cameras"]["max_distortion_error_px"] = max(v["distortion_error_px"]["max"] for v in ce.values())
     if (run / "reconstruction").is_dir():
         out["reconstruction"] = reconstruction_errors(run)
     return out

@@ -101,7 +101,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
                 lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
     else:
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
-    cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).world if lf_pts else None, cfg)
+    # the world frame is the L-frame's: its markers' known coordinates are in its own frame
+    cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).local if lf_pts else None, cfg)
     cal.report["wand"]["captures"] = ids
     save_cameras(run / "cameras" / "estimated.json", cal.cameras)
     write_json(run / "cameras" / "report.json", cal.report)

@@ -46,7 +46,7 @@ from .lframe import LFrameError, fit_lframe, identify_markers, triangulate_lfram
 from .triangulation import refine_points, triangulate_dlt
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
-           "label_frames", "calibrate_wand", "calibrate_cameras", "wand_lengths", "held_out_lengths", "transform_cameras",
+           "label_frames", "calibrate_wand", "calibrate_cameras", "check_converged", "wand_lengths", "held_out_lengths", "transform_cameras",
            "format_report"]
 
 
@@ -73,6 +73,13 @@ class WandCalConfig:
     lframe_sigma_px: float = 0.008   # L-frame mean centroids: sensor noise / sqrt(120 frames)
                                      # ~0.004 px and the 256-sample render error ~0.005 px
     lframe_match_px: float = 1.5     # projected identified L-frame marker to its blob
+    # convergence: a camera whose wand RMS exceeds this multiple of the median camera's
+    # (and the floor) or whose intrinsics left these bounds did not converge
+    converged_rms_ratio: float = 4.0
+    converged_rms_floor_px: float = 0.25
+    converged_focal_rel: float = 0.1       # |f / f_nominal - 1|
+    converged_centre_frac: float = 0.2     # principal point offset / image size
+    converged_max_k1: float = 1.0
 
 
 @dataclass
@@ -518,7 +525,34 @@ def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     else:
         _apply_lframe(cal, nominal, lframe_pts, np.asarray(lframe_world, float), length_mm, cfg)
     cal.report["wand"]["held_out"] = held_out_lengths(cal.cameras, uv[:, held], length_mm)
+    check_converged(cal.report, nominal, cfg)
     return cal
+
+
+def check_converged(report: dict, nominal: list[Camera], cfg: WandCalConfig) -> None:
+    """Raise CalibrationError naming the first camera the bundle adjustment did not
+    bring to a plausible solution: wand reprojection RMS far above the other cameras',
+    or intrinsics far from the nominal lens (a start too far off, a wrong lens)."""
+    per = [p for p in report["cameras"] if p["frames"]]
+    med = float(np.median([p["image_rms_px"] for p in per])) if per else 0.0
+    nom = {c.name: c for c in nominal}
+    for p in per:
+        n = nom[p["camera"]]
+        f0, W, H = n.K[0, 0], n.width, n.height
+        why = []
+        if p["image_rms_px"] > max(cfg.converged_rms_floor_px, cfg.converged_rms_ratio * med):
+            why.append(f"wand reprojection RMS {p['image_rms_px']:.3f} px against {med:.3f} px (median camera)")
+        if max(abs(p["fx"] / f0 - 1), abs(p["fy"] / f0 - 1)) > cfg.converged_focal_rel:
+            why.append(f"focal {p['fx']:.1f}, {p['fy']:.1f} px against the nominal {f0:.1f} px")
+        if (abs(p["cx"] - (W - 1) / 2) > cfg.converged_centre_frac * W
+                or abs(p["cy"] - (H - 1) / 2) > cfg.converged_centre_frac * H):
+            why.append(f"principal point ({p['cx']:.1f}, {p['cy']:.1f}) px far from the image centre")
+        if abs(p["k1"]) > cfg.converged_max_k1:
+            why.append(f"k1 {p['k1']:.3f}")
+        if why:
+            raise CalibrationError(f"camera {p['camera']!r}: the bundle adjustment did not converge ("
+                                   + "; ".join(why) + "): check its lens (nominal lens_mm), its view of the "
+                                   "wand wave and the wand length")
 
 
 def _lframe_observations(cams: list[Camera], pts: list[np.ndarray], X: np.ndarray, tol_px: float):
