@@ -11,10 +11,15 @@ From a finished run (default runs/default, made by `make run`; made here with
 3. the labelled-marker 3D error of the Phase I and II captures with the
    estimated cameras (the run's reconstruction) and with the truth cameras
    (reconstructed here in a clone of the run that shares its renders), their
-   ratio (target <= 1.5), and how much of the estimated-camera error is the
-   world frame the L-frame sets (RMS left after the best rigid fit to truth).
+   ratio (target <= 1.3), and how much of the estimated-camera error is the
+   world frame the L-frame sets (RMS left after the best rigid fit to truth);
+4. issue 12: per camera the model error (estimated vs exact rendered projection
+   over the image, at the working distance), principal point and distortion
+   errors, and the world frame's error; with --robust-start the same after
+   calibrating the same renders from nominal intrinsics 1 % off in focal length
+   and 5 px off in principal point.
 
-Run: .venv/bin/python benchmarks/bench_camera_calibration.py [--run RUN]
+Run: .venv/bin/python benchmarks/bench_camera_calibration.py [--run RUN] [--robust-start]
 """
 from __future__ import annotations
 
@@ -33,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.evaluate import camera_errors  # noqa: E402
+from pipeline.evaluate import camera_errors, world_frame_error  # noqa: E402
 from pipeline.stage_reconstruct import reconstruct_run  # noqa: E402
 from reconstruction.camera import load_cameras  # noqa: E402
 from reconstruction.lframe import umeyama  # noqa: E402
@@ -60,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", type=Path, default=ROOT / "runs" / "default")
     ap.add_argument("--scene", default=str(ROOT / "scenes" / "vandriel2009.toml"),
                     help="scene of the run made when --run does not exist")
+    ap.add_argument("--robust-start", action="store_true",
+                    help="also calibrate from nominal intrinsics --focal-off-pct and --principal-off-px off")
+    ap.add_argument("--focal-off-pct", type=float, default=1.0)
+    ap.add_argument("--principal-off-px", type=float, default=5.0)
     a = ap.parse_args(argv)
     run = a.run.resolve()
     if not (run / "results" / "evaluation.json").exists():
@@ -68,8 +77,10 @@ def main(argv: list[str] | None = None) -> int:
 
     est, truth = load_cameras(run / "cameras" / "estimated.json"), load_cameras(run / "truth" / "cameras.json")
     rep = json.loads((run / "cameras" / "report.json").read_text())
+    truth_dicts = json.loads((run / "truth" / "cameras.json").read_text())
     ce = camera_errors(est, truth)
     print(f"run {run}")
+    print_model_errors("cameras from the nominal start (the run's)", est, truth, truth_dicts)
     print(f"{'camera':<8} {'frames':>6} {'image px':>9} {'centre mm':>10} {'rot deg':>8} {'focal %':>8} {'pp px':>6}")
     for p in rep["cameras"]:
         e = ce[p["camera"]]
@@ -104,10 +115,63 @@ def main(argv: list[str] | None = None) -> int:
     r_rigid = rms(Xe @ R.T + t - Te)
     ang = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
     print(f"labelled-marker 3D error, Phase I and II ({len(Xe)} markers): estimated cameras {r_est:.4f} mm, "
-          f"truth cameras {r_tru:.4f} mm, ratio {r_est / r_tru:.2f} (target 1.5; truth-camera reconstruction {dt:.0f} s)")
+          f"truth cameras {r_tru:.4f} mm, ratio {r_est / r_tru:.2f} (target 1.3; truth-camera reconstruction {dt:.0f} s)")
     print(f"  after the best rigid fit to truth: {r_rigid:.4f} mm; the rest is the world frame "
           f"(offset {np.round((Xe - Te).mean(0), 4).tolist()} mm, rotation {ang:.4f} deg)")
+    if a.robust_start:
+        robust_start(run, truth, truth_dicts, a.focal_off_pct, a.principal_off_px)
     return 0
+
+
+def print_model_errors(title: str, est: list, truth: list, truth_dicts: list) -> None:
+    """Issue 12's camera figures: model error over the image (px), centres, orientations, world frame."""
+    ce = camera_errors(est, truth, truth_dicts)
+    wf = world_frame_error(est, truth)
+    print(f"{title}:")
+    print(f"{'camera':<8} {'model rms':>9} {'model max':>9} {'pp px':>6} {'dist max px':>11} {'corner true/est px':>19} "
+          f"{'centre mm':>9} {'rot deg':>8}")
+    for n, e in ce.items():
+        d = e["distortion_error_px"]
+        print(f"{n:<8} {e['model_error_px']['rms']:>9.4f} {e['model_error_px']['max']:>9.4f} "
+              f"{e['principal_point_error_px']:>6.3f} {d['max']:>11.4f} {d['corner_true_px']:>9.3f}/{d['corner_estimated_px']:<9.3f} "
+              f"{e['centre_mm']:>9.3f} {e['rotation_deg']:>8.4f}")
+    print(f"  max: model error RMS {max(e['model_error_px']['rms'] for e in ce.values()):.4f} px (target 0.05), "
+          f"max {max(e['model_error_px']['max'] for e in ce.values()):.4f} px (0.1); centre "
+          f"{max(e['centre_mm'] for e in ce.values()):.3f} mm (1); orientation "
+          f"{max(e['rotation_deg'] for e in ce.values()):.4f} deg (0.02); world frame origin {wf['origin_mm']:.4f} mm "
+          f"(0.1), rotation {wf['rotation_deg']:.4f} deg (0.01)")
+
+
+def robust_start(run: Path, truth: list, truth_dicts: list, focal_pct: float, pp_px: float) -> None:
+    """Calibrate the run's renders again from nominal intrinsics further off: focal x (1 + focal_pct/100)
+    and the principal point pp_px away from the image centre (alternating directions over the cameras)."""
+    from pipeline.stage_calibrate_cameras import calibrate_run
+    from reconstruction.camera import Camera
+    from reconstruction.wand_calibration import nominal_intrinsics
+    from rig.scene import load_scene
+
+    sc = load_scene(run / "scene.toml").cameras
+    nominal = []
+    for i, c in enumerate(sc.camera):
+        n = nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm)
+        K = n.K.copy()
+        K[:2, :2] *= 1 + (focal_pct if i % 2 == 0 else -focal_pct) / 100
+        a = np.pi / 4 + i * np.pi / 2
+        K[:2, 2] += pp_px * np.array([np.cos(a), np.sin(a)])
+        nominal.append(Camera(n.name, n.width, n.height, K))
+    with tempfile.TemporaryDirectory(prefix="bench_camcal_start_") as tmp:
+        clone = Path(tmp) / "run"
+        clone.mkdir()
+        os.symlink(run / "renders", clone / "renders")
+        shutil.copy(run / "scene.toml", clone / "scene.toml")
+        if (run / "reconstruction" / "masks.json").exists():
+            (clone / "reconstruction").mkdir()
+            shutil.copy(run / "reconstruction" / "masks.json", clone / "reconstruction" / "masks.json")
+        t0 = time.perf_counter()
+        cal = calibrate_run(clone, log=lambda m: None, nominal=nominal)
+        dt = time.perf_counter() - t0
+    print_model_errors(f"cameras from a start {focal_pct:g} % off in focal and {pp_px:g} px off in principal "
+                       f"point ({dt:.0f} s)", cal.cameras, truth, truth_dicts)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from reconstruction.blobs import Blobs, detect_blobs
-from reconstruction.camera import save_cameras
+from reconstruction.camera import Camera, save_cameras
 from reconstruction.capture import link_blobs
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import apply_masks, load_masks
@@ -61,12 +61,16 @@ def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floo
     return out
 
 
-def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
+def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
+                  nominal: list[Camera] | None = None) -> WandCalibration:
+    """``nominal``: the starting intrinsics (default: the scene's nominal lens, image
+    centre, no distortion; benchmarks start from worse ones)."""
     run = Path(run)
     scene = load_scene(run / "scene.toml")
     sc = scene.cameras
     names = [c.name for c in sc.camera]
-    nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
+    if nominal is None:
+        nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
     floor = bcfg.frame_floor()
     mpath = run / "reconstruction" / "masks.json"
