@@ -40,7 +40,7 @@ def _camera_rows(run: Path, ev: dict) -> list[list[str]] | None:
     per = {c["camera"]: c for c in (rep or {}).get("cameras", [])}
     names = list(per) or list(errs)
     rows = [["camera", "image error (px RMS)", "world error (mm)", "wand frames", "centre error (mm)",
-             "rotation error (deg)", "focal error (%)"]]
+             "rotation error (deg)", "focal error (%)", "model error (px RMS / max)"]]
     for n in names:
         r, e = per.get(n, {}), errs.get(n, {})
 
@@ -48,7 +48,8 @@ def _camera_rows(run: Path, ev: dict) -> list[list[str]] | None:
             return fmt.format(d[k]) if k in d and d[k] is not None else "-"
 
         rows.append([n, f(r, "image_rms_px", "{:.3f}"), f(r, "world_rms_mm", "{:.3f}"), f(r, "frames", "{}"),
-                     f(e, "centre_mm", "{:.3f}"), f(e, "rotation_deg", "{:.4f}"), f(e, "focal_pct", "{:.3f}")])
+                     f(e, "centre_mm", "{:.3f}"), f(e, "rotation_deg", "{:.4f}"), f(e, "focal_pct", "{:.3f}"),
+                     "{rms:.4f} / {max:.4f}".format(**e["model_error_px"]) if "model_error_px" in e else "-"])
     return rows
 
 

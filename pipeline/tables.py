@@ -40,6 +40,11 @@ def format_evaluation(ev: dict) -> str:
         c = ev["cameras"]
         lines.append(f"cameras: centre <= {c['max_centre_mm']:.3f} mm, rotation <= {c['max_rotation_deg']:.4f} deg, "
                      f"focal <= {c['max_focal_pct']:.3f} %")
+        if "max_model_error_px" in c:
+            wf = c.get("world_frame", {})
+            lines.append(f"camera model error <= {c['max_model_error_px']:.4f} px RMS "
+                         f"({c['max_model_error_max_px']:.4f} px max) over the image; world frame "
+                         f"{wf.get('origin_mm', float('nan')):.4f} mm, {wf.get('rotation_deg', float('nan')):.4f} deg")
     if "reconstruction" in ev and ev["reconstruction"].get("rms_mm") is not None:
         r = ev["reconstruction"]
         lines.append(f"reconstruction: RMS {r['rms_mm']:.4f} mm, max {r['max_mm']:.4f} mm, "

@@ -19,7 +19,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import blob_helper as bh  # noqa: E402
-from test_blender_render import RUNTIMES, grid_job, run_job  # noqa: E402
+from test_blender_render import RUNTIMES, _images, grid_job, run_job, tiny_job  # noqa: E402
 
 from rig.lens import PolynomialLens, fit_polynomial, theta_of_r  # noqa: E402
 
@@ -120,3 +120,26 @@ def test_lens_job_schema_rejects_positive_k1():
             json.dump(job, f)
         with pytest.raises(JobError, match=r"cameras\[2\]\.lens\.polynomial"):
             load_job(p)
+
+
+@pytest.mark.parametrize("runtime", RUNTIMES)
+def test_lensed_region_renders_equal_full_frame(runtime, tmp_path):
+    """The render regions (projected bounding boxes) follow the lens: with lensed cameras
+    (4 px barrel and 8 px pincushion at the corners) the composited region renders of the
+    tiny manipulator job equal its full-frame renders bit for bit, and with part_samples
+    1 no pixel appears outside the regions (tests/test_blender_render.py, pinhole)."""
+    def lensed(job):
+        for cam, (corner, sign) in zip(job["cameras"], ((CORNER_PX, -1), (2 * CORNER_PX, 1))):
+            cam["lens"] = {"polynomial": fit_polynomial(F_PX, k1_for(corner, sign), PIXEL_MM,
+                                                        1.25 * HALF_DIAG).tolist()}
+        return job
+    full = lensed(tiny_job(tmp_path / "full", regions=False, write_visibility=False))
+    same = lensed(tiny_job(tmp_path / "same", write_visibility=False))
+    run_job(runtime, full, str(tmp_path / "full"))
+    p = run_job(runtime, same, str(tmp_path / "same"))
+    assert "regions," in p.stdout, p.stdout          # compositing exercised
+    ref, a = _images(full["run_dir"]), _images(same["run_dir"])
+    assert ref.keys() == a.keys() and len(ref) == 4
+    for k, img in ref.items():
+        assert img.max() > 0.5, k                     # markers in view
+        assert np.array_equal(a[k], img), k
