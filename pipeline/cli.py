@@ -10,10 +10,12 @@ from rig.scene import SceneError, load_scene
 
 
 def _cmd_truth(a: argparse.Namespace) -> int:
+    from rig.calibration_objects import world_from_base
     from rig.geometry import as_built_geometry
     from rig.truth import truth_parameters
 
-    params = truth_parameters(as_built_geometry(load_scene(a.scene)))
+    scene = load_scene(a.scene)
+    params = truth_parameters(as_built_geometry(scene), world_from_base(scene))     # in the L-frame's world frame
     if a.json:
         print(json.dumps(params, indent=1))
     else:
