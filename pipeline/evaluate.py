@@ -77,13 +77,6 @@ def world_frame_error(estimated: list, truth: list) -> dict:
             "G": G.tolist()}
 
 
-def frame_removed(estimated: list, wf: dict) -> list:
-    """The estimated cameras moved into the true world frame (X_true = G^T (X_est - g))."""
-    from reconstruction.wand_calibration import transform_cameras
-    G, g = np.asarray(wf["G"]), np.asarray(wf["offset_mm"])
-    return transform_cameras(estimated, G.T, -G.T @ g)
-
-
 def camera_errors(estimated: list, truth: list, truth_dicts: list | None = None) -> dict:
     """Per camera: centre error (mm), rotation error (deg), focal error (%), principal
     point (px, against the OpenCV fit) and, with the truth files' dicts, the model error."""
@@ -169,13 +162,8 @@ def evaluate_run(run: Path) -> dict:
         ce = camera_errors(load_cameras(est), load_cameras(tru), read_json(tru, "truth cameras"))
         out["cameras"] = {"per_camera": ce, **{
             f"max_{k}": max(v[k] for v in ce.values()) for k in ("centre_mm", "rotation_deg", "focal_pct")}}
-        wf = out["cameras"]["world_frame"] = world_frame_error(load_cameras(est), load_cameras(tru))
+        out["cameras"]["world_frame"] = world_frame_error(load_cameras(est), load_cameras(tru))
         if ce and all("model_error_px" in v for v in ce.values()):
-            # the same without the common world-frame error: what is the cameras' own
-            inner = camera_errors(frame_removed(load_cameras(est), wf), load_cameras(tru),
-                                  read_json(tru, "truth cameras"))
-            for n, v in ce.items():
-                v["model_error_frame_removed_px"] = inner[n]["model_error_px"]
             out["cameras"]["max_model_error_px"] = max(v["model_error_px"]["rms"] for v in ce.values())
             out["cameras"]["max_model_error_max_px"] = max(v["model_error_px"]["max"] for v in ce.values())
             out["cameras"]["max_principal_point_error_px"] = max(v["principal_point_error_px"] for v in ce.values())
