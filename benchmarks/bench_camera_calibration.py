@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     truth_dicts = json.loads((run / "truth" / "cameras.json").read_text())
     ce = camera_errors(est, truth)
     print(f"run {run}")
-    print_model_errors("cameras from the nominal start (the run's)", est, truth, truth_dicts)
+    print_model_errors("cameras from the nominal start (the run's)", est, truth, truth_dicts, run)
     print(f"{'camera':<8} {'frames':>6} {'image px':>9} {'centre mm':>10} {'rot deg':>8} {'focal %':>8} {'pp px':>6}")
     for p in rep["cameras"]:
         e = ce[p["camera"]]
@@ -123,18 +123,56 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def print_model_errors(title: str, est: list, truth: list, truth_dicts: list) -> None:
-    """Issue 12's camera figures: model error over the image (px), centres, orientations, world frame."""
+def wand_coverage(run: Path, truth_dicts: list) -> dict:
+    """Per camera, the grid pixels (rig.lens.image_grid) inside the convex hull of where the
+    wand markers were imaged (truth projections of every wand frame): the image area the
+    wand wave calibrates.  {name: (grid (N, 2), inside (N,) bool)}."""
+    import cv2
+
+    from rig.lens import PolynomialLens, image_grid
+    X = np.array([v for f in sorted((run / "truth" / "markers").glob("wand.*.json"))
+                  for v in json.loads(f.read_text())["markers"].values()])
+    out = {}
+    for d in truth_dicts:
+        lens = d["lens"]
+        R, t = np.array(d["R"]), np.array(d["t"])
+        Xc = X @ R.T + t
+        if lens["model"] == "fisheye_lens_polynomial":
+            uv = PolynomialLens(np.array(lens["polynomial"]), lens["pixel_mm"], *lens["principal_point_px"]).project_camera(Xc)
+        else:
+            uv = Xc[:, :2] / Xc[:, 2:3] * lens["focal_px"] + lens["principal_point_px"]
+        W, H = d["width"], d["height"]
+        ok = (Xc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        hull = cv2.convexHull(uv[ok].astype(np.float32))
+        g = image_grid(W, H)
+        out[d["name"]] = (g, np.array([cv2.pointPolygonTest(hull, (float(u), float(v)), False) >= 0 for u, v in g]))
+    return out
+
+
+def print_model_errors(title: str, est: list, truth: list, truth_dicts: list, run: Path | None = None) -> None:
+    """Issue 12's camera figures: model error over the image (px), centres, orientations, world frame;
+    with ``run`` also the model error over the part of the image the wand wave covered."""
     ce = camera_errors(est, truth, truth_dicts)
     wf = world_frame_error(est, truth)
+    if run is not None:
+        from pipeline.evaluate import model_error
+        cov = wand_coverage(run, truth_dicts)
+        td, tr = {d["name"]: d for d in truth_dicts}, {c.name: c for c in truth}
+        for c in est:
+            g, inside = cov[c.name]
+            ce[c.name]["covered"] = (inside.mean(), model_error(c, td[c.name], tr[c.name], g[inside])["model_error_px"])
     print(f"{title}:")
     print(f"{'camera':<8} {'model rms':>9} {'model max':>9} {'pp px':>6} {'dist max px':>11} {'corner true/est px':>19} "
-          f"{'centre mm':>9} {'rot deg':>8}")
+          f"{'centre mm':>9} {'rot deg':>8}" + ("   wand-covered: area, model rms / max" if run is not None else ""))
     for n, e in ce.items():
         d = e["distortion_error_px"]
+        cov = ""
+        if "covered" in e:
+            frac, m = e["covered"]
+            cov = f"   {100 * frac:4.0f} %, {m['rms']:.4f} / {m['max']:.4f}"
         print(f"{n:<8} {e['model_error_px']['rms']:>9.4f} {e['model_error_px']['max']:>9.4f} "
               f"{e['principal_point_error_px']:>6.3f} {d['max']:>11.4f} {d['corner_true_px']:>9.3f}/{d['corner_estimated_px']:<9.3f} "
-              f"{e['centre_mm']:>9.3f} {e['rotation_deg']:>8.4f}")
+              f"{e['centre_mm']:>9.3f} {e['rotation_deg']:>8.4f}" + cov)
     print(f"  max: model error RMS {max(e['model_error_px']['rms'] for e in ce.values()):.4f} px (target 0.05), "
           f"max {max(e['model_error_px']['max'] for e in ce.values()):.4f} px (0.1); centre "
           f"{max(e['centre_mm'] for e in ce.values()):.3f} mm (1); orientation "
@@ -171,7 +209,7 @@ def robust_start(run: Path, truth: list, truth_dicts: list, focal_pct: float, pp
         cal = calibrate_run(clone, log=lambda m: None, nominal=nominal)
         dt = time.perf_counter() - t0
     print_model_errors(f"cameras from a start {focal_pct:g} % off in focal and {pp_px:g} px off in principal "
-                       f"point ({dt:.0f} s)", cal.cameras, truth, truth_dicts)
+                       f"point ({dt:.0f} s)", cal.cameras, truth, truth_dicts, run)
 
 
 if __name__ == "__main__":

@@ -32,16 +32,16 @@ def _true_lens(d: dict, cam: Camera):
     return cam.pixel_to_normalized, f, cam.K[:2, 2].copy()
 
 
-def model_error(est: Camera, true_dict: dict, true_cam: Camera) -> dict:
+def model_error(est: Camera, true_dict: dict, true_cam: Camera, grid: np.ndarray | None = None) -> dict:
     """Estimated against true projection over a grid covering the whole image: each
     grid pixel back-projected by the true camera to its working distance (depth of
     the scene's target; the truth file's lens.working_distance_mm) and projected by
     the estimated one (intrinsics, distortion and pose, world frame).  Also the
     principal point error and the radial distortion curves' difference (px) from
-    the centre out to the image corner."""
+    the centre out to the image corner.  ``grid``: other pixels (N, 2) than the whole image's."""
     normalized, f_true, c_true = _true_lens(true_dict, true_cam)
     W, H = true_cam.width, true_cam.height
-    grid = image_grid(W, H)
+    grid = image_grid(W, H) if grid is None else np.asarray(grid, float).reshape(-1, 2)
     z = float((true_dict.get("lens") or {}).get("working_distance_mm") or np.linalg.norm(true_cam.center))
     xn = normalized(grid)
     Xc = np.hstack([xn * z, np.full((len(xn), 1), z)])
