@@ -188,7 +188,8 @@ RENDER_SAMPLES = None      # the scene's: [wand] samples 8, [lframe] samples 256
 def test_rendered_wand_calibration(tmp_path):
     """Render the real scene's wand wave (RENDER_FRAMES frames at its [wand] samples) and
     L-frame, calibrate through `prs-mocap calibrate-cameras` with RUN/truth removed, and
-    compare with the truth cameras (pipeline.jobs.nominal_camera).
+    compare with the truth cameras (the drawn cameras of rig/drawn_cameras.py: lens
+    distortion of 3-5 px at the corners, focal and principal point off nominal).
 
     Tolerances: measured here 0.72 mm centre, 0.044 deg, 0.028 % focal, ~0.06 px RMS
     with 160 frames (the default 800 give 0.46 mm, 0.013 deg, 0.024 %: the orientation
