@@ -25,7 +25,7 @@ import numpy as np
 
 from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import Blobs, detect_blobs
-from reconstruction.camera import save_cameras
+from reconstruction.camera import Camera, save_cameras
 from reconstruction.capture import link_blobs
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import apply_masks, static_masks
@@ -82,12 +82,16 @@ def _masked_valid(b: Blobs | None, cam: str, masks) -> Blobs | None:
     return b.select(b.valid)
 
 
-def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> WandCalibration:
+def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
+                  nominal: list[Camera] | None = None) -> WandCalibration:
+    """``nominal``: the starting intrinsics (default: the scene's nominal lens, image
+    centre, no distortion; benchmarks start from worse ones)."""
     run = Path(run)
     scene = load_run_design(run).scene
     sc = scene.cameras
     names = [c.name for c in sc.camera]
-    nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
+    if nominal is None:
+        nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
     floor = bcfg.frame_floor()
     ids = wand_captures(run)
@@ -127,7 +131,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
                 lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
     else:
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
-    cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).world if lf_pts else None, cfg)
+    # the world frame is the L-frame's: its markers' known coordinates are in its own frame
+    cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).local if lf_pts else None, cfg)
     cal.report["wand"]["captures"] = ids
     cal.report["wand"]["static_masks"] = {cam: int(len(m.radii)) for cam, m in masks.items()}
     save_cameras(run / "cameras" / "estimated.json", cal.cameras)

@@ -221,7 +221,9 @@ def _analysis_copy(src: Path, dst: Path, with_truth_cameras: bool = False) -> Pa
 def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     """Render the real scene's wand wave (RENDER_FRAMES frames at its [wand] samples) and
     L-frame (with STRAYS stray markers), calibrate through `prs-mocap calibrate-cameras`
-    without RUN/truth, and compare with the truth cameras (pipeline.jobs.nominal_camera).
+    with RUN/truth removed, and compare with the truth cameras (the drawn cameras of
+    rig/drawn_cameras.py: lens distortion of 3-5 px at the corners, focal and principal
+    point off nominal).
 
     Tolerances: measured here 0.72 mm centre, 0.044 deg, 0.028 % focal, ~0.06 px RMS
     with 160 frames (the default 800 give 0.46 mm, 0.013 deg, 0.024 %: the orientation
