@@ -4,6 +4,11 @@ C3D: one frame per reconstructed capture, in capture order (Phase I, Phase II,
 validation), points in mm with their labels; a marker not reconstructed in a
 capture is written as NaN with residual -1 (C3D's "invalid").  The capture ids
 of the frames are in the EVENT-free parameter PRS_MOCAP:CAPTURES.
+Trials: RUN/results/trials/<capture>.c3d, one per capture with every static
+frame at the sensor rate, labels ``PRS:<label>``, as a mocap system exports a
+trial (pipeline/c3d_trials.py), from the per-frame points the reconstruction
+keeps in RUN/reconstruction/frames/<capture>.npz; `prs-mocap import-c3d` reads
+them back.
 Cameras: aniposelib's calibration TOML ([cam_<k>] name, size, matrix,
 distortions, rotation (Rodrigues vector), translation; [metadata]).
 """
@@ -71,11 +76,30 @@ def anipose_toml(cams: list[Camera]) -> str:
     return "\n".join(out)
 
 
-def export_run(run: Path, capture_ids: list[str], rate_hz: float) -> list[Path]:
-    """RUN/results/markers.c3d and RUN/results/cameras_anipose.toml (what the run has)."""
-    from reconstruction.camera import load_cameras
+TRIAL_SUBJECT = "PRS"      # the subject prefix of the exported trials' labels
+
+
+def export_trials(run: Path, capture_ids: list[str]) -> list[Path]:
+    """RUN/results/trials/<capture>.c3d for every capture whose per-frame points are kept."""
+    from reconstruction.trials import load_npz
+
+    from .c3d_trials import write_trial
 
     written = []
+    for cid in capture_ids:
+        src = run / "reconstruction" / "frames" / f"{cid}.npz"
+        if src.exists():
+            p = run / "results" / "trials" / f"{cid}.c3d"
+            write_trial(p, load_npz(src), subject=TRIAL_SUBJECT, capture=cid)
+            written.append(p)
+    return written
+
+
+def export_run(run: Path, capture_ids: list[str], rate_hz: float) -> list[Path]:
+    """RUN/results/markers.c3d, trials/<capture>.c3d and cameras_anipose.toml (what the run has)."""
+    from reconstruction.camera import load_cameras
+
+    written = export_trials(run, capture_ids)
     caps, labels, X = reconstructed_trajectories(run, capture_ids)
     if caps:
         p = run / "results" / "markers.c3d"

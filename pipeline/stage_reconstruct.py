@@ -22,6 +22,7 @@ from reconstruction.capture import CaptureResult, reconstruct_capture
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import build_masks, load_masks, save_masks
 from reconstruction.sensor import SensorModel, frame_rng
+from reconstruction.trials import labelled_frames, save_npz
 from rig.bodies import body_transforms
 from rig.kinematics import forward
 from rig.scene import load_scene
@@ -37,6 +38,11 @@ def camera_file(run: Path, which: str) -> Path:
     if which == "estimated":
         return run / "cameras" / "estimated.json"
     raise ValueError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
+
+
+def frames_file(run: Path, capture: str) -> Path:
+    """RUN/reconstruction/frames/<capture>.npz: labelled per-frame points (reconstruction.trials)."""
+    return run / "reconstruction" / "frames" / f"{capture}.npz"
 
 
 def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:
@@ -99,6 +105,8 @@ def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
     priors = dict(zip(lab.markers.labels, nominal))
     res: CaptureResult = reconstruct_capture(images, cams, x["sensor"], x["blob_cfg"], x["masks"], x["templates"],
                                              priors, seed=x["scene"].seed, capture=cap.id)
+    # the labelled per-frame points, for the per-trial C3D export (results/trials)
+    save_npz(frames_file(run, cap.id), labelled_frames(res, x["sensor"].rate_hz))
     res.save(run / "reconstruction" / f"{cap.id}.json")
     return cid, (f"{len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
                  + (f", {len(res.warnings)} warnings" if res.warnings else "")), problems
@@ -119,7 +127,7 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     stamp = {"cameras": cameras_from, "camera_file_sha256": hashlib.sha256(cam_path.read_bytes()).hexdigest()}
     stamp_path = out_dir / "cameras_used.json"
     if stamp_path.exists() and read_json(stamp_path) != stamp:
-        for old in out_dir.glob("*.*.json"):     # other cameras: redo every capture
+        for old in [*out_dir.glob("*.*.json"), *out_dir.glob("frames/*.npz")]:   # other cameras: redo all
             old.unlink()
     write_json(stamp_path, stamp)
     todo = [c.id for c in lab.captures if (captures is None or c.id in captures)]

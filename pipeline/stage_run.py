@@ -2,7 +2,7 @@
 
 Stages: render (masking capture, Phase I, Phase II, validation; wand wave and
 L-frame), calibrate the cameras, reconstruct, calibrate the manipulator by
-the paper's method and by ML, evaluate, report, export (C3D, aniposelib TOML).  Each stage leaves a marker
+the paper's method and by ML, evaluate, report, export (C3D, per-trial C3D, aniposelib TOML).  Each stage leaves a marker
 in RUN/.stages/ when it completes, so a rerun after a kill skips finished
 stages; within a stage, renders and reconstructions already on disk are
 skipped too.  Stage wall times go to RUN/results/timings.json.

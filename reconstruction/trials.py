@@ -1,0 +1,155 @@
+"""Static trials as a mocap system records them: labelled per-frame 3D points.
+
+A :class:`Trial` is what one static capture leaves after triangulation, frame
+by frame: ``X`` (F, n, 3) marker positions in mm in the mocap system's world
+frame, NaN where the marker was not triangulated in that frame (a gap), with
+the frame rate.  This module is format-free: the image route fills a trial
+from :class:`~reconstruction.capture.CaptureResult` (:func:`labelled_frames`)
+and keeps it as an .npz beside the capture (:func:`save_npz`, :func:`load_npz`);
+pipeline/c3d_import.py reads and writes trials as C3D.
+
+:func:`summarise` turns a trial into the per-marker records of
+``RUN/reconstruction/<capture>.json``: the mean over the frames that see the
+marker, and a covariance of that mean from the frame scatter plus a floor.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Trial", "TrialConfig", "labelled_frames", "save_npz", "load_npz", "summarise"]
+
+
+@dataclass
+class Trial:
+    """Labelled per-frame points of one static capture.
+
+    labels: (n,) marker labels; X: (F, n, 3) mm, NaN = gap; rate_hz: frame rate.
+    """
+    labels: list[str]
+    X: np.ndarray
+    rate_hz: float
+
+    def __post_init__(self) -> None:
+        self.X = np.asarray(self.X, float).reshape(-1, len(self.labels), 3)
+
+    @property
+    def frames(self) -> int:
+        return int(self.X.shape[0])
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """How a trial is summarised into one static observation per marker.
+
+    cov_floor_mm: isotropic sigma (mm) added in quadrature to the covariance of
+      the mean.  The frame scatter / n is the covariance of the mean only if the
+      frames are independent; a real system's frames share the camera
+      calibration, the marker's centroid bias and slow drifts, none of which
+      average out, so the floor stands for them.  The default 0.003 mm is the
+      image route's own systematic floor on the rendered default scene
+      (sigma_sys_px 0.0075 px through 5-8 views at ~2 m, 0.0025-0.0035 mm;
+      see the README section "Real captures (C3D)"); for a real Vicon system
+      0.02-0.05 mm is nearer its static repeatability.
+    min_frames: a trial with fewer frames is refused, a marker seen in fewer
+      frames is dropped (reported).
+    min_presence: a marker seen in fewer than this fraction of the trial's
+      frames is dropped (reported): a flickering trajectory is a ghost or a
+      marker at the edge of visibility.
+    """
+    cov_floor_mm: float = 0.003
+    min_frames: int = 10
+    min_presence: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (self.cov_floor_mm >= 0 and np.isfinite(self.cov_floor_mm)):
+            raise ValueError(f"cov floor must be a finite sigma >= 0 mm, got {self.cov_floor_mm}")
+        if self.min_frames < 2:
+            raise ValueError(f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}")
+        if not 0.0 <= self.min_presence <= 1.0:
+            raise ValueError(f"min presence must be in [0, 1], got {self.min_presence}")
+
+
+def labelled_frames(result, rate_hz: float) -> Trial:
+    """The labelled per-frame points of a reconstructed capture, as a trial.
+
+    ``result`` is a :class:`~reconstruction.capture.CaptureResult`: its
+    ``per_frame`` (F, P, 3) holds every triangulated point per frame and
+    ``points`` (P, 3) their means; a label's point is the one whose mean is the
+    label's ``xyz`` (the same float64 numbers, so the match is exact).
+    """
+    labels = sorted(result.markers)
+    P = np.asarray(result.points, float).reshape(-1, 3)
+    Xf = np.asarray(result.per_frame, float).reshape(-1, len(P), 3)
+    idx = []
+    for lab in labels:
+        hit = np.flatnonzero((P == np.asarray(result.markers[lab]["xyz"], float)).all(axis=1))
+        if len(hit) != 1:
+            raise ValueError(f"capture {result.capture!r}: label {lab!r} matches {len(hit)} reconstructed points")
+        idx.append(int(hit[0]))
+    return Trial(labels, Xf[:, idx] if idx else np.zeros((Xf.shape[0], 0, 3)), float(rate_hz))
+
+
+def save_npz(path: str | os.PathLike, trial: Trial) -> None:
+    """Atomic write of a trial as .npz (labels, X mm, rate_hz)."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".trial.", suffix=".npz", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, labels=np.array(trial.labels, dtype=str), X=trial.X, rate_hz=trial.rate_hz)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_npz(path: str | os.PathLike) -> Trial:
+    with np.load(os.fspath(path)) as d:
+        return Trial([str(s) for s in d["labels"]], d["X"], float(d["rate_hz"]))
+
+
+@dataclass
+class Summary:
+    """markers: {label: record of the reconstruction schema}; dropped: {label: reason}."""
+    markers: dict
+    dropped: dict = field(default_factory=dict)
+
+
+def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
+    """Per-marker mean, covariance of the mean and frame counts of a static trial.
+
+    For marker m seen (no gap) in n_m frames: xyz = mean of those frames;
+    cov = S_m / n_m + cov_floor_mm^2 I, S_m the sample covariance (ddof 1) of
+    its frames (mm^2).  n_views is None (a trial carries no per-view record)
+    and rms_px None (no image residuals).  Raises ValueError if the trial has
+    fewer than ``min_frames`` frames.
+    """
+    cfg = cfg or TrialConfig()
+    F = trial.frames
+    if F < cfg.min_frames:
+        raise ValueError(f"{F} frames, fewer than the {cfg.min_frames} a static trial needs (--min-frames)")
+    X = trial.X
+    ok = np.isfinite(X).all(axis=2)                     # (F, n)
+    n = ok.sum(axis=0)
+    need = max(cfg.min_frames, int(np.ceil(cfg.min_presence * F)))
+    Xz = np.where(ok[..., None], X, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = Xz.sum(axis=0) / n[:, None]
+        D = np.where(ok[..., None], X - mean[None], 0.0)
+        S = np.einsum("fni,fnj->nij", D, D) / np.maximum(n - 1, 1)[:, None, None]
+    cov = S / np.maximum(n, 1)[:, None, None] + cfg.cov_floor_mm ** 2 * np.eye(3)
+    std = np.sqrt(np.maximum(np.einsum("nii->ni", S), 0.0))
+    out, dropped = {}, {}
+    for j, lab in enumerate(trial.labels):
+        if n[j] < need:
+            dropped[lab] = f"seen in {int(n[j])} of {F} frames (needs {need})"
+            continue
+        out[lab] = {"xyz": mean[j].tolist(), "cov": cov[j].tolist(), "n_views": None, "rms_px": None,
+                    "scatter_mm": std[j].tolist(), "frames": int(n[j])}
+    return Summary(dict(sorted(out.items())), dropped)
