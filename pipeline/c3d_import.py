@@ -12,7 +12,8 @@ turns those trials into the run folder the analysis side reads:
   per-view record);
 - RUN/reconstruction/source.json: where each capture came from (file, sha256,
   frames, rate, units, subject prefix, markers dropped or missing) and the
-  settings; RUN/reconstruction/cameras_used.json says "mocap system".
+  settings; RUN/reconstruction/cameras_used.json says the cameras are
+  "estimated" (the mocap system's own calibration, not a truth) with source "c3d".
 
 Which trial belongs to which capture: a plan entry may name its file with a
 ``"trial"`` key (a file name, matched against the TRIALS given, else a path
@@ -82,11 +83,12 @@ def read_plan_captures(plan_path: Path) -> list[PlannedCapture]:
     return out
 
 
-def design_labels(design_path: Path) -> list[str]:
-    """The design's marker labels (as designed: the labels a mocap subject would carry)."""
+def design_labels(design_path: Path, plan_path: Path) -> list[str]:
+    """The design's marker labels (as designed: the labels a mocap subject would carry).
+    Loading the design and the plan also checks them as `calibrate` will."""
     from rig.design import load_design
 
-    return list(load_design(design_path).markers.labels)
+    return list(load_design(design_path, plan_path).markers.labels)
 
 
 def trial_pool(trials: list[Path]) -> dict[str, Path]:
@@ -207,9 +209,7 @@ def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path
     """Import one C3D trial per capture of the plan into RUN=out; returns source.json's content."""
     cfg = cfg or TrialConfig()
     design_path, plan_path = Path(design_path), Path(plan_path)
-    if not design_path.is_file():
-        raise FileNotFoundError(f"{design_path}: design not found")
-    labels = design_labels(design_path)
+    labels = design_labels(design_path, plan_path)
     captures = read_plan_captures(plan_path)
     found, unused = resolve_trials(captures, [Path(t) for t in trials], plan_path)
     _check_out(out, design_path, plan_path)
@@ -222,7 +222,9 @@ def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path
     _copy_atomic(plan_path, out / "plan.json")
     for cid, rec in recs.items():
         write_json(out / "reconstruction" / f"{cid}.json", rec)
-    write_json(out / "reconstruction" / "cameras_used.json", {"cameras": "mocap system", "source": SOURCE})
+    # the cameras are the mocap system's own calibration: estimated, as the image route's
+    write_json(out / "reconstruction" / "cameras_used.json",
+               {"cameras": "estimated", "source": SOURCE, "note": "the mocap system's own camera calibration"})
     source = {"source": SOURCE, "world_frame": WORLD_FRAME, "config": asdict(cfg),
               "design": str(design_path), "plan": str(plan_path), "captures": sources,
               "unused_trials": [str(p) for p in unused]}

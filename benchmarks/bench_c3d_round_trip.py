@@ -1,0 +1,80 @@
+"""Round trip through C3D: a rendered run's captures exported as per-trial C3D,
+imported into a new folder that holds only design.toml and plan.json, and
+calibrated there; the ML parameters against the original run's.
+
+A C3D trial carries no per-view information, so the imported covariances come
+from the frame scatter plus a floor (``--cov-floor-mm``) instead of the image
+route's per-view propagation: the means are the same numbers (to C3D's float32),
+the weights are not.  Issue 18's target: every ML parameter within a quarter of
+its standard error of the original's.  Prints, per parameter, |diff| / SE (the
+original run's SE) and the ratio of the two runs' SEs, then the maximum.
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--cov-floor-mm S]
+
+RUN must have been made by `prs-mocap run` (results/trials/*.c3d, or
+reconstruction/frames/*.npz to export them from, and results/parameters_ml.json).
+NEW is emptied first.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from calibration.ml import flatten_params, key_names  # noqa: E402
+from pipeline.c3d_import import import_c3d  # noqa: E402
+from pipeline.exports import export_trials  # noqa: E402
+from pipeline.fileio import read_json  # noqa: E402
+from pipeline.stage_calibrate import calibrate_run  # noqa: E402
+from reconstruction.trials import TrialConfig  # noqa: E402
+
+
+def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
+    """[(key, diff, SE of the original, SE new / SE original)] over the parameters with SE > 0."""
+    names = key_names()
+    d = flatten_params(new) - flatten_params(orig)
+    se0 = flatten_params(orig["standard_errors"])
+    se1 = flatten_params(new["standard_errors"])
+    return [(n, float(d[k]), float(se0[k]), float(se1[k] / se0[k])) for k, n in enumerate(names) if se0[k] > 0]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--cov-floor-mm", type=float, default=TrialConfig().cov_floor_mm)
+    a = ap.parse_args()
+    run, new = a.run, a.out
+    plan = read_json(run / "plan.json", "plan")
+    ids = [c["id"] for c in plan["captures"]]
+    trials = run / "results" / "trials"
+    if not all((trials / f"{i}.c3d").exists() for i in ids):
+        export_trials(run, ids)
+    if new.exists():
+        shutil.rmtree(new)
+    new.mkdir(parents=True)
+    # the new folder starts with only what a user has: the design and the plan
+    shutil.copy(run / "design.toml", new / "design.toml")
+    shutil.copy(run / "plan.json", new / "plan.json")
+    import_c3d(new / "design.toml", new / "plan.json", [trials], new, TrialConfig(cov_floor_mm=a.cov_floor_mm),
+               log=lambda *_: None)
+    calibrate_run(new, "ml")
+    rows = compare(read_json(run / "results" / "parameters_ml.json"), read_json(new / "results" / "parameters_ml.json"))
+    print(f"ML parameters, C3D round trip ({len(ids)} captures, cov floor {a.cov_floor_mm} mm) vs the image route:")
+    print(f"{'parameter':<12}{'diff':>12}{'SE':>12}{'|diff|/SE':>11}{'SE_c3d/SE':>11}")
+    for n, dv, se, ratio in rows:
+        print(f"{n:<12}{dv:12.2e}{se:12.2e}{abs(dv) / se:11.3f}{ratio:11.2f}")
+    z = np.array([abs(dv) / se for _, dv, se, _ in rows])
+    worst = rows[int(np.argmax(z))][0]
+    print(f"max |diff|/SE = {z.max():.3f} ({worst}), RMS {np.sqrt(np.mean(z ** 2)):.3f}, over {len(z)} parameters;"
+          f" target < 0.25")
+    return 0 if z.max() < 0.25 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
