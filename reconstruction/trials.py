@@ -61,6 +61,7 @@ class TrialConfig:
       marker at the edge of visibility.
     """
     cov_floor_mm: float = 0.003
+    common_ratio: float = 0.0
     min_frames: int = 10
     min_presence: float = 0.5
 
@@ -143,7 +144,7 @@ def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
         mean = Xz.sum(axis=0) / n[:, None]
         D = np.where(ok[..., None], X - mean[None], 0.0)
         S = np.einsum("fni,fnj->nij", D, D) / np.maximum(n - 1, 1)[:, None, None]
-    cov = S / np.maximum(n, 1)[:, None, None] + cfg.cov_floor_mm ** 2 * np.eye(3)
+    cov = S * (1.0 / np.maximum(n, 1) + cfg.common_ratio)[:, None, None] + cfg.cov_floor_mm ** 2 * np.eye(3)
     std = np.sqrt(np.maximum(np.einsum("nii->ni", S), 0.0))
     out, dropped = {}, {}
     for j, lab in enumerate(trial.labels):
