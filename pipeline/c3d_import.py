@@ -246,6 +246,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("trials", type=Path, nargs="*", help="C3D trials (files or folders); default <capture id>.c3d")
     p.add_argument("--out", type=Path, required=True, help="the run folder to write")
     d = TrialConfig()
+    p.add_argument("--common-ratio", type=float, default=d.common_ratio,
+                   help="error common to a trial's frames as a fraction of one frame's scatter (variance ratio; "
+                        f"default {d.common_ratio})")
     p.add_argument("--cov-floor-mm", type=float, default=d.cov_floor_mm,
                    help=f"sigma (mm) added in quadrature to each marker's covariance of the mean (default {d.cov_floor_mm})")
     p.add_argument("--min-frames", type=int, default=d.min_frames,
@@ -254,7 +257,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"fewest fraction of a trial's frames a marker needs (default {d.min_presence})")
 
     def _run(a: argparse.Namespace) -> int:
-        cfg = TrialConfig(a.cov_floor_mm, a.min_frames, a.min_presence)
+        cfg = TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, min_frames=a.min_frames,
+                          min_presence=a.min_presence)
         src = import_c3d(a.design, a.plan, a.trials, a.out, cfg)
         print(f"imported {len(src['captures'])} captures into {a.out / 'reconstruction'} "
               f"(world frame: {WORLD_FRAME}); next: prs-mocap calibrate {a.out}")

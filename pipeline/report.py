@@ -17,10 +17,9 @@ import numpy as np
 
 from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
-from rig.scene import load_scene
+from rig.design import load_run_design
 
-from .fileio import read_json
-from .jobs import Lab
+from .fileio import read_json, write_text
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
 from .tables import markdown_grid, table1_comparison
@@ -67,15 +66,18 @@ def _recon_rows(ev: dict) -> list[list[str]] | None:
 
 
 def _validation_rows(ev: dict) -> list[list[str]] | None:
-    rows = [["method", "model", "position RMS (mm)", "position max (mm)", "orientation RMS (deg)", "orientation max (deg)"]]
+    rows = [["method", "against", "model", "position RMS (mm)", "position max (mm)", "orientation RMS (deg)",
+             "orientation max (deg)"]]
     for m, entry in ev.get("calibration", {}).items():
-        v = entry.get("validation")
-        if not v:
-            continue
-        for model in ("nominal", "calibrated"):
-            if model in v:
-                p, o = v[model]["position_mm"], v[model]["orientation_deg"]
-                rows.append([m, model, f"{p['rms']:.4f}", f"{p['max']:.4f}", f"{o['rms']:.5f}", f"{o['max']:.5f}"])
+        for key, against in (("validation", "measured poses (model's own frame)"),
+                             ("validation_truth", "TRUE poses (world frame)")):
+            v = entry.get(key)
+            for model in ("nominal", "calibrated"):
+                if v and model in v:
+                    p, o = v[model]["position_mm"], v[model]["orientation_deg"]
+                    if p["n"]:
+                        rows.append([m, against, model, f"{p['rms']:.4f}", f"{p['max']:.4f}", f"{o['rms']:.5f}",
+                                     f"{o['max']:.5f}"])
     return rows if len(rows) > 1 else None
 
 
@@ -84,7 +86,7 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
     from . import figures          # matplotlib only when a report is drawn
     out: dict[str, Path] = {}
     fig_dir = run / "results" / "figures"
-    scene = load_scene(run / "scene.toml")
+    design = load_run_design(run)
     cam_path = run / "cameras" / "estimated.json"
     if not cam_path.exists():
         cam_path = run / "truth" / "cameras.json"
@@ -92,8 +94,7 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
         return out
     cams = load_cameras(cam_path)
     truth_cams = load_cameras(run / "truth" / "cameras.json") if (run / "truth" / "cameras.json").exists() else None
-    lab = Lab.from_scene(scene)
-    shown = next((c.id for c in lab.captures if (run / "reconstruction" / f"{c.id}.json").exists()), None)
+    shown = next((c.id for c in design.captures if (run / "reconstruction" / f"{c.id}.json").exists()), None)
     markers = {}
     if shown:
         rec = read_json(run / "reconstruction" / f"{shown}.json")
@@ -106,7 +107,7 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
                 images[c.name] = read_render(run, shown, c.name)
             except ExrError:
                 pass
-        _, blob_cfg = sensor_and_blobs(scene)
+        _, blob_cfg = sensor_and_blobs(design.scene)
         out[f"IR frames of {shown}"] = figures.ir_frames(images, cams, markers, blob_cfg,
                                                           fig_dir / "ir_frames.png", f"capture {shown}")
     rec = ev.get("reconstruction", {}).get("captures", {})
@@ -153,8 +154,10 @@ def build_report(run: Path) -> tuple[Path, Path]:
     sections.append(("Camera calibration", _camera_rows(run, ev), "From RUN/cameras/report.json and evaluation.json."))
     sections.append(("Reconstruction", _recon_rows(ev), "Labelled markers against truth marker centres."))
     sections.append(("Validation", _validation_rows(ev),
-                     "Platform pose predicted from commanded q, against the measured pose, before (nominal) "
-                     "and after (calibrated) calibration."))
+                     "Platform pose predicted from commanded q by the nominal (design) and the calibrated model. "
+                     "Against measured poses: the rigid fit of the model's own platform markers (no truth needed; "
+                     "an error common to model and measurement cancels). Against TRUE poses: the frame of the "
+                     "spherical joints from RUN/truth, in the world (L-frame) frame (evaluation only)."))
     figs = make_figures(run, ev)
     title = f"PRS-Mocap report: {run.name}"
     md = [f"# {title}", ""]
@@ -163,7 +166,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
         md += [markdown_grid(rows), ""] if rows else ["(not available)", ""]
     md += ["## Figures", ""] + [f"![{t}](figures/{p.name})" for t, p in figs.items()]
     md_path = res / "report.md"
-    _atomic_text(md_path, "\n".join(md) + "\n")
+    write_text(md_path, "\n".join(md) + "\n")
     h = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
          "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
          "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;font-family:monospace}"
@@ -182,15 +185,8 @@ def build_report(run: Path) -> tuple[Path, Path]:
         h.append(f"<h3>{html.escape(t)}</h3><img alt='{html.escape(t)}' src='data:image/png;base64,{data}'>")
     h.append("</body></html>")
     html_path = res / "report.html"
-    _atomic_text(html_path, "\n".join(h))
+    write_text(html_path, "\n".join(h))
     return md_path, html_path
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -45,29 +45,39 @@ class Trial:
 class TrialConfig:
     """How a trial is summarised into one static observation per marker.
 
-    cov_floor_mm: isotropic sigma (mm) added in quadrature to the covariance of
-      the mean.  The frame scatter / n is the covariance of the mean only if the
-      frames are independent; a real system's frames share the camera
-      calibration, the marker's centroid bias and slow drifts, none of which
-      average out, so the floor stands for them.  The default 0.003 mm is the
-      image route's own systematic floor on the rendered default scene
-      (sigma_sys_px 0.0075 px through 5-8 views at ~2 m, 0.0025-0.0035 mm;
-      see the README section "Real captures (C3D)"); for a real Vicon system
-      0.02-0.05 mm is nearer its static repeatability.
+    The covariance of a marker's mean over n frames is
+    ``S (1/n + common_ratio) + cov_floor_mm^2 I``, S the frame scatter (sample
+    covariance).  S / n alone holds only if the frames are independent; a real
+    system's frames share the camera calibration, the marker's centroid bias and
+    slow drifts, none of which average out.  Two floors stand for them:
+
+    common_ratio: the error common to all frames of a trial, as a fraction of one
+      frame's scatter (variance ratio; the frames' correlation is
+      common_ratio / (1 + common_ratio)).  The default 0.05 is the image route's
+      own on the rendered default scene: its systematic centroid floor
+      (sigma_sys_px 0.0075 px) against ~0.035 px of per-frame centroid noise
+      gives 0.046 (5-95 %: 0.038-0.088) over its 600 markers.  It keeps the
+      shape of the scatter (the triangulation's depth direction) and so is the
+      same fraction for every marker, whatever its views.
+    cov_floor_mm: isotropic sigma (mm) added in quadrature, for what the scatter
+      cannot show at all (a real system's calibration error, say 0.02-0.05 mm
+      for a Vicon's static repeatability); 0 by default.
     min_frames: a trial with fewer frames is refused, a marker seen in fewer
       frames is dropped (reported).
     min_presence: a marker seen in fewer than this fraction of the trial's
       frames is dropped (reported): a flickering trajectory is a ghost or a
       marker at the edge of visibility.
     """
-    cov_floor_mm: float = 0.003
-    common_ratio: float = 0.0
+    cov_floor_mm: float = 0.0
+    common_ratio: float = 0.05
     min_frames: int = 10
     min_presence: float = 0.5
 
     def __post_init__(self) -> None:
         if not (self.cov_floor_mm >= 0 and np.isfinite(self.cov_floor_mm)):
             raise ValueError(f"cov floor must be a finite sigma >= 0 mm, got {self.cov_floor_mm}")
+        if not (self.common_ratio >= 0 and np.isfinite(self.common_ratio)):
+            raise ValueError(f"common ratio must be a finite variance ratio >= 0, got {self.common_ratio}")
         if self.min_frames < 2:
             raise ValueError(f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}")
         if not 0.0 <= self.min_presence <= 1.0:
@@ -126,8 +136,8 @@ def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
     """Per-marker mean, covariance of the mean and frame counts of a static trial.
 
     For marker m seen (no gap) in n_m frames: xyz = mean of those frames;
-    cov = S_m / n_m + cov_floor_mm^2 I, S_m the sample covariance (ddof 1) of
-    its frames (mm^2).  n_views is None (a trial carries no per-view record)
+    cov = S_m (1 / n_m + common_ratio) + cov_floor_mm^2 I, S_m the sample
+    covariance (ddof 1) of its frames (mm^2).  n_views is None (a trial carries no per-view record)
     and rms_px None (no image residuals).  Raises ValueError if the trial has
     fewer than ``min_frames`` frames.
     """

@@ -15,29 +15,32 @@ from pipeline.fileio import read_json
 from reconstruction.trials import TrialConfig
 from rig.bodies import body_transforms
 from rig.design import Design, design_files
-from rig.geometry import as_built_geometry
+from rig.as_built import as_built_geometry, glued_markers
 from rig.kinematics import forward
 from rig.scene import load_scene
 
-SCENE = "scenes/as_built.toml"      # non-zero manipulator tolerances: the design is not the truth
+# the c3d package warns that a trial without analog channels has none
+pytestmark = pytest.mark.filterwarnings("ignore:No analog data found")
+
+SCENE = "scenes/as_built.toml"      # manipulator tolerances and hand-glued markers: the design is not the truth
 
 
 @pytest.fixture(scope="module")
 def lab():
     scene = load_scene(SCENE)
     design = Design.from_scene(scene)
-    return scene, design, as_built_geometry(scene)
+    return scene, design, as_built_geometry(scene), glued_markers(scene, design.markers)
 
 
 def true_markers(lab, q) -> dict[str, np.ndarray]:
-    """Where the designed markers are on the as-built manipulator at commanded q (mm, world)."""
-    _, design, built = lab
-    X = design.markers.world(body_transforms(built, q, forward(built, q)))
-    return dict(zip(design.markers.labels, X))
+    """Where the glued markers are on the as-built manipulator at commanded q (mm, world)."""
+    _, design, built, glued = lab
+    X = glued.world(body_transforms(built, q, forward(built, q)))
+    return dict(zip(glued.labels, X))
 
 
 def write_inputs(folder: Path, lab, captures) -> tuple[Path, Path]:
-    _, design, _ = lab
+    _, design, _, _ = lab
     folder.mkdir(parents=True, exist_ok=True)
     toml, plan = design_files(design.scene, design.markers, captures)
     (folder / "design.toml").write_text(toml)
@@ -65,7 +68,7 @@ def write_c3d_package(path: Path, labels: list[str], X_mm: np.ndarray, rate: flo
 
 
 def test_trials_from_another_writer_import_correctly(tmp_path, lab):
-    _, design, _ = lab
+    _, design, _, _ = lab
     cap = design.captures[0]
     d, p = write_inputs(tmp_path / "in", lab, [cap])
     truth = true_markers(lab, cap.q)
@@ -85,7 +88,7 @@ def test_trials_from_another_writer_import_correctly(tmp_path, lab):
     trials.mkdir()
     write_c3d_package(trials / f"{cap.id}.c3d", names, X, zero_gaps=zero)
     out = tmp_path / "RUN"
-    cfg = TrialConfig(cov_floor_mm=0.004)
+    cfg = TrialConfig(cov_floor_mm=0.004, common_ratio=0.05)
     src = import_c3d(d, p, [trials], out, cfg, log=lambda *_: None)
     rec = read_json(out / "reconstruction" / f"{cap.id}.json")
     lab_gap, lab_drop, lab_zero = (labels[order[j]] for j in (j_gap, j_drop, j_zero))
@@ -102,7 +105,7 @@ def test_trials_from_another_writer_import_correctly(tmp_path, lab):
         m = rec["markers"][lb]
         # metres in the file -> mm; float32 of ~0.5 m is 3e-8 m = 3e-5 mm
         assert np.abs(np.asarray(m["xyz"]) - X[seen, j].mean(0)).max() < 1e-4
-        cov = np.cov(X[seen, j].T) / seen.sum() + 0.004 ** 2 * np.eye(3)
+        cov = np.cov(X[seen, j].T) * (1 / seen.sum() + 0.05) + 0.004 ** 2 * np.eye(3)
         assert np.allclose(m["cov"], cov, rtol=1e-3)
         assert m["n_views"] is None
     assert src["captures"][cap.id]["units"] == "m" and src["captures"][cap.id]["subjects"] == ["PRS"]
@@ -113,14 +116,14 @@ def test_trials_from_another_writer_import_correctly(tmp_path, lab):
 
 def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     """The whole plan as noisy C3D trials of the as-built rig: ML from the imported folder finds the
-    truth within its standard errors (normalised errors below 4.5 over ~50 parameters: a 4.5-sigma
-    excursion has probability ~3e-4 in 50 Gaussian draws, while a units, label or frame mix-up
-    moves parameters by tens of SEs)."""
-    from calibration.ml import flatten_params, key_names
+    truth within its standard errors (the first-order normalised errors of `evaluate`: none beyond
+    4.5 over ~30 parameters, a 4.5-sigma excursion has probability ~2e-4 in 30 Gaussian draws, and
+    RMS 0.6-1.5; a units, label or frame mix-up moves parameters by tens of SEs)."""
+    from pipeline.evaluate import normalised_errors
     from pipeline.stage_calibrate import calibrate_run
     from rig.truth import truth_parameters
 
-    _, design, built = lab
+    _, design, built, _ = lab
     d, p = write_inputs(tmp_path / "in", lab, design.captures)
     rng = np.random.default_rng(11)
     trials = tmp_path / "trials"
@@ -133,12 +136,9 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     out = tmp_path / "RUN"
     assert main(["import-c3d", str(d), str(p), str(trials), "--out", str(out)]) == 0
     calibrate_run(out, "ml")
-    est = read_json(out / "results" / "parameters_ml.json")
-    t = flatten_params(truth_parameters(built))
-    e, se = flatten_params(est) - t, flatten_params(est["standard_errors"])
-    z = np.abs(e[se > 0]) / se[se > 0]
-    assert len(z) > 40
-    assert z.max() < 4.5, dict(zip(np.array(key_names())[se > 0], z.round(2)))
+    ne = normalised_errors(read_json(out / "results" / "parameters_ml.json"), truth_parameters(built))
+    assert ne["n"] > 25
+    assert ne["max_abs"] < 4.5 and 0.6 < ne["rms"] < 1.5, ne
 
 
 def _snapshot(folder: Path) -> dict:
@@ -148,7 +148,7 @@ def _snapshot(folder: Path) -> dict:
 @pytest.fixture
 def imported(tmp_path, lab):
     """A run folder with a good import of two captures, and the inputs it came from."""
-    _, design, _ = lab
+    _, design, _, _ = lab
     caps = list(design.captures[:2])
     d, p = write_inputs(tmp_path / "in", lab, caps)
     trials = tmp_path / "trials"

@@ -18,7 +18,7 @@ def test_summary_mean_and_covariance_over_the_frames_without_gaps():
     _, tr = _trial(rng)
     tr.X[5:15, 1] = np.nan          # a gap of 10 frames
     tr.X[:40, 3] = np.nan           # seen in 20 of 60 frames < min_presence 0.5
-    cfg = TrialConfig(cov_floor_mm=0.01, min_frames=10, min_presence=0.5)
+    cfg = TrialConfig(cov_floor_mm=0.01, common_ratio=0.05, min_frames=10, min_presence=0.5)
     s = summarise(tr, cfg)
     assert sorted(s.markers) == ["leg1.1", "leg1.2", "leg1.3"]
     assert "leg1.4" in s.dropped and "20 of 60" in s.dropped["leg1.4"]
@@ -27,7 +27,7 @@ def test_summary_mean_and_covariance_over_the_frames_without_gaps():
     assert m["frames"] == 50
     # the same numbers numpy gives on the 50 frames that see the marker (float64: 1e-9 mm)
     assert np.allclose(m["xyz"], tr.X[seen, 1].mean(0), atol=1e-9)
-    cov = np.cov(tr.X[seen, 1].T, ddof=1) / 50 + 0.01 ** 2 * np.eye(3)
+    cov = np.cov(tr.X[seen, 1].T, ddof=1) * (1 / 50 + 0.05) + 0.01 ** 2 * np.eye(3)
     assert np.allclose(m["cov"], cov, rtol=1e-9, atol=1e-15)
     assert m["n_views"] is None and m["rms_px"] is None
 
@@ -41,7 +41,7 @@ def test_summary_covariance_is_honest_for_independent_frames():
     chi2 = []
     for _ in range(400):
         truth, tr = _trial(rng, F=30, n=1, sigma=0.05)
-        m = summarise(tr, TrialConfig(cov_floor_mm=0.0)).markers["leg1.1"]
+        m = summarise(tr, TrialConfig(cov_floor_mm=0.0, common_ratio=0.0)).markers["leg1.1"]
         e = np.asarray(m["xyz"]) - truth[0]
         chi2.append(e @ np.linalg.solve(np.asarray(m["cov"]), e))
     assert 2.93 < np.mean(chi2) < 4.03
@@ -54,6 +54,8 @@ def test_too_few_frames_and_bad_settings_refused():
         summarise(tr, TrialConfig(min_frames=10))
     with pytest.raises(ValueError, match="cov floor"):
         TrialConfig(cov_floor_mm=-1)
+    with pytest.raises(ValueError, match="common ratio"):
+        TrialConfig(common_ratio=float("nan"))
     with pytest.raises(ValueError, match="min frames"):
         TrialConfig(min_frames=1)
 
