@@ -22,7 +22,7 @@ from rig.design import load_run_design
 from .fileio import read_json, write_text
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
-from .tables import markdown_grid, table1_comparison
+from .tables import markdown_grid, parameters_table, table1_comparison
 
 METHODS = ("paper", "ml")
 
@@ -79,6 +79,19 @@ def _validation_rows(ev: dict) -> list[list[str]] | None:
                         rows.append([m, against, model, f"{p['rms']:.4f}", f"{p['max']:.4f}", f"{o['rms']:.5f}",
                                      f"{o['max']:.5f}"])
     return rows if len(rows) > 1 else None
+
+
+def _c3d_rows(run: Path) -> list[list[str]] | None:
+    """Where the markers of an imported run came from (RUN/reconstruction/source.json of import-c3d)."""
+    src = _maybe(run / "reconstruction" / "source.json", "C3D import record")
+    if not src:
+        return None
+    rows = [["capture", "trial", "frames", "rate Hz", "units", "markers", "dropped", "not in the trial"]]
+    for cid, s in src["captures"].items():
+        rows.append([cid, Path(s["trial"]).name, str(s["frames"]), f"{s['rate_hz']:g}", s["units"], str(s["markers"]),
+                     ", ".join(f"{k} ({v})" for k, v in s["dropped"].items()) or "-",
+                     ", ".join(s["not_in_trial"]) or "-"])
+    return rows
 
 
 def make_figures(run: Path, ev: dict) -> dict[str, Path]:
@@ -151,6 +164,22 @@ def build_report(run: Path) -> tuple[Path, Path]:
                          "with +- one standard error where the method reports it."))
     elif not truth:
         sections.append(("Table 1", None, "RUN/truth is absent: no comparison with truth."))
+        if methods:
+            from rig.truth import truth_parameters
+            nominal = truth_parameters(load_run_design(run).geometry)
+            sections.append(("Calibrated parameters", parameters_table(nominal, methods),
+                             "Unit vectors, points in mm, angles in deg, in the world frame of the markers; "
+                             "+- one standard error where the method reports it."))
+    c3d = _c3d_rows(run)
+    if c3d:
+        src = read_json(run / "reconstruction" / "source.json")
+        cfg = src.get("config", {})
+        sections.append(("Markers from C3D trials", c3d,
+                         "Imported by prs-mocap import-c3d: each marker is the mean over the static frames that "
+                         "see it, its covariance the frame scatter x (1/n + "
+                         f"{cfg.get('common_ratio', 0):g}) + ({cfg.get('cov_floor_mm', 0):g} mm)^2 I. World frame: "
+                         "the mocap system's (its L-frame / wand origin), not the manipulator base frame; every "
+                         "parameter above is in that frame."))
     sections.append(("Camera calibration", _camera_rows(run, ev), "From RUN/cameras/report.json and evaluation.json."))
     sections.append(("Reconstruction", _recon_rows(ev), "Labelled markers against truth marker centres."))
     sections.append(("Validation", _validation_rows(ev),

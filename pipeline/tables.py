@@ -100,6 +100,23 @@ def table1_comparison(paper: dict, truth: dict, methods: dict[str, dict], digits
     return out
 
 
+def parameters_table(design: dict, methods: dict[str, dict], digits: int = 4) -> list[list[str]]:
+    """Rows [parameter, design, <method> (+- SE)...] as strings: the calibration without a truth
+    (a real rig's run), beside the nominal model's values."""
+    out = [["parameter", "design (nominal)"] + list(methods)]
+    m_rows = {m: dict(_rows_of(p)) for m, p in methods.items()}
+    se_rows = {m: dict(_rows_of(p["standard_errors"])) if "standard_errors" in p else {} for m, p in methods.items()}
+    for name, dv in _rows_of(design):
+        row = [name, _cell(dv, digits)]
+        for m in methods:
+            s = _cell(m_rows[m][name], digits)
+            if se_rows[m].get(name) is not None:
+                s += " +- " + _cell(se_rows[m][name], digits)
+            row.append(s)
+        out.append(row)
+    return out
+
+
 def format_grid(rows: list[list[str]]) -> str:
     """Plain-text table with aligned columns."""
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

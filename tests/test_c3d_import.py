@@ -139,6 +139,13 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     ne = normalised_errors(read_json(out / "results" / "parameters_ml.json"), truth_parameters(built))
     assert ne["n"] > 25
     assert ne["max_abs"] < 4.5 and 0.6 < ne["rms"] < 1.5, ne
+    # the report runs unchanged and says whose world frame the parameters are in
+    from pipeline.report import build_report
+    calibrate_run(out, "paper")
+    md = build_report(out)[0].read_text()
+    assert "## Calibrated parameters" in md and "## Markers from C3D trials" in md
+    assert "the mocap system's (its L-frame / wand origin), not the manipulator base frame" in md
+    assert f"| {design.captures[0].id} | {design.captures[0].id}.c3d | 20 | 100 | m | 24 |" in md
 
 
 def _snapshot(folder: Path) -> dict:
