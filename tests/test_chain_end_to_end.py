@@ -68,8 +68,9 @@ def test_blind_analysis_gives_identical_results(chain, tmp_path):
     assert not (blind / "truth").exists() and "nothing to evaluate against" in p.stdout
     results = ["cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
                "results/parameters_ml.json", "results/markers.c3d"] + \
-        [str(f.relative_to(run)) for f in sorted((run / "reconstruction").glob("*.json"))]
-    assert len(results) > 8
+        [str(f.relative_to(run)) for f in sorted((run / "reconstruction").glob("*.json"))] + \
+        [str(f.relative_to(run)) for f in sorted((run / "results" / "trials").glob("*.c3d"))]
+    assert len(results) > 8 and any("trials/" in f for f in results)
     for f in results:
         assert (blind / f).read_bytes() == (run / f).read_bytes(), f
 
