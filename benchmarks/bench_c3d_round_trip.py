@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from calibration.ml import flatten_params, key_names  # noqa: E402
+from pipeline.evaluate import normalised_errors  # noqa: E402
 from pipeline.c3d_import import import_c3d  # noqa: E402
 from pipeline.exports import export_trials  # noqa: E402
 from pipeline.fileio import read_json  # noqa: E402
@@ -48,6 +49,7 @@ def main() -> int:
     ap.add_argument("run", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--cov-floor-mm", type=float, default=TrialConfig().cov_floor_mm)
+    ap.add_argument("--common-ratio", type=float, default=TrialConfig().common_ratio)
     a = ap.parse_args()
     run, new = a.run, a.out
     plan = read_json(run / "plan.json", "plan")
@@ -61,11 +63,13 @@ def main() -> int:
     # the new folder starts with only what a user has: the design and the plan
     shutil.copy(run / "design.toml", new / "design.toml")
     shutil.copy(run / "plan.json", new / "plan.json")
-    import_c3d(new / "design.toml", new / "plan.json", [trials], new, TrialConfig(cov_floor_mm=a.cov_floor_mm),
+    import_c3d(new / "design.toml", new / "plan.json", [trials], new, TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio),
                log=lambda *_: None)
     calibrate_run(new, "ml")
-    rows = compare(read_json(run / "results" / "parameters_ml.json"), read_json(new / "results" / "parameters_ml.json"))
-    print(f"ML parameters, C3D round trip ({len(ids)} captures, cov floor {a.cov_floor_mm} mm) vs the image route:")
+    orig, back = read_json(run / "results" / "parameters_ml.json"), read_json(new / "results" / "parameters_ml.json")
+    rows = compare(orig, back)
+    print(f"ML parameters, C3D round trip ({len(ids)} captures, common ratio {a.common_ratio}, "
+          f"cov floor {a.cov_floor_mm} mm) vs the image route:")
     print(f"{'parameter':<12}{'diff':>12}{'SE':>12}{'|diff|/SE':>11}{'SE_c3d/SE':>11}")
     for n, dv, se, ratio in rows:
         print(f"{n:<12}{dv:12.2e}{se:12.2e}{abs(dv) / se:11.3f}{ratio:11.2f}")
@@ -73,6 +77,18 @@ def main() -> int:
     worst = rows[int(np.argmax(z))][0]
     print(f"max |diff|/SE = {z.max():.3f} ({worst}), RMS {np.sqrt(np.mean(z ** 2)):.3f}, over {len(z)} parameters;"
           f" target < 0.25")
+    # the same over the first-order parameters of `evaluate`'s normalised errors (the Table-1 set)
+    ne = normalised_errors(back, orig)
+    ne_se = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
+    print(f"first-order parameters ({ne_se['n']}): max |diff|/SE {ne_se['max_abs']:.3f} ({ne_se['worst']}), "
+          f"RMS {ne_se['rms']:.3f}  [with the C3D route's own SEs: max {ne['max_abs']:.3f}]")
+    truth = run / "truth" / "parameters.json"
+    if truth.exists():       # evaluation only: how far each route is from the truth
+        t = read_json(truth)
+        for name, p in (("image route", orig), ("C3D route", back)):
+            e = normalised_errors(p, t)
+            print(f"{name}: (estimate - truth)/SE over {e['n']} first-order parameters: RMS {e['rms']:.2f}, "
+                  f"max {e['max_abs']:.2f} ({e['worst']})")
     return 0 if z.max() < 0.25 else 1
 
 
