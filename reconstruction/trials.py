@@ -1,0 +1,166 @@
+"""Static trials as a mocap system records them: labelled per-frame 3D points.
+
+A :class:`Trial` is what one static capture leaves after triangulation, frame
+by frame: ``X`` (F, n, 3) marker positions in mm in the mocap system's world
+frame, NaN where the marker was not triangulated in that frame (a gap), with
+the frame rate.  This module is format-free: the image route fills a trial
+from :class:`~reconstruction.capture.CaptureResult` (:func:`labelled_frames`)
+and keeps it as an .npz beside the capture (:func:`save_npz`, :func:`load_npz`);
+pipeline/c3d_import.py reads and writes trials as C3D.
+
+:func:`summarise` turns a trial into the per-marker records of
+``RUN/reconstruction/<capture>.json``: the mean over the frames that see the
+marker, and a covariance of that mean from the frame scatter plus a floor.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Trial", "TrialConfig", "labelled_frames", "save_npz", "load_npz", "summarise"]
+
+
+@dataclass
+class Trial:
+    """Labelled per-frame points of one static capture.
+
+    labels: (n,) marker labels; X: (F, n, 3) mm, NaN = gap; rate_hz: frame rate.
+    """
+    labels: list[str]
+    X: np.ndarray
+    rate_hz: float
+
+    def __post_init__(self) -> None:
+        self.X = np.asarray(self.X, float).reshape(-1, len(self.labels), 3)
+
+    @property
+    def frames(self) -> int:
+        return int(self.X.shape[0])
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """How a trial is summarised into one static observation per marker.
+
+    The covariance of a marker's mean over n frames is
+    ``S (1/n + common_ratio) + cov_floor_mm^2 I``, S the frame scatter (sample
+    covariance).  S / n alone holds only if the frames are independent; a real
+    system's frames share the camera calibration, the marker's centroid bias and
+    slow drifts, none of which average out.  Two floors stand for them:
+
+    common_ratio: the error common to all frames of a trial, as a fraction of one
+      frame's scatter (variance ratio; the frames' correlation is
+      common_ratio / (1 + common_ratio)).  The default 0.05 is the image route's
+      own on the rendered default scene: its systematic centroid floor
+      (sigma_sys_px 0.0075 px) against ~0.035 px of per-frame centroid noise
+      gives 0.046 (5-95 %: 0.038-0.088) over its 600 markers.  It keeps the
+      shape of the scatter (the triangulation's depth direction) and so is the
+      same fraction for every marker, whatever its views.
+    cov_floor_mm: isotropic sigma (mm) added in quadrature, for what the scatter
+      cannot show at all (a real system's calibration error, say 0.02-0.05 mm
+      for a Vicon's static repeatability); 0 by default.
+    min_frames: a trial with fewer frames is refused, a marker seen in fewer
+      frames is dropped (reported).
+    min_presence: a marker seen in fewer than this fraction of the trial's
+      frames is dropped (reported): a flickering trajectory is a ghost or a
+      marker at the edge of visibility.
+    """
+    cov_floor_mm: float = 0.0
+    common_ratio: float = 0.05
+    min_frames: int = 10
+    min_presence: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (self.cov_floor_mm >= 0 and np.isfinite(self.cov_floor_mm)):
+            raise ValueError(f"cov floor must be a finite sigma >= 0 mm, got {self.cov_floor_mm}")
+        if not (self.common_ratio >= 0 and np.isfinite(self.common_ratio)):
+            raise ValueError(f"common ratio must be a finite variance ratio >= 0, got {self.common_ratio}")
+        if self.min_frames < 2:
+            raise ValueError(f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}")
+        if not 0.0 <= self.min_presence <= 1.0:
+            raise ValueError(f"min presence must be in [0, 1], got {self.min_presence}")
+
+
+def labelled_frames(result, rate_hz: float) -> Trial:
+    """The labelled per-frame points of a reconstructed capture, as a trial.
+
+    ``result`` is a :class:`~reconstruction.capture.CaptureResult`: its
+    ``per_frame`` (F, P, 3) holds every triangulated point per frame and
+    ``points`` (P, 3) their means; a label's point is the one whose mean is the
+    label's ``xyz`` (the same float64 numbers, so the match is exact).
+    """
+    labels = sorted(result.markers)
+    P = np.asarray(result.points, float).reshape(-1, 3)
+    Xf = np.asarray(result.per_frame, float).reshape(-1, len(P), 3)
+    idx = []
+    for lab in labels:
+        hit = np.flatnonzero((P == np.asarray(result.markers[lab]["xyz"], float)).all(axis=1))
+        if len(hit) != 1:
+            raise ValueError(f"capture {result.capture!r}: label {lab!r} matches {len(hit)} reconstructed points")
+        idx.append(int(hit[0]))
+    return Trial(labels, Xf[:, idx] if idx else np.zeros((Xf.shape[0], 0, 3)), float(rate_hz))
+
+
+def save_npz(path: str | os.PathLike, trial: Trial) -> None:
+    """Atomic write of a trial as .npz (labels, X mm, rate_hz)."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".trial.", suffix=".npz", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, labels=np.array(trial.labels, dtype=str), X=trial.X, rate_hz=trial.rate_hz)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_npz(path: str | os.PathLike) -> Trial:
+    with np.load(os.fspath(path)) as d:
+        return Trial([str(s) for s in d["labels"]], d["X"], float(d["rate_hz"]))
+
+
+@dataclass
+class Summary:
+    """markers: {label: record of the reconstruction schema}; dropped: {label: reason}."""
+    markers: dict
+    dropped: dict = field(default_factory=dict)
+
+
+def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
+    """Per-marker mean, covariance of the mean and frame counts of a static trial.
+
+    For marker m seen (no gap) in n_m frames: xyz = mean of those frames;
+    cov = S_m (1 / n_m + common_ratio) + cov_floor_mm^2 I, S_m the sample
+    covariance (ddof 1) of its frames (mm^2).  n_views is None (a trial carries no per-view record)
+    and rms_px None (no image residuals).  Raises ValueError if the trial has
+    fewer than ``min_frames`` frames.
+    """
+    cfg = cfg or TrialConfig()
+    F = trial.frames
+    if F < cfg.min_frames:
+        raise ValueError(f"{F} frames, fewer than the {cfg.min_frames} a static trial needs (--min-frames)")
+    X = trial.X
+    ok = np.isfinite(X).all(axis=2)                     # (F, n)
+    n = ok.sum(axis=0)
+    need = max(cfg.min_frames, int(np.ceil(cfg.min_presence * F)))
+    Xz = np.where(ok[..., None], X, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = Xz.sum(axis=0) / n[:, None]
+        D = np.where(ok[..., None], X - mean[None], 0.0)
+        S = np.einsum("fni,fnj->nij", D, D) / np.maximum(n - 1, 1)[:, None, None]
+    cov = S * (1.0 / np.maximum(n, 1) + cfg.common_ratio)[:, None, None] + cfg.cov_floor_mm ** 2 * np.eye(3)
+    std = np.sqrt(np.maximum(np.einsum("nii->ni", S), 0.0))
+    out, dropped = {}, {}
+    for j, lab in enumerate(trial.labels):
+        if n[j] < need:
+            dropped[lab] = f"seen in {int(n[j])} of {F} frames (needs {need})"
+            continue
+        out[lab] = {"xyz": mean[j].tolist(), "cov": cov[j].tolist(), "n_views": None, "rms_px": None,
+                    "scatter_mm": std[j].tolist(), "frames": int(n[j])}
+    return Summary(dict(sorted(out.items())), dropped)
