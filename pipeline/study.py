@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
+import sys
 import time
 import zlib
 from dataclasses import asdict
@@ -33,15 +35,18 @@ from .study_tasks import Batch, analyse_draw, prepare_draw, render_batch
 # seconds per image at the reference samples, measured on this machine (mini scene):
 # only used to cut the renders into tasks of similar length
 IMAGE_SECONDS = {"manipulator": (0.8, 32), "wand": (0.05, 8), "lframe": (0.5, 256)}
-_SEED_LINE = re.compile(r"^seed\s*=\s*\d+\s*(#.*)?$", re.M)
+_SEED_LINE = re.compile(r"^seed[ \t]*=[ \t]*\d+[ \t]*(#.*)?$", re.M)
 
 
 def draw_scene_text(text: str, seed: int, path: str) -> str:
-    """The scene text with its top-level ``seed = ...`` line replaced."""
-    new, n = _SEED_LINE.subn(f"seed = {seed}", text, count=1)
+    """The scene text with its top-level ``seed = ...`` line replaced (TOML keeps the
+    top-level keys before the first table, so only that part is searched)."""
+    m = re.search(r"^\[", text, re.M)
+    head, tail = (text[:m.start()], text[m.start():]) if m else (text, "")
+    new, n = _SEED_LINE.subn(f"seed = {seed}", head, count=1)
     if n != 1:
         raise ValueError(f"{path}: no top-level 'seed = <integer>' line to replace for the draws")
-    return new
+    return new + tail
 
 
 def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int, int, Path]]:
@@ -105,14 +110,44 @@ def plan_batches(scene_path: str, samples: int | None, task_seconds: float) -> l
     return [b for b in out if b.captures]
 
 
+BLAS_THREADS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def local_cluster(workers: int, **kw):
+    """A LocalCluster of ``workers`` processes, one thread each: one render or
+    analysis per core, and a killed worker process is restarted by its nanny.
+
+    Dask starts its workers with OMP/MKL/OPENBLAS_NUM_THREADS=1; the chain's
+    results depend on the BLAS thread count in their last bits (a matrix product
+    sums in another order), so the workers keep this process's settings
+    instead, and a draw equals `prs-mocap run` on the same machine bit for bit.
+    """
+    import dask
+    from distributed import LocalCluster
+    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+           if k not in BLAS_THREADS}
+    env.update({k: os.environ[k] for k in BLAS_THREADS if k in os.environ})
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", **kw)
+
+
 def _client(scheduler: str | None, workers: int):
-    from distributed import Client, LocalCluster
+    from distributed import Client
     if scheduler:
         return Client(scheduler), None
-    # processes, one thread each: one render or analysis per core, and a killed
-    # worker process is restarted by its nanny
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
+
+
+def _follow(futures: list) -> None:
+    """Dask's progress bar on a terminal; one line per finished task otherwise (logs)."""
+    from distributed import as_completed, progress
+    if sys.stdout.isatty():
+        progress(futures, notebook=False)
+        print(flush=True)
+        return
+    for i, f in enumerate(as_completed(futures), start=1):
+        print(f"[{i}/{len(futures)}] {f.key.rsplit('-', 1)[0]}: {f.status}", flush=True)
 
 
 def run_study(scene_path: str, out: Path, draws: int, *, workers: int = 2, scheduler: str | None = None,
@@ -167,9 +202,7 @@ def run_study(scene_path: str, out: Path, draws: int, *, workers: int = 2, sched
                                           key=f"analyse-{k}-{token}", pure=False, priority=prio + 1)
                 futures += [prep, *rend, finals[k]]
             if show_progress:
-                from distributed import progress
-                progress(futures, notebook=False)
-                print(flush=True)
+                _follow(futures)
             wait(futures)
             for k, f in finals.items():
                 if f.status == "error":

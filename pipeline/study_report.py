@@ -213,7 +213,7 @@ def write_study(out: Path, rows: list[tuple[int, int, Path]], errors: dict[int, 
     for k, seed, run in rows:
         f = run / "result.json"
         if f.exists():
-            draws.append(read_json(f, "draw result"))
+            draws.append({**read_json(f, "draw result"), "draw": k})
         else:
             draws.append({"draw": k, "seed": seed, "status": "error",
                           "reason": errors.get(k, "not finished (rerun the study to finish it)")})

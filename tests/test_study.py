@@ -1,0 +1,167 @@
+"""`prs-mocap study` on a LocalCluster of 2 workers (tests/data/study_tiny.toml:
+the mini plan, as_built's tolerances, 6 cameras, low samples).
+
+- a 2-draw study equals `prs-mocap run` of each draw's scene.toml bit for bit
+  (renders, reconstructions, cameras, parameters, evaluation);
+- a rerun does nothing; a worker killed mid-render changes nothing;
+- a draw with an unreachable pose is recorded with its reason, and the study goes on.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import prs_mocap
+
+SCENE = "tests/data/study_tiny.toml"
+FIXED = ["cameras/estimated.json", "results/parameters_paper.json", "results/parameters_ml.json",
+         "results/evaluation.json", "truth/parameters.json", "truth/poses.json"]
+
+
+def result_files(run: Path) -> list[str]:
+    """Every result of a draw that must not depend on where it was computed."""
+    globs = ["renders/*/*.exr", "reconstruction/*.json", "truth/markers/*.json", "truth/visibility/*.json"]
+    return FIXED + sorted(str(p.relative_to(run)) for g in globs for p in run.glob(g))
+
+
+def assert_same_results(a: Path, b: Path) -> int:
+    files = result_files(a)
+    assert len(files) > 100 and files == result_files(b)
+    for f in files:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f"{a / f} != {b / f}"
+    return len(files)
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client
+
+    from pipeline.study import local_cluster
+    with local_cluster(2) as cluster, Client(cluster) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory, client) -> tuple[Path, dict]:
+    from pipeline.study import run_study
+    out = tmp_path_factory.mktemp("study") / "study"
+    return out, run_study(SCENE, out, 2, client=client, show_progress=False)
+
+
+def test_study_equals_serial_runs(study, tmp_path):
+    out, s = study
+    assert s["counts"] == {"ok": 2, "failed": 0, "error": 0}, s["failures"]
+    for k in range(2):
+        serial = tmp_path / f"serial-{k}"
+        p = prs_mocap("run", str(out / f"draw-{k}" / "scene.toml"), "--out", str(serial), check=False)
+        assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+        assert_same_results(serial, out / f"draw-{k}")
+    # two different builds: draw 1 is seed + 1
+    t0, t1 = (json.loads((out / f"draw-{k}" / "truth" / "parameters.json").read_text()) for k in range(2))
+    assert t0["l"] != t1["l"]
+    assert [d["seed"] for d in s["draws"]] == [2010, 2011]
+    ml = s["summary"]["methods"]["ml"]
+    # the tiny plan through 6 estimated cameras: ML within 2 mm on every point
+    # parameter (the draws gave 0.74 and 1.18 mm), the nominal model's
+    # validation error above 0.3 mm (0.5 mm, 0.3 deg build tolerances) and the
+    # calibrated one below 0.1 mm
+    assert ml["max_point_mm"]["max"] < 2.0
+    assert ml["validation"]["nominal_position_rms_mm"]["min"] > 0.3
+    assert ml["validation"]["calibrated_position_rms_mm"]["max"] < 0.1
+    assert ml["normalised_point_errors"]["n"] == 2 * 19
+    assert (out / "report.html").stat().st_size > 20000
+    tc = s["task_costs"]
+    assert tc["render_tasks"] == 2 * 3 and 0 < tc["share_outside_images"] < 1
+
+
+def test_rerun_does_only_what_is_missing(study):
+    out, _ = study
+    before = {k: (out / f"draw-{k}" / "result.json").stat().st_mtime_ns for k in range(2)}
+    p = prs_mocap("study", SCENE, "--draws", "2", "--out", str(out))
+    assert "2 done already, 0 to run" in p.stdout and "draws: 2 ok, 0 failed, 0 errors" in p.stdout
+    assert before == {k: (out / f"draw-{k}" / "result.json").stat().st_mtime_ns for k in range(2)}
+    bad = prs_mocap("study", "tests/data/mini.toml", "--draws", "2", "--out", str(out), check=False)
+    assert bad.returncode == 2 and "holds a study of another scene" in bad.stderr
+
+
+def test_killed_worker_changes_nothing(study, client, tmp_path):
+    from pipeline.study import run_study
+    ref, _ = study
+    out = tmp_path / "killed"
+    box: dict = {}
+    th = threading.Thread(target=lambda: box.setdefault("s", run_study(SCENE, out, 2, client=client,
+                                                                        show_progress=False)))
+    th.start()
+    pids = client.run(os.getpid)                    # worker address -> pid
+    victim = None
+    deadline = time.monotonic() + 600
+    while victim is None and time.monotonic() < deadline and th.is_alive():
+        # a worker in the middle of a render task that has written some of its images
+        for addr, keys in client.processing().items():
+            if any(k.startswith("render-") for k in keys) and any(out.glob("draw-*/renders/*/*.exr")):
+                victim = addr
+                break
+        time.sleep(0.2)
+    assert victim is not None, "no render task seen running"
+    os.kill(pids[victim], signal.SIGKILL)
+    th.join(timeout=1200)
+    assert not th.is_alive()
+    s = box["s"]
+    assert s["counts"] == {"ok": 2, "failed": 0, "error": 0}, s["failures"]
+    assert pids[victim] not in client.run(os.getpid).values()     # the nanny started a new worker
+    for k in range(2):
+        assert_same_results(ref / f"draw-{k}", out / f"draw-{k}")
+
+
+def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
+    from pipeline.study import run_study
+    ref, _ = study
+    # seed 2009 builds a manipulator that cannot reach validation.2 (tilt 37.9 deg
+    # beyond max_tilt_deg 30); its draw 1 is seed 2010, i.e. draw 0 of the study
+    # above, copied in as if an earlier invocation had made it
+    scene = tmp_path / "tilt.toml"
+    scene.write_text(Path(SCENE).read_text().replace("seed = 2010", "seed = 2009"))
+    out = tmp_path / "tilt"
+    shutil.copytree(ref / "draw-0", out / "draw-1")
+    kept = (out / "draw-1" / "result.json").read_bytes()
+    s = run_study(str(scene), out, 2, client=client, show_progress=False)
+    assert s["counts"] == {"ok": 1, "failed": 1, "error": 0}
+    (f,) = s["failures"]
+    assert f["draw"] == 0 and f["seed"] == 2009 and f["stage"] == "prepare"
+    assert "UnreachablePose" in f["reason"] and "max_tilt_deg" in f["reason"]
+    assert json.loads((out / "draw-0" / "result.json").read_text())["status"] == "failed"
+    assert (out / "draw-1" / "result.json").read_bytes() == kept           # not run again
+    assert s["summary"]["methods"]["ml"]["n"] == 1
+    assert "draw 0 (seed 2009) failed: prepare UnreachablePose" in (out / "report.html").read_text()
+
+
+def test_batches_cover_every_capture_once():
+    from pipeline.study import plan_batches
+    from rig.scene import load_scene
+    sc = load_scene("tests/data/mini.toml")
+    for secs in (1.0, 30.0, 1e6):
+        b = plan_batches("tests/data/mini.toml", None, secs)
+        ids = [c for x in b for c in x.captures]
+        assert len(ids) == len(set(ids)) == 1 + 3 + 9 + 2 + sc.wand.frames + 1
+    # 60 wand frames x 8 cameras at 0.05 s: 24 s, one task at 30 s, 24 tasks at 1 s
+    assert sum(x.kind == "wand" for x in plan_batches("tests/data/mini.toml", None, 30.0)) == 1
+    assert sum(x.kind == "wand" for x in plan_batches("tests/data/mini.toml", None, 1.0)) == 30
+
+
+def test_spec_and_seed_parsing():
+    from pipeline.study import draw_scene_text, parse_spec
+    assert parse_spec("0.03mm,0.01deg") == {"position_mm": 0.03, "orientation_deg": 0.01}
+    assert parse_spec("0.1mm") == {"position_mm": 0.1, "orientation_deg": None}
+    with pytest.raises(ValueError, match="--spec"):
+        parse_spec("0.1 inch")
+    assert draw_scene_text('name = "x"\nseed = 12  # base\n\n[a]\nseed = 3\n', 20, "s") == \
+        'name = "x"\nseed = 20\n\n[a]\nseed = 3\n'
+    with pytest.raises(ValueError, match="no top-level 'seed"):
+        draw_scene_text('name = "x"\n', 1, "s.toml")
