@@ -9,13 +9,18 @@
 """
 from __future__ import annotations
 
+import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 
+from calibration.api import evaluate
+from calibration.validation import geometry_from_parameters, truth_pose_errors
 from reconstruction.camera import load_cameras
+from rig.design import load_run_design
 
-from .fileio import read_json
+from .fileio import read_json, write_json
 
 
 def camera_errors(estimated: list, truth: list) -> dict:
@@ -102,3 +107,99 @@ def evaluate_run(run: Path) -> dict:
     if (run / "reconstruction").is_dir():
         out["reconstruction"] = reconstruction_errors(run)
     return out
+
+
+def normalised_errors(params: dict, truth: dict) -> dict | None:
+    """(estimate - truth) / standard error over the first-order parameters: the
+    components of A (but y, 0 by definition), S, l, r_p, and of s_p and s_r across
+    each vector (its component along itself is second order).  None without SEs."""
+    se = params.get("standard_errors")
+    if not se:
+        return None
+    z, names = [], []
+    for key in ("s_p", "s_r", "A", "S"):
+        for i in range(3):
+            est, tru, s_ = (np.asarray(d[key][i], float) for d in (params, truth, se))
+            for j in range(3):
+                if (key in ("s_p", "s_r") and j == int(np.argmax(np.abs(tru)))) or (key == "A" and j == 1):
+                    continue
+                if s_[j] > 0:
+                    z.append((est[j] - tru[j]) / s_[j])
+                    names.append(f"{key}[{i}].{'xyz'[j]}")
+    for i in range(3):
+        if se["l"][i] > 0:
+            z.append((params["l"][i] - truth["l"][i]) / se["l"][i])
+            names.append(f"l[{i}]")
+    if se["r_p"] > 0:
+        z.append((params["r_p"] - truth["r_p"]) / se["r_p"])
+        names.append("r_p")
+    z = np.asarray(z)
+    k = int(np.argmax(np.abs(z)))
+    return {"rms": float(np.sqrt(np.mean(z ** 2))), "max_abs": float(np.abs(z[k])), "worst": names[k],
+            "n": int(z.size), "per_parameter": dict(zip(names, z.round(3).tolist()))}
+
+
+def true_joint_centres(run: Path, truth: dict) -> dict[str, np.ndarray]:
+    """{capture: (3, 3) true spherical joint centres (world mm)} from truth/poses.json."""
+    poses_path = run / "truth" / "poses.json"
+    if not poses_path.exists():
+        return {}
+    b = np.asarray(truth["as_built"]["joint_platform"], float)
+    out = {}
+    for cid, bodies in read_json(poses_path, "truth poses").items():
+        if "platform" in bodies:
+            T = np.asarray(bodies["platform"], float)
+            out[cid] = b @ T[:3, :3].T + T[:3, 3]
+    return out
+
+
+def validation_against_truth(run: Path, params: dict, truth: dict) -> dict | None:
+    """Nominal and calibrated models' platform poses on the validation captures against
+    the TRUE poses (world frame), position and orientation of the joint frame."""
+    design = load_run_design(run)
+    val = [c for c in design.captures if c.kind == "validation"]
+    joints = true_joint_centres(run, truth)
+    if not val or not any(c.id in joints for c in val):
+        return None
+    models = {"nominal": design.geometry, "calibrated": geometry_from_parameters(params, design.geometry)}
+    return {k: truth_pose_errors(g, joints, val) for k, g in models.items()}
+
+
+def evaluate_all(run: Path) -> dict:
+    """Stage errors plus each method's parameter errors; writes RUN/results/evaluation.json."""
+    ev = evaluate_run(run)
+    truth_path = run / "truth" / "parameters.json"
+    if truth_path.exists():
+        truth = read_json(truth_path, "truth parameters")
+        for f in sorted((run / "results").glob("parameters_*.json")):
+            method = f.stem.removeprefix("parameters_")
+            params = read_json(f, "parameters")
+            entry = {"errors": evaluate(params, truth)}
+            if "validation" in params:
+                entry["validation"] = params["validation"]
+            ne = normalised_errors(params, truth)
+            if ne:
+                entry["normalised_error"] = ne
+            vt = validation_against_truth(run, params, truth)
+            if vt:
+                entry["validation_truth"] = vt
+            ev.setdefault("calibration", {})[method] = entry
+    write_json(run / "results" / "evaluation.json", ev)
+    return ev
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser("evaluate", help="errors of every stage against RUN/truth")
+    e.add_argument("run", type=Path)
+    e.add_argument("--json", action="store_true")
+
+    def _ev(a):
+        ev = evaluate_all(a.run)
+        if a.json:
+            print(json.dumps(ev, indent=1))
+        else:
+            from .tables import format_evaluation
+            print(format_evaluation(ev))
+        return 0
+
+    e.set_defaults(func=_ev)
