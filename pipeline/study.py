@@ -1,9 +1,9 @@
 """`prs-mocap study SCENE --draws N --out STUDY`: Monte Carlo over tolerance draws on Dask.
 
 Draw k is the scene with its seed replaced by seed + k (STUDY/draw-<k>/scene.toml),
-so it draws its own as-built manipulator, cameras and noise, and it is a whole
-`prs-mocap run` in STUDY/draw-<k>/: a later `prs-mocap run` there finds every
-stage done.  The work is a dask.distributed graph (study_tasks.py):
+so it draws its own as-built manipulator, cameras, marker gluing and noise, and
+it is a whole `prs-mocap run` in STUDY/draw-<k>/ (render, `prs-mocap analyse`,
+evaluate): a later `prs-mocap run` there finds every stage done.  The work is a dask.distributed graph (study_tasks.py):
 
     prepare-<k> ──> render-<k>-<batch> (one per batch of captures) ──> analyse-<k>
 
@@ -86,15 +86,13 @@ def plan_batches(scene_path: str, samples: int | None, task_seconds: float) -> l
     batch about ``task_seconds`` of rendering (IMAGE_SECONDS).  The same for every
     draw: capture ids come from the design, which the draws share."""
     from .calib_jobs import wand_ids
-    from .jobs import MASK_CAPTURE
     from rig.calibration_objects import LFRAME_CAPTURE
-    from rig.geometry import design_geometry
-    from rig.schedules import manipulator_captures
+    from rig.design import MASK_CAPTURE, Design
 
     scene = load_scene(scene_path)
     n_cams = len(scene.cameras.camera)
     kinds = {
-        "manipulator": ([MASK_CAPTURE] + [c.id for c in manipulator_captures(scene, design_geometry(scene))],
+        "manipulator": ([MASK_CAPTURE] + [c.id for c in Design.from_scene(scene).captures],
                         samples or scene.render.samples),
         "wand": (wand_ids(scene), samples or scene.wand.samples),
         "lframe": ([LFRAME_CAPTURE], samples or scene.lframe.samples),

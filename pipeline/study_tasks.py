@@ -10,8 +10,9 @@ by three kinds of task:
   renderer (blender/render_server.py) that the worker process keeps across tasks.
   Images already on disk are skipped; each image is written atomically by
   the renderer that made it (render_job.py).
-- ``analyse_draw``: every stage of `prs-mocap run` after rendering, marks and
-  timings as `prs-mocap run` leaves them, then RUN/result.json (atomic).
+- ``analyse_draw``: `prs-mocap analyse RUN` (it reads only RUN/renders,
+  design.toml, plan.json) and the evaluation against RUN/truth, with the stage
+  marks and timings `prs-mocap run` leaves, then RUN/result.json (atomic).
 
 A draw that fails for a reason of its own (an unreachable pose, a singular
 build, a calibration that does not converge) is not an exception here: the
@@ -45,7 +46,7 @@ RENDER_SERVER = Path(__file__).resolve().parent.parent / "blender" / "render_ser
 # what makes one draw fail on its own (its build, its poses, its data), not the study
 DRAW_ERRORS = (UnreachablePose, SceneError, ValueError, RuntimeError, ArithmeticError,
                np.linalg.LinAlgError, FileNotFoundError)
-RENDER_STAGES = ("render manipulator", "render wand and L-frame")    # names as in stage_run._stages
+RENDER_STAGES = ("render manipulator", "render wand and L-frame")    # as stage_run._render_stages
 _IMAGE_LINE = re.compile(r"^\[\d+/\d+\] \S+ (\d+\.\d+) s")
 
 
@@ -251,7 +252,7 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
                  spec: dict | None = None) -> dict:
     """Every analysis stage of one draw, then its summary in RUN/result.json."""
     from . import study_report
-    from .stage_run import run_all
+    from .stage_run import _analysis_stages, analyse
 
     run_p = Path(run)
     t0 = time.perf_counter()
@@ -274,12 +275,11 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
     with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f), \
             serial_analysis():
         try:
-            run_all(str(run_p / "scene.toml"), run_p)
+            analyse(run_p)
             status = None
         except DRAW_ERRORS as e:
             traceback.print_exc(file=f)
-            from .stage_run import _stages
-            stage = next((n for n, _ in _stages("", run_p, None, None) if not stage_mark(run_p, n).exists()), "?")
+            stage = next((n for n, _ in _analysis_stages(run_p) if not stage_mark(run_p, n).exists()), "?")
             status = failed(stage, e)
     if status is not None:
         result = {**head, **status}
