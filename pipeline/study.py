@@ -30,7 +30,7 @@ from pathlib import Path
 from rig.scene import load_scene
 
 from .fileio import read_json, write_json
-from .study_tasks import Batch, analyse_draw, prepare_draw, render_batch
+from .study_tasks import Batch, analyse_draw, prepare_draw, render_batch, renderer_cleanup
 
 # seconds per image at the reference samples, measured on this machine (mini scene):
 # only used to cut the renders into tasks of similar length
@@ -187,6 +187,7 @@ def run_study(scene_path: str, out: Path, draws: int, *, workers: int = 2, sched
             client, cluster = _client(scheduler, workers)
         try:
             print(f"dask dashboard: {client.dashboard_link}", flush=True)
+            client.register_plugin(renderer_cleanup())
             token = f"{zlib.crc32(str(out.resolve()).encode()):08x}"
             finals, futures = {}, []
             for k, seed, run in todo:

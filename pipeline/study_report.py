@@ -291,8 +291,9 @@ def _figures(out: Path, study: dict) -> list[tuple[str, Path]]:
         s = np.sqrt(np.mean(np.square(se), axis=0))
         ax.fill_between(x, -2 * s, 2 * s, step="mid", color="tab:blue", alpha=0.12, label="ML +-2 SE (RMS over draws)")
     ax.axhline(0, color="k", lw=0.5)
+    ax.set_yscale("symlog", linthresh=0.05)      # ML (0.01-0.5 mm) and paper (to mm) on one axis
     ax.set_xticks(x, names, rotation=90, fontsize=7)
-    ax.set_ylabel("estimate - truth (mm)")
+    ax.set_ylabel("estimate - truth (mm, linear within +-0.05)")
     ax.legend(fontsize=7)
     figs.append(("Parameter errors of every draw against the predicted standard errors", _save(fig, out / "figures" / "parameter_errors.png")))
 

@@ -171,6 +171,20 @@ _LOCK = threading.Lock()
 def _close_renderers() -> None:
     for r in _RENDERERS.values():
         r.close()
+    _RENDERERS.clear()
+
+
+def renderer_cleanup():
+    """A Dask worker plugin that stops this worker's warm renderers when the worker closes."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class RendererCleanup(WorkerPlugin):
+        name = "prs-mocap-renderers"
+
+        def teardown(self, worker):
+            _close_renderers()
+
+    return RendererCleanup()
 
 
 def warm_renderer(blender: str | None, threads: int | None) -> tuple[WarmRenderer, bool]:

@@ -69,11 +69,12 @@ def test_study_equals_serial_runs(study, tmp_path):
     assert [d["seed"] for d in s["draws"]] == [2010, 2011]
     ml = s["summary"]["methods"]["ml"]
     # the tiny plan through 6 estimated cameras: ML within 2 mm on every point
-    # parameter (the draws gave 0.74 and 1.18 mm), the nominal model's
-    # validation error above 0.3 mm (0.5 mm, 0.3 deg build tolerances) and the
-    # calibrated one below 0.1 mm
+    # parameter (the draws gave 0.56 and 0.59 mm); against the true platform
+    # poses, the nominal model is off by the build tolerances (0.29 and 0.75 mm
+    # RMS on these draws), the calibrated one below 0.1 mm (0.06 mm)
     assert ml["max_point_mm"]["max"] < 2.0
-    assert ml["validation"]["nominal_position_rms_mm"]["min"] > 0.3
+    assert ml["validation"]["against"] == ["true poses (world frame)"]
+    assert ml["validation"]["nominal_position_rms_mm"]["min"] > 0.2
     assert ml["validation"]["calibrated_position_rms_mm"]["max"] < 0.1
     assert ml["normalised_point_errors"]["n"] == 2 * 19
     assert (out / "report.html").stat().st_size > 20000
