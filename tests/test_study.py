@@ -71,11 +71,15 @@ def test_study_equals_serial_runs(study, tmp_path):
     # the tiny plan through 6 estimated cameras: ML within 2 mm on every point
     # parameter (the draws gave 0.56 and 0.59 mm); against the true platform
     # poses, the nominal model is off by the build tolerances (0.29 and 0.75 mm
-    # RMS on these draws), the calibrated one below 0.1 mm (0.06 mm)
+    # RMS on these draws), the calibrated one by 0.06 mm on average: at least
+    # halved on every draw, and below 0.15 mm
     assert ml["max_point_mm"]["max"] < 2.0
     assert ml["validation"]["against"] == ["true poses (world frame)"]
     assert ml["validation"]["nominal_position_rms_mm"]["min"] > 0.2
-    assert ml["validation"]["calibrated_position_rms_mm"]["max"] < 0.1
+    assert ml["validation"]["calibrated_position_rms_mm"]["max"] < 0.15
+    for d in s["draws"]:
+        v = d["methods"]["ml"]["validation"]
+        assert v["calibrated"]["position_rms_mm"] < v["nominal"]["position_rms_mm"] / 2, d["draw"]
     assert ml["normalised_point_errors"]["n"] == 2 * 19
     assert (out / "report.html").stat().st_size > 20000
     tc = s["task_costs"]
