@@ -84,8 +84,9 @@ def within_spec(val: dict | None, spec: dict | None) -> bool | None:
     return bool(ok)
 
 
-def summarise_draw(run: Path, spec: dict | None = None) -> dict:
-    """The figures of one finished draw (RUN = STUDY/draw-<k>); see the module docstring."""
+def summarise_draw(run: Path) -> dict:
+    """The figures of one finished draw (RUN = STUDY/draw-<k>); see the module docstring.
+    The yield is judged across draws (``aggregate``), against the --spec of that invocation."""
     res = run / "results"
     ev = read_json(res / "evaluation.json", "evaluation")
     truth = read_json(run / "truth" / "parameters.json", "truth parameters")
@@ -110,7 +111,6 @@ def summarise_draw(run: Path, spec: dict | None = None) -> dict:
                                               for k, s in se.items() if s > 0}
         if "normalised_error" in entry:
             rec["normalised_error"] = entry["normalised_error"]
-        rec["within_spec"] = within_spec(rec["validation"], spec)
         out["methods"][m] = rec
     cams = ev.get("cameras", {}).get("per_camera")
     if cams:
@@ -172,7 +172,7 @@ def aggregate(draws: list[dict], spec: dict | None) -> dict:
                                **{f"{stage}_{q}": _stats([v[stage][q] for v in vals])
                                   for stage in ("nominal", "calibrated")
                                   for q in ("position_rms_mm", "orientation_rms_deg")}}
-        judged = [r["within_spec"] for r in rows if r["within_spec"] is not None]
+        judged = [j for j in (within_spec(r["validation"], spec) for r in rows) if j is not None]
         if judged:
             k = sum(judged)
             a["yield"] = {"spec": spec, "within": k, "judged": len(judged), "share": k / len(judged),
@@ -363,7 +363,7 @@ def build_report(out: Path, study: dict) -> Path:
             d["draw"], d["seed"], d["status"] if d["status"] == "ok" else f"{d['status']}: {d.get('stage') or ''} {d.get('reason')}",
             _f((ms.get("ml") or {}).get("max_point_mm")), _f((ms.get("paper") or {}).get("max_point_mm")),
             f"{_f(v['nominal']['position_rms_mm'])} -> {_f(v['calibrated']['position_rms_mm'])}" if v else "-",
-            (ms.get("ml") or {}).get("within_spec"))) + "</tr>")
+            within_spec(v, study["config"].get("spec")))) + "</tr>")
     h.append("<h2>Draws</h2><table>" + "".join(rows) + "</table>")
     path = out / "report.html"
     tmp = path.with_name(".report.html.tmp")

@@ -298,7 +298,7 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
     if status is not None:
         result = {**head, **status}
     else:
-        result = {**head, "status": "ok", **study_report.summarise_draw(run_p, spec)}
+        result = {**head, "status": "ok", **study_report.summarise_draw(run_p)}
     result["analysis_s"] = round(time.perf_counter() - t0, 2)
     result["tasks"] = [{k: v for k, v in r.items() if k != "pid"} for r in renders]
     write_json(run_p / "result.json", result)
