@@ -116,25 +116,34 @@ def bench_scaling(scene: str, draws: int, out: Path) -> None:
 
 
 def estimate(study_json: Path, workers: int) -> None:
+    """Draws per hour on ``workers`` one-core workers from the recorded task costs:
+    CPU seconds where the study recorded them (a one-thread task on a free core
+    takes about its CPU time; wall times on a busy machine are inflated), else wall."""
     s = json.loads(Path(study_json).read_text())
     ok = [d for d in s["draws"] if d.get("status") == "ok" and d.get("tasks")]
     if not ok:
         print(f"{study_json}: no finished draw with task costs")
         return
-    per_draw = [sum(t["seconds"] for t in d["tasks"]) + d["analysis_s"] for d in ok]
-    renders = [sum(t["seconds"] for t in d["tasks"]) for d in ok]
-    starts = [sum(t["start_s"] for t in d["tasks"]) for d in ok]
-    outside = [sum(t["seconds"] - t["images_s"] for t in d["tasks"]) for d in ok]
-    n_tasks = statistics.median(len(d["tasks"]) + 2 for d in ok)
-    m = statistics.median(per_draw)
-    print(f"{study_json}: {len(ok)} draws; per draw (median): {m:.1f} task-seconds = renders "
-          f"{statistics.median(renders):.1f} s (outside the images {statistics.median(outside):.1f} s, "
-          f"starting renderers {statistics.median(starts):.1f} s) + analysis "
-          f"{statistics.median(d['analysis_s'] for d in ok):.1f} s, {n_tasks:.0f} tasks")
-    print(f"  share of task time starting Blender (bpy): {100 * sum(starts) / sum(per_draw):.1f} %")
-    print(f"  {workers} one-core workers, no other bound: {workers * 3600 / m:.0f} draws per hour "
-          f"(the longest task of a draw, the analysis, sets the latency: "
-          f"{max(d['analysis_s'] for d in ok):.0f} s)")
+    for key, what in (("cpu_s", "CPU"), ("seconds", "wall")):
+        if key == "cpu_s" and not all("cpu_s" in t for d in ok for t in d["tasks"]):
+            continue
+        ana = "analysis_cpu_s" if key == "cpu_s" else "analysis_s"
+        prep = [d.get("prepare_s", {}).get(key, 0.0) for d in ok]
+        rend = [sum(t[key] for t in d["tasks"]) for d in ok]
+        per_draw = [r + d[ana] + p for r, d, p in zip(rend, ok, prep)]
+        m = statistics.median(per_draw)
+        print(f"{study_json}: {len(ok)} draws, {what} seconds per draw (median) {m:.1f} = prepare "
+              f"{statistics.median(prep):.1f} + renders {statistics.median(rend):.1f} + analysis "
+              f"{statistics.median(d[ana] for d in ok):.1f}; {statistics.median(len(d['tasks']) + 2 for d in ok):.0f} "
+              f"tasks per draw")
+        print(f"  {workers} one-core workers: {workers * 3600 / m:.0f} draws per hour from {what} time "
+              f"(Dask overhead ~0.003 s per task: negligible; the analysis, one task, sets each draw's latency)")
+    starts = sum(t["start_s"] for d in ok for t in d["tasks"])
+    wall = sum(sum(t["seconds"] for t in d["tasks"]) + d["analysis_s"] for d in ok)
+    outside = sum(t["seconds"] - t["images_s"] for d in ok for t in d["tasks"])
+    print(f"  wall time starting renderers (process + bpy import): {100 * starts / wall:.1f} % of all task time; "
+          f"render-task time outside the images (job load, scene build, start): "
+          f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} %")
 
 
 def main() -> None:

@@ -199,10 +199,13 @@ def task_costs(draws: list[dict]) -> dict:
                     "render_total_s": float(sec.sum()), "images_total_s": float(img.sum()),
                     "start_total_s": float(start.sum()), "setup_total_s": float((sec - img - start).sum()),
                     "share_starting_renderer": float(start.sum() / sec.sum()),
+                    "render_cpu_total_s": float(sum(t.get("cpu_s", 0.0) for t in tasks)),
                     "share_outside_images": float((sec - img).sum() / sec.sum())})
     an = [d["analysis_s"] for d in draws if d.get("status") == "ok" and "analysis_s" in d]
     if an:
         out["analysis_task_s"] = _stats(an)
+        out["analysis_cpu_s"] = _stats([d.get("analysis_cpu_s") for d in draws
+                                        if d.get("status") == "ok" and "analysis_s" in d])
     return out
 
 
@@ -330,7 +333,7 @@ def _figures(out: Path, study: dict) -> list[tuple[str, Path]]:
         names_c = sorted({c for d in cams for c in d})
         fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
         for ax, q, unit in zip(axs, ("centre_mm", "rotation_deg"), ("mm", "deg")):
-            ax.boxplot([[d[c][q] for d in cams if c in d] for c in names_c], labels=names_c)
+            ax.boxplot([[d[c][q] for d in cams if c in d] for c in names_c], tick_labels=names_c)
             ax.set_ylabel(f"camera {q.split('_')[0]} error ({unit})")
             ax.tick_params(axis="x", labelsize=7)
         figs.append(("Spread of the camera calibration over the draws", _save(fig, out / "figures" / "cameras.png")))

@@ -80,7 +80,7 @@ def prepare_draw(run: str, batches: list[dict], samples: int | None) -> dict:
     from .truth_export import write_truth
     from rig.calibration_objects import wand_wave
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run_p = Path(run)
     try:
         scene = prepare_run(str(run_p / "scene.toml"), run_p)
@@ -104,7 +104,7 @@ def prepare_draw(run: str, batches: list[dict], samples: int | None) -> dict:
         if len(job["captures"]) != len(want):
             raise ValueError(f"{run}: batch {b.name} names captures the draw does not have")
         write_json(run_p / "jobs" / f"study_{b.name}.json", job)
-    return {"ok": True, "seconds": time.perf_counter() - t0}
+    return {"ok": True, "seconds": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
 
 # ------------------------------------------------------------------ render
@@ -142,6 +142,12 @@ class WarmRenderer:
 
     def alive(self) -> bool:
         return self.proc.poll() is None
+
+    def cpu_s(self) -> float:
+        """CPU seconds the renderer process has used so far (all its render threads)."""
+        import psutil
+        t = psutil.Process(self.proc.pid).cpu_times()
+        return t.user + t.system
 
     def render(self, job_path: Path) -> tuple[int, list[str]]:
         assert self.proc.stdin is not None
@@ -197,6 +203,13 @@ def warm_renderer(blender: str | None, threads: int | None) -> tuple[WarmRendere
     return r, True
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of this process's finished (waited-for) child processes."""
+    import resource
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def _cold_render(job_path: Path, blender: str | None) -> tuple[int, list[str]]:
     """One fresh renderer process per job (what `prs-mocap render` does)."""
     from .render import run_job
@@ -229,7 +242,9 @@ def render_batch(prep: dict, run: str, batch: dict, cameras: list[str], blender:
     renderer logs; start_s: starting the warm renderer (process start, bpy
     import) when this task had to, else 0; setup_s = seconds - images_s -
     start_s: job load and scene build, and for a cold renderer (warm False)
-    also its process start and bpy import.
+    also its process start and bpy import.  cpu_s: CPU seconds the renderer
+    spent on this task (start-up included), which a busy machine does not inflate
+    as it does the wall times.
     """
     b = Batch(**{**batch, "captures": tuple(batch["captures"])})
     out = {"batch": b.name, "kind": b.kind, "images": 0, "seconds": 0.0, "images_s": 0.0, "start_s": 0.0,
@@ -246,10 +261,13 @@ def render_batch(prep: dict, run: str, batch: dict, cameras: list[str], blender:
         if warm:
             r, started = warm_renderer(blender, threads)
             start_s = r.start_s if started else 0.0
+            c0 = 0.0 if started else r.cpu_s()
             code, lines = r.render(job_path)
+            cpu_s = r.cpu_s() - c0
         else:
+            c0 = _children_cpu_s()
             code, lines = _cold_render(job_path, blender)
-            start_s = 0.0
+            start_s, cpu_s = 0.0, _children_cpu_s() - c0
     seconds = time.perf_counter() - t0
     if code != 0:
         err = next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else "")
@@ -257,7 +275,7 @@ def render_batch(prep: dict, run: str, batch: dict, cameras: list[str], blender:
     images_s = sum(float(m.group(1)) for m in map(_IMAGE_LINE.match, lines) if m)
     n = sum(1 for ln in lines if _IMAGE_LINE.match(ln))
     return {**out, "images": n, "seconds": seconds, "images_s": images_s, "start_s": start_s,
-            "setup_s": seconds - images_s - start_s}
+            "setup_s": seconds - images_s - start_s, "cpu_s": cpu_s}
 
 
 # ------------------------------------------------------------------ analyse
@@ -269,7 +287,7 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
     from .stage_run import _analysis_stages, analyse
 
     run_p = Path(run)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time() + _children_cpu_s()
     head = {"draw": draw, "seed": seed, "pid": os.getpid()}
     if not prep.get("ok"):
         result = {**head, **{k: prep[k] for k in ("status", "stage", "reason")}}
@@ -300,6 +318,8 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
     else:
         result = {**head, "status": "ok", **study_report.summarise_draw(run_p)}
     result["analysis_s"] = round(time.perf_counter() - t0, 2)
+    result["analysis_cpu_s"] = round(time.process_time() + _children_cpu_s() - c0, 2)
+    result["prepare_s"] = {k: round(prep[k], 2) for k in ("seconds", "cpu_s") if k in prep}
     result["tasks"] = [{k: v for k, v in r.items() if k != "pid"} for r in renders]
     write_json(run_p / "result.json", result)
     return result
