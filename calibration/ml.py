@@ -330,7 +330,11 @@ def setup_problem(obs: Observations, plan: Plan, design: Geometry,
 def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | None = None,
                  start: Geometry | None = None, max_nfev: int = 200) -> MLResult:
     """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte Carlo warm start)."""
-    plan = plan or check_plan(schedule, obs, {"platform": 3, "leg": 3, "carriage": 1})
+    # a plan without Phase I (e.g. planned general poses only) starts from the design geometry
+    phases = any(c.kind == "phase1" for c in schedule) or not any(c.kind == "general" for c in schedule)
+    plan = plan or check_plan(schedule, obs, {"platform": 3, "leg": 3, "carriage": 1}, phases=phases)
+    if start is None and not plan.phase1:
+        start = design
     prob, names = setup_problem(obs, plan, design, start)
     extra_fixed = _rank_fix(prob, names)
     sol = least_squares(prob.residuals, prob.th0[prob.free], jac=prob.jacobian, method="lm",

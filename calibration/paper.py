@@ -152,5 +152,7 @@ def calibrate_paper(obs: Observations, schedule, plan: Plan | None = None) -> di
         "method": "paper",
         "session_lines": [{"point": p.tolist(), "dir": d.tolist()} for p, d in lines],
         "carriage_displacement_ref_to_home": [d.tolist() for d in disp],
+        "captures_used": len(plan.phase1) + sum(len(plan.phase2[l]) for l in (1, 2, 3)),
+        "general_captures_ignored": len(plan.general),     # the paper's phases use Phase I / II only
     }
     return out

@@ -12,7 +12,7 @@ Every message names the capture, leg or body.  Units: mm.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,14 +31,17 @@ class PlanError(ValueError):
 
 @dataclass(frozen=True)
 class Plan:
-    """The calibration captures, sorted: Phase I by index k, Phase II per session (1..3) by k."""
+    """The calibration captures, sorted: Phase I by index k, Phase II per session (1..3) by k,
+    then the general captures (any commanded q, e.g. planned by `prs-mocap plan`; used by the
+    ML and geometric fits, not by the paper's method)."""
     phase1: list[Capture]
     phase2: dict[int, list[Capture]]
     validation: list[Capture]
+    general: list[Capture] = field(default_factory=list)
 
     @property
     def calibration_captures(self) -> list[Capture]:
-        return self.phase1 + [c for l in (1, 2, 3) for c in self.phase2[l]]
+        return self.phase1 + [c for l in (1, 2, 3) for c in self.phase2[l]] + self.general
 
 
 def _index(c: Capture) -> int:
@@ -50,19 +53,28 @@ def split_schedule(schedule: list[Capture]) -> Plan:
     p2 = {l: sorted((c for c in schedule if c.kind == "phase2" and c.session == l), key=_index)
           for l in (1, 2, 3)}
     val = [c for c in schedule if c.kind == "validation"]
-    return Plan(p1, p2, val)
+    gen = sorted((c for c in schedule if c.kind == "general"), key=_index)
+    return Plan(p1, p2, val, gen)
 
 
-def check_plan(schedule: list[Capture], obs: Observations, min_markers: dict[str, int] | None = None) -> Plan:
+def check_plan(schedule: list[Capture], obs: Observations, min_markers: dict[str, int] | None = None,
+               phases: bool = True) -> Plan:
     """Validate the schedule against the observations; return the sorted plan or raise PlanError.
 
     ``min_markers``: least number of markers per body kind needed in every
     calibration capture (default 1 on carriages and legs, 1 on the platform;
-    the rigid-fit estimators ask for 3 on legs and the platform).
+    the rigid-fit estimators ask for 3 on legs and the platform).  ``phases``
+    False: the plan need not have Phase I / II (the ML fit of a general plan).
     """
     need = {"platform": 1, "leg": 1, "carriage": 1}
     need.update(min_markers or {})
     plan = split_schedule(schedule)
+    if not phases:
+        if len(plan.calibration_captures) < MIN_CAPTURES:
+            raise PlanError(f"the plan needs at least {MIN_CAPTURES} calibration captures, "
+                            f"got {len(plan.calibration_captures)}")
+        _check_markers(plan, obs, need)
+        return plan
     if len(plan.phase1) < MIN_CAPTURES:
         got = ", ".join(c.id for c in plan.phase1) or "none"
         raise PlanError(f"Phase I needs at least {MIN_CAPTURES} captures, got {len(plan.phase1)} ({got})")
@@ -72,15 +84,7 @@ def check_plan(schedule: list[Capture], obs: Observations, min_markers: dict[str
             got = ", ".join(c.id for c in s) or "none"
             raise PlanError(f"Phase II session {l} (leg {l} moving) needs at least {MIN_CAPTURES} "
                             f"captures, got {len(s)} ({got})")
-    for c in plan.calibration_captures:
-        if c.id not in obs.markers:
-            raise PlanError(f"capture {c.id}: no marker observations")
-        for body in BODIES:
-            kind = body.rstrip("123")
-            n = len(obs.labels(c.id, body))
-            if n < need[kind]:
-                raise PlanError(f"capture {c.id}: body '{body}' has {n} observed markers, "
-                                f"needs at least {need[kind]}")
+    _check_markers(plan, obs, need)
     # legs that must move: commanded and observed
     q1 = np.array([c.q for c in plan.phase1])
     for i in range(3):
@@ -95,6 +99,18 @@ def check_plan(schedule: list[Capture], obs: Observations, min_markers: dict[str
                             f"{np.ptp(ql[:, l - 1]):.3g} mm)")
         _check_observed_travel(obs, plan.phase2[l], l - 1, f"Phase II session {l}")
     return plan
+
+
+def _check_markers(plan: Plan, obs: Observations, need: dict[str, int]) -> None:
+    for c in plan.calibration_captures:
+        if c.id not in obs.markers:
+            raise PlanError(f"capture {c.id}: no marker observations")
+        for body in BODIES:
+            kind = body.rstrip("123")
+            n = len(obs.labels(c.id, body))
+            if n < need[kind]:
+                raise PlanError(f"capture {c.id}: body '{body}' has {n} observed markers, "
+                                f"needs at least {need[kind]}")
 
 
 def _check_observed_travel(obs: Observations, caps: list[Capture], i: int, where: str) -> None:

@@ -35,9 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra():
-    from . import report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct, stage_render, stage_run
+    from . import (report, stage_calibrate, stage_calibrate_cameras, stage_plan, stage_reconstruct, stage_render,
+                   stage_run)
     return [stage_render.register, stage_reconstruct.register, stage_calibrate.register,
-            stage_calibrate_cameras.register, report.register, stage_run.register]
+            stage_calibrate_cameras.register, report.register, stage_run.register, stage_plan.register]
 
 
 # stages register their sub-commands here (render, reconstruct, calibrate, ...)

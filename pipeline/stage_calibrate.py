@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from calibration.api import calibrate, evaluate
+from calibration.plan import PlanError
 from calibration.observations import load_exact_markers, load_reconstruction
 from rig.scene import load_scene
 
@@ -41,9 +42,21 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed") -> Pat
         raise ValueError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in lab.captures if c.id in seen]
-    params = calibrate(method, obs, schedule, scene)
-    params.setdefault("details", {})["markers"] = markers
     out = run / "results" / f"parameters_{method}.json"
+    skipped = run / "results" / f"skipped_{method}.json"
+    try:
+        params = calibrate(method, obs, schedule, scene)
+    except PlanError as e:
+        if method != "paper":
+            raise
+        # the paper's Phases I-III need Phase I and three Phase II sessions: say why it cannot run
+        write_json(skipped, {"method": method, "skipped": True,
+                             "reason": f"the paper's method cannot use this capture plan: {e}"})
+        out.unlink(missing_ok=True)
+        print(f"calibrate (paper): skipped: the paper's method cannot use this capture plan: {e}")
+        return skipped
+    skipped.unlink(missing_ok=True)
+    params.setdefault("details", {})["markers"] = markers
     write_json(out, params)
     return out
 

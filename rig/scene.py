@@ -87,12 +87,25 @@ class Markers:
 
 
 @dataclass(frozen=True, kw_only=True)
+class CaptureSpec:
+    """One explicitly planned static capture ([[schedule.capture]], e.g. from `prs-mocap plan`).
+
+    kind phase1 | phase2 | general; ids phase1.<k>, phase2.<leg>.<k>, general.<k>."""
+    id: str = _f()
+    kind: str = _f(choices=("phase1", "phase2", "general"))
+    q_mm: tuple[float, ...] = _f(n=3, doc="commanded actuator displacements")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Schedule:
-    """Capture plan: Phase I and II captures per session, validation poses."""
+    """Capture plan: Phase I and II captures per session, validation poses; or, when
+    ``capture`` lists captures, exactly those calibration captures (phase1_captures and
+    phase2_captures are then unused) plus the generated validation poses."""
     phase1_captures: int = _f(5, ge=1, le=200)
     phase2_captures: int = _f(5, ge=1, le=200)
     validation_captures: int = _f(5, ge=0, le=500)
     phase2_margin_mm: float = _f(0.0, ge=0, doc="kept from each end of the free leg's allowed travel")
+    capture: tuple[CaptureSpec, ...] = _f((), doc="[[schedule.capture]] tables: an explicit plan")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -295,7 +308,30 @@ def _build(cls: type, data: Any, where: str, file: str) -> Any:
     return cls(**out)
 
 
+def _check_captures(s: Scene, file: str) -> None:
+    """Explicit [[schedule.capture]] tables: known kind, id pattern of the kind, unique ids, q in travel."""
+    m, seen = s.manipulator, set()
+    for i, c in enumerate(s.schedule.capture):
+        at = f"{file}: key 'schedule.capture[{i}]"
+        if c.kind not in ("phase1", "phase2", "general"):
+            raise SceneError(f"{at}.kind': expected phase1, phase2 or general, got {c.kind!r}")
+        parts = c.id.split(".")
+        want = 3 if c.kind == "phase2" else 2
+        if (parts[0] != c.kind or len(parts) != want or not all(p.isdigit() and int(p) > 0 for p in parts[1:])
+                or (c.kind == "phase2" and parts[1] not in ("1", "2", "3"))):
+            form = "phase2.<leg 1-3>.<k>" if c.kind == "phase2" else f"{c.kind}.<k>"
+            raise SceneError(f"{at}.id': expected {form} (k >= 1), got {c.id!r}")
+        if c.id in seen:
+            raise SceneError(f"{at}.id': expected unique capture ids, got duplicate {c.id!r}")
+        seen.add(c.id)
+        for j, v in enumerate(c.q_mm):
+            if not m.q_min_mm <= v <= m.q_max_mm:
+                raise SceneError(f"{at}.q_mm[{j}]': expected within [q_min_mm, q_max_mm] = "
+                                 f"[{m.q_min_mm:g}, {m.q_max_mm:g}], got {v:g}")
+
+
 def _cross_checks(s: Scene, file: str) -> None:
+    _check_captures(s, file)
     m = s.manipulator
     if not m.q_min_mm < m.q_max_mm:
         raise SceneError(f"{file}: key 'manipulator.q_max_mm': expected > q_min_mm ({m.q_min_mm:g}), got {m.q_max_mm:g}")

@@ -6,6 +6,8 @@
   while the other two hold at q_home (mid travel).  The allowed travel is what
   the *design* model says is reachable (the operator plans with the nominal
   model), less ``phase2_margin_mm`` at each end.
+- Explicit (``[[schedule.capture]]``, e.g. written by ``prs-mocap plan``): the
+  listed calibration captures exactly (kinds phase1, phase2, general), in order.
 - Validation (``validation.k``): seeded random commanded q, kept when the
   design model reaches them inside the workspace.
 
@@ -25,7 +27,7 @@ from .scene import Scene
 
 @dataclass(frozen=True, eq=False)
 class Capture:
-    """A static capture: id, kind ('phase1'|'phase2'|'validation'), session (leg for Phase II), q (3,) mm."""
+    """A static capture: id, kind ('phase1'|'phase2'|'general'|'validation'), session (leg for Phase II), q (3,) mm."""
     id: str
     kind: str
     q: np.ndarray
@@ -101,7 +103,24 @@ def validation(scene: Scene, design: Geometry, max_draws: int = 100000) -> list[
     return out
 
 
+def explicit(scene: Scene, design: Geometry) -> list[Capture]:
+    """The scene's [[schedule.capture]] list; each q must be reachable by the design model
+    inside the workspace and singularity margins (the operator plans with the nominal model)."""
+    out = []
+    for c in scene.schedule.capture:
+        q = np.asarray(c.q_mm, float)
+        try:
+            forward(design, q)
+        except UnreachablePose as e:
+            raise UnreachablePose(f"{scene.path}: [[schedule.capture]] {c.id}: {e}") from None
+        session = int(c.id.split(".")[1]) if c.kind == "phase2" else 0
+        out.append(Capture(c.id, c.kind, q, session=session))
+    return out
+
+
 def manipulator_captures(scene: Scene, design: Geometry) -> list[Capture]:
-    """Phase I, Phase II and validation captures, numbered by animation frame (1-based)."""
-    caps = phase1(scene, design) + phase2(scene, design) + validation(scene, design)
+    """Phase I, Phase II (or the explicit [[schedule.capture]] list) and validation captures,
+    numbered by animation frame (1-based)."""
+    plan = explicit(scene, design) if scene.schedule.capture else phase1(scene, design) + phase2(scene, design)
+    caps = plan + validation(scene, design)
     return [Capture(c.id, c.kind, c.q, c.session, frame=k + 1) for k, c in enumerate(caps)]

@@ -1,0 +1,292 @@
+"""What a capture plan will tell before it is run: predicted standard errors of the ML fit.
+
+The Fisher information of the ML calibration (calibration/ml.py) for a set of
+captures (commanded q) and a marker layout, evaluated at the DESIGN geometry
+(what a user knows before the lab), with each marker's capture-mean
+covariance from the camera and sensor model of calibration/precision.py.
+The predicted standard error (Cramer-Rao bound) of every reported parameter
+and of the platform pose over the workspace follows from its inverse:
+
+- A_i, S_i: sqrt(trace) of the 3x3 block (the RMS of the distance error, mm);
+- s_p,i, s_r,i: sqrt(trace) of the unit vector's block (the RMS angle, deg);
+- l_i, r_p: mm;
+- pose: over a grid of reachable poses, the platform pose's sensitivity to
+  the parameters through the kinematics (implicit function theorem on the
+  six constraints), RMS over the grid of the position (mm) and orientation
+  (deg) error.
+
+Observability indices of the column-scaled Jacobian: condition number, O1
+(Borm & Menq) and O3 = sigma_min / sigma_max; the weakly identified
+directions are the right singular vectors of the smallest singular values,
+named by their largest parameter components.
+Units: mm, deg; world = base frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.geometry import Geometry, design_geometry, stable_rng
+from rig.kinematics import UnreachablePose, forward
+from rig.markers import MarkerSet, marker_set
+from rig.scene import Scene
+from rig.schedules import Capture
+
+from .ml import MODEL_BODIES, Problem, key_jacobian, key_names
+from .model import KIN_PER_LEG, N_KIN, MarkerLayout, build_model
+from .observations import body_of
+from .precision import CameraArrays, marker_information, nominal_cameras
+
+# target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector, deg), "scalar"
+QUANTITIES = ([(f"A_{i}", f"A[{i - 1}]", "vec") for i in (1, 2, 3)]
+              + [(f"S_{i}", f"S[{i - 1}]", "vec") for i in (1, 2, 3)]
+              + [(f"l_{i}", f"l[{i - 1}]", "scalar") for i in (1, 2, 3)]
+              + [("r_p", "r_p", "scalar")]
+              + [(f"s_p_{i}", f"s_p[{i - 1}]", "dir") for i in (1, 2, 3)]
+              + [(f"s_r_{i}", f"s_r[{i - 1}]", "dir") for i in (1, 2, 3)])
+POSE_QUANTITIES = ("pose_position", "pose_orientation")
+UNITS = {**{q: ("deg" if k == "dir" else "mm") for q, _, k in QUANTITIES},
+         "pose_position": "mm", "pose_orientation": "deg"}
+
+# issue 14's defaults: the achieved error limits; the planner asks SE <= SE_FRACTION * limit
+DEFAULT_LIMITS = {"pose_position": 0.01, "pose_orientation": 0.005, "S": 0.05, "A_1": 0.05, "A_2": 0.2,
+                  "A_3": 0.2, "l": 0.03, "r_p": 0.03, "s_p": 0.005, "s_r": 0.02}
+SE_FRACTION = 1.0 / 3.0
+POSE_GRID = 40               # reachable poses over which the pose error is averaged
+
+
+def expand_targets(limits: dict[str, float]) -> dict[str, float]:
+    """Group keys (S, l, s_p, s_r) -> per-quantity limits (S_1, S_2, ...); unknown keys raise."""
+    names = [q for q, _, _ in QUANTITIES] + list(POSE_QUANTITIES)
+    out: dict[str, float] = {}
+    for k, v in limits.items():
+        hits = [n for n in names if n == k or (n.rsplit("_", 1)[0] == k and n[-1].isdigit())]
+        if not hits:
+            raise ValueError(f"unknown target '{k}' (expected one of: {', '.join(sorted(set(DEFAULT_LIMITS) | set(names)))})")
+        if not (isinstance(v, (int, float)) and v > 0):
+            raise ValueError(f"target '{k}': expected a number > 0, got {v!r}")
+        for n in hits:
+            out[n] = float(v)
+    return out
+
+
+# ---------------------------------------------------------------- the information of a plan
+
+@dataclass
+class Setup:
+    """Design, marker layout and cameras of a scene: everything the prediction needs."""
+    scene: Scene
+    design: Geometry
+    markers: MarkerSet
+    layout: MarkerLayout
+    local: np.ndarray            # (M, 3) model markers in their body frames (design layout)
+    normals: np.ndarray          # (M, 3) stem normals in the body frames
+    cams: CameraArrays
+    sigma_sys_px: float | None = None
+    _grid: np.ndarray | None = field(default=None, repr=False)
+
+    @classmethod
+    def from_scene(cls, scene: Scene, sigma_sys_px: float | None = None) -> "Setup":
+        design = design_geometry(scene)
+        ms = marker_set(scene, design)
+        idx = [k for k, lab in enumerate(ms.labels) if body_of(lab) in MODEL_BODIES]
+        idx.sort(key=lambda k: (MODEL_BODIES.index(body_of(ms.labels[k])), int(ms.labels[k].rsplit(".", 1)[1])))
+        labs = [ms.labels[k] for k in idx]
+        layout = MarkerLayout(labs, [body_of(s) for s in labs])
+        return cls(scene, design, ms, layout, ms.local[idx], ms.normals[idx], nominal_cameras(scene), sigma_sys_px)
+
+    def problem(self, q: np.ndarray) -> Problem:
+        """The ML problem at the design for commanded q (C, 3), whitened by the modelled marker covariances."""
+        model, th = build_model(self.design, self.layout, self.design)
+        th[N_KIN:] = self.local.ravel()
+        C, M = len(q), len(self.layout.labels)
+        fixed = set(model.gauge_fixed())
+        free = np.array([k for k in range(model.n_params) if k not in fixed])
+        prob = Problem(model, np.asarray(q, float), np.zeros((C, M, 3)), np.ones((C, M), bool),
+                       np.zeros((C, M, 3, 3)), th, free)
+        R, p = prob.solve_poses(th)
+        X, _, fr = model.predict(th, R, p, prob.q)
+        nrm = np.empty_like(X)
+        for n, body in enumerate(self.layout.bodies):
+            nrm[:, n] = fr[body][0] @ self.normals[n]
+        info, _ = marker_information(self.scene, self.cams, X, nrm, self.sigma_sys_px)
+        # whitening W with W^T W = information (Cholesky of the information; zero where unseen)
+        W = np.zeros_like(info)
+        ok = np.linalg.det(info) > 0
+        W[ok] = np.transpose(np.linalg.cholesky(info[ok]), (0, 2, 1))
+        prob.W = W
+        return prob
+
+    def capture_jacobians(self, q: np.ndarray, chunk: int = 200) -> tuple[np.ndarray, Problem]:
+        """(J (C, 3M, P) whitened per capture, the problem of the first chunk) for commanded q (C, 3)."""
+        out, first = [], None
+        for s in range(0, len(q), chunk):
+            prob = self.problem(q[s:s + chunk])
+            first = first or prob
+            J = prob.jacobian_full(prob.th0)
+            out.append(J.reshape(len(prob.q), -1, J.shape[1]))
+        return np.concatenate(out), first
+
+    def pose_grid(self, n: int = POSE_GRID) -> np.ndarray:
+        """(n, 3) commanded q of seeded reachable poses spread over the workspace (design model)."""
+        if self._grid is None or len(self._grid) != n:
+            self._grid = candidate_q(self.design, n, "pose grid", self.scene.seed)
+        return self._grid
+
+    def quantity_rows(self, prob: Problem, n_grid: int = POSE_GRID) -> dict[str, np.ndarray]:
+        """Each target quantity's rows H (k, P): variance = sum of diag(H Cov H^T) (mm^2 or deg^2)."""
+        th, free, model = prob.th0, prob.free, prob.model
+        G = key_jacobian(model, th, free)
+        names = key_names()
+        rows: dict[str, np.ndarray] = {}
+        for q, key, kind in QUANTITIES:
+            if kind == "scalar":
+                ix = [names.index(key)]
+            else:
+                ix = [names.index(f"{key}.{a}") for a in "xyz"]
+            H = G[ix]
+            rows[q] = np.degrees(H) if kind == "dir" else H
+        dpose = pose_sensitivity(model, th, free, self.pose_grid(n_grid))       # (n, 6, P)
+        ng = len(dpose)
+        rows["pose_position"] = dpose[:, :3].reshape(-1, len(free)) / np.sqrt(ng)
+        rows["pose_orientation"] = np.degrees(dpose[:, 3:].reshape(-1, len(free))) / np.sqrt(ng)
+        return rows
+
+
+_CANDIDATE_CACHE: dict = {}
+
+
+def candidate_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int = 200000) -> np.ndarray:
+    """(n, 3) seeded commanded q, uniform over the travel cube, kept when the design model reaches
+    them inside the workspace and singularity margins (rig.kinematics.check_pose)."""
+    a = design.arrays
+    key = (n, tag, seed, max_draws, design.q_min, design.q_max, design.max_tilt_deg, design.min_leg_elevation_deg,
+           b"".join(np.asarray(v, float).tobytes() for v in a))
+    if key not in _CANDIDATE_CACHE:
+        _CANDIDATE_CACHE[key] = _draw_q(design, n, tag, seed, max_draws)
+    return _CANDIDATE_CACHE[key].copy()
+
+
+def _draw_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int) -> np.ndarray:
+    rng = stable_rng(seed, "experiment", tag)
+    out = []
+    for _ in range(max_draws):
+        if len(out) == n:
+            break
+        q = rng.uniform(design.q_min, design.q_max, 3)
+        try:
+            forward(design, q)
+        except UnreachablePose:
+            continue
+        out.append(q)
+    if len(out) < n:
+        raise UnreachablePose(f"only {len(out)} of {n} random commanded q are reachable ({tag})")
+    return np.array(out)
+
+
+def pose_sensitivity(model, th: np.ndarray, cols: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(n, 6, len(cols)) d (platform position mm, rotation vector rad) / d theta[cols] at commanded q.
+
+    Implicit function theorem on the six constraints g(pose, theta) = 0:
+    d xi / d theta = -(dg/dxi)^-1 dg/dtheta; marker columns are zero.
+    """
+    geom = model.geometry(th)
+    poses = [forward(geom, qq, check=False) for qq in q]
+    R = np.array([p.R for p in poses])
+    p = np.array([p.p for p in poses])
+    kin = [j for j, k in enumerate(cols) if k < N_KIN]
+    dg = np.zeros((len(q), 6, len(cols)))
+    for j in kin:
+        k = int(cols[j])
+        h = 1e-6 if (k % KIN_PER_LEG) in (3, 4, 5, 6) else 1e-4
+        tp, tm = th.copy(), th.copy()
+        tp[k] += h
+        tm[k] -= h
+        dg[:, :, j] = (model.frames(tp, R, p, q)[1] - model.frames(tm, R, p, q)[1]) / (2 * h)
+    dgx = np.empty((len(q), 6, 6))
+    for a in range(6):
+        h = 1e-4 if a < 3 else 1e-6
+        xi = np.zeros(6)
+        xi[a] = h
+        gp = model.frames(th, *model.perturb_pose(R, p, xi), q)[1]
+        gm = model.frames(th, *model.perturb_pose(R, p, -xi), q)[1]
+        dgx[:, :, a] = (gp - gm) / (2 * h)
+    return -np.linalg.solve(dgx, dg)
+
+
+# ---------------------------------------------------------------- prediction
+
+@dataclass
+class Prediction:
+    """Predicted SE per quantity, observability, weak directions, and the plan's size."""
+    se: dict[str, float]                       # quantity -> predicted SE (mm or deg)
+    observability: dict[str, float]
+    weak: list[dict]
+    n_captures: int
+    marker_sigma_mm: float                     # RMS per coordinate of the modelled marker noise
+    marker_views: float                        # mean cameras per marker
+    unseen_fraction: float                     # markers seen by fewer than 2 cameras
+
+    def to_json(self) -> dict:
+        return {"predicted_se": self.se, "units": {k: UNITS[k] for k in self.se},
+                "observability": self.observability, "weakly_identified": self.weak,
+                "n_captures": self.n_captures,
+                "marker_precision": {"sigma_per_coordinate_rms_mm": self.marker_sigma_mm,
+                                     "mean_views": self.marker_views, "unseen_fraction": self.unseen_fraction}}
+
+
+def covariance(F: np.ndarray) -> np.ndarray:
+    """Inverse of an information matrix by the SVD (pseudo-inverse on exactly zero singular values)."""
+    U, s, Vt = np.linalg.svd(F)
+    keep = s > s[0] * 1e-14
+    return (Vt[keep].T / s[keep]) @ Vt[keep]
+
+
+def se_of(cov: np.ndarray, rows: dict[str, np.ndarray]) -> dict[str, float]:
+    return {q: float(np.sqrt(max(np.einsum("ij,jk,ik->", H, cov, H), 0.0))) for q, H in rows.items()}
+
+
+def weak_directions(J: np.ndarray, names: list[str], n: int = 3, top: int = 4) -> list[dict]:
+    """The n weakest directions of the column-scaled J: singular value relative to the largest,
+    and the parameters with the largest components of the right singular vector."""
+    nrm = np.linalg.norm(J, axis=0)
+    nrm[nrm == 0] = 1.0
+    _, s, Vt = np.linalg.svd(J / nrm, full_matrices=False)
+    out = []
+    for k in range(1, n + 1):
+        v = Vt[-k]
+        order = np.argsort(-np.abs(v))[:top]
+        out.append({"relative_singular_value": float(s[-k] / s[0]),
+                    "parameters": [{"name": names[j], "component": float(v[j])} for j in order]})
+    return out
+
+
+def predict(setup: Setup, captures: list[Capture]) -> Prediction:
+    """Predicted SE of every quantity of QUANTITIES and the pose, for the calibration captures given."""
+    cal = [c for c in captures if c.kind != "validation"]
+    q = np.array([c.q for c in cal])
+    Jc, prob = setup.capture_jacobians(q)
+    J = Jc.reshape(-1, Jc.shape[-1])
+    J = J[np.any(J != 0, axis=1)]
+    cov = covariance(J.T @ J)
+    rows = setup.quantity_rows(prob)
+    nrm = np.linalg.norm(J, axis=0)
+    nrm[nrm == 0] = 1.0
+    s = np.linalg.svd(J / nrm, compute_uv=False)
+    obs = {"condition": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
+           "O1": float(np.exp(np.mean(np.log(np.maximum(s, 1e-300)))) / np.sqrt(J.shape[0])),
+           "O3": float(s[-1] / s[0]), "n_parameters": int(J.shape[1]), "n_observations": int(J.shape[0])}
+    names = [prob.model.names()[k] for k in prob.free]
+    # the modelled marker precision, for the report
+    full = setup.problem(q)
+    info = np.einsum("cmba,cmbd->cmad", full.W, full.W)
+    seen = np.linalg.det(info) > 0
+    cov_m = np.linalg.inv(info[seen])
+    sig = float(np.sqrt(np.mean(np.trace(cov_m, axis1=1, axis2=2) / 3)))
+    R, p = full.solve_poses(full.th0)
+    X, _, fr = full.model.predict(full.th0, R, p, full.q)
+    nrm_w = np.stack([fr[b][0] @ setup.normals[n] for n, b in enumerate(setup.layout.bodies)], axis=1)
+    _, views = marker_information(setup.scene, setup.cams, X, nrm_w, setup.sigma_sys_px)
+    return Prediction(se_of(cov, rows), obs, weak_directions(J, names), len(cal), sig,
+                      float(views.mean()), float(1 - seen.mean()))
