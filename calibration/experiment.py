@@ -10,10 +10,11 @@ and of the platform pose over the workspace follows from its inverse:
 - A_i, S_i: sqrt(trace) of the 3x3 block (the RMS of the distance error, mm);
 - s_p,i, s_r,i: sqrt(trace) of the unit vector's block (the RMS angle, deg);
 - l_i, r_p: mm;
-- pose: over a grid of reachable poses, the platform pose's sensitivity to
-  the parameters through the kinematics (implicit function theorem on the
-  six constraints), RMS over the grid of the position (mm) and orientation
-  (deg) error.
+- pose: over a grid of reachable poses, the sensitivity of the pose of the
+  spherical-joint triangle (centroid and least-squares rotation: a pose
+  frame free of the fit's gauge) to the parameters through the kinematics
+  (implicit function theorem on the six constraints), RMS over the grid of
+  the position (mm) and orientation (deg) error.
 
 Observability indices of the column-scaled Jacobian: condition number, O1
 (Borm & Menq) and O3 = sigma_min / sigma_max; the weakly identified
@@ -34,7 +35,7 @@ from rig.scene import Scene
 from rig.schedules import Capture
 
 from .ml import MODEL_BODIES, Problem, key_jacobian, key_names
-from .model import KIN_PER_LEG, N_KIN, MarkerLayout, build_model
+from .model import B_, KIN_PER_LEG, N_KIN, MarkerLayout, build_model
 from .observations import body_of
 from .precision import CameraArrays, marker_information, nominal_cameras
 
@@ -147,7 +148,7 @@ class Setup:
                 ix = [names.index(f"{key}.{a}") for a in "xyz"]
             H = G[ix]
             rows[q] = np.degrees(H) if kind == "dir" else H
-        dpose = pose_sensitivity(model, th, free, self.pose_grid(n_grid))       # (n, 6, P)
+        dpose = joint_frame_sensitivity(model, th, free, self.pose_grid(n_grid))   # (n, 6, P)
         ng = len(dpose)
         rows["pose_position"] = dpose[:, :3].reshape(-1, len(free)) / np.sqrt(ng)
         rows["pose_orientation"] = np.degrees(dpose[:, 3:].reshape(-1, len(free))) / np.sqrt(ng)
@@ -185,26 +186,37 @@ def _draw_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int) -> np
     return np.array(out)
 
 
-def pose_sensitivity(model, th: np.ndarray, cols: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(n, 6, len(cols)) d (platform position mm, rotation vector rad) / d theta[cols] at commanded q.
+def joint_frame_sensitivity(model, th: np.ndarray, cols: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(n, 6, len(cols)) d (centroid P mm, rotation rad) of the spherical-joint triangle / d theta[cols].
 
-    Implicit function theorem on the six constraints g(pose, theta) = 0:
-    d xi / d theta = -(dg/dxi)^-1 dg/dtheta; marker columns are zero.
+    The pose a user gets from the calibrated model at commanded q, in a frame
+    that needs no gauge: the centroid of the three joint centres S_i and the
+    least-squares rotation of the triangle (what Kabsch of the true triangle to
+    the model's gives; calibration.validation.joint_pose_errors).  The
+    platform pose follows from the implicit function theorem on the six
+    constraints g(pose, theta) = 0, d xi / d theta = -(dg/dxi)^-1 dg/dtheta, and
+    dS_i = dp + dw x (R b_i) + R db_i.  Marker columns are zero.
     """
     geom = model.geometry(th)
     poses = [forward(geom, qq, check=False) for qq in q]
     R = np.array([p.R for p in poses])
     p = np.array([p.p for p in poses])
-    kin = [j for j, k in enumerate(cols) if k < N_KIN]
-    dg = np.zeros((len(q), 6, len(cols)))
-    for j in kin:
-        k = int(cols[j])
-        h = 1e-6 if (k % KIN_PER_LEG) in (3, 4, 5, 6) else 1e-4
+    n, K = len(q), len(cols)
+    dg = np.zeros((n, 6, K))
+    db = np.zeros((3, 3, K))                                    # d b_i / d theta (platform frame)
+    for j, k in enumerate(cols):
+        k = int(k)
+        if k >= N_KIN:
+            continue
+        leg, off = divmod(k, KIN_PER_LEG)
+        if off >= B_:
+            db[leg, off - B_, j] = 1.0
+        h = 1e-6 if off in (3, 4, 5, 6) else 1e-4
         tp, tm = th.copy(), th.copy()
         tp[k] += h
         tm[k] -= h
         dg[:, :, j] = (model.frames(tp, R, p, q)[1] - model.frames(tm, R, p, q)[1]) / (2 * h)
-    dgx = np.empty((len(q), 6, 6))
+    dgx = np.empty((n, 6, 6))
     for a in range(6):
         h = 1e-4 if a < 3 else 1e-6
         xi = np.zeros(6)
@@ -212,7 +224,18 @@ def pose_sensitivity(model, th: np.ndarray, cols: np.ndarray, q: np.ndarray) -> 
         gp = model.frames(th, *model.perturb_pose(R, p, xi), q)[1]
         gm = model.frames(th, *model.perturb_pose(R, p, -xi), q)[1]
         dgx[:, :, a] = (gp - gm) / (2 * h)
-    return -np.linalg.solve(dgx, dg)
+    dxi = -np.linalg.solve(dgx, dg)                            # (n, 6, K): dp, dw
+    b = geom.joints_platform
+    Rb = np.einsum("nab,ib->nia", R, b)                        # (n, 3, 3) R b_i
+    # dS_i = dp + dw x Rb_i + R db_i   -> (n, 3 legs, 3, K)
+    dS = (dxi[:, None, :3] - np.cross(Rb[..., None], dxi[:, None, 3:], axis=2)
+          + np.einsum("nab,ibk->niak", R, db))
+    r = Rb - Rb.mean(axis=1, keepdims=True)                    # joints about their centroid
+    dP = dS.mean(axis=1)
+    d = dS - dP[:, None]
+    M = np.eye(3) * (r ** 2).sum(axis=(1, 2))[:, None, None] - np.einsum("nia,nib->nab", r, r)
+    w = np.linalg.solve(M, np.cross(r[..., None], d, axis=2).sum(axis=1))
+    return np.concatenate([dP, w], axis=1)
 
 
 # ---------------------------------------------------------------- prediction

@@ -62,3 +62,46 @@ def validate(obs: Observations, captures: list[Capture], nominal: tuple[Geometry
     """{"nominal": ..., "calibrated": ...} pose errors; each model is (geometry, platform template)."""
     val = [c for c in captures if c.kind == "validation"]
     return {"nominal": pose_errors(*nominal, obs, val), "calibrated": pose_errors(*calibrated, obs, val)}
+
+
+def joint_pose_errors(model: Geometry, truth: Geometry, q: np.ndarray) -> dict:
+    """Pose error of a model against the truth at commanded q (n, 3), in the spherical-joint frame.
+
+    The frame of the three joint centres S_i (world): their centroid and the
+    rotation that carries the true triangle onto the model's (Kabsch).  It
+    needs no gauge convention, so a calibrated model and the truth compare
+    directly in the world frame (mm, deg).  Evaluation and benchmarks only.
+    """
+    from rig.kinematics import joint_centres
+    dp, da = [], []
+    for qq in np.asarray(q, float):
+        Sm = joint_centres(model, forward(model, qq, check=False))
+        St = joint_centres(truth, forward(truth, qq, check=False))
+        R, _ = kabsch(St - St.mean(axis=0), Sm - Sm.mean(axis=0))
+        dp.append(float(np.linalg.norm(Sm.mean(axis=0) - St.mean(axis=0))))
+        da.append(float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))))
+    return {"position_mm": _summary(dp), "orientation_deg": _summary(da)}
+
+
+def geometry_from_parameters(params: dict, limits: Geometry) -> Geometry:
+    """The kinematic geometry a parameters file describes (workspace limits from ``limits``).
+
+    An ML file (its "model": the fit's own gauge; the kinematics do not depend on
+    it) or a truth file (its "as_built" extras).  Evaluation and benchmarks only.
+    """
+    from dataclasses import replace
+    from rig.geometry import LegGeometry
+    if "model" in params:
+        m = params["model"]
+        dirs, axes = m["rail_dir"], m["axis_dir"]
+    elif "as_built" in params:
+        m = params["as_built"]
+        dirs, axes = params["s_p"], params["s_r"]
+    else:
+        raise ValueError("parameters have neither an ML 'model' nor truth 'as_built' section")
+    legs = tuple(LegGeometry(rail_origin=np.asarray(m["rail_origin"][i], float), rail_dir=np.asarray(dirs[i], float),
+                             axis_dir=np.asarray(axes[i], float), leg_length=float(m["leg_length"][i]),
+                             joint_platform=np.asarray(m["joint_platform"][i], float),
+                             q_offset=float(params.get("q_offset", m.get("q_offset"))[i]))
+                 for i in range(3))
+    return replace(limits, legs=legs)

@@ -155,6 +155,11 @@ def build_report(run: Path) -> tuple[Path, Path]:
     sections.append(("Validation", _validation_rows(ev),
                      "Platform pose predicted from commanded q, against the measured pose, before (nominal) "
                      "and after (calibrated) calibration."))
+    from .report_plan import predicted_rows, skipped_note
+    rows, note = predicted_rows(run, ev)
+    sections.append(("Predicted against achieved (ML)", rows, note))
+    if skipped_note(run):
+        sections.append(("Paper's method: skipped", None, skipped_note(run)))
     figs = make_figures(run, ev)
     title = f"PRS-Mocap report: {run.name}"
     md = [f"# {title}", ""]

@@ -1,0 +1,188 @@
+"""Are `prs-mocap plan`'s predictions honest? Predicted SE against achieved ML errors.
+
+For each scene and plan (the scene's own plan and the planned scene written
+by `prs-mocap plan --targets default`), the predicted standard errors
+(calibration/experiment.py, from the camera and sensor model at the design)
+are set against the errors the ML fit achieves:
+
+- marker level: the true (as-built) marker centres plus Gaussian noise drawn
+  from the modelled per-marker covariance (the same covariances attached, as
+  the reconstruction attaches its own), over ``--seeds`` noise seeds;
+- through the images: for each finished run given with ``--runs`` (its
+  RUN/results/parameters_ml.json against RUN/truth), one render per run.
+
+Per row: normalised RMS = sqrt(mean over the quantities (A_i, S_i, l_i, r_p,
+s_p,i, s_r,i, pose position and orientation) of (achieved / predicted)^2);
+an honest prediction gives 0.7-1.4.  The pose error is against the TRUE
+poses, in the spherical-joint frame (calibration.validation.joint_pose_errors),
+over the prediction's grid of reachable poses.  Also the table of plans:
+captures, images, predicted SE per parameter group (worst of the group),
+achieved error.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_plan_predictions.py \\
+        --scenes scenes/vandriel2009.toml scenes/planned/vandriel2009_planned.toml [--seeds 3] [--runs RUN ...]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from calibration.api import calibrate, evaluate  # noqa: E402
+from calibration.experiment import DEFAULT_LIMITS, SE_FRACTION, Setup, expand_targets, predict  # noqa: E402
+from calibration.observations import from_arrays  # noqa: E402
+from calibration.precision import marker_covariances  # noqa: E402
+from calibration.validation import joint_pose_errors  # noqa: E402
+from rig.bodies import body_transforms  # noqa: E402
+from rig.geometry import Geometry, as_built_geometry, design_geometry  # noqa: E402
+from rig.kinematics import forward  # noqa: E402
+from rig.markers import marker_set  # noqa: E402
+from rig.scene import load_scene  # noqa: E402
+from rig.schedules import manipulator_captures  # noqa: E402
+from rig.truth import truth_parameters  # noqa: E402
+
+GROUPS = {"A_1": ["A_1"], "A_2,3": ["A_2", "A_3"], "S": ["S_1", "S_2", "S_3"], "l": ["l_1", "l_2", "l_3"],
+          "r_p": ["r_p"], "s_p": ["s_p_1", "s_p_2", "s_p_3"], "s_r": ["s_r_1", "s_r_2", "s_r_3"],
+          "pose_pos": ["pose_position"], "pose_ori": ["pose_orientation"]}
+
+
+def achieved(params: dict, truth: dict, model_geom: Geometry, truth_geom: Geometry, grid: np.ndarray) -> dict:
+    """Achieved error per quantity (mm, deg): distances, |l|, |r_p|, angles, pose RMS over the grid."""
+    e = evaluate(params, truth)
+    out = {}
+    for i in range(3):
+        out[f"A_{i + 1}"] = e["A_mm"][i]
+        out[f"S_{i + 1}"] = e["S_mm"][i]
+        out[f"l_{i + 1}"] = abs(e["l_mm"][i])
+        out[f"s_p_{i + 1}"] = e["s_p_deg"][i]
+        out[f"s_r_{i + 1}"] = e["s_r_deg"][i]
+    out["r_p"] = abs(e["r_p_mm"])
+    pe = joint_pose_errors(model_geom, truth_geom, grid)
+    out["pose_position"] = pe["position_mm"]["rms"]
+    out["pose_orientation"] = pe["orientation_deg"]["rms"]
+    return out
+
+
+def ml_geometry(params: dict, design: Geometry) -> Geometry:
+    """The calibrated model's geometry from a parameters_ml dict (its own gauge; kinematics are gauge-free)."""
+    from dataclasses import replace
+    from rig.geometry import LegGeometry
+    m = params["model"]
+    legs = tuple(LegGeometry(rail_origin=np.asarray(m["rail_origin"][i]), rail_dir=np.asarray(m["rail_dir"][i]),
+                             axis_dir=np.asarray(m["axis_dir"][i]), leg_length=float(m["leg_length"][i]),
+                             joint_platform=np.asarray(m["joint_platform"][i]),
+                             q_offset=float(params["q_offset"][i])) for i in range(3))
+    return replace(design, legs=legs)
+
+
+def simulated_observations(scene, setup: Setup, geom: Geometry, caps, rng: np.random.Generator):
+    """True marker centres of geom plus noise from the modelled covariance, with that covariance attached."""
+    ms = marker_set(scene, setup.design)            # glued where the design puts them (as rendered)
+    X = np.empty((len(caps), len(ms.labels), 3))
+    N = np.empty_like(X)
+    for k, c in enumerate(caps):
+        T = body_transforms(geom, c.q, forward(geom, c.q, check=False))
+        X[k] = ms.world(T)
+        for n, (body, nv) in enumerate(zip(ms.bodies, ms.normals)):
+            N[k, n] = T[body][:3, :3] @ nv
+    cov, views = marker_covariances(scene, setup.cams, X, N, setup.sigma_sys_px)
+    seen = views >= 2
+    cov = np.where(seen[..., None, None], cov, np.eye(3))
+    L = np.linalg.cholesky(cov)
+    Xn = X + np.einsum("cmab,cmb->cma", L, rng.standard_normal(X.shape))
+    obs = from_arrays([c.id for c in caps], list(ms.labels), Xn, cov)
+    for k, c in enumerate(caps):                     # markers fewer than two cameras see are not reconstructed
+        for n in np.flatnonzero(~seen[k]):
+            obs.markers[c.id].pop(ms.labels[n])
+            obs.cov[c.id].pop(ms.labels[n])
+    return obs
+
+
+def _row(name, n_caps, n_img, pred, ach):
+    lim = expand_targets(DEFAULT_LIMITS)
+    cells = []
+    for g, qs in GROUPS.items():
+        p = max(pred[q] for q in qs)
+        a = "-" if ach is None else f"{max(ach[q] for q in qs):.4f}"
+        cells.append(f"{p:.4f}{'*' if any(pred[q] > lim[q] * SE_FRACTION for q in qs) else ' '}/{a}")
+    return f"{name:34s} {n_caps:5d} {n_img:6d} " + " ".join(f"{c:>16s}" for c in cells)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenes", nargs="+", default=["scenes/vandriel2009.toml", "scenes/planned/vandriel2009_planned.toml",
+                                                    "scenes/as_built.toml", "scenes/planned/as_built_planned.toml"])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--runs", nargs="*", default=[], help="finished image runs (RUN directories)")
+    ap.add_argument("--json", help="write the figures here")
+    a = ap.parse_args(argv)
+    t0 = time.time()
+    table, norm_rows, dump = [], [], {}
+    for path in a.scenes:
+        sc = load_scene(path)
+        setup = Setup.from_scene(sc)
+        design = setup.design
+        geom = as_built_geometry(sc)
+        truth = json.loads(json.dumps(truth_parameters(geom)))
+        caps = manipulator_captures(sc, design)
+        cal = [c for c in caps if c.kind != "validation"]
+        pred = predict(setup, caps).se
+        grid = setup.pose_grid()
+        n_img = (len(caps) + 1) * len(sc.cameras.camera)
+        ratios = []
+        ach_all = []
+        for seed in range(1, a.seeds + 1):
+            obs = simulated_observations(sc, setup, geom, cal, np.random.default_rng(seed))
+            params = calibrate("ml", obs, cal, sc)
+            ach = achieved(params, truth, ml_geometry(params, design), geom, grid)
+            ach_all.append(ach)
+            ratios += [ach[q] / pred[q] for q in pred]
+        nrms = float(np.sqrt(np.mean(np.square(ratios))))
+        mean_ach = {q: float(np.sqrt(np.mean([x[q] ** 2 for x in ach_all]))) for q in pred}
+        table.append(_row(f"{Path(path).stem} (markers, {a.seeds} seeds)", len(cal), n_img, pred, mean_ach))
+        norm_rows.append((f"{Path(path).stem}: marker level, {a.seeds} noise seeds", nrms, len(ratios)))
+        dump[path] = {"predicted": pred, "achieved_rms_over_seeds": mean_ach, "normalised_rms": nrms}
+    for run in a.runs:
+        run = Path(run)
+        sc = load_scene(run / "scene.toml")
+        setup = Setup.from_scene(sc)
+        caps = manipulator_captures(sc, setup.design)
+        pred = predict(setup, caps).se
+        params = json.loads((run / "results" / "parameters_ml.json").read_text())
+        truth = json.loads((run / "truth" / "parameters.json").read_text())
+        geom = as_built_geometry(sc)
+        ach = achieved(params, truth, ml_geometry(params, setup.design), geom, setup.pose_grid())
+        ratios = [ach[q] / pred[q] for q in pred]
+        nrms = float(np.sqrt(np.mean(np.square(ratios))))
+        n_img = (len(caps) + 1) * len(sc.cameras.camera)
+        table.append(_row(f"{run.name} (images)", sum(c.kind != "validation" for c in caps), n_img, pred, ach))
+        norm_rows.append((f"{run.name}: through the images", nrms, len(ratios)))
+        lim = expand_targets(DEFAULT_LIMITS)
+        dump[str(run)] = {"predicted": pred, "achieved": ach, "normalised_rms": nrms,
+                          "within_limit": {q: ach[q] <= lim[q] for q in ach}}
+    print("Plans: predicted SE / achieved error, worst of each group (mm; deg for s_p, s_r, pose_ori); "
+          "* predicted SE above a third of the limit")
+    hdr = f"{'plan':34s} {'caps':>5s} {'images':>6s} " + " ".join(f"{g:>16s}" for g in GROUPS)
+    print(hdr)
+    print("-" * len(hdr))
+    lim = expand_targets(DEFAULT_LIMITS)
+    print(f"{'limit (issue 14)':34s} {'':5s} {'':6s} " + " ".join(f"{max(lim[q] for q in qs):>16.4f}" for qs in GROUPS.values()))
+    for r in table:
+        print(r)
+    print("\nNormalised RMS of achieved / predicted (honest: 0.7-1.4)")
+    for name, v, n in norm_rows:
+        print(f"  {name:60s} {v:.3f}  ({n} errors)")
+    print(f"({time.time() - t0:.0f} s)")
+    if a.json:
+        Path(a.json).write_text(json.dumps(dump, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
