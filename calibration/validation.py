@@ -79,7 +79,8 @@ def joint_pose_errors(model: Geometry, truth: Geometry, q: np.ndarray) -> dict:
         St = joint_centres(truth, forward(truth, qq, check=False))
         R, _ = kabsch(St - St.mean(axis=0), Sm - Sm.mean(axis=0))
         dp.append(float(np.linalg.norm(Sm.mean(axis=0) - St.mean(axis=0))))
-        da.append(float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))))
+        # angle from the chord |R - I|_F = 2 sqrt(2) sin(angle / 2): exact near zero, unlike arccos
+        da.append(float(np.degrees(2 * np.arcsin(min(np.linalg.norm(R - np.eye(3)) / np.sqrt(8.0), 1.0)))))
     return {"position_mm": _summary(dp), "orientation_deg": _summary(da)}
 
 

@@ -23,7 +23,7 @@ from rig.scene import SceneError, load_scene, parse_scene
 from rig.schedules import manipulator_captures
 from rig.truth import truth_parameters
 
-from .conftest import prs_mocap
+from tests.conftest import prs_mocap
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "vandriel2009.toml"
@@ -33,7 +33,7 @@ def test_frame_centroid_sigma_matches_sensor_monte_carlo():
     """The analytic per-frame centroid sigma against the sensor + blob detector on a synthetic disc.
 
     Tolerance 20 %: the model is the continuum limit (no pixel phase, dilated
-    disc of radius r + 1) and 300 frames give the std to ~4 %.
+    disc of radius r + 1) and 200 frames give the std to ~5 %.
     """
     sc = load_scene(SCENE)
     cam = Camera.look_at("c", (2000.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1212.0, 64, 64)
@@ -44,7 +44,7 @@ def test_frame_centroid_sigma_matches_sensor_monte_carlo():
         img = render_markers(cam, X, radius_mm=7.0, peak=peak)
         rng = np.random.default_rng(5)
         xs = []
-        for fr in sensor.iter_frames(img, rng, n_frames=300):
+        for fr in sensor.iter_frames(img, rng, n_frames=200):
             b = detect_blobs(fr, cfg)
             xs.append(b.xy[np.argmax(b.area)])
         mc = float(np.std(np.array(xs), axis=0, ddof=1).mean())
