@@ -76,43 +76,73 @@ def joint_frame(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack([x, np.cross(z, x), z]), P
 
 
-def geometry_from_parameters(params: dict, design: Geometry) -> Geometry:
-    """The manipulator a parameters file describes (mm, world).
+def _triangle_error(Sm: np.ndarray, St: np.ndarray) -> tuple[float, float]:
+    """Position (mm) and rotation (deg) of the model's joint triangle against the true one:
+    centroid distance, and the rotation carrying the true triangle onto the model's (Kabsch),
+    its angle from the chord |R - I|_F = 2 sqrt(2) sin(angle / 2) (exact near zero, unlike arccos)."""
+    R, _ = kabsch(St - St.mean(axis=0), Sm - Sm.mean(axis=0))
+    return (float(np.linalg.norm(Sm.mean(axis=0) - St.mean(axis=0))),
+            float(np.degrees(2 * np.arcsin(min(np.linalg.norm(R - np.eye(3)) / np.sqrt(8.0), 1.0)))))
 
-    With an ML "model" extra: its legs exactly.  Otherwise from the Table-1
-    parameters: rail s_p, axis s_r, the axis through A at q_min, leg length l,
-    and the joints S at home expressed in their own joint frame.
+
+def joint_pose_errors(model: Geometry, truth: Geometry, q: np.ndarray) -> dict:
+    """Pose error of a model against the truth at commanded q (n, 3), in the spherical-joint frame.
+
+    The frame of the three joint centres S_i (world): their centroid and the
+    rotation that carries the true triangle onto the model's.  It needs no gauge
+    convention, so a calibrated model and the truth compare directly in the
+    world frame (mm, deg).  Evaluation and benchmarks only.
+    """
+    from rig.kinematics import joint_centres
+    errs = [_triangle_error(joint_centres(model, forward(model, qq, check=False)),
+                            joint_centres(truth, forward(truth, qq, check=False))) for qq in np.asarray(q, float)]
+    dp, da = zip(*errs) if errs else ((), ())
+    return {"position_mm": _summary(dp), "orientation_deg": _summary(da)}
+
+
+def geometry_from_parameters(params: dict, limits: Geometry) -> Geometry:
+    """The manipulator a parameters file describes (mm, world; workspace limits from ``limits``).
+
+    An ML file (its "model": the fit's own gauge; the kinematics do not depend on
+    it), a truth file (its "as_built" extras), or Table-1 parameters alone (the
+    paper's method): rail s_p, axis s_r through A at q_min, leg length l, and the
+    joints S at home in their own joint frame.  Evaluation and benchmarks only.
     """
     from dataclasses import replace
 
-    m = params.get("model")
-    if m is not None and "rail_dir" in m:
-        legs = tuple(replace(leg, rail_origin=np.asarray(m["rail_origin"][i], float),
-                             rail_dir=np.asarray(m["rail_dir"][i], float), axis_dir=np.asarray(m["axis_dir"][i], float),
-                             leg_length=float(m["leg_length"][i]), joint_platform=np.asarray(m["joint_platform"][i], float),
-                             q_offset=float(params.get("q_offset", [0.0] * 3)[i]))
-                     for i, leg in enumerate(design.legs))
-        return replace(design, legs=legs)
+    from rig.geometry import LegGeometry
+    if "model" in params or "as_built" in params:
+        if "model" in params:
+            m = params["model"]
+            dirs, axes = m["rail_dir"], m["axis_dir"]
+        else:
+            m = params["as_built"]
+            dirs, axes = params["s_p"], params["s_r"]
+        off = params.get("q_offset", m.get("q_offset", [0.0] * 3))
+        legs = tuple(LegGeometry(rail_origin=np.asarray(m["rail_origin"][i], float), rail_dir=np.asarray(dirs[i], float),
+                                 axis_dir=np.asarray(axes[i], float), leg_length=float(m["leg_length"][i]),
+                                 joint_platform=np.asarray(m["joint_platform"][i], float), q_offset=float(off[i]))
+                     for i in range(3))
+        return replace(limits, legs=legs)
     S = np.asarray(params["S"], float)
     R, P = joint_frame(S)
     legs = []
-    for i, leg in enumerate(design.legs):
+    for i, leg in enumerate(limits.legs):
         sp, sr = np.asarray(params["s_p"][i], float), np.asarray(params["s_r"][i], float)
         sr = sr / np.linalg.norm(sr)
-        a_home = np.asarray(params["A"][i], float) + (design.q_home - design.q_min) * sp
+        a_home = np.asarray(params["A"][i], float) + (limits.q_home - limits.q_min) * sp
         centre = a_home + ((S[i] - a_home) @ sr) * sr           # foot of S on the axis at home
-        legs.append(replace(leg, rail_origin=centre - design.q_home * sp, rail_dir=sp, axis_dir=sr,
+        legs.append(replace(leg, rail_origin=centre - limits.q_home * sp, rail_dir=sp, axis_dir=sr,
                             leg_length=float(np.linalg.norm(S[i] - centre)), joint_platform=R.T @ (S[i] - P),
                             q_offset=0.0))
-    return replace(design, legs=tuple(legs))
+    return replace(limits, legs=tuple(legs))
 
 
 def truth_pose_errors(geom: Geometry, true_joints: dict[str, np.ndarray], captures: list[Capture]) -> dict:
     """Pose errors of ``geom`` against the TRUE platform poses (evaluation only).
 
-    true_joints: {capture id: (3, 3) true spherical joint centres, world mm}.  Both
-    poses are the joint frame (``joint_frame``), so no gauge enters: position of
-    the joint centroid (mm), rotation angle (deg)."""
+    true_joints: {capture id: (3, 3) true spherical joint centres, world mm}.  As
+    ``joint_pose_errors``: the spherical-joint frame, so no gauge enters."""
     dp, da, per = [], [], {}
     for c in captures:
         if c.id not in true_joints:
@@ -122,10 +152,7 @@ def truth_pose_errors(geom: Geometry, true_joints: dict[str, np.ndarray], captur
         except UnreachablePose as e:
             per[c.id] = {"error": str(e)}
             continue
-        Rp, Pp = joint_frame(pred.p + geom.joints_platform @ pred.R.T)
-        Rt, Pt = joint_frame(np.asarray(true_joints[c.id], float))
-        e_p = float(np.linalg.norm(Pp - Pt))
-        e_a = float(np.degrees(np.arccos(np.clip((np.trace(Rp.T @ Rt) - 1) / 2, -1.0, 1.0))))
+        e_p, e_a = _triangle_error(pred.p + geom.joints_platform @ pred.R.T, np.asarray(true_joints[c.id], float))
         per[c.id] = {"position_mm": e_p, "orientation_deg": e_a}
         dp.append(e_p)
         da.append(e_a)

@@ -189,6 +189,11 @@ def build_report(run: Path) -> tuple[Path, Path]:
                      "Against measured poses: the rigid fit of the model's own platform markers (no truth needed; "
                      "an error common to model and measurement cancels). Against TRUE poses: the frame of the "
                      "spherical joints from RUN/truth, in the world (L-frame) frame (evaluation only)."))
+    from .report_plan import predicted_rows, skipped_note
+    rows, note = predicted_rows(run, ev)
+    sections.append(("Predicted against achieved (ML)", rows, note))
+    if skipped_note(run):
+        sections.append(("Paper's method: skipped", None, skipped_note(run)))
     figs = make_figures(run, ev)
     title = f"PRS-Mocap report: {run.name}"
     md = [f"# {title}", ""]

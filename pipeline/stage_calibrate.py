@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from calibration.api import calibrate
+from calibration.plan import PlanError
 from calibration.observations import load_exact_markers, load_reconstruction
 from common.errors import MissingFileError, UsageError
 from rig.design import load_run_design
@@ -54,9 +55,21 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in design.captures if c.id in seen]
-    params = calibrate(method, obs, schedule, design)
-    params.setdefault("details", {}).update(inputs)
     out = run / "results" / f"parameters_{method}.json"
+    skipped = run / "results" / f"skipped_{method}.json"
+    try:
+        params = calibrate(method, obs, schedule, design)
+    except PlanError as e:
+        if method != "paper":
+            raise
+        # the paper's Phases I-III need Phase I and three Phase II sessions: say why it cannot run
+        write_json(skipped, {"method": method, "skipped": True,
+                             "reason": f"the paper's method cannot use this capture plan: {e}"})
+        out.unlink(missing_ok=True)
+        print(f"calibrate (paper): skipped: the paper's method cannot use this capture plan: {e}")
+        return skipped
+    skipped.unlink(missing_ok=True)
+    params.setdefault("details", {}).update(inputs)
     write_json(out, params)
     return out
 
