@@ -40,7 +40,8 @@ from calibration.observations import from_arrays  # noqa: E402
 from calibration.precision import marker_covariances  # noqa: E402
 from calibration.validation import joint_pose_errors  # noqa: E402
 from rig.bodies import body_transforms  # noqa: E402
-from rig.geometry import Geometry, as_built_geometry, design_geometry  # noqa: E402
+from rig.as_built import as_built_geometry  # noqa: E402
+from rig.geometry import Geometry, design_geometry  # noqa: E402
 from rig.kinematics import forward  # noqa: E402
 from rig.markers import marker_set  # noqa: E402
 from rig.scene import load_scene  # noqa: E402

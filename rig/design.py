@@ -144,7 +144,8 @@ def dump_toml(data: dict, header: str = "") -> str:
         for k, v in d.items():
             if isinstance(v, dict) or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
                 subs.append((k, v))
-            elif v is not None:
+            elif v is not None and not (isinstance(v, (list, tuple)) and not v):
+                # an empty list is left out: an empty array of tables is no tables (the default)
                 lines.append(f"{k} = {_toml_value(v)}")
         for k, v in subs:
             name = f"{prefix}.{k}" if prefix else k

@@ -18,7 +18,8 @@ from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import Camera
 from reconstruction.sensor import SensorModel
 from reconstruction.synthetic import render_markers
-from rig.geometry import as_built_geometry, design_geometry
+from rig.as_built import as_built_geometry
+from rig.geometry import design_geometry
 from rig.scene import SceneError, load_scene, parse_scene
 from rig.schedules import manipulator_captures
 from rig.truth import truth_parameters
