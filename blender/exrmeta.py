@@ -59,3 +59,41 @@ def strip_volatile(path, drop=volatile):
     with open(path, "wb") as f:
         f.write(out)
     return removed
+
+
+def read_uncompressed(path):
+    """Pixels of a single-part, uncompressed (NONE), FLOAT scanline OpenEXR file
+    as {channel: (h, w) float32}, rows from the top of the image (stdlib + numpy).
+    For the cropped region renders of render.py: cheaper than loading them as
+    Blender images."""
+    import numpy as np
+    with open(path, "rb") as f:
+        buf = f.read()
+    if buf[:4] != MAGIC or struct.unpack("<I", buf[4:8])[0] & (MULTIPART | DEEP | 0x200):
+        raise ValueError("%s: not a single-part scanline OpenEXR file" % path)
+    p, attrs = 8, {}
+    while buf[p] != 0:
+        name, p = _cstr(buf, p)
+        _typ, p = _cstr(buf, p)
+        n = struct.unpack("<i", buf[p:p + 4])[0]
+        attrs[name] = buf[p + 4:p + 4 + n]
+        p += 4 + n
+    p += 1
+    if attrs.get("compression") != b"\0":
+        raise ValueError("%s: compressed EXR (expected NONE)" % path)
+    x0, y0, x1, y1 = struct.unpack("<4i", attrs["dataWindow"])
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    chans, q, cl = [], 0, attrs["channels"]
+    while cl[q] != 0:
+        cname, q = _cstr(cl, q)
+        ptype = struct.unpack("<i", cl[q:q + 4])[0]
+        if ptype != 2:
+            raise ValueError("%s: channel %s is not FLOAT" % (path, cname))
+        q += 16
+        chans.append(cname)
+    offsets = struct.unpack("<%dQ" % h, buf[p:p + 8 * h])
+    out = np.empty((h, len(chans), w), np.float32)
+    for k, o in enumerate(offsets):       # one scanline per chunk: y, size, then channel by channel
+        y = struct.unpack("<i", buf[o:o + 4])[0] - y0
+        out[y] = np.frombuffer(buf, np.float32, len(chans) * w, o + 8).reshape(len(chans), w)
+    return {c: out[:, i] for i, c in enumerate(chans)}

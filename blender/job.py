@@ -18,6 +18,9 @@ Schema (version 1)::
       "regions": true,                    # optional (default true): render only the pixels
                                           # meshes can cover (cameras.render_regions); false
                                           # renders every image as one full frame at samples
+      "probe": true,                      # optional (default true): a parts region is rendered
+                                          # at 1 sample first and at part_samples only near its
+                                          # pixels that can reach the sensor (render.PROBE_LEVEL)
       "seed": 2009,                       # base seed; the Cycles seed of one image is
                                           # (seed + crc32("<capture>/<camera>")) mod 2**31
       "resolution": [659, 493],           # [W, H] pixels, 100 %, pixel aspect 1
@@ -196,6 +199,7 @@ def validate_job(raw, path="<job>"):
     if job["part_samples"] > job["samples"]:
         c.fail("part_samples", "%d is more than samples (%d)" % (job["part_samples"], job["samples"]))
     job["regions"] = c.boolean(raw, "regions", "", True)
+    job["probe"] = c.boolean(raw, "probe", "", True)
     job["seed"] = c.integer(raw, "seed", "", minimum=0)
     res, full = c.get(raw, "resolution", "")
     if (not isinstance(res, list) or len(res) != 2

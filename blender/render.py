@@ -120,7 +120,122 @@ def _tmp_path(out_path, tag=""):
     return os.path.join(d, ".%s%s.tmp%d.exr" % (os.path.basename(out_path), tag, os.getpid()))
 
 
-def render_regions(scene, regions, out_path, W, H):
+# The probe (render_regions, probe=True). The world is black and a pixel
+# matters only where its radiance can reach the sensor's simulation floor:
+# 0.0083 (1 e- mean at 120 e-/unit, 4 read-noise sigmas under the 10 e- floor of
+# reconstruction/sensor.py support); IR-dark parts are ~0.002, marker discs,
+# glints and strobe rings 0.1-2. So the regions are first rendered at 1 sample;
+# the pixels above half that floor, grown by PROBE_PAD_PX, are rendered again at
+# their region's samples, in tight rectangles (bit for bit the pixels of the
+# plain region render: Cycles seeds each pixel from its coordinates and sample
+# index), and every other pixel keeps its 1-sample value (< PROBE_LEVEL).
+PROBE_LEVEL = 0.004
+PROBE_PAD_PX = 3          # 1-sample pixels can miss the rim that the filter (1.5 px) and more samples reach
+# Cost of one extra Cycles call (render and crop read-back, ~6 ms CPU) in
+# pixel-samples of the manipulator scene (~0.37 us CPU each: its parts region
+# at 1 and 4 samples, small regions at 1 and 32 samples, in one process).
+PROBE_OVERHEAD_PIXEL_SAMPLES = 16000
+
+
+def _render_crop(scene, rect, n, out_path, tag, parts):
+    """Render rect = (x0, x1, y0, y1) cropped at n samples; returns (h, w, 4)
+    float32 RGBA, rows from the bottom (Blender's raster). The crop goes through
+    an uncompressed EXR read with numpy (no ZIP, no header rewrite, no Blender
+    image: ~6 ms less per region)."""
+    part = _tmp_path(out_path, tag)
+    parts.append(part)
+    scene.cycles.samples = n
+    cameras.set_border(scene, rect, scene.render.resolution_x, scene.render.resolution_y, crop=True)
+    im = scene.render.image_settings
+    codec = im.exr_codec
+    im.exr_codec = "NONE"
+    try:
+        scene.render.filepath = part
+        bpy.ops.render.render(write_still=True)
+    finally:
+        im.exr_codec = codec
+    ch = exrmeta.read_uncompressed(part)
+    os.remove(part)
+    x0, x1, y0, y1 = rect
+    if ch["R"].shape != (y1 - y0, x1 - x0):
+        raise RuntimeError("region %r of %s rendered as %r pixels" % (rect, out_path, ch["R"].shape[::-1]))
+    rgba = np.stack([ch["R"], ch["G"], ch["B"], ch["A"] if "A" in ch else np.ones_like(ch["R"])], axis=-1)
+    return rgba[::-1]
+
+
+def grow(mask, pad):
+    """Binary dilation of a (h, w) bool mask by a (2 pad + 1)^2 square."""
+    out = mask.copy()
+    for d in range(1, pad + 1):
+        out[d:] |= mask[:-d]
+        out[:-d] |= mask[d:]
+    m = out.copy()
+    for d in range(1, pad + 1):
+        out[:, d:] |= m[:, :-d]
+        out[:, :-d] |= m[:, d:]
+    return out
+
+
+def cover_rects(mask):
+    """Rectangles (x0, x1, y0, y1) (exclusive ends) covering every True pixel of
+    a (h, w) mask: recursive cuts along empty rows and columns (an XY cut), each
+    leaf shrunk to the bounding box of its pixels."""
+    out = []
+    stack = [(0, mask.shape[1], 0, mask.shape[0])]
+    while stack:
+        x0, x1, y0, y1 = stack.pop()
+        sub = mask[y0:y1, x0:x1]
+        cols = np.flatnonzero(sub.any(0))
+        if cols.size == 0:
+            continue
+        rows = np.flatnonzero(sub.any(1))
+        x0, x1, y0, y1 = x0 + cols[0], x0 + cols[-1] + 1, y0 + rows[0], y0 + rows[-1] + 1
+        gc = np.flatnonzero(np.diff(cols) > 1)
+        gr = np.flatnonzero(np.diff(rows) > 1)
+        if gc.size:
+            edges = [x0] + [x0 - cols[0] + cols[g] + 1 for g in gc] + [x1]
+            stack += [(a, b, y0, y1) for a, b in zip(edges[:-1], edges[1:])]
+        elif gr.size:
+            edges = [y0] + [y0 - rows[0] + rows[g] + 1 for g in gr] + [y1]
+            stack += [(x0, x1, a, b) for a, b in zip(edges[:-1], edges[1:])]
+        else:
+            out.append((int(x0), int(x1), int(y0), int(y1)))
+    return out
+
+
+def _edge_rects(m):
+    """cover_rects of a mask that is True only on the frame's edge, strip by strip."""
+    H, W = m.shape
+    return ([(x0, x1, 0, 1) for x0, x1, _a, _b in cover_rects(m[:1])]
+            + [(x0, x1, H - 1, H) for x0, x1, _a, _b in cover_rects(m[-1:])]
+            + [(0, 1, y0, y1) for _a, _b, y0, y1 in cover_rects(m[:, :1])]
+            + [(W - 1, W, y0, y1) for _a, _b, y0, y1 in cover_rects(m[:, -1:])])
+
+
+def probe_plan(low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OVERHEAD_PIXEL_SAMPLES):
+    """[(rect, n, mask)] to render after the 1-sample probe: for each sample
+    count n > 1 of `need` ((H, W) int, the samples each pixel's region asks for),
+    rectangles covering the pixels of that count within `pad` of a probe pixel
+    above `level` (`low`: (H, W) 1-sample radiance) or on the frame's edge; mask (h, w) bool marks the
+    rectangle's pixels that take its value (the others keep theirs)."""
+    hot = grow(low > level, pad)
+    # the frame's edge pixels: Cycles' filter gives them stray bright samples
+    # (0.009 among 0.002 on the bottom row of the default scene at 4 samples)
+    # that a 1-sample probe does not show; covered on their own (as part of the
+    # mask they would join every row and column and defeat the cuts)
+    edge = np.ones_like(hot)
+    edge[1:-1, 1:-1] = False
+    out = []
+    for n in sorted(set(np.unique(need).tolist()) - {0, 1}):
+        sel = hot & (need == n) & ~edge
+        rects = cover_rects(sel) + _edge_rects(edge & (need == n))
+        sel |= edge & (need == n)
+        rects = cameras.merge_rects(rects, overhead / n) if rects else []
+        out += [(r, n, sel[r[2]:r[3], r[0]:r[1]]) for r in rects]
+    return out
+
+
+def render_regions(scene, regions, out_path, W, H, probe=False):
     """Render the regions of cameras.render_regions (None: full frame, []: nothing
     in view) into one full-size EXR at out_path, atomically.
 
@@ -129,6 +244,11 @@ def render_regions(scene, regions, out_path, W, H):
     render is exactly 0 outside its border and every pixel's value depends only
     on its own samples, so with equal samples the result equals one render of
     the whole frame, bit for bit (tests/test_blender_render.py).
+
+    probe: every region is rendered at 1 sample first (a region inside an earlier
+    one is not rendered again), then only the pixels near the ones above
+    PROBE_LEVEL at their region's samples (probe_plan); those pixels equal the
+    plain region render bit for bit, the others keep their 1-sample value.
     """
     cy = scene.cycles
     full = cy.samples
@@ -136,7 +256,8 @@ def render_regions(scene, regions, out_path, W, H):
         regions = [(None, full)]
     elif not regions:
         regions = [((0, 1, 0, 1), full)]     # nothing in view: one black pixel keeps the file whole
-    if len(regions) == 1:
+    probe = bool(probe and regions[0][0] is not None and any(n > 1 for _r, n in regions))
+    if len(regions) == 1 and not probe:
         (rect, n), = regions
         cy.samples = n
         cameras.set_border(scene, rect, W, H)
@@ -148,22 +269,23 @@ def render_regions(scene, regions, out_path, W, H):
     parts = []
     acc = np.zeros((H, W, 4), dtype=np.float32)
     try:
-        for k, (rect, n) in enumerate(regions):
-            part = _tmp_path(out_path, ".r%d" % k)
-            parts.append(part)
-            cy.samples = n
-            cameras.set_border(scene, rect, W, H, crop=True)
-            render_one(scene, part)
-            x0, x1, y0, y1 = rect
-            img = bpy.data.images.load(part, check_existing=False)
-            try:
-                if tuple(img.size) != (x1 - x0, y1 - y0):
-                    raise RuntimeError("region %r of %s rendered as %r pixels" % (rect, out_path, tuple(img.size)))
-                buf = np.empty((y1 - y0) * (x1 - x0) * 4, dtype=np.float32)
-                img.pixels.foreach_get(buf)
-            finally:
-                bpy.data.images.remove(img)
-            acc[y0:y1, x0:x1] = buf.reshape(y1 - y0, x1 - x0, 4)
+        if probe:
+            need = np.zeros((H, W), np.int32)
+            done = []
+            for k, (rect, n) in enumerate(regions):
+                x0, x1, y0, y1 = rect
+                need[y0:y1, x0:x1] = n            # later regions win, as in the plain composite
+                if any(a0 <= x0 and x1 <= a1 and b0 <= y0 and y1 <= b1 for a0, a1, b0, b1 in done):
+                    continue
+                acc[y0:y1, x0:x1] = _render_crop(scene, rect, 1, out_path, ".p%d" % k, parts)
+                done.append(rect)
+            for k, (rect, n, m) in enumerate(probe_plan(acc[..., 0], need)):
+                x0, x1, y0, y1 = rect
+                acc[y0:y1, x0:x1][m] = _render_crop(scene, rect, n, out_path, ".r%d" % k, parts)[m]
+        else:
+            for k, (rect, n) in enumerate(regions):
+                x0, x1, y0, y1 = rect
+                acc[y0:y1, x0:x1] = _render_crop(scene, rect, n, out_path, ".r%d" % k, parts)
         img = bpy.data.images.new("composite", W, H, alpha=True, float_buffer=True)
         try:
             img.pixels.foreach_set(acc.ravel())

@@ -165,7 +165,7 @@ def run(job_path):
         W, H = job["resolution"]
         regions = (cameras.render_regions(scene, cam, cam_objs[cam], W, H, job["samples"], job["part_samples"])
                    if job["regions"] else None)
-        dt = render.timed(render.render_regions, scene, regions, out, W, H)
+        dt = render.timed(render.render_regions, scene, regions, out, W, H, job["probe"])
         render.log("%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions)))
     return 0
 
