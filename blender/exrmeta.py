@@ -97,3 +97,59 @@ def read_uncompressed(path):
         y = struct.unpack("<i", buf[o:o + 4])[0] - y0
         out[y] = np.frombuffer(buf, np.float32, len(chans) * w, o + 8).reshape(len(chans), w)
     return {c: out[:, i] for i, c in enumerate(chans)}
+
+
+def _attr(name, typ, value):
+    return name.encode() + b"\0" + typ.encode() + b"\0" + struct.pack("<i", len(value)) + value
+
+
+_ZERO_CHUNKS = {}
+
+
+def _zip_chunk(raw):
+    """OpenEXR ZIP compression of one chunk's bytes (uint8 array; ImfZip: even/odd
+    byte split, delta predictor, zlib), stored raw when that is not smaller. An
+    all-zero chunk (most of an IR image) is compressed once per size."""
+    import zlib
+    import numpy as np
+    zero = not raw.any()
+    if zero and raw.size in _ZERO_CHUNKS:
+        return _ZERO_CHUNKS[raw.size]
+    t = np.concatenate([raw[0::2], raw[1::2]])
+    d = t.copy()
+    d[1:] = t[1:] - t[:-1] + np.uint8(128)     # uint8 arithmetic wraps mod 256, as ImfZip's & 0xff
+    z = zlib.compress(d.tobytes(), 4)
+    out = z if len(z) < raw.size else raw.tobytes()
+    if zero:
+        _ZERO_CHUNKS[raw.size] = out
+    return out
+
+
+def write_rgb(path, rgb):
+    """Write (H, W, 3) float32 R, G, B (rows from the top) as a single-part ZIP
+    scanline OpenEXR file (channels B, G, R, FLOAT; the layout Blender writes),
+    stdlib + numpy. Deterministic bytes for equal pixels."""
+    import numpy as np
+    rgb = np.ascontiguousarray(rgb, dtype="<f4")
+    H, W, _ = rgb.shape
+    ch = b"".join(c + b"\0" + struct.pack("<iB3xii", 2, 0, 1, 1) for c in (b"B", b"G", b"R")) + b"\0"
+    win = struct.pack("<4i", 0, 0, W - 1, H - 1)
+    header = (MAGIC + struct.pack("<I", 2)
+              + _attr("channels", "chlist", ch) + _attr("compression", "compression", b"\x03")
+              + _attr("dataWindow", "box2i", win) + _attr("displayWindow", "box2i", win)
+              + _attr("lineOrder", "lineOrder", b"\0") + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
+              + _attr("screenWindowCenter", "v2f", struct.pack("<2f", 0.0, 0.0))
+              + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0)) + b"\0")
+    planar = rgb[:, :, ::-1].transpose(0, 2, 1)    # (H, 3, W): per line B, G, R
+    chunks = []
+    for y in range(0, H, 16):
+        raw = np.ascontiguousarray(planar[y:y + 16]).view(np.uint8).reshape(-1)
+        data = _zip_chunk(raw)
+        chunks.append(struct.pack("<ii", y, len(data)) + data)
+    pos = len(header) + 8 * len(chunks)
+    offsets = []
+    for c in chunks:
+        offsets.append(pos)
+        pos += len(c)
+    with open(path, "wb") as f:
+        f.write(header + struct.pack("<%dQ" % len(chunks), *offsets) + b"".join(chunks))

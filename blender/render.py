@@ -5,8 +5,8 @@ seed = (job seed + crc32("<capture>/<camera>")) mod 2**31, no metadata stamps an
 Cycles' render-time header fields stripped (exrmeta.py), so re-rendering an image
 gives the same bytes. EXR: float32, RGB (R = G = B), ZIP, full 659 x 493 even
 when only some regions are rendered (cropped renders composited; the rest is
-exactly 0). A composited image is written through a Blender image
-(``save_render``), so its header lacks Cycles' sample-count attribute.
+exactly 0). A composited image is written by exrmeta.write_rgb, so its header
+lacks Blender's and Cycles' attributes (software, sample count).
 """
 
 import os
@@ -235,9 +235,13 @@ def probe_plan(low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OV
     return out
 
 
+def _area(rect):
+    return (rect[1] - rect[0]) * (rect[3] - rect[2])
+
+
 def render_regions(scene, regions, out_path, W, H, probe=False):
     """Render the regions of cameras.render_regions (None: full frame, []: nothing
-    in view) into one full-size EXR at out_path, atomically.
+    in view: a black image) into one full-size EXR at out_path, atomically.
 
     Each region is rendered on its own, with its samples, and copied into the
     image in order (marker regions last, over the parts they overlap). A region
@@ -248,24 +252,17 @@ def render_regions(scene, regions, out_path, W, H, probe=False):
     probe: every region is rendered at 1 sample first (a region inside an earlier
     one is not rendered again), then only the pixels near the ones above
     PROBE_LEVEL at their region's samples (probe_plan); those pixels equal the
-    plain region render bit for bit, the others keep their 1-sample value.
+    plain region render bit for bit, the others keep their 1-sample value. Only
+    where that saves more than the extra Cycles calls cost (not a small wand).
     """
     cy = scene.cycles
     full = cy.samples
-    if regions is None:
-        regions = [(None, full)]
-    elif not regions:
-        regions = [((0, 1, 0, 1), full)]     # nothing in view: one black pixel keeps the file whole
-    probe = bool(probe and regions[0][0] is not None and any(n > 1 for _r, n in regions))
-    if len(regions) == 1 and not probe:
-        (rect, n), = regions
-        cy.samples = n
-        cameras.set_border(scene, rect, W, H)
-        try:
-            render_one(scene, out_path)
-        finally:
-            cy.samples = full
+    if regions is None:                  # one full-frame render, written by Cycles
+        cameras.set_border(scene, None, W, H)
+        render_one(scene, out_path)
         return
+    # probing pays when it saves more pixel-samples than the few extra Cycles calls cost
+    probe = bool(probe and sum(_area(r) * (n - 1) for r, n in regions) > 3 * PROBE_OVERHEAD_PIXEL_SAMPLES)
     parts = []
     acc = np.zeros((H, W, 4), dtype=np.float32)
     try:
@@ -286,15 +283,10 @@ def render_regions(scene, regions, out_path, W, H, probe=False):
             for k, (rect, n) in enumerate(regions):
                 x0, x1, y0, y1 = rect
                 acc[y0:y1, x0:x1] = _render_crop(scene, rect, n, out_path, ".r%d" % k, parts)
-        img = bpy.data.images.new("composite", W, H, alpha=True, float_buffer=True)
-        try:
-            img.pixels.foreach_set(acc.ravel())
-            tmp = _tmp_path(out_path)
-            parts.append(tmp)
-            img.save_render(tmp, scene=scene)
-        finally:
-            bpy.data.images.remove(img)
-        exrmeta.strip_volatile(tmp)
+        # written here rather than through a Blender image (~16 ms less per image)
+        tmp = _tmp_path(out_path)
+        parts.append(tmp)
+        exrmeta.write_rgb(tmp, acc[::-1, :, :3])
         os.replace(tmp, out_path)
     finally:
         cy.samples = full

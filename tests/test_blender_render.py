@@ -343,20 +343,31 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
     """Region rendering (several cropped Cycles renders composited) is exact:
     with part_samples == samples it gives the full-frame render bit for bit, and
     with part_samples = 1 every pixel near a marker still has the full samples
-    while the parts' pixels elsewhere do not."""
+    while the parts' pixels elsewhere do not. With the probe (the default), every
+    pixel that the sensor can see (full render >= 0.0083, reconstruction/sensor.py
+    support at the 0.05 floor) is the full render's bit for bit; the others stay
+    below blender/render.py PROBE_LEVEL."""
     full = tiny_job(tmp_path / "full", regions=False, write_visibility=False)
-    same = tiny_job(tmp_path / "same", write_visibility=False)
-    low = tiny_job(tmp_path / "low", part_samples=1, write_visibility=False)
+    same = tiny_job(tmp_path / "same", probe=False, write_visibility=False)
+    low = tiny_job(tmp_path / "low", part_samples=1, probe=False, write_visibility=False)
+    probed = tiny_job(tmp_path / "probed", write_visibility=False)
     run_job(runtime, full, str(tmp_path / "full"))
     p = run_job(runtime, same, str(tmp_path / "same"))
     q = run_job(runtime, low, str(tmp_path / "low"))
+    run_job(runtime, probed, str(tmp_path / "probed"))
     assert "regions," in p.stdout and "regions," in q.stdout, p.stdout   # compositing exercised
     ref, a, b = _images(full["run_dir"]), _images(same["run_dir"]), _images(low["run_dir"])
-    assert ref.keys() == a.keys() == b.keys() and len(ref) == 4
+    c = _images(probed["run_dir"])
+    assert ref.keys() == a.keys() == b.keys() == c.keys() and len(ref) == 4
     cams = bh.load_cameras(os.path.join(full["run_dir"], "truth", "cameras.json"))
     n_near = 0
+    n_seen = 0
     for (cap, cam), img in ref.items():
         assert np.array_equal(a[(cap, cam)], img), (cap, cam)
+        seen = img >= 0.0083
+        n_seen += int(seen.sum())
+        assert np.array_equal(c[(cap, cam)][seen], img[seen]), (cap, cam)
+        assert np.all(c[(cap, cam)][~seen & (c[(cap, cam)] != img)] < 0.004), (cap, cam)
         with open(os.path.join(full["run_dir"], "truth", "markers", cap + ".json")) as f:
             mk = json.load(f)["markers"]
         near = np.zeros(img.shape, bool)
@@ -370,9 +381,10 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
         n_near += int(near.sum())
         assert np.array_equal(b[(cap, cam)][near], img[near]), (cap, cam)
         assert np.all(b[(cap, cam)][img == 0] == 0)              # nothing appears where nothing is
-    assert n_near > 500
+    assert n_near > 500 and n_seen > 500
     lit = [(k, img) for k, img in ref.items()]
     assert any(not np.array_equal(b[k], img) for k, img in lit)  # the parts got 1 sample
+    assert any(not np.array_equal(c[k], img) for k, img in lit)  # the probe kept 1-sample pixels
 
 
 def test_part_samples_above_samples_rejected(tmp_path):
