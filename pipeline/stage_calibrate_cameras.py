@@ -55,8 +55,9 @@ def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floo
         except ExrError:
             out.append(None)
             continue
-        frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor))
-        b = apply_masks(detect_blobs(frame, bcfg), cam, masks)
+        pix = sensor.simulated_pixels(img, floor)
+        frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor, pixels=pix))
+        b = apply_masks(detect_blobs(frame, bcfg, candidates=pix), cam, masks)
         out.append(b.select(b.valid))
     return out
 
@@ -93,8 +94,9 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print) -> Wan
                 lf_pts.append(np.zeros((0, 2)))
                 continue
             fb = []
-            for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor):
-                b = apply_masks(detect_blobs(fr, bcfg), cam, masks)
+            pix = sensor.simulated_pixels(img, floor)
+            for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
+                b = apply_masks(detect_blobs(fr, bcfg, candidates=pix), cam, masks)
                 fb.append(b.select(b.valid))
             xy, _, _ = link_blobs(fb, 1.0, 0.5)
             with np.errstate(invalid="ignore"):

@@ -257,7 +257,7 @@ def _scratch(size: int) -> np.ndarray:
 _NB = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
 
 
-def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
+def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: np.ndarray | None = None) -> Blobs:
     """Detect marker blobs in a (H, W) float32 image (fraction of full scale).
 
     Sparse and vectorised: one full-image pass finds the pixels >= threshold
@@ -267,6 +267,11 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
     Centroid weights are I - weight_floor over the cores dilated by one pixel
     (the anti-aliased edge below the threshold is included, which removes most of
     the threshold bias of the centroid).
+
+    candidates: ascending flat pixel indices outside which the image is known to
+    be below the threshold (the sensor's simulated pixels of a sparse frame,
+    SensorModel.simulated_pixels); the full-image threshold pass is then skipped
+    and the result is identical.
     """
     cfg = cfg or BlobConfig()
     img = np.asarray(image)
@@ -277,7 +282,10 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None) -> Blobs:
     H, W = img.shape
     flat = img.reshape(-1)
     rejected = {"small": 0, "large": 0, "border": 0, "merged": 0}
-    hit = np.flatnonzero(flat >= np.float32(cfg.threshold))
+    if candidates is None:
+        hit = np.flatnonzero(flat >= np.float32(cfg.threshold))
+    else:
+        hit = candidates[flat[candidates] >= np.float32(cfg.threshold)]
     if hit.size == 0:
         b = Blobs.empty()
         b.rejected = rejected

@@ -191,7 +191,7 @@ def reconstruct_capture(
                 acc += frame.reshape(-1)
             else:
                 acc[pix] += frame.reshape(-1)[pix]
-            b = apply_masks(detect_blobs(frame, blob_cfg), cam.name, masks)
+            b = apply_masks(detect_blobs(frame, blob_cfg, candidates=pix), cam.name, masks)
             nsat += int((~b.valid).sum())
             fb.append(b.select(b.valid))
         if nsat:

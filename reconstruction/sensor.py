@@ -111,11 +111,33 @@ class SensorModel:
         n_sigma = 4: with the default read noise (2 e-) the floor (10 e-) is 5
         read-noise sigmas, so at 5 every dark pixel would qualify and the whole
         frame be simulated; a dark pixel's 4-5 sigma spike (p ~ 3e-5) is a lone
-        pixel that no blob gate accepts."""
-        mu = np.minimum(self.mean_electrons(radiance), self.full_well_e).ravel()
-        sd = np.sqrt(mu + self.read_noise_e**2)
+        pixel that no blob gate accepts.
+
+        The test is monotone in the radiance, so one float32 pass against a
+        radiance bound (a little below the exact one) picks the candidates and
+        the float64 test runs on those only: the same set, ~10x faster."""
+        r = np.asarray(radiance).ravel()
         floor_e = floor * self.max_dn / self.dn_per_e
-        return np.flatnonzero(mu + n_sigma * sd + 0.5 / self.dn_per_e >= floor_e)
+        lo, hi = 0.0, max(floor_e, 1.0) / self.electrons_per_unit + 1.0
+        if self._reaches(np.array([0.0]), floor_e, n_sigma)[0]:
+            return self._support_exact(r, floor_e, n_sigma)      # even a dark pixel can: (nearly) all
+        if not self._reaches(np.array([hi]), floor_e, n_sigma)[0]:
+            return self._support_exact(r, floor_e, n_sigma)      # bound not found (unusual model): full test
+        for _ in range(60):                 # bisection: smallest radiance that passes (float64)
+            mid = 0.5 * (lo + hi)
+            if self._reaches(np.array([mid]), floor_e, n_sigma)[0]:
+                hi = mid
+            else:
+                lo = mid
+        cand = np.flatnonzero(r >= np.float32(lo * (1 - 1e-4)))
+        return cand[self._reaches(r[cand], floor_e, n_sigma)]
+
+    def _reaches(self, r: np.ndarray, floor_e: float, n_sigma: float) -> np.ndarray:
+        mu = np.minimum(self.mean_electrons(r), self.full_well_e)
+        return mu + n_sigma * np.sqrt(mu + self.read_noise_e**2) + 0.5 / self.dn_per_e >= floor_e
+
+    def _support_exact(self, r: np.ndarray, floor_e: float, n_sigma: float) -> np.ndarray:
+        return np.flatnonzero(self._reaches(r, floor_e, n_sigma))
 
     def simulated_pixels(self, radiance: np.ndarray, floor: float | None) -> np.ndarray | None:
         """Flat indices of the pixels iter_frames(radiance, floor=floor) can make
@@ -176,5 +198,17 @@ class SensorModel:
         n_frames: int | None = None,
         floor: float | None = None,
     ) -> np.ndarray:
-        """All frames at once, (N, H, W) float32 (memory: N*H*W*4 bytes)."""
-        return np.stack([f.copy() for f in self.iter_frames(radiance, rng, n_frames, floor)])
+        """All frames at once, (N, H, W) float32 (memory: N*H*W*4 bytes); the same
+        frames, in the same random stream, as iter_frames (the sparse case fills
+        the simulated pixels of one zeroed array instead of copying full frames)."""
+        radiance = np.asarray(radiance, dtype=np.float32)
+        n = self.frames if n_frames is None else int(n_frames)
+        if floor is None or not self.noise or radiance.ndim != 2:
+            return np.stack([f.copy() for f in self.iter_frames(radiance, rng, n, floor)])
+        idx = self.support(radiance, floor)
+        lam = self.mean_electrons(radiance).ravel()[idx]
+        out = np.zeros((n, radiance.size), np.float32)
+        for done in range(0, n, 16):             # the chunks of iter_frames: same draws
+            k = min(16, n - done)
+            out[done:done + k, idx] = self._digitise(np.broadcast_to(lam, (k, lam.size)), rng)
+        return out.reshape(n, *radiance.shape)

@@ -111,3 +111,25 @@ def test_bad_image_shape():
     with pytest.raises(ValueError, match="expected a \\(H, W\\) image"):
         detect_blobs(np.zeros((3, 4, 5), np.float32))
     assert len(detect_blobs(np.zeros((493, 659), np.float32))) == 0
+
+
+def test_sparse_shortcuts_are_exact():
+    """The fast paths give exactly the plain results: support's float32 bound +
+    float64 test against the float64 test of every pixel, simulate against
+    iter_frames (same random stream), detect_blobs on the simulated pixels
+    (candidates) against the full-image threshold pass."""
+    rng = np.random.default_rng(4)
+    img = disc_image([(100.3, 200.7), (104.9, 203.1), (400.6, 100.2), (300.2, 300.9)])
+    img += (rng.random(img.shape) < 0.01) * rng.random(img.shape).astype(np.float32) * 0.05   # faint strays
+    for s in (SensorModel(), SensorModel(dark_e=3.0, read_noise_e=0.5), SensorModel(dark_e=12.0)):
+        floor_e = 0.05 * s.max_dn / s.dn_per_e
+        assert np.array_equal(s.support(img, 0.05), s._support_exact(img.ravel(), floor_e, 4.0))
+    s = SensorModel()
+    pix = s.simulated_pixels(img, 0.05)
+    frames = s.simulate(img, frame_rng(2, "cap", "cam"), n_frames=20, floor=0.05)
+    for k, f in enumerate(s.iter_frames(img, frame_rng(2, "cap", "cam"), n_frames=20, floor=0.05)):
+        assert np.array_equal(frames[k], f)
+        a, b = detect_blobs(f), detect_blobs(f, candidates=pix)
+        assert len(a) >= 3 and all(np.array_equal(getattr(a, n), getattr(b, n))
+                                   for n in ("x", "y", "area", "flux", "flags", "valid"))
+        assert a.rejected == b.rejected
