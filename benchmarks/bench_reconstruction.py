@@ -8,13 +8,26 @@ materialised from `git show` into a temporary package. Frames are interleaved
 (baseline, current, baseline, ...) so that load drift on a shared machine hits
 both alike; wall and process-CPU times are both reported (CPU time is the
 fairer figure when other processes compete for the cores). The two outputs are
-compared frame by frame (labels and 3D points).
+compared frame by frame (labels and 3D points), and each one's centroids
+against the projections of the true marker centres (isolated blobs).
 
-Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline]
+In the same run:
+- the OpenCV floor: cv2.threshold + cv2.connectedComponentsWithStats on each
+  659 x 493 sensor frame, single-threaded, interleaved image by image with
+  detect_blobs (also single-threaded) on the same frames; printed as a ratio,
+  together with detect_blobs on the sensor's simulated pixels only
+  (candidates=, the path of the reconstruct stage);
+- both cores: the current pipeline in --workers forked processes, each taking
+  every K-th 8-camera frame (frames shared copy-on-write, results are the
+  labelled points), frames/s over the wall time of the batch (a warm-up frame
+  per worker excluded) and over the workers' CPU time (the rate on free cores).
+
+Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline] [--workers K]
 """
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import importlib
 import importlib.util
 import os
@@ -31,7 +44,7 @@ sys.path.insert(0, ROOT)
 from reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
 from reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
 
-BASELINE_REV = "0a07ac8"
+BASELINE_REV = "0ad6812"   # before issue 17 (0a07ac8: before the vectorisation)
 STAGES = ("blobs", "undistort", "correspondence", "triangulation", "labelling")
 MODULES = ("__init__", "camera", "blobs", "masks", "triangulation", "correspondence", "labelling")
 
@@ -83,6 +96,88 @@ def run_frame(mods, cams, images, templates, priors, wall, cpu):
     return {lb: tri.X[i] for lb, i in res.labels.items()}
 
 
+def centroid_error(mods, cams, X, images):
+    """RMS (px) of isolated blob centroids against the projected true centres
+    (blobs within 1 px of exactly one projection, projections >= 15 px apart)."""
+    err = []
+    for cam, im in zip(cams, images):
+        uv = cam.project(X)
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1) + np.eye(len(uv)) * 1e9
+        iso = uv[d.min(1) > 15]
+        b = mods["blobs"].detect_blobs(im)
+        if len(b) and len(iso):
+            e = np.linalg.norm(b.xy[None] - iso[:, None], axis=-1)
+            k = e.argmin(1)
+            ok = e[np.arange(len(iso)), k] < 1.0
+            err += list(e[np.arange(len(iso)), k][ok])
+    return float(np.sqrt(np.mean(np.square(err)))), len(err)
+
+
+def floor_ratio(cams, frames, n, pix):
+    """Per image ms of the OpenCV floor and of detect_blobs (full frame, and on
+    the simulated pixels), single-threaded, interleaved on the same frames."""
+    import cv2
+    from reconstruction.blobs import BlobConfig, detect_blobs
+    thr = BlobConfig().threshold
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+
+    def floor(im):
+        _, b = cv2.threshold(im, thr, 255, cv2.THRESH_BINARY)
+        return cv2.connectedComponentsWithStats(b.astype(np.uint8), connectivity=8)
+
+    fns = {"floor": floor, "detect": detect_blobs}
+    t = dict.fromkeys(list(fns) + ["detect (candidates)"], 0.0)
+    for f in range(n):
+        for c in cams:
+            im = frames[c.name][f]
+            for k, fn in fns.items():
+                c0 = time.process_time()
+                fn(im)
+                t[k] += time.process_time() - c0
+            c0 = time.process_time()
+            detect_blobs(im, candidates=pix[c.name])
+            t["detect (candidates)"] += time.process_time() - c0
+    cv2.setNumThreads(threads)
+    m = n * len(cams)
+    print(f"blob detection per 659x493 image, single-threaded CPU: OpenCV floor (threshold + "
+          f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms, detect_blobs {1e3 * t['detect'] / m:.3f} ms "
+          f"({t['detect'] / t['floor']:.2f}x the floor), on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
+          f"({t['detect (candidates)'] / t['floor']:.2f}x)")
+
+
+_SHARED: dict = {}    # the frames etc. of the parallel run, inherited by the forked workers
+
+
+def _worker_frames(idx):
+    import cv2
+    cv2.setNumThreads(1)          # one core per worker: no cv2 thread pool competing with the other worker
+    x = _SHARED
+    c0 = time.process_time()
+    out = []
+    wall = dict.fromkeys(STAGES, 0.0)
+    cpu = dict.fromkeys(STAGES, 0.0)
+    for f in idx:
+        out.append(len(run_frame(x["mods"], x["cams"], [x["frames"][c.name][f] for c in x["cams"]],
+                                 x["templates"], x["priors"], wall, cpu)))
+    return out, time.process_time() - c0
+
+
+def parallel(workers, cams, frames, n, templates, priors):
+    """Frames/s of the current pipeline over `workers` forked processes."""
+    _SHARED.update(mods=current(), cams=cams, frames=frames, templates=templates, priors=priors)
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(workers) as pool:
+        pool.map(_worker_frames, [[0]] * workers, chunksize=1)          # warm-up: imports, caches
+        t0 = time.perf_counter()
+        res = pool.map(_worker_frames, [list(range(w, n, workers)) for w in range(workers)], chunksize=1)
+        wall = time.perf_counter() - t0
+    cpu = sum(c for _o, c in res)
+    print(f"{workers} worker processes (each every {workers}th 8-camera frame, cv2 single-threaded): "
+          f"{n / wall:.1f} frames/s wall, {workers * n / cpu:.1f} frames/s on {workers} free cores "
+          f"(CPU {1e3 * cpu / n:.2f} ms per frame); load average {os.getloadavg()[0]:.1f}")
+
+
 def report(name, n, wall, cpu):
     tw, tc = sum(wall.values()), sum(cpu.values())
     print(f"{name}: {n / tw:7.1f} frames/s wall, {n / tc:7.1f} frames/s CPU "
@@ -97,6 +192,7 @@ def main(argv=None):
     ap.add_argument("n", nargs="?", type=int, default=20, help="multi-camera frames (default 20)")
     ap.add_argument("--baseline", default=BASELINE_REV, help=f"git revision to compare with (default {BASELINE_REV})")
     ap.add_argument("--no-baseline", action="store_true", help="time the current package only")
+    ap.add_argument("--workers", type=int, default=2, help="processes of the parallel run (default 2; 0: none)")
     a = ap.parse_args(argv)
     n = a.n
     cams = camera_ring()
@@ -106,8 +202,12 @@ def main(argv=None):
     priors = {lb: p for t in templates.values() for lb, p in t.items()}
     sensor = SensorModel()
     t0 = time.perf_counter()
-    frames = {c.name: sensor.simulate(render_markers(c, X), frame_rng(0, "bench", c.name), n, floor=0.05) for c in cams}
+    rad = {c.name: render_markers(c, X) for c in cams}
+    c0 = time.process_time()
+    frames = {c.name: sensor.simulate(rad[c.name], frame_rng(0, "bench", c.name), n, floor=0.05) for c in cams}
     t_sim = (time.perf_counter() - t0) / n
+    c_sim = (time.process_time() - c0) / n
+    pix = {c.name: sensor.simulated_pixels(rad[c.name], 0.05) for c in cams}
     runs = {"current": current()}
     if not a.no_baseline:
         tmp = tempfile.mkdtemp(prefix="bench_recon_")
@@ -139,7 +239,14 @@ def main(argv=None):
         tw1, tc1 = tot["current"]
         print(f"speed-up: {tw0 / tw1:.1f}x wall, {tc0 / tc1:.1f}x CPU; per stage (CPU): "
               + ", ".join(f"{k} {cpu[base][k] / max(cpu['current'][k], 1e-12):.1f}x" for k in STAGES))
-    print(f"(sensor simulation, not part of the camera pipeline: {1e3 * t_sim:.1f} ms per 8-camera frame)")
+    for k, mods in runs.items():
+        e, m = centroid_error(mods, cams, X, [frames[c.name][0] for c in cams])
+        print(f"{k}: centroid error vs the projected true centres {e:.4f} px RMS over {m} isolated blobs (frame 0)")
+    floor_ratio(cams, frames, min(n, 10), pix)
+    if a.workers > 1:
+        parallel(a.workers, cams, frames, n, templates, priors)
+    print(f"(sensor simulation, not part of the camera pipeline: {1e3 * t_sim:.1f} ms wall, "
+          f"{1e3 * c_sim:.1f} ms CPU per 8-camera frame)")
 
 
 if __name__ == "__main__":
