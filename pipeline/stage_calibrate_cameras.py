@@ -63,8 +63,9 @@ def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floo
             out.append(None)
             problems.append(str(e))
             continue
-        frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor))
-        out.append(detect_blobs(frame, bcfg))
+        pix = sensor.simulated_pixels(img, floor)
+        frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor, pixels=pix))
+        out.append(detect_blobs(frame, bcfg, candidates=pix))
     return out, problems
 
 
@@ -123,8 +124,9 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
                 lf_pts.append(np.zeros((0, 2)))
                 continue
             fb = []
-            for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor):
-                b = apply_masks(detect_blobs(fr, bcfg), cam, masks)
+            pix = sensor.simulated_pixels(img, floor)
+            for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
+                b = apply_masks(detect_blobs(fr, bcfg, candidates=pix), cam, masks)
                 fb.append(b.select(b.valid))
             xy, _, _ = link_blobs(fb, 1.0, 0.5)
             with np.errstate(invalid="ignore"):
