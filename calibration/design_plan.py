@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.errors import UsageError
 from rig.geometry import Geometry
 from rig.scene import Scene
 from rig.schedules import Capture, phase2_travel
@@ -148,7 +149,7 @@ def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,
         if best is None or key < (not best.met, best.needed_captures, best.leg_markers):
             best = res
     if best is None:
-        raise ValueError(f"no leg marker count of {list(leg_options)} can be placed: "
+        raise UsageError(f"no leg marker count of {list(leg_options)} can be placed: "
                          + "; ".join(v["error"] for v in options.values()))
     best.options = options
     return best

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.errors import UsageError
 from rig.design import Design
 from rig.geometry import Geometry, stable_rng
 from rig.kinematics import UnreachablePose, forward
@@ -65,9 +66,9 @@ def expand_targets(limits: dict[str, float]) -> dict[str, float]:
     for k, v in limits.items():
         hits = [n for n in names if n == k or (n.rsplit("_", 1)[0] == k and n[-1].isdigit())]
         if not hits:
-            raise ValueError(f"unknown target '{k}' (expected one of: {', '.join(sorted(set(DEFAULT_LIMITS) | set(names)))})")
+            raise UsageError(f"unknown target '{k}' (expected one of: {', '.join(sorted(set(DEFAULT_LIMITS) | set(names)))})")
         if not (isinstance(v, (int, float)) and v > 0):
-            raise ValueError(f"target '{k}': expected a number > 0, got {v!r}")
+            raise UsageError(f"target '{k}': expected a number > 0, got {v!r}")
         for n in hits:
             out[n] = float(v)
     return out

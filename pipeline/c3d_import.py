@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import MissingFileError, RunFileError
 from reconstruction.trials import Trial, TrialConfig, summarise
 
 from .c3d_trials import C3DTrial, read_trial
@@ -67,18 +68,18 @@ def read_plan_captures(plan_path: Path) -> list[PlannedCapture]:
     plan = read_json(plan_path, "plan")
     caps = plan.get("captures") if isinstance(plan, dict) else None
     if not isinstance(caps, list) or not caps:
-        raise ValueError(f"{plan_path}: expected {{'captures': [...]}} with at least one capture")
+        raise RunFileError(f"{plan_path}: expected {{'captures': [...]}} with at least one capture")
     out, seen = [], set()
     for k, e in enumerate(caps):
         where = f"{plan_path}: captures[{k}]"
         if not isinstance(e, dict) or not isinstance(e.get("id"), str):
-            raise ValueError(f"{where}: expected an object with a string 'id'")
+            raise RunFileError(f"{where}: expected an object with a string 'id'")
         if e["id"] in seen:
-            raise ValueError(f"{where}: capture id {e['id']!r} repeated")
+            raise RunFileError(f"{where}: capture id {e['id']!r} repeated")
         seen.add(e["id"])
         trial = e.get("trial", f"{e['id']}.c3d")
         if not isinstance(trial, str) or not trial:
-            raise ValueError(f"{where} ({e['id']}): 'trial' must be a file name")
+            raise RunFileError(f"{where} ({e['id']}): 'trial' must be a file name")
         out.append(PlannedCapture(e["id"], str(e.get("kind", "")), list(e.get("q_mm", [])), trial, "trial" in e))
     return out
 
@@ -98,7 +99,7 @@ def trial_pool(trials: list[Path]) -> dict[str, Path]:
         files = sorted(t.glob("*.c3d")) if t.is_dir() else [t]
         for f in files:
             if f.name in pool and pool[f.name].resolve() != f.resolve():
-                raise ValueError(f"{f}: two trials named {f.name!r} ({pool[f.name]} and {f})")
+                raise RunFileError(f"{f}: two trials named {f.name!r} ({pool[f.name]} and {f})")
             pool[f.name] = f
     return pool
 
@@ -118,7 +119,7 @@ def resolve_trials(captures: list[PlannedCapture], trials: list[Path], plan_path
         else:
             missing.append(f"{c.id} -> {c.trial}")
     if missing:
-        raise FileNotFoundError(f"{plan_path}: no trial file for {len(missing)} capture(s): {', '.join(missing)}"
+        raise MissingFileError(f"{plan_path}: no trial file for {len(missing)} capture(s): {', '.join(missing)}"
                                 f" (give the files as TRIALS, or a 'trial' key per plan entry)")
     used = {p.resolve() for p in found.values()}
     unused = [p for p in pool.values() if p.resolve() not in used]
@@ -144,11 +145,11 @@ def match_labels(ct: C3DTrial, design: list[str]) -> tuple[list[int], list[str],
         else:
             unknown.append(raw)
     if unknown:
-        raise ValueError(f"{ct.path}: {len(unknown)} label(s) not in the design: {', '.join(unknown)}"
+        raise RunFileError(f"{ct.path}: {len(unknown)} label(s) not in the design: {', '.join(unknown)}"
                          f" (design labels: {', '.join(sorted(design))})")
     dup = sorted({lab for lab in labs if labs.count(lab) > 1})
     if dup:
-        raise ValueError(f"{ct.path}: label(s) {', '.join(dup)} appear more than once (after the subject prefix)")
+        raise RunFileError(f"{ct.path}: label(s) {', '.join(dup)} appear more than once (after the subject prefix)")
     return keep, labs, unl
 
 
@@ -163,7 +164,7 @@ def capture_record(cid: str, ct: C3DTrial, design: list[str], cfg: TrialConfig) 
     try:
         s = summarise(Trial(labs, X[:, keep], ct.trial.rate_hz), cfg)
     except ValueError as e:
-        raise ValueError(f"{ct.path}: {e}") from None
+        raise RunFileError(f"{ct.path}: {e}") from None
     u = summarise(Trial([f"*{i}" for i in unl], X[:, unl], ct.trial.rate_hz), cfg).markers if unl else {}
     warnings = [f"capture {cid!r}: marker {lab!r} dropped: {why}" for lab, why in s.dropped.items()]
     absent = sorted(set(design) - set(labs))
@@ -198,10 +199,10 @@ def _check_out(out: Path, design_path: Path, plan_path: Path) -> None:
     for src, name in ((design_path, "design.toml"), (plan_path, "plan.json")):
         dst = out / name
         if dst.exists() and dst.resolve() != src.resolve() and dst.read_bytes() != src.read_bytes():
-            raise ValueError(f"{dst}: already holds a different {name}; import into a new folder")
+            raise RunFileError(f"{dst}: already holds a different {name}; import into a new folder")
     rec = out / "reconstruction"
     if any(rec.glob("*.json")) and not (rec / "source.json").exists():
-        raise ValueError(f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder")
+        raise RunFileError(f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder")
 
 
 def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path,

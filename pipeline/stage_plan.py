@@ -18,6 +18,7 @@ import re
 import tomllib
 from pathlib import Path
 
+from common.errors import MissingFileError, UsageError
 from calibration.design_plan import DesignResult, design
 from calibration.experiment import DEFAULT_LIMITS, SE_FRACTION, UNITS, Prediction, Setup, expand_targets, predict
 from rig.geometry import design_geometry
@@ -35,16 +36,16 @@ def load_targets(spec: str) -> dict[str, float]:
     try:
         text = p.read_text()
     except OSError as e:
-        raise FileNotFoundError(f"{p}: cannot read targets file: {e.strerror}") from None
+        raise MissingFileError(f"{p}: cannot read targets file: {e.strerror}") from None
     try:
         data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
-        raise ValueError(f"{p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {e}") from None
+        raise UsageError(f"{p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {e}") from None
     data = data.get("targets", data)
     try:
         expand_targets(data)
     except ValueError as e:
-        raise ValueError(f"{p}: {e}") from None
+        raise UsageError(f"{p}: {e}") from None
     return data
 
 
@@ -107,7 +108,7 @@ def _design(a: argparse.Namespace) -> int:
     scene = load_scene(a.scene)
     limits = load_targets(a.targets)
     if a.max_captures < 12:
-        raise ValueError(f"--max-captures must be >= 12 (the paper-style core), got {a.max_captures}")
+        raise UsageError(f"--max-captures must be >= 12 (the paper-style core), got {a.max_captures}")
     res = design(scene, limits, a.max_captures)
     text = planned_scene_text(a.scene, res, max(PLANNED_VALIDATION, scene.schedule.validation_captures))
     out = Path(a.out)
@@ -142,7 +143,7 @@ def _design(a: argparse.Namespace) -> int:
 def _cmd(a: argparse.Namespace) -> int:
     if a.out or a.targets:
         if not (a.out and a.targets):
-            raise ValueError("plan: --targets and --out go together (design a plan and write it)")
+            raise UsageError("plan: --targets and --out go together (design a plan and write it)")
         return _design(a)
     scene = load_scene(a.scene)
     pred = predict(Setup.from_scene(scene), manipulator_captures(scene, design_geometry(scene)))

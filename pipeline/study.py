@@ -27,6 +27,7 @@ import zlib
 from dataclasses import asdict
 from pathlib import Path
 
+from common.errors import UsageError
 from rig.scene import load_scene
 
 from .fileio import read_json, write_json
@@ -45,7 +46,7 @@ def draw_scene_text(text: str, seed: int, path: str) -> str:
     head, tail = (text[:m.start()], text[m.start():]) if m else (text, "")
     new, n = _SEED_LINE.subn(f"seed = {seed}", head, count=1)
     if n != 1:
-        raise ValueError(f"{path}: no top-level 'seed = <integer>' line to replace for the draws")
+        raise UsageError(f"{path}: no top-level 'seed = <integer>' line to replace for the draws")
     return new + tail
 
 
@@ -57,7 +58,7 @@ def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int,
     out.mkdir(parents=True, exist_ok=True)
     src = out / "scene.toml"
     if src.exists() and src.read_text() != text:
-        raise ValueError(f"{out} holds a study of another scene ({src}); use a new --out directory")
+        raise UsageError(f"{out} holds a study of another scene ({src}); use a new --out directory")
     if not src.exists():
         _write_text(src, text)
     rows = []
@@ -67,7 +68,7 @@ def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int,
         t = draw_scene_text(text, seed, scene_path)
         dest = run / "scene.toml"
         if dest.exists() and dest.read_text() != t:
-            raise ValueError(f"{dest} differs from draw {k} of {scene_path}; use a new --out directory")
+            raise UsageError(f"{dest} differs from draw {k} of {scene_path}; use a new --out directory")
         if not dest.exists():
             run.mkdir(parents=True, exist_ok=True)
             _write_text(dest, t)
@@ -164,7 +165,7 @@ def run_study(scene_path: str, out: Path, draws: int, *, workers: int = 2, sched
 
     out = Path(out)
     if draws < 1:
-        raise ValueError(f"--draws must be >= 1, got {draws}")
+        raise UsageError(f"--draws must be >= 1, got {draws}")
     rows = write_draw_scenes(scene_path, out, draws)
     cams = [c.name for c in load_scene(scene_path).cameras.camera]
     batches = plan_batches(scene_path, samples, task_seconds)
@@ -224,7 +225,7 @@ def parse_spec(text: str | None) -> dict | None:
     for part in (p.strip() for p in text.split(",") if p.strip()):
         m = re.fullmatch(r"([0-9.]+(?:e-?\d+)?)\s*(mm|deg)", part)
         if not m:
-            raise ValueError(f"--spec: expected e.g. '0.05mm' or '0.05mm,0.02deg', got '{part}'")
+            raise UsageError(f"--spec: expected e.g. '0.05mm' or '0.05mm,0.02deg', got '{part}'")
         spec["position_mm" if m.group(2) == "mm" else "orientation_deg"] = float(m.group(1))
     return spec
 
@@ -247,7 +248,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     def _run(a: argparse.Namespace) -> int:
         if a.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {a.workers}")
+            raise UsageError(f"--workers must be >= 1, got {a.workers}")
         s = run_study(a.scene, a.out, a.draws, workers=a.workers, scheduler=a.scheduler, spec=parse_spec(a.spec),
                       samples=a.samples, blender=a.blender, warm=not a.cold, task_seconds=a.task_seconds,
                       retry_failed=a.retry_failed, show_progress=True)
