@@ -204,8 +204,13 @@ def normalised_errors(params: dict, truth: dict) -> dict | None:
         names.append("r_p")
     z = np.asarray(z)
     k = int(np.argmax(np.abs(z)))
+    # l and r_p do not depend on the world frame: an error of the L-frame's pose (common
+    # to every capture, outside the fit's covariance) cannot enter their z
+    zf = np.array([v for n, v in zip(names, z) if n.startswith("l[") or n == "r_p"])
     return {"rms": float(np.sqrt(np.mean(z ** 2))), "max_abs": float(np.abs(z[k])), "worst": names[k],
-            "n": int(z.size), "per_parameter": dict(zip(names, z.round(3).tolist()))}
+            "n": int(z.size), "per_parameter": dict(zip(names, z.round(3).tolist())),
+            "frame_free": {"rms": float(np.sqrt(np.mean(zf ** 2))) if zf.size else None,
+                           "max_abs": float(np.abs(zf).max()) if zf.size else None, "n": int(zf.size)}}
 
 
 def true_joint_centres(run: Path, truth: dict) -> dict[str, np.ndarray]:
