@@ -36,13 +36,13 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from common.atomic import write_bytes_atomic
+from common.errors import MissingFileError, RunFileError, UsageError
 from reconstruction.trials import Trial, TrialConfig, summarise
 
 from .c3d_trials import C3DTrial, read_trial
@@ -67,18 +67,18 @@ def read_plan_captures(plan_path: Path) -> list[PlannedCapture]:
     plan = read_json(plan_path, "plan")
     caps = plan.get("captures") if isinstance(plan, dict) else None
     if not isinstance(caps, list) or not caps:
-        raise ValueError(f"{plan_path}: expected {{'captures': [...]}} with at least one capture")
+        raise RunFileError(f"{plan_path}: expected {{'captures': [...]}} with at least one capture")
     out, seen = [], set()
     for k, e in enumerate(caps):
         where = f"{plan_path}: captures[{k}]"
         if not isinstance(e, dict) or not isinstance(e.get("id"), str):
-            raise ValueError(f"{where}: expected an object with a string 'id'")
+            raise RunFileError(f"{where}: expected an object with a string 'id'")
         if e["id"] in seen:
-            raise ValueError(f"{where}: capture id {e['id']!r} repeated")
+            raise RunFileError(f"{where}: capture id {e['id']!r} repeated")
         seen.add(e["id"])
         trial = e.get("trial", f"{e['id']}.c3d")
         if not isinstance(trial, str) or not trial:
-            raise ValueError(f"{where} ({e['id']}): 'trial' must be a file name")
+            raise RunFileError(f"{where} ({e['id']}): 'trial' must be a file name")
         out.append(PlannedCapture(e["id"], str(e.get("kind", "")), list(e.get("q_mm", [])), trial, "trial" in e))
     return out
 
@@ -98,7 +98,7 @@ def trial_pool(trials: list[Path]) -> dict[str, Path]:
         files = sorted(t.glob("*.c3d")) if t.is_dir() else [t]
         for f in files:
             if f.name in pool and pool[f.name].resolve() != f.resolve():
-                raise ValueError(f"{f}: two trials named {f.name!r} ({pool[f.name]} and {f})")
+                raise UsageError(f"{f}: two trials named {f.name!r} ({pool[f.name]} and {f})")
             pool[f.name] = f
     return pool
 
@@ -118,7 +118,7 @@ def resolve_trials(captures: list[PlannedCapture], trials: list[Path], plan_path
         else:
             missing.append(f"{c.id} -> {c.trial}")
     if missing:
-        raise FileNotFoundError(f"{plan_path}: no trial file for {len(missing)} capture(s): {', '.join(missing)}"
+        raise MissingFileError(f"{plan_path}: no trial file for {len(missing)} capture(s): {', '.join(missing)}"
                                 f" (give the files as TRIALS, or a 'trial' key per plan entry)")
     used = {p.resolve() for p in found.values()}
     unused = [p for p in pool.values() if p.resolve() not in used]
@@ -144,11 +144,11 @@ def match_labels(ct: C3DTrial, design: list[str]) -> tuple[list[int], list[str],
         else:
             unknown.append(raw)
     if unknown:
-        raise ValueError(f"{ct.path}: {len(unknown)} label(s) not in the design: {', '.join(unknown)}"
+        raise RunFileError(f"{ct.path}: {len(unknown)} label(s) not in the design: {', '.join(unknown)}"
                          f" (design labels: {', '.join(sorted(design))})")
     dup = sorted({lab for lab in labs if labs.count(lab) > 1})
     if dup:
-        raise ValueError(f"{ct.path}: label(s) {', '.join(dup)} appear more than once (after the subject prefix)")
+        raise RunFileError(f"{ct.path}: label(s) {', '.join(dup)} appear more than once (after the subject prefix)")
     return keep, labs, unl
 
 
@@ -162,8 +162,8 @@ def capture_record(cid: str, ct: C3DTrial, design: list[str], cfg: TrialConfig) 
     X = ct.trial.X
     try:
         s = summarise(Trial(labs, X[:, keep], ct.trial.rate_hz), cfg)
-    except ValueError as e:
-        raise ValueError(f"{ct.path}: {e}") from None
+    except RunFileError as e:
+        raise RunFileError(f"{ct.path}: {e}") from None
     u = summarise(Trial([f"*{i}" for i in unl], X[:, unl], ct.trial.rate_hz), cfg).markers if unl else {}
     warnings = [f"capture {cid!r}: marker {lab!r} dropped: {why}" for lab, why in s.dropped.items()]
     absent = sorted(set(design) - set(labs))
@@ -185,23 +185,15 @@ def capture_record(cid: str, ct: C3DTrial, design: list[str], cfg: TrialConfig) 
     return rec, src
 
 
-def _copy_atomic(src: Path, dst: Path) -> None:
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(src.read_bytes())
-    os.replace(tmp, dst)
-
-
 def _check_out(out: Path, design_path: Path, plan_path: Path) -> None:
     """Refuse an output folder whose inputs or reconstructions are not this import's kind."""
     for src, name in ((design_path, "design.toml"), (plan_path, "plan.json")):
         dst = out / name
         if dst.exists() and dst.resolve() != src.resolve() and dst.read_bytes() != src.read_bytes():
-            raise ValueError(f"{dst}: already holds a different {name}; import into a new folder")
+            raise UsageError(f"{dst}: already holds a different {name}; import into a new folder")
     rec = out / "reconstruction"
     if any(rec.glob("*.json")) and not (rec / "source.json").exists():
-        raise ValueError(f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder")
+        raise UsageError(f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder")
 
 
 def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path,
@@ -218,8 +210,8 @@ def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path
     for c in captures:
         recs[c.id], sources[c.id] = capture_record(c.id, read_trial(found[c.id]), labels, cfg)
     # then write, each file atomically; the inputs first so RUN is analysable as soon as it is complete
-    _copy_atomic(design_path, out / "design.toml")
-    _copy_atomic(plan_path, out / "plan.json")
+    write_bytes_atomic(out / "design.toml", design_path.read_bytes())
+    write_bytes_atomic(out / "plan.json", plan_path.read_bytes())
     for cid, rec in recs.items():
         write_json(out / "reconstruction" / f"{cid}.json", rec)
     # the cameras are the mocap system's own calibration: estimated, as the image route's

@@ -9,14 +9,14 @@ ezc3d's business; this module only maps a file to a
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import ezc3d
 import numpy as np
 
+from common.atomic import atomic_path
+from common.errors import MissingFileError, RunFileError
 from reconstruction.trials import Trial
 
 UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -46,19 +46,19 @@ def read_trial(path: str | Path) -> C3DTrial:
     """Read a C3D trial; points converted to mm, gaps to NaN.  Errors name the file."""
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"{p}: trial not found")
+        raise MissingFileError(f"{p}: trial not found")
     try:
         c = ezc3d.c3d(str(p))
     except Exception as e:       # ezc3d raises plain RuntimeError/IOError on a bad file
-        raise ValueError(f"{p}: not a readable C3D file ({e})") from None
+        raise RunFileError(f"{p}: not a readable C3D file ({e})") from None
     point = c["parameters"]["POINT"]
     units = "".join(point["UNITS"]["value"]).strip().lower() if "UNITS" in point else "mm"
     if units not in UNITS_TO_MM:
-        raise ValueError(f"{p}: POINT:UNITS is {units!r}; expected one of {', '.join(UNITS_TO_MM)}")
+        raise RunFileError(f"{p}: POINT:UNITS is {units!r}; expected one of {', '.join(UNITS_TO_MM)}")
     n = int(point["USED"]["value"][0])
     labels = _labels(point)[:n]
     if len(labels) != n:
-        raise ValueError(f"{p}: POINT:USED is {n} but POINT:LABELS has {len(labels)} labels")
+        raise RunFileError(f"{p}: POINT:USED is {n} but POINT:LABELS has {len(labels)} labels")
     rate = float(point["RATE"]["value"][0])
     pts = np.asarray(c["data"]["points"], float)[:3, :n]         # (3, n, F) file units
     res = np.asarray(c["data"]["meta_points"]["residuals"], float).reshape(-1, n, pts.shape[2])[0] \
@@ -89,12 +89,5 @@ def write_trial(path: str | Path, trial: Trial, subject: str = "", capture: str 
     c["data"]["meta_points"] = {"residuals": res, "camera_masks": np.zeros((7, len(labels), X.shape[0]), bool)}
     if capture:
         c.add_parameter("PRS_MOCAP", "CAPTURE", [capture])
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=".c3d", dir=p.parent)
-    os.close(fd)
-    try:
-        c.write(tmp)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(p, ".c3d") as tmp:
+        c.write(str(tmp))

@@ -15,10 +15,12 @@ marker, and a covariance of that mean from the frame scatter plus a floor.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from common.atomic import atomic_path
+from common.errors import RunFileError, UsageError
 
 __all__ = ["Trial", "TrialConfig", "labelled_frames", "save_npz", "load_npz", "summarise"]
 
@@ -75,13 +77,13 @@ class TrialConfig:
 
     def __post_init__(self) -> None:
         if not (self.cov_floor_mm >= 0 and np.isfinite(self.cov_floor_mm)):
-            raise ValueError(f"cov floor must be a finite sigma >= 0 mm, got {self.cov_floor_mm}")
+            raise UsageError(f"cov floor must be a finite sigma >= 0 mm, got {self.cov_floor_mm}")
         if not (self.common_ratio >= 0 and np.isfinite(self.common_ratio)):
-            raise ValueError(f"common ratio must be a finite variance ratio >= 0, got {self.common_ratio}")
+            raise UsageError(f"common ratio must be a finite variance ratio >= 0, got {self.common_ratio}")
         if self.min_frames < 2:
-            raise ValueError(f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}")
+            raise UsageError(f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}")
         if not 0.0 <= self.min_presence <= 1.0:
-            raise ValueError(f"min presence must be in [0, 1], got {self.min_presence}")
+            raise UsageError(f"min presence must be in [0, 1], got {self.min_presence}")
 
 
 def labelled_frames(result, rate_hz: float) -> Trial:
@@ -106,18 +108,8 @@ def labelled_frames(result, rate_hz: float) -> Trial:
 
 def save_npz(path: str | os.PathLike, trial: Trial) -> None:
     """Atomic write of a trial as .npz (labels, X mm, rate_hz)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".trial.", suffix=".npz", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, labels=np.array(trial.labels, dtype=str), X=trial.X, rate_hz=trial.rate_hz)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path, ".npz") as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, labels=np.array(trial.labels, dtype=str), X=trial.X, rate_hz=trial.rate_hz)
 
 
 def load_npz(path: str | os.PathLike) -> Trial:
@@ -139,12 +131,12 @@ def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
     cov = S_m (1 / n_m + common_ratio) + cov_floor_mm^2 I, S_m the sample
     covariance (ddof 1) of its frames (mm^2).  n_views is None (a trial carries no per-view record)
     and rms_px None (no image residuals).  Raises ValueError if the trial has
-    fewer than ``min_frames`` frames.
+    fewer than ``min_frames`` frames (RunFileError; the caller adds the file name).
     """
     cfg = cfg or TrialConfig()
     F = trial.frames
     if F < cfg.min_frames:
-        raise ValueError(f"{F} frames, fewer than the {cfg.min_frames} a static trial needs (--min-frames)")
+        raise RunFileError(f"{F} frames, fewer than the {cfg.min_frames} a static trial needs (--min-frames)")
     X = trial.X
     ok = np.isfinite(X).all(axis=2)                     # (F, n)
     n = ok.sum(axis=0)

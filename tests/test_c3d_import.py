@@ -203,6 +203,15 @@ def test_too_few_frames_names_the_file(imported, capsys):
     assert _snapshot(out) == before
 
 
+def test_bad_settings_refused_in_one_line(imported, capsys):
+    d, p, trials, out, _ = imported
+    before = _snapshot(out)
+    assert main(["import-c3d", str(d), str(p), str(trials), "--out", str(out), "--min-frames", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "min frames must be >= 2" in err and err.count("\n") == 1
+    assert _snapshot(out) == before
+
+
 def test_trial_key_in_the_plan_and_a_different_design_refused(imported, tmp_path):
     d, p, trials, out, caps = imported
     plan = json.loads(p.read_text())
