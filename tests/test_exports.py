@@ -47,3 +47,23 @@ def test_anipose_toml_reprojects_like_our_cameras():
         uv, _ = cv2.projectPoints(X, np.array(d["rotation"]), np.array(d["translation"]),
                                   np.array(d["matrix"]), np.array(d["distortions"]))
         assert np.abs(uv.reshape(-1, 2) - cam.project(X)).max() < 1e-6
+
+
+def test_per_trial_c3d_export(tmp_path):
+    """RUN/results/trials/<capture>.c3d from the kept per-frame points: every frame, subject-prefixed
+    labels, gaps as invalid points; captures without per-frame points are skipped."""
+    from pipeline.c3d_trials import read_trial
+    from pipeline.exports import export_trials
+    from reconstruction.trials import Trial, save_npz
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(0, 300, (1, 2, 3)) + rng.normal(0, 0.02, (30, 2, 3))
+    X[4:7, 1] = np.nan
+    save_npz(tmp_path / "reconstruction" / "frames" / "phase1.1.npz", Trial(["leg1.1", "rail2.2"], X, 60.0))
+    written = export_trials(tmp_path, ["phase1.1", "phase1.2"])
+    assert written == [tmp_path / "results" / "trials" / "phase1.1.c3d"]
+    ct = read_trial(written[0])
+    assert ct.raw_labels == ["PRS:leg1.1", "PRS:rail2.2"] and ct.trial.rate_hz == 60.0 and ct.trial.frames == 30
+    assert ct.gaps == 3 and np.isnan(ct.trial.X[4:7, 1]).all()
+    ok = np.isfinite(X[..., 0])
+    assert np.abs(ct.trial.X[ok] - X[ok]).max() < 1e-4      # float32 at < 1 m
