@@ -9,7 +9,13 @@ the weights are not.  Issue 18's target: every ML parameter within a quarter of
 its standard error of the original's.  Prints, per parameter, |diff| / SE (the
 original run's SE) and the ratio of the two runs' SEs, then the maximum.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--cov-floor-mm S]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--cov-floor-mm S] [--wishart K]
+
+``--wishart K``: the floor any frame-scatter weighting meets.  K times, the
+image route's own means are re-weighted with the sample covariance of
+``frames`` Gaussian draws from the image route's own covariance of each marker
+(what a scatter over that many frames would give if it were exactly right in
+expectation), calibrated, and compared in the same way.
 
 RUN must have been made by `prs-mocap run` (results/trials/*.c3d, or
 reconstruction/frames/*.npz to export them from, and results/parameters_ml.json).
@@ -44,12 +50,44 @@ def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
     return [(n, float(d[k]), float(se0[k]), float(se1[k] / se0[k])) for k, n in enumerate(names) if se0[k] > 0]
 
 
+def wishart_floor(run: Path, new: Path, k: int, frames: int, seed: int = 0) -> list[tuple[float, float]]:
+    """[(max, RMS) of |diff|/SE over the first-order parameters] of k re-weightings (see the docstring)."""
+    import json
+
+    from pipeline.fileio import write_json
+
+    rng = np.random.default_rng(seed)
+    orig = read_json(run / "results" / "parameters_ml.json")
+    out = []
+    for j in range(k):
+        w = new.with_name(f"{new.name}-wishart{j}")
+        if w.exists():
+            shutil.rmtree(w)
+        (w / "reconstruction").mkdir(parents=True)
+        for f in ("design.toml", "plan.json", "reconstruction/cameras_used.json"):
+            shutil.copy(new / f, w / f)
+        for cid in [c["id"] for c in read_json(run / "plan.json")["captures"]]:
+            rec = json.loads((run / "reconstruction" / f"{cid}.json").read_text())
+            for m in rec["markers"].values():
+                Z = rng.normal(size=(frames, 3)) @ np.linalg.cholesky(np.asarray(m["cov"])).T
+                m["cov"] = np.cov(Z.T).tolist()
+            write_json(w / "reconstruction" / f"{cid}.json", rec)
+        calibrate_run(w, "ml")
+        e = normalised_errors({**read_json(w / "results" / "parameters_ml.json"),
+                               "standard_errors": orig["standard_errors"]}, orig)
+        out.append((e["max_abs"], e["rms"]))
+        shutil.rmtree(w)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--cov-floor-mm", type=float, default=TrialConfig().cov_floor_mm)
     ap.add_argument("--common-ratio", type=float, default=TrialConfig().common_ratio)
+    ap.add_argument("--wishart", type=int, default=0, help="re-weightings of the image route's means (see above)")
+    ap.add_argument("--wishart-frames", type=int, help="frames of those scatters (default: the trials')")
     a = ap.parse_args()
     run, new = a.run, a.out
     plan = read_json(run / "plan.json", "plan")
@@ -89,6 +127,12 @@ def main() -> int:
             e = normalised_errors(p, t)
             print(f"{name}: (estimate - truth)/SE over {e['n']} first-order parameters: RMS {e['rms']:.2f}, "
                   f"max {e['max_abs']:.2f} ({e['worst']})")
+    if a.wishart:
+        frames = a.wishart_frames or int(np.median([s["frames"] for s in
+                                                   read_json(new / "reconstruction" / "source.json")["captures"].values()]))
+        for j, (mx, rms) in enumerate(wishart_floor(run, new, a.wishart, frames)):
+            print(f"image route's means, weights from {frames}-frame scatters of its own covariances #{j}: "
+                  f"first-order max |diff|/SE {mx:.3f}, RMS {rms:.3f}")
     return 0 if z.max() < 0.25 else 1
 
 
