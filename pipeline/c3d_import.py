@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from common.atomic import write_bytes_atomic
-from common.errors import MissingFileError, RunFileError, UsageError
+from common.errors import MissingFileError, RunFileError
 from reconstruction.trials import Trial, TrialConfig, summarise
 
 from .c3d_trials import C3DTrial, read_trial
@@ -98,7 +98,7 @@ def trial_pool(trials: list[Path]) -> dict[str, Path]:
         files = sorted(t.glob("*.c3d")) if t.is_dir() else [t]
         for f in files:
             if f.name in pool and pool[f.name].resolve() != f.resolve():
-                raise UsageError(f"{f}: two trials named {f.name!r} ({pool[f.name]} and {f})")
+                raise RunFileError(f"{f}: two trials named {f.name!r} ({pool[f.name]} and {f})")
             pool[f.name] = f
     return pool
 
@@ -162,7 +162,7 @@ def capture_record(cid: str, ct: C3DTrial, design: list[str], cfg: TrialConfig) 
     X = ct.trial.X
     try:
         s = summarise(Trial(labs, X[:, keep], ct.trial.rate_hz), cfg)
-    except RunFileError as e:
+    except ValueError as e:
         raise RunFileError(f"{ct.path}: {e}") from None
     u = summarise(Trial([f"*{i}" for i in unl], X[:, unl], ct.trial.rate_hz), cfg).markers if unl else {}
     warnings = [f"capture {cid!r}: marker {lab!r} dropped: {why}" for lab, why in s.dropped.items()]
@@ -190,10 +190,10 @@ def _check_out(out: Path, design_path: Path, plan_path: Path) -> None:
     for src, name in ((design_path, "design.toml"), (plan_path, "plan.json")):
         dst = out / name
         if dst.exists() and dst.resolve() != src.resolve() and dst.read_bytes() != src.read_bytes():
-            raise UsageError(f"{dst}: already holds a different {name}; import into a new folder")
+            raise RunFileError(f"{dst}: already holds a different {name}; import into a new folder")
     rec = out / "reconstruction"
     if any(rec.glob("*.json")) and not (rec / "source.json").exists():
-        raise UsageError(f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder")
+        raise RunFileError(f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder")
 
 
 def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path,
