@@ -36,13 +36,12 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from common.atomic import write_bytes_atomic
 from common.errors import MissingFileError, RunFileError
 from reconstruction.trials import Trial, TrialConfig, summarise
 
@@ -186,14 +185,6 @@ def capture_record(cid: str, ct: C3DTrial, design: list[str], cfg: TrialConfig) 
     return rec, src
 
 
-def _copy_atomic(src: Path, dst: Path) -> None:
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(src.read_bytes())
-    os.replace(tmp, dst)
-
-
 def _check_out(out: Path, design_path: Path, plan_path: Path) -> None:
     """Refuse an output folder whose inputs or reconstructions are not this import's kind."""
     for src, name in ((design_path, "design.toml"), (plan_path, "plan.json")):
@@ -219,8 +210,8 @@ def import_c3d(design_path: Path, plan_path: Path, trials: list[Path], out: Path
     for c in captures:
         recs[c.id], sources[c.id] = capture_record(c.id, read_trial(found[c.id]), labels, cfg)
     # then write, each file atomically; the inputs first so RUN is analysable as soon as it is complete
-    _copy_atomic(design_path, out / "design.toml")
-    _copy_atomic(plan_path, out / "plan.json")
+    write_bytes_atomic(out / "design.toml", design_path.read_bytes())
+    write_bytes_atomic(out / "plan.json", plan_path.read_bytes())
     for cid, rec in recs.items():
         write_json(out / "reconstruction" / f"{cid}.json", rec)
     # the cameras are the mocap system's own calibration: estimated, as the image route's

@@ -9,14 +9,13 @@ ezc3d's business; this module only maps a file to a
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import ezc3d
 import numpy as np
 
+from common.atomic import atomic_path
 from common.errors import MissingFileError, RunFileError
 from reconstruction.trials import Trial
 
@@ -90,12 +89,5 @@ def write_trial(path: str | Path, trial: Trial, subject: str = "", capture: str 
     c["data"]["meta_points"] = {"residuals": res, "camera_masks": np.zeros((7, len(labels), X.shape[0]), bool)}
     if capture:
         c.add_parameter("PRS_MOCAP", "CAPTURE", [capture])
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=".c3d", dir=p.parent)
-    os.close(fd)
-    try:
-        c.write(tmp)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(p, ".c3d") as tmp:
+        c.write(str(tmp))
