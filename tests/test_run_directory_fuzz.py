@@ -24,10 +24,17 @@ VICTIM = "cam3"
 
 
 def _run_copy(src: Path, dst: Path) -> Path:
-    """phase1.1 and mask renders copied (so they can be damaged), scene with 4 sensor frames, truth cameras."""
+    """phase1.1 and mask renders copied (so they can be damaged), design with 4 sensor frames, truth cameras."""
     for cap in (CAPTURE, "mask"):
         shutil.copytree(src / "renders" / cap, dst / "renders" / cap)
-    (dst / "scene.toml").write_text((src / "scene.toml").read_text() + "\n[sensor]\nframes = 4\n")
+    import tomllib
+
+    from rig.design import dump_toml
+    shutil.copy(src / "scene.toml", dst / "scene.toml")
+    shutil.copy(src / "plan.json", dst / "plan.json")
+    design = tomllib.loads((src / "design.toml").read_text())
+    design["sensor"]["frames"] = 4
+    (dst / "design.toml").write_text(dump_toml(design))
     (dst / "truth").mkdir()
     shutil.copy(src / "truth" / "cameras.json", dst / "truth" / "cameras.json")
     return dst
@@ -132,9 +139,10 @@ def test_corrupt_json_of_an_earlier_stage_is_named(baseline, tmp_path):
         assert _snapshot(run) == before and not _no_temp_files(run), name
 
 
-def test_corrupt_scene_file_is_named(baseline, tmp_path):
+def test_corrupt_design_file_is_named(baseline, tmp_path):
+    """The analysis reads design.toml (and plan.json), never scene.toml."""
     run = _clone(baseline, tmp_path / "run")
-    scene = run / "scene.toml"
+    scene = run / "design.toml"
     scene.write_text(scene.read_text()[:200] + "\n[[[ not toml\n")
     before = _snapshot(run)
     for cmd in (["reconstruct", "--cameras", "truth"], ["calibrate-cameras"], ["calibrate"]):
