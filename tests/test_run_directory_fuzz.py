@@ -126,7 +126,7 @@ def test_corrupt_json_of_an_earlier_stage_is_named(baseline, tmp_path):
     each read by a later command: one line naming the file; other files untouched."""
     cases = [("reconstruction/masks.json", ["reconstruct", "--cameras", "truth"]),
              ("reconstruction/cameras_used.json", ["reconstruct", "--cameras", "truth"]),
-             (f"reconstruction/{CAPTURE}.json", ["calibrate"])]
+             (f"reconstruction/{CAPTURE}.json", ["calibrate", "--cameras", "truth"])]
     for k, (name, cmd) in enumerate(cases):
         run = _clone(baseline, tmp_path / f"run{k}")
         f = run / name
