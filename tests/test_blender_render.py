@@ -343,10 +343,11 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
     """Region rendering (several cropped Cycles renders composited) is exact:
     with part_samples == samples it gives the full-frame render bit for bit, and
     with part_samples = 1 every pixel near a marker still has the full samples
-    while the parts' pixels elsewhere do not. With the probe (the default), every
-    pixel that the sensor can see (full render >= 0.0083, reconstruction/sensor.py
-    support at the 0.05 floor) is the full render's bit for bit; the others stay
-    below blender/render.py PROBE_LEVEL."""
+    while the parts' pixels elsewhere do not. With the probe (the default), on
+    this job every pixel that the sensor can see (full render >= 0.0083,
+    reconstruction/sensor.py support at the 0.05 floor) is the full render's bit
+    for bit (a glint line covering a few % of a pixel could escape a 1-sample
+    probe; none does here) and the changed ones stay below render.PROBE_LEVEL."""
     full = tiny_job(tmp_path / "full", regions=False, write_visibility=False)
     same = tiny_job(tmp_path / "same", probe=False, write_visibility=False)
     low = tiny_job(tmp_path / "low", part_samples=1, probe=False, write_visibility=False)
