@@ -39,8 +39,9 @@ def test_glued_markers_are_all_labelled(ev):
 def test_calibrated_model_predicts_the_true_poses(ev):
     """The true platform poses (world frame): the calibrated model is ten times closer than
     the nominal one and closer than the paper's.  (0.043 mm, 0.0071 deg measured against
-    5.3 mm, 2.5 deg nominal; issue 13's 0.03 mm is for the full plan: on this 100-frame
-    wand wave the world frame itself is off by ~0.05 mm in z, which every S_z carries.)"""
+    5.3 mm, 2.5 deg nominal.  Issue 13's 0.03 mm is missed on this small plan: all three
+    l and S_z carry a common +0.04 mm bias whose cause is still open; the markers' own rigid
+    offset from truth is only 0.014 mm in z.)"""
     vt = ev["calibration"]["ml"]["validation_truth"]
     print(json.dumps({k: (v["position_rms_mm"], v["orientation_rms_deg"]) for k, v in vt.items()}))
     assert vt["calibrated"]["position_rms_mm"] < 0.1 * vt["nominal"]["position_rms_mm"]
