@@ -148,7 +148,7 @@ class _Layout:
 def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, directions: np.ndarray,
                   length_mm: float, fixed: int = 0, loss: str = "soft_l1", f_scale_px: float = 0.1,
                   max_nfev: int = 200, fix_distortion: bool = False,
-                  static: StaticObs | None = None) -> BundleResult:
+                  static: StaticObs | None = None, fix_k2: bool = False) -> BundleResult:
     """Refine cameras and wand poses (and the static object's pose); see the module docstring."""
     C, F = len(cameras), len(centres)
     L = _Layout(C, F, fixed, static is not None)
@@ -170,8 +170,8 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     sign = np.where(obs.marker == 0, 0.5, -0.5) * length_mm
     cam_i, frm_i = obs.cam, obs.frame
     dist_cols = []
-    if fix_distortion:
-        dist_cols = [L.intr0 + N_INTR * c + k for c in range(C) for k in (4, 5)]
+    if fix_distortion or fix_k2:      # held at 0 (fix_k2: a one-term radial lens, k1 only)
+        dist_cols = [L.intr0 + N_INTR * c + k for c in range(C) for k in ((4, 5) if fix_distortion else (5,))]
 
     def unpack(x):
         rv, tt = rv0.copy(), t0.copy()

@@ -80,6 +80,7 @@ class WandCalConfig:
     converged_focal_rel: float = 0.1       # |f / f_nominal - 1|
     converged_centre_frac: float = 0.2     # principal point offset / image size
     converged_max_k1: float = 1.0
+    radial_terms: int = 2                  # distortion estimated: 2 (k1, k2) or 1 (k1 only)
 
 
 @dataclass
@@ -453,7 +454,7 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
         d = X[fidx, 0] - X[fidx, 1]
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         res = bundle_adjust(cams, obs, cen, d, length_mm, fixed=root, f_scale_px=cfg.f_scale_px,
-                            max_nfev=cfg.max_nfev)
+                            max_nfev=cfg.max_nfev, fix_k2=cfg.radial_terms < 2)
         cams = res.cameras
         Xf = np.full((F, 2, 3), np.nan)
         Xf[fidx] = _wand_markers(res, length_mm)
@@ -596,7 +597,8 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
         static = StaticObs(world, cam_i, mk_i, luv, cv2.Rodrigues(Ro)[0].ravel(), to, weight)
         root = [c.name for c in nominal].index(cal.report["bundle"]["root_camera"])
         res = bundle_adjust(cal.cameras, obs, cal.centres[fidx], cal.directions[fidx], length_mm, fixed=root,
-                            f_scale_px=cfg.f_scale_px, max_nfev=cfg.max_nfev, static=static)
+                            f_scale_px=cfg.f_scale_px, max_nfev=cfg.max_nfev, static=static,
+                            fix_k2=cfg.radial_terms < 2)
         Ro, to = res.static_R, res.static_t
         cal.cameras = res.cameras
         cal.centres[fidx], cal.directions[fidx] = res.centres, res.directions
