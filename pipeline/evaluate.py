@@ -106,6 +106,8 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
     per = {}
     all_err = []
     misses = mislabels = 0
+    pairs_est: list = []
+    pairs_true: list = []
     for f in sorted(rec_dir.glob("*.json")):
         if f.name in ("masks.json", "cameras_used.json"):
             continue
@@ -126,6 +128,8 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
             if nearest != lab:
                 bad.append(lab)
             errs.append(float(np.linalg.norm(x - truth[lab])))
+            pairs_est.append(x)
+            pairs_true.append(truth[lab])
         expected = set(truth)
         vis_path = run / "truth" / "visibility" / f.name
         if vis_path.exists():     # only markers that two or more cameras could see count as misses
@@ -146,7 +150,17 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
             "scatter_mm": rec.get("scatter_mm"),
         }
     e = np.array(all_err)
+    frame = None
+    if len(pairs_est) >= 3:
+        # the world frame the measurements are in: best rigid map of the labelled markers to truth
+        from reconstruction.lframe import umeyama
+        Xe, Xt = np.array(pairs_est), np.array(pairs_true)
+        _, R, t = umeyama(Xe, Xt, with_scale=False)
+        left = np.linalg.norm(Xe @ R.T + t - Xt, axis=1)
+        frame = {"rotation_deg": float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))),
+                 "origin_mm": float(np.linalg.norm(t)), "rms_after_rigid_fit_mm": float(np.sqrt(np.mean(left ** 2)))}
     return {
+        "world_frame": frame,
         "captures": per,
         "rms_mm": float(np.sqrt(np.mean(e ** 2))) if e.size else None,
         "max_mm": float(e.max()) if e.size else None,
