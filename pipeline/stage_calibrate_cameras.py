@@ -68,6 +68,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     run = Path(run)
     scene = load_scene(run / "scene.toml")
     sc = scene.cameras
+    cfg = cfg or WandCalConfig(radial_terms=sc.radial_terms)
     names = [c.name for c in sc.camera]
     if nominal is None:
         nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]

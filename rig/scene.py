@@ -162,6 +162,8 @@ class Cameras:
     width: int = _f(659, ge=8)
     height: int = _f(493, ge=8)
     pixel_um: float = _f(9.9, gt=0)
+    # the lens model the camera calibration fits (what the user knows of the lenses)
+    radial_terms: int = _f(2, ge=1, le=2, doc="radial distortion terms estimated: 1 (k1) or 2 (k1, k2)")
     camera: tuple[CameraSpec, ...] = _f(doc="[[cameras.camera]] tables")
 
     @property
