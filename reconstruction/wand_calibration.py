@@ -46,7 +46,8 @@ from .lframe import LFrameError, fit_lframe, identify_markers, triangulate_lfram
 from .triangulation import refine_points, triangulate_dlt
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
-           "label_frames", "calibrate_wand", "calibrate_cameras", "check_converged", "wand_lengths", "held_out_lengths", "transform_cameras",
+           "label_frames", "calibrate_wand", "calibrate_cameras", "check_converged", "wand_lengths",
+           "held_out_lengths", "transform_cameras",
            "format_report"]
 
 
