@@ -54,7 +54,7 @@ _USER_KEYS: dict[str, tuple[str, ...] | None] = {
     "lframe": ("x_arm_markers_mm", "y_arm_markers_mm", "marker_height_mm", "marker_diameter_mm",
                "bar_width_mm", "bar_height_mm"),
 }
-_CAMERA_KEYS = ("width", "height", "pixel_um")
+_CAMERA_KEYS = ("width", "height", "pixel_um", "radial_terms")   # radial_terms: the user's lens-model choice
 _CAMERA_SPEC_KEYS = ("name", "position_mm", "target_mm", "lens_mm", "shift_x", "shift_y")
 
 
