@@ -19,6 +19,7 @@ from common.atomic import write_text_atomic
 from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
 from rig.design import load_run_design
+from rig.kinematics import UnreachablePose
 
 from .fileio import read_json
 from .paper_table import TABLE1
@@ -190,7 +191,12 @@ def build_report(run: Path) -> tuple[Path, Path]:
                      "an error common to model and measurement cancels). Against TRUE poses: the frame of the "
                      "spherical joints from RUN/truth, in the world (L-frame) frame (evaluation only)."))
     from .report_plan import predicted_rows, skipped_note
-    rows, note = predicted_rows(run, ev)
+    try:
+        rows, note = predicted_rows(run, ev)
+    except UnreachablePose as e:
+        # the plan's prediction is a CRB at the design; a pose of its grid the design
+        # cannot reach leaves this one section out, not the report
+        rows, note = None, f"No prediction: {e}."
     sections.append(("Predicted against achieved (ML)", rows, note))
     if skipped_note(run):
         sections.append(("Paper's method: skipped", None, skipped_note(run)))
