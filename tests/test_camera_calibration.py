@@ -208,10 +208,11 @@ def rendered_calibration(tmp_path_factory):
 
 
 def _analysis_copy(src: Path, dst: Path, with_truth_cameras: bool = False) -> Path:
-    """The renders (linked) and scene of src; no truth unless the truth cameras are asked for."""
+    """The renders (linked), scene, design and plan of src; no truth unless the truth cameras are asked for."""
     dst.mkdir(parents=True)
     (dst / "renders").symlink_to((src / "renders").resolve())
-    shutil.copy(src / "scene.toml", dst / "scene.toml")
+    for name in ("scene.toml", "design.toml", "plan.json"):
+        shutil.copy(src / name, dst / name)
     if with_truth_cameras:
         (dst / "truth").mkdir()
         shutil.copy(src / "truth" / "cameras.json", dst / "truth" / "cameras.json")
@@ -343,7 +344,8 @@ def test_damaged_calibration_images_drop_views_with_warnings(rendered_calibratio
     src, _ = rendered_calibration
     run = tmp_path / "run"
     (run / "renders").mkdir(parents=True)
-    shutil.copy(src / "scene.toml", run / "scene.toml")
+    for name in ("scene.toml", "design.toml", "plan.json"):
+        shutil.copy(src / name, run / name)
     damaged = {"wand.3": "cam2", "wand.4": "cam6", "lframe": "cam5"}
     for cap in sorted(p.name for p in (src / "renders").iterdir()):
         if cap not in damaged:
