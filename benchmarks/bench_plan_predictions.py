@@ -116,7 +116,7 @@ def _row(name, n_caps, n_img, pred, ach):
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenes", nargs="+", default=["scenes/vandriel2009.toml", "scenes/planned/vandriel2009_planned.toml",
+    ap.add_argument("--scenes", nargs="*", default=["scenes/vandriel2009.toml", "scenes/planned/vandriel2009_planned.toml",
                                                     "scenes/as_built.toml", "scenes/planned/as_built_planned.toml"])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--runs", nargs="*", default=[], help="finished image runs (RUN directories)")

@@ -34,7 +34,7 @@ from rig.geometry import Geometry
 from rig.scene import Scene
 from rig.schedules import Capture, phase2_travel
 
-from .experiment import SE_FRACTION, Setup, covariance, expand_targets, se_of, candidate_q
+from .experiment import SE_FRACTION, Setup, candidate_q, covariance, expand_targets, robust_geometries, se_of
 
 POWER = 4.0
 N_CANDIDATES = 300
@@ -55,7 +55,7 @@ def core_captures(scene: Scene, design: Geometry) -> list[Capture]:
 
 def candidates(scene: Scene, design: Geometry, n: int = N_CANDIDATES) -> np.ndarray:
     """(n + extras, 3) candidate commanded q: random over the workspace, Phase I- and Phase II-style lines."""
-    rnd = candidate_q(design, n, "candidates", scene.seed)
+    rnd = candidate_q(design, n, "candidates", scene.seed, robust=robust_geometries(scene))
     line = [np.full(3, v) for v in np.linspace(design.q_min, design.q_max, 9)]
     for leg in range(3):
         lo, hi = phase2_travel(design, leg, scene.schedule.phase2_margin_mm)

@@ -24,12 +24,13 @@ Units: mm, deg; world = base frame.
 """
 from __future__ import annotations
 
+import dataclasses as dc
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from rig.geometry import Geometry, design_geometry, stable_rng
-from rig.kinematics import UnreachablePose, forward
+from rig.kinematics import UnreachablePose, condition_numbers, forward
 from rig.markers import MarkerSet, marker_set
 from rig.scene import Scene
 from rig.schedules import Capture
@@ -156,28 +157,58 @@ class Setup:
 
 
 _CANDIDATE_CACHE: dict = {}
+TILT_MARGIN_DEG = 3.0          # planned poses keep this far inside max_tilt_deg ...
+ELEVATION_MARGIN_DEG = 3.0     # ... and above min_leg_elevation_deg
+MAX_CANDIDATE_CONDITION = 25.0  # half the kinematics' singularity limit (rig.kinematics.MAX_FORWARD_CONDITION)
 
 
-def candidate_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int = 200000) -> np.ndarray:
+def candidate_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int = 200000,
+                robust: tuple[Geometry, ...] = ()) -> np.ndarray:
     """(n, 3) seeded commanded q, uniform over the travel cube, kept when the design model reaches
-    them inside the workspace and singularity margins (rig.kinematics.check_pose)."""
-    a = design.arrays
-    key = (n, tag, seed, max_draws, design.q_min, design.q_max, design.max_tilt_deg, design.min_leg_elevation_deg,
-           b"".join(np.asarray(v, float).tobytes() for v in a))
+    them inside the workspace and singularity margins (rig.kinematics.check_pose, with the margins
+    below), and every geometry of ``robust`` (draws within the scene's tolerances) reaches them."""
+    key = (n, tag, seed, max_draws) + tuple(
+        (g.q_min, g.q_max, g.max_tilt_deg, g.min_leg_elevation_deg, b"".join(np.asarray(v, float).tobytes()
+                                                                          for v in g.arrays))
+        for g in (design,) + tuple(robust))
     if key not in _CANDIDATE_CACHE:
-        _CANDIDATE_CACHE[key] = _draw_q(design, n, tag, seed, max_draws)
+        _CANDIDATE_CACHE[key] = _draw_q(design, n, tag, seed, max_draws, tuple(robust))
     return _CANDIDATE_CACHE[key].copy()
 
 
-def _draw_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int) -> np.ndarray:
+def robust_geometries(scene: Scene, n: int = 4) -> tuple[Geometry, ...]:
+    """n rigs drawn within the scene's [tolerances] (what a user knows of the build), seeded apart
+    from the scene's own draw; none when the tolerances are zero."""
+    from rig.geometry import as_built_geometry
+    t = scene.tolerances
+    if not any(getattr(t, f.name) for f in dc.fields(t)):
+        return ()
+    return tuple(as_built_geometry(dc.replace(scene, seed=int(stable_rng(scene.seed, "robust", k).integers(2 ** 31))))
+                 for k in range(n))
+
+
+def _draw_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int,
+            robust: tuple[Geometry, ...] = ()) -> np.ndarray:
     rng = stable_rng(seed, "experiment", tag)
+    # the built rig differs from the design by its tolerances, and optimal designs go to the
+    # edge of the workspace: keep margins inside the tilt and elevation limits and away from
+    # forward singularities, so that every planned pose is reachable on the real rig too
+    inner = dc.replace(design, max_tilt_deg=design.max_tilt_deg - TILT_MARGIN_DEG,
+                       min_leg_elevation_deg=design.min_leg_elevation_deg + ELEVATION_MARGIN_DEG)
     out = []
     for _ in range(max_draws):
         if len(out) == n:
             break
         q = rng.uniform(design.q_min, design.q_max, 3)
         try:
-            forward(design, q)
+            pose = forward(inner, q)
+        except UnreachablePose:
+            continue
+        if condition_numbers(inner, pose, q)[0] > MAX_CANDIDATE_CONDITION:
+            continue
+        try:
+            for g in robust:
+                forward(g, q)
         except UnreachablePose:
             continue
         out.append(q)

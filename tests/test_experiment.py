@@ -161,20 +161,20 @@ def _with_schedule(text: str, schedule: str) -> str:
 def test_explicit_schedule_loads_and_is_checked():
     text = SCENE.read_text()
     good = _with_schedule(text, "[schedule]\nvalidation_captures = 2\n"
-                          '[[schedule.capture]]\nid = "general.1"\nkind = "general"\nq_mm = [10.0, 50.0, 100.0]\n'
-                          '[[schedule.capture]]\nid = "phase2.3.1"\nkind = "phase2"\nq_mm = [60.0, 60.0, 20.0]\n')
+                          '[[schedule.capture]]\nid = "general.1"\nkind = "general"\nq_mm = [40.0, 70.0, 100.0]\n'
+                          '[[schedule.capture]]\nid = "phase2.3.1"\nkind = "phase2"\nq_mm = [60.0, 60.0, 50.0]\n')
     sc = parse_scene(good, "good.toml")
     caps = manipulator_captures(sc, design_geometry(sc))
     assert [c.id for c in caps] == ["general.1", "phase2.3.1", "validation.1", "validation.2"]
-    assert caps[1].session == 3 and np.allclose(caps[0].q, [10, 50, 100])
+    assert caps[1].session == 3 and np.allclose(caps[0].q, [40, 70, 100])
     bad_id = good.replace('id = "general.1"', 'id = "general.x"')
     with pytest.raises(SceneError, match=r"schedule.capture\[0\].id'.*general.<k>"):
         parse_scene(bad_id, "bad.toml")
-    bad_q = good.replace("q_mm = [10.0, 50.0, 100.0]", "q_mm = [10.0, 50.0, 130.0]")
+    bad_q = good.replace("q_mm = [40.0, 70.0, 100.0]", "q_mm = [40.0, 70.0, 130.0]")
     with pytest.raises(SceneError, match=r"schedule.capture\[0\].q_mm\[2\]'"):
         parse_scene(bad_q, "bad.toml")
     # inside the travel but outside the workspace (tilt / singularity): named by capture
-    far = good.replace("q_mm = [10.0, 50.0, 100.0]", "q_mm = [0.0, 0.0, 120.0]")
+    far = good.replace("q_mm = [40.0, 70.0, 100.0]", "q_mm = [0.0, 0.0, 120.0]")
     from rig.kinematics import UnreachablePose
     with pytest.raises(UnreachablePose, match="general.1"):
         manipulator_captures(parse_scene(far, "far.toml"), design_geometry(sc))
@@ -203,7 +203,8 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     scene2 = tmp_path / "general.toml"
     scene2.write_text(_with_schedule((ROOT / "scenes" / "as_built.toml").read_text(), sched))
     run = tmp_path / "run"
-    assert prs_mocap("render", str(scene2), "--out", str(run), "--truth-only").returncode == 0
+    p = prs_mocap("render", str(scene2), "--out", str(run), "--truth-only", check=False)
+    assert p.returncode == 0, p.stderr
     p = prs_mocap("calibrate", str(run), "--method", "paper", "--markers", "truth", check=False)
     assert p.returncode == 0, p.stderr
     reason = json.loads((run / "results" / "skipped_paper.json").read_text())["reason"]
