@@ -186,7 +186,8 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     targets = tmp_path / "t.toml"
     targets.write_text("A_2 = 3.0\nA_3 = 3.0\ns_r = 0.3\nl = 0.3\npose_position = 0.3\npose_orientation = 0.3\n")
     out = tmp_path / "planned.toml"
-    p = prs_mocap("plan", str(SCENE), "--targets", str(targets), "--out", str(out), "--max-captures", "30",
+    built = ROOT / "scenes" / "as_built.toml"
+    p = prs_mocap("plan", str(built), "--targets", str(targets), "--out", str(out), "--max-captures", "30",
                   "--json", check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     summary = json.loads(p.stdout)
@@ -194,14 +195,18 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     caps = manipulator_captures(planned, design_geometry(planned))
     assert sum(c.kind != "validation" for c in caps) == summary["captures"] <= 30
     assert summary["met"] and planned.markers.leg == summary["leg_markers"]
-    assert as_built_geometry(planned).legs[0].rail_origin.tolist() == as_built_geometry(load_scene(SCENE)).legs[0].rail_origin.tolist()
+    # the same rig (seed and tolerances kept), and every planned pose reachable on it
+    assert as_built_geometry(planned).legs[0].rail_origin.tolist() == as_built_geometry(load_scene(built)).legs[0].rail_origin.tolist()
+    from rig.kinematics import forward
+    for c in caps:
+        forward(as_built_geometry(planned), c.q)
     # general poses only: truth markers, then calibrate both ways
     gen = [c for c in caps if c.kind == "general"][:12]
     sched = "[schedule]\nvalidation_captures = 0\n" + "".join(
         f'[[schedule.capture]]\nid = "general.{k + 1}"\nkind = "general"\nq_mm = [{", ".join(map(str, c.q))}]\n'
         for k, c in enumerate(gen))
     scene2 = tmp_path / "general.toml"
-    scene2.write_text(_with_schedule((ROOT / "scenes" / "as_built.toml").read_text(), sched))
+    scene2.write_text(_with_schedule(built.read_text(), sched))
     run = tmp_path / "run"
     p = prs_mocap("render", str(scene2), "--out", str(run), "--truth-only", check=False)
     assert p.returncode == 0, p.stderr
