@@ -200,11 +200,13 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     from rig.kinematics import forward
     for c in caps:
         forward(as_built_geometry(planned), c.q)
-    # general poses only: truth markers, then calibrate both ways
-    gen = [c for c in caps if c.kind == "general"][:12]
+    # general poses only (12 of the planner's candidates; loose targets may need none of them):
+    # truth markers, then calibrate both ways
+    from calibration.design_plan import candidates
+    gen = candidates(planned, design_geometry(planned), 12)[:12]
     sched = "[schedule]\nvalidation_captures = 0\n" + "".join(
-        f'[[schedule.capture]]\nid = "general.{k + 1}"\nkind = "general"\nq_mm = [{", ".join(map(str, c.q))}]\n'
-        for k, c in enumerate(gen))
+        f'[[schedule.capture]]\nid = "general.{k + 1}"\nkind = "general"\nq_mm = [{", ".join(map(str, q))}]\n'
+        for k, q in enumerate(gen))
     scene2 = tmp_path / "general.toml"
     scene2.write_text(_with_schedule(built.read_text(), sched))
     run = tmp_path / "run"
