@@ -2,7 +2,7 @@
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py warm  [--scene S] [--repeat 3]
     PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py dask  [--tasks 200]
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py scaling [--scene S] [--draws 4] [--out DIR]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py scaling [--scene S] [--draws 4] [--samples N] [--out DIR]
     PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py estimate STUDY [--workers 100]
 
 warm: one render task (the mask capture and two Phase I captures, every camera)
@@ -101,16 +101,17 @@ def bench_dask(n: int) -> None:
           f"{1000 * rt:.1f} ms per round trip of one task")
 
 
-def bench_scaling(scene: str, draws: int, out: Path) -> None:
+def bench_scaling(scene: str, draws: int, out: Path, samples: int | None) -> None:
     from pipeline.study import run_study
     walls = {}
     for workers in (1, 2):
         d = out / f"workers-{workers}"
         shutil.rmtree(d, ignore_errors=True)
         t = time.perf_counter()
-        s = run_study(scene, d, draws, workers=workers, show_progress=False)
+        s = run_study(scene, d, draws, workers=workers, samples=samples, show_progress=False)
         walls[workers] = time.perf_counter() - t
-        print(f"{draws} draws, {workers} worker(s): {walls[workers]:.1f} s wall, {s['counts']}", flush=True)
+        print(f"{draws} draws, {workers} worker(s), samples {samples or 'of the scene'}: "
+              f"{walls[workers]:.1f} s wall, {s['counts']}", flush=True)
         estimate(d / "study.json", 100)
     print(f"wall time 1 worker / 2 workers: {walls[1] / walls[2]:.2f}")
 
@@ -158,6 +159,7 @@ def main() -> None:
     s.add_argument("--scene", default="tests/data/study_tiny.toml")
     s.add_argument("--draws", type=int, default=4)
     s.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "bench_study_scaling")
+    s.add_argument("--samples", type=int, help="Cycles samples of every render (default: the scene's)")
     e = sub.add_parser("estimate")
     e.add_argument("study", type=Path)
     e.add_argument("--workers", type=int, default=100)
@@ -167,7 +169,7 @@ def main() -> None:
     elif a.what == "dask":
         bench_dask(a.tasks)
     elif a.what == "scaling":
-        bench_scaling(a.scene, a.draws, a.out)
+        bench_scaling(a.scene, a.draws, a.out, a.samples)
     else:
         p = a.study / "study.json" if a.study.is_dir() else a.study
         estimate(p, a.workers)

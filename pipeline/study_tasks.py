@@ -186,6 +186,7 @@ def renderer_cleanup():
 
     class RendererCleanup(WorkerPlugin):
         name = "prs-mocap-renderers"
+        idempotent = True       # a second study on the same cluster must not stop the renderers
 
         def teardown(self, worker):
             _close_renderers()
