@@ -70,8 +70,8 @@ def test_study_equals_serial_runs(study, tmp_path):
     ml = s["summary"]["methods"]["ml"]
     # the tiny plan through 6 estimated cameras: ML within 2 mm on every point
     # parameter (the draws gave 0.56 and 0.59 mm); against the true platform
-    # poses, the nominal model is off by the build tolerances (0.29 and 0.75 mm
-    # RMS on these draws), the calibrated one by 0.06 mm on average: at least
+    # poses, the nominal model is off by the build tolerances (1.20 and 0.29 mm
+    # RMS on these draws), the calibrated one by 0.09 and 0.03 mm: at least
     # halved on every draw, and below 0.15 mm
     assert ml["max_point_mm"]["max"] < 2.0
     assert ml["validation"]["against"] == ["true poses (world frame)"]
