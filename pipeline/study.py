@@ -197,7 +197,7 @@ def run_study(scene_path: str, out: Path, draws: int, *, workers: int = 2, sched
                 rend = [client.submit(render_batch, prep, str(run), asdict(b), cams, blender, warm, 1,
                                       key=f"render-{k}-{b.name}-{token}", pure=False, priority=prio)
                         for b in batches if not all(p.exists() for p in b.outputs(run, cams))]
-                finals[k] = client.submit(analyse_draw, prep, rend, str(run), k, seed, spec,
+                finals[k] = client.submit(analyse_draw, prep, rend, str(run), k, seed,
                                           key=f"analyse-{k}-{token}", pure=False, priority=prio + 1)
                 futures += [prep, *rend, finals[k]]
             if show_progress:

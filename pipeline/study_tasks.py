@@ -281,8 +281,7 @@ def render_batch(prep: dict, run: str, batch: dict, cameras: list[str], blender:
 
 # ------------------------------------------------------------------ analyse
 
-def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int,
-                 spec: dict | None = None) -> dict:
+def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int) -> dict:
     """Every analysis stage of one draw, then its summary in RUN/result.json."""
     from . import study_report
     from .stage_run import _analysis_stages, analyse
