@@ -29,7 +29,7 @@ from pathlib import Path
 
 from rig.scene import load_scene
 
-from .fileio import read_json, write_json
+from .fileio import read_json
 from .study_tasks import Batch, analyse_draw, prepare_draw, render_batch, renderer_cleanup
 
 # seconds per image at the reference samples, measured on this machine (mini scene):
