@@ -30,7 +30,7 @@ from pathlib import Path
 from common.errors import UsageError
 from rig.scene import load_scene
 
-from .fileio import read_json, write_json
+from .fileio import read_json
 from .study_tasks import Batch, analyse_draw, prepare_draw, render_batch, renderer_cleanup
 
 # seconds per image at the reference samples, measured on this machine (mini scene):
@@ -198,7 +198,7 @@ def run_study(scene_path: str, out: Path, draws: int, *, workers: int = 2, sched
                 rend = [client.submit(render_batch, prep, str(run), asdict(b), cams, blender, warm, 1,
                                       key=f"render-{k}-{b.name}-{token}", pure=False, priority=prio)
                         for b in batches if not all(p.exists() for p in b.outputs(run, cams))]
-                finals[k] = client.submit(analyse_draw, prep, rend, str(run), k, seed, spec,
+                finals[k] = client.submit(analyse_draw, prep, rend, str(run), k, seed,
                                           key=f"analyse-{k}-{token}", pure=False, priority=prio + 1)
                 futures += [prep, *rend, finals[k]]
             if show_progress:
