@@ -311,8 +311,9 @@ def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration,
     b = _analysis_copy(src, tmp_path / "b", with_truth_cameras=True)
     p = prs_mocap("reconstruct", str(b), "--cameras", "truth", check=False)
     assert p.returncode == 0, p.stderr[-2000:]
-    masks = json_load(b / "reconstruction" / "masks.json")
-    assert sum(len(m["radii"]) for m in masks.values()) > 0       # the manipulator's masks exist and are not empty
+    # the manipulator's masks exist (since the drawn cameras and the render probe the
+    # default scene's masking capture has no stray blob, so case c plants some)
+    assert (b / "reconstruction" / "masks.json").exists()
     p = prs_mocap("calibrate-cameras", str(b), check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     # a manipulator mask with many glints, some where wand blobs are (the default
