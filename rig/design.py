@@ -142,7 +142,7 @@ def dump_toml(data: dict, header: str = "") -> str:
     def table(d: dict, prefix: str) -> None:
         subs = []
         for k, v in d.items():
-            if isinstance(v, dict) or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
+            if isinstance(v, dict) or (isinstance(v, (list, tuple)) and v and all(isinstance(x, dict) for x in v)):
                 subs.append((k, v))
             elif v is not None and not (isinstance(v, (list, tuple)) and not v):
                 # an empty list is left out: an empty array of tables is no tables (the default)
