@@ -133,8 +133,8 @@ def test_lensed_region_renders_equal_full_frame(runtime, tmp_path):
             cam["lens"] = {"polynomial": fit_polynomial(F_PX, k1_for(corner, sign), PIXEL_MM,
                                                         1.25 * HALF_DIAG).tolist()}
         return job
-    full = lensed(tiny_job(tmp_path / "full", regions=False, write_visibility=False))
-    same = lensed(tiny_job(tmp_path / "same", write_visibility=False))
+    full = lensed(tiny_job(tmp_path / "full", regions=False, probe=False, write_visibility=False))
+    same = lensed(tiny_job(tmp_path / "same", probe=False, write_visibility=False))   # the probe: test_blender_render
     run_job(runtime, full, str(tmp_path / "full"))
     p = run_job(runtime, same, str(tmp_path / "same"))
     assert "regions," in p.stdout, p.stdout          # compositing exercised
