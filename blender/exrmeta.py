@@ -106,13 +106,14 @@ def _attr(name, typ, value):
 _ZERO_CHUNKS = {}
 
 
-def _zip_chunk(raw):
+def _zip_chunk(raw, zero=None):
     """OpenEXR ZIP compression of one chunk's bytes (uint8 array; ImfZip: even/odd
     byte split, delta predictor, zlib), stored raw when that is not smaller. An
-    all-zero chunk (most of an IR image) is compressed once per size."""
+    all-zero chunk (most of an IR image) is compressed once per size; ``zero``:
+    whether raw is all zero, when the caller knows (None: look)."""
     import zlib
     import numpy as np
-    zero = not raw.any()
+    zero = (not raw.any()) if zero is None else zero
     if zero and raw.size in _ZERO_CHUNKS:
         return _ZERO_CHUNKS[raw.size]
     t = np.concatenate([raw[0::2], raw[1::2]])
@@ -140,11 +141,13 @@ def write_rgb(path, rgb):
               + _attr("lineOrder", "lineOrder", b"\0") + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
               + _attr("screenWindowCenter", "v2f", struct.pack("<2f", 0.0, 0.0))
               + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0)) + b"\0")
-    planar = rgb[:, :, ::-1].transpose(0, 2, 1)    # (H, 3, W): per line B, G, R
+    # (H, 3, W): per line B, G, R; one contiguous copy, so that each chunk is a view
+    planar = np.ascontiguousarray(rgb[:, :, ::-1].transpose(0, 2, 1))
+    lit = planar.reshape(H, -1).view(np.uint32).any(axis=1)    # lines with a non-zero byte
     chunks = []
     for y in range(0, H, 16):
-        raw = np.ascontiguousarray(planar[y:y + 16]).view(np.uint8).reshape(-1)
-        data = _zip_chunk(raw)
+        raw = planar[y:y + 16].view(np.uint8).reshape(-1)
+        data = _zip_chunk(raw, zero=not lit[y:y + 16].any())
         chunks.append(struct.pack("<ii", y, len(data)) + data)
     pos = len(header) + 8 * len(chunks)
     offsets = []

@@ -226,7 +226,7 @@ def probe_plan(low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OV
     edge = np.ones_like(hot)
     edge[1:-1, 1:-1] = False
     out = []
-    for n in sorted(set(np.unique(need).tolist()) - {0, 1}):
+    for n in (int(v) for v in np.flatnonzero(np.bincount(need.ravel())) if v > 1):    # the counts present, ascending
         sel = hot & (need == n) & ~edge
         rects = cover_rects(sel) + _edge_rects(edge & (need == n))
         sel |= edge & (need == n)

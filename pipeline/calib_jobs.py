@@ -23,7 +23,7 @@ from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 
 from .fileio import read_json, write_json
-from .render import run_job
+from .render import run_jobs, write_parts
 from .truth_export import write_cameras
 
 STRAY_BODY = "stray"      # [lframe] stray_markers: reflections the analysis does not know of
@@ -122,11 +122,10 @@ def render_calibration(scene_path: str, run: Path, blender: str | None = None, s
     write_calibration_truth(scene, run, wave, camera_names)
     jobs = [("calib_wand", wand_job(scene, run, wave, samples or scene.wand.samples, camera_names)),
             ("calib_lframe", lframe_job(scene, run, samples or scene.lframe.samples, camera_names))]
-    for name, job in jobs:
-        path = run / "jobs" / f"{name}.json"
-        write_json(path, job)
-        if not truth_only:
-            run_job(path, blender)
+    # every part of both jobs in one pool: the L-frame renders beside the wand's last part
+    parts = [p for name, job in jobs for p in write_parts(run / "jobs" / f"{name}.json", job)]
+    if not truth_only:
+        run_jobs(parts, blender)
     return wave
 
 

@@ -132,11 +132,11 @@ def remove_partial_files(job_path: Path, pid: int) -> list[Path]:
 
 
 class _Signals:
-    """While active (main thread only): SIGINT/SIGTERM stop the child's group instead
+    """While active (main thread only): SIGINT/SIGTERM stop the children's groups instead
     of killing the parent mid-read; the signal is remembered and re-raised after."""
 
-    def __init__(self, proc: subprocess.Popen):
-        self.proc, self.signum, self.old = proc, None, {}
+    def __init__(self, procs: list[subprocess.Popen]):
+        self.procs, self.signum, self.old = procs, None, {}
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -147,10 +147,11 @@ class _Signals:
     def _handle(self, signum, _frame):
         if self.signum is None:
             self.signum = signum
-            try:
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
+            for proc in list(self.procs):
+                try:
+                    os.killpg(proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
 
     def __exit__(self, *exc):
         for s, h in self.old.items():
@@ -158,41 +159,146 @@ class _Signals:
         return False
 
 
-def run_job(job_path: Path, blender: str | None = None,
-            on_line: Callable[[str], None] | None = None) -> None:
-    """Render one job; lines of the child's output go to ``on_line`` (default: stdout).
+def render_processes() -> int:
+    """How many Blender children render at once: one per CPU this process may use.
 
-    Raises RenderError if the child exits non-zero, RenderInterrupted (after
-    stopping the child and removing its partial files) on SIGINT/SIGTERM."""
+    Most of a small region's render is single-threaded (scene sync, the Python
+    of render_job.py, the EXR write), so two children on two cores render the
+    default scene's wand wave ~1.5x faster than one child with two Cycles
+    threads (benchmarks/bench_render_parallel.py).  A pixel's value does not
+    depend on the thread count nor on which child renders it (same bytes)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:          # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def split_job(job: dict, parts: int) -> list[dict]:
+    """The job cut into ``parts`` jobs over its captures (interleaved, so that each
+    part gets a like share of every kind of capture), every one of them rendering
+    its own images only.  A blend file (every capture keyframed) is saved by one
+    more job that renders nothing.  One part (the job itself) when parts <= 1."""
+    caps = job["captures"]
+    parts = max(1, min(parts, len(caps)))
+    if parts == 1:
+        return [job]
+    out = [dict(job, captures=caps[k::parts], blend_file=None) for k in range(parts)]
+    if job.get("blend_file"):
+        out.append(dict(job, captures=[dict(c, cameras=[]) for c in caps], write_visibility=False))
+    return out
+
+
+def write_parts(job_path: Path, job: dict, parts: int | None = None) -> list[Path]:
+    """Write ``job`` to ``job_path`` (the whole job, for the record) and its parts
+    (split_job) beside it as ``<name>.part<k>of<n>.json`` (``<name>.blend.json``
+    for the blend file); returns the files to render (the job itself when one part)."""
+    from .fileio import write_json
+    pieces = split_job(job, render_processes() if parts is None else parts)
+    write_json(job_path, job)
+    if len(pieces) == 1:
+        return [job_path]
+    n = sum(1 for p in pieces if p.get("blend_file") is None)
+    out = []
+    for k, piece in enumerate(pieces):
+        name = f"{job_path.stem}.part{k + 1}of{n}.json" if k < n else f"{job_path.stem}.blend.json"
+        write_json(job_path.with_name(name), piece)
+        out.append(job_path.with_name(name))
+    return out
+
+
+def _launch(job_path: Path, blender: str | None) -> subprocess.Popen:
     cmd = render_command(job_path, blender)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace",
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace",
                             env=_child_env(cmd, blender), stdin=subprocess.DEVNULL, start_new_session=True,
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-    tail: collections.deque[str] = collections.deque(maxlen=40)     # for the message only, never the verdict
-    with _Signals(proc) as sig:
+
+
+def _pump(k: int, proc: subprocess.Popen, q: "queue.Queue") -> None:
+    """Reader thread: the child's lines into the queue, then (k, None) at its end of output."""
+    assert proc.stdout is not None
+    try:
+        for line in proc.stdout:
+            q.put((k, line.rstrip("\n")))
+    finally:
+        q.put((k, None))
+
+
+def run_job(job_path: Path, blender: str | None = None,
+            on_line: Callable[[str], None] | None = None) -> None:
+    """Render one job in one child; see :func:`run_jobs`."""
+    run_jobs([job_path], blender, on_line, parallel=1)
+
+
+def run_jobs(job_paths: list[Path], blender: str | None = None,
+             on_line: Callable[[str], None] | None = None, parallel: int | None = None) -> None:
+    """Render jobs, up to ``parallel`` children at once (default render_processes());
+    lines of the children's output go to ``on_line`` (default: stdout).
+
+    Raises RenderError if a child exits non-zero (the others are stopped, every
+    child's partial files removed), RenderInterrupted (after stopping every child
+    and removing their partial files) on SIGINT/SIGTERM."""
+    import queue
+
+    pending = [Path(p) for p in job_paths]
+    parallel = max(1, parallel or render_processes())
+    q: queue.Queue = queue.Queue()
+    running: dict[int, tuple[Path, subprocess.Popen, collections.deque]] = {}
+    live: list[subprocess.Popen] = []       # shared with the signal handler
+    done: list[tuple[Path, int, int]] = []  # (job, pid, exit code)
+    failed: tuple[Path, int, int, collections.deque] | None = None
+    n_started = 0
+    with _Signals(live) as sig:
         try:
-            assert proc.stdout is not None
-            for line in proc.stdout:
-                line = line.rstrip("\n")
-                tail.append(line)
-                if on_line is not None:
-                    on_line(line)
-                elif line.startswith("[") or "render_job" in line or "rror" in line:
-                    print(line, flush=True)
+            while pending or running:
+                while pending and len(running) < parallel and sig.signum is None and failed is None:
+                    path = pending.pop(0)
+                    proc = _launch(path, blender)
+                    running[n_started] = (path, proc, collections.deque(maxlen=40))
+                    live.append(proc)
+                    threading.Thread(target=_pump, args=(n_started, proc, q), daemon=True).start()
+                    n_started += 1
+                if not running:
+                    break
+                if sig.signum is not None:      # SIGTERM went to every group; escalate where ignored
+                    for _, proc, _ in list(running.values()):
+                        _stop_group(proc)
+                try:
+                    k, line = q.get(timeout=0.5)
+                except queue.Empty:
+                    continue
+                path, proc, tail = running[k]
+                if line is not None:
+                    tail.append(line)           # for the message only, never the verdict
+                    if on_line is not None:
+                        on_line(line)
+                    elif line.startswith("[") or "render_job" in line or "rror" in line:
+                        print(line, flush=True)
+                    continue
+                code = proc.wait()
+                del running[k]
+                live.remove(proc)
+                done.append((path, proc.pid, code))
+                if code != 0 and failed is None and sig.signum is None:
+                    failed = (path, proc.pid, code, tail)
+                    pending.clear()
+                    for _, other, _ in running.values():
+                        _stop_group(other)
         except BaseException:
-            _stop_group(proc)
-            remove_partial_files(job_path, proc.pid)
+            for path, proc, _ in running.values():
+                _stop_group(proc)
+                remove_partial_files(path, proc.pid)
             raise
-        if sig.signum is not None:
-            _stop_group(proc)
-        code = proc.wait()
     if sig.signum is not None:
-        gone = remove_partial_files(job_path, proc.pid)
+        gone = [f for path, pid, _ in done for f in remove_partial_files(path, pid)]
         name = signal.Signals(sig.signum).name
-        raise RenderInterrupted(f"render job {job_path} stopped by {name}: Blender child {proc.pid} ended, "
+        pids = ", ".join(str(pid) for _, pid, _ in done)
+        what = f"render job {job_paths[0]}" if len(job_paths) == 1 else f"{len(job_paths)} render jobs ({job_paths[0].parent})"
+        raise RenderInterrupted(f"{what} stopped by {name}: Blender child(ren) {pids} ended, "
                                 f"{len(gone)} partial files removed; rerun the same command to resume", sig.signum)
-    if code != 0:
-        remove_partial_files(job_path, proc.pid)
+    if failed is not None:
+        for path, pid, _ in done:
+            remove_partial_files(path, pid)
+        path, pid, code, tail = failed
         hint = next((ln for ln in reversed(tail) if "error" in ln.lower()), "") or next(
             (ln for ln in reversed(tail) if ln.strip()), "")
-        raise RenderError(f"render job {job_path} failed (exit {code}): {hint or 'no output'}")
+        raise RenderError(f"render job {path} failed (exit {code}): {hint or 'no output'}")

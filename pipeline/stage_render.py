@@ -11,9 +11,8 @@ from common.errors import UsageError
 from rig.design import Design, design_files
 from rig.scene import Scene, load_scene
 
-from .fileio import write_json
 from .jobs import Lab, render_job
-from .render import run_job
+from .render import run_jobs, write_parts
 from .truth_export import write_truth
 
 
@@ -60,9 +59,9 @@ def render(scene_path: str, run: Path, captures: str | None = None, cameras: str
     job["write_truth"] = False          # RUN/truth comes from rig/ in float64 (Blender keeps float32)
     tag = "all" if captures is None and cameras is None else f"{zlib.crc32((','.join(ids) + '|' + ','.join(cams)).encode()):08x}"
     job_path = run / "jobs" / f"render_{tag}.json"
-    write_json(job_path, job)
+    parts = write_parts(job_path, job)
     if not truth_only:
-        run_job(job_path, blender)
+        run_jobs(parts, blender)
     return ids
 
 

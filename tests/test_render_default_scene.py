@@ -97,6 +97,15 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _survivors(pids: set[int], grace_s: float = 5.0) -> list[int]:
+    """The pids still alive after up to grace_s: a child may be inside a file write
+    when its SIGTERM (or its parent-death signal) lands, measured < 0.2 s to go."""
+    t0 = time.monotonic()
+    while [p for p in pids if _alive(p)] and time.monotonic() - t0 < grace_s:
+        time.sleep(0.05)
+    return [p for p in pids if _alive(p)]
+
+
 def _interrupt_after_first_image(argv: list[str], run: Path, sig: int, group: bool) -> tuple[int, set[int], str]:
     """Start prs-mocap argv, wait for the first final image in run, send sig to the
     command (group: to its whole process group, as the old test's SIGKILL did);
@@ -126,7 +135,7 @@ def test_killed_render_resumes_with_identical_files(sig, group, whole_render, tm
     ref = whole_render
     cut = tmp_path / "cut"
     code, below, err = _interrupt_after_first_image([*ARGS, "--out", str(cut)], cut, sig, group)
-    assert not [p for p in below if _alive(p)], "render child survived"
+    assert not _survivors(below), "render child survived"
     done = _hashes(cut)
     assert 1 <= len(done) < 4
     assert all(ref[k] == v for k, v in done.items())  # finished images are whole and final
@@ -149,7 +158,7 @@ def test_sigterm_on_run_stops_blender_and_rerun_resumes(tmp_path):
     argv = ["run", "scenes/vandriel2009.toml", "--out", str(run), "--blender", "/usr/bin/blender"]
     code, below, err = _interrupt_after_first_image(argv, run, signal.SIGTERM, group=False)
     assert code == 128 + signal.SIGTERM, err
-    assert not [p for p in below if _alive(p)], "Blender survived the SIGTERM"
+    assert not _survivors(below), "Blender survived the SIGTERM"
     assert not _no_partial_files(run)
     assert not (run / ".stages" / "render_manipulator").exists()
     done = _hashes(run)
@@ -169,5 +178,5 @@ def test_sigterm_on_run_stops_blender_and_rerun_resumes(tmp_path):
     proc.communicate(timeout=120)
     assert sum("skipped (exists)" in s for s in seen) == len(done), "".join(seen[-20:])
     assert proc.returncode == 128 + signal.SIGTERM
-    assert not [p for p in below if _alive(p)]
+    assert not _survivors(below)
     assert not _no_partial_files(run)
