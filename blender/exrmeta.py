@@ -131,7 +131,9 @@ def write_rgb(path, rgb):
     scanline OpenEXR file (channels B, G, R, FLOAT; the layout Blender writes),
     stdlib + numpy. Deterministic bytes for equal pixels."""
     import numpy as np
-    rgb = np.ascontiguousarray(rgb, dtype="<f4")
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.dtype("<f4"):
+        rgb = rgb.astype("<f4")
     H, W, _ = rgb.shape
     ch = b"".join(c + b"\0" + struct.pack("<iB3xii", 2, 0, 1, 1) for c in (b"B", b"G", b"R")) + b"\0"
     win = struct.pack("<4i", 0, 0, W - 1, H - 1)
@@ -141,13 +143,17 @@ def write_rgb(path, rgb):
               + _attr("lineOrder", "lineOrder", b"\0") + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
               + _attr("screenWindowCenter", "v2f", struct.pack("<2f", 0.0, 0.0))
               + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0)) + b"\0")
-    # (H, 3, W): per line B, G, R; one contiguous copy, so that each chunk is a view
-    planar = np.ascontiguousarray(rgb[:, :, ::-1].transpose(0, 2, 1))
-    lit = planar.reshape(H, -1).view(np.uint32).any(axis=1)    # lines with a non-zero byte
+    # lines with a non-zero bit (-0.0 included): an IR image is black but for a few
+    # bands, so only their chunks are laid out per line as B, G, R and compressed
+    bits = rgb.view(np.uint32) if rgb.strides[-1] == 4 else np.ascontiguousarray(rgb).view(np.uint32)
+    lit = (bits != 0).any(axis=(1, 2))
     chunks = []
     for y in range(0, H, 16):
-        raw = planar[y:y + 16].view(np.uint8).reshape(-1)
-        data = _zip_chunk(raw, zero=not lit[y:y + 16].any())
+        if lit[y:y + 16].any():
+            raw = np.ascontiguousarray(rgb[y:y + 16, :, ::-1].transpose(0, 2, 1)).view(np.uint8).reshape(-1)
+            data = _zip_chunk(raw, zero=False)
+        else:
+            data = _zip_chunk(np.zeros(min(16, H - y) * 3 * W * 4, np.uint8), zero=True)
         chunks.append(struct.pack("<ii", y, len(data)) + data)
     pos = len(header) + 8 * len(chunks)
     offsets = []
