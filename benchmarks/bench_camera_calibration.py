@@ -202,7 +202,8 @@ def robust_start(run: Path, truth: list, truth_dicts: list, focal_pct: float, pp
         clone = Path(tmp) / "run"
         clone.mkdir()
         os.symlink(run / "renders", clone / "renders")
-        shutil.copy(run / "scene.toml", clone / "scene.toml")
+        for name in ("design.toml", "plan.json"):       # what the analysis side reads
+            shutil.copy(run / name, clone / name)
         if (run / "reconstruction" / "masks.json").exists():
             (clone / "reconstruction").mkdir()
             shutil.copy(run / "reconstruction" / "masks.json", clone / "reconstruction" / "masks.json")

@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import os
+import struct
+import zlib
 
+import cv2
 import numpy as np
 import OpenEXR
 
@@ -16,6 +19,107 @@ class ExrError(MocapError, IOError):
     """A render is missing, corrupt or has no usable channel."""
 
 
+_MAGIC = b"\x76\x2f\x31\x01"
+_LINES = {0: 1, 2: 1, 3: 16}           # NONE, ZIPS, ZIP: scanlines per chunk
+
+
+def _read_scanline_float(buf: bytes) -> dict[str, np.ndarray] | None:
+    """{channel: (H, W) float32} of a single-part scanline OpenEXR file with FLOAT
+    channels, NONE/ZIPS/ZIP compression and increasing line order (what every
+    render of this project is: render.py's composites and Cycles' full frames),
+    decoded with zlib + numpy; None for anything else or anything unexpected, so
+    that the caller falls back to the OpenEXR library (and its error messages).
+    ~10x faster than OpenEXR's Python binding on a mostly black IR image."""
+    if len(buf) < 8 or buf[:4] != _MAGIC or struct.unpack_from("<I", buf, 4)[0] != 2:
+        return None               # flags: tiled, long names, deep or multi-part
+    p, attrs = 8, {}
+    while buf[p] != 0:
+        e = buf.index(b"\0", p)
+        name = buf[p:e].decode("latin-1")
+        t = buf.index(b"\0", e + 1)
+        n = struct.unpack_from("<i", buf, t + 1)[0]
+        attrs[name] = buf[t + 5:t + 5 + n]
+        p = t + 5 + n
+    p += 1
+    comp = attrs.get("compression", b"")[:1]
+    if len(comp) != 1 or comp[0] not in _LINES or attrs.get("lineOrder", b"\0")[:1] != b"\0":
+        return None
+    chans, q, cl = [], 0, attrs.get("channels", b"\0")
+    while cl[q] != 0:
+        e = cl.index(b"\0", q)
+        ptype, _lin, xs, ys = struct.unpack_from("<iB3xii", cl, e + 1)
+        if ptype != 2 or xs != 1 or ys != 1:
+            return None
+        chans.append(cl[q:e].decode("latin-1"))
+        q = e + 17
+    x0, y0, x1, y1 = struct.unpack("<4i", attrs["dataWindow"])
+    W, H, C = x1 - x0 + 1, y1 - y0 + 1, len(chans)
+    lines = _LINES[comp[0]]
+    n_chunks = -(-H // lines)
+    offsets = struct.unpack_from("<%dQ" % n_chunks, buf, p)
+    out = np.empty((C, H, W), np.float32)      # channel planes, so that each is contiguous
+    for o in offsets:
+        y, size = struct.unpack_from("<ii", buf, o)
+        y -= y0
+        k = min(lines, H - y)
+        if not 0 <= y < H or y % lines:
+            return None
+        want = k * C * W * 4
+        data = buf[o + 8:o + 8 + size]
+        if len(data) != size:
+            return None                       # truncated
+        if comp[0] and size < want:
+            raw = _unzip(data, want)
+            if raw is None:
+                return None
+        elif size == want:
+            raw = np.frombuffer(data, np.uint8)
+        else:
+            return None
+        out[:, y:y + k] = raw.view("<f4").reshape(k, C, W).transpose(1, 0, 2)
+    return dict(zip(chans, out))
+
+
+_SMALL_CHUNKS: dict[bytes, np.ndarray] = {}     # decoded chunks of a few hundred bytes: black bands
+
+
+def _unzip(data: bytes, want: int) -> np.ndarray | None:
+    """OpenEXR ZIP chunk -> raw bytes (ImfZip: zlib, then the delta predictor
+    d[i] = t[i] - t[i-1] + 128 (mod 256) undone, then the even/odd byte halves
+    interleaved back); None if it does not decode to ``want`` bytes.  An all-black
+    band compresses to the same few hundred bytes every time: decoded once."""
+    small = len(data) < 2048
+    if small and data in _SMALL_CHUNKS:
+        return _SMALL_CHUNKS[data]
+    d = np.frombuffer(zlib.decompress(data), np.uint8)
+    if d.size != want:
+        return None
+    # t[i] = sum_{j <= i} d[j] - 128 i (mod 256); OpenCV's integral image is ~3x
+    # faster than numpy's uint8 cumsum, and exact (int32 sums < 2^31 for any chunk)
+    t = cv2.integral(d.reshape(1, -1))[1, 1:].astype(np.uint8)
+    t[1::2] -= np.uint8(128)              # the sum of i 128s is 128 (i odd) or 0 (i even), mod 256
+    raw = np.empty(want, np.uint8)
+    h = (want + 1) // 2
+    raw[0::2], raw[1::2] = t[:h], t[h:]
+    if small:
+        raw.setflags(write=False)
+        if len(_SMALL_CHUNKS) < 64:
+            _SMALL_CHUNKS[data] = raw
+    return raw
+
+
+def _channels(path: str) -> dict[str, np.ndarray]:
+    try:
+        with open(path, "rb") as f:
+            fast = _read_scanline_float(f.read())
+    except (OSError, ValueError, IndexError, KeyError, TypeError, struct.error, zlib.error):
+        fast = None
+    if fast is not None:
+        return fast
+    with OpenEXR.File(path, separate_channels=True) as f:
+        return {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+
+
 def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
     """Read an EXR into a (H, W) float32 radiance image.
 
@@ -27,8 +131,7 @@ def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
     if not os.path.isfile(path):
         raise ExrError(f"{label}: render file not found")
     try:
-        with OpenEXR.File(path, separate_channels=True) as f:
-            ch = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+        ch = _channels(path)
     except Exception as exc:  # OpenEXR raises RuntimeError on bad data
         raise ExrError(f"{label}: cannot read EXR ({exc})") from None
     if "Y" in ch:
