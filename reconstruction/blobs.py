@@ -113,27 +113,13 @@ class Blobs:
         return Blobs(z, z, z.astype(np.int32), z, z, z.astype(np.uint8), z.astype(bool), z, {})
 
 
-def _moments(lab, xs, ys, w, n):
-    """Per-label sums (weights w) -> (sw, mx, my, cxx, cyy, cxy)."""
-    sw = np.bincount(lab, w, n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx = np.bincount(lab, w * xs, n) / sw
-        my = np.bincount(lab, w * ys, n) / sw
-        dx = xs - mx[lab]
-        dy = ys - my[lab]
-        cxx = np.bincount(lab, w * dx * dx, n) / sw
-        cyy = np.bincount(lab, w * dy * dy, n) / sw
-        cxy = np.bincount(lab, w * dx * dy, n) / sw
-    return sw, mx, my, cxx, cyy, cxy
-
-
 def _eig_ratio(cxx, cyy, cxy):
     tr = cxx + cyy
     disc = np.sqrt(np.maximum((cxx - cyy) ** 2 / 4 + cxy**2, 0.0))
     l1 = tr / 2 + disc
     l2 = tr / 2 - disc
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(l1 > 0, np.maximum(l2, 0) / l1, 0.0), l1, l2
+        return np.where(l1 > 0, np.maximum(l2, 0) / l1, 0.0)
 
 
 def _circ(cxx: float, cyy: float, cxy: float) -> float:
@@ -145,116 +131,128 @@ def _circ(cxx: float, cyy: float, cxy: float) -> float:
     return max(l2, 0.0) / l1 if l1 > 0 else 0.0
 
 
-def _wmean(v: np.ndarray, w: np.ndarray) -> float:
-    return float(np.dot(v, w) / w.sum())
+def _round_stats(dx: np.ndarray, dy: np.ndarray) -> float:
+    """Circularity of a pixel set from its coordinates minus their mean (px).
 
-
-def _split_two(xs, ys, w, core, cfg: BlobConfig):
-    """2-means split of one elongated group (pixel coords xs, ys, weights w,
-    core = pixel >= threshold). Returns [(x, y, core_area, circularity, flux)] * 2,
-    or None when a half is too small or not round (then the group is rejected)."""
-    cxs, cys = xs[core], ys[core]
-    c = np.array([cxs.sum() / cxs.size, cys.sum() / cys.size])
-    cov = np.cov(np.stack([cxs - c[0], cys - c[1]]))
-    ev, evec = np.linalg.eigh(cov)
-    e1 = evec[:, 1]
-    s = np.sqrt(max(ev[1] - ev[0], 1e-9))
-    cent = np.stack([c - s * e1, c + s * e1])
-    a = np.zeros(len(xs), bool)
-    for _ in range(20):
-        d0 = (xs - cent[0, 0]) ** 2 + (ys - cent[0, 1]) ** 2
-        d1 = (xs - cent[1, 0]) ** 2 + (ys - cent[1, 1]) ** 2
-        a = d1 < d0  # argmin: ties to the first centre
-        new = cent.copy()
-        for k, m in ((0, ~a & core), (1, a & core)):
-            nm = np.count_nonzero(m)
-            if nm:
-                new[k, 0] = xs[m].sum() / nm
-                new[k, 1] = ys[m].sum() / nm
-        if np.all(np.abs(new - cent) <= 1e-9 + 1e-5 * np.abs(cent)):  # np.allclose(new, cent, atol=1e-9)
-            break
-        cent = new
-    out = []
-    for k in (0, 1):
-        mw = a if k else ~a
-        m = mw & core
-        area = int(np.count_nonzero(m))
-        if area < cfg.min_area_px:
-            return None
-        r = _round_stats(xs[m], ys[m])
-        # half of an overlapping pair is a disc cut by a chord: looser gate
-        if r < 0.5 * cfg.min_circularity:
-            return None
-        ww = w[mw]
-        if ww.sum() <= 0:
-            return None
-        out.append((_wmean(xs[mw], ww), _wmean(ys[mw], ww), area, r, float(ww.sum())))
-    return out
-
-
-def _round_stats(px, py):
-    n = px.size
-    dx, dy = px - px.sum() / n, py - py.sum() / n
+    Kept as per-set np.dot calls: the sums must be the ones the detector always
+    used (BLAS order), so that the circularity is bit-identical."""
+    n = dx.size
     return _circ(float(np.dot(dx, dx)) / n, float(np.dot(dy, dy)) / n, float(np.dot(dx, dy)) / n)
 
 
-def _separate(xs, ys, w, core, cfg: BlobConfig):
-    """Resolve one non-round tile group. First exact 8-connected components of
-    its cores (markers that are merely close); each must pass the gates on its
-    own. A single elongated component (overlapping markers) goes to the 2-means
-    split (flag SPLIT). Returns [(x, y, area, circularity, flux, flags)] or None."""
-    cx, cy = xs[core].astype(np.int64), ys[core].astype(np.int64)
-    x0, y0 = cx.min(), cy.min()
-    crop = np.zeros((cy.max() - y0 + 3, cx.max() - x0 + 3), np.uint8)
-    crop[cy - y0 + 1, cx - x0 + 1] = 1
-    n, lab = cv2.connectedComponents(crop, connectivity=8, ltype=cv2.CV_32S)
-    if n - 1 >= 2:
-        # assign every (dilated) pixel to the nearest core component
-        cl = lab[cy - y0 + 1, cx - x0 + 1]
-        # dilated pixels belong to the (max-label) component among their neighbours
-        big = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8))
-        iy = np.clip(ys.astype(np.int64) - y0 + 1, 0, crop.shape[0] - 1)
-        ix = np.clip(xs.astype(np.int64) - x0 + 1, 0, crop.shape[1] - 1)
-        owner = big[iy, ix].astype(np.int64)
-        out = []
-        for k in range(1, n):
-            m = cl == k
-            area = int(m.sum())
-            if area < cfg.min_area_px:
-                continue  # a stray noise pixel next to a blob: ignore it
-            if area > cfg.max_area_px:
-                return None
-            circ = _round_stats(cx[m].astype(float), cy[m].astype(float))
-            if circ < cfg.min_circularity:
-                sub = owner == k
-                halves = _split_two(xs[sub], ys[sub], w[sub], core[sub], cfg) if area >= 2 * cfg.min_area_px else None
-                if halves is None:
-                    return None
-                out += [(*h, SPLIT) for h in halves]
-                continue
-            sub = owner == k
-            ww = w[sub]
-            out.append((_wmean(xs[sub], ww), _wmean(ys[sub], ww), area, circ, float(ww.sum()), 0))
-        return out or None
-    if core.sum() < 2 * cfg.min_area_px:
-        return None
-    halves = _split_two(xs, ys, w, core, cfg)
-    return None if halves is None else [(*h, SPLIT) for h in halves]
+def _segments(sorted_keys: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end positions of keys 0..n-1 in an ascending key array."""
+    ar = np.arange(n)
+    return np.searchsorted(sorted_keys, ar), np.searchsorted(sorted_keys, ar, side="right")
 
 
 _TILE = 4
+_K3 = np.ones((3, 3), np.uint8)
 _LOCAL = threading.local()
+# the 3x3 neighbourhood in the order (dy, dx) = (-1,-1), (-1,0), ... (1,1)
+_NB = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
 
 
-def _scratch(size: int) -> np.ndarray:
-    """A reusable per-thread int32 index image (contents are never read before
-    being written: see the deduplication in detect_blobs)."""
-    buf = getattr(_LOCAL, "buf", None)
+def _scratch(name: str, size: int, dtype) -> np.ndarray:
+    """A reusable per-thread buffer (zero-filled when created)."""
+    buf = getattr(_LOCAL, name, None)
     if buf is None or buf.size < size:
-        buf = _LOCAL.buf = np.empty(size, np.int32)
+        buf = np.zeros(size, dtype)
+        setattr(_LOCAL, name, buf)
     return buf[:size]
 
-_NB = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+
+# ----------------------------------------------------------------- the steps
+def _core_pixels(flat: np.ndarray, threshold: float, candidates: np.ndarray | None) -> np.ndarray:
+    """Ascending flat indices of the pixels >= threshold (the blob cores)."""
+    thr = np.float32(threshold)
+    if candidates is not None:
+        return candidates[flat[candidates] >= thr]
+    return np.flatnonzero(flat >= thr)
+
+
+def _tile_groups(hy: np.ndarray, hx: np.ndarray, H: int, W: int) -> tuple[int, np.ndarray]:
+    """Group the cores by 8-connected 4x4-tile occupancy: (labels incl. 0, label per core)."""
+    T = _TILE
+    ty, tx = hy // T, hx // T
+    occ = np.zeros(((H + T - 1) // T, (W + T - 1) // T), np.uint8)
+    occ[ty, tx] = 1
+    n, lab = cv2.connectedComponents(occ, connectivity=8, ltype=cv2.CV_32S)
+    return n, lab[ty, tx]
+
+
+def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H: int, W: int):
+    """The cores dilated by one pixel: (flat index, group label) per pixel, each
+    pixel once, in order of first occurrence (core by core in raster order, then
+    its 3x3 neighbours in _NB order). That order fixes the summation order of
+    the centroid sums."""
+    off = _NB[:, 0] * W + _NB[:, 1]
+    nidx = (hit[:, None] + off[None, :]).ravel()
+    nl = np.repeat(clab, 9)
+    if hy[0] < 1 or hy[-1] > H - 2 or hx.min() < 1 or hx.max() > W - 2:
+        ny = (hy[:, None] + _NB[None, :, 0]).ravel()
+        nx = (hx[:, None] + _NB[None, :, 1]).ravel()
+        inb = (ny >= 0) & (ny < H) & (nx >= 0) & (nx < W)
+        nidx, nl = nidx[inb], nl[inb]
+    # keep each pixel's first occurrence: write positions backwards, read forwards
+    scratch = _scratch("index", H * W, np.int32)
+    order = np.arange(nidx.size, dtype=np.int32)
+    scratch[nidx[::-1]] = order[::-1]
+    first = scratch[nidx] == order
+    return nidx[first], nl[first]
+
+
+@dataclass
+class _Groups:
+    """Per tile group (index = label, 0 = background): weighted centroid (px),
+    flux, core area (px), binary circularity, border contact, peak."""
+
+    mx: np.ndarray
+    my: np.ndarray
+    flux: np.ndarray
+    area: np.ndarray
+    circ: np.ndarray
+    border: np.ndarray
+    peak: np.ndarray
+
+
+def _group_stats(hv, hy, hx, clab, xs, ys, w, nl, n, H, W) -> _Groups:
+    """Statistics of every tile group: centroid from the weights over the dilated
+    pixels, area, binary second moments, border and peak from the cores."""
+    sw = np.bincount(nl, w, n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx = np.bincount(nl, w * xs, n) / sw
+        my = np.bincount(nl, w * ys, n) / sw
+        cxs, cys = hx.astype(np.float64), hy.astype(np.float64)
+        cnt = np.bincount(clab, minlength=n).astype(np.float64)
+        bx = np.bincount(clab, cxs, n) / cnt
+        by = np.bincount(clab, cys, n) / cnt
+        dx = cxs - bx[clab]
+        dy = cys - by[clab]
+        bxx = np.bincount(clab, dx * dx, n) / cnt
+        byy = np.bincount(clab, dy * dy, n) / cnt
+        bxy = np.bincount(clab, dx * dy, n) / cnt
+    onb = (hx == 0) | (hy == 0) | (hx == W - 1) | (hy == H - 1)
+    border = np.zeros(n, bool)
+    border[clab[onb]] = True
+    peak = np.zeros(n, hv.dtype)
+    np.maximum.at(peak, clab, hv)
+    return _Groups(mx, my, sw, cnt.astype(np.int64), _eig_ratio(bxx, byy, bxy), border, peak.astype(np.float64))
+
+
+def _gate(g: _Groups, cfg: BlobConfig, rejected: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Area and border gates (counted in `rejected`); returns (round groups,
+    merged groups): ascending labels of the groups that pass, split by roundness."""
+    nonempty = g.area > 0
+    nonempty[0] = False
+    small = g.area < cfg.min_area_px
+    large = g.area > cfg.max_area_px
+    rejected["small"] = int((nonempty & small).sum())
+    rejected["large"] = int((nonempty & large & ~small).sum())
+    rejected["border"] = int((nonempty & g.border & ~small & ~large).sum())
+    ok = nonempty & ~small & ~large & ~g.border
+    round_ = g.circ >= cfg.min_circularity
+    return np.flatnonzero(ok & round_), np.flatnonzero(ok & ~round_)
 
 
 def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: np.ndarray | None = None) -> Blobs:
@@ -263,10 +261,11 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: n
     Sparse and vectorised: one full-image pass finds the pixels >= threshold
     (the blob cores); connected groups come from a 4x4-tile occupancy image
     (cv2.connectedComponents on 1/16 of the pixels), so markers closer than a few
-    px form one group, which the roundness gate then sends to the 2-means split.
-    Centroid weights are I - weight_floor over the cores dilated by one pixel
-    (the anti-aliased edge below the threshold is included, which removes most of
-    the threshold bias of the centroid).
+    px form one group, which the roundness gate then sends to the merged-blob
+    path (_resolve_merged: exact components, 2-means split). Centroid weights are
+    I - weight_floor over the cores dilated by one pixel (the anti-aliased edge
+    below the threshold is included, which removes most of the threshold bias of
+    the centroid).
 
     candidates: ascending flat pixel indices outside which the image is known to
     be below the threshold (the sensor's simulated pixels of a sparse frame,
@@ -282,91 +281,221 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: n
     H, W = img.shape
     flat = img.reshape(-1)
     rejected = {"small": 0, "large": 0, "border": 0, "merged": 0}
-    if candidates is None:
-        hit = np.flatnonzero(flat >= np.float32(cfg.threshold))
-    else:
-        hit = candidates[flat[candidates] >= np.float32(cfg.threshold)]
+    hit = _core_pixels(flat, cfg.threshold, candidates)
     if hit.size == 0:
         b = Blobs.empty()
         b.rejected = rejected
         return b
     hy = hit // W
     hx = hit - hy * W
-    T = _TILE
-    nty, ntx = (H + T - 1) // T, (W + T - 1) // T
-    occ = np.zeros((nty, ntx), np.uint8)
-    occ[hy // T, hx // T] = 1
-    n, lab = cv2.connectedComponents(occ, connectivity=8, ltype=cv2.CV_32S)
-    clab = lab[hy // T, hx // T]
-    # 1-px dilation of the cores (deduplicated through a scratch index image)
-    ny = (hy[:, None] + _NB[None, :, 0]).ravel()
-    nx = (hx[:, None] + _NB[None, :, 1]).ravel()
-    nl = np.repeat(clab, 9)
-    inb = (ny >= 0) & (ny < H) & (nx >= 0) & (nx < W)
-    ny, nx, nl = ny[inb], nx[inb], nl[inb]
-    nidx = ny * W + nx
-    scratch = _scratch(H * W)
-    order = np.arange(nidx.size, dtype=np.int32)
-    scratch[nidx[::-1]] = order[::-1]
-    first = scratch[nidx] == order
-    nidx, ny, nx, nl = nidx[first], ny[first], nx[first], nl[first]
+    n, clab = _tile_groups(hy, hx, H, W)
+    nidx, nl = _dilate(hit, hy, hx, clab, H, W)
     val = flat[nidx].astype(np.float64)
     w = np.maximum(val - cfg.weight_floor, 0.0)
-    xs = nx.astype(np.float64)
-    ys = ny.astype(np.float64)
-    sw, mx, my, _, _, _ = _moments(nl, xs, ys, w, n)
-    # binary moments, area, border and peak from the cores
-    cxs, cys = hx.astype(np.float64), hy.astype(np.float64)
-    area, _, _, bxx, byy, bxy = _moments(clab, cxs, cys, np.ones(hit.size), n)
-    area = np.rint(area).astype(np.int64)
-    circ, _, _ = _eig_ratio(bxx, byy, bxy)
-    onb = ((hx == 0) | (hy == 0) | (hx == W - 1) | (hy == H - 1)).astype(np.float64)
-    border = np.bincount(clab, onb, n) > 0
-    hv = flat[hit]
-    peak = np.zeros(n)
-    o = np.argsort(clab, kind="stable")
-    starts = np.searchsorted(clab[o], np.arange(n))
-    nonempty = area > 0
-    peak[nonempty] = np.maximum.reduceat(hv[o], starts[nonempty])
-    small = area < cfg.min_area_px
-    large = area > cfg.max_area_px
-    ok = nonempty & ~small & ~large & ~border
-    ok[0] = False
-    rejected["small"] = int((nonempty & small)[1:].sum())
-    rejected["large"] = int((nonempty & large & ~small)[1:].sum())
-    rejected["border"] = int((nonempty & border & ~small & ~large)[1:].sum())
-    sat = peak >= cfg.saturation_level
-    round_ = circ >= cfg.min_circularity
-    ids = np.arange(n)
-    good = ids[ok & round_]
-    out_x, out_y, out_a, out_c, out_p = [mx[good]], [my[good]], [area[good]], [circ[good]], [peak[good]]
-    out_f = [np.where(sat[good], SATURATED, 0).astype(np.uint8)]
-    out_w = [sw[good]]
-    merged = ids[ok & ~round_]
+    ys = nidx // W
+    xs = (nidx - ys * W).astype(np.float64)
+    ys = ys.astype(np.float64)
+    g = _group_stats(flat[hit], hy, hx, clab, xs, ys, w, nl, n, H, W)
+    good, merged = _gate(g, cfg, rejected)
+    sat = g.peak >= cfg.saturation_level
+    x, y, area, circ, peak, flux = g.mx[good], g.my[good], g.area[good], g.circ[good], g.peak[good], g.flux[good]
+    flags = np.where(sat[good], SATURATED, 0).astype(np.uint8)
     if merged.size:
-        core_of = val >= cfg.threshold
-        order_nl = np.argsort(nl, kind="stable")
-        st = np.searchsorted(nl[order_nl], merged)
-        en = np.searchsorted(nl[order_nl], merged, side="right")
-        for k, a0, a1 in zip(merged, st, en):
-            sel = order_nl[a0:a1]
-            parts = _separate(xs[sel], ys[sel], w[sel], core_of[sel], cfg)
-            if parts is None:
-                rejected["merged"] += 1
-                continue
-            for hx_, hy_, ha, hc, hw, fl in parts:
-                out_x.append(np.array([hx_]))
-                out_y.append(np.array([hy_]))
-                out_a.append(np.array([ha]))
-                out_c.append(np.array([hc]))
-                out_p.append(np.array([peak[k]]))
-                out_w.append(np.array([hw]))
-                out_f.append(np.array([fl | (SATURATED if sat[k] else 0)], np.uint8))
-    flags = np.concatenate(out_f)
+        parts, rejected["merged"] = _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg)
+        if parts:
+            k, px, py, pa, pc, pw, pf = (np.array(v) for v in zip(*parts))
+            cat = np.concatenate
+            x, y, area, circ = cat((x, px)), cat((y, py)), cat((area, pa)), cat((circ, pc))
+            peak, flux = cat((peak, g.peak[k])), cat((flux, pw))
+            flags = cat((flags, (pf | np.where(sat[k], SATURATED, 0)).astype(np.uint8)))
     valid = np.ones(flags.size, bool)
     if cfg.saturation_reject:
         valid &= (flags & SATURATED) == 0
-    return Blobs(
-        np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_a).astype(np.int32),
-        np.concatenate(out_c), np.concatenate(out_p), flags, valid, np.concatenate(out_w), rejected,
-    )
+    return Blobs(x.astype(np.float64), y.astype(np.float64), area.astype(np.int32), circ.astype(np.float64),
+                 peak.astype(np.float64), flags, valid, flux.astype(np.float64), rejected)
+
+
+# ---------------------------------------------------------- merged-blob path
+def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
+    """Resolve the non-round tile groups `merged` (ascending labels), all at once.
+
+    Per group: exact 8-connected components of its cores (markers that are merely
+    close); each must pass the gates on its own, and a non-round one goes to the
+    2-means split (flag SPLIT); a single component (overlapping markers) is
+    always split. A group with a component that fails is rejected whole.
+    Returns ([(group, x, y, area, circularity, flux, flags)], rejected count),
+    in group order, then component order, then half order.
+
+    Equal, bit for bit, to resolving each group on its own crop (the former
+    per-group path, kept in tests/blobs_reference.py): components come from one
+    cv2.connectedComponents on the groups' crops stacked at even row offsets
+    (OpenCV numbers components by their first 2x2 block in raster order, so each
+    crop's numbering is kept), sums of integer coordinates are exact in any
+    order, and the float sums that are not (circularity, weighted centroid,
+    covariance) stay per-set numpy calls on the same arrays in the same order.
+    """
+    G = merged.size
+    gidx = np.full(n, -1)
+    gidx[merged] = np.arange(G)
+    sel = np.flatnonzero(gidx[nl] >= 0)
+    sel = sel[np.argsort(nl[sel], kind="stable")]          # by group, first-occurrence order within
+    gi = gidx[nl[sel]]
+    mx_, my_, mw, mc = xs[sel], ys[sel], w[sel], core[sel]
+    lab, owner, ncomp = _components(gi, mx_, my_, mc, G)
+    cl = lab                                              # component label per core pixel (in mc order)
+    cg = np.zeros(ncomp, np.int64)
+    cg[cl] = gi[mc]
+    if (cg[2:] < cg[1:-1]).any():  # the canvas numbering contract (see _components)
+        raise RuntimeError("detect_blobs: cv2.connectedComponents numbered the stacked crops out of order")
+    carea = np.bincount(cl, minlength=ncomp)
+    nc = np.bincount(cg[1:], minlength=G)
+    base = np.cumsum(nc) - nc + 1
+    # core pixels by component (circularity), all pixels by owner (centroid, split)
+    ccx, ccy = mx_[mc], my_[mc]
+    oc = np.argsort(cl, kind="stable")
+    cs, ce = _segments(cl[oc], ncomp)
+    mean_x = np.bincount(cl, ccx, ncomp) / np.maximum(carea, 1)
+    mean_y = np.bincount(cl, ccy, ncomp) / np.maximum(carea, 1)
+    cdx, cdy = ccx[oc] - mean_x[cl[oc]], ccy[oc] - mean_y[cl[oc]]
+    oo = np.argsort(owner, kind="stable")
+    os_, oe = _segments(owner[oo], ncomp)
+    plans: list = []   # per group: None (rejected) or [("split", job) | ("round", k, area, circ)]
+    jobs: list[np.ndarray] = []
+    for g in range(G):
+        ks = range(base[g], base[g] + nc[g])
+        plan: list | None = []
+        if nc[g] == 1:   # overlapping markers: always split
+            k = ks[0]
+            if carea[k] < 2 * cfg.min_area_px:
+                plan = None
+            else:
+                plan.append(("split", len(jobs)))
+                jobs.append(oo[os_[k]:oe[k]])
+        else:
+            for k in ks:
+                a = int(carea[k])
+                if a < cfg.min_area_px:
+                    continue  # a stray noise pixel next to a blob: ignore it
+                if a > cfg.max_area_px:
+                    plan = None
+                    break
+                c = _round_stats(cdx[cs[k]:ce[k]], cdy[cs[k]:ce[k]])
+                if c < cfg.min_circularity:
+                    if a < 2 * cfg.min_area_px:
+                        plan = None
+                        break
+                    plan.append(("split", len(jobs)))
+                    jobs.append(oo[os_[k]:oe[k]])
+                else:
+                    plan.append(("round", k, a, c))
+        plans.append(plan)
+    halves = [_split_two(mx_[j], my_[j], mw[j], mc[j], cfg) for j in jobs]
+    out, rejected = [], 0
+    for g, plan in enumerate(plans):
+        res = []
+        for p in plan or ():
+            if p[0] == "split":
+                h = halves[p[1]]
+                if h is None:
+                    res = None
+                    break
+                res += [(merged[g], *hh, SPLIT) for hh in h]
+            else:
+                _, k, a, c = p
+                ww = mw[oo[os_[k]:oe[k]]]
+                s = ww.sum()
+                res.append((merged[g], float(np.dot(mx_[oo[os_[k]:oe[k]]], ww) / s),
+                            float(np.dot(my_[oo[os_[k]:oe[k]]], ww) / s), a, c, float(s), 0))
+        if not res:
+            rejected += 1
+            continue
+        out += res
+    return out, rejected
+
+
+def _components(gi, xs, ys, core, G):
+    """Exact 8-connected components of each group's cores, on one canvas of the
+    groups' crops (core bounding box + 1 px) stacked at even row offsets.
+
+    Returns (label per core pixel, owner per pixel: the largest label in its 3x3
+    neighbourhood, the number of labels incl. 0); labels run group by group and,
+    within a group, in the order cv2.connectedComponents gives on the group's
+    own crop."""
+    cgi = gi[core]
+    cx, cy = xs[core].astype(np.int64), ys[core].astype(np.int64)
+    st, _ = _segments(cgi, G)
+    x0, x1 = np.minimum.reduceat(cx, st), np.maximum.reduceat(cx, st)
+    y0, y1 = np.minimum.reduceat(cy, st), np.maximum.reduceat(cy, st)
+    h = y1 - y0 + 3
+    h += h & 1
+    row0 = np.cumsum(h) - h - y0 + 1       # canvas row = y + row0[group]
+    col0 = 1 - x0
+    canvas = np.zeros((int(h.sum()), int((x1 - x0).max()) + 3), np.uint8)
+    canvas[cy + row0[cgi], cx + col0[cgi]] = 1
+    ncomp, lab = cv2.connectedComponents(canvas, connectivity=8, ltype=cv2.CV_32S)
+    big = cv2.dilate(lab.astype(np.float32), _K3)
+    owner = big[ys.astype(np.int64) + row0[gi], xs.astype(np.int64) + col0[gi]].astype(np.int64)
+    return lab[cy + row0[cgi], cx + col0[cgi]].astype(np.int64), owner, ncomp
+
+
+def _cov2(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """np.cov(np.stack([dx, dy])), the same operations without np.cov's overhead."""
+    X = np.stack([dx, dy])
+    X -= (X.sum(axis=1) / X.shape[1])[:, None]
+    c = np.dot(X, X.T.conj())
+    c *= np.true_divide(1, X.shape[1] - 1)
+    return c
+
+
+def _split_two(x: np.ndarray, y: np.ndarray, w: np.ndarray, core: np.ndarray, cfg: BlobConfig):
+    """2-means split of one elongated pixel set (x, y px, weights w, core = pixel
+    >= threshold): [(x, y, core_area, circularity, flux)] * 2, or None when a
+    half is too small or not round (then the group is rejected).
+
+    Seeds: the core's centre -/+ sqrt(l1 - l2) along its principal axis; then
+    each pixel goes to the nearer centre (ties to the first) and each centre to
+    its core pixels' mean, until the centres move by <= 1e-9 + 1e-5 |c| px
+    (np.allclose) or 20 rounds. Only the core pixels move the centres, so the
+    rounds run on them; sums of integer coordinates are exact in any order."""
+    cx, cy = x[core], y[core]
+    nc = cx.size
+    sx, sy = float(cx.sum()), float(cy.sum())
+    mx, my = sx / nc, sy / nc
+    ev, evec = np.linalg.eigh(_cov2(cx - mx, cy - my))
+    s = float(np.sqrt(max(ev[1] - ev[0], 1e-9)))
+    e0, e1 = float(evec[0, 1]), float(evec[1, 1])
+    cent = [mx - s * e0, my - s * e1, mx + s * e0, my + s * e1]
+    cxy = np.stack([cx, cy])
+    for _ in range(20):
+        a0x, a0y, a1x, a1y = cent
+        a = (cx - a1x) ** 2 + (cy - a1y) ** 2 < (cx - a0x) ** 2 + (cy - a0y) ** 2
+        n1 = int(np.count_nonzero(a))
+        n0 = nc - n1
+        s1x, s1y = (float(v) for v in cxy @ a)
+        new = list(cent)
+        if n0:
+            new[0], new[1] = (sx - s1x) / n0, (sy - s1y) / n0
+        if n1:
+            new[2], new[3] = s1x / n1, s1y / n1
+        if all(abs(u - c) <= 1e-9 + 1e-5 * abs(c) for u, c in zip(new, cent)):
+            break
+        cent = new
+    a0x, a0y, a1x, a1y = cent
+    a = (x - a1x) ** 2 + (y - a1y) ** 2 < (x - a0x) ** 2 + (y - a0y) ** 2
+    out = []
+    for mw in (~a, a):
+        m = mw & core
+        hx, hy = x[m], y[m]
+        area = hx.size
+        if area < cfg.min_area_px:
+            return None
+        r = _round_stats(hx - float(hx.sum()) / area, hy - float(hy.sum()) / area)
+        # half of an overlapping pair is a disc cut by a chord: looser gate
+        if r < 0.5 * cfg.min_circularity:
+            return None
+        ww = w[mw]
+        sw = ww.sum()
+        if sw <= 0:
+            return None
+        out.append((float(np.dot(x[mw], ww) / sw), float(np.dot(y[mw], ww) / sw), area, r, float(sw)))
+    return out
