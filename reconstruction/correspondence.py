@@ -43,12 +43,12 @@ class MatchConfig:
 _PAIR_CACHE: dict = {}
 
 
-def _pairs(group: CameraGroup):
+def _pairs(cl: list[Camera]):
     """(pi, pj, F (npairs,3,3)) for all camera pairs i < j, cached by camera parameters."""
-    cl = group.cameras
     key = b"".join(c.K.tobytes() + c.R.tobytes() + c.t.tobytes() for c in cl)
     v = _PAIR_CACHE.get(key)
     if v is None:
+        group = CameraGroup(cl)
         C = len(cl)
         pi, pj = np.triu_indices(C, 1)
         F = np.stack([group.F(int(i), int(j)) for i, j in zip(pi, pj)]) if pi.size else np.zeros((0, 3, 3))
@@ -58,7 +58,7 @@ def _pairs(group: CameraGroup):
     return v
 
 
-def _epipolar_candidates(group: CameraGroup, pts: list[np.ndarray], gate: float):
+def _epipolar_candidates(cl: list[Camera], pts: list[np.ndarray], gate: float):
     """All blob pairs (ca, ia, cb, ib), ca < cb, with symmetric epipolar
     distance < gate (px), ordered by camera pair, then ia, then ib."""
     C = len(pts)
@@ -73,7 +73,7 @@ def _epipolar_candidates(group: CameraGroup, pts: list[np.ndarray], gate: float)
         hom[c, : len(p), :2] = p
         valid[c, : len(p)] = True
     hom[..., 2] = 1.0
-    pi, pj, F = _pairs(group)
+    pi, pj, F = _pairs(cl)
     hi, hj = hom[pi], hom[pj]  # (P,n,3)
     lj = np.matmul(hi, F.transpose(0, 2, 1))  # lines in j of the blobs of i (P,n,3)
     li = np.matmul(hj, F)  # lines in i of the blobs of j (P,n,3)
@@ -107,52 +107,26 @@ def _dlt2(g, ca, xa, cb, xb):
     return X
 
 
-def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
-                sigma_px: float = 0.05) -> tuple[np.ndarray, list[str]]:
-    """Find multi-view tracks among unlabelled ideal-pixel blobs.
-
-    Returns (tracks (T, C) int, warnings). Greedy: candidates from epipolar pairs
-    are triangulated, projected into the other views and collect the nearest blob
-    within support_px; candidates are taken in order of (views desc, rms asc),
-    each blob used once. A 2-view point is kept only if both blobs are free and
-    each has exactly one epipolar partner among the free blobs of that camera
-    pair (else it is a potential ghost and dropped).
-    """
-    cfg = cfg or MatchConfig()
-    group = cams if isinstance(cams, CameraGroup) else CameraGroup(cams)
-    cl = group.cameras
-    C = len(cl)
-    warnings: list[str] = []
-    pts = [np.asarray(p, float).reshape(-1, 2) for p in pts]
-    for c, p in zip(cl, pts):
-        if len(p) == 0:
-            warnings.append(f"camera {c.name!r}: no blobs")
-    ca, ia, cb, ib = _epipolar_candidates(group, pts, cfg.epipolar_px)
-    M = ca.size
-    if M == 0:
-        return np.zeros((0, C), int), warnings
-    n = np.array([len(p) for p in pts])
-    nmax = int(n.max())
-    pad = np.full((C, nmax, 2), np.nan)
-    for c, p in enumerate(pts):
-        pad[c, : len(p)] = p
-    g = _geom(cl)
-    # 2-view triangulation of all candidates
+def _triangulate_pairs(g, pad, ca, ia, cb, ib, cfg: MatchConfig):
+    """2-view points of all candidate pairs: (X (M,3) mm, camera-frame points
+    (C,M,3), indices of the usable ones: finite, in front of both cameras and
+    inside the optional volume)."""
     X = _dlt2(g, ca, pad[ca, ia], cb, pad[cb, ib])
     ok = np.all(np.isfinite(X), axis=1)
     Xc = _to_cam(g, np.where(ok[:, None], X, 0.0))  # (C,M,3)
-    ar = np.arange(M)
+    ar = np.arange(ca.size)
     ok &= (Xc[ca, ar, 2] > 0) & (Xc[cb, ar, 2] > 0)
     if cfg.volume_min is not None:
         ok &= np.all(X >= np.asarray(cfg.volume_min), axis=1)
     if cfg.volume_max is not None:
         ok &= np.all(X <= np.asarray(cfg.volume_max), axis=1)
-    good = np.flatnonzero(ok)
-    if good.size == 0:
-        return np.zeros((0, C), int), warnings
-    # support in every camera, for the candidates that can be used: nearest
-    # blob to the projection, |p - q|^2 = |p|^2 + |q|^2 - 2 p.q as one batched matmul
-    Xg = Xc[:, good]
+    return X, Xc, np.flatnonzero(ok)
+
+
+def _support(g, Xg, pad, support_px: float) -> np.ndarray:
+    """Nearest blob (index, -1 if none within support_px) to each candidate's
+    projection in every camera: (G, C). |p - q|^2 = |p|^2 + |q|^2 - 2 p.q as one
+    batched matmul over the (C, G, nmax) pairs."""
     zc = Xg[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         x = Xg[..., 0] / zc
@@ -161,84 +135,142 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
     proj[(zc <= 0) | ~np.isfinite(proj).all(-1)] = 1e9  # behind / degenerate: never near
     q = np.where(np.isfinite(pad), pad, -1e9)  # padding: never near
     qq = (q * q).sum(-1)
-    d2 = np.matmul(proj, q.transpose(0, 2, 1))  # (C,G,nmax)
-    d2 *= -2.0
+    d2 = np.matmul(proj * -2.0, q.transpose(0, 2, 1))  # (C,G,nmax); * -2 is exact: = -2 p.q
     d2 += qq[:, None, :]
     k = np.argmin(d2, axis=2)  # (C,G)
-    dmin = np.take_along_axis(d2, k[..., None], 2)[..., 0] + (proj * proj).sum(-1)
-    near = np.sqrt(np.maximum(dmin, 0.0)) < cfg.support_px
-    G = good.size
-    sup = np.where(near, k, -1).T  # (G,C)
-    gr = np.arange(G)
-    sup[gr, ca[good]] = ia[good]
-    sup[gr, cb[good]] = ib[good]
-    # candidates with the same support set (one marker seen by many pairs) are one
+    dmin = d2.reshape(-1, d2.shape[2])[np.arange(k.size), k.ravel()].reshape(k.shape) + (proj * proj).sum(-1)
+    near = np.sqrt(np.maximum(dmin, 0.0)) < support_px
+    return np.where(near, k, -1).T
+
+
+def _support_sets(sup: np.ndarray, nmax: int):
+    """Distinct rows of sup (G, C): (rows (U, C), index of each row's first candidate (U,))."""
+    C = sup.shape[1]
     base = nmax + 1
     if C * np.log2(base) < 62:  # rows as integer keys (one 1-D unique)
         key = (sup + 1) @ (base ** np.arange(C, dtype=np.int64))
         _, first = np.unique(key, return_index=True)
-        uniq = sup[first]
-    else:
-        uniq, first = np.unique(sup, axis=0, return_index=True)
-    U = len(uniq)
-    nv = (uniq >= 0).sum(1)
-    # refine each distinct support set once (from the first of its candidates) for a score
-    uvs = np.full((C, U, 2), np.nan)
-    cc, mm = np.nonzero(uniq.T >= 0)
-    uvs[cc, mm] = pad[cc, uniq[mm, cc]]
-    tri = refine_points(cl, uvs, X0=X[good[first]], sigma=1.0, iterations=2)
-    rms = np.where(np.isfinite(tri.rms_px), tri.rms_px, np.inf)
-    # rank like the candidates: (views desc, rms asc), ties by first candidate
-    order = np.lexsort((first, rms, -nv))
-    # greedy selection (plain Python on small rows: cheaper than numpy calls)
+        return sup[first], first
+    uniq, first = np.unique(sup, axis=0, return_index=True)
+    return uniq, first
+
+
+class _Scores:
+    """Refined 3D point and reprojection RMS (px) of each support set, computed
+    on demand: only the sets that can still be selected are refined.
+
+    refine_points treats the points of a batch independently, except that it
+    stops early when every point of the batch has converged (step < 1e-7 mm) at
+    its first step. A batch whose points all moved less than 2e-7 mm may have
+    stopped early where the batch of all sets would not have: the scores then
+    come from one refinement of all sets, as before."""
+
+    def __init__(self, cl, uvs, X0):
+        self.cl, self.uvs, self.X0 = cl, uvs, X0
+        U = uvs.shape[1]
+        self.rms = np.full(U, np.inf)
+        self.X = np.full((U, 3), np.nan)
+        self.done = np.zeros(U, bool)
+
+    def _refine(self, idx):
+        tri = refine_points(self.cl, self.uvs[:, idx], X0=self.X0[idx], sigma=1.0, iterations=2)
+        self.rms[idx] = np.where(np.isfinite(tri.rms_px), tri.rms_px, np.inf)
+        self.X[idx] = tri.X
+        self.done[idx] = True
+        return tri
+
+    def need(self, idx: np.ndarray) -> None:
+        idx = idx[~self.done[idx]]
+        if idx.size == 0:
+            return
+        tri = self._refine(idx)
+        moved = np.abs(tri.X - self.X0[idx])
+        if not np.nanmax(moved, initial=0.0) >= 2e-7:
+            self._refine(np.arange(self.rms.size))
+
+
+def _select(uniq, first, nv, scores: _Scores, n, ca, ia, cb, ib, cfg: MatchConfig):
+    """Greedy track selection: support sets in order of (views desc, rms asc,
+    first candidate), each blob used once. A 2-view set is kept only if both
+    blobs are free and each has exactly one epipolar partner among the free
+    blobs of that camera pair (else it is a potential ghost and dropped).
+
+    The sets of the most-viewed level are scored first; the others only if they
+    still have min_views free blobs after that level (used blobs stay used, so a
+    set without them would be skipped in any order). Returns (tracks, the set
+    each track came from)."""
+    C = uniq.shape[1]
     used = [[False] * (int(nc) + 1) for nc in n]  # index -1 -> the always-used sentinel
     for u_ in used:
         u_[-1] = True
     rows = uniq.tolist()
     nvl = nv.tolist()
-    cal, ial, cbl, ibl = ca.tolist(), ia.tolist(), cb.tolist(), ib.tolist()
-    by_pair: dict[int, list[int]] = {}
-    for q, (c1, c2) in enumerate(zip(cal, cbl)):
-        by_pair.setdefault(c1 * C + c2, []).append(q)
-    tracks = []
-    starts = []  # the refined candidate each track came from (start of its final refinement)
+    by_pair: dict[int, list[tuple[int, int]]] = {}   # (ia, ib) of the candidates of each camera pair, built when needed
+    tracks: list[list[int]] = []
+    starts: list[int] = []
     two_view = cfg.two_view
     min_members = max(cfg.min_views, 2)
     crange = range(C)
-    for m in order.tolist():
-        row = rows[m]
-        members = [c for c in crange if row[c] >= 0 and not used[c][row[c]]]
-        if len(members) < min_members:
-            continue
-        if len(members) == 2:
-            if not two_view or nvl[m] > 2:
-                continue  # originally supported by more views, now explained by other tracks: ghost
-            c1, c2 = members
-            b1, b2 = row[c1], row[c2]
-            # free epipolar partners of each blob in this camera pair
-            u1, u2 = used[c1], used[c2]
-            f1 = f2 = 0
-            for q in by_pair.get(c1 * C + c2, ()):
-                if not u1[ial[q]] and not u2[ibl[q]]:
-                    f1 += ial[q] == b1
-                    f2 += ibl[q] == b2
-            if f1 != 1 or f2 != 1:
+
+    def take(ms):
+        for m in ms:
+            row = rows[m]
+            members = [c for c in crange if row[c] >= 0 and not used[c][row[c]]]
+            if len(members) < min_members:
                 continue
-        out = [-1] * C
-        for c in members:
-            out[c] = row[c]
-            used[c][row[c]] = True
-        tracks.append(out)
-        starts.append(m)
-    if not tracks:
-        return np.zeros((0, C), int), warnings
-    T = np.array(tracks)
-    Xs = tri.X[starts]
-    # final refinement with rms gate: drop the worst view while rms too high
+            if len(members) == 2:
+                if not two_view or nvl[m] > 2:
+                    continue  # originally supported by more views, now explained by other tracks: ghost
+                c1, c2 = members
+                b1, b2 = row[c1], row[c2]
+                # free epipolar partners of each blob in this camera pair
+                if not by_pair:
+                    for c1_, i1, c2_, i2 in zip(ca.tolist(), ia.tolist(), cb.tolist(), ib.tolist()):
+                        by_pair.setdefault(c1_ * C + c2_, []).append((i1, i2))
+                u1, u2 = used[c1], used[c2]
+                f1 = f2 = 0
+                for i1, i2 in by_pair.get(c1 * C + c2, ()):
+                    if not u1[i1] and not u2[i2]:
+                        f1 += i1 == b1
+                        f2 += i2 == b2
+                if f1 != 1 or f2 != 1:
+                    continue
+            out = [-1] * C
+            for c in members:
+                out[c] = row[c]
+                used[c][row[c]] = True
+            tracks.append(out)
+            starts.append(m)
+
+    def ranked(ms):
+        return ms[np.lexsort((first[ms], scores.rms[ms], -nv[ms]))]
+
+    top = np.flatnonzero(nv == nv.max())
+    scores.need(top)
+    take(ranked(top).tolist())
+    rest = np.flatnonzero(nv < nv.max())
+    if rest.size:
+        # free blobs per remaining set
+        usedarr = np.ones((C, max(len(u_) for u_ in used)), bool)
+        for c, u_ in enumerate(used):
+            usedarr[c, : len(u_) - 1] = u_[:-1]
+        sub = uniq[rest]
+        free = ((sub >= 0) & ~usedarr[np.arange(C), sub]).sum(1)
+        rest = rest[free >= min_members]
+        if rest.size:
+            scores.need(rest)
+            take(ranked(rest).tolist())
+    return tracks, starts
+
+
+def _refine_tracks(cl, pts, T, Xs, max_rms_px: float):
+    """Final refinement with the rms gate: drop the worst view of a track while
+    its rms exceeds max_rms_px (tracks left with < 2 views are dropped)."""
+    C = len(cl)
     for _ in range(C):
         uvt = _gather(pts, T)
         tri = refine_points(cl, uvt, X0=Xs, sigma=1.0, iterations=4)
-        bad = ~(tri.rms_px <= cfg.max_rms_px)
+        bad = ~(tri.rms_px <= max_rms_px)
         if not np.any(bad):
             break
         for ti in np.flatnonzero(bad):
@@ -252,7 +284,59 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
         T, Xs = T[keep], tri.X[keep]
         if len(T) == 0:
             break
-    return T, warnings
+    return T
+
+
+def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
+                sigma_px: float = 0.05) -> tuple[np.ndarray, list[str]]:
+    """Find multi-view tracks among unlabelled ideal-pixel blobs.
+
+    Returns (tracks (T, C) int, warnings). Steps: epipolar candidate pairs
+    (_epipolar_candidates), their 2-view points (_triangulate_pairs), the nearest
+    blob within support_px in every other view (_support), one entry per
+    distinct support set (_support_sets), greedy selection by (views desc, rms
+    asc) with the ghost test (_select), final refinement with the rms gate
+    (_refine_tracks).
+    """
+    cfg = cfg or MatchConfig()
+    cl = cams.cameras if isinstance(cams, CameraGroup) else list(cams)
+    C = len(cl)
+    if len({c.name for c in cl}) != C:
+        CameraGroup(cl)  # raises: duplicate camera names
+    warnings: list[str] = []
+    pts = [np.asarray(p, float).reshape(-1, 2) for p in pts]
+    for c, p in zip(cl, pts):
+        if len(p) == 0:
+            warnings.append(f"camera {c.name!r}: no blobs")
+    none = np.zeros((0, C), int)
+    ca, ia, cb, ib = _epipolar_candidates(cl, pts, cfg.epipolar_px)
+    if ca.size == 0:
+        return none, warnings
+    n = np.array([len(p) for p in pts])
+    nmax = int(n.max())
+    pad = np.full((C, nmax, 2), np.nan)
+    for c, p in enumerate(pts):
+        pad[c, : len(p)] = p
+    g = _geom(cl)
+    X, Xc, good = _triangulate_pairs(g, pad, ca, ia, cb, ib, cfg)
+    if good.size == 0:
+        return none, warnings
+    sup = _support(g, Xc[:, good], pad, cfg.support_px)
+    gr = np.arange(good.size)
+    sup[gr, ca[good]] = ia[good]
+    sup[gr, cb[good]] = ib[good]
+    # candidates with the same support set (one marker seen by many pairs) are one
+    uniq, first = _support_sets(sup, nmax)
+    nv = (uniq >= 0).sum(1)
+    uvs = np.full((C, len(uniq), 2), np.nan)
+    cc, mm = np.nonzero(uniq.T >= 0)
+    uvs[cc, mm] = pad[cc, uniq[mm, cc]]
+    # each set is scored from its first candidate's 2-view point
+    scores = _Scores(cl, uvs, X[good[first]])
+    tracks, starts = _select(uniq, first, nv, scores, n, ca, ia, cb, ib, cfg)
+    if not tracks:
+        return none, warnings
+    return _refine_tracks(cl, pts, np.array(tracks), scores.X[starts], cfg.max_rms_px), warnings
 
 
 def _gather(pts: list[np.ndarray], T: np.ndarray) -> np.ndarray:
