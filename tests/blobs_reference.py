@@ -1,4 +1,7 @@
-"""Blob detection: threshold, connected components, subpixel centroids, gates.
+"""Reference for the tests: detect_blobs as it was before issue 17's second pass (main d6550b7),
+kept verbatim so that the restructured one can be checked bit for bit against it.
+
+Blob detection: threshold, connected components, subpixel centroids, gates.
 
 Image in: (H, W) float32, fraction of full scale (sensor output).
 Centroids in distorted pixels, pixel centres on integer coordinates.

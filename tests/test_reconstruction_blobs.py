@@ -133,3 +133,72 @@ def test_sparse_shortcuts_are_exact():
         assert len(a) >= 3 and all(np.array_equal(getattr(a, n), getattr(b, n))
                                    for n in ("x", "y", "area", "flux", "flags", "valid"))
         assert a.rejected == b.rejected
+
+
+def _random_disc_frames(rng, n_frames):
+    """Rendered discs (px) with many close and overlapping pairs, some at the
+    image border, raw and through the sensor (noisy sparse, noise-free dense)."""
+    cam = Camera("c", 659, 493, [[1000, 0, 0], [0, 1000, 0], [0, 0, 1]])
+    noisy, clean = SensorModel(), SensorModel(noise=False)
+    for t in range(n_frames):
+        c = rng.uniform([0, 0], [659, 493], (int(rng.integers(5, 30)), 2))
+        m = int(rng.integers(0, len(c)))
+        c = np.r_[c, c[:m] + rng.normal(0, 1, (m, 2)) * rng.uniform(2, 12)]   # partners 2-12 px away
+        img = render_markers(cam, np.zeros((0, 3)),
+                             extra_discs=[(x, y, rng.uniform(2.5, 6), rng.uniform(0.3, 1.2)) for x, y in c])
+        yield img
+        yield noisy.simulate(img, frame_rng(t, "a"), 1, floor=0.05)[0]
+        yield clean.simulate(img, frame_rng(t, "b"), 1)[0]
+
+
+def test_merged_path_equals_the_per_group_reference():
+    """detect_blobs resolves all merged groups at once (one stacked-crop
+    connectedComponents, the 2-means on the cores only, integer sums by
+    bincount); every output equals, bit for bit, the per-group code it replaced
+    (tests/blobs_reference.py), on frames with hundreds of split and rejected
+    merged groups, for three configurations, with cv2 on 1 and 2 threads."""
+    import cv2
+
+    from tests import blobs_reference as ref
+
+    rng = np.random.default_rng(5)
+    cfgs = [BlobConfig(), BlobConfig(weight_floor=0.05), BlobConfig(min_area_px=2, max_area_px=60, min_circularity=0.7)]
+    split = merged = 0
+    threads = cv2.getNumThreads()
+    try:
+        for i, f in enumerate(_random_disc_frames(rng, 40)):
+            cv2.setNumThreads(1 + i % 2)
+            for cfg in cfgs:
+                a, b = ref.detect_blobs(f, ref.BlobConfig(**vars(cfg))), detect_blobs(f, cfg)
+                for n in ("x", "y", "area", "circularity", "peak", "flags", "valid", "flux"):
+                    u, v = getattr(a, n), getattr(b, n)
+                    assert u.dtype == v.dtype and np.array_equal(u, v), (i, n)
+                assert a.rejected == b.rejected
+                split += int(np.count_nonzero(a.flags & SPLIT))
+                merged += a.rejected["merged"]
+    finally:
+        cv2.setNumThreads(threads)
+    # the frames exercise both outcomes of the merged path (counted, not assumed)
+    assert split > 500 and merged > 20, (split, merged)
+
+
+def test_stacked_crops_keep_opencv_component_order():
+    """_components relies on cv2.connectedComponents numbering components by
+    their first 2x2 block in raster order (so a crop stacked at an even row
+    offset keeps its own numbering); check that contract on random crops."""
+    import cv2
+
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(3000):
+        h, w = rng.integers(3, 30, 2)
+        img = (rng.random((h, w)) < rng.uniform(0.05, 0.5)).astype(np.uint8)
+        img[[0, -1]] = 0
+        img[:, [0, -1]] = 0
+        n, lab = cv2.connectedComponents(img, connectivity=8, ltype=cv2.CV_32S)
+        ys, xs = np.nonzero(lab)
+        first = np.full(n, np.iinfo(np.int64).max)
+        np.minimum.at(first, lab[ys, xs], (ys // 2) * 10_000 + xs // 2)
+        assert np.all(np.diff(first[1:]) > 0)
+        checked += n > 2
+    assert checked > 1000

@@ -152,3 +152,35 @@ def test_reconstruct_capture_end_to_end():
     assert np.sqrt(np.mean(d**2)) < 0.05
     js = res.to_json()
     assert js["capture"] == "t" and "scatter_mm" in js
+
+
+def test_match_views_equals_the_reference():
+    """match_views scores only the support sets that can still be selected (and
+    refines all of them when a scoring batch may have stopped early); the tracks
+    equal, element for element, those of the code it replaced
+    (tests/correspondence_reference.py) on random scenes: 3-8 cameras, dropped
+    views, centroid noise 0 / 0.03 / 0.3 px, stray blobs, close markers, and
+    configurations without 2-view points or with min_views 3."""
+    from tests import correspondence_reference as ref
+    from reconstruction.correspondence import MatchConfig
+    from reconstruction.synthetic import camera_ring, random_markers
+
+    rng = np.random.default_rng(3)
+    tracks = 0
+    for t in range(60):
+        cams = camera_ring(int(rng.integers(3, 9)), phase=rng.uniform(0, 1))
+        X = random_markers(rng, int(rng.integers(3, 40)), min_sep_mm=float(rng.uniform(5, 40)))
+        pts = []
+        for c in cams:
+            uv = c.project(X)
+            keep = rng.random(len(uv)) > rng.uniform(0, 0.5)
+            uv = uv[keep] + rng.normal(0, rng.choice([0, 0.03, 0.3]), (int(keep.sum()), 2))
+            uv = np.r_[uv, rng.uniform([0, 0], [659, 493], (int(rng.integers(0, 6)), 2))]
+            rng.shuffle(uv)
+            pts.append(uv)
+        cfg = MatchConfig(two_view=bool(t % 2), min_views=int(rng.integers(2, 4))) if t % 3 == 0 else MatchConfig()
+        a, _ = ref.match_views(cams, pts, ref.MatchConfig(**vars(cfg)))
+        b, _ = match_views(cams, pts, cfg)
+        assert a.shape == b.shape and np.array_equal(a, b), t
+        tracks += len(a)
+    assert tracks > 600
