@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, fields
 import cv2
 import numpy as np
 
-__all__ = ["BlobConfig", "Blobs", "detect_blobs", "SATURATED", "SPLIT"]
+__all__ = ["BlobConfig", "Blobs", "detect_blobs", "detect_blobs_many", "SATURATED", "SPLIT"]
 
 SATURATED = 1
 SPLIT = 2
@@ -171,31 +171,38 @@ def _core_pixels(flat: np.ndarray, threshold: float, candidates: np.ndarray | No
     return np.flatnonzero(flat >= thr)
 
 
-def _tile_groups(hy: np.ndarray, hx: np.ndarray, H: int, W: int) -> tuple[int, np.ndarray]:
-    """Group the cores by 8-connected 4x4-tile occupancy: (labels incl. 0, label per core)."""
+def _tile_groups(hy: np.ndarray, hx: np.ndarray, im: np.ndarray, B: int, H: int, W: int) -> tuple[int, np.ndarray]:
+    """Group the cores by 8-connected 4x4-tile occupancy: (labels incl. 0, label
+    per core). The B images' tile images are stacked at even row offsets with a
+    blank row between them, so labels run image by image and, within an image,
+    in the order its own tile image gives (the component-order contract of
+    _components)."""
     T = _TILE
-    ty, tx = hy // T, hx // T
-    occ = np.zeros(((H + T - 1) // T, (W + T - 1) // T), np.uint8)
+    nty = (H + T - 1) // T
+    rows = nty + 1 + ((nty + 1) & 1)
+    ty, tx = im * rows + hy // T, hx // T
+    occ = np.zeros((B * rows, (W + T - 1) // T), np.uint8)
     occ[ty, tx] = 1
     n, lab = cv2.connectedComponents(occ, connectivity=8, ltype=cv2.CV_32S)
     return n, lab[ty, tx]
 
 
-def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H: int, W: int):
-    """The cores dilated by one pixel: (flat index, group label) per pixel, each
-    pixel once, in order of first occurrence (core by core in raster order, then
-    its 3x3 neighbours in _NB order). That order fixes the summation order of
-    the centroid sums."""
+def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H: int, W: int, size: int):
+    """The cores (flat indices hit into the images laid end to end, local
+    coordinates hy, hx) dilated by one pixel within their image: (flat index,
+    group label) per pixel, each pixel once, in order of first occurrence (core
+    by core in index order, then its 3x3 neighbours in _NB order). That order
+    fixes the summation order of the centroid sums."""
     off = _NB[:, 0] * W + _NB[:, 1]
     nidx = (hit[:, None] + off[None, :]).ravel()
     nl = np.repeat(clab, 9)
-    if hy[0] < 1 or hy[-1] > H - 2 or hx.min() < 1 or hx.max() > W - 2:
+    if hy.min() < 1 or hy.max() > H - 2 or hx.min() < 1 or hx.max() > W - 2:
         ny = (hy[:, None] + _NB[None, :, 0]).ravel()
         nx = (hx[:, None] + _NB[None, :, 1]).ravel()
         inb = (ny >= 0) & (ny < H) & (nx >= 0) & (nx < W)
         nidx, nl = nidx[inb], nl[inb]
     # keep each pixel's first occurrence: write positions backwards, read forwards
-    scratch = _scratch("index", H * W, np.int32)
+    scratch = _scratch("index", size, np.int32)
     order = np.arange(nidx.size, dtype=np.int32)
     scratch[nidx[::-1]] = order[::-1]
     first = scratch[nidx] == order
@@ -205,7 +212,7 @@ def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H
 @dataclass
 class _Groups:
     """Per tile group (index = label, 0 = background): weighted centroid (px),
-    flux, core area (px), binary circularity, border contact, peak."""
+    flux, core area (px), binary circularity, border contact, peak, image."""
 
     mx: np.ndarray
     my: np.ndarray
@@ -214,9 +221,10 @@ class _Groups:
     circ: np.ndarray
     border: np.ndarray
     peak: np.ndarray
+    image: np.ndarray
 
 
-def _group_stats(hv, hy, hx, clab, xs, ys, w, nl, n, H, W) -> _Groups:
+def _group_stats(hv, hy, hx, im, clab, xs, ys, w, nl, n, H, W) -> _Groups:
     """Statistics of every tile group: centroid from the weights over the dilated
     pixels, area, binary second moments, border and peak from the cores."""
     sw = np.bincount(nl, w, n)
@@ -237,22 +245,27 @@ def _group_stats(hv, hy, hx, clab, xs, ys, w, nl, n, H, W) -> _Groups:
     border[clab[onb]] = True
     peak = np.zeros(n, hv.dtype)
     np.maximum.at(peak, clab, hv)
-    return _Groups(mx, my, sw, cnt.astype(np.int64), _eig_ratio(bxx, byy, bxy), border, peak.astype(np.float64))
+    image = np.zeros(n, np.int64)
+    image[clab] = im
+    return _Groups(mx, my, sw, cnt.astype(np.int64), _eig_ratio(bxx, byy, bxy), border, peak.astype(np.float64), image)
 
 
-def _gate(g: _Groups, cfg: BlobConfig, rejected: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Area and border gates (counted in `rejected`); returns (round groups,
-    merged groups): ascending labels of the groups that pass, split by roundness."""
+_REJECTS = ("small", "large", "border", "merged")
+
+
+def _gate(g: _Groups, cfg: BlobConfig, B: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area and border gates; returns (round groups, merged groups, rejections
+    (B, 3): small, large, border per image): ascending labels of the groups that
+    pass, split by roundness."""
     nonempty = g.area > 0
     nonempty[0] = False
     small = g.area < cfg.min_area_px
     large = g.area > cfg.max_area_px
-    rejected["small"] = int((nonempty & small).sum())
-    rejected["large"] = int((nonempty & large & ~small).sum())
-    rejected["border"] = int((nonempty & g.border & ~small & ~large).sum())
+    rej = np.stack([np.bincount(g.image, m, B) for m in
+                    (nonempty & small, nonempty & large & ~small, nonempty & g.border & ~small & ~large)], 1)
     ok = nonempty & ~small & ~large & ~g.border
     round_ = g.circ >= cfg.min_circularity
-    return np.flatnonzero(ok & round_), np.flatnonzero(ok & ~round_)
+    return np.flatnonzero(ok & round_), np.flatnonzero(ok & ~round_), rej.astype(np.int64)
 
 
 def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: np.ndarray | None = None) -> Blobs:
@@ -272,47 +285,82 @@ def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: n
     SensorModel.simulated_pixels); the full-image threshold pass is then skipped
     and the result is identical.
     """
+    return detect_blobs_many([image], cfg, None if candidates is None else [candidates])[0]
+
+
+def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) -> list[Blobs]:
+    """detect_blobs on several (H, W) images of one shape (e.g. the cameras of
+    one frame) at once: the same result per image, bit for bit, with the
+    per-call costs paid once. candidates: None or one entry (array or None) per
+    image."""
     cfg = cfg or BlobConfig()
-    img = np.asarray(image)
-    if img.ndim != 2:
-        raise ValueError(f"detect_blobs: expected a (H, W) image, got shape {img.shape}")
-    if img.dtype != np.float32:
-        img = img.astype(np.float32)
-    H, W = img.shape
-    flat = img.reshape(-1)
-    rejected = {"small": 0, "large": 0, "border": 0, "merged": 0}
-    hit = _core_pixels(flat, cfg.threshold, candidates)
-    if hit.size == 0:
-        b = Blobs.empty()
-        b.rejected = rejected
-        return b
+    flats, shape = [], None
+    for img in images:
+        img = np.asarray(img)
+        if img.ndim != 2:
+            raise ValueError(f"detect_blobs: expected a (H, W) image, got shape {img.shape}")
+        if shape is not None and img.shape != shape:
+            raise ValueError(f"detect_blobs_many: images of different shapes {shape} and {img.shape}")
+        shape = img.shape
+        flats.append((img if img.dtype == np.float32 else img.astype(np.float32)).reshape(-1))
+    B = len(flats)
+    if B == 0:
+        return []
+    H, W = shape
+    HW = H * W
+    cand = candidates if candidates is not None else [None] * B
+    hits = [_core_pixels(f, cfg.threshold, c) for f, c in zip(flats, cand)]
+    nh = np.array([h.size for h in hits])
+    out = [Blobs.empty() for _ in range(B)]
+    for b in out:
+        b.rejected = dict.fromkeys(_REJECTS, 0)
+    if nh.sum() == 0:
+        return out
+    im = np.repeat(np.arange(B), nh)
+    hit = np.concatenate(hits)
     hy = hit // W
     hx = hit - hy * W
-    n, clab = _tile_groups(hy, hx, H, W)
-    nidx, nl = _dilate(hit, hy, hx, clab, H, W)
-    val = flat[nidx].astype(np.float64)
+    ghit = hit + im * HW
+    n, clab = _tile_groups(hy, hx, im, B, H, W)
+    nidx, nl = _dilate(ghit, hy, hx, clab, H, W, B * HW)
+    pim = nidx // HW
+    local = nidx - pim * HW
+    seg = np.searchsorted(pim, np.arange(B + 1))
+    val = np.empty(nidx.size, np.float32)
+    for i in np.flatnonzero(nh):
+        val[seg[i]:seg[i + 1]] = flats[i][local[seg[i]:seg[i + 1]]]
+    val = val.astype(np.float64)
     w = np.maximum(val - cfg.weight_floor, 0.0)
-    ys = nidx // W
-    xs = (nidx - ys * W).astype(np.float64)
+    ys = local // W
+    xs = (local - ys * W).astype(np.float64)
     ys = ys.astype(np.float64)
-    g = _group_stats(flat[hit], hy, hx, clab, xs, ys, w, nl, n, H, W)
-    good, merged = _gate(g, cfg, rejected)
+    hv = np.concatenate([f[h] for f, h in zip(flats, hits)])
+    g = _group_stats(hv, hy, hx, im, clab, xs, ys, w, nl, n, H, W)
+    good, merged, rej = _gate(g, cfg, B)
     sat = g.peak >= cfg.saturation_level
-    x, y, area, circ, peak, flux = g.mx[good], g.my[good], g.area[good], g.circ[good], g.peak[good], g.flux[good]
-    flags = np.where(sat[good], SATURATED, 0).astype(np.uint8)
-    if merged.size:
-        parts, rejected["merged"] = _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg)
-        if parts:
-            k, px, py, pa, pc, pw, pf = (np.array(v) for v in zip(*parts))
+    gs = np.searchsorted(g.image[good], np.arange(B + 1))
+    parts, mrej = _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg) if merged.size else ([], [])
+    pk = np.array([p[0] for p in parts], np.int64)
+    ps = np.searchsorted(g.image[pk], np.arange(B + 1))
+    nrej = np.bincount(g.image[np.array(mrej, np.int64)], minlength=B)
+    for i in range(B):
+        b = out[i]
+        b.rejected = {"small": int(rej[i, 0]), "large": int(rej[i, 1]), "border": int(rej[i, 2]), "merged": int(nrej[i])}
+        gi = good[gs[i]:gs[i + 1]]
+        x, y, area, circ, peak, flux = g.mx[gi], g.my[gi], g.area[gi], g.circ[gi], g.peak[gi], g.flux[gi]
+        flags = np.where(sat[gi], SATURATED, 0).astype(np.uint8)
+        if ps[i + 1] > ps[i]:
+            k, px, py, pa, pc, pw, pf = (np.array(v) for v in zip(*parts[ps[i]:ps[i + 1]]))
             cat = np.concatenate
             x, y, area, circ = cat((x, px)), cat((y, py)), cat((area, pa)), cat((circ, pc))
             peak, flux = cat((peak, g.peak[k])), cat((flux, pw))
             flags = cat((flags, (pf | np.where(sat[k], SATURATED, 0)).astype(np.uint8)))
-    valid = np.ones(flags.size, bool)
-    if cfg.saturation_reject:
-        valid &= (flags & SATURATED) == 0
-    return Blobs(x.astype(np.float64), y.astype(np.float64), area.astype(np.int32), circ.astype(np.float64),
-                 peak.astype(np.float64), flags, valid, flux.astype(np.float64), rejected)
+        valid = np.ones(flags.size, bool)
+        if cfg.saturation_reject:
+            valid &= (flags & SATURATED) == 0
+        b.x, b.y, b.area, b.circularity = x.astype(np.float64), y.astype(np.float64), area.astype(np.int32), circ.astype(np.float64)
+        b.peak, b.flags, b.valid, b.flux = peak.astype(np.float64), flags, valid, flux.astype(np.float64)
+    return out
 
 
 # ---------------------------------------------------------- merged-blob path
@@ -323,7 +371,7 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
     close); each must pass the gates on its own, and a non-round one goes to the
     2-means split (flag SPLIT); a single component (overlapping markers) is
     always split. A group with a component that fails is rejected whole.
-    Returns ([(group, x, y, area, circularity, flux, flags)], rejected count),
+    Returns ([(group, x, y, area, circularity, flux, flags)], rejected groups),
     in group order, then component order, then half order.
 
     Equal, bit for bit, to resolving each group on its own crop (the former
@@ -390,7 +438,7 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
                     plan.append(("round", k, a, c))
         plans.append(plan)
     halves = [_split_two(mx_[j], my_[j], mw[j], mc[j], cfg) for j in jobs]
-    out, rejected = [], 0
+    out, rejected = [], []
     for g, plan in enumerate(plans):
         res = []
         for p in plan or ():
@@ -407,7 +455,7 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
                 res.append((merged[g], float(np.dot(mx_[oo[os_[k]:oe[k]]], ww) / s),
                             float(np.dot(my_[oo[os_[k]:oe[k]]], ww) / s), a, c, float(s), 0))
         if not res:
-            rejected += 1
+            rejected.append(merged[g])
             continue
         out += res
     return out, rejected

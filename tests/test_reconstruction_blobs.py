@@ -202,3 +202,27 @@ def test_stacked_crops_keep_opencv_component_order():
         assert np.all(np.diff(first[1:]) > 0)
         checked += n > 2
     assert checked > 1000
+
+
+def test_detect_blobs_many_equals_one_by_one():
+    """detect_blobs_many (the cameras of a frame in one pass: stacked tile
+    images, images laid end to end) gives, bit for bit, detect_blobs of each
+    image, also for empty images and images with border, small and merged
+    groups."""
+    from reconstruction.blobs import detect_blobs_many
+
+    rng = np.random.default_rng(9)
+    frames = list(_random_disc_frames(rng, 8))
+    blank = np.zeros_like(frames[0])
+    for cfg in (BlobConfig(), BlobConfig(min_area_px=2, max_area_px=60, min_circularity=0.7)):
+        for k in range(0, len(frames), 5):
+            group = [blank] + frames[k:k + 5] + [blank]
+            many = detect_blobs_many(group, cfg)
+            assert len(many) == len(group)
+            for img, m in zip(group, many):
+                one = detect_blobs(img, cfg)
+                for n in ("x", "y", "area", "circularity", "peak", "flags", "valid", "flux"):
+                    assert np.array_equal(getattr(one, n), getattr(m, n)) and getattr(one, n).dtype == getattr(m, n).dtype
+                assert one.rejected == m.rejected
+    with pytest.raises(ValueError, match="different shapes"):
+        detect_blobs_many([blank, blank[:10]])
