@@ -3,8 +3,11 @@ in multi-camera frames per second, with the time per stage.
 
 The same frames go through the current reconstruction package and, for a
 before/after comparison in one run, through the package as it was at a git
-revision (default: BASELINE_REV, the last commit before the vectorisation),
-materialised from `git show` into a temporary package. Frames are interleaved
+revision (default: BASELINE_REV, main before the second pass of issue 17),
+materialised from `git show` into a temporary package. The whole path is timed:
+sensor frame -> blobs (detect_blobs_many on the 8 images of a frame where the
+package has it, else detect_blobs per image; full frames, no candidates) ->
+undistort -> correspondence -> triangulation -> labelled points. Frames are interleaved
 (baseline, current, baseline, ...) so that load drift on a shared machine hits
 both alike; wall and process-CPU times are both reported (CPU time is the
 fairer figure when other processes compete for the cores). The two outputs are
@@ -44,8 +47,8 @@ sys.path.insert(0, ROOT)
 from reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
 from reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
 
-BASELINE_REV = "0ad6812"   # before issue 17 (0a07ac8: before the vectorisation)
-STAGES = ("blobs", "undistort", "correspondence", "triangulation", "labelling")
+BASELINE_REV = "d6550b7"   # main before issue 17's second pass (0ad6812: before the first, 0a07ac8: before the vectorisation)
+STAGES = ("blobs", "undistort", "correspondence", "triangulation", "labelling", "loop")
 MODULES = ("__init__", "camera", "blobs", "masks", "triangulation", "correspondence", "labelling")
 
 
@@ -71,19 +74,25 @@ def current():
 
 
 def run_frame(mods, cams, images, templates, priors, wall, cpu):
+    """One 8-camera frame through the whole path; adds each stage's wall and CPU
+    time to wall / cpu, and the rest of the frame's time (the stage clocks, the
+    result dict: the per-frame Python overhead of the loop) to "loop"."""
     detect = mods["blobs"].detect_blobs
+    many = getattr(mods["blobs"], "detect_blobs_many", None)
     match = mods["correspondence"].match_views
     gather = mods["correspondence"]._gather
     refine = mods["triangulation"].refine_points
     label = mods["labelling"].label_points
+    w0, c0 = sum(wall[k] for k in STAGES[:-1]), sum(cpu[k] for k in STAGES[:-1])
 
     def tick(stage, t, c):
         wall[stage] += time.perf_counter() - t
         cpu[stage] += time.process_time() - c
         return time.perf_counter(), time.process_time()
 
-    t, c = time.perf_counter(), time.process_time()
-    bl = [detect(im) for im in images]
+    ts, cs = time.perf_counter(), time.process_time()
+    t, c = ts, cs
+    bl = many(images) if many is not None else [detect(im) for im in images]
     t, c = tick("blobs", t, c)
     pts = [cam.undistort_points(b.xy) for cam, b in zip(cams, bl)]
     t, c = tick("undistort", t, c)
@@ -93,7 +102,10 @@ def run_frame(mods, cams, images, templates, priors, wall, cpu):
     t, c = tick("triangulation", t, c)
     res = label(tri.X, templates, priors)
     tick("labelling", t, c)
-    return {lb: tri.X[i] for lb, i in res.labels.items()}
+    out = {lb: tri.X[i] for lb, i in res.labels.items()}
+    wall["loop"] += time.perf_counter() - ts - (sum(wall[k] for k in STAGES[:-1]) - w0)
+    cpu["loop"] += time.process_time() - cs - (sum(cpu[k] for k in STAGES[:-1]) - c0)
+    return out
 
 
 def centroid_error(mods, cams, X, images):
@@ -126,8 +138,9 @@ def floor_ratio(cams, frames, n, pix):
         _, b = cv2.threshold(im, thr, 255, cv2.THRESH_BINARY)
         return cv2.connectedComponentsWithStats(b.astype(np.uint8), connectivity=8)
 
+    from reconstruction.blobs import detect_blobs_many
     fns = {"floor": floor, "detect": detect_blobs}
-    t = dict.fromkeys(list(fns) + ["detect (candidates)"], 0.0)
+    t = dict.fromkeys(list(fns) + ["detect (candidates)", "many"], 0.0)
     for f in range(n):
         for c in cams:
             im = frames[c.name][f]
@@ -138,12 +151,17 @@ def floor_ratio(cams, frames, n, pix):
             c0 = time.process_time()
             detect_blobs(im, candidates=pix[c.name])
             t["detect (candidates)"] += time.process_time() - c0
+        c0 = time.process_time()
+        detect_blobs_many([frames[c.name][f] for c in cams])
+        t["many"] += time.process_time() - c0
     cv2.setNumThreads(threads)
     m = n * len(cams)
+    r = {k: t[k] / t["floor"] for k in t}
     print(f"blob detection per 659x493 image, single-threaded CPU: OpenCV floor (threshold + "
-          f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms, detect_blobs {1e3 * t['detect'] / m:.3f} ms "
-          f"({t['detect'] / t['floor']:.2f}x the floor), on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
-          f"({t['detect (candidates)'] / t['floor']:.2f}x)")
+          f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms; detect_blobs {1e3 * t['detect'] / m:.3f} ms "
+          f"({r['detect']:.2f}x the floor); detect_blobs_many on the 8 images of a frame {1e3 * t['many'] / m:.3f} ms "
+          f"per image ({r['many']:.2f}x); detect_blobs on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
+          f"({r['detect (candidates)']:.2f}x)")
 
 
 _SHARED: dict = {}    # the frames etc. of the parallel run, inherited by the forked workers

@@ -201,11 +201,21 @@ def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H
         nx = (hx[:, None] + _NB[None, :, 1]).ravel()
         inb = (ny >= 0) & (ny < H) & (nx >= 0) & (nx < W)
         nidx, nl = nidx[inb], nl[inb]
-    # keep each pixel's first occurrence: write positions backwards, read forwards
-    scratch = _scratch("index", size, np.int32)
+    # keep each pixel's first occurrence: write positions backwards, read forwards,
+    # image by image (entries run image by image) into a one-image index buffer
+    # that stays in cache
+    HW = H * W
+    scratch = _scratch("index", HW, np.int32)
     order = np.arange(nidx.size, dtype=np.int32)
-    scratch[nidx[::-1]] = order[::-1]
-    first = scratch[nidx] == order
+    first = np.empty(nidx.size, bool)
+    ends = np.searchsorted(nidx, np.arange(1, size // HW + 1) * HW)   # ascending per image block
+    a = 0
+    for e in ends:
+        if e > a:
+            loc = nidx[a:e] - (nidx[a] // HW) * HW
+            scratch[loc[::-1]] = order[a:e][::-1]
+            first[a:e] = scratch[loc] == order[a:e]
+        a = e
     return nidx[first], nl[first]
 
 
@@ -437,7 +447,7 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
                 else:
                     plan.append(("round", k, a, c))
         plans.append(plan)
-    halves = [_split_two(mx_[j], my_[j], mw[j], mc[j], cfg) for j in jobs]
+    halves = _split_many([(mx_[j], my_[j], mw[j], mc[j]) for j in jobs], cfg) if jobs else []
     out, rejected = [], []
     for g, plan in enumerate(plans):
         res = []
@@ -498,36 +508,56 @@ def _cov2(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
 def _split_two(x: np.ndarray, y: np.ndarray, w: np.ndarray, core: np.ndarray, cfg: BlobConfig):
     """2-means split of one elongated pixel set (x, y px, weights w, core = pixel
     >= threshold): [(x, y, core_area, circularity, flux)] * 2, or None when a
-    half is too small or not round (then the group is rejected).
+    half is too small or not round (then the group is rejected)."""
+    return _split_many([(x, y, w, core)], cfg)[0]
+
+
+def _split_many(jobs, cfg: BlobConfig) -> list:
+    """_split_two of each (x, y, w, core) job, the principal axes of all jobs in
+    one batched eigh (numpy runs the same LAPACK call per matrix).
 
     Seeds: the core's centre -/+ sqrt(l1 - l2) along its principal axis; then
     each pixel goes to the nearer centre (ties to the first) and each centre to
     its core pixels' mean, until the centres move by <= 1e-9 + 1e-5 |c| px
     (np.allclose) or 20 rounds. Only the core pixels move the centres, so the
     rounds run on them; sums of integer coordinates are exact in any order."""
-    cx, cy = x[core], y[core]
-    nc = cx.size
-    sx, sy = float(cx.sum()), float(cy.sum())
-    mx, my = sx / nc, sy / nc
-    ev, evec = np.linalg.eigh(_cov2(cx - mx, cy - my))
-    s = float(np.sqrt(max(ev[1] - ev[0], 1e-9)))
-    e0, e1 = float(evec[0, 1]), float(evec[1, 1])
-    cent = [mx - s * e0, my - s * e1, mx + s * e0, my + s * e1]
-    cxy = np.stack([cx, cy])
-    for _ in range(20):
-        a0x, a0y, a1x, a1y = cent
-        a = (cx - a1x) ** 2 + (cy - a1y) ** 2 < (cx - a0x) ** 2 + (cy - a0y) ** 2
-        n1 = int(np.count_nonzero(a))
-        n0 = nc - n1
-        s1x, s1y = (float(v) for v in cxy @ a)
-        new = list(cent)
-        if n0:
-            new[0], new[1] = (sx - s1x) / n0, (sy - s1y) / n0
-        if n1:
-            new[2], new[3] = s1x / n1, s1y / n1
-        if all(abs(u - c) <= 1e-9 + 1e-5 * abs(c) for u, c in zip(new, cent)):
-            break
-        cent = new
+    seeds, covs = [], []
+    for x, y, w, core in jobs:
+        cx, cy = x[core], y[core]
+        nc = cx.size
+        sx, sy = float(cx.sum()), float(cy.sum())
+        mx, my = sx / nc, sy / nc
+        seeds.append((cx, cy, nc, sx, sy, mx, my))
+        covs.append(_cov2(cx - mx, cy - my))
+    ev, evec = np.linalg.eigh(np.stack(covs))
+    out = []
+    for (x, y, w, core), (cx, cy, nc, sx, sy, mx, my), e, v in zip(jobs, seeds, ev.tolist(), evec.tolist()):
+        s = float(np.sqrt(max(e[1] - e[0], 1e-9)))
+        e0, e1 = v[0][1], v[1][1]
+        cent = [mx - s * e0, my - s * e1, mx + s * e0, my + s * e1]
+        cxy = np.stack([cx, cy])
+        for _ in range(20):
+            a0x, a0y, a1x, a1y = cent
+            a = (cx - a1x) ** 2 + (cy - a1y) ** 2 < (cx - a0x) ** 2 + (cy - a0y) ** 2
+            n1 = int(np.count_nonzero(a))
+            n0 = nc - n1
+            s1x, s1y = cxy @ a
+            s1x, s1y = float(s1x), float(s1y)
+            new = list(cent)
+            if n0:
+                new[0], new[1] = (sx - s1x) / n0, (sy - s1y) / n0
+            if n1:
+                new[2], new[3] = s1x / n1, s1y / n1
+            if all(abs(u - c) <= 1e-9 + 1e-5 * abs(c) for u, c in zip(new, cent)):
+                break
+            cent = new
+        out.append(_halves(x, y, w, core, cent, cfg))
+    return out
+
+
+def _halves(x, y, w, core, cent, cfg: BlobConfig):
+    """The two halves of a split at centres cent (x0, y0, x1, y1): [(x, y,
+    core_area, circularity, flux)] * 2, or None when a half fails its gates."""
     a0x, a0y, a1x, a1y = cent
     a = (x - a1x) ** 2 + (y - a1y) ** 2 < (x - a0x) ** 2 + (y - a0y) ** 2
     out = []
