@@ -52,13 +52,17 @@ class LabelResult:
 
 def kabsch(A: np.ndarray, B: np.ndarray):
     """R, t minimising |R A_i + t - B_i| (A, B (n,3)); returns R, t, rms (mm)."""
-    ca, cb = A.mean(0), B.mean(0)
+    n = len(A)
+    ca, cb = A.sum(0) / n, B.sum(0) / n          # = A.mean(0), B.mean(0), without its overhead
     Hm = (A - ca).T @ (B - cb)
     U, _, Vt = np.linalg.svd(Hm)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    # the sign of det(Vt^T U^T), a product of orthogonal matrices: |det| = 1
+    (a, b, c), (d_, e, f), (g, h, i) = (Vt.T @ U.T).tolist()
+    det = a * (e * i - f * h) - b * (d_ * i - f * g) + c * (d_ * h - e * g)
+    d = 1.0 if det >= 0 else -1.0 if det < 0 else np.nan   # as np.sign(det) or 1.0
     R = Vt.T @ np.diag([1, 1, d]) @ U.T
     t = cb - R @ ca
-    rms = float(np.sqrt(((A @ R.T + t - B) ** 2).sum(1).mean()))
+    rms = float(np.sqrt(((A @ R.T + t - B) ** 2).sum(1).sum() / n))
     return R, t, rms
 
 
@@ -95,7 +99,13 @@ def label_points(
     else:
         pdist, pnear = {}, {}
     Dl = D.tolist()
-    near_idx = {lb: np.flatnonzero(m).tolist() for lb, m in pnear.items()}
+    near_idx = {lb: [] for lb in pnear}
+    if len(pnear) < len(plabels):   # a label in two templates: the dict kept its last row
+        near_idx = {lb: np.flatnonzero(m).tolist() for lb, m in pnear.items()}
+    elif pnear:
+        li, pi_ = np.nonzero(pd <= cfg.prior_radius_mm)   # row by row, ascending: the flatnonzero of each label
+        for lb_i, p_i in zip(li.tolist(), pi_.tolist()):
+            near_idx[plabels[lb_i]].append(p_i)
     for body, tmpl in templates.items():
         labels = list(tmpl)
         T = np.array([tmpl[l] for l in labels], float)

@@ -184,3 +184,28 @@ def test_match_views_equals_the_reference():
         assert a.shape == b.shape and np.array_equal(a, b), t
         tracks += len(a)
     assert tracks > 600
+
+
+def test_kabsch_equals_the_numpy_formulation():
+    """kabsch without np.mean / np.linalg.det overhead (sum / n, the sign of a
+    3x3 cofactor determinant of an orthogonal matrix) returns, bit for bit, the
+    textbook numpy formulation it replaced, reflections included."""
+    from reconstruction.labelling import kabsch
+
+    def ref(A, B):
+        ca, cb = A.mean(0), B.mean(0)
+        U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+        d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+        R = Vt.T @ np.diag([1, 1, d]) @ U.T
+        t = cb - R @ ca
+        return R, t, float(np.sqrt(((A @ R.T + t - B) ** 2).sum(1).mean()))
+
+    rng = np.random.default_rng(2)
+    signs = set()
+    for _ in range(300):
+        A = rng.normal(0, 50, (int(rng.integers(3, 7)), 3))
+        B = A @ np.linalg.qr(rng.normal(size=(3, 3)))[0].T + rng.normal(0, 1, 3) + rng.normal(0, 0.5, A.shape)
+        for (r1, r2) in zip(ref(A, B), kabsch(A, B)):
+            assert np.array_equal(r1, r2)
+        signs.add(bool(np.linalg.det(ref(A, B)[0]) > 0))
+    assert signs == {True}   # proper rotations returned even when the best orthogonal fit is a reflection
