@@ -87,19 +87,17 @@ def _epipolar_candidates(cl: list[Camera], pts: list[np.ndarray], gate: float):
     return pi[p], a, pj[p], b
 
 
-def _dlt2(g, ca, xa, cb, xb):
+def _dlt2(g, pad, ca, ia, cb, ib):
     """2-view linear triangulation (inhomogeneous least squares in normalised
-    coordinates) of M pairs: cameras ca, cb (M,), ideal px xa, xb (M,2)."""
+    coordinates) of M pairs: blob ia of camera ca with blob ib of camera cb
+    (ideal px in pad (C, nmax, 2)). The two DLT rows of every blob are formed
+    once per blob, not once per pair (the same operations per element)."""
     Kinv, P = g.Kinv, g.P
-    rows = []
-    for c, x in ((ca, xa), (cb, xb)):
-        Ki = Kinv[c]
-        u = Ki[:, 0, 0] * x[:, 0] + Ki[:, 0, 1] * x[:, 1] + Ki[:, 0, 2]
-        v = Ki[:, 1, 1] * x[:, 1] + Ki[:, 1, 2]
-        Pc = P[c]
-        rows.append(u[:, None] * Pc[:, 2] - Pc[:, 0])
-        rows.append(v[:, None] * Pc[:, 2] - Pc[:, 1])
-    A = np.stack(rows, axis=1)  # (M,4,4)
+    u = Kinv[:, 0, 0, None] * pad[..., 0] + Kinv[:, 0, 1, None] * pad[..., 1] + Kinv[:, 0, 2, None]   # (C,nmax)
+    v = Kinv[:, 1, 1, None] * pad[..., 1] + Kinv[:, 1, 2, None]
+    ru = u[..., None] * P[:, None, 2] - P[:, None, 0]   # (C,nmax,4)
+    rv = v[..., None] * P[:, None, 2] - P[:, None, 1]
+    A = np.stack([ru[ca, ia], rv[ca, ia], ru[cb, ib], rv[cb, ib]], axis=1)  # (M,4,4)
     B = A[:, :, :3]
     At = B.transpose(0, 2, 1)
     X, det = _solve3(np.matmul(At, B), -np.matmul(At, A[:, :, 3:])[:, :, 0])
@@ -111,7 +109,7 @@ def _triangulate_pairs(g, pad, ca, ia, cb, ib, cfg: MatchConfig):
     """2-view points of all candidate pairs: (X (M,3) mm, camera-frame points
     (C,M,3), indices of the usable ones: finite, in front of both cameras and
     inside the optional volume)."""
-    X = _dlt2(g, ca, pad[ca, ia], cb, pad[cb, ib])
+    X = _dlt2(g, pad, ca, ia, cb, ib)
     ok = np.all(np.isfinite(X), axis=1)
     Xc = _to_cam(g, np.where(ok[:, None], X, 0.0))  # (C,M,3)
     ar = np.arange(ca.size)
