@@ -124,7 +124,7 @@ def _triangulate_pairs(g, pad, ca, ia, cb, ib, cfg: MatchConfig):
 def _support(g, Xg, pad, support_px: float) -> np.ndarray:
     """Nearest blob (index, -1 if none within support_px) to each candidate's
     projection in every camera: (G, C). |p - q|^2 = |p|^2 + |q|^2 - 2 p.q as one
-    batched matmul over the (C, G, nmax) pairs."""
+    batched matmul over the (C, nmax, G) pairs."""
     zc = Xg[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         x = Xg[..., 0] / zc
@@ -133,11 +133,15 @@ def _support(g, Xg, pad, support_px: float) -> np.ndarray:
     proj[(zc <= 0) | ~np.isfinite(proj).all(-1)] = 1e9  # behind / degenerate: never near
     q = np.where(np.isfinite(pad), pad, -1e9)  # padding: never near
     qq = (q * q).sum(-1)
-    d2 = np.matmul(proj * -2.0, q.transpose(0, 2, 1))  # (C,G,nmax); * -2 is exact: = -2 p.q
-    d2 += qq[:, None, :]
-    k = np.argmin(d2, axis=2)  # (C,G)
-    dmin = d2.reshape(-1, d2.shape[2])[np.arange(k.size), k.ravel()].reshape(k.shape) + (proj * proj).sum(-1)
-    near = np.sqrt(np.maximum(dmin, 0.0)) < support_px
+    # blob-major (C,nmax,G), so that the minimum over the blobs runs along long
+    # rows; * -2 is exact: the same -2 p.q as in candidate-major order
+    d2 = np.matmul(q, (proj * -2.0).transpose(0, 2, 1))
+    d2 += qq[:, :, None]
+    dmin = d2.min(axis=1)  # (C,G)
+    nb = d2.shape[1]
+    # the first blob at the minimum (np.argmin's choice): largest of nb - j over the blobs j at it
+    k = nb - ((d2 == dmin[:, None, :]) * np.arange(nb, 0, -1)[None, :, None]).max(axis=1)
+    near = np.sqrt(np.maximum(dmin + (proj * proj).sum(-1), 0.0)) < support_px
     return np.where(near, k, -1).T
 
 
