@@ -140,7 +140,8 @@ def _support(g, Xg, pad, support_px: float) -> np.ndarray:
     dmin = d2.min(axis=1)  # (C,G)
     nb = d2.shape[1]
     # the first blob at the minimum (np.argmin's choice): largest of nb - j over the blobs j at it
-    k = nb - ((d2 == dmin[:, None, :]) * np.arange(nb, 0, -1)[None, :, None]).max(axis=1)
+    rank = np.arange(nb, 0, -1, dtype=np.int16 if nb < 32767 else np.int64)[None, :, None]
+    k = nb - ((d2 == dmin[:, None, :]) * rank).max(axis=1)
     near = np.sqrt(np.maximum(dmin + (proj * proj).sum(-1), 0.0)) < support_px
     return np.where(near, k, -1).T
 
