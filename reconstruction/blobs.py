@@ -348,28 +348,34 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
     g = _group_stats(hv, hy, hx, im, clab, xs, ys, w, nl, n, H, W)
     good, merged, rej = _gate(g, cfg, B)
     sat = g.peak >= cfg.saturation_level
-    gs = np.searchsorted(g.image[good], np.arange(B + 1))
     parts, mrej = _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg) if merged.size else ([], [])
-    pk = np.array([p[0] for p in parts], np.int64)
-    ps = np.searchsorted(g.image[pk], np.arange(B + 1))
     nrej = np.bincount(g.image[np.array(mrej, np.int64)], minlength=B)
+    # all blobs in output order: image by image, its round groups (label order), then its merged parts
+    if parts:
+        k, px, py, pa, pc, pw, pf = (np.array(v) for v in zip(*parts))
+    else:
+        k = np.zeros(0, np.int64)
+        px = py = pc = pw = np.zeros(0)
+        pa, pf = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    src = np.concatenate((good, k))
+    img = g.image[src]
+    o = np.argsort(2 * img + (np.arange(src.size) >= good.size), kind="stable")
+    cat = np.concatenate
+    x, y = cat((g.mx[good], px))[o], cat((g.my[good], py))[o]
+    area, circ = cat((g.area[good], pa))[o].astype(np.int32), cat((g.circ[good], pc))[o]
+    flux = cat((g.flux[good], pw))[o]
+    peak = g.peak[src[o]]
+    flags = (cat((np.zeros(good.size, np.int64), pf))[o] | np.where(sat[src[o]], SATURATED, 0)).astype(np.uint8)
+    valid = np.ones(flags.size, bool)
+    if cfg.saturation_reject:
+        valid &= (flags & SATURATED) == 0
+    st = np.searchsorted(img[o], np.arange(B + 1)).tolist()
     for i in range(B):
         b = out[i]
         b.rejected = {"small": int(rej[i, 0]), "large": int(rej[i, 1]), "border": int(rej[i, 2]), "merged": int(nrej[i])}
-        gi = good[gs[i]:gs[i + 1]]
-        x, y, area, circ, peak, flux = g.mx[gi], g.my[gi], g.area[gi], g.circ[gi], g.peak[gi], g.flux[gi]
-        flags = np.where(sat[gi], SATURATED, 0).astype(np.uint8)
-        if ps[i + 1] > ps[i]:
-            k, px, py, pa, pc, pw, pf = (np.array(v) for v in zip(*parts[ps[i]:ps[i + 1]]))
-            cat = np.concatenate
-            x, y, area, circ = cat((x, px)), cat((y, py)), cat((area, pa)), cat((circ, pc))
-            peak, flux = cat((peak, g.peak[k])), cat((flux, pw))
-            flags = cat((flags, (pf | np.where(sat[k], SATURATED, 0)).astype(np.uint8)))
-        valid = np.ones(flags.size, bool)
-        if cfg.saturation_reject:
-            valid &= (flags & SATURATED) == 0
-        b.x, b.y, b.area, b.circularity = x.astype(np.float64), y.astype(np.float64), area.astype(np.int32), circ.astype(np.float64)
-        b.peak, b.flags, b.valid, b.flux = peak.astype(np.float64), flags, valid, flux.astype(np.float64)
+        s0, s1 = st[i], st[i + 1]
+        b.x, b.y, b.area, b.circularity = x[s0:s1], y[s0:s1], area[s0:s1], circ[s0:s1]
+        b.peak, b.flags, b.valid, b.flux = peak[s0:s1], flags[s0:s1], valid[s0:s1], flux[s0:s1]
     return out
 
 
