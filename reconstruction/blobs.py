@@ -563,9 +563,11 @@ def _split_many(jobs, cfg: BlobConfig) -> list:
 
 def _halves(x, y, w, core, cent, cfg: BlobConfig):
     """The two halves of a split at centres cent (x0, y0, x1, y1): [(x, y,
-    core_area, circularity, flux)] * 2, or None when a half fails its gates."""
+    core_area, circularity, flux)] * 2, or None when a half fails its gates.
+    (np.add.reduce is ndarray.sum without its Python wrapper: the same sums.)"""
     a0x, a0y, a1x, a1y = cent
     a = (x - a1x) ** 2 + (y - a1y) ** 2 < (x - a0x) ** 2 + (y - a0y) ** 2
+    add = np.add.reduce
     out = []
     for mw in (~a, a):
         m = mw & core
@@ -573,12 +575,12 @@ def _halves(x, y, w, core, cent, cfg: BlobConfig):
         area = hx.size
         if area < cfg.min_area_px:
             return None
-        r = _round_stats(hx - float(hx.sum()) / area, hy - float(hy.sum()) / area)
+        r = _round_stats(hx - float(add(hx)) / area, hy - float(add(hy)) / area)
         # half of an overlapping pair is a disc cut by a chord: looser gate
         if r < 0.5 * cfg.min_circularity:
             return None
         ww = w[mw]
-        sw = ww.sum()
+        sw = add(ww)
         if sw <= 0:
             return None
         out.append((float(np.dot(x[mw], ww) / sw), float(np.dot(y[mw], ww) / sw), area, r, float(sw)))
