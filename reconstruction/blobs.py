@@ -511,16 +511,12 @@ def _cov2(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
     return c
 
 
-def _split_two(x: np.ndarray, y: np.ndarray, w: np.ndarray, core: np.ndarray, cfg: BlobConfig):
-    """2-means split of one elongated pixel set (x, y px, weights w, core = pixel
-    >= threshold): [(x, y, core_area, circularity, flux)] * 2, or None when a
-    half is too small or not round (then the group is rejected)."""
-    return _split_many([(x, y, w, core)], cfg)[0]
-
-
 def _split_many(jobs, cfg: BlobConfig) -> list:
-    """_split_two of each (x, y, w, core) job, the principal axes of all jobs in
-    one batched eigh (numpy runs the same LAPACK call per matrix).
+    """2-means split of elongated pixel sets: per (x, y px, weights w, core =
+    pixel >= threshold) job, [(x, y, core_area, circularity, flux)] * 2, or None
+    when a half is too small or not round (then the group is rejected). The
+    principal axes of all jobs come from one batched eigh (numpy runs the same
+    LAPACK call per matrix).
 
     Seeds: the core's centre -/+ sqrt(l1 - l2) along its principal axis; then
     each pixel goes to the nearer centre (ties to the first) and each centre to
