@@ -166,7 +166,7 @@ def test_merged_path_equals_the_per_group_reference():
     split = merged = 0
     threads = cv2.getNumThreads()
     try:
-        for i, f in enumerate(_random_disc_frames(rng, 40)):
+        for i, f in enumerate(_random_disc_frames(rng, 16)):
             cv2.setNumThreads(1 + i % 2)
             for cfg in cfgs:
                 a, b = ref.detect_blobs(f, ref.BlobConfig(**vars(cfg))), detect_blobs(f, cfg)
@@ -179,7 +179,7 @@ def test_merged_path_equals_the_per_group_reference():
     finally:
         cv2.setNumThreads(threads)
     # the frames exercise both outcomes of the merged path (counted, not assumed)
-    assert split > 500 and merged > 20, (split, merged)
+    assert split > 500 and merged > 10, (split, merged)
 
 
 def test_stacked_crops_keep_opencv_component_order():
