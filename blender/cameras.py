@@ -180,31 +180,62 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
     lensed = "lens" in cam
     dg = bpy.context.evaluated_depsgraph_get()
     near = cam_obj.data.clip_start / MM
+    camkey = (cam_name, repr(cam))
     rects = []
     for ob in scene.objects:
         if ob.type != "MESH" or ob.hide_render or not getattr(ob, "visible_camera", True):
             continue
         ev = ob.evaluated_get(dg)
         mw = np.array(ev.matrix_world, dtype=np.float64)
-        bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64)
-        if lensed:    # a bent image of a box is bounded by the images of its edges: sample them
-            bb = (bb[EDGES[:, 0], None] * (1 - EDGE_T[None, :, None])
-                  + bb[EDGES[:, 1], None] * EDGE_T[None, :, None]).reshape(-1, 3)
-        pc = ((bb @ mw[:3, :3].T + mw[:3, 3]) / MM) @ R.T + t
-        z = pc[:, 2]
-        if np.all(z <= near):
-            continue                      # entirely behind the camera (e.g. its own ring)
-        if np.any(z <= near):
-            return None                   # straddles the camera plane: be conservative
-        uv = project_camera_points(cam, pc)
-        # OpenCV pixel centres are integers: pixel i spans [i-0.5, i+0.5] -> Blender raster i..i+1
-        x0 = max(0, int(np.floor(uv[:, 0].min() + 0.5)) - BORDER_PAD_PX)
-        x1 = min(W, int(np.ceil(uv[:, 0].max() + 0.5)) + BORDER_PAD_PX)
-        y0 = max(0, int(np.floor(H - (uv[:, 1].max() + 0.5))) - BORDER_PAD_PX)
-        y1 = min(H, int(np.ceil(H - (uv[:, 1].min() + 0.5))) + BORDER_PAD_PX)
-        if x0 < x1 and y0 < y1:
-            rects.append(((x0, x1, y0, y1), ob.name.startswith(MARKER_PREFIX)))
+        # a body that has not moved since this camera last saw it keeps its rectangle
+        # (the camera ring, the base, the rails: most meshes of a wand or a Phase II pose)
+        key = (camkey, ob.name, ob.data.name)
+        hit = _RECTS.get(key)
+        if hit is not None and np.array_equal(hit[0], mw):
+            if hit[1] == "straddles":
+                return None
+            if hit[1] is not None:
+                rects.append(hit[1])
+            continue
+        r = _object_rect(ev, ob.name, mw, R, t, cam, lensed, near, W, H)
+        _RECTS[key] = (mw, r)
+        if r == "straddles":
+            return None
+        if r is not None:
+            rects.append(r)
     return rects
+
+
+_RECTS: dict = {}
+
+
+def clear_rect_cache():
+    """Forget the rectangles of _pixel_rects (a new job builds a new scene)."""
+    _RECTS.clear()
+
+
+def _object_rect(ev, name, mw, R, t, cam, lensed, near, W, H):
+    """(rect, is_marker) of one evaluated mesh, None when it is behind the camera or
+    out of the image, "straddles" when it crosses the camera plane."""
+    bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64)
+    if lensed:    # a bent image of a box is bounded by the images of its edges: sample them
+        bb = (bb[EDGES[:, 0], None] * (1 - EDGE_T[None, :, None])
+              + bb[EDGES[:, 1], None] * EDGE_T[None, :, None]).reshape(-1, 3)
+    pc = ((bb @ mw[:3, :3].T + mw[:3, 3]) / MM) @ R.T + t
+    z = pc[:, 2]
+    if np.all(z <= near):
+        return None                   # entirely behind the camera (e.g. its own ring)
+    if np.any(z <= near):
+        return "straddles"            # straddles the camera plane: be conservative
+    uv = project_camera_points(cam, pc)
+    # OpenCV pixel centres are integers: pixel i spans [i-0.5, i+0.5] -> Blender raster i..i+1
+    x0 = max(0, int(np.floor(uv[:, 0].min() + 0.5)) - BORDER_PAD_PX)
+    x1 = min(W, int(np.ceil(uv[:, 0].max() + 0.5)) + BORDER_PAD_PX)
+    y0 = max(0, int(np.floor(H - (uv[:, 1].max() + 0.5))) - BORDER_PAD_PX)
+    y1 = min(H, int(np.ceil(H - (uv[:, 1].min() + 0.5))) + BORDER_PAD_PX)
+    if x0 < x1 and y0 < y1:
+        return ((x0, x1, y0, y1), name.startswith(MARKER_PREFIX))
+    return None
 
 
 def merge_rects(rects, overhead_px):

@@ -126,10 +126,11 @@ def _zip_chunk(raw, zero=None):
     return out
 
 
-def write_rgb(path, rgb):
+def write_rgb(path, rgb, rows=None):
     """Write (H, W, 3) float32 R, G, B (rows from the top) as a single-part ZIP
     scanline OpenEXR file (channels B, G, R, FLOAT; the layout Blender writes),
-    stdlib + numpy. Deterministic bytes for equal pixels."""
+    stdlib + numpy. Deterministic bytes for equal pixels. ``rows``: optional (H,)
+    bools, False on lines known to be all zero (saves looking at every pixel)."""
     import numpy as np
     rgb = np.asarray(rgb)
     if rgb.dtype != np.dtype("<f4"):
@@ -145,15 +146,19 @@ def write_rgb(path, rgb):
               + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0)) + b"\0")
     # lines with a non-zero bit (-0.0 included): an IR image is black but for a few
     # bands, so only their chunks are laid out per line as B, G, R and compressed
-    bits = rgb.view(np.uint32) if rgb.strides[-1] == 4 else np.ascontiguousarray(rgb).view(np.uint32)
-    lit = (bits != 0).any(axis=(1, 2))
+    if rows is None:
+        bits = rgb.view(np.uint32) if rgb.strides[-1] == 4 else np.ascontiguousarray(rgb).view(np.uint32)
+        lit = (bits != 0).any(axis=(1, 2))
+    else:
+        lit = np.asarray(rows, bool)
     chunks = []
     for y in range(0, H, 16):
         if lit[y:y + 16].any():
             raw = np.ascontiguousarray(rgb[y:y + 16, :, ::-1].transpose(0, 2, 1)).view(np.uint8).reshape(-1)
             data = _zip_chunk(raw, zero=False)
         else:
-            data = _zip_chunk(np.zeros(min(16, H - y) * 3 * W * 4, np.uint8), zero=True)
+            n = min(16, H - y) * 3 * W * 4
+            data = _ZERO_CHUNKS.get(n) or _zip_chunk(np.zeros(n, np.uint8), zero=True)
         chunks.append(struct.pack("<ii", y, len(data)) + data)
     pos = len(header) + 8 * len(chunks)
     offsets = []

@@ -286,7 +286,10 @@ def render_regions(scene, regions, out_path, W, H, probe=False):
         # written here rather than through a Blender image (~16 ms less per image)
         tmp = _tmp_path(out_path)
         parts.append(tmp)
-        exrmeta.write_rgb(tmp, acc[::-1, :, :3])
+        rows = np.zeros(H, bool)           # raster rows a region rendered; all others are 0
+        for (x0, x1, y0, y1), *_ in regions:
+            rows[y0:y1] = True
+        exrmeta.write_rgb(tmp, acc[::-1, :, :3], rows=rows[::-1])
         os.replace(tmp, out_path)
     finally:
         cy.samples = full

@@ -106,6 +106,7 @@ def run(job_path):
         _check_writable(os.path.join(run_dir, "truth", "visibility"))
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
+    cameras.clear_rect_cache()          # a warm renderer (blender/render_server.py) runs many jobs
     scene = bpy.context.scene
     render.configure(scene, job)
     materials.black_world(scene)
