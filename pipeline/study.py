@@ -1,7 +1,9 @@
 """`prs-mocap study SCENE --draws N --out STUDY`: Monte Carlo over tolerance draws on Dask.
 
 Draw k is the scene with its seed replaced by seed + k (STUDY/draw-<k>/scene.toml),
-so it draws its own as-built manipulator, cameras, marker gluing and noise, and
+so it draws its own as-built manipulator, cameras, marker gluing, L-frame and
+noise, while the designed marker layout stays the base scene's ([markers]
+layout_base_seed pinned to the base seed: the draws share one design), and
 it is a whole `prs-mocap run` in STUDY/draw-<k>/ (render, `prs-mocap analyse`,
 evaluate): a later `prs-mocap run` there finds every stage done.  The work is a dask.distributed graph (study_tasks.py):
 
@@ -23,6 +25,7 @@ import os
 import re
 import sys
 import time
+import tomllib
 import zlib
 from dataclasses import asdict
 from pathlib import Path
@@ -50,6 +53,24 @@ def draw_scene_text(text: str, seed: int, path: str) -> str:
     return new + tail
 
 
+def pin_layout_text(text: str, seed: int, path: str) -> str:
+    """The scene text with ``[markers] layout_base_seed = seed`` (the marker layout is a
+    design quantity: every draw keeps the base scene's), unless the scene sets it."""
+    data = tomllib.loads(text)
+    if "layout_base_seed" in data.get("markers", {}):
+        return text
+    line = f"layout_base_seed = {seed}          # pinned by prs-mocap study: the draws share one layout\n"
+    m = re.search(r"^\[markers\][ \t]*(#.*)?\n", text, re.M)
+    new = (text[:m.end()] + line + text[m.end():]) if m else text.rstrip("\n") + "\n\n[markers]\n" + line
+    try:
+        ok = tomllib.loads(new).get("markers", {}).get("layout_base_seed") == seed
+    except tomllib.TOMLDecodeError:
+        ok = False
+    if not ok:
+        raise UsageError(f"{path}: cannot pin [markers] layout_base_seed for the draws; set it in the scene")
+    return new
+
+
 def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int, int, Path]]:
     """STUDY/draw-<k>/scene.toml for k < draws; [(k, seed, run dir)].  Refuses a STUDY
     made from another scene (as `prs-mocap run` refuses to mix scenes in one RUN)."""
@@ -65,7 +86,7 @@ def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int,
     for k in range(draws):
         run = out / f"draw-{k}"
         seed = base.seed + k
-        t = draw_scene_text(text, seed, scene_path)
+        t = draw_scene_text(pin_layout_text(text, base.seed, scene_path), seed, scene_path)
         dest = run / "scene.toml"
         if dest.exists() and dest.read_text() != t:
             raise UsageError(f"{dest} differs from draw {k} of {scene_path}; use a new --out directory")

@@ -56,14 +56,17 @@ class MarkerSet:
 Sampler = Callable[[np.random.Generator, int], tuple[np.ndarray, np.ndarray]]
 
 
-def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, body: str,
-           tries: int = 20000) -> tuple[np.ndarray, np.ndarray]:
-    """Rejection-sample n (centre, normal) pairs meeting the separation rules."""
+def _greedy(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, tries: int,
+            stall: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """One greedy rejection-sampling pass: up to n (centre, normal) pairs meeting the
+    separation rules, within ``tries`` samples (and ``stall`` samples without a new one)."""
     pts: list[np.ndarray] = []
     nrm: list[np.ndarray] = []
+    since = 0
     for _ in range(tries):
-        if len(pts) == n:
+        if len(pts) == n or (stall is not None and since >= stall):
             break
+        since += 1
         p, nv = sample(rng, len(pts))
         if any(np.linalg.norm(p - o) < min_sep for o in pts):
             continue
@@ -74,6 +77,25 @@ def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, bo
                 continue
         pts.append(p)
         nrm.append(nv)
+        since = 0
+    return pts, nrm
+
+
+def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, body: str,
+           tries: int = 20000, restarts: int = 200, stall: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """Rejection-sample n (centre, normal) pairs meeting the separation rules.
+
+    The greedy pass can paint itself into a corner (the first carriage marker near
+    the middle leaves no room for the second one three diameters away), so a failed
+    pass restarts from scratch, drawing on from the same generator (deterministic),
+    up to ``restarts`` times; a restart gives up after ``stall`` samples without a new
+    marker.  The first pass is the original one (``tries`` samples), so a layout that
+    placed at the first pass is unchanged."""
+    pts, nrm = _greedy(rng, n, sample, min_sep, tries)
+    for _ in range(restarts):
+        if len(pts) == n:
+            break
+        pts, nrm = _greedy(rng, n, sample, min_sep, tries, stall)
     if len(pts) < n:
         raise SceneError(f"cannot place {n} markers on body '{body}' three diameters apart: "
                          f"lower the marker count or the diameter in [markers]")
@@ -81,7 +103,8 @@ def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, bo
 
 
 def marker_set(scene: Scene, geom: Geometry) -> MarkerSet:
-    """The scene's seeded marker layout on the bodies of ``geom`` (design or as-built)."""
+    """The scene's seeded marker layout on the bodies of ``geom`` (design or as-built),
+    drawn from [markers] layout_base_seed (default: the scene seed) and layout_seed."""
     mk, b = scene.markers, scene.bodies
     rad = mk.diameter_mm / 2
     off = mk.stem_length_mm + rad            # surface to marker centre
@@ -97,7 +120,8 @@ def marker_set(scene: Scene, geom: Geometry) -> MarkerSet:
     def add(body: str, n: int, sample: Sampler, prefix: str) -> None:
         if n == 0:
             return
-        rng = stable_rng(scene.seed, mk.layout_seed, "markers", body)
+        base = scene.seed if mk.layout_base_seed is None else mk.layout_base_seed
+        rng = stable_rng(base, mk.layout_seed, "markers", body)
         p, nv = _place(rng, n, sample, min_sep, body)
         for j in range(n):
             labels.append(f"{prefix}.{j + 1}")

@@ -86,6 +86,9 @@ class Markers:
     carriage: int = _f(2, ge=0, le=20)
     rail: int = _f(2, ge=0, le=20)
     layout_seed: int = _f(0, ge=0, doc="added to the scene seed for the marker layout")
+    layout_base_seed: int | None = _f(None, ge=0, doc="seed of the marker layout in place of the scene "
+                                      "seed (default: the scene seed); `prs-mocap study` pins it so that "
+                                      "its draws share one designed layout")
     placement_mm: float = _f(0.0, ge=0, le=10, doc="sigma of each marker centre's gluing error, per axis")
 
 
@@ -311,6 +314,8 @@ def _build(cls: type, data: Any, where: str, file: str) -> Any:
         key = f"{where}.{name}" if where else name
         at = f"{file}: key '{key}'"
         tp = hints[name]
+        if type(None) in typing.get_args(tp):     # `int | None`: None is the default, TOML has no null
+            (tp,) = (a for a in typing.get_args(tp) if a is not type(None))
         if name not in data:
             if dataclasses.is_dataclass(tp) and f.default is None:
                 out[name] = _build(tp, {}, key, file)   # an optional section

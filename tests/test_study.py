@@ -14,6 +14,7 @@ import shutil
 import signal
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -63,9 +64,11 @@ def test_study_equals_serial_runs(study, tmp_path):
         p = prs_mocap("run", str(out / f"draw-{k}" / "scene.toml"), "--out", str(serial), check=False)
         assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
         assert_same_results(serial, out / f"draw-{k}")
-    # two different builds: draw 1 is seed + 1
+    # two different builds (draw 1 is seed + 1) of one design: the same marker layout
     t0, t1 = (json.loads((out / f"draw-{k}" / "truth" / "parameters.json").read_text()) for k in range(2))
     assert t0["l"] != t1["l"]
+    d0, d1 = (tomllib.loads((out / f"draw-{k}" / "design.toml").read_text()) for k in range(2))
+    assert d0["markers"]["marker"] == d1["markers"]["marker"] and len(d0["markers"]["marker"]) == 3 + 3 * 7
     assert [d["seed"] for d in s["draws"]] == [2010, 2011]
     ml = s["summary"]["methods"]["ml"]
     # the tiny plan through 6 estimated cameras: ML within 2 mm on every point
@@ -129,10 +132,13 @@ def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
     from pipeline.study import run_study
     ref, _ = study
     # seed 2009 builds a manipulator that cannot reach validation.2 (tilt 37.9 deg
-    # beyond max_tilt_deg 30); its draw 1 is seed 2010, i.e. draw 0 of the study
-    # above, copied in as if an earlier invocation had made it
+    # beyond max_tilt_deg 30); its draw 1 is seed 2010 with the layout of 2010
+    # (pinned in the scene), i.e. draw 0 of the study above, copied in as if an
+    # earlier invocation had made it
     scene = tmp_path / "tilt.toml"
-    scene.write_text(Path(SCENE).read_text().replace("seed = 2010", "seed = 2009"))
+    text = (ref / "draw-0" / "scene.toml").read_text()
+    assert "layout_base_seed = 2010" in text
+    scene.write_text(text.replace("seed = 2010", "seed = 2009", 1))
     out = tmp_path / "tilt"
     shutil.copytree(ref / "draw-0", out / "draw-1")
     kept = (out / "draw-1" / "result.json").read_bytes()
@@ -170,3 +176,37 @@ def test_spec_and_seed_parsing():
         'name = "x"\nseed = 20\n\n[a]\nseed = 3\n'
     with pytest.raises(ValueError, match="no top-level 'seed"):
         draw_scene_text('name = "x"\n', 1, "s.toml")
+    from pipeline.study import pin_layout_text
+    pinned = pin_layout_text('seed = 5\n[markers]  # m\nleg = 3\n', 5, "s")
+    assert tomllib.loads(pinned)["markers"] == {"layout_base_seed": 5, "leg": 3}
+    assert tomllib.loads(pin_layout_text('seed = 5\n[a]\nb = 1\n', 5, "s"))["markers"] == {"layout_base_seed": 5}
+    kept = 'seed = 5\n[markers]\nlayout_base_seed = 9\n'
+    assert pin_layout_text(kept, 5, "s") == kept                       # the scene's own choice stays
+
+
+def test_draws_share_the_design_and_draw_their_builds(tmp_path):
+    """Every draw's scene keeps the base scene's marker layout (a design quantity);
+    the build (tolerances, cameras, L-frame placement) and the noise follow seed + k."""
+    from pipeline.study import write_draw_scenes
+    from rig.as_built import as_built_geometry
+    from rig.calibration_objects import lframe
+    from rig.design import design_dict, noise_seed
+    from rig.drawn_cameras import drawn_cameras
+    from rig.geometry import design_geometry
+    from rig.markers import marker_set
+    from rig.scene import load_scene
+    rows = write_draw_scenes("tests/data/as_built_mini.toml", tmp_path / "s", 3)
+    scenes = [load_scene(run / "scene.toml") for _, _, run in rows]
+    assert [s.seed for s in scenes] == [4242, 4243, 4244]
+    assert {s.markers.layout_base_seed for s in scenes} == {4242}
+    # seed 4243 alone could not place its carriage markers before the restarts; pinned, it
+    # never draws a layout of its own
+    layouts = [design_dict(s, marker_set(s, design_geometry(s)))["markers"]["marker"] for s in scenes]
+    assert layouts[0] == layouts[1] == layouts[2]
+    base = load_scene("tests/data/as_built_mini.toml")
+    assert layouts[0] == design_dict(base, marker_set(base, design_geometry(base)))["markers"]["marker"]
+    legs = [tuple(leg.leg_length for leg in as_built_geometry(s).legs) for s in scenes]
+    centres = [tuple(float(c.position_mm[0]) for c in drawn_cameras(s)) for s in scenes]
+    placements = [lframe(s).placement[0, 3] for s in scenes]
+    for draws in (legs, centres, placements, [noise_seed(s) for s in scenes]):
+        assert len(set(draws)) == 3, draws                # every draw another build and noise
