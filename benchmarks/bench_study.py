@@ -2,7 +2,7 @@
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py warm  [--scene S] [--repeat 3]
     PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py dask  [--tasks 200]
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py scaling [--scene S] [--draws 4] [--samples N] [--out DIR]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py scaling [--scene S] [--draws 4] [--samples N] [--seed N] [--out DIR]
     PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py estimate STUDY [--workers 100]
 
 warm: one render task (the mask capture and two Phase I captures, every camera)
@@ -101,17 +101,30 @@ def bench_dask(n: int) -> None:
           f"{1000 * rt:.1f} ms per round trip of one task")
 
 
-def bench_scaling(scene: str, draws: int, out: Path, samples: int | None) -> None:
-    from pipeline.study import run_study
+def bench_scaling(scene: str, draws: int, out: Path, samples: int | None, seed: int | None) -> None:
+    """Both legs in this one run, 1 worker first; the load average (1 min) before and
+    after each leg says how much of the machine other work took meanwhile."""
+    import os
+
+    from pipeline.study import draw_scene_text, run_study
+    out.mkdir(parents=True, exist_ok=True)
+    if seed is not None:            # the scene with another base seed (draws that all reach their poses)
+        src = out / f"{Path(scene).stem}_seed{seed}.toml"
+        src.write_text(draw_scene_text(Path(scene).read_text(), seed, scene))
+        scene = str(src)
     walls = {}
     for workers in (1, 2):
         d = out / f"workers-{workers}"
         shutil.rmtree(d, ignore_errors=True)
+        load0 = os.getloadavg()[0]
         t = time.perf_counter()
         s = run_study(scene, d, draws, workers=workers, samples=samples, show_progress=False)
         walls[workers] = time.perf_counter() - t
         print(f"{draws} draws, {workers} worker(s), samples {samples or 'of the scene'}: "
-              f"{walls[workers]:.1f} s wall, {s['counts']}", flush=True)
+              f"{walls[workers]:.1f} s wall, {s['counts']}, load average (1 min) {load0:.2f} before, "
+              f"{os.getloadavg()[0]:.2f} after", flush=True)
+        if s["counts"]["ok"] != draws:
+            print(f"  warning: not every draw finished ({s['failures']}): the legs are not comparable", flush=True)
         estimate(d / "study.json", 100)
     print(f"wall time 1 worker / 2 workers: {walls[1] / walls[2]:.2f}")
 
@@ -142,9 +155,12 @@ def estimate(study_json: Path, workers: int) -> None:
     starts = sum(t["start_s"] for d in ok for t in d["tasks"])
     wall = sum(sum(t["seconds"] for t in d["tasks"]) + d["analysis_s"] for d in ok)
     outside = sum(t["seconds"] - t["images_s"] for d in ok for t in d["tasks"])
-    print(f"  wall time starting renderers (process + bpy import): {100 * starts / wall:.1f} % of all task time; "
-          f"render-task time outside the images (job load, scene build, start): "
-          f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} %")
+    n_tasks = sum(len(d["tasks"]) for d in ok)
+    n_starts = sum(1 for d in ok for t in d["tasks"] if t["start_s"] > 0)
+    print(f"  wall time starting renderers (process + bpy import): {starts:.1f} s in {n_starts} starts = "
+          f"{100 * starts / wall:.1f} % of all task time; render-task time outside the images (job load, "
+          f"scene build, start): {outside / n_tasks:.2f} s per task on average = "
+          f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} % of {n_tasks} render tasks")
 
 
 def main() -> None:
@@ -160,6 +176,7 @@ def main() -> None:
     s.add_argument("--draws", type=int, default=4)
     s.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "bench_study_scaling")
     s.add_argument("--samples", type=int, help="Cycles samples of every render (default: the scene's)")
+    s.add_argument("--seed", type=int, help="base seed in place of the scene's (e.g. one whose draws all reach their poses)")
     e = sub.add_parser("estimate")
     e.add_argument("study", type=Path)
     e.add_argument("--workers", type=int, default=100)
@@ -169,7 +186,7 @@ def main() -> None:
     elif a.what == "dask":
         bench_dask(a.tasks)
     elif a.what == "scaling":
-        bench_scaling(a.scene, a.draws, a.out, a.samples)
+        bench_scaling(a.scene, a.draws, a.out, a.samples, a.seed)
     else:
         p = a.study / "study.json" if a.study.is_dir() else a.study
         estimate(p, a.workers)
