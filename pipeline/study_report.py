@@ -145,6 +145,18 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float] | None:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
+def _group(name: str) -> str:
+    """Parameter group of a point-error name: A1x -> A, S2z -> S, l3 -> l, r_p -> r_p."""
+    return name if name == "r_p" else name[0]
+
+
+def _z_stats(z: list[float]) -> dict:
+    """RMS, max |z|, count and share within 2 of normalised errors (N(0, 1) if the SEs are right)."""
+    za = np.abs(np.asarray(z, float))
+    return {"rms": float(np.sqrt(np.mean(za ** 2))), "max_abs": float(za.max()), "n": int(za.size),
+            "share_within_2": float(np.mean(za <= 2.0))}
+
+
 def aggregate(draws: list[dict], spec: dict | None) -> dict:
     ok = [d for d in draws if d.get("status") == "ok"]
     agg: dict = {"methods": {}}
@@ -159,10 +171,9 @@ def aggregate(draws: list[dict], spec: dict | None) -> dict:
                    "max_axis_deg": _stats([r["max_axis_deg"] for r in rows])}
         if all("point_se_mm" in r for r in rows):
             a["point_se_mm"] = {k: _stats([r["point_se_mm"][k] for r in rows]) for k in names}
-            z = [v for r in rows for v in r["normalised_point_errors"].values()]
-            za = np.abs(np.asarray(z, float))
-            a["normalised_point_errors"] = {"rms": float(np.sqrt(np.mean(za ** 2))), "max_abs": float(za.max()),
-                                            "n": int(za.size), "share_within_2": float(np.mean(za <= 2.0))}
+            z = [(k, v) for r in rows for k, v in r["normalised_point_errors"].items()]
+            a["normalised_point_errors"] = {**_z_stats([v for _, v in z]), "by_group": {
+                g: _z_stats([v for k, v in z if _group(k) == g]) for g in dict.fromkeys(_group(k) for k, _ in z)}}
             # per parameter over draws: RMS error against RMS predicted SE (calibrated error bars?)
             a["error_over_se"] = {k: a["point_errors_mm"][k]["rms"] / a["point_se_mm"][k]["rms"]
                                   for k in names if a["point_se_mm"][k].get("rms")}
@@ -237,6 +248,12 @@ def _f(x, fmt=".4f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def _rms_over(stats: list[dict]) -> float | None:
+    """RMS over several _stats records (each an RMS over n values), weighted by n."""
+    n = sum(x.get("n", 0) for x in stats)
+    return math.sqrt(sum(x["rms"] ** 2 * x["n"] for x in stats if x.get("n")) / n) if n else None
+
+
 def format_headline(study: dict) -> str:
     c = study["counts"]
     lines = [f"draws: {c['ok']} ok, {c['failed']} failed, {c['error']} errors"]
@@ -248,6 +265,9 @@ def format_headline(study: dict) -> str:
             z = a["normalised_point_errors"]
             lines.append(f"    normalised errors (A, S, l, r_p): RMS {z['rms']:.2f}, max |z| {z['max_abs']:.2f}, "
                          f"{100 * z['share_within_2']:.0f} % within 2 (n {z['n']})")
+            if "by_group" in z:
+                lines.append("    normalised error RMS by group: " + ", ".join(
+                    f"{g} {x['rms']:.2f} (max {x['max_abs']:.2f}, n {x['n']})" for g, x in z["by_group"].items()))
         v = a.get("validation")
         if v:
             lines.append(f"    validation ({', '.join(v['against'])}) position RMS median: nominal "
@@ -265,6 +285,12 @@ def format_headline(study: dict) -> str:
         s = cam["max_centre_mm_per_draw"]
         lines.append(f"cameras: worst centre error per draw median {_f(s.get('median'), '.3f')} mm, "
                      f"max {_f(s.get('max'), '.3f')} mm")
+        spread = {q: _rms_over([x for x in cam.get(q, {}).values()])
+                  for q in ("centre_mm", "rotation_deg", "focal_pct", "principal_px")}
+        if all(v is not None for v in spread.values()):
+            lines.append(f"cameras: spread of the calibration (RMS over cameras and draws): centre "
+                         f"{spread['centre_mm']:.3f} mm, rotation {spread['rotation_deg']:.4f} deg, focal "
+                         f"{spread['focal_pct']:.4f} %, principal point {spread['principal_px']:.3f} px")
     for f in study["failures"]:
         lines.append(f"draw {f['draw']} (seed {f['seed']}) {f['status']}: {f.get('stage') or ''} {f['reason']}")
     return "\n".join(lines)

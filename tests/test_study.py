@@ -84,6 +84,9 @@ def test_study_equals_serial_runs(study, tmp_path):
         v = d["methods"]["ml"]["validation"]
         assert v["calibrated"]["position_rms_mm"] < v["nominal"]["position_rms_mm"] / 2, d["draw"]
     assert ml["normalised_point_errors"]["n"] == 2 * 19
+    groups = ml["normalised_point_errors"]["by_group"]
+    assert set(groups) == {"A", "S", "l", "r_p"} and sum(g["n"] for g in groups.values()) == 2 * 19
+    assert groups["l"]["n"] == 2 * 3 and groups["r_p"]["n"] == 2
     assert (out / "report.html").stat().st_size > 20000
     tc = s["task_costs"]
     assert tc["render_tasks"] == 2 * 3 and 0 < tc["share_outside_images"] < 1
