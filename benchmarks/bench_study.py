@@ -101,6 +101,13 @@ def bench_dask(n: int) -> None:
           f"{1000 * rt:.1f} ms per round trip of one task")
 
 
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process and its reaped children."""
+    import resource
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
 def bench_scaling(scene: str, draws: int, out: Path, samples: int | None, seed: int | None) -> None:
     """Both legs in this one run, 1 worker first; the load average (1 min) before and
     after each leg says how much of the machine other work took meanwhile."""
@@ -117,12 +124,14 @@ def bench_scaling(scene: str, draws: int, out: Path, samples: int | None, seed: 
         d = out / f"workers-{workers}"
         shutil.rmtree(d, ignore_errors=True)
         load0 = os.getloadavg()[0]
+        cpu0 = _cpu_s()
         t = time.perf_counter()
         s = run_study(scene, d, draws, workers=workers, samples=samples, show_progress=False)
         walls[workers] = time.perf_counter() - t
+        cpu = _cpu_s() - cpu0         # the workers and their renderers are reaped when the cluster closes
         print(f"{draws} draws, {workers} worker(s), samples {samples or 'of the scene'}: "
-              f"{walls[workers]:.1f} s wall, {s['counts']}, load average (1 min) {load0:.2f} before, "
-              f"{os.getloadavg()[0]:.2f} after", flush=True)
+              f"{walls[workers]:.1f} s wall, {cpu:.1f} CPU-s (= {cpu / walls[workers]:.2f} cores on average), "
+              f"{s['counts']}, load average (1 min) {load0:.2f} before, {os.getloadavg()[0]:.2f} after", flush=True)
         if s["counts"]["ok"] != draws:
             print(f"  warning: not every draw finished ({s['failures']}): the legs are not comparable", flush=True)
         estimate(d / "study.json", 100)
@@ -158,7 +167,7 @@ def estimate(study_json: Path, workers: int) -> None:
     n_tasks = sum(len(d["tasks"]) for d in ok)
     n_starts = sum(1 for d in ok for t in d["tasks"] if t["start_s"] > 0)
     print(f"  wall time starting renderers (process + bpy import): {starts:.1f} s in {n_starts} starts = "
-          f"{100 * starts / wall:.1f} % of all task time; render-task time outside the images (job load, "
+          f"{100 * starts / wall:.2f} % of all task time; render-task time outside the images (job load, "
           f"scene build, start): {outside / n_tasks:.2f} s per task on average = "
           f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} % of {n_tasks} render tasks")
 
