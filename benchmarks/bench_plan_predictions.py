@@ -38,11 +38,11 @@ from calibration.api import calibrate, evaluate  # noqa: E402
 from calibration.experiment import DEFAULT_LIMITS, SE_FRACTION, Setup, expand_targets, predict  # noqa: E402
 from calibration.observations import from_arrays  # noqa: E402
 from calibration.precision import marker_covariances  # noqa: E402
-from calibration.validation import joint_pose_errors  # noqa: E402
+from calibration.validation import geometry_from_parameters, joint_pose_errors  # noqa: E402
 from rig.bodies import body_transforms  # noqa: E402
 from rig.as_built import as_built_geometry  # noqa: E402
 from rig.geometry import Geometry, design_geometry  # noqa: E402
-from rig.kinematics import forward  # noqa: E402
+from rig.kinematics import UnreachablePose, forward  # noqa: E402
 from rig.markers import marker_set  # noqa: E402
 from rig.scene import load_scene  # noqa: E402
 from rig.schedules import manipulator_captures  # noqa: E402
@@ -64,7 +64,18 @@ def achieved(params: dict, truth: dict, model_geom: Geometry, truth_geom: Geomet
         out[f"s_p_{i + 1}"] = e["s_p_deg"][i]
         out[f"s_r_{i + 1}"] = e["s_r_deg"][i]
     out["r_p"] = abs(e["r_p_mm"])
-    pe = joint_pose_errors(model_geom, truth_geom, grid)
+    # the prediction's grid is reachable by the design; a build (and so its model) may
+    # not reach every one of its poses: those are left out, and counted
+    reach = []
+    for q in np.asarray(grid, float):
+        try:
+            forward(model_geom, q)             # inside the workspace and singularity limits
+            forward(truth_geom, q)
+            reach.append(q)
+        except UnreachablePose:
+            pass
+    out["pose_grid_unreachable"] = len(grid) - len(reach)
+    pe = joint_pose_errors(model_geom, truth_geom, np.array(reach))
     out["pose_position"] = pe["position_mm"]["rms"]
     out["pose_orientation"] = pe["orientation_deg"]["rms"]
     return out
@@ -149,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         table.append(_row(f"{Path(path).stem} (markers, {a.seeds} seeds)", len(cal), n_img, pred, mean_ach))
         norm_rows.append((f"{Path(path).stem}: marker level, {a.seeds} noise seeds", nrms, len(ratios)))
         dump[path] = {"predicted": pred, "achieved_rms_over_seeds": mean_ach, "normalised_rms": nrms}
+    pooled: list[float] = []
     for run in a.runs:
         run = Path(run)
         sc = load_scene(run / "scene.toml")
@@ -157,7 +169,9 @@ def main(argv: list[str] | None = None) -> int:
         pred = predict(setup, caps).se
         params = json.loads((run / "results" / "parameters_ml.json").read_text())
         truth = json.loads((run / "truth" / "parameters.json").read_text())
-        geom = as_built_geometry(sc)
+        # the truth in the world (L-frame) frame the ML model is in: not the base frame when
+        # the L-frame was laid by hand (as_built)
+        geom = geometry_from_parameters(truth, setup.design)
         ach = achieved(params, truth, ml_geometry(params, setup.design), geom, setup.pose_grid())
         ratios = [ach[q] / pred[q] for q in pred]
         nrms = float(np.sqrt(np.mean(np.square(ratios))))
@@ -166,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         norm_rows.append((f"{run.name}: through the images", nrms, len(ratios)))
         lim = expand_targets(DEFAULT_LIMITS)
         dump[str(run)] = {"predicted": pred, "achieved": ach, "normalised_rms": nrms,
-                          "within_limit": {q: ach[q] <= lim[q] for q in ach}}
+                          "within_limit": {q: ach[q] <= lim[q] for q in pred}}
+        pooled += ratios
     print("Plans: predicted SE / achieved error, worst of each group (mm; deg for s_p, s_r, pose_ori); "
           "* predicted SE above a third of the limit")
     hdr = f"{'plan':34s} {'caps':>5s} {'images':>6s} " + " ".join(f"{g:>16s}" for g in GROUPS)
@@ -177,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in table:
         print(r)
     print("\nNormalised RMS of achieved / predicted (honest: 0.7-1.4)")
+    if len(a.runs) > 1:
+        norm_rows.append((f"{len(a.runs)} image runs pooled", float(np.sqrt(np.mean(np.square(pooled)))), len(pooled)))
     for name, v, n in norm_rows:
         print(f"  {name:60s} {v:.3f}  ({n} errors)")
     print(f"({time.time() - t0:.0f} s)")
