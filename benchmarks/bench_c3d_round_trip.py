@@ -36,7 +36,7 @@ from calibration.ml import flatten_params, key_names  # noqa: E402
 from pipeline.evaluate import normalised_errors  # noqa: E402
 from pipeline.c3d_import import import_c3d  # noqa: E402
 from pipeline.exports import export_trials  # noqa: E402
-from pipeline.fileio import read_json  # noqa: E402
+from common.io import read_json  # noqa: E402
 from pipeline.stage_calibrate import calibrate_run  # noqa: E402
 from reconstruction.trials import TrialConfig  # noqa: E402
 
@@ -54,7 +54,7 @@ def wishart_floor(run: Path, new: Path, k: int, frames: int, seed: int = 0) -> l
     """[(max, RMS) of |diff|/SE over the first-order parameters] of k re-weightings (see the docstring)."""
     import json
 
-    from pipeline.fileio import write_json
+    from common.io import write_json
 
     rng = np.random.default_rng(seed)
     orig = read_json(run / "results" / "parameters_ml.json")

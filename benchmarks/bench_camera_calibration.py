@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 from pipeline.evaluate import camera_errors, world_frame_error  # noqa: E402
 from pipeline.stage_reconstruct import reconstruct_run  # noqa: E402
 from reconstruction.camera import load_cameras  # noqa: E402
-from reconstruction.lframe import umeyama  # noqa: E402
+from common.geometry import umeyama  # noqa: E402
 
 
 def marker_pairs(run: Path, prefix: str = "phase") -> tuple[np.ndarray, np.ndarray]:

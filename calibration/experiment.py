@@ -31,7 +31,8 @@ import numpy as np
 
 from common.errors import UsageError
 from rig.design import Design
-from rig.geometry import Geometry, stable_rng
+from common.rng import stable_rng
+from rig.geometry import Geometry
 from rig.kinematics import UnreachablePose, condition_numbers, forward
 from rig.markers import MarkerSet
 from rig.scene import Scene

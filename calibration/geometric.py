@@ -4,13 +4,12 @@ These are the least-squares counterparts of the paper's constructions and
 the starting values for the maximum-likelihood fit:
 
 - :func:`fit_line`: SVD line fit of one or more marker tracks (prismatic axes).
-- :func:`kabsch`: rigid fit X ~ R A + t of corresponding point sets.
 - :func:`screw_axis`: the fixed rotation axis (point, unit direction) of a set
   of rigid displacements about one axis (revolute axes, Phase II platform lines).
-- :func:`closest_point_lines`: least-squares point nearest to several lines
-  (the Phase II triangle vertices).
 - :func:`geometric_estimates`: all of it on a calibration plan.
 
+Rigid fits (``kabsch``) and the point nearest to lines (``closest_point_lines``,
+the Phase II triangle vertices) are in :mod:`common.geometry`.
 Units: mm, radians; everything in the world (base) frame.
 """
 from __future__ import annotations
@@ -19,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.geometry import closest_point_lines, kabsch, rotation_angle
 from rig.truth import axis_point_on_xz, canonical_axis
 
 from .observations import Observations
@@ -37,18 +37,6 @@ def fit_line(tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(tracks).mean(axis=0), vt[0]
 
 
-def kabsch(A: np.ndarray, X: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """R (3,3), t (3,) minimising sum w |R A_k + t - X_k|^2 (A, X: (n, 3), n >= 3 non-collinear)."""
-    w = np.ones(len(A)) if w is None else np.asarray(w, dtype=float)
-    ca = (w @ A) / w.sum()
-    cx = (w @ X) / w.sum()
-    H = ((A - ca) * w[:, None]).T @ (X - cx)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cx - R @ ca
-
-
 def screw_axis(motions: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """Fixed axis (point, unit direction) of rigid motions x -> R_k x + t_k about one axis.
 
@@ -64,26 +52,6 @@ def screw_axis(motions: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray
     b = np.concatenate([t for _, t in motions] + [np.zeros(1)])
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     return x, s
-
-
-def closest_point_lines(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Point minimising the summed squared distances to lines (points[k], dirs[k]).
-
-    For two lines this is the midpoint of their common perpendicular (the
-    proper version of the paper's eq. 10-12).
-    """
-    M = np.zeros((3, 3))
-    b = np.zeros(3)
-    for a, d in zip(points, dirs):
-        d = d / np.linalg.norm(d)
-        P = np.eye(3) - np.outer(d, d)
-        M += P
-        b += P @ a
-    return np.linalg.solve(M, b)
-
-
-def rotation_angle(R: np.ndarray) -> float:
-    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
 
 
 @dataclass

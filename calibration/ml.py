@@ -38,11 +38,12 @@ import numpy as np
 import scipy.linalg
 from scipy.optimize import least_squares
 
+from common.geometry import kabsch
 from rig.geometry import Geometry
 from rig.kinematics import Pose, UnreachablePose, forward
 from rig.truth import truth_parameters
 
-from .geometric import GeometricEstimate, geometric_estimates, kabsch
+from .geometric import GeometricEstimate, geometric_estimates
 from .model import KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
 from .observations import Observations, body_of
 from .plan import Plan, check_plan

@@ -31,8 +31,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from common.geometry import rotvec_to_matrix
 from rig.geometry import Geometry, LegGeometry
-from rig.kinematics import rotvec_to_matrix
 
 UP = np.array([0.0, 0.0, 1.0])
 KIN_PER_LEG = 12

@@ -55,9 +55,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.geometry import closest_point_lines
 from rig.truth import canonical_axis, directed_angle_deg
 
-from .geometric import closest_point_lines
 from .observations import Observations
 from .plan import Plan, check_plan
 

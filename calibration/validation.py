@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.geometry import kabsch
 from rig.geometry import Geometry
 from rig.kinematics import Pose, UnreachablePose, forward
 from rig.schedules import Capture
 
-from .geometric import kabsch
 from .observations import Observations
 
 

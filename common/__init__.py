@@ -1,1 +1,3 @@
-"""Pieces every layer may import (stdlib only): the domain-error base class."""
+"""Pieces every layer may import (numpy and stdlib only): domain errors
+(``errors``), atomic writes (``atomic``), JSON files (``io``), seeded random
+streams (``rng``) and rigid-body geometry (``geometry``)."""

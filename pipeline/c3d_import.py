@@ -46,7 +46,7 @@ from common.errors import MissingFileError, RunFileError
 from reconstruction.trials import Trial, TrialConfig, summarise
 
 from .c3d_trials import C3DTrial, read_trial
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 
 SOURCE = "c3d"
 WORLD_FRAME = "the mocap system's world frame (its L-frame / wand origin), not the manipulator base frame"

@@ -22,7 +22,7 @@ from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAN
 from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 from .render import run_job
 from .truth_export import write_cameras
 

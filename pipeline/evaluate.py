@@ -23,7 +23,7 @@ from reconstruction.camera import Camera, load_cameras
 from rig.design import load_run_design
 from rig.lens import PolynomialLens, image_grid
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 
 
 def _true_lens(d: dict, cam: Camera):
@@ -158,7 +158,7 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
     frame = None
     if len(pairs_est) >= 3:
         # the world frame the measurements are in: best rigid map of the labelled markers to truth
-        from reconstruction.lframe import umeyama
+        from common.geometry import umeyama
         Xe, Xt = np.array(pairs_est), np.array(pairs_true)
         _, R, t = umeyama(Xe, Xt, with_scale=False)
         left = np.linalg.norm(Xe @ R.T + t - Xt, axis=1)

@@ -23,7 +23,7 @@ import numpy as np
 from common.atomic import atomic_path, write_text_atomic
 from reconstruction.camera import Camera
 
-from .fileio import read_json
+from common.io import read_json
 
 
 def reconstructed_trajectories(run: Path, capture_ids: list[str]) -> tuple[list[str], list[str], np.ndarray]:

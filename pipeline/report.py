@@ -21,7 +21,7 @@ from reconstruction.exr import ExrError, read_render
 from rig.design import load_run_design
 from rig.kinematics import UnreachablePose
 
-from .fileio import read_json
+from common.io import read_json
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
 from .tables import markdown_grid, parameters_table, table1_comparison

@@ -16,7 +16,7 @@ from calibration.experiment import DEFAULT_LIMITS, QUANTITIES, SE_FRACTION, UNIT
 from calibration.validation import geometry_from_parameters, joint_pose_errors
 from rig.design import load_run_design
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 
 
 def prediction(run: Path) -> dict:

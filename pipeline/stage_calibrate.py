@@ -15,7 +15,7 @@ from calibration.observations import load_exact_markers, load_reconstruction
 from common.errors import MissingFileError, UsageError
 from rig.design import load_run_design
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 
 
 def reconstruction_cameras(run: Path) -> str:

@@ -35,7 +35,7 @@ from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, cal
 from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
 from rig.design import load_run_design
 
-from .fileio import write_json
+from common.io import write_json
 from .stage_reconstruct import sensor_and_blobs
 from .workers import map_in_workers
 

@@ -30,7 +30,7 @@ from rig.bodies import body_transforms, shapes
 from rig.design import MASK_CAPTURE, load_run_design
 from rig.kinematics import forward
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 from .workers import map_in_workers
 
 

@@ -11,7 +11,7 @@ from common.errors import UsageError
 from rig.design import Design, design_files
 from rig.scene import Scene, load_scene
 
-from .fileio import write_json
+from common.io import write_json
 from .jobs import Lab, render_job
 from .render import run_job
 from .truth_export import write_truth

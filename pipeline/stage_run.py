@@ -19,7 +19,7 @@ from common.atomic import write_text_atomic
 
 from common.errors import MissingFileError
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 from .paper_table import TABLE1
 from .tables import format_grid, table1_comparison
 

@@ -30,7 +30,7 @@ from pathlib import Path
 from common.errors import UsageError
 from rig.scene import load_scene
 
-from .fileio import read_json
+from common.io import read_json
 from .study_tasks import Batch, analyse_draw, prepare_draw, render_batch, renderer_cleanup
 
 # seconds per image at the reference samples, measured on this machine (mini scene):

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 
 POINT_KEYS = ("A", "S")       # 3x3: per joint, x y z (mm)
 METHODS = ("ml", "paper")

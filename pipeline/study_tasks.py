@@ -39,7 +39,7 @@ import numpy as np
 from rig.kinematics import UnreachablePose
 from rig.scene import SceneError
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 from .render import render_command
 
 RENDER_SERVER = Path(__file__).resolve().parent.parent / "blender" / "render_server.py"

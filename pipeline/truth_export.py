@@ -15,7 +15,7 @@ from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 from rig.truth import truth_parameters
 
-from .fileio import read_json, write_json
+from common.io import read_json, write_json
 from .jobs import Lab
 
 

@@ -25,6 +25,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 
+from common.geometry import rodrigues, rot_z_to
+
 from .camera import Camera
 
 __all__ = ["WandObs", "StaticObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
@@ -75,29 +77,6 @@ class BundleResult:
     static_R: np.ndarray | None = None          # object -> gauge frame rotation
     static_t: np.ndarray | None = None          # (3,) mm
     static_residuals: np.ndarray | None = None  # (K, 2) px, unweighted
-
-
-def rodrigues(rvec: np.ndarray) -> np.ndarray:
-    """Batched Rodrigues: (n,3) -> (n,3,3)."""
-    rvec = np.atleast_2d(rvec)
-    th = np.linalg.norm(rvec, axis=1)
-    k = rvec / np.where(th > 1e-15, th, 1.0)[:, None]
-    Kx = np.zeros((len(rvec), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2] = -k[:, 2], k[:, 1]
-    Kx[:, 1, 0], Kx[:, 1, 2] = k[:, 2], -k[:, 0]
-    Kx[:, 2, 0], Kx[:, 2, 1] = -k[:, 1], k[:, 0]
-    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
-    return np.eye(3) + s * Kx + (1 - c) * (Kx @ Kx)
-
-
-def rot_z_to(d: np.ndarray) -> np.ndarray:
-    """Batched rotations whose third column is the unit vector d (n,3) -> (n,3,3)."""
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    helper = np.where(np.abs(d[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    x = np.cross(helper, d)
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    y = np.cross(d, x)
-    return np.stack([x, y, d], axis=2)
 
 
 def project_params(rvec, t, intr, X):

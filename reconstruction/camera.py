@@ -19,7 +19,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from common.atomic import write_text_atomic
+from common.io import write_json
 from common.errors import MocapError
 
 __all__ = [
@@ -313,5 +313,5 @@ def load_cameras(path: str | os.PathLike) -> list[Camera]:
 
 
 def save_cameras(path: str | os.PathLike, cams: Sequence[Camera]) -> None:
-    """Write cameras atomically (temporary file in the same folder + os.replace)."""
-    write_text_atomic(path, json.dumps([c.to_dict() for c in cams], indent=2) + "\n")
+    """Write cameras atomically (common.io)."""
+    write_json(path, [c.to_dict() for c in cams], indent=2)

@@ -10,7 +10,6 @@ does not average out over frames), propagated through the same normal matrix.
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from typing import Mapping
@@ -18,7 +17,7 @@ from typing import Mapping
 import numpy as np
 from scipy.spatial import cKDTree
 
-from common.atomic import write_text_atomic
+from common.io import write_json
 
 from .blobs import BlobConfig, Blobs, detect_blobs
 from .camera import Camera, CameraGroup
@@ -85,7 +84,7 @@ class CaptureResult:
 
     def save(self, path: str | os.PathLike) -> None:
         """Atomic write of to_json() (RUN/reconstruction/<capture>.json)."""
-        write_text_atomic(path, json.dumps(self.to_json(), indent=1))
+        write_json(path, self.to_json(), indent=1, newline=False)
 
 
 def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):

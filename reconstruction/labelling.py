@@ -18,7 +18,9 @@ from typing import Mapping
 
 import numpy as np
 
-__all__ = ["LabelConfig", "LabelResult", "label_points", "kabsch"]
+from common.geometry import kabsch
+
+__all__ = ["LabelConfig", "LabelResult", "label_points"]
 
 
 @dataclass
@@ -48,18 +50,6 @@ class LabelResult:
     unlabelled: list
     bodies: dict
     warnings: list
-
-
-def kabsch(A: np.ndarray, B: np.ndarray):
-    """R, t minimising |R A_i + t - B_i| (A, B (n,3)); returns R, t, rms (mm)."""
-    ca, cb = A.mean(0), B.mean(0)
-    Hm = (A - ca).T @ (B - cb)
-    U, _, Vt = np.linalg.svd(Hm)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1, 1, d]) @ U.T
-    t = cb - R @ ca
-    rms = float(np.sqrt(((A @ R.T + t - B) ** 2).sum(1).mean()))
-    return R, t, rms
 
 
 def label_points(
@@ -144,7 +134,8 @@ def label_points(
                 Ts = T[sl]
                 for tup in tuples:
                     if k >= 3:
-                        _, _, rms = kabsch(Ts, P[tup])
+                        R, t = kabsch(Ts, P[tup])
+                        rms = float(np.sqrt(((Ts @ R.T + t - P[tup]) ** 2).sum(1).mean()))
                         if rms > cfg.fit_tol_mm:
                             continue
                     else:

@@ -12,30 +12,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.errors import MocapError
+from common.geometry import umeyama
 
 from .camera import Camera
 from .correspondence import MatchConfig, match_views
 from .triangulation import refine_points
 
-__all__ = ["umeyama", "identify_markers", "triangulate_lframe", "LFrameFit", "fit_lframe", "LFrameError"]
+__all__ = ["identify_markers", "triangulate_lframe", "LFrameFit", "fit_lframe", "LFrameError"]
 
 
 class LFrameError(MocapError, ValueError):
     """The L-frame capture cannot be used (message names the problem)."""
-
-
-def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True):
-    """s, R, t minimising sum |dst - (s R src + t)|^2 (Umeyama 1991)."""
-    src, dst = np.asarray(src, float), np.asarray(dst, float)
-    ms, md = src.mean(0), dst.mean(0)
-    a, b = src - ms, dst - md
-    U, D, Vt = np.linalg.svd(b.T @ a / len(src))
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1
-    R = U @ S @ Vt
-    s = float(np.trace(np.diag(D) @ S) / (a ** 2).sum(1).mean()) if with_scale else 1.0
-    return s, R, md - s * R @ ms
 
 
 def _pd(X: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from common.atomic import write_text_atomic
+from common.io import write_json
 from common.errors import RunFileError
 
 from .blobs import Blobs
@@ -135,7 +135,7 @@ def apply_masks(blobs: Blobs, camera: str, masks: Mapping[str, CameraMask] | Non
 def save_masks(path: str | os.PathLike, masks: Mapping[str, CameraMask]) -> None:
     """JSON {camera: {"centers": [[x, y], ...], "radii": [...]}} (px), atomic write."""
     data = {k: {"centers": m.centers.tolist(), "radii": m.radii.tolist()} for k, m in masks.items()}
-    write_text_atomic(path, json.dumps(data))
+    write_json(path, data, indent=None, newline=False)
 
 
 def load_masks(path: str | os.PathLike) -> dict[str, CameraMask]:

@@ -11,11 +11,12 @@ electrons (e); output in fractions of full scale.
 """
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass, fields
 from typing import Iterator
 
 import numpy as np
+
+from common.rng import stable_rng
 
 __all__ = ["SensorModel", "frame_rng"]
 
@@ -23,7 +24,7 @@ __all__ = ["SensorModel", "frame_rng"]
 def frame_rng(seed: int, *ids: str) -> np.random.Generator:
     """A reproducible Generator from an integer seed and stable string ids
     (e.g. capture and camera names; zlib.crc32, independent of PYTHONHASHSEED)."""
-    return np.random.default_rng([int(seed) & 0xFFFFFFFF] + [zlib.crc32(s.encode()) for s in ids])
+    return stable_rng(int(seed) & 0xFFFFFFFF, *ids)
 
 
 @dataclass

@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from common.errors import MocapError
+from common.geometry import skew
 
 from .blobs import Blobs
 from .bundle import BundleResult, StaticObs, WandObs, bundle_adjust
@@ -129,10 +130,6 @@ def _norm_pts(cam: Camera, uv: np.ndarray) -> np.ndarray:
     return out.reshape(shp)
 
 
-def _skew(t):
-    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
 def _sampson(E: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Sampson distance^2 of normalised points a (n,2) in view 1, b (n,2) in view 2 (b^T E a = 0)."""
     ah = np.hstack([a, np.ones((len(a), 1))])
@@ -161,7 +158,7 @@ def label_frames(cameras: list[Camera], uv: np.ndarray, order: list[int] | None 
         for j in range(C):
             if i != j:
                 R, t = _relative(cameras[i], cameras[j])
-                E[i, j] = _skew(t / max(np.linalg.norm(t), 1e-12)) @ R
+                E[i, j] = skew(t / max(np.linalg.norm(t), 1e-12)) @ R
     out = uv.copy()
     seen = np.all(np.isfinite(uv), axis=(2, 3))
     done = np.zeros((C, F), bool)

@@ -10,7 +10,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from .geometry import Geometry, design_geometry, stable_rng
+from common.rng import stable_rng
+from .geometry import Geometry, design_geometry
 from .markers import MarkerSet
 from .scene import Scene
 

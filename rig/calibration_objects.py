@@ -19,10 +19,11 @@ Units: mm, world = manipulator base frame.  numpy only.
 from __future__ import annotations
 
 import math
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
+
+from common.rng import stable_rng
 
 from .cameras import opencv_camera
 from .scene import Scene, SceneError
@@ -39,7 +40,7 @@ def wand_capture_id(k: int) -> str:
 
 
 def _rng(scene: Scene, what: str) -> np.random.Generator:
-    return np.random.default_rng([scene.seed, scene.wand.seed, zlib.crc32(what.encode())])
+    return stable_rng(scene.seed, scene.wand.seed, what)
 
 
 # ------------------------------------------------------------------ L-frame
@@ -71,7 +72,7 @@ def lframe(scene: Scene) -> LFrameModel:
     pts += [(0.0, y, lf.marker_height_mm) for y in lf.y_arm_markers_mm]
     local = np.array(pts, float)
     # every error is drawn even when its sigma is 0, so each sigma moves only its own error
-    e = np.random.default_rng([scene.seed, zlib.crc32(b"lframe placement")]).standard_normal(5)
+    e = stable_rng(scene.seed, "lframe placement").standard_normal(5)
     a = math.radians(lf.yaw_deg + lf.placement_yaw_deg * e[2])
     tilt_axis = np.array([math.cos(e[3]), math.sin(e[3]), 0.0])
     T = np.eye(4)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cameras import blender_rotation
-from .geometry import stable_rng
+from common.rng import stable_rng
 from .lens import PolynomialLens, fit_polynomial, opencv_fit
 from .scene import Scene
 

@@ -15,7 +15,6 @@ on +x, leg 2 at 240 deg, leg 3 at 120 deg).
 """
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
@@ -101,9 +100,3 @@ def design_geometry(scene: Scene) -> Geometry:
         ))
     return Geometry(tuple(legs), m.q_min_mm, m.q_max_mm, m.q_home_mm,
                     m.max_tilt_deg, m.min_leg_elevation_deg)
-
-
-def stable_rng(*keys: int | str) -> np.random.Generator:
-    """A numpy Generator seeded from ints and strings (strings by CRC32, stable across runs)."""
-    ints = [k if isinstance(k, int) else zlib.crc32(k.encode()) for k in keys]
-    return np.random.default_rng(ints)

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.errors import MocapError
+from common.geometry import rot_y, rot_z, rotvec_to_matrix, skew
+
 from .geometry import Geometry
 
 
@@ -51,30 +53,6 @@ class Pose:
     def tilt(self) -> float:
         """Angle (rad) between the platform normal and world z."""
         return float(np.arccos(np.clip(self.R[2, 2], -1.0, 1.0)))
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    x, y, z = v
-    return np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
-
-
-def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrix of rotation vector w (rad)."""
-    th = np.linalg.norm(w)
-    if th < 1e-15:
-        return np.eye(3) + _skew(w)
-    k = _skew(w / th)
-    return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
 
 
 def tilt_torsion(theta: float, phi: float, sigma: float) -> np.ndarray:
@@ -207,7 +185,7 @@ def inverse(geom: Geometry, z: float, theta: float, phi: float = 0.0,
         r = residuals(geom, pose, q)
         u = e / np.linalg.norm(e, axis=1, keepdims=True)
         J = np.zeros((6, 6))
-        dS_dsigma = (R @ _skew(np.array([0, 0, 1.0])) @ b.T).T    # (3 legs, 3)
+        dS_dsigma = (R @ skew(np.array([0, 0, 1.0])) @ b.T).T    # (3 legs, 3)
         for i in range(3):
             for row, n in ((i, sr[i]), (3 + i, u[i])):
                 J[row, 0], J[row, 1] = n[0], n[1]

@@ -18,7 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from .geometry import Geometry, stable_rng
+from common.rng import stable_rng
+from .geometry import Geometry
 from .scene import Scene, SceneError
 
 

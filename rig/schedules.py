@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Geometry, stable_rng
+from common.rng import stable_rng
+from .geometry import Geometry
 from .kinematics import UnreachablePose, forward
 from .scene import Scene
 

@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.c3d_import import import_c3d
 from pipeline.cli import main
-from pipeline.fileio import read_json
+from common.io import read_json
 from reconstruction.trials import TrialConfig
 from rig.bodies import body_transforms
 from rig.design import Design, design_files

@@ -243,7 +243,7 @@ def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     assert [c.name for c in est] == [c.name for c in truth]
     dC, dA, dF = errors(est, truth)
     print(f"render {render_s:.0f} s; centre {dC.max():.3f} mm, angle {dA.max():.4f} deg, focal {dF.max():.4f} %")
-    from pipeline.fileio import read_json
+    from common.io import read_json
     rep = read_json(run / "cameras" / "report.json")
     assert rep["bundle"]["rms_px"] < 0.1
     assert dC.max() < 1.5, dC
@@ -339,7 +339,7 @@ def test_damaged_calibration_images_drop_views_with_warnings(rendered_calibratio
     L-frame capture with one camera missing: calibrate-cameras warns, naming each
     file, drops those views and still calibrates (the cameras within the rendered
     test's bounds)."""
-    from pipeline.fileio import read_json
+    from common.io import read_json
     from tests.conftest import prs_mocap
 
     src, _ = rendered_calibration

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from rig.as_built import as_built_geometry
-from rig.geometry import design_geometry, stable_rng
+from common.rng import stable_rng
+from rig.geometry import design_geometry
 from rig.kinematics import UnreachablePose, forward, inverse, joint_centres, residuals
 from rig.scene import load_scene
 from rig.schedules import phase2

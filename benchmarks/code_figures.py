@@ -1,0 +1,119 @@
+"""Structure figures of the code (issue 16): the longest functions outside tests/
+and blender/, and the import cycles between the project's modules.
+
+    python benchmarks/code_figures.py [--top 15]
+
+Function length = lines from the ``def`` to the function's last line (docstring and
+comments included), as ``ast`` reports them.  Import cycles: strongly connected
+components of the graph "module A imports module B" over the project packages,
+counting every import (also those inside functions: a cycle through a late
+import is still a cycle).  Run from the repository root; stdlib only.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+from pathlib import Path
+
+PACKAGES = ("common", "rig", "cameracal", "reconstruction", "calibration", "pipeline")
+
+
+def _modules(root: Path) -> dict[str, Path]:
+    out = {}
+    for pkg in PACKAGES:
+        for p in sorted((root / pkg).rglob("*.py")) if (root / pkg).is_dir() else ():
+            mod = ".".join(p.relative_to(root).with_suffix("").parts)
+            out[mod.removesuffix(".__init__")] = p
+    return out
+
+
+def longest_functions(root: Path, top: int) -> list[tuple[int, str]]:
+    rows = []
+    for p in sorted(root.rglob("*.py")):
+        rel = p.relative_to(root)
+        if rel.parts[0] in ("tests", "blender", ".venv") or rel.parts[0].startswith("."):
+            continue
+        tree = ast.parse(p.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                rows.append((node.end_lineno - node.lineno + 1, f"{rel}:{node.lineno} {node.name}"))
+    return sorted(rows, key=lambda r: (-r[0], r[1]))[:top]
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    mods = _modules(root)
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for mod, p in mods.items():
+        pkg = mod if p.name == "__init__.py" else mod.rpartition(".")[0]
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                    base = ".".join(parts + ([base] if base else []))
+                names = [base] + [f"{base}.{a.name}" for a in node.names]
+            for n in names:
+                while n and n not in mods:
+                    n = n.rpartition(".")[0]
+                if n and n != mod:
+                    graph[mod].add(n)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Tarjan's strongly connected components with more than one module."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--top", type=int, default=15)
+    ap.add_argument("--root", default=".")
+    a = ap.parse_args()
+    root = Path(a.root).resolve()
+    print(f"longest functions outside tests/ and blender/ (top {a.top}):")
+    for n, where in longest_functions(root, a.top):
+        print(f"  {n:4d}  {where}")
+    cyc = cycles(import_graph(root))
+    print(f"import cycles between project modules: {len(cyc)}")
+    for c in cyc:
+        print("  " + " <-> ".join(c))
+
+
+if __name__ == "__main__":
+    main()

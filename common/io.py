@@ -1,0 +1,31 @@
+"""JSON files of the run directory: every layer reads and writes them here.
+Writes go through :mod:`common.atomic` (temporary file, fsync, rename), so a
+reader never sees a half-written file and a killed writer loses nothing;
+reads raise one-line errors that name the file."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .atomic import write_text_atomic
+from .errors import MissingFileError, RunFileError
+
+__all__ = ["write_json", "read_json"]
+
+
+def write_json(path: str | Path, data: Any, indent: int | None = 1, newline: bool = True) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (parents created).  ``newline``
+    ends the file with "\\n" (every file but the reconstructions, whose format is fixed)."""
+    write_text_atomic(path, json.dumps(data, indent=indent) + ("\n" if newline else ""))
+
+
+def read_json(path: str | Path, what: str = "file") -> Any:
+    """Read JSON with an error that names the file."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text())
+    except FileNotFoundError:
+        raise MissingFileError(f"{p}: {what} not found") from None
+    except json.JSONDecodeError as e:
+        raise RunFileError(f"{p}: {what} is not valid JSON ({e})") from None
