@@ -37,7 +37,7 @@ from pipeline.evaluate import normalised_errors  # noqa: E402
 from pipeline.c3d_import import import_c3d  # noqa: E402
 from pipeline.exports import export_trials  # noqa: E402
 from common.io import read_json  # noqa: E402
-from pipeline.stage_calibrate import calibrate_run  # noqa: E402
+from pipeline.stage_kinematic_calibration import calibrate_run  # noqa: E402
 from reconstruction.trials import TrialConfig  # noqa: E402
 
 

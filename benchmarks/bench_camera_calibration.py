@@ -184,9 +184,9 @@ def print_model_errors(title: str, est: list, truth: list, truth_dicts: list, ru
 def robust_start(run: Path, truth: list, truth_dicts: list, focal_pct: float, pp_px: float) -> None:
     """Calibrate the run's renders again from nominal intrinsics further off: focal x (1 + focal_pct/100)
     and the principal point pp_px away from the image centre (alternating directions over the cameras)."""
-    from pipeline.stage_calibrate_cameras import calibrate_run
+    from pipeline.stage_camera_calibration import calibrate_run
     from reconstruction.camera import Camera
-    from reconstruction.wand_calibration import nominal_intrinsics
+    from cameracal.wand import nominal_intrinsics
     from rig.scene import load_scene
 
     sc = load_scene(run / "scene.toml").cameras

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from reconstruction.lframe import identify_markers  # noqa: E402
+from cameracal.lframe import identify_markers  # noqa: E402
 from tests.test_lframe_identification import KNOWN, by_permutations, scene  # noqa: E402
 
 STRAYS = [0, 2, 4, 6, 8, 10, 20, 40, 80, 120]

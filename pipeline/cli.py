@@ -38,10 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra():
-    from . import (c3d_import, evaluate, report, stage_calibrate, stage_calibrate_cameras, stage_plan,
+    from . import (c3d_import, evaluate, report, stage_kinematic_calibration, stage_camera_calibration, stage_plan,
                    stage_reconstruct, stage_render, stage_run, study)
-    return [stage_render.register, stage_reconstruct.register, stage_calibrate.register, evaluate.register,
-            stage_calibrate_cameras.register, report.register, stage_run.register, c3d_import.register,
+    return [stage_render.register, stage_reconstruct.register, stage_kinematic_calibration.register, evaluate.register,
+            stage_camera_calibration.register, report.register, stage_run.register, c3d_import.register,
             study.register, stage_plan.register]
 
 

@@ -10,7 +10,6 @@ atomically; captures already reconstructed with the same cameras are skipped.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import load_cameras
-from reconstruction.capture import CaptureResult, ReconConfig, reconstruct_capture
+from reconstruction.capture import CaptureResult, ReconConfig, reconstruct_capture, sensor_and_blobs
 from reconstruction.labelling import LabelConfig
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import build_masks, load_masks, save_masks
@@ -45,10 +44,6 @@ def camera_file(run: Path, which: str) -> Path:
 def frames_file(run: Path, capture: str) -> Path:
     """RUN/reconstruction/frames/<capture>.npz: labelled per-frame points (reconstruction.trials)."""
     return run / "reconstruction" / "frames" / f"{capture}.npz"
-
-
-def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:
-    return (SensorModel(**dataclasses.asdict(scene.sensor)), BlobConfig(**dataclasses.asdict(scene.blobs)))
 
 
 def make_masks(run: Path, cameras, sensor: SensorModel, blob_cfg: BlobConfig, seed: int) -> dict:

@@ -39,7 +39,7 @@ def _render_stages(scene_path: str, run: Path, blender: str | None, samples: int
 def _analysis_stages(run: Path) -> list[tuple]:
     """The analysis side: reads only RUN/renders, design.toml, plan.json and its own outputs;
     evaluates only when RUN/truth exists."""
-    from . import evaluate, exports, report, stage_calibrate, stage_calibrate_cameras, stage_reconstruct
+    from . import evaluate, exports, report, stage_kinematic_calibration, stage_camera_calibration, stage_reconstruct
     from rig.design import load_run_design
 
     def export():
@@ -52,10 +52,10 @@ def _analysis_stages(run: Path) -> list[tuple]:
         print("    no RUN/truth: nothing to evaluate against", flush=True)
 
     return [
-        ("calibrate cameras", lambda: stage_calibrate_cameras.calibrate_run(run)),
+        ("calibrate cameras", lambda: stage_camera_calibration.calibrate_run(run)),
         ("reconstruct", lambda: stage_reconstruct.reconstruct_run(run, "estimated")),
-        ("calibrate (paper)", lambda: stage_calibrate.calibrate_run(run, "paper")),
-        ("calibrate (ml)", lambda: stage_calibrate.calibrate_run(run, "ml")),
+        ("calibrate (paper)", lambda: stage_kinematic_calibration.calibrate_run(run, "paper")),
+        ("calibrate (ml)", lambda: stage_kinematic_calibration.calibrate_run(run, "ml")),
         ("evaluate", evaluate_if_truth),
         ("report", lambda: report.build_report(run)),
         ("export", export),

@@ -10,6 +10,7 @@ does not average out over frames), propagated through the same normal matrix.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Mapping
@@ -29,7 +30,14 @@ from .occlusion import Solid, clearance_mm, glint_clearance_mm
 from .sensor import SensorModel, frame_rng
 from .triangulation import refine_points
 
-__all__ = ["ReconConfig", "CaptureResult", "reconstruct_capture", "link_blobs"]
+__all__ = ["ReconConfig", "CaptureResult", "reconstruct_capture", "link_blobs", "sensor_and_blobs"]
+
+
+def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:
+    """The sensor model and blob detector of a scene's [sensor] and [blobs] sections
+    (any object with those two dataclass attributes: rig's Scene, as read from
+    RUN/design.toml); shared by the reconstruction and camera-calibration stages."""
+    return (SensorModel(**dataclasses.asdict(scene.sensor)), BlobConfig(**dataclasses.asdict(scene.blobs)))
 
 
 @dataclass

@@ -120,7 +120,7 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     4.5 over ~30 parameters, a 4.5-sigma excursion has probability ~2e-4 in 30 Gaussian draws, and
     RMS 0.6-1.5; a units, label or frame mix-up moves parameters by tens of SEs)."""
     from pipeline.evaluate import normalised_errors
-    from pipeline.stage_calibrate import calibrate_run
+    from pipeline.stage_kinematic_calibration import calibrate_run
     from rig.truth import truth_parameters
 
     _, design, built, _ = lab

@@ -1,4 +1,4 @@
-"""Camera calibration from a wand wave and an L-frame (reconstruction/wand_calibration.py).
+"""Camera calibration from a wand wave and an L-frame (cameracal/wand.py).
 
 Synthetic tests project the scene's wand wave and L-frame through "true" cameras
 whose intrinsics differ from the nominal lens (focal ~1 %, principal point ~4 px,
@@ -17,7 +17,7 @@ import pytest
 
 from pipeline.jobs import nominal_camera
 from reconstruction.camera import Camera, load_cameras
-from reconstruction.wand_calibration import (CalibrationError, calibrate_cameras, nominal_intrinsics,
+from cameracal.wand import (CalibrationError, calibrate_cameras, nominal_intrinsics,
                                              wand_lengths)
 from rig.calibration_objects import lframe, wand_wave
 from rig.scene import load_scene
@@ -266,7 +266,7 @@ def test_rendered_lframe_strays_identified(rendered_calibration):
     from reconstruction.blobs import detect_blobs
     from reconstruction.capture import link_blobs
     from reconstruction.exr import read_render
-    from reconstruction.lframe import identify_markers, triangulate_lframe
+    from cameracal.lframe import identify_markers, triangulate_lframe
     from reconstruction.sensor import frame_rng
 
     run, _ = rendered_calibration

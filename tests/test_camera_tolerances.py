@@ -14,7 +14,7 @@ import pytest
 from pipeline.evaluate import model_error, world_frame_error
 from pipeline.jobs import nominal_camera
 from reconstruction.camera import Camera
-from reconstruction.wand_calibration import CalibrationError, WandCalConfig, check_converged, nominal_intrinsics
+from cameracal.wand import CalibrationError, WandCalConfig, check_converged, nominal_intrinsics
 from rig.calibration_objects import lframe, world_from_base
 from rig.drawn_cameras import corner_distortion_px, drawn_cameras
 from rig.as_built import as_built_geometry

@@ -60,7 +60,7 @@ def test_markers_are_glued_off_their_design():
 
 
 def test_analysis_side_never_imports_the_as_built_model():
-    code = ("import sys, pipeline.stage_reconstruct, pipeline.stage_calibrate, pipeline.stage_calibrate_cameras, "
+    code = ("import sys, pipeline.stage_reconstruct, pipeline.stage_kinematic_calibration, pipeline.stage_camera_calibration, "
             "pipeline.report, pipeline.evaluate, pipeline.exports, calibration.api, reconstruction.capture; "
             "print(sorted(m for m in sys.modules if m in ('rig.as_built', 'pipeline.jobs', 'pipeline.truth_export')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -1,4 +1,4 @@
-"""L-frame marker identification among stray points (reconstruction/lframe.identify_markers).
+"""L-frame marker identification among stray points (cameracal/lframe.identify_markers).
 
 The search must give what trying every permutation gives (the reference below,
 the old implementation) and stay polynomial in the number of strays: checked by
@@ -11,7 +11,7 @@ from itertools import permutations
 import numpy as np
 import pytest
 
-from reconstruction.lframe import LFrameError, _candidates, _pd, identify_markers
+from cameracal.lframe import LFrameError, _candidates, _pd, identify_markers
 
 # the default scene's L-frame (x arm 0, 160, 400; y arm 110, 260; z 26), mm
 KNOWN = np.array([[0, 0, 26], [160, 0, 26], [400, 0, 26], [0, 110, 26], [0, 260, 26.0]])

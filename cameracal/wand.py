@@ -16,7 +16,7 @@ distortion) and know nothing of their poses.
    of inlier frames a pair shares; the root camera is the gauge.
 4. Global labelling per frame (epipolar consistency with the cameras labelled
    before), wand poses by triangulation (centre + direction).
-5. Bundle adjustment (reconstruction/bundle.py) over fx, fy, cx, cy, k1, k2 and
+5. Bundle adjustment (cameracal/bundle.py) over fx, fy, cx, cy, k1, k2 and
    extrinsics of every camera and all wand poses with the length fixed; robust
    loss, outlier rejection and relabelling, then a final pass.
 6. L-frame: its markers are triangulated with the calibrated cameras, identified
@@ -42,11 +42,12 @@ import numpy as np
 from common.errors import MocapError
 from common.geometry import skew
 
-from .blobs import Blobs
+from reconstruction.blobs import Blobs
+from reconstruction.camera import Camera
+from reconstruction.triangulation import refine_points, triangulate_dlt
+
 from .bundle import BundleResult, StaticObs, WandObs, bundle_adjust
-from .camera import Camera
 from .lframe import LFrameError, fit_lframe, identify_markers, triangulate_lframe
-from .triangulation import refine_points, triangulate_dlt
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
            "label_frames", "calibrate_wand", "calibrate_cameras", "check_converged", "wand_lengths",

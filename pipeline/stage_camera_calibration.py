@@ -26,17 +26,16 @@ import numpy as np
 from common.errors import MissingFileError, UsageError
 from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import Camera, save_cameras
-from reconstruction.capture import link_blobs
+from reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import apply_masks, static_masks
 from reconstruction.sensor import frame_rng
-from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
+from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
                                              nominal_intrinsics, wand_uv)
 from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
 from rig.design import load_run_design
 
 from common.io import write_json
-from .stage_reconstruct import sensor_and_blobs
 from .workers import map_in_workers
 
 _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
@@ -95,6 +94,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     if nominal is None:
         nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
+    static = ReconConfig()     # the L-frame is a static capture: linked as reconstruction links one
     floor = bcfg.frame_floor()
     ids = wand_captures(run)
     if not ids:
@@ -129,7 +129,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
             for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
                 b = apply_masks(detect_blobs(fr, bcfg, candidates=pix), cam, masks)
                 fb.append(b.select(b.valid))
-            xy, _, _ = link_blobs(fb, 1.0, 0.5)
+            xy, _, _ = link_blobs(fb, static.link_px, static.min_presence)
             with np.errstate(invalid="ignore"):
                 lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
     else:

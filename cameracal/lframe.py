@@ -14,9 +14,9 @@ import numpy as np
 from common.errors import MocapError
 from common.geometry import umeyama
 
-from .camera import Camera
-from .correspondence import MatchConfig, match_views
-from .triangulation import refine_points
+from reconstruction.camera import Camera
+from reconstruction.correspondence import MatchConfig, match_views
+from reconstruction.triangulation import refine_points
 
 __all__ = ["identify_markers", "triangulate_lframe", "LFrameFit", "fit_lframe", "LFrameError"]
 

@@ -27,7 +27,7 @@ from scipy.sparse import coo_matrix
 
 from common.geometry import rodrigues, rot_z_to
 
-from .camera import Camera
+from reconstruction.camera import Camera
 
 __all__ = ["WandObs", "StaticObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
 
