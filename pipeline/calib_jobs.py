@@ -23,6 +23,7 @@ from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 from .render import run_job
 from .truth_export import write_cameras
 
@@ -86,15 +87,15 @@ def write_calibration_truth(scene: Scene, run: Path, wave: WandWave, camera_name
     """RUN/truth/markers/wand.<k>.json, lframe.json, poses and cameras (float64, from rig/;
     world frame: the L-frame's, so its markers are at their L-frame coordinates)."""
     names = camera_names or [c.name for c in scene.cameras.camera]
-    truth = Path(run) / "truth"
+    rd = RunDir(run)
     write_cameras(scene, run, names)
     Tw = world_from_base(scene)
     Rw, tw = Tw[:3, :3], Tw[:3, 3]
-    poses_path = truth / "poses.json"
+    poses_path = rd.truth_poses
     poses = read_json(poses_path, "truth poses") if poses_path.exists() else {}
     for cid, T, X in zip(wave.ids, wave.poses, wave.markers):
         Xw = X @ Rw.T + tw
-        write_json(truth / "markers" / f"{cid}.json",
+        write_json(rd.truth_markers(cid),
                    {"capture": cid, "markers": {"wand.1": Xw[0].tolist(), "wand.2": Xw[1].tolist()}})
         poses[cid] = {WAND_BODY: (Tw @ T).tolist()}
     lf = lframe(scene)
@@ -103,7 +104,7 @@ def write_calibration_truth(scene: Scene, run: Path, wave: WandWave, camera_name
     strays = lframe_strays(scene)
     if len(strays):
         lf_truth["strays"] = (strays @ Rw.T + tw).tolist()
-    write_json(truth / "markers" / f"{LFRAME_CAPTURE}.json", lf_truth)
+    write_json(rd.truth_markers(LFRAME_CAPTURE), lf_truth)
     poses[LFRAME_CAPTURE] = {LFRAME_BODY: (Tw @ lf.placement).tolist()}
     write_json(poses_path, poses)
 
@@ -123,7 +124,7 @@ def render_calibration(scene_path: str, run: Path, blender: str | None = None, s
     jobs = [("calib_wand", wand_job(scene, run, wave, samples or scene.wand.samples, camera_names)),
             ("calib_lframe", lframe_job(scene, run, samples or scene.lframe.samples, camera_names))]
     for name, job in jobs:
-        path = run / "jobs" / f"{name}.json"
+        path = RunDir(run).job(name)
         write_json(path, job)
         if not truth_only:
             run_job(path, blender)

@@ -24,6 +24,7 @@ from rig.design import load_run_design
 from rig.lens import PolynomialLens, image_grid
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 
 
 def _true_lens(d: dict, cam: Camera):
@@ -107,7 +108,7 @@ def camera_errors(estimated: list, truth: list, truth_dicts: list | None = None)
 
 def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
     """Labelled-marker 3D errors of every reconstructed capture against truth markers."""
-    rec_dir, truth_dir = run / "reconstruction", run / "truth" / "markers"
+    rec_dir, truth_dir = RunDir(run).reconstruction, RunDir(run).truth_markers_dir
     per = {}
     all_err = []
     misses = mislabels = 0
@@ -136,7 +137,7 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
             pairs_est.append(x)
             pairs_true.append(truth[lab])
         expected = set(truth)
-        vis_path = run / "truth" / "visibility" / f.name
+        vis_path = RunDir(run).truth_visibility(f.stem)
         if vis_path.exists():     # only markers that two or more cameras could see count as misses
             seen: dict[str, int] = {}
             for labs in read_json(vis_path, "truth visibility")["cameras"].values():
@@ -176,7 +177,7 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
 def evaluate_run(run: Path) -> dict:
     """Every stage's error figures that the run has produced."""
     out: dict = {}
-    est, tru = run / "cameras" / "estimated.json", run / "truth" / "cameras.json"
+    est, tru = RunDir(run).estimated_cameras, RunDir(run).truth_cameras
     if est.exists() and tru.exists():
         ce = camera_errors(load_cameras(est), load_cameras(tru), read_json(tru, "truth cameras"))
         out["cameras"] = {"per_camera": ce, **{
@@ -187,7 +188,7 @@ def evaluate_run(run: Path) -> dict:
             out["cameras"]["max_model_error_max_px"] = max(v["model_error_px"]["max"] for v in ce.values())
             out["cameras"]["max_principal_point_error_px"] = max(v["principal_point_error_px"] for v in ce.values())
             out["cameras"]["max_distortion_error_px"] = max(v["distortion_error_px"]["max"] for v in ce.values())
-    if (run / "reconstruction").is_dir():
+    if RunDir(run).reconstruction.is_dir():
         out["reconstruction"] = reconstruction_errors(run)
     return out
 
@@ -229,7 +230,7 @@ def normalised_errors(params: dict, truth: dict) -> dict | None:
 
 def true_joint_centres(run: Path, truth: dict) -> dict[str, np.ndarray]:
     """{capture: (3, 3) true spherical joint centres (world mm)} from truth/poses.json."""
-    poses_path = run / "truth" / "poses.json"
+    poses_path = RunDir(run).truth_poses
     if not poses_path.exists():
         return {}
     b = np.asarray(truth["as_built"]["joint_platform"], float)
@@ -256,10 +257,10 @@ def validation_against_truth(run: Path, params: dict, truth: dict) -> dict | Non
 def evaluate_all(run: Path) -> dict:
     """Stage errors plus each method's parameter errors; writes RUN/results/evaluation.json."""
     ev = evaluate_run(run)
-    truth_path = run / "truth" / "parameters.json"
+    truth_path = RunDir(run).truth_parameters
     if truth_path.exists():
         truth = read_json(truth_path, "truth parameters")
-        for f in sorted((run / "results").glob("parameters_*.json")):
+        for f in sorted(RunDir(run).results.glob("parameters_*.json")):
             method = f.stem.removeprefix("parameters_")
             params = read_json(f, "parameters")
             entry = {"errors": evaluate(params, truth)}
@@ -272,7 +273,7 @@ def evaluate_all(run: Path) -> dict:
             if vt:
                 entry["validation_truth"] = vt
             ev.setdefault("calibration", {})[method] = entry
-    write_json(run / "results" / "evaluation.json", ev)
+    write_json(RunDir(run).evaluation, ev)
     return ev
 
 

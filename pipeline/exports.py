@@ -24,12 +24,13 @@ from common.atomic import atomic_path, write_text_atomic
 from reconstruction.camera import Camera
 
 from common.io import read_json
+from common.rundir import RunDir
 
 
 def reconstructed_trajectories(run: Path, capture_ids: list[str]) -> tuple[list[str], list[str], np.ndarray]:
     """(captures present, labels, (3, n_labels, n_frames) mm with NaN where missing)."""
-    recs = [(c, read_json(run / "reconstruction" / f"{c}.json")) for c in capture_ids
-            if (run / "reconstruction" / f"{c}.json").exists()]
+    recs = [(c, read_json(RunDir(run).reconstructed(c))) for c in capture_ids
+            if RunDir(run).reconstructed(c).exists()]
     labels = sorted({lab for _, r in recs for lab in r["markers"]})
     X = np.full((3, len(labels), len(recs)), np.nan)
     for f, (_, r) in enumerate(recs):
@@ -85,9 +86,9 @@ def export_trials(run: Path, capture_ids: list[str]) -> list[Path]:
 
     written = []
     for cid in capture_ids:
-        src = run / "reconstruction" / "frames" / f"{cid}.npz"
+        src = RunDir(run).frames(cid)
         if src.exists():
-            p = run / "results" / "trials" / f"{cid}.c3d"
+            p = RunDir(run).trial_c3d(cid)
             write_trial(p, load_npz(src), subject=TRIAL_SUBJECT, capture=cid)
             written.append(p)
     return written
@@ -100,12 +101,12 @@ def export_run(run: Path, capture_ids: list[str], rate_hz: float) -> list[Path]:
     written = export_trials(run, capture_ids)
     caps, labels, X = reconstructed_trajectories(run, capture_ids)
     if caps:
-        p = run / "results" / "markers.c3d"
+        p = RunDir(run).markers_c3d
         write_c3d(p, labels, X, rate_hz, caps)
         written.append(p)
-    cam_file = run / "cameras" / "estimated.json"
+    cam_file = RunDir(run).estimated_cameras
     if cam_file.exists():
-        p = run / "results" / "cameras_anipose.toml"
+        p = RunDir(run).anipose_cameras
         write_text_atomic(p, anipose_toml(load_cameras(cam_file)))
         written.append(p)
     return written

@@ -22,6 +22,7 @@ from rig.design import load_run_design
 from rig.kinematics import UnreachablePose
 
 from common.io import read_json
+from common.rundir import RunDir
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
 from .tables import markdown_grid, parameters_table, table1_comparison
@@ -34,7 +35,7 @@ def _maybe(path: Path, what: str):
 
 
 def _camera_rows(run: Path, ev: dict) -> list[list[str]] | None:
-    rep = _maybe(run / "cameras" / "report.json", "camera report")
+    rep = _maybe(RunDir(run).camera_report, "camera report")
     errs = ev.get("cameras", {}).get("per_camera", {})
     if not rep and not errs:
         return None
@@ -86,7 +87,7 @@ def _validation_rows(ev: dict) -> list[list[str]] | None:
 
 def _c3d_rows(run: Path) -> list[list[str]] | None:
     """Where the markers of an imported run came from (RUN/reconstruction/source.json of import-c3d)."""
-    src = _maybe(run / "reconstruction" / "source.json", "C3D import record")
+    src = _maybe(RunDir(run).import_source, "C3D import record")
     if not src:
         return None
     rows = [["capture", "trial", "frames", "rate Hz", "units", "markers", "dropped", "not in the trial"]]
@@ -101,19 +102,19 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
     """Draw what the run has; returns {title: png path}."""
     from . import figures          # matplotlib only when a report is drawn
     out: dict[str, Path] = {}
-    fig_dir = run / "results" / "figures"
+    fig_dir = RunDir(run).figures
     design = load_run_design(run)
-    cam_path = run / "cameras" / "estimated.json"
+    cam_path = RunDir(run).estimated_cameras
     if not cam_path.exists():
-        cam_path = run / "truth" / "cameras.json"
+        cam_path = RunDir(run).truth_cameras
     if not cam_path.exists():
         return out
     cams = load_cameras(cam_path)
-    truth_cams = load_cameras(run / "truth" / "cameras.json") if (run / "truth" / "cameras.json").exists() else None
-    shown = next((c.id for c in design.captures if (run / "reconstruction" / f"{c.id}.json").exists()), None)
+    truth_cams = load_cameras(RunDir(run).truth_cameras) if RunDir(run).truth_cameras.exists() else None
+    shown = next((c.id for c in design.captures if RunDir(run).reconstructed(c.id).exists()), None)
     markers = {}
     if shown:
-        rec = read_json(run / "reconstruction" / f"{shown}.json")
+        rec = read_json(RunDir(run).reconstructed(shown))
         markers = {k: np.asarray(v["xyz"]) for k, v in rec["markers"].items()}
     out["Camera layout"] = figures.camera_layout(cams, markers, fig_dir / "camera_layout.png", truth_cams)
     if shown:
@@ -130,13 +131,13 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
     if rec:
         rms_px = []
         for cid in rec:
-            r = read_json(run / "reconstruction" / f"{cid}.json")
+            r = read_json(RunDir(run).reconstructed(cid))
             rms_px += [m["rms_px"] for m in r["markers"].values()]
         out["Reprojection residuals"] = figures.histogram({"labelled markers": np.array(rms_px)},
                                                           fig_dir / "residuals.png", "RMS reprojection error (px)",
                                                           "Reconstruction residuals")
-    ml = run / "results" / "parameters_ml.json"
-    truth = run / "truth" / "parameters.json"
+    ml = RunDir(run).parameters("ml")
+    truth = RunDir(run).truth_parameters
     if ml.exists() and truth.exists():
         p, t = read_json(ml), read_json(truth)
         se = p.get("standard_errors", {})
@@ -156,10 +157,10 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
 
 def build_report(run: Path) -> tuple[Path, Path]:
     """Write report.md and report.html from evaluation.json and the run's files."""
-    res = run / "results"
-    ev = _maybe(res / "evaluation.json", "evaluation") or {}
-    truth = _maybe(run / "truth" / "parameters.json", "truth parameters")
-    methods = {m: read_json(res / f"parameters_{m}.json") for m in METHODS if (res / f"parameters_{m}.json").exists()}
+    rd = RunDir(run)
+    ev = _maybe(rd.evaluation, "evaluation") or {}
+    truth = _maybe(rd.truth_parameters, "truth parameters")
+    methods = {m: read_json(rd.parameters(m)) for m in METHODS if rd.parameters(m).exists()}
     sections: list[tuple[str, list[list[str]] | None, str]] = []
     if truth and methods:
         sections.append(("Table 1: paper, truth and calibration", table1_comparison(TABLE1, truth, methods),
@@ -175,7 +176,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
                              "+- one standard error where the method reports it."))
     c3d = _c3d_rows(run)
     if c3d:
-        src = read_json(run / "reconstruction" / "source.json")
+        src = read_json(rd.import_source)
         cfg = src.get("config", {})
         sections.append(("Markers from C3D trials", c3d,
                          "Imported by prs-mocap import-c3d: each marker is the mean over the static frames that "
@@ -207,7 +208,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
         md += [f"## {name}", "", note, ""]
         md += [markdown_grid(rows), ""] if rows else ["(not available)", ""]
     md += ["## Figures", ""] + [f"![{t}](figures/{p.name})" for t, p in figs.items()]
-    md_path = res / "report.md"
+    md_path = rd.report_md
     write_text_atomic(md_path, "\n".join(md) + "\n")
     h = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
          "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
@@ -226,7 +227,7 @@ def build_report(run: Path) -> tuple[Path, Path]:
         data = base64.b64encode(p.read_bytes()).decode()
         h.append(f"<h3>{html.escape(t)}</h3><img alt='{html.escape(t)}' src='data:image/png;base64,{data}'>")
     h.append("</body></html>")
-    html_path = res / "report.html"
+    html_path = rd.report_html
     write_text_atomic(html_path, "\n".join(h))
     return md_path, html_path
 

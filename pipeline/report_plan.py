@@ -17,11 +17,12 @@ from calibration.validation import geometry_from_parameters, joint_pose_errors
 from rig.design import load_run_design
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 
 
 def prediction(run: Path) -> dict:
     """RUN/results/prediction.json, computed from RUN/design.toml and plan.json when absent."""
-    path = run / "results" / "prediction.json"
+    path = RunDir(run).prediction
     if path.exists():
         return read_json(path, "prediction")
     design = load_run_design(run)
@@ -48,7 +49,7 @@ def _fit_se(params: dict) -> dict[str, float]:
 
 def _achieved(run: Path, ev: dict, params: dict, grid: np.ndarray) -> dict[str, float]:
     e = ev.get("calibration", {}).get("ml", {}).get("errors")
-    truth_p = run / "truth" / "parameters.json"
+    truth_p = RunDir(run).truth_parameters
     if not e or not truth_p.exists():
         return {}
     out = {}
@@ -69,7 +70,7 @@ def _achieved(run: Path, ev: dict, params: dict, grid: np.ndarray) -> dict[str, 
 
 def predicted_rows(run: Path, ev: dict) -> tuple[list[list[str]] | None, str]:
     """(rows, note) of the section; rows None when the ML fit has not run."""
-    ml = run / "results" / "parameters_ml.json"
+    ml = RunDir(run).parameters("ml")
     if not ml.exists():
         return None, "The ML fit has not run."
     params = read_json(ml, "ML parameters")
@@ -101,5 +102,5 @@ def predicted_rows(run: Path, ev: dict) -> tuple[list[list[str]] | None, str]:
 
 def skipped_note(run: Path) -> str | None:
     """The paper method's skip reason, when it could not use the plan."""
-    p = run / "results" / "skipped_paper.json"
+    p = RunDir(run).skipped("paper")
     return read_json(p, "skip note")["reason"] if p.exists() else None

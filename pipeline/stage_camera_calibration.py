@@ -36,6 +36,7 @@ from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
 from rig.design import load_run_design
 
 from common.io import write_json
+from common.rundir import RunDir
 from .workers import map_in_workers
 
 _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
@@ -43,7 +44,7 @@ _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
 
 def wand_captures(run: Path) -> list[str]:
     """The rendered wand frames wand.<k>, in k order."""
-    d = run / "renders"
+    d = RunDir(run).renders
     ks = sorted(int(m.group(1)) for p in d.iterdir()
                 if p.is_dir() and (m := _WAND_RE.match(p.name)) and any(p.glob("*.exr"))) if d.is_dir() else []
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
@@ -115,7 +116,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     log(f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
         + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names)))
     lf_pts = None
-    if (run / "renders" / LFRAME_CAPTURE).is_dir():
+    if RunDir(run).render_dir(LFRAME_CAPTURE).is_dir():
         lf_pts = []
         for cam in names:
             try:
@@ -138,8 +139,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).local if lf_pts else None, cfg)
     cal.report["wand"]["captures"] = ids
     cal.report["wand"]["static_masks"] = {cam: int(len(m.radii)) for cam, m in masks.items()}
-    save_cameras(run / "cameras" / "estimated.json", cal.cameras)
-    write_json(run / "cameras" / "report.json", cal.report)
+    save_cameras(RunDir(run).estimated_cameras, cal.cameras)
+    write_json(RunDir(run).camera_report, cal.report)
     log(format_report(cal.report))
     return cal
 

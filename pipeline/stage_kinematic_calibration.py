@@ -16,11 +16,12 @@ from common.errors import MissingFileError, UsageError
 from rig.design import load_run_design
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 
 
 def reconstruction_cameras(run: Path) -> str:
     """Which cameras RUN/reconstruction was made with ('estimated' or 'truth'), from its stamp."""
-    stamp = run / "reconstruction" / "cameras_used.json"
+    stamp = RunDir(run).cameras_used
     if not stamp.exists():
         raise MissingFileError(f"{stamp}: not found (run `prs-mocap reconstruct {run}` first)")
     return str(read_json(stamp, "reconstruction camera stamp").get("cameras"))
@@ -35,8 +36,8 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
     ids = [c.id for c in design.captures]
     inputs = {"markers": markers}
     if markers == "reconstructed":
-        src = run / "reconstruction"
-        files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
+        src = RunDir(run).reconstruction
+        files = [RunDir(run).reconstructed(i) for i in ids if RunDir(run).reconstructed(i).exists()]
         if not files:
             raise MissingFileError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
         used = reconstruction_cameras(run)
@@ -46,8 +47,8 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         inputs["cameras"] = used
         obs = load_reconstruction(files)
     elif markers == "truth":
-        src = run / "truth" / "markers"
-        files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
+        src = RunDir(run).truth_markers_dir
+        files = [RunDir(run).truth_markers(i) for i in ids if RunDir(run).truth_markers(i).exists()]
         if not files:
             raise MissingFileError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
         obs = load_exact_markers(files)
@@ -55,8 +56,8 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in design.captures if c.id in seen]
-    out = run / "results" / f"parameters_{method}.json"
-    skipped = run / "results" / f"skipped_{method}.json"
+    out = RunDir(run).parameters(method)
+    skipped = RunDir(run).skipped(method)
     try:
         params = calibrate(method, obs, schedule, design)
     except PlanError as e:

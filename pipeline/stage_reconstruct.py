@@ -30,28 +30,29 @@ from rig.design import MASK_CAPTURE, load_run_design
 from rig.kinematics import forward
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 from .workers import map_in_workers
 
 
 def camera_file(run: Path, which: str) -> Path:
     if which == "truth":
-        return run / "truth" / "cameras.json"
+        return RunDir(run).truth_cameras
     if which == "estimated":
-        return run / "cameras" / "estimated.json"
+        return RunDir(run).estimated_cameras
     raise UsageError(f"--cameras must be 'estimated' or 'truth', got '{which}'")
 
 
 def frames_file(run: Path, capture: str) -> Path:
     """RUN/reconstruction/frames/<capture>.npz: labelled per-frame points (reconstruction.trials)."""
-    return run / "reconstruction" / "frames" / f"{capture}.npz"
+    return RunDir(run).frames(capture)
 
 
 def make_masks(run: Path, cameras, sensor: SensorModel, blob_cfg: BlobConfig, seed: int) -> dict:
     """Per-camera masks of stray blobs from the masking capture (no markers in the volume)."""
-    path = run / "reconstruction" / "masks.json"
+    path = RunDir(run).masks
     if path.exists():
         return load_masks(path)
-    if not (run / "renders" / MASK_CAPTURE).is_dir():
+    if not RunDir(run).render_dir(MASK_CAPTURE).is_dir():
         return {}
     per_cam = {}
     for cam in cameras:
@@ -116,7 +117,7 @@ def _reconstruct_one(cid: str) -> tuple[str, str | None, list[str]]:
                                              marker_radius_mm=design.scene.markers.diameter_mm / 2)
     # the labelled per-frame points, for the per-trial C3D export (results/trials)
     save_npz(frames_file(run, cap.id), labelled_frames(res, x["sensor"].rate_hz))
-    res.save(run / "reconstruction" / f"{cap.id}.json")
+    res.save(RunDir(run).reconstructed(cap.id))
     return cid, (f"{len(res.markers)} labelled, {len(res.unlabelled)} unlabelled"
                  + (f", {len(res.warnings)} warnings" if res.warnings else "")), problems
 
@@ -135,15 +136,15 @@ def reconstruct_run(run: Path, cameras_from: str = "estimated", captures: list[s
     ctx = _context(run, cam_path)
     design = ctx["design"]
     masks = make_masks(run, ctx["cams"], ctx["sensor"], ctx["blob_cfg"], design.scene.seed)
-    out_dir = run / "reconstruction"
+    out_dir = RunDir(run).reconstruction
     stamp = {"cameras": cameras_from, "camera_file_sha256": hashlib.sha256(cam_path.read_bytes()).hexdigest()}
-    stamp_path = out_dir / "cameras_used.json"
+    stamp_path = RunDir(run).cameras_used
     if stamp_path.exists() and read_json(stamp_path) != stamp:
         for old in [*out_dir.glob("*.*.json"), *out_dir.glob("frames/*.npz")]:   # other cameras: redo all
             old.unlink()
     write_json(stamp_path, stamp)
     todo = [c.id for c in design.captures if (captures is None or c.id in captures)]
-    todo = [cid for cid in todo if not (out_dir / f"{cid}.json").exists()]
+    todo = [cid for cid in todo if not RunDir(run).reconstructed(cid).exists()]
     _CTX.update(ctx, masks=masks)        # serial case; spawned workers build their own
     written, unrendered = [], []
     results = map_in_workers(_reconstruct_one, todo, initializer=_init_worker, initargs=(run, cam_path, masks))

@@ -12,6 +12,7 @@ from rig.design import Design, design_files
 from rig.scene import Scene, load_scene
 
 from common.io import write_json
+from common.rundir import RunDir
 from .jobs import Lab, render_job
 from .render import run_job
 from .truth_export import write_truth
@@ -35,7 +36,7 @@ def prepare_run(scene_path: str, run: Path) -> Scene:
     write what its user knows, RUN/design.toml and RUN/plan.json (rig/design.py)."""
     scene = load_scene(scene_path)
     text = Path(scene_path).read_text()
-    dest = run / "scene.toml"
+    dest = RunDir(run).scene_toml
     if dest.exists() and dest.read_text() != text:
         raise UsageError(f"{run} already holds another scene ({dest}); use a new --out directory")
     run.mkdir(parents=True, exist_ok=True)
@@ -43,8 +44,8 @@ def prepare_run(scene_path: str, run: Path) -> Scene:
         write_text_atomic(dest, text)
     design = Design.from_scene(scene)
     toml, plan = design_files(scene, design.markers, design.captures)
-    write_text_atomic(run / "design.toml", toml)
-    write_text_atomic(run / "plan.json", plan)
+    write_text_atomic(RunDir(run).design_toml, toml)
+    write_text_atomic(RunDir(run).plan_json, plan)
     return scene
 
 
@@ -59,7 +60,7 @@ def render(scene_path: str, run: Path, captures: str | None = None, cameras: str
     job = render_job(lab, run, ids, cams, samples or scene.render.samples)
     job["write_truth"] = False          # RUN/truth comes from rig/ in float64 (Blender keeps float32)
     tag = "all" if captures is None and cameras is None else f"{zlib.crc32((','.join(ids) + '|' + ','.join(cams)).encode()):08x}"
-    job_path = run / "jobs" / f"render_{tag}.json"
+    job_path = RunDir(run).job(f"render_{tag}")
     write_json(job_path, job)
     if not truth_only:
         run_job(job_path, blender)

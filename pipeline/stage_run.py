@@ -20,6 +20,7 @@ from common.atomic import write_text_atomic
 from common.errors import MissingFileError
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 from .paper_table import TABLE1
 from .tables import format_grid, table1_comparison
 
@@ -47,7 +48,7 @@ def _analysis_stages(run: Path) -> list[tuple]:
         return exports.export_run(run, [c.id for c in design.captures], design.scene.sensor.rate_hz)
 
     def evaluate_if_truth():
-        if (run / "truth").is_dir():
+        if RunDir(run).truth.is_dir():
             return evaluate.evaluate_all(run)
         print("    no RUN/truth: nothing to evaluate against", flush=True)
 
@@ -72,13 +73,13 @@ def check_analysis_inputs(run: Path) -> None:
 
 def run_stages(run: Path, stages: list[tuple]) -> dict:
     """Run every stage not yet done (marks in RUN/.stages); returns {stage: seconds} of the run."""
-    marks = run / ".stages"
+    marks = RunDir(run).stages
     marks.mkdir(parents=True, exist_ok=True)
-    timings_path = run / "results" / "timings.json"
+    timings_path = RunDir(run).timings
     timings = read_json(timings_path) if timings_path.exists() else {}
     t_all = time.monotonic()
     for k, (name, fn) in enumerate(stages, start=1):
-        mark = marks / name.replace(" ", "_").replace("(", "").replace(")", "")
+        mark = RunDir(run).stage_mark(name)
         bar = "#" * k + "." * (len(stages) - k)
         if mark.exists():
             print(f"[{bar}] {k}/{len(stages)} {name}: done already", flush=True)
@@ -110,18 +111,17 @@ def run_all(scene_path: str, run: Path, blender: str | None = None, samples: int
 
 def summary(run: Path) -> str:
     """The Table-1 comparison and the headline figures of a finished run."""
-    res = run / "results"
+    rd = RunDir(run)
     lines = []
-    truth_p = run / "truth" / "parameters.json"
-    methods = {m: read_json(res / f"parameters_{m}.json") for m in ("paper", "ml")
-               if (res / f"parameters_{m}.json").exists()}
+    truth_p = RunDir(run).truth_parameters
+    methods = {m: read_json(rd.parameters(m)) for m in ("paper", "ml") if rd.parameters(m).exists()}
     if truth_p.exists() and methods:
         lines.append(format_grid(table1_comparison(TABLE1, read_json(truth_p), methods)))
-    ev_p = res / "evaluation.json"
+    ev_p = RunDir(run).evaluation
     if ev_p.exists():
         from .tables import format_evaluation
         lines += ["", format_evaluation(read_json(ev_p))]
-    lines.append(f"\nreport: {res / 'report.html'}")
+    lines.append(f"\nreport: {rd.report_html}")
     return "\n".join(lines)
 
 

@@ -16,32 +16,33 @@ from rig.scene import Scene
 from rig.truth import truth_parameters
 
 from common.io import read_json, write_json
+from common.rundir import RunDir
 from .jobs import Lab
 
 
 def write_parameters(lab: Lab, run: Path) -> None:
-    write_json(run / "truth" / "parameters.json", truth_parameters(lab.built, world_from_base(lab.scene)))
+    write_json(RunDir(run).truth_parameters, truth_parameters(lab.built, world_from_base(lab.scene)))
 
 
 def write_cameras(scene: Scene, run: Path, camera_names: list[str]) -> None:
     """RUN/truth/cameras.json: the drawn cameras in the world frame (best OpenCV fit
     plus the exact rendered lens, rig/drawn_cameras.py)."""
     drawn, Tw = drawn_by_name(scene), world_from_base(scene)
-    write_json(run / "truth" / "cameras.json", [drawn[n].truth_dict(Tw) for n in camera_names])
+    write_json(RunDir(run).truth_cameras, [drawn[n].truth_dict(Tw) for n in camera_names])
 
 
 def write_truth(lab: Lab, run: Path, capture_ids: list[str], camera_names: list[str]) -> None:
     """cameras.json, markers/<capture>.json and poses.json (world frame) for the given captures."""
-    truth = run / "truth"
+    rd = RunDir(run)
     write_cameras(lab.scene, run, camera_names)
     Tw = world_from_base(lab.scene)
-    poses_path = truth / "poses.json"
+    poses_path = rd.truth_poses
     poses = read_json(poses_path, "truth poses") if poses_path.exists() else {}
     for cid in capture_ids:
         c = lab.capture(cid)
         T = {b: Tw @ M for b, M in lab.transforms(c).items()}
         markers = {} if c.kind == "mask" else lab.markers.world_dict(T)
-        write_json(truth / "markers" / f"{cid}.json", {"capture": cid, "markers": markers})
+        write_json(rd.truth_markers(cid), {"capture": cid, "markers": markers})
         poses[cid] = {b: M.tolist() for b, M in T.items()}
     write_json(poses_path, poses)
     write_parameters(lab, run)

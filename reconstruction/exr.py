@@ -7,6 +7,7 @@ import numpy as np
 import OpenEXR
 
 from common.atomic import atomic_path
+from common.rundir import RunDir
 from common.errors import MocapError
 
 __all__ = ["ExrError", "read_exr", "read_render", "write_exr"]
@@ -48,7 +49,7 @@ def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
 
 def read_render(run_dir: str | os.PathLike, capture: str, camera: str) -> np.ndarray:
     """Read RUN/renders/<capture>/<camera>.exr as (H, W) float32."""
-    path = os.path.join(os.fspath(run_dir), "renders", capture, f"{camera}.exr")
+    path = os.fspath(RunDir(run_dir).render(capture, camera))
     return read_exr(path, what=f"capture {capture!r} camera {camera!r}")
 
 

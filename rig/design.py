@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from common.rundir import RunDir
 
 from .geometry import Geometry, design_geometry
 from .markers import MarkerSet, marker_set
@@ -262,4 +263,5 @@ def load_design(design_path: str | Path, plan_path: str | Path) -> Design:
 def load_run_design(run: str | Path) -> Design:
     """RUN/design.toml and RUN/plan.json."""
     run = Path(run)
-    return load_design(run / "design.toml", run / "plan.json")
+    rd = RunDir(run)
+    return load_design(rd.design_toml, rd.plan_json)
