@@ -185,11 +185,8 @@ def load_job(path):
     return validate_job(raw, path)
 
 
-def validate_job(raw, path="<job>"):
-    c = _Checker(path)
-    if not isinstance(raw, dict):
-        c.fail("<top>", "expected a JSON object")
-    job = {"job_file": path}
+def _settings(c, raw, path, job):
+    """The job's scalar settings (version .. glints, marker) into ``job``."""
     version = c.integer(raw, "version", "")
     if version != 1:
         c.fail("version", "unsupported version %r (expected 1)" % version)
@@ -226,6 +223,9 @@ def validate_job(raw, path="<job>"):
         "stem_diameter_mm": c.number(mk, "stem_diameter_mm", "marker", nonneg=True),
     }
 
+
+def _bodies(c, raw):
+    """The bodies in topological order (parents first; cycles rejected) and their names."""
     bodies_raw, full = c.get(raw, "bodies", "")
     if not isinstance(bodies_raw, list):
         c.fail(full, "expected a list")
@@ -281,8 +281,11 @@ def validate_job(raw, path="<job>"):
 
     for b in bodies:
         visit(b["name"], [])
-    job["bodies"] = order
+    return order, names
 
+
+def _markers(c, raw, names):
+    """The markers, each on a known body, normals normalised."""
     markers_raw, full = c.get(raw, "markers", "")
     if not isinstance(markers_raw, list):
         c.fail(full, "expected a list")
@@ -303,8 +306,11 @@ def validate_job(raw, path="<job>"):
             c.fail(w + ".normal", "zero vector")
         markers.append({"label": label, "body": body, "position_mm": pos,
                         "normal": [x / ln for x in nrm]})
-    job["markers"] = markers
+    return markers
 
+
+def _cameras(c, raw):
+    """The cameras (strobe and optional lens polynomial checked) and their names."""
     cams_raw, full = c.get(raw, "cameras", "")
     if not isinstance(cams_raw, list) or not cams_raw:
         c.fail(full, "expected a non-empty list")
@@ -341,8 +347,11 @@ def validate_job(raw, path="<job>"):
             "rotation": c.matrix(rot, rfull, 3),
             "strobe": strobe,
         })
-    job["cameras"] = cams
+    return cams, cam_names
 
+
+def _captures(c, raw, names, cam_names):
+    """The captures: unique ids and frames, known cameras, a world matrix for every body."""
     caps_raw, full = c.get(raw, "captures", "")
     if not isinstance(caps_raw, list):
         c.fail(full, "expected a list")
@@ -380,5 +389,20 @@ def validate_job(raw, path="<job>"):
                 c.fail("%s.%s" % (bfull, n), "unknown body %r" % n)
         hide = c.boolean(cp, "hide_markers", w, False)
         caps.append({"id": cid, "frame": frame, "cameras": list(cl), "bodies": poses, "hide_markers": hide})
-    job["captures"] = caps
+    return caps
+
+
+def validate_job(raw, path="<job>"):
+    """Check a parsed job against the schema of the module docstring; return it
+    normalised (defaults filled, bodies parents-first).  A problem raises
+    JobError naming the job file and the key."""
+    c = _Checker(path)
+    if not isinstance(raw, dict):
+        c.fail("<top>", "expected a JSON object")
+    job = {"job_file": path}
+    _settings(c, raw, path, job)
+    job["bodies"], names = _bodies(c, raw)
+    job["markers"] = _markers(c, raw, names)
+    job["cameras"], cam_names = _cameras(c, raw)
+    job["captures"] = _captures(c, raw, names, cam_names)
     return job

@@ -303,7 +303,10 @@ def _pair(ci: Camera, cj: Camera, xi: np.ndarray, xj: np.ndarray, L: float, cfg:
     return _Edge(-1, -1, R, t.ravel() * s, int(both.sum()))
 
 
-def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalConfig):
+def _calibration_pairs(nominal: list[Camera], uv: np.ndarray, L: float,
+                       cfg: WandCalConfig) -> dict[tuple[int, int], _Edge]:
+    """Every camera pair sharing at least min_pair_frames wand frames, with its
+    relative pose from the essential matrix (scaled by the wand length L, mm)."""
     C = len(nominal)
     seen = np.all(np.isfinite(uv), axis=(2, 3))            # (C, F)
     xn = np.stack([_norm_pts(nominal[c], uv[c]) for c in range(C)])
@@ -317,29 +320,56 @@ def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalCon
             if e is not None:
                 e.i, e.j = i, j
                 edges[i, j] = e
-    # maximum spanning tree (Prim), root = the camera with the largest total edge weight
+    return edges
+
+
+def _spanning_tree(C: int, edges: dict[tuple[int, int], _Edge]) -> tuple[int, list[_Edge]]:
+    """Maximum spanning tree of the pair graph (Prim, weight = shared frames), rooted
+    at the camera with the largest total edge weight: (root, edges in the order
+    they reach a new camera)."""
     tot = np.zeros(C)
     for (i, j), e in edges.items():
         tot[i] += e.weight
         tot[j] += e.weight
     root = int(np.argmax(tot))
-    R = {root: np.eye(3)}
-    t = {root: np.zeros(3)}
-    order = [root]
+    reached = {root}
+    tree = []
     while True:
         best = None
         for (i, j), e in edges.items():
-            if (i in R) != (j in R) and (best is None or e.weight > best.weight):
+            if (i in reached) != (j in reached) and (best is None or e.weight > best.weight):
                 best = e
         if best is None:
             break
-        if best.i in R:   # X_j = R_ij X_i + t_ij
-            a, b, Rr, tr = best.i, best.j, best.R, best.t
+        reached.add(best.j if best.i in reached else best.i)
+        tree.append(best)
+    return root, tree
+
+
+def _chain_poses(root: int, tree: list[_Edge]) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], list[int]]:
+    """Camera poses in the root camera's frame, composed along the tree's edges
+    (X_j = R_ij X_i + t_ij): R, t by camera index and the order they were reached."""
+    R = {root: np.eye(3)}
+    t = {root: np.zeros(3)}
+    order = [root]
+    for e in tree:
+        if e.i in R:
+            a, b, Rr, tr = e.i, e.j, e.R, e.t
         else:
-            a, b, Rr, tr = best.j, best.i, best.R.T, -best.R.T @ best.t
+            a, b, Rr, tr = e.j, e.i, e.R.T, -e.R.T @ e.t
         R[b] = Rr @ R[a]
         t[b] = Rr @ t[a] + tr
         order.append(b)
+    return R, t, order
+
+
+def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalConfig):
+    """Initial cameras: pairs -> maximum spanning tree -> chained poses (the root
+    camera's frame, wand-length scale); names the cameras the tree cannot reach."""
+    C = len(nominal)
+    edges = _calibration_pairs(nominal, uv, L, cfg)
+    root, tree = _spanning_tree(C, edges)
+    R, t, order = _chain_poses(root, tree)
     missing = [nominal[c].name for c in range(C) if c not in R]
     if missing:
         raise CalibrationError(f"camera(s) {', '.join(repr(m) for m in missing)} share fewer than "

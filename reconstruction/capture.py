@@ -152,80 +152,56 @@ def _gather(tracks: np.ndarray, per_cam: list[np.ndarray], tail: tuple = (), fil
     return out
 
 
-def reconstruct_capture(
-    images: Mapping[str, np.ndarray],
-    cameras: list[Camera],
-    sensor: SensorModel,
-    blob_cfg: BlobConfig | None = None,
-    masks: Mapping[str, CameraMask] | None = None,
-    templates: Mapping[str, Mapping[str, np.ndarray]] | None = None,
-    priors: Mapping[str, np.ndarray] | None = None,
-    seed: int = 0,
-    capture: str = "capture",
-    cfg: ReconConfig | None = None,
-    solids: list[Solid] | None = None,
-    marker_radius_mm: float = 7.0,
-) -> CaptureResult:
-    """Reconstruct a static capture from noise-free radiance images {camera: (H,W)}.
-
-    solids: the bodies where the design and the commanded pose put them (world, mm);
-    views they may partly hide or glint into are dropped (ReconConfig.hidden_margin_mm)."""
-    blob_cfg = blob_cfg or BlobConfig()
-    cfg = cfg or ReconConfig()
-    warnings: list[str] = []
-    cams = [c for c in cameras]
-    C = len(cams)
+def _camera_tracks(img: np.ndarray | None, cam: Camera, sensor: SensorModel, blob_cfg: BlobConfig,
+                   masks: Mapping[str, CameraMask] | None, seed: int, capture: str, cfg: ReconConfig,
+                   warnings: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One camera's blob tracks over the capture's sensor frames: ideal pixels
+    (F, n, 2) (NaN where a frame misses the blob), OR-ed flags (n,) and the window
+    flux (n,) of each track on the mean frame.  No image or a wrong size: no tracks."""
     F = sensor.frames
-    per_cam_xy: list[np.ndarray] = []
-    per_cam_flags: list[np.ndarray] = []
-    per_cam_flux: list[np.ndarray] = []   # (n,) window flux of each blob track on the mean frame
+    empty = (np.full((F, 0, 2), np.nan), np.zeros(0, np.uint8), np.zeros(0))
+    if img is None:
+        warnings.append(f"capture {capture!r} camera {cam.name!r}: no image")
+        return empty
+    if img.shape != (cam.height, cam.width):
+        warnings.append(f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped")
+        return empty
     floor = blob_cfg.frame_floor()
-    for cam in cams:
-        img = images.get(cam.name)
-        if img is None:
-            warnings.append(f"capture {capture!r} camera {cam.name!r}: no image")
-            per_cam_xy.append(np.full((F, 0, 2), np.nan))
-            per_cam_flags.append(np.zeros(0, np.uint8))
-            per_cam_flux.append(np.zeros(0))
-            continue
-        if img.shape != (cam.height, cam.width):
-            warnings.append(f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped")
-            per_cam_xy.append(np.full((F, 0, 2), np.nan))
-            per_cam_flags.append(np.zeros(0, np.uint8))
-            per_cam_flux.append(np.zeros(0))
-            continue
-        rng = frame_rng(seed, capture, cam.name)
-        fb = []
-        nsat = 0
-        # frame sum for the flux test, over the pixels the sensor simulates (the
-        # others are 0 in every frame): ~1/100 of the image
-        pix = sensor.simulated_pixels(img, floor)
-        acc = np.zeros(img.size)
-        for frame in sensor.iter_frames(img, rng, floor=floor, pixels=pix):
-            if pix is None:
-                acc += frame.reshape(-1)
-            else:
-                acc[pix] += frame.reshape(-1)[pix]
-            b = apply_masks(detect_blobs(frame, blob_cfg, candidates=pix), cam.name, masks)
-            nsat += int((~b.valid).sum())
-            fb.append(b.select(b.valid))
-        if nsat:
-            warnings.append(f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames")
-        xy, fl, area = link_blobs(fb, cfg.link_px, cfg.min_presence)
-        if xy.shape[1] == 0:
-            warnings.append(f"capture {capture!r} camera {cam.name!r}: no blobs")
-        # the window holds the blob's core, its anti-aliased rim and the sensor's
-        # faint fringe: core radius + flux_margin_px
-        with np.errstate(invalid="ignore"):
-            centre = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
-        per_cam_flux.append(window_flux(acc.reshape(img.shape) / max(F, 1), centre,
-                                        np.sqrt(area / np.pi) + cfg.flux_margin_px))
-        # distorted -> ideal px
-        shp = xy.shape
-        ideal = cam.undistort_points(xy.reshape(-1, 2)).reshape(shp) if shp[1] else xy
-        per_cam_xy.append(ideal)
-        per_cam_flags.append(fl)
-    # per-blob sigma from the frame-to-frame scatter (pooled x, y)
+    rng = frame_rng(seed, capture, cam.name)
+    fb = []
+    nsat = 0
+    # frame sum for the flux test, over the pixels the sensor simulates (the
+    # others are 0 in every frame): ~1/100 of the image
+    pix = sensor.simulated_pixels(img, floor)
+    acc = np.zeros(img.size)
+    for frame in sensor.iter_frames(img, rng, floor=floor, pixels=pix):
+        if pix is None:
+            acc += frame.reshape(-1)
+        else:
+            acc[pix] += frame.reshape(-1)[pix]
+        b = apply_masks(detect_blobs(frame, blob_cfg, candidates=pix), cam.name, masks)
+        nsat += int((~b.valid).sum())
+        fb.append(b.select(b.valid))
+    if nsat:
+        warnings.append(f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames")
+    xy, fl, area = link_blobs(fb, cfg.link_px, cfg.min_presence)
+    if xy.shape[1] == 0:
+        warnings.append(f"capture {capture!r} camera {cam.name!r}: no blobs")
+    # the window holds the blob's core, its anti-aliased rim and the sensor's
+    # faint fringe: core radius + flux_margin_px
+    with np.errstate(invalid="ignore"):
+        centre = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
+    flux = window_flux(acc.reshape(img.shape) / max(F, 1), centre, np.sqrt(area / np.pi) + cfg.flux_margin_px)
+    # distorted -> ideal px
+    shp = xy.shape
+    ideal = cam.undistort_points(xy.reshape(-1, 2)).reshape(shp) if shp[1] else xy
+    return ideal, fl, flux
+
+
+def _track_sigmas(per_cam_xy: list[np.ndarray], per_cam_flags: list[np.ndarray], F: int,
+                  cfg: ReconConfig) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per-blob centroid sigma (px) from the frame-to-frame scatter (pooled x, y;
+    floored, inflated for SPLIT blobs) and the mean centroid (n, 2) of every track."""
     sig = []
     mean_pts = []
     for xy, fl in zip(per_cam_xy, per_cam_flags):
@@ -236,80 +212,90 @@ def reconstruct_capture(
         s = np.where((fl & 2) > 0, s * cfg.split_sigma_factor, s)
         sig.append(s)
         mean_pts.append(m)
-    group = CameraGroup(cams)
-    tracks, w2 = match_views(group, mean_pts, cfg.match, sigma_px=float(np.median(np.concatenate(sig))) if any(len(s) for s in sig) else 0.05)
-    warnings += [f"capture {capture!r}: {w}" for w in w2 if "no blobs" not in w]
-    P = len(tracks)
-    if P == 0:
-        warnings.append(f"capture {capture!r}: no 3D points reconstructed")
-        return CaptureResult(capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {})
-    # per-view centroid sigmas (px) and frame counts, (C, P)
-    sgF = _gather(tracks, sig, fill=1.0)
+    return sig, mean_pts
+
+
+def _frame_counts(tracks: np.ndarray, per_cam_xy: list[np.ndarray]) -> np.ndarray:
+    """(C, P) number of frames in which each view of each point is seen."""
+    P, C = tracks.shape
     nobs = np.zeros((C, P))
     for c in range(C):
         s = tracks[:, c] >= 0
         if np.any(s):
             nobs[c, s] = np.isfinite(per_cam_xy[c][:, tracks[s, c], 0]).sum(0)
-    # partial views: a blob that comes and goes under the sensor noise is at the
-    # edge of visibility, most often a crescent of a partly occluded marker whose
-    # centroid is off by tenths of a pixel while its frame-to-frame scatter makes it
-    # look merely noisy (the residual gate below would keep it); drop it where the
-    # point keeps two or more views seen in (nearly) every frame
+    return nobs
+
+
+def _drop_partial_views(tracks: np.ndarray, nobs: np.ndarray, F: int, cfg: ReconConfig) -> int:
+    """Drop (in place) the views seen in fewer than full_presence of the frames where
+    the point keeps two full views; returns how many.
+
+    A blob that comes and goes under the sensor noise is at the edge of
+    visibility, most often a crescent of a partly occluded marker whose centroid
+    is off by tenths of a pixel while its frame-to-frame scatter makes it look
+    merely noisy (the residual gate of _drop_outlier_views would keep it)."""
     partial = (tracks >= 0) & (nobs.T < cfg.full_presence * F)
     full = ((tracks >= 0) & ~partial).sum(1) >= 2
     drop = partial & full[:, None]
-    n_partial = int(drop.sum())
     tracks[drop] = -1
     nobs[drop.T] = 0
-    if n_partial:
-        warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
-                        f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
-    X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
+    return int(drop.sum())
+
+
+def _drop_hidden_views(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],
+                       solids: list[Solid], marker_radius_mm: float, cfg: ReconConfig) -> int:
+    """Drop (in place) the views a body of the design may cut into or glint into
+    (reconstruction/occlusion.py), the riskiest first, while a point keeps two
+    views; returns how many."""
+    C, P = nobs.shape
+    centres = np.array([c.center for c in cams])
+    okX = np.isfinite(X0).all(axis=1)
+    clear = np.full((C, P), np.inf)
+    if okX.any():
+        Xo = X0[okX]
+        clear[:, okX] = np.minimum(clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.hidden_margin_mm,
+                                   glint_clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.glint_margin_mm)
+    risky = (clear < 0) & (tracks.T >= 0)
     n_hidden = 0
-    if solids:
-        centres = np.array([c.center for c in cams])
-        okX = np.isfinite(X0).all(axis=1)
-        clear = np.full((C, P), np.inf)
-        if okX.any():
-            Xo = X0[okX]
-            clear[:, okX] = np.minimum(clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.hidden_margin_mm,
-                                       glint_clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.glint_margin_mm)
-        risky = (clear < 0) & (tracks.T >= 0)
-        # drop the riskiest first, while the point keeps two views
-        for p in np.flatnonzero(risky.any(axis=0)):
-            for c in np.argsort(clear[:, p]):
-                if (tracks[p] >= 0).sum() <= 2:
-                    break
-                if not risky[c, p]:
-                    continue
-                tracks[p, c] = -1
-                nobs[c, p] = 0
-                n_hidden += 1
-    if n_hidden:
-        warnings.append(f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
-                        f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)")
-    # photometric test (reconstruction/flux.py): a view whose flux, normalised for
-    # distance and field angle, disagrees with the marker's other views is partly
-    # hidden or has a neighbour's light in it
-    n_flux = 0
-    if cfg.flux_tol > 0:
-        dist = np.full((C, P), np.nan)
-        cos_t = np.full((C, P), np.nan)
-        for c, cam in enumerate(cams):
-            Xc = cam.to_camera(np.nan_to_num(X0))
-            dist[c] = np.linalg.norm(Xc, axis=1)
-            cos_t[c] = Xc[:, 2] / np.maximum(dist[c], 1e-9)
-        odd = flux_outliers(_gather(tracks, per_cam_flux), dist, cos_t, cfg.flux_tol)
-        odd &= np.isfinite(X0[:, 0])[None, :]
-        n_flux = int(odd.sum())
-        tracks[odd.T] = -1
-        nobs[odd] = 0
-    if n_flux:
-        warnings.append(f"capture {capture!r}: {n_flux} view(s) dropped whose blob flux disagrees with "
-                        f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)")
-    # outlier views (occluded / crescent / split blobs): the mean centroid of a
-    # view disagrees with the others by more than its sigma of the mean allows
-    sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
+    for p in np.flatnonzero(risky.any(axis=0)):
+        for c in np.argsort(clear[:, p]):
+            if (tracks[p] >= 0).sum() <= 2:
+                break
+            if not risky[c, p]:
+                continue
+            tracks[p, c] = -1
+            nobs[c, p] = 0
+            n_hidden += 1
+    return n_hidden
+
+
+def _drop_flux_outliers(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],
+                        per_cam_flux: list[np.ndarray], cfg: ReconConfig) -> int:
+    """Photometric test (reconstruction/flux.py): drop (in place) the views whose flux,
+    normalised for distance and field angle, disagrees with the marker's other
+    views (partly hidden, or a neighbour's light in it); returns how many."""
+    C, P = nobs.shape
+    dist = np.full((C, P), np.nan)
+    cos_t = np.full((C, P), np.nan)
+    for c, cam in enumerate(cams):
+        Xc = cam.to_camera(np.nan_to_num(X0))
+        dist[c] = np.linalg.norm(Xc, axis=1)
+        cos_t[c] = Xc[:, 2] / np.maximum(dist[c], 1e-9)
+    odd = flux_outliers(_gather(tracks, per_cam_flux), dist, cos_t, cfg.flux_tol)
+    odd &= np.isfinite(X0[:, 0])[None, :]
+    tracks[odd.T] = -1
+    nobs[odd] = 0
+    return int(odd.sum())
+
+
+def _drop_outlier_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[np.ndarray],
+                        sig_mean: np.ndarray, cfg: ReconConfig):
+    """Drop (in place) the worst view of each point while its normalised residual on
+    the mean centroids exceeds outlier_sigma and the point keeps three views
+    (occluded, crescent or split blobs); returns (refined mean points, their
+    observations (C, P, 2) ideal px, how many views were dropped)."""
+    C = len(cams)
+    P = len(tracks)
     n_dropped = 0
     for _ in range(C):
         uvm = _gather(tracks, mean_pts, (2,))
@@ -322,8 +308,15 @@ def reconstruct_capture(
             break
         tracks[np.flatnonzero(bad), worst[bad]] = -1
         n_dropped += int(bad.sum())
-    if n_dropped:
-        warnings.append(f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
+    return tm, uvm, n_dropped
+
+
+def _mean_points(cams: list[Camera], tracks: np.ndarray, per_cam_xy: list[np.ndarray], tm, uvm: np.ndarray,
+                 sgF: np.ndarray, F: int, cfg: ReconConfig):
+    """Every frame triangulated from the kept views, and their mean: returns Xmean
+    (P, 3) mm, the per-frame points Xf (F, P, 3), their scatter std (P, 3) mm, the
+    frames per point nfr (P,) and the covariance of the mean (P, 3, 3) mm^2."""
+    C, P = len(cams), len(tracks)
     uvF = np.full((C, F, P, 2), np.nan)
     for c in range(C):
         s = tracks[:, c] >= 0
@@ -349,16 +342,74 @@ def reconstruct_capture(
     with np.errstate(invalid="ignore", divide="ignore"):
         birge = np.where(dof > 0, tm.chi2 / np.maximum(dof, 1), 1.0)
     cov_mean = cov_mean * np.maximum(np.nan_to_num(birge, nan=1.0), 1.0)[:, None, None]
-    pts_out = []
-    for p in range(P):
-        pts_out.append({
-            "xyz": Xmean[p].tolist(),
-            "cov": cov_mean[p].tolist(),
-            "n_views": int(tm.n_views[p]),
-            "rms_px": float(tm.rms_px[p]),
-            "scatter_mm": std[p].tolist(),
-            "frames": int(nfr[p]),
-        })
+    return Xmean, Xf, std, nfr, cov_mean
+
+
+def reconstruct_capture(
+    images: Mapping[str, np.ndarray],
+    cameras: list[Camera],
+    sensor: SensorModel,
+    blob_cfg: BlobConfig | None = None,
+    masks: Mapping[str, CameraMask] | None = None,
+    templates: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    priors: Mapping[str, np.ndarray] | None = None,
+    seed: int = 0,
+    capture: str = "capture",
+    cfg: ReconConfig | None = None,
+    solids: list[Solid] | None = None,
+    marker_radius_mm: float = 7.0,
+) -> CaptureResult:
+    """Reconstruct a static capture from noise-free radiance images {camera: (H,W)}.
+
+    Steps: blob tracks per camera (_camera_tracks) -> their sigmas -> views matched
+    across cameras (match_views) -> partial, hidden, flux-outlier and
+    reprojection-outlier views dropped -> per-frame and mean points -> labels.
+    solids: the bodies where the design and the commanded pose put them (world, mm);
+    views they may partly hide or glint into are dropped (ReconConfig.hidden_margin_mm)."""
+    blob_cfg = blob_cfg or BlobConfig()
+    cfg = cfg or ReconConfig()
+    warnings: list[str] = []
+    cams = [c for c in cameras]
+    C = len(cams)
+    F = sensor.frames
+    per_cam_xy, per_cam_flags, per_cam_flux = [], [], []
+    for cam in cams:
+        xy, fl, flux = _camera_tracks(images.get(cam.name), cam, sensor, blob_cfg, masks, seed, capture, cfg, warnings)
+        per_cam_xy.append(xy)
+        per_cam_flags.append(fl)
+        per_cam_flux.append(flux)
+    sig, mean_pts = _track_sigmas(per_cam_xy, per_cam_flags, F, cfg)
+    group = CameraGroup(cams)
+    tracks, w2 = match_views(group, mean_pts, cfg.match, sigma_px=float(np.median(np.concatenate(sig))) if any(len(s) for s in sig) else 0.05)
+    warnings += [f"capture {capture!r}: {w}" for w in w2 if "no blobs" not in w]
+    P = len(tracks)
+    if P == 0:
+        warnings.append(f"capture {capture!r}: no 3D points reconstructed")
+        return CaptureResult(capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {})
+    sgF = _gather(tracks, sig, fill=1.0)          # per-view centroid sigmas (px), (C, P)
+    nobs = _frame_counts(tracks, per_cam_xy)
+    n_partial = _drop_partial_views(tracks, nobs, F, cfg)
+    if n_partial:
+        warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
+                        f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
+    X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
+    n_hidden = _drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg) if solids else 0
+    if n_hidden:
+        warnings.append(f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
+                        f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)")
+    n_flux = _drop_flux_outliers(tracks, nobs, X0, cams, per_cam_flux, cfg) if cfg.flux_tol > 0 else 0
+    if n_flux:
+        warnings.append(f"capture {capture!r}: {n_flux} view(s) dropped whose blob flux disagrees with "
+                        f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)")
+    # the sigma of a view's mean centroid: frame noise over its frames plus the systematic floor
+    sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
+    tm, uvm, n_dropped = _drop_outlier_views(tracks, cams, mean_pts, sig_mean, cfg)
+    if n_dropped:
+        warnings.append(f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
+    Xmean, Xf, std, nfr, cov_mean = _mean_points(cams, tracks, per_cam_xy, tm, uvm, sgF, F, cfg)
+    pts_out = [{"xyz": Xmean[p].tolist(), "cov": cov_mean[p].tolist(), "n_views": int(tm.n_views[p]),
+                "rms_px": float(tm.rms_px[p]), "scatter_mm": std[p].tolist(), "frames": int(nfr[p])}
+               for p in range(P)]
     labels = {}
     unl = list(range(P))
     if templates:
