@@ -10,7 +10,7 @@ Schema (version 1)::
       "version": 1,
       "run_dir": "/abs/path/RUN",        # outputs go under it (relative paths are
                                           # taken relative to the job file's folder)
-      "samples": 16,                      # optional (default DEFAULT_SAMPLES): Cycles samples
+      "samples": 32,                      # optional (default DEFAULT_SAMPLES): Cycles samples
                                           # per pixel (fixed: no adaptive sampling, no denoising)
                                           # where a marker can be (its projected bounding box)
       "part_samples": 4,                  # optional (default: samples): Cycles samples of the
@@ -87,7 +87,9 @@ import os
 MM = 0.001  # metres per millimetre
 
 DEFAULT_STROBE = {"radius_mm": 40.0, "strength": 1.0}
-DEFAULT_SAMPLES = 16     # from benchmarks/bench_render.py: centroid error stops improving here
+# the owner is the scene's [render] samples (rig/scene.py Render.samples, what pipeline/ writes
+# into every job); blender/ cannot import rig/, so tests/test_scene.py checks the two agree
+DEFAULT_SAMPLES = 32
 
 
 class JobError(Exception):

@@ -48,6 +48,7 @@ from reconstruction.triangulation import refine_points, triangulate_dlt
 
 from .bundle import BundleResult, StaticObs, WandObs, bundle_adjust
 from .lframe import LFrameError, fit_lframe, identify_markers, triangulate_lframe
+from .report import BundleReport, CameraCalibrationReport, LFrameReport, WandReport
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
            "label_frames", "calibrate_wand", "calibrate_cameras", "check_converged", "wand_lengths",
@@ -91,7 +92,7 @@ class WandCalConfig:
 @dataclass
 class WandCalibration:
     cameras: list[Camera]
-    report: dict
+    report: CameraCalibrationReport
     uv: np.ndarray = field(repr=False, default=None)          # (C, F, 2, 2) labelled observations used
     centres: np.ndarray = field(repr=False, default=None)     # (F, 3) wand centres (final frame), NaN = unused
     directions: np.ndarray = field(repr=False, default=None)
@@ -499,7 +500,7 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
         uvl, nsw = _swap_by_projection(cams, uvl, use, X)
         bad = worst > gate
         stats = {"iteration": it + 1, "gate_px": gate, "dropped": int(bad.sum()), "swapped": nsw,
-                 "rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "nfev": res.nfev}
+                 "rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "nfev": res.nfev}   # of res: the last bundle
         if not np.any(bad) and nsw == 0:
             break
         use[ob_c[bad], ob_f[bad]] = False
@@ -518,17 +519,16 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     used[use] = uvl[use]
     lengths = wand_lengths(cams, used, labelled=True)
     dl = lengths[np.isfinite(lengths)] - length_mm
-    report = {
-        "cameras": per,
-        "wand": {"length_mm": length_mm, "frames": int(F), "frames_used": int((use.sum(0) >= 2).sum()),
-                 "length_error_mean_mm": float(dl.mean()) if dl.size else None,
-                 "length_error_rms_mm": float(np.sqrt((dl ** 2).mean())) if dl.size else None,
-                 "smallest_principal_spread_mm": spread},
-        "bundle": {"rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "observations": int(len(obs)),
-                   "root_camera": nominal[root].name, **stats},
-        "spanning_tree": [nominal[c].name for c in order],
-        "warnings": warnings,
-    }
+    report = CameraCalibrationReport(
+        cameras=per,
+        wand=WandReport(length_mm=length_mm, frames=int(F), frames_used=int((use.sum(0) >= 2).sum()),
+                        length_error_mean_mm=float(dl.mean()) if dl.size else None,
+                        length_error_rms_mm=float(np.sqrt((dl ** 2).mean())) if dl.size else None,
+                        smallest_principal_spread_mm=spread),
+        bundle=BundleReport(observations=int(len(obs)), root_camera=nominal[root].name, **stats),
+        spanning_tree=[nominal[c].name for c in order],
+        warnings=warnings,
+    )
     centres = np.full((F, 3), np.nan)
     dirs = np.full((F, 3), np.nan)
     centres[fidx], dirs[fidx] = res.centres, res.directions
@@ -552,20 +552,20 @@ def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     train[:, held] = np.nan
     cal = calibrate_wand(nominal, train, length_mm, cfg)
     if lframe_pts is None:
-        cal.report["lframe"] = None
+        cal.report.lframe = None
         cal.warnings.append("no L-frame: cameras are in the frame of the root camera")
     else:
         _apply_lframe(cal, nominal, lframe_pts, np.asarray(lframe_world, float), length_mm, cfg)
-    cal.report["wand"]["held_out"] = held_out_lengths(cal.cameras, uv[:, held], length_mm)
-    check_converged(cal.report, nominal, cfg)
+    cal.report.wand.held_out = held_out_lengths(cal.cameras, uv[:, held], length_mm)
+    check_converged(cal.report.cameras, nominal, cfg)
     return cal
 
 
-def check_converged(report: dict, nominal: list[Camera], cfg: WandCalConfig) -> None:
+def check_converged(per_camera: list[dict], nominal: list[Camera], cfg: WandCalConfig) -> None:
     """Raise CalibrationError naming the first camera the bundle adjustment did not
     bring to a plausible solution: wand reprojection RMS far above the other cameras',
     or intrinsics far from the nominal lens (a start too far off, a wrong lens)."""
-    per = [p for p in report["cameras"] if p["frames"]]
+    per = [p for p in per_camera if p["frames"]]
     med = float(np.median([p["image_rms_px"] for p in per])) if per else 0.0
     nom = {c.name: c for c in nominal}
     for p in per:
@@ -623,24 +623,23 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
         fidx = np.flatnonzero(np.all(np.isfinite(cal.centres), axis=1))
         uvf = cal.uv[:, fidx]
         obs = _obs(uvf, np.all(np.isfinite(uvf), axis=(2, 3)))
-        sigma_wand = cal.report["bundle"]["rms_px"] / np.sqrt(2.0)
+        sigma_wand = cal.report.bundle.rms_px / np.sqrt(2.0)
         weight = float(sigma_wand / cfg.lframe_sigma_px)
         static = StaticObs(world, cam_i, mk_i, luv, cv2.Rodrigues(Ro)[0].ravel(), to, weight)
-        root = [c.name for c in nominal].index(cal.report["bundle"]["root_camera"])
+        root = [c.name for c in nominal].index(cal.report.bundle.root_camera)
         res = bundle_adjust(cal.cameras, obs, cal.centres[fidx], cal.directions[fidx], length_mm, fixed=root,
                             f_scale_px=cfg.f_scale_px, max_nfev=cfg.max_nfev, static=static,
                             fix_k2=cfg.radial_terms < 2)
         Ro, to = res.static_R, res.static_t
         cal.cameras = res.cameras
         cal.centres[fidx], cal.directions[fidx] = res.centres, res.directions
-        cal.report["cameras"] = _per_camera(res.cameras, obs, res.residuals, _wand_markers(res, length_mm),
+        cal.report.cameras = _per_camera(res.cameras, obs, res.residuals, _wand_markers(res, length_mm),
                                             np.ones(len(obs), bool),
                                             len(nominal))
-        cal.report["bundle"]["with_lframe"] = {
+        cal.report.bundle.with_lframe = joint = {
             "observations": int(len(cam_i)), "weight": weight, "nfev": res.nfev,
             "wand_rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())),
             "lframe_rms_px": float(np.sqrt((res.static_residuals ** 2).sum(1).mean())) if len(cam_i) else None}
-        joint = cal.report["bundle"]["with_lframe"]
     # world = Ro^T (gauge - to)
     R, t = Ro.T, -Ro.T @ to
     cal.cameras = transform_cameras(cal.cameras, R, t)
@@ -649,14 +648,15 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
     Xw, _ = triangulate_lframe(cal.cameras, pts)
     idx, _ = identify_markers(Xw, world)
     resid = world - Xw[idx]
-    cal.report["lframe"] = {"markers": int(len(world)), "points_reconstructed": int(len(X)),
-                            "scale": fit.scale, "scale_error_percent": 100 * (fit.scale - 1),
-                            "rms_mm": float(np.sqrt((resid ** 2).sum(1).mean())),
-                            "residuals_mm": resid.tolist(), "in_bundle": joint is not None}
+    cal.report.lframe = LFrameReport(markers=int(len(world)), points_reconstructed=int(len(X)), scale=fit.scale,
+                                     scale_error_percent=100 * (fit.scale - 1),
+                                     rms_mm=float(np.sqrt((resid ** 2).sum(1).mean())),
+                                     residuals_mm=resid.tolist(), in_bundle=joint is not None)
 
 
 def format_report(report: dict) -> str:
-    """The Vicon-like calibration table."""
+    """The Vicon-like calibration table of a report (CameraCalibrationReport.to_json(),
+    the layout of RUN/cameras/report.json)."""
     lines = [f"{'camera':<10} {'frames':>6} {'image px':>9} {'world mm':>9} {'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8} {'k1':>8}"]
     for p in report["cameras"]:
         if not p["frames"]:

@@ -137,11 +137,12 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
     # the world frame is the L-frame's: its markers' known coordinates are in its own frame
     cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).local if lf_pts else None, cfg)
-    cal.report["wand"]["captures"] = ids
-    cal.report["wand"]["static_masks"] = {cam: int(len(m.radii)) for cam, m in masks.items()}
+    cal.report.wand.captures = ids
+    cal.report.wand.static_masks = {cam: int(len(m.radii)) for cam, m in masks.items()}
     save_cameras(RunDir(run).estimated_cameras, cal.cameras)
-    write_json(RunDir(run).camera_report, cal.report)
-    log(format_report(cal.report))
+    report = cal.report.to_json()
+    write_json(RunDir(run).camera_report, report)
+    log(format_report(report))
     return cal
 
 

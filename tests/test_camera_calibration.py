@@ -103,7 +103,7 @@ def test_noise_free_is_exact(scene):
     """Without noise the chain recovers the true cameras: any error left is a bug, not statistics."""
     cal, truth, held = run_synthetic(scene, 100, 0.0)
     dC, dA, dF = errors(cal.cameras, truth)
-    assert cal.report["bundle"]["rms_px"] < 1e-4
+    assert cal.report.bundle.rms_px < 1e-4
     assert dC.max() < 0.05 and dA.max() < 0.002 and dF.max() < 0.001, (dC, dA, dF)
     k = np.array([[c.dist[0], c.dist[1]] for c in cal.cameras]) - np.array([[c.dist[0], c.dist[1]] for c in truth])
     assert np.abs(k).max() < 1e-4
@@ -122,7 +122,7 @@ def test_noisy_calibration_accuracy(scene, noisy):
     3D lengths, is checked on held-out frames to 0.05 mm."""
     cal, truth, held = noisy
     dC, dA, dF = errors(cal.cameras, truth)
-    rep = cal.report
+    rep = cal.report.to_json()
     assert rep["bundle"]["rms_px"] < 0.05                   # ~ sqrt(2) x 0.03 px
     for p in rep["cameras"]:
         # the wave fills the images, so a camera sees ~60 % of the 270 bundle frames
@@ -176,7 +176,7 @@ def test_few_frames_warning(scene):
         uv[1, seen[15:]] = np.nan
         kept.extend(f for f in seen[:15] if f % 10 != 9)       # every 10th frame is held out
     cal, _, _ = run_synthetic(scene, 60, NOISE_PX, uv_edit=few)
-    assert any(f"'cam2' sees only {len(kept)} wand frames" in w for w in cal.report["warnings"]), cal.report["warnings"]
+    assert any(f"'cam2' sees only {len(kept)} wand frames" in w for w in cal.report.warnings), cal.report.warnings
 
 
 # ------------------------------------------------------------------ rendered, through bpy

@@ -144,11 +144,11 @@ def test_convergence_check_names_the_camera():
     f = nominal[0].K[0, 0]
     per = [{"camera": n.name, "frames": 300, "image_rms_px": 0.05, "fx": f, "fy": f, "cx": 329.0, "cy": 246.0,
             "k1": 0.08} for n in nominal]
-    check_converged({"cameras": per}, nominal, WandCalConfig())          # a converged bundle passes
+    check_converged(per, nominal, WandCalConfig())          # a converged bundle passes
     per[5] = {**per[5], "image_rms_px": 1.7}
     with pytest.raises(CalibrationError, match=r"camera 'cam6': the bundle adjustment did not converge \(wand "
                                                r"reprojection RMS 1\.700 px"):
-        check_converged({"cameras": per}, nominal, WandCalConfig())
+        check_converged(per, nominal, WandCalConfig())
     per[5] = {**per[5], "image_rms_px": 0.05, "fx": 1.3 * f}
     with pytest.raises(CalibrationError, match=r"camera 'cam6'.*focal"):
-        check_converged({"cameras": per}, nominal, WandCalConfig())
+        check_converged(per, nominal, WandCalConfig())

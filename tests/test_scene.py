@@ -138,3 +138,13 @@ def test_unknown_keys_anywhere_are_rejected(name):
                                            "carriage", "rail", "layout_seed"):
         return
     assert f"unknown key 'markers.{name}'" in err(d)
+
+
+def test_job_default_samples_is_the_scenes():
+    """[render] samples has one owner, rig/scene.py; blender/job.py (which may not import
+    rig/) repeats its default for jobs that omit "samples": the two must agree."""
+    import dataclasses
+
+    from blender.job import DEFAULT_SAMPLES
+    from rig.scene import Render
+    assert DEFAULT_SAMPLES == {f.name: f.default for f in dataclasses.fields(Render)}["samples"] == 32
