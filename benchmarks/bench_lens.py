@@ -3,7 +3,7 @@
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_lens.py [--runtime bpy|blender|both] [--samples 32]
                                                              [--corner-px 4,-4,8,-8]
 
-Renders the markers-only grid of tests/test_blender_render.py (98 markers up to
+Renders the markers-only grid of tests/helpers.py (98 markers up to
 the image corners, depth 1.7-2.4 m) through one pinhole camera and cameras whose
 lens polynomials reproduce Brown lenses of the given corner distortions (px; + is
 pincushion, - barrel; principal point shifted 2.6, -2.0 px), all in one job, and
@@ -23,11 +23,10 @@ import tempfile
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "tests"))
-sys.path.insert(0, ROOT)
-import blob_helper as bh  # noqa: E402
-from test_blender_render import grid_job, run_job  # noqa: E402
-from test_lens_render import F_PX, HALF_DIAG, PIXEL_MM, SHIFT, W, H, k1_for  # noqa: E402
+sys.path.insert(0, ROOT)            # a script: the repository root, for tests.helpers
+from tests import helpers as bh  # noqa: E402
+from tests.helpers import grid_job, run_job  # noqa: E402
+from tests.test_lens_render import F_PX, HALF_DIAG, PIXEL_MM, SHIFT, W, H, k1_for  # noqa: E402
 
 from rig.lens import PolynomialLens, fit_polynomial, opencv_fit  # noqa: E402
 

@@ -30,9 +30,9 @@ import tempfile
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "tests"))
-import blob_helper as bh  # noqa: E402
-from test_blender_render import command, grid_job  # noqa: E402
+sys.path.insert(0, ROOT)            # a script: the repository root, for tests.helpers
+from tests import helpers as bh  # noqa: E402
+from tests.helpers import command, grid_job  # noqa: E402
 
 TIME_RE = re.compile(r"^\[(\d+)/(\d+)\] (\S+)/(\S+) ([0-9.]+) s")
 

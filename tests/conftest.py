@@ -1,10 +1,7 @@
-"""Shared fixtures: one small real render of the default scene, made once per session."""
+"""Shared fixtures: one small real render of the default scene, made once per session.
+Helpers the tests share are in tests/helpers.py (imported from there, not from here)."""
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,15 +11,7 @@ from hypothesis import settings
 settings.register_profile("deterministic", derandomize=True, print_blob=True)
 settings.load_profile("deterministic")
 
-ROOT = Path(__file__).resolve().parent.parent
-# the masking capture, the lowest and highest Phase I poses and one tilted Phase II pose
-CHAIN_CAPTURES = "mask,phase1.1,phase1.5,phase2.1.1"
-
-
-def prs_mocap(*args: str, check: bool = True, **kw) -> subprocess.CompletedProcess:
-    """Run the command line as a user would (same interpreter, repo root as cwd)."""
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=ROOT, capture_output=True,
-                          text=True, check=check, **kw)
+from tests.helpers import CHAIN_CAPTURES, prs_mocap
 
 
 @pytest.fixture(scope="session")
@@ -35,22 +24,12 @@ def rendered_run(tmp_path_factory) -> Path:
     return run
 
 
-def clone_run(src: Path, dst: Path, design_edit: dict | None = None) -> Path:
-    """A second RUN sharing src's renders (symlink) with copies of its scene, design, plan,
-    truth and jobs; ``design_edit`` ({section: {key: value}}) changes keys of design.toml,
-    what the analysis side reads."""
-    import tomllib
+FAST_TIMEOUT_S = 300   # a test that neither renders nor starts Blender: seconds on a quiet machine
 
-    from rig.design import dump_toml
-    dst.mkdir(parents=True)
-    os.symlink((src / "renders").resolve(), dst / "renders")
-    for name in ("truth", "jobs", "cameras"):
-        if (src / name).exists():
-            shutil.copytree(src / name, dst / name)
-    for name in ("scene.toml", "plan.json"):
-        shutil.copy(src / name, dst / name)
-    design = tomllib.loads((src / "design.toml").read_text())
-    for sec, kv in (design_edit or {}).items():
-        design[sec].update(kv)
-    (dst / "design.toml").write_text(dump_toml(design))
-    return dst
+
+def pytest_collection_modifyitems(config, items):
+    """Every test without the render marker (and without its own timeout) gets
+    FAST_TIMEOUT_S; the render tests keep pyproject's ``timeout``."""
+    for item in items:
+        if item.get_closest_marker("render") is None and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(FAST_TIMEOUT_S))

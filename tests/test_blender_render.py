@@ -18,71 +18,10 @@ import sys
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import blob_helper as bh  # noqa: E402
+from tests import helpers as bh
+from tests.helpers import BLENDER, RUNTIMES, TINY, command, grid_job, run_job, tiny_job
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCRIPT = os.path.join(ROOT, "blender", "render_job.py")
-TINY = os.path.join(ROOT, "tests", "data", "tiny_job.json")
-BLENDER = os.environ.get("PRS_BLENDER", shutil.which("blender") or "/usr/bin/blender")
-RUNTIMES = ["bpy", "blender"]
 RMS_PX, MAX_PX = 0.05, 0.15
-
-
-def command(runtime, job_path):
-    if runtime == "bpy":
-        return [sys.executable, SCRIPT, job_path]
-    return [BLENDER, "-b", "--factory-startup", "--python-exit-code", "1", "--python", SCRIPT, "--", job_path]
-
-
-def run_job(runtime, job, workdir, name="job.json", check=True):
-    os.makedirs(workdir, exist_ok=True)
-    path = os.path.join(workdir, name)
-    with open(path, "w") as f:
-        json.dump(job, f)
-    p = subprocess.run(command(runtime, path), capture_output=True, text=True, timeout=900)
-    if check and p.returncode != 0:
-        raise AssertionError("%s failed (%d):\n%s\n%s" % (runtime, p.returncode, p.stdout[-3000:], p.stderr[-3000:]))
-    return p
-
-
-def tiny_job(run_dir, **over):
-    with open(TINY) as f:
-        job = json.load(f)
-    job["run_dir"] = str(run_dir)
-    job.update(over)
-    return job
-
-
-def grid_job(run_dir):
-    """Markers-only: cam1 2 m from a grid of markers that fills its image; cam2 faces cam1."""
-    markers = []
-    k = 0
-    for i, x in enumerate(np.linspace(-500.0, 500.0, 11)):
-        for j, z in enumerate(np.linspace(-360.0, 360.0, 9)):
-            if i == 5 and j == 4:
-                continue                            # leave the centre free: cam2's ring shows there
-            y = (-300.0, 0.0, 400.0)[(i + j) % 3]   # depth 1.7, 2.0, 2.4 m
-            s = (2000.0 + y) / 2000.0               # keep the grid filling the view at every depth
-            k += 1
-            markers.append({"label": "grid.%d" % k, "body": "grid",
-                            "position_mm": [x * s, y, z * s], "normal": [0.0, -1.0, 0.0]})
-    eye = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
-    cams = [
-        {"name": "cam1", "lens_mm": 12.0, "sensor_width_mm": 6.5241, "shift_x": 0.0, "shift_y": 0.0,
-         "position_mm": [0.0, -2000.0, 0.0], "rotation": [[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]],
-         "strobe": {"radius_mm": 40.0, "strength": 1.0}},
-        {"name": "cam2", "lens_mm": 12.0, "sensor_width_mm": 6.5241, "shift_x": 0.0, "shift_y": 0.0,
-         "position_mm": [0.0, 3000.0, 0.0], "rotation": [[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]],
-         "strobe": {"radius_mm": 40.0, "strength": 1.0}},
-    ]
-    # no "samples": the job default (blender/job.py DEFAULT_SAMPLES) is what is tested here
-    return {"version": 1, "run_dir": str(run_dir), "seed": 7, "resolution": [659, 493],
-            "blend_file": None, "write_truth": True, "markers_only": True, "glints": True,
-            "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
-            "bodies": [{"name": "grid", "parent": None, "shapes": []}],
-            "markers": markers, "cameras": cams,
-            "captures": [{"id": "grid", "frame": 1, "cameras": ["cam1"], "bodies": {"grid": eye}}]}
 
 
 def centroid_errors(run_dir):
@@ -139,6 +78,7 @@ def grid_run(request, tmp_path_factory):
     return runtime, str(base / "RUN"), job
 
 
+@pytest.mark.render
 def test_tiny_outputs_and_progress(tiny_run):
     runtime, _, run_dir, job, p = tiny_run
     for cap in job["captures"]:
@@ -150,6 +90,7 @@ def test_tiny_outputs_and_progress(tiny_run):
     assert leftovers == []
 
 
+@pytest.mark.render
 def test_tiny_centroids(tiny_run):
     runtime, _, run_dir, job, _ = tiny_run
     r, per_image = centroid_errors(run_dir)
@@ -159,6 +100,7 @@ def test_tiny_centroids(tiny_run):
     assert r.max() < MAX_PX
 
 
+@pytest.mark.render
 def test_tiny_truth_conventions(tiny_run):
     runtime, _, run_dir, job, _ = tiny_run
     with open(os.path.join(run_dir, "truth", "cameras.json")) as f:
@@ -192,6 +134,7 @@ def test_tiny_truth_conventions(tiny_run):
             assert np.allclose(poses[cap["id"]][b], M, atol=1e-3)
 
 
+@pytest.mark.render
 def test_grid_offaxis_centroids_and_ring(grid_run):
     runtime, run_dir, job = grid_run
     r, per_image = centroid_errors(run_dir)
@@ -211,6 +154,7 @@ def test_grid_offaxis_centroids_and_ring(grid_run):
     assert int(np.sum(b[:, 2] >= 3)) <= n + 1
 
 
+@pytest.mark.render
 def test_resume_rerenders_only_missing_and_is_byte_identical(tiny_run, tmp_path):
     runtime, base, run_dir, job, _ = tiny_run
     first = tree_hashes(run_dir)
@@ -234,6 +178,7 @@ def test_resume_rerenders_only_missing_and_is_byte_identical(tiny_run, tmp_path)
         assert os.stat(os.path.join(str(run2), k)).st_mtime_ns == t     # untouched
 
 
+@pytest.mark.render
 @pytest.mark.parametrize("runtime", RUNTIMES)
 def test_bad_job_missing_key(runtime, tmp_path):
     job = tiny_job(tmp_path / "RUN")
@@ -245,6 +190,7 @@ def test_bad_job_missing_key(runtime, tmp_path):
     assert not (tmp_path / "RUN").exists()
 
 
+@pytest.mark.render
 @pytest.mark.parametrize("mutate,key", [
     (lambda j: j.pop("captures"), "captures"),
     (lambda j: j["captures"][0]["bodies"].pop("leg1"), "leg1"),
@@ -259,6 +205,7 @@ def test_bad_job_variants_bpy(mutate, key, tmp_path):
     assert p.returncode == 2 and key in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
+@pytest.mark.render
 @pytest.mark.parametrize("runtime", RUNTIMES)
 def test_unwritable_output_dir(runtime, tmp_path):
     blocker = tmp_path / "not_a_dir"
@@ -269,6 +216,7 @@ def test_unwritable_output_dir(runtime, tmp_path):
     assert "cannot write output directory" in p.stderr and str(blocker) in p.stderr, p.stderr
 
 
+@pytest.mark.render
 def test_unwritable_output_dir_permissions(tmp_path):
     if os.geteuid() == 0:
         # root ignores permission bits; the not-a-directory case above covers the path
@@ -288,11 +236,7 @@ def test_unwritable_output_dir_permissions(tmp_path):
 
 
 def test_job_schema_module_without_blender():
-    sys.path.insert(0, os.path.join(ROOT, "blender"))
-    try:
-        import job as J
-    finally:
-        sys.path.pop(0)
+    from blender import job as J
     with open(TINY) as f:
         raw = json.load(f)
     j = J.validate_job(copy.deepcopy(raw), TINY)
@@ -321,6 +265,7 @@ print("WORST", worst)
 """
 
 
+@pytest.mark.render
 def test_blend_file_plays_every_capture(tiny_run):
     runtime, base, run_dir, job, _ = tiny_run
     # opened with the bpy 5.0 module in both cases (a 3.4 .blend must load in 5.0)
@@ -332,12 +277,7 @@ def test_blend_file_plays_every_capture(tiny_run):
     assert worst < 1e-3
 
 
-def _images(run_dir):
-    renders = os.path.join(run_dir, "renders")
-    return {(cap, fn[:-4]): bh.read_exr(os.path.join(renders, cap, fn))
-            for cap in sorted(os.listdir(renders)) for fn in sorted(os.listdir(os.path.join(renders, cap)))}
-
-
+@pytest.mark.render
 @pytest.mark.parametrize("runtime", RUNTIMES)
 def test_region_renders_equal_full_frame(runtime, tmp_path):
     """Region rendering (several cropped Cycles renders composited) is exact:
@@ -357,8 +297,8 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
     q = run_job(runtime, low, str(tmp_path / "low"))
     run_job(runtime, probed, str(tmp_path / "probed"))
     assert "regions," in p.stdout and "regions," in q.stdout, p.stdout   # compositing exercised
-    ref, a, b = _images(full["run_dir"]), _images(same["run_dir"]), _images(low["run_dir"])
-    c = _images(probed["run_dir"])
+    ref, a, b = bh.images(full["run_dir"]), bh.images(same["run_dir"]), bh.images(low["run_dir"])
+    c = bh.images(probed["run_dir"])
     assert ref.keys() == a.keys() == b.keys() == c.keys() and len(ref) == 4
     cams = bh.load_cameras(os.path.join(full["run_dir"], "truth", "cameras.json"))
     n_near = 0
@@ -389,13 +329,13 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
 
 
 def test_part_samples_above_samples_rejected(tmp_path):
-    sys.path.insert(0, os.path.join(ROOT, "blender"))
-    from job import JobError, validate_job
+    from blender.job import JobError, validate_job
     job = tiny_job(tmp_path, part_samples=64)
     with pytest.raises(JobError, match="part_samples"):
         validate_job(job, "tiny_job.json")
 
 
+@pytest.mark.render
 def test_blender_route_survives_foreign_python_on_path(tmp_path, monkeypatch):
     """Debian's Blender takes its Python home from the first python3.X on PATH: a
     bare venv (no numpy) first on PATH broke `--blender /usr/bin/blender` with

@@ -193,7 +193,7 @@ def rendered_calibration(tmp_path_factory):
     """The real scene with STRAYS stray markers in the L-frame capture: wand wave
     (RENDER_FRAMES frames), L-frame and the manipulator's masking capture, through bpy."""
     from pipeline.calib_jobs import render_calibration
-    from tests.conftest import prs_mocap
+    from tests.helpers import prs_mocap
 
     base = tmp_path_factory.mktemp("calib")
     scene_path = base / "strays.toml"
@@ -219,6 +219,7 @@ def _analysis_copy(src: Path, dst: Path, with_truth_cameras: bool = False) -> Pa
     return dst
 
 
+@pytest.mark.render
 def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     """Render the real scene's wand wave (RENDER_FRAMES frames at its [wand] samples) and
     L-frame (with STRAYS stray markers), calibrate through `prs-mocap calibrate-cameras`
@@ -257,6 +258,7 @@ def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     assert rep["lframe"]["points_reconstructed"] >= len(lframe(load_scene(run / "scene.toml")).labels) + STRAYS // 2
 
 
+@pytest.mark.render
 def test_rendered_lframe_strays_identified(rendered_calibration):
     """Triangulate the rendered L-frame capture (STRAYS stray markers) with the truth
     cameras: the strays are reconstructed as points, and identification picks the
@@ -298,11 +300,12 @@ def json_load(path: Path):
     return json.loads(Path(path).read_text())
 
 
+@pytest.mark.render
 def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration, tmp_path):
     """calibrate-cameras alone, and reconstruct (which makes the manipulator's masks,
     RUN/reconstruction/masks.json) then calibrate-cameras: identical estimated.json
     and report.json.  The calibration session masks its own static blobs."""
-    from tests.conftest import prs_mocap
+    from tests.helpers import prs_mocap
 
     src, _ = rendered_calibration
     a = _analysis_copy(src, tmp_path / "a")
@@ -334,13 +337,14 @@ def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration,
     print("static masks per camera:", rep["wand"]["static_masks"])
 
 
+@pytest.mark.render
 def test_damaged_calibration_images_drop_views_with_warnings(rendered_calibration, tmp_path):
     """A truncated wand image, a wand frame folder with one camera missing and an
     L-frame capture with one camera missing: calibrate-cameras warns, naming each
     file, drops those views and still calibrates (the cameras within the rendered
     test's bounds)."""
     from common.io import read_json
-    from tests.conftest import prs_mocap
+    from tests.helpers import prs_mocap
 
     src, _ = rendered_calibration
     run = tmp_path / "run"

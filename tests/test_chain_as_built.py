@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import prs_mocap
+from tests.helpers import prs_mocap
+
+pytestmark = pytest.mark.render          # every test here renders (or runs Blender)
 
 SCENE = "tests/data/as_built_mini.toml"
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import prs_mocap
+from tests.helpers import prs_mocap
 
 SCENE = "tests/data/mini.toml"
 
@@ -23,6 +23,7 @@ def chain(tmp_path_factory) -> tuple[Path, str]:
     return run, p.stdout
 
 
+@pytest.mark.render
 def test_run_prints_table1_and_writes_every_stage(chain):
     run, out = chain
     assert "paper (Table 1)" in out and "A2" in out and "report:" in out
@@ -32,12 +33,14 @@ def test_run_prints_table1_and_writes_every_stage(chain):
         assert (run / f).exists(), f
 
 
+@pytest.mark.render
 def test_rerun_is_resumable_and_does_nothing(chain):
     run, _ = chain
     p = prs_mocap("run", SCENE, "--out", str(run))
     assert p.stdout.count("done already") == 9
 
 
+@pytest.mark.render
 def test_chain_accuracy_through_the_images(chain):
     run, _ = chain
     ev = json.loads((run / "results" / "evaluation.json").read_text())
@@ -53,6 +56,7 @@ def test_chain_accuracy_through_the_images(chain):
     assert ml["max_point_mm"] < 0.5 and ml["max_axis_deg"] < 0.05
 
 
+@pytest.mark.render
 def test_design_holds_no_truth(chain):
     """design.toml has no tolerances and no seed that could rebuild the as-built rig."""
     import tomllib

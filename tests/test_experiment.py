@@ -24,7 +24,7 @@ from rig.scene import SceneError, load_scene, parse_scene
 from rig.schedules import manipulator_captures
 from rig.truth import truth_parameters
 
-from tests.conftest import prs_mocap
+from tests.helpers import prs_mocap
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "vandriel2009.toml"
@@ -82,9 +82,7 @@ def test_ml_errors_match_the_prediction(paper_setup):
     """Marker-level Monte Carlo: ML errors over 5 noise draws from the modelled covariances,
     normalised by the predicted SE, have RMS 0.75-1.3 (90 errors: the RMS of 90 unit normals
     is within 0.85-1.15 with >99 % probability; a 3D distance over sqrt(trace) likewise)."""
-    import sys
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_plan_predictions import achieved, simulated_observations
+    from benchmarks.bench_plan_predictions import achieved, simulated_observations
     sc, st, caps = paper_setup
     cal = [c for c in caps if c.kind != "validation"]
     pred = predict(st, caps).se

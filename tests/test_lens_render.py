@@ -12,16 +12,14 @@ fails if the lens is ignored or its sign convention flipped).
 
 import copy
 import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import blob_helper as bh  # noqa: E402
-from test_blender_render import RUNTIMES, _images, grid_job, run_job, tiny_job  # noqa: E402
+from tests import helpers as bh
+from tests.helpers import RUNTIMES, grid_job, run_job, tiny_job
 
-from rig.lens import PolynomialLens, fit_polynomial, theta_of_r  # noqa: E402
+from rig.lens import PolynomialLens, fit_polynomial, theta_of_r
 
 W, H = 659, 493
 PIXEL_MM = 6.5241 / W
@@ -76,6 +74,7 @@ def test_lens_polynomial_reproduces_brown_lens():
         assert abs(abs(d) - CORNER_PX) < 0.2 and np.sign(d) == sign
 
 
+@pytest.mark.render
 def test_lensed_centroids_on_exact_projection(lens_run):
     runtime, run_dir, job = lens_run
     cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
@@ -107,11 +106,10 @@ def test_lensed_centroids_on_exact_projection(lens_run):
 
 def test_lens_job_schema_rejects_positive_k1():
     """theta = -(k0 + k1 r + ..): a positive k1 would mirror the image (blender/job.py)."""
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "blender"))
     import json
     import tempfile
 
-    from job import JobError, load_job
+    from blender.job import JobError, load_job
     job = lens_job("/tmp/none")
     job["cameras"][2]["lens"]["polynomial"][1] = 0.08
     with tempfile.TemporaryDirectory() as d:
@@ -122,6 +120,7 @@ def test_lens_job_schema_rejects_positive_k1():
             load_job(p)
 
 
+@pytest.mark.render
 @pytest.mark.parametrize("runtime", RUNTIMES)
 def test_lensed_region_renders_equal_full_frame(runtime, tmp_path):
     """The render regions (projected bounding boxes) follow the lens: with lensed cameras
@@ -138,7 +137,7 @@ def test_lensed_region_renders_equal_full_frame(runtime, tmp_path):
     run_job(runtime, full, str(tmp_path / "full"))
     p = run_job(runtime, same, str(tmp_path / "same"))
     assert "regions," in p.stdout, p.stdout          # compositing exercised
-    ref, a = _images(full["run_dir"]), _images(same["run_dir"])
+    ref, a = bh.images(full["run_dir"]), bh.images(same["run_dir"])
     assert ref.keys() == a.keys() and len(ref) == 4
     for k, img in ref.items():
         assert img.max() > 0.5, k                     # markers in view

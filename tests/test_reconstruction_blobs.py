@@ -7,15 +7,9 @@ from reconstruction.blobs import SATURATED, SPLIT, BlobConfig, detect_blobs
 from reconstruction.camera import Camera
 from reconstruction.masks import build_mask
 from reconstruction.sensor import SensorModel, frame_rng
-from reconstruction.synthetic import render_markers
+from tests.helpers import disc_image
 
 CAM = Camera("c", 659, 493, [[1212, 0, 329], [0, 1212, 246], [0, 0, 1]])
-
-
-def disc_image(centres, r=4.2, peak=0.7, W=659, H=493):
-    cam = Camera("c", W, H, [[1000, 0, 0], [0, 1000, 0], [0, 0, 1]])
-    # extra_discs draws in pixels directly
-    return render_markers(cam, np.zeros((0, 3)), extra_discs=[(x, y, r, peak) for x, y in centres])
 
 
 @settings(max_examples=40, deadline=None)

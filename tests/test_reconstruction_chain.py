@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from pipeline.evaluate import reconstruction_errors
-from tests.conftest import clone_run, prs_mocap
+from tests.helpers import clone_run, prs_mocap
+
+pytestmark = pytest.mark.render          # every test here renders (or runs Blender)
 
 
 _noise_free = {"sensor": {"noise": False, "frames": 2}}

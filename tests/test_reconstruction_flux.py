@@ -7,7 +7,7 @@ from reconstruction.capture import ReconConfig, reconstruct_capture
 from reconstruction.flux import flux_outliers, window_flux
 from reconstruction.sensor import SensorModel
 from reconstruction.synthetic import camera_ring, random_markers, render_markers
-from tests.test_reconstruction_blobs import disc_image
+from tests.helpers import disc_image
 
 
 def _law(rng, C=8, P=20, gains=None, scatter=0.004):

@@ -13,8 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import tests.blob_helper as bh
-from tests.conftest import ROOT, prs_mocap
+from tests import helpers as bh
+from tests.helpers import ROOT, prs_mocap
+
+pytestmark = pytest.mark.render          # every test here renders (or runs Blender)
 
 CAPTURE = "phase1.5"      # the highest Phase I pose: legs near vertical, most markers in view
 

@@ -1,14 +1,11 @@
 """Pieces of the probe render (blender/render.py) and of the EXR writer
 (blender/exrmeta.py) that need no Cycles: the writer against OpenEXR's reader,
 the rectangle cover of a mask, the probe plan's pixel selection."""
-import os
-import sys
 
 import numpy as np
 import OpenEXR
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "blender"))
-import exrmeta  # noqa: E402
+from blender import exrmeta
 
 
 def test_write_rgb_reads_back_exactly(tmp_path):

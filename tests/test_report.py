@@ -6,7 +6,9 @@ import subprocess
 
 import pytest
 
-from tests.conftest import clone_run, prs_mocap
+from tests.helpers import clone_run, prs_mocap
+
+pytestmark = pytest.mark.render          # every test here renders (or runs Blender)
 
 
 @pytest.fixture(scope="module")

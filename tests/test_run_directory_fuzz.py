@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from common.atomic import atomic_path, write_text_atomic
-from tests.conftest import prs_mocap
+from tests.helpers import prs_mocap
 
 CAPTURE = "phase1.1"
 VICTIM = "cam3"
@@ -76,6 +76,7 @@ def _views(run: Path) -> tuple[int, int]:
     return len(rec["markers"]), sum(m["n_views"] for m in rec["markers"].values())
 
 
+@pytest.mark.render
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "missing"])
 def test_bad_image_drops_that_view_with_a_warning(baseline, tmp_path, damage):
     """One camera's image of a capture truncated, overwritten or absent: a warning naming
@@ -101,6 +102,7 @@ def test_bad_image_drops_that_view_with_a_warning(baseline, tmp_path, damage):
     assert n >= n_all - 2, (n, n_all)             # seven cameras still label (nearly) every marker
 
 
+@pytest.mark.render
 @pytest.mark.parametrize("what", ["truncated", "not a list", "missing"])
 def test_bad_camera_file_is_one_line_and_loses_nothing(baseline, tmp_path, what):
     run = _clone(baseline, tmp_path / "run")
@@ -121,6 +123,7 @@ def test_bad_camera_file_is_one_line_and_loses_nothing(baseline, tmp_path, what)
     assert _snapshot(run) == before and not _no_temp_files(run)
 
 
+@pytest.mark.render
 def test_corrupt_json_of_an_earlier_stage_is_named(baseline, tmp_path):
     """Truncated RUN/reconstruction/masks.json, cameras_used.json and <capture>.json,
     each read by a later command: one line naming the file; other files untouched."""
@@ -139,6 +142,7 @@ def test_corrupt_json_of_an_earlier_stage_is_named(baseline, tmp_path):
         assert _snapshot(run) == before and not _no_temp_files(run), name
 
 
+@pytest.mark.render
 def test_corrupt_design_file_is_named(baseline, tmp_path):
     """The analysis reads design.toml (and plan.json), never scene.toml."""
     run = _clone(baseline, tmp_path / "run")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import prs_mocap
+from tests.helpers import prs_mocap
 
 SCENE = "tests/data/study_tiny.toml"
 FIXED = ["cameras/estimated.json", "results/parameters_paper.json", "results/parameters_ml.json",
@@ -55,6 +55,7 @@ def study(tmp_path_factory, client) -> tuple[Path, dict]:
     return out, run_study(SCENE, out, 2, client=client, show_progress=False)
 
 
+@pytest.mark.render
 def test_study_equals_serial_runs(study, tmp_path):
     out, s = study
     assert s["counts"] == {"ok": 2, "failed": 0, "error": 0}, s["failures"]
@@ -86,6 +87,7 @@ def test_study_equals_serial_runs(study, tmp_path):
     assert tc["render_tasks"] == 2 * 3 and 0 < tc["share_outside_images"] < 1
 
 
+@pytest.mark.render
 def test_rerun_does_only_what_is_missing(study):
     out, _ = study
     before = {k: (out / f"draw-{k}" / "result.json").stat().st_mtime_ns for k in range(2)}
@@ -96,6 +98,7 @@ def test_rerun_does_only_what_is_missing(study):
     assert bad.returncode == 2 and "holds a study of another scene" in bad.stderr
 
 
+@pytest.mark.render
 def test_killed_worker_changes_nothing(study, client, tmp_path):
     from pipeline.study import run_study
     ref, _ = study
@@ -125,6 +128,7 @@ def test_killed_worker_changes_nothing(study, client, tmp_path):
         assert_same_results(ref / f"draw-{k}", out / f"draw-{k}")
 
 
+@pytest.mark.render
 def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
     from pipeline.study import run_study
     ref, _ = study
