@@ -6,8 +6,9 @@ and blender/, and the import cycles between the project's modules.
 Function length = lines from the ``def`` to the function's last line (docstring and
 comments included), as ``ast`` reports them.  Import cycles: strongly connected
 components of the graph "module A imports module B" over the project packages,
-counting every import (also those inside functions: a cycle through a late
-import is still a cycle).  Run from the repository root; stdlib only.
+counting every import that can run (also those inside functions: a cycle
+through a late import is still a cycle), not those under ``if TYPE_CHECKING:``
+(annotations only, never executed).  Run from the repository root; stdlib only.
 """
 from __future__ import annotations
 
@@ -45,7 +46,13 @@ def import_graph(root: Path) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {m: set() for m in mods}
     for mod, p in mods.items():
         pkg = mod if p.name == "__init__.py" else mod.rpartition(".")[0]
-        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+        tree = ast.parse(p.read_text(encoding="utf-8"))
+        typing_only = {id(n) for t in ast.walk(tree) if isinstance(t, ast.If)
+                       and getattr(t.test, "id", getattr(t.test, "attr", None)) == "TYPE_CHECKING"
+                       for b in t.body for n in ast.walk(b)}
+        for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
             names = []
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
@@ -28,6 +27,7 @@ from scipy.sparse import coo_matrix
 from common.geometry import rodrigues, rot_z_to
 
 from reconstruction.camera import Camera
+from reconstruction.projection import project_camera_frame
 
 __all__ = ["WandObs", "StaticObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
 
@@ -80,15 +80,14 @@ class BundleResult:
 
 
 def project_params(rvec, t, intr, X):
-    """Per-observation projection: rvec (N,3), t (N,3), intr (N,6), X (N,3) -> (N,2) px."""
+    """Per-observation projection, vectorised over observations: rvec (N,3), t (N,3),
+    intr (N,6) = fx, fy, cx, cy, k1, k2 (Camera.to_params), X (N,3) -> (N,2) px;
+    the camera model of reconstruction/projection.py (zero skew, p1 = p2 = k3 = 0),
+    z clamped at 1e-6 mm so that residuals stay finite."""
     R = rodrigues(rvec)
     Xc = np.einsum("nij,nj->ni", R, X) + t
-    z = Xc[:, 2]
-    zs = np.where(z > 1e-6, z, 1e-6)
-    x, y = Xc[:, 0] / zs, Xc[:, 1] / zs
-    r2 = x * x + y * y
-    rad = 1 + r2 * (intr[:, 4] + r2 * intr[:, 5])
-    return np.stack([intr[:, 0] * x * rad + intr[:, 2], intr[:, 1] * y * rad + intr[:, 3]], axis=1)
+    return project_camera_frame(Xc, intr[:, 0], intr[:, 1], 0.0, intr[:, 2], intr[:, 3],
+                                (intr[:, 4], intr[:, 5], 0.0, 0.0, 0.0), min_z=1e-6)
 
 
 def _camera_cols(L: "_Layout", cam: np.ndarray) -> np.ndarray:
@@ -132,15 +131,13 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     C, F = len(cameras), len(centres)
     L = _Layout(C, F, fixed, static is not None)
     R0f = rot_z_to(np.asarray(directions, float))
-    rv0 = np.array([cv2.Rodrigues(c.R)[0].ravel() for c in cameras])
-    t0 = np.array([c.t for c in cameras])
+    p0 = np.array([c.to_params() for c in cameras])           # (C, 12): extrinsics, intrinsics
+    rv0, t0 = p0[:, :3].copy(), p0[:, 3:6].copy()
     x0 = np.zeros(L.n)
     for c in L.free:
-        x0[L.extr_col[c]:L.extr_col[c] + 3] = rv0[c]
-        x0[L.extr_col[c] + 3:L.extr_col[c] + 6] = t0[c]
-    for c, cam in enumerate(cameras):
-        x0[L.intr0 + N_INTR * c:L.intr0 + N_INTR * (c + 1)] = [cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2],
-                                                               cam.dist[0], cam.dist[1]]
+        x0[L.extr_col[c]:L.extr_col[c] + N_EXTR] = p0[c, :N_EXTR]
+    for c in range(C):
+        x0[L.intr0 + N_INTR * c:L.intr0 + N_INTR * (c + 1)] = p0[c, N_EXTR:]
     fr = x0[L.frame0:L.static0].reshape(F, N_FRAME)
     fr[:, :3] = centres
     if static is not None:
@@ -196,11 +193,8 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     if dist_cols:
         x[dist_cols] = 0.0
     rv, tt, intr, cen, d = unpack(x)
-    cams = []
-    for c, cam in enumerate(cameras):
-        fx, fy, cx, cy, k1, k2 = intr[c]
-        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        cams.append(Camera(cam.name, cam.width, cam.height, K, [k1, k2, 0, 0, 0], rodrigues(rv[c])[0], tt[c]))
+    cams = [Camera.from_params(cam.name, cam.width, cam.height, np.concatenate([rv[c], tt[c], intr[c]]))
+            for c, cam in enumerate(cameras)]
     out = BundleResult(cams, cen, d, resid(x)[:2 * N].reshape(-1, 2), float(res.cost), int(res.nfev), res.message)
     if static is not None:
         out.static_R = rodrigues(x[L.static0:L.static0 + 3])[0]

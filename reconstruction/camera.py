@@ -17,10 +17,14 @@ import os
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
+import cv2
 import numpy as np
 
-from common.io import write_json
 from common.errors import MocapError
+from common.geometry import rodrigues
+from common.io import write_json
+
+from .projection import project_camera_frame
 
 __all__ = [
     "Camera",
@@ -109,33 +113,37 @@ class Camera:
         return X @ self.R.T + self.t
 
     def distort(self, xn: np.ndarray) -> np.ndarray:
-        """Undistorted normalised coords (N,2) -> distorted normalised coords (N,2)."""
+        """Undistorted normalised coords (N,2) -> distorted normalised coords (N,2)
+        (the model of reconstruction/projection.py with K = I)."""
         if not self.has_distortion:
             return xn
-        k1, k2, p1, p2, k3 = self.dist
-        x, y = xn[:, 0], xn[:, 1]
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        return np.stack([xd, yd], axis=1)
+        xn = np.asarray(xn, dtype=np.float64).reshape(-1, 2)
+        return project_camera_frame(np.hstack([xn, np.ones((len(xn), 1))]), 1.0, 1.0, 0.0, 0.0, 0.0, self.dist)
 
     def project(self, X: np.ndarray, distort: bool = True) -> np.ndarray:
         """World points (N,3) mm -> pixels (N,2) (with distortion unless distort=False).
 
         Points behind the camera (z <= 0) give NaN.
         """
-        Xc = self.to_camera(X)
-        z = Xc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xn = Xc[:, :2] / z[:, None]
-        xn[z <= 0] = np.nan
-        if distort:
-            xn = self.distort(xn)
         K = self.K
-        u = K[0, 0] * xn[:, 0] + K[0, 1] * xn[:, 1] + K[0, 2]
-        v = K[1, 1] * xn[:, 1] + K[1, 2]
-        return np.stack([u, v], axis=1)
+        return project_camera_frame(self.to_camera(X), K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2],
+                                    self.dist if distort and self.has_distortion else None)
+
+    # ------------------------------------------------------------------ optimiser parameters
+    def to_params(self) -> np.ndarray:
+        """The 12 parameters a bundle adjustment moves: rotation vector (3, rad),
+        t (3, mm), fx, fy, cx, cy (px), k1, k2 (zero skew; p1, p2, k3 are not
+        parameters)."""
+        rvec = cv2.Rodrigues(self.R)[0].ravel()
+        K, d = self.K, self.dist
+        return np.concatenate([rvec, self.t, [K[0, 0], K[1, 1], K[0, 2], K[1, 2], d[0], d[1]]])
+
+    @classmethod
+    def from_params(cls, name: str, width: int, height: int, p: np.ndarray) -> "Camera":
+        """The camera of parameters p (12,) in the layout of :meth:`to_params`."""
+        fx, fy, cx, cy, k1, k2 = p[6:12]
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        return cls(name, width, height, K, [k1, k2, 0, 0, 0], rodrigues(p[:3])[0], p[3:6])
 
     def pixel_to_normalized(self, uv: np.ndarray) -> np.ndarray:
         """Distorted pixels (N,2) -> undistorted normalised coords (N,2).
@@ -257,7 +265,12 @@ def fundamental_matrix(a: Camera, b: Camera) -> np.ndarray:
 
 
 class CameraGroup:
-    """An ordered set of cameras with cached pairwise fundamental matrices."""
+    """An ordered set of cameras and the multi-view math on them: projection into
+    every camera, triangulation (linear DLT, Gauss-Newton refinement), reprojection
+    errors, pairwise fundamental matrices.  The cameras' stacked arrays
+    (``stacked``: R, t, K, ... as (C, ...) arrays) are built once per group; a
+    group's cameras are not changed in place (an optimiser makes new ones,
+    Camera.from_params)."""
 
     def __init__(self, cameras: Iterable[Camera]):
         self.cameras: list[Camera] = list(cameras)
@@ -266,6 +279,7 @@ class CameraGroup:
             raise CameraFileError(f"duplicate camera names: {names}")
         self.index = {n: i for i, n in enumerate(names)}
         self._F: dict[tuple[int, int], np.ndarray] = {}
+        self._stacked = None
         self.P = np.stack([c.P for c in self.cameras]) if self.cameras else np.zeros((0, 3, 4))
 
     def __len__(self) -> int:
@@ -285,9 +299,40 @@ class CameraGroup:
             self._F[key] = fundamental_matrix(self.cameras[i], self.cameras[j])
         return self._F[key]
 
+    @property
+    def stacked(self):
+        """The stacked camera arrays of the multi-view math (triangulation._Geom), cached."""
+        if self._stacked is None:
+            from .triangulation import _Geom
+            self._stacked = _Geom(self.cameras)
+        return self._stacked
+
     def project(self, X: np.ndarray, distort: bool = True) -> np.ndarray:
-        """World points (N,3) mm -> pixels (C,N,2) in every camera."""
-        return np.stack([c.project(X, distort=distort) for c in self.cameras])
+        """World points (N,3) mm -> pixels (C,N,2) in every camera (ideal pixels with
+        distort=False); NaN behind a camera."""
+        g = self.stacked
+        X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+        Xc = np.matmul(X[None], g.RT) + g.t[:, None, :]
+        dist = None
+        if distort and any(c.has_distortion for c in self.cameras):
+            dist = tuple(np.array([c.dist[k] for c in self.cameras])[:, None] for k in range(5))
+        return project_camera_frame(Xc, g.fx, g.fy, g.sk, g.cx, g.cy, dist)
+
+    def triangulate(self, uv: np.ndarray) -> np.ndarray:
+        """Linear DLT of ideal pixels uv (C,N,2) (NaN: unseen) -> points (N,3) mm."""
+        from .triangulation import triangulate_dlt
+        return triangulate_dlt(self, uv)
+
+    def refine(self, uv: np.ndarray, X0: np.ndarray | None = None, sigma=1.0, iterations: int = 6):
+        """Gauss-Newton refinement of the points seen at ideal pixels uv (C,N,2)
+        (triangulation.refine_points: points, covariances, residuals)."""
+        from .triangulation import refine_points
+        return refine_points(self, uv, X0, sigma, iterations)
+
+    def reprojection_error(self, X: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """Distance (C,N) px between ideal pixels uv (C,N,2) and the projections of
+        points X (N,3) mm; NaN where unseen."""
+        return np.linalg.norm(uv - self.project(X, distort=False), axis=-1)
 
 
 def load_cameras(path: str | os.PathLike) -> list[Camera]:

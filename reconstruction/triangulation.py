@@ -8,12 +8,15 @@ standard deviation (px, isotropic). Points are world mm. Covariances are
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .camera import Camera
+if TYPE_CHECKING:                 # annotations only: camera.py imports this module
+    from .camera import Camera, CameraGroup
 
-__all__ = ["triangulate_dlt", "refine_points", "Triangulated", "project_ideal"]
+
+__all__ = ["triangulate_dlt", "refine_points", "Triangulated"]
 
 
 class _Geom:
@@ -33,23 +36,14 @@ class _Geom:
         self.cx, self.cy = K[:, 0, 2, None], K[:, 1, 2, None]
 
 
-_GEOM_CACHE: dict = {}
-
-
 def _geom(cams) -> _Geom:
-    """Cached stacked arrays, keyed by the cameras' parameters (not identity:
-    cameras being optimised in place get fresh arrays)."""
-    cams = getattr(cams, "cameras", cams)
-    key = b"".join(c.K.tobytes() + c.R.tobytes() + c.t.tobytes() for c in cams)
-    g = _GEOM_CACHE.get(key)
-    if g is None:
-        if len(_GEOM_CACHE) > 64:
-            _GEOM_CACHE.clear()
-        g = _GEOM_CACHE[key] = _Geom(cams)
-    return g
+    """The stacked arrays of a CameraGroup (built once per group) or of a list of
+    cameras (built on each call: a few microseconds against the triangulation)."""
+    stacked = getattr(cams, "stacked", None)
+    return stacked if stacked is not None else _Geom(cams)
 
 
-def _stack(cams: list[Camera]):
+def _stack(cams: list[Camera] | CameraGroup):
     g = _geom(cams)
     return g.R, g.t, g.K
 
@@ -59,22 +53,7 @@ def _to_cam(g: _Geom, X: np.ndarray) -> np.ndarray:
     return np.matmul(X[None], g.RT) + g.t[:, None, :]
 
 
-def project_ideal(cams: list[Camera], X: np.ndarray) -> np.ndarray:
-    """World points (N,3) mm -> ideal pixels (C,N,2) (no distortion)."""
-    g = _geom(cams)
-    X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
-    Xc = _to_cam(g, X)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = Xc[..., 0] / Xc[..., 2]
-        y = Xc[..., 1] / Xc[..., 2]
-    out = np.empty(Xc.shape[:2] + (2,))
-    out[..., 0] = g.fx * x + g.sk * y + g.cx
-    out[..., 1] = g.fy * y + g.cy
-    out[Xc[..., 2] <= 0] = np.nan
-    return out
-
-
-def triangulate_dlt(cams: list[Camera], uv: np.ndarray) -> np.ndarray:
+def triangulate_dlt(cams: list[Camera] | CameraGroup, uv: np.ndarray) -> np.ndarray:
     """Linear DLT on normalised coordinates. uv: (C,N,2) ideal px, NaN = unseen.
     Returns (N,3) mm; NaN where fewer than 2 views."""
     g = _geom(cams)
@@ -143,7 +122,7 @@ class Triangulated:
 
 
 def refine_points(
-    cams: list[Camera],
+    cams: list[Camera] | CameraGroup,
     uv: np.ndarray,
     X0: np.ndarray | None = None,
     sigma: np.ndarray | float = 1.0,
@@ -177,7 +156,7 @@ def refine_points(
         zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
         iz = 1.0 / zs
         x, y = Xc[..., 0] * iz, Xc[..., 1] * iz
-        fxx = fx * x + sk * y
+        fxx = fx * x + sk * y            # ideal projection (projection.py) inline with its Jacobian
         r[..., 0] = obs[..., 0] - (fxx + cx)
         r[..., 1] = obs[..., 1] - (fy * y + cy)
         # d(u,v)/dX = d(u,v)/dXc R

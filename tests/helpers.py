@@ -6,10 +6,12 @@ reconstruction/; this one only checks Blender's output).
 
 The repository root is on sys.path (pytest's rootdir, or PYTHONPATH), so
 ``tests.helpers``, ``blender.<module>`` and ``benchmarks.<module>`` import as
-packages: no test edits sys.path.
+packages and no test edits sys.path; a blender/ module that imports its
+siblings as Blender does (top-level) comes from :func:`blender_module`.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import shutil
@@ -124,6 +126,16 @@ def images(run_dir):
     renders = os.path.join(run_dir, "renders")
     return {(cap, fn[:-4]): bh.read_exr(os.path.join(renders, cap, fn))
             for cap in sorted(os.listdir(renders)) for fn in sorted(os.listdir(os.path.join(renders, cap)))}
+
+
+def blender_module(name: str):
+    """blender/<name>.py imported as Blender runs it: its siblings (cameras, exrmeta,
+    ...) are top-level modules there, so blender/ goes on sys.path, appended (it
+    never shadows a project module).  The one place the tests touch sys.path."""
+    d = os.path.join(ROOT, "blender")
+    if d not in sys.path:
+        sys.path.append(d)
+    return importlib.import_module(name)
 
 
 # ------------------------------------------------------------------ synthetic images

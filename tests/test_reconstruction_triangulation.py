@@ -3,12 +3,18 @@ labelling and the capture entry point."""
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
+from reconstruction.camera import CameraGroup
 from reconstruction.correspondence import match_views
 from reconstruction.labelling import label_points
 from reconstruction.synthetic import camera_ring, random_markers, render_markers
-from reconstruction.triangulation import project_ideal, refine_points, triangulate_dlt
+from reconstruction.triangulation import refine_points, triangulate_dlt
 
 CAMS = camera_ring()  # 8 cams, r = 2 m, h 1.2/1.8 m, fx = 1212 px, aimed at (0,0,150)
+
+
+def project_ideal(cams, X):
+    """Ideal pixels (C, N, 2) of points X (N, 3) mm in every camera."""
+    return CameraGroup(cams).project(X, distort=False)
 
 
 def shuffled_views(X, sigma, rng, drop=()):

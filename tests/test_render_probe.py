@@ -6,6 +6,7 @@ import numpy as np
 import OpenEXR
 
 from blender import exrmeta
+from tests.helpers import blender_module
 
 
 def test_write_rgb_reads_back_exactly(tmp_path):
@@ -24,7 +25,7 @@ def test_write_rgb_reads_back_exactly(tmp_path):
 
 
 def test_cover_rects_and_probe_plan():
-    import render                                   # needs bpy (the venv's module)
+    render = blender_module("render")               # needs bpy (the venv's module)
     rng = np.random.default_rng(5)
     mask = np.zeros((120, 200), bool)
     for _ in range(12):
