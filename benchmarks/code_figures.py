@@ -1,5 +1,6 @@
 """Structure figures of the code (issue 16): the longest functions outside tests/
-and blender/, and the import cycles between the project's modules.
+and blender/, which project packages each package imports, and the import
+cycles between the project's modules.
 
     python benchmarks/code_figures.py [--top 15]
 
@@ -116,7 +117,12 @@ def main() -> None:
     print(f"longest functions outside tests/ and blender/ (top {a.top}):")
     for n, where in longest_functions(root, a.top):
         print(f"  {n:4d}  {where}")
-    cyc = cycles(import_graph(root))
+    graph = import_graph(root)
+    print("project packages each package imports (the import table):")
+    for pkg in PACKAGES:
+        deps = sorted({d.split(".")[0] for m, ds in graph.items() if m.split(".")[0] == pkg for d in ds} - {pkg})
+        print(f"  {pkg:<15} {', '.join(deps) or '-'}")
+    cyc = cycles(graph)
     print(f"import cycles between project modules: {len(cyc)}")
     for c in cyc:
         print("  " + " <-> ".join(c))
