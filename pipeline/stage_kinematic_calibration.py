@@ -33,11 +33,12 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
     Reconstructions made with other cameras than ``cameras`` are refused: the
     truth cameras only behind an explicit ``cameras="truth"``."""
     design = load_run_design(run)
+    rd = RunDir(run)
     ids = [c.id for c in design.captures]
     inputs = {"markers": markers}
     if markers == "reconstructed":
-        src = RunDir(run).reconstruction
-        files = [RunDir(run).reconstructed(i) for i in ids if RunDir(run).reconstructed(i).exists()]
+        src = rd.reconstruction
+        files = [p for p in map(rd.reconstructed, ids) if p.exists()]
         if not files:
             raise MissingFileError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
         used = reconstruction_cameras(run)
@@ -47,17 +48,15 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         inputs["cameras"] = used
         obs = load_reconstruction(files)
     elif markers == "truth":
-        src = RunDir(run).truth_markers_dir
-        files = [RunDir(run).truth_markers(i) for i in ids if RunDir(run).truth_markers(i).exists()]
+        files = [p for p in map(rd.truth_markers, ids) if p.exists()]
         if not files:
-            raise MissingFileError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
+            raise MissingFileError(f"{rd.truth_markers_dir}: no truth markers (run `prs-mocap render --truth-only` first)")
         obs = load_exact_markers(files)
     else:
         raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in design.captures if c.id in seen]
-    out = RunDir(run).parameters(method)
-    skipped = RunDir(run).skipped(method)
+    out, skipped = rd.parameters(method), rd.skipped(method)
     try:
         params = calibrate(method, obs, schedule, design)
     except PlanError as e:
