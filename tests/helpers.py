@@ -124,7 +124,7 @@ def grid_job(run_dir):
 def images(run_dir):
     """{(capture, camera): image} of every render below run_dir."""
     renders = os.path.join(run_dir, "renders")
-    return {(cap, fn[:-4]): bh.read_exr(os.path.join(renders, cap, fn))
+    return {(cap, fn[:-4]): read_exr(os.path.join(renders, cap, fn))
             for cap in sorted(os.listdir(renders)) for fn in sorted(os.listdir(os.path.join(renders, cap)))}
 
 
