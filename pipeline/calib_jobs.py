@@ -16,14 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import UsageError
+from common.io import read_json, write_json
+from common.rundir import RunDir
 from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAND_STEM_MM, WandWave, lframe,
                                      lframe_shapes, lframe_stem_mm, lframe_strays, wand_shapes, wand_wave,
                                      world_from_base)
 from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 
-from common.io import read_json, write_json
-from common.rundir import RunDir
 from .render import run_job
 from .truth_export import write_cameras
 

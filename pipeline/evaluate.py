@@ -19,12 +19,11 @@ import numpy as np
 
 from calibration.api import evaluate
 from calibration.validation import geometry_from_parameters, truth_pose_errors
+from common.io import read_json, write_json
+from common.rundir import RunDir
 from reconstruction.camera import Camera, load_cameras
 from rig.design import load_run_design
 from rig.lens import PolynomialLens, image_grid
-
-from common.io import read_json, write_json
-from common.rundir import RunDir
 
 
 def _true_lens(d: dict, cam: Camera):

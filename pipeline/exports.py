@@ -21,10 +21,9 @@ import ezc3d
 import numpy as np
 
 from common.atomic import atomic_path, write_text_atomic
-from reconstruction.camera import Camera
-
 from common.io import read_json
 from common.rundir import RunDir
+from reconstruction.camera import Camera
 
 
 def reconstructed_trajectories(run: Path, capture_ids: list[str]) -> tuple[list[str], list[str], np.ndarray]:

@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from common.atomic import write_text_atomic
+from common.io import read_json
+from common.rundir import RunDir
 from reconstruction.camera import load_cameras
 from reconstruction.exr import ExrError, read_render
 from rig.design import load_run_design
 from rig.kinematics import UnreachablePose
 
-from common.io import read_json
-from common.rundir import RunDir
 from .paper_table import TABLE1
 from .stage_reconstruct import sensor_and_blobs
 from .tables import markdown_grid, parameters_table, table1_comparison

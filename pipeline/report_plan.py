@@ -14,10 +14,9 @@ import numpy as np
 
 from calibration.experiment import DEFAULT_LIMITS, QUANTITIES, SE_FRACTION, UNITS, Setup, expand_targets, predict
 from calibration.validation import geometry_from_parameters, joint_pose_errors
-from rig.design import load_run_design
-
 from common.io import read_json, write_json
 from common.rundir import RunDir
+from rig.design import load_run_design
 
 
 def prediction(run: Path) -> dict:

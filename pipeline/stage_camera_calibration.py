@@ -23,20 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
+from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report, nominal_intrinsics,
+                            wand_uv)
 from common.errors import MissingFileError, UsageError
+from common.io import write_json
+from common.rundir import RunDir
 from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import Camera, save_cameras
 from reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import apply_masks, static_masks
 from reconstruction.sensor import frame_rng
-from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
-                                             nominal_intrinsics, wand_uv)
 from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
 from rig.design import load_run_design
 
-from common.io import write_json
-from common.rundir import RunDir
 from .workers import map_in_workers
 
 _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")

@@ -10,13 +10,12 @@ import argparse
 from pathlib import Path
 
 from calibration.api import calibrate
-from calibration.plan import PlanError
 from calibration.observations import load_exact_markers, load_reconstruction
+from calibration.plan import PlanError
 from common.errors import MissingFileError, UsageError
-from rig.design import load_run_design
-
 from common.io import read_json, write_json
 from common.rundir import RunDir
+from rig.design import load_run_design
 
 
 def reconstruction_cameras(run: Path) -> str:

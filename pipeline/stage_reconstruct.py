@@ -16,21 +16,21 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import MissingFileError, UsageError
+from common.io import read_json, write_json
+from common.rundir import RunDir
 from reconstruction.blobs import BlobConfig, detect_blobs
 from reconstruction.camera import load_cameras
 from reconstruction.capture import CaptureResult, ReconConfig, reconstruct_capture, sensor_and_blobs
-from reconstruction.labelling import LabelConfig
 from reconstruction.exr import ExrError, read_render
+from reconstruction.labelling import LabelConfig
 from reconstruction.masks import build_masks, load_masks, save_masks
-from reconstruction.sensor import SensorModel, frame_rng
 from reconstruction.occlusion import Solid
+from reconstruction.sensor import SensorModel, frame_rng
 from reconstruction.trials import labelled_frames, save_npz
 from rig.bodies import body_transforms, shapes
 from rig.design import MASK_CAPTURE, load_run_design
 from rig.kinematics import forward
 
-from common.io import read_json, write_json
-from common.rundir import RunDir
 from .workers import map_in_workers
 
 

@@ -8,11 +8,11 @@ from pathlib import Path
 
 from common.atomic import write_text_atomic
 from common.errors import UsageError
+from common.io import write_json
+from common.rundir import RunDir
 from rig.design import Design, design_files
 from rig.scene import Scene, load_scene
 
-from common.io import write_json
-from common.rundir import RunDir
 from .jobs import Lab, render_job
 from .render import run_job
 from .truth_export import write_truth

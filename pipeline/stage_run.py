@@ -16,11 +16,10 @@ import time
 from pathlib import Path
 
 from common.atomic import write_text_atomic
-
 from common.errors import MissingFileError
-
 from common.io import read_json, write_json
 from common.rundir import RunDir
+
 from .paper_table import TABLE1
 from .tables import format_grid, table1_comparison
 

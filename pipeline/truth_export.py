@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from common.io import read_json, write_json
+from common.rundir import RunDir
 from rig.calibration_objects import world_from_base
 from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 from rig.truth import truth_parameters
 
-from common.io import read_json, write_json
-from common.rundir import RunDir
 from .jobs import Lab
 
 
