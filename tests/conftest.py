@@ -24,7 +24,9 @@ def rendered_run(tmp_path_factory) -> Path:
     return run
 
 
-FAST_TIMEOUT_S = 300   # a test that neither renders nor starts Blender: seconds on a quiet machine
+# a test that neither renders nor starts Blender: seconds on a quiet machine, but a module
+# fixture (a synthetic wand calibration, an ML fit) took > 300 s at load 18 on 2 cores
+FAST_TIMEOUT_S = 900
 
 
 def pytest_collection_modifyitems(config, items):
