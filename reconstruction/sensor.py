@@ -29,7 +29,10 @@ def frame_rng(seed: int, *ids: str) -> np.random.Generator:
 
 @dataclass
 class SensorModel:
-    """The scene's [sensor] section.
+    """The sensor model of the scene's [sensor] section.  rig/scene.py's Sensor owns
+    the section (keys, defaults, ranges, one-line errors naming the file); this
+    model is built from it (reconstruction.capture.sensor_and_blobs), its checks
+    guard direct construction only, and tests/test_scene.py keeps the defaults equal.
 
     frames: frames per static capture; rate_hz: frame rate (Hz);
     electrons_per_unit: mean electrons per pixel per frame at radiance 1.0;

@@ -148,3 +148,22 @@ def test_job_default_samples_is_the_scenes():
     from blender.job import DEFAULT_SAMPLES
     from rig.scene import Render
     assert DEFAULT_SAMPLES == {f.name: f.default for f in dataclasses.fields(Render)}["samples"] == 32
+
+
+def test_sensor_and_blobs_sections_match_the_models_they_build():
+    """[sensor] and [blobs] are owned by rig/scene.py (keys, defaults, ranges, one-line
+    errors); reconstruction's SensorModel and BlobConfig are built from them
+    (reconstruction.capture.sensor_and_blobs) and may add non-scene parameters
+    (BlobConfig's saturation_level, weight_floor, support_floor) but not disagree:
+    every scene key is a model field with the same default."""
+    import dataclasses
+
+    from reconstruction.blobs import BlobConfig
+    from reconstruction.sensor import SensorModel
+    from rig.scene import Blobs, Sensor
+
+    def defaults(cls):
+        return {f.name: f.default for f in dataclasses.fields(cls)}
+    for section, model in ((Sensor, SensorModel), (Blobs, BlobConfig)):
+        scene, built = defaults(section), defaults(model)
+        assert {k: built.get(k) for k in scene} == scene, (section.__name__, model.__name__)
