@@ -192,7 +192,7 @@ def write_parts(job_path: Path, job: dict, parts: int | None = None) -> list[Pat
     """Write ``job`` to ``job_path`` (the whole job, for the record) and its parts
     (split_job) beside it as ``<name>.part<k>of<n>.json`` (``<name>.blend.json``
     for the blend file); returns the files to render (the job itself when one part)."""
-    from .fileio import write_json
+    from common.io import write_json
     pieces = split_job(job, render_processes() if parts is None else parts)
     write_json(job_path, job)
     if len(pieces) == 1:

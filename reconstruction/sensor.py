@@ -11,11 +11,12 @@ electrons (e); output in fractions of full scale.
 """
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass, fields
 from typing import Iterator
 
 import numpy as np
+
+from common.rng import stable_rng
 
 __all__ = ["SensorModel", "frame_rng"]
 
@@ -23,12 +24,15 @@ __all__ = ["SensorModel", "frame_rng"]
 def frame_rng(seed: int, *ids: str) -> np.random.Generator:
     """A reproducible Generator from an integer seed and stable string ids
     (e.g. capture and camera names; zlib.crc32, independent of PYTHONHASHSEED)."""
-    return np.random.default_rng([int(seed) & 0xFFFFFFFF] + [zlib.crc32(s.encode()) for s in ids])
+    return stable_rng(int(seed) & 0xFFFFFFFF, *ids)
 
 
 @dataclass
 class SensorModel:
-    """The scene's [sensor] section.
+    """The sensor model of the scene's [sensor] section.  rig/scene.py's Sensor owns
+    the section (keys, defaults, ranges, one-line errors naming the file); this
+    model is built from it (reconstruction.capture.sensor_and_blobs), its checks
+    guard direct construction only, and tests/test_scene.py keeps the defaults equal.
 
     frames: frames per static capture; rate_hz: frame rate (Hz);
     electrons_per_unit: mean electrons per pixel per frame at radiance 1.0;

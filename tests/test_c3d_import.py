@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.c3d_import import import_c3d
 from pipeline.cli import main
-from pipeline.fileio import read_json
+from common.io import read_json
 from reconstruction.trials import TrialConfig
 from rig.bodies import body_transforms
 from rig.design import Design, design_files
@@ -120,7 +120,7 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     4.5 over ~30 parameters, a 4.5-sigma excursion has probability ~2e-4 in 30 Gaussian draws, and
     RMS 0.6-1.5; a units, label or frame mix-up moves parameters by tens of SEs)."""
     from pipeline.evaluate import normalised_errors
-    from pipeline.stage_calibrate import calibrate_run
+    from pipeline.stage_kinematic_calibration import calibrate_run
     from rig.truth import truth_parameters
 
     _, design, built, _ = lab

@@ -1,4 +1,4 @@
-"""Camera calibration from a wand wave and an L-frame (reconstruction/wand_calibration.py).
+"""Camera calibration from a wand wave and an L-frame (cameracal/wand.py).
 
 Synthetic tests project the scene's wand wave and L-frame through "true" cameras
 whose intrinsics differ from the nominal lens (focal ~1 %, principal point ~4 px,
@@ -17,7 +17,7 @@ import pytest
 
 from pipeline.jobs import nominal_camera
 from reconstruction.camera import Camera, load_cameras
-from reconstruction.wand_calibration import (CalibrationError, calibrate_cameras, nominal_intrinsics,
+from cameracal.wand import (CalibrationError, calibrate_cameras, nominal_intrinsics,
                                              wand_lengths)
 from rig.calibration_objects import lframe, wand_wave
 from rig.scene import load_scene
@@ -103,7 +103,7 @@ def test_noise_free_is_exact(scene):
     """Without noise the chain recovers the true cameras: any error left is a bug, not statistics."""
     cal, truth, held = run_synthetic(scene, 100, 0.0)
     dC, dA, dF = errors(cal.cameras, truth)
-    assert cal.report["bundle"]["rms_px"] < 1e-4
+    assert cal.report.bundle.rms_px < 1e-4
     assert dC.max() < 0.05 and dA.max() < 0.002 and dF.max() < 0.001, (dC, dA, dF)
     k = np.array([[c.dist[0], c.dist[1]] for c in cal.cameras]) - np.array([[c.dist[0], c.dist[1]] for c in truth])
     assert np.abs(k).max() < 1e-4
@@ -122,7 +122,7 @@ def test_noisy_calibration_accuracy(scene, noisy):
     3D lengths, is checked on held-out frames to 0.05 mm."""
     cal, truth, held = noisy
     dC, dA, dF = errors(cal.cameras, truth)
-    rep = cal.report
+    rep = cal.report.to_json()
     assert rep["bundle"]["rms_px"] < 0.05                   # ~ sqrt(2) x 0.03 px
     for p in rep["cameras"]:
         # the wave fills the images, so a camera sees ~60 % of the 270 bundle frames
@@ -176,7 +176,7 @@ def test_few_frames_warning(scene):
         uv[1, seen[15:]] = np.nan
         kept.extend(f for f in seen[:15] if f % 10 != 9)       # every 10th frame is held out
     cal, _, _ = run_synthetic(scene, 60, NOISE_PX, uv_edit=few)
-    assert any(f"'cam2' sees only {len(kept)} wand frames" in w for w in cal.report["warnings"]), cal.report["warnings"]
+    assert any(f"'cam2' sees only {len(kept)} wand frames" in w for w in cal.report.warnings), cal.report.warnings
 
 
 # ------------------------------------------------------------------ rendered, through bpy
@@ -193,7 +193,7 @@ def rendered_calibration(tmp_path_factory):
     """The real scene with STRAYS stray markers in the L-frame capture: wand wave
     (RENDER_FRAMES frames), L-frame and the manipulator's masking capture, through bpy."""
     from pipeline.calib_jobs import render_calibration
-    from tests.conftest import prs_mocap
+    from tests.helpers import prs_mocap
 
     base = tmp_path_factory.mktemp("calib")
     scene_path = base / "strays.toml"
@@ -219,6 +219,7 @@ def _analysis_copy(src: Path, dst: Path, with_truth_cameras: bool = False) -> Pa
     return dst
 
 
+@pytest.mark.render
 def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     """Render the real scene's wand wave (RENDER_FRAMES frames at its [wand] samples) and
     L-frame (with STRAYS stray markers), calibrate through `prs-mocap calibrate-cameras`
@@ -243,7 +244,7 @@ def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     assert [c.name for c in est] == [c.name for c in truth]
     dC, dA, dF = errors(est, truth)
     print(f"render {render_s:.0f} s; centre {dC.max():.3f} mm, angle {dA.max():.4f} deg, focal {dF.max():.4f} %")
-    from pipeline.fileio import read_json
+    from common.io import read_json
     rep = read_json(run / "cameras" / "report.json")
     assert rep["bundle"]["rms_px"] < 0.1
     assert dC.max() < 1.5, dC
@@ -257,6 +258,7 @@ def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     assert rep["lframe"]["points_reconstructed"] >= len(lframe(load_scene(run / "scene.toml")).labels) + STRAYS // 2
 
 
+@pytest.mark.render
 def test_rendered_lframe_strays_identified(rendered_calibration):
     """Triangulate the rendered L-frame capture (STRAYS stray markers) with the truth
     cameras: the strays are reconstructed as points, and identification picks the
@@ -266,7 +268,7 @@ def test_rendered_lframe_strays_identified(rendered_calibration):
     from reconstruction.blobs import detect_blobs
     from reconstruction.capture import link_blobs
     from reconstruction.exr import read_render
-    from reconstruction.lframe import identify_markers, triangulate_lframe
+    from cameracal.lframe import identify_markers, triangulate_lframe
     from reconstruction.sensor import frame_rng
 
     run, _ = rendered_calibration
@@ -298,11 +300,12 @@ def json_load(path: Path):
     return json.loads(Path(path).read_text())
 
 
+@pytest.mark.render
 def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration, tmp_path):
     """calibrate-cameras alone, and reconstruct (which makes the manipulator's masks,
     RUN/reconstruction/masks.json) then calibrate-cameras: identical estimated.json
     and report.json.  The calibration session masks its own static blobs."""
-    from tests.conftest import prs_mocap
+    from tests.helpers import prs_mocap
 
     src, _ = rendered_calibration
     a = _analysis_copy(src, tmp_path / "a")
@@ -334,13 +337,14 @@ def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration,
     print("static masks per camera:", rep["wand"]["static_masks"])
 
 
+@pytest.mark.render
 def test_damaged_calibration_images_drop_views_with_warnings(rendered_calibration, tmp_path):
     """A truncated wand image, a wand frame folder with one camera missing and an
     L-frame capture with one camera missing: calibrate-cameras warns, naming each
     file, drops those views and still calibrates (the cameras within the rendered
     test's bounds)."""
-    from pipeline.fileio import read_json
-    from tests.conftest import prs_mocap
+    from common.io import read_json
+    from tests.helpers import prs_mocap
 
     src, _ = rendered_calibration
     run = tmp_path / "run"

@@ -1,14 +1,12 @@
 """Pieces of the probe render (blender/render.py) and of the EXR writer
 (blender/exrmeta.py) that need no Cycles: the writer against OpenEXR's reader,
 the rectangle cover of a mask, the probe plan's pixel selection."""
-import os
-import sys
 
 import numpy as np
 import OpenEXR
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "blender"))
-import exrmeta  # noqa: E402
+from blender import exrmeta
+from tests.helpers import blender_module
 
 
 def test_write_rgb_reads_back_exactly(tmp_path):
@@ -27,7 +25,7 @@ def test_write_rgb_reads_back_exactly(tmp_path):
 
 
 def test_cover_rects_and_probe_plan():
-    import render                                   # needs bpy (the venv's module)
+    render = blender_module("render")               # needs bpy (the venv's module)
     rng = np.random.default_rng(5)
     mask = np.zeros((120, 200), bool)
     for _ in range(12):

@@ -23,20 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
+from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report, nominal_intrinsics,
+                            wand_uv)
 from common.errors import MissingFileError, UsageError
+from common.io import write_json
+from common.rundir import RunDir
 from reconstruction.blobs import Blobs, detect_blobs
 from reconstruction.camera import Camera, save_cameras
-from reconstruction.capture import link_blobs
+from reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs
 from reconstruction.exr import ExrError, read_render
 from reconstruction.masks import apply_masks, static_masks
 from reconstruction.sensor import frame_rng
-from reconstruction.wand_calibration import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
-                                             nominal_intrinsics, wand_uv)
 from rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
 from rig.design import load_run_design
 
-from .fileio import write_json
-from .stage_reconstruct import sensor_and_blobs
 from .workers import map_in_workers
 
 _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
@@ -44,7 +44,7 @@ _WAND_RE = re.compile(rf"^{WAND_CAPTURE}\.(\d+)$")
 
 def wand_captures(run: Path) -> list[str]:
     """The rendered wand frames wand.<k>, in k order."""
-    d = run / "renders"
+    d = RunDir(run).renders
     ks = sorted(int(m.group(1)) for p in d.iterdir()
                 if p.is_dir() and (m := _WAND_RE.match(p.name)) and any(p.glob("*.exr"))) if d.is_dir() else []
     return [f"{WAND_CAPTURE}.{k}" for k in ks]
@@ -95,6 +95,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     if nominal is None:
         nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     sensor, bcfg = sensor_and_blobs(scene)
+    static = ReconConfig()     # the L-frame is a static capture: linked as reconstruction links one
     floor = bcfg.frame_floor()
     ids = wand_captures(run)
     if not ids:
@@ -115,7 +116,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     log(f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
         + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names)))
     lf_pts = None
-    if (run / "renders" / LFRAME_CAPTURE).is_dir():
+    if RunDir(run).render_dir(LFRAME_CAPTURE).is_dir():
         lf_pts = []
         for cam in names:
             try:
@@ -129,18 +130,19 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
             for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
                 b = apply_masks(detect_blobs(fr, bcfg, candidates=pix), cam, masks)
                 fb.append(b.select(b.valid))
-            xy, _, _ = link_blobs(fb, 1.0, 0.5)
+            xy, _, _ = link_blobs(fb, static.link_px, static.min_presence)
             with np.errstate(invalid="ignore"):
                 lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
     else:
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
     # the world frame is the L-frame's: its markers' known coordinates are in its own frame
     cal = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).local if lf_pts else None, cfg)
-    cal.report["wand"]["captures"] = ids
-    cal.report["wand"]["static_masks"] = {cam: int(len(m.radii)) for cam, m in masks.items()}
-    save_cameras(run / "cameras" / "estimated.json", cal.cameras)
-    write_json(run / "cameras" / "report.json", cal.report)
-    log(format_report(cal.report))
+    cal.report.wand.captures = ids
+    cal.report.wand.static_masks = {cam: int(len(m.radii)) for cam, m in masks.items()}
+    save_cameras(RunDir(run).estimated_cameras, cal.cameras)
+    report = cal.report.to_json()
+    write_json(RunDir(run).camera_report, report)
+    log(format_report(report))
     return cal
 
 

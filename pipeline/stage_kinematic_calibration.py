@@ -10,17 +10,17 @@ import argparse
 from pathlib import Path
 
 from calibration.api import calibrate
-from calibration.plan import PlanError
 from calibration.observations import load_exact_markers, load_reconstruction
+from calibration.plan import PlanError
 from common.errors import MissingFileError, UsageError
+from common.io import read_json, write_json
+from common.rundir import RunDir
 from rig.design import load_run_design
-
-from .fileio import read_json, write_json
 
 
 def reconstruction_cameras(run: Path) -> str:
     """Which cameras RUN/reconstruction was made with ('estimated' or 'truth'), from its stamp."""
-    stamp = run / "reconstruction" / "cameras_used.json"
+    stamp = RunDir(run).cameras_used
     if not stamp.exists():
         raise MissingFileError(f"{stamp}: not found (run `prs-mocap reconstruct {run}` first)")
     return str(read_json(stamp, "reconstruction camera stamp").get("cameras"))
@@ -32,11 +32,12 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
     Reconstructions made with other cameras than ``cameras`` are refused: the
     truth cameras only behind an explicit ``cameras="truth"``."""
     design = load_run_design(run)
+    rd = RunDir(run)
     ids = [c.id for c in design.captures]
     inputs = {"markers": markers}
     if markers == "reconstructed":
-        src = run / "reconstruction"
-        files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
+        src = rd.reconstruction
+        files = [p for p in map(rd.reconstructed, ids) if p.exists()]
         if not files:
             raise MissingFileError(f"{src}: no reconstructed captures (run `prs-mocap reconstruct {run}` first)")
         used = reconstruction_cameras(run)
@@ -46,17 +47,15 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
         inputs["cameras"] = used
         obs = load_reconstruction(files)
     elif markers == "truth":
-        src = run / "truth" / "markers"
-        files = [src / f"{i}.json" for i in ids if (src / f"{i}.json").exists()]
+        files = [p for p in map(rd.truth_markers, ids) if p.exists()]
         if not files:
-            raise MissingFileError(f"{src}: no truth markers (run `prs-mocap render --truth-only` first)")
+            raise MissingFileError(f"{rd.truth_markers_dir}: no truth markers (run `prs-mocap render --truth-only` first)")
         obs = load_exact_markers(files)
     else:
         raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in design.captures if c.id in seen]
-    out = run / "results" / f"parameters_{method}.json"
-    skipped = run / "results" / f"skipped_{method}.json"
+    out, skipped = rd.parameters(method), rd.skipped(method)
     try:
         params = calibrate(method, obs, schedule, design)
     except PlanError as e:

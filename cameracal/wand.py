@@ -16,7 +16,7 @@ distortion) and know nothing of their poses.
    of inlier frames a pair shares; the root camera is the gauge.
 4. Global labelling per frame (epipolar consistency with the cameras labelled
    before), wand poses by triangulation (centre + direction).
-5. Bundle adjustment (reconstruction/bundle.py) over fx, fy, cx, cy, k1, k2 and
+5. Bundle adjustment (cameracal/bundle.py) over fx, fy, cx, cy, k1, k2 and
    extrinsics of every camera and all wand poses with the length fixed; robust
    loss, outlier rejection and relabelling, then a final pass.
 6. L-frame: its markers are triangulated with the calibrated cameras, identified
@@ -40,12 +40,15 @@ import cv2
 import numpy as np
 
 from common.errors import MocapError
+from common.geometry import skew
 
-from .blobs import Blobs
+from reconstruction.blobs import Blobs
+from reconstruction.camera import Camera
+from reconstruction.triangulation import refine_points, triangulate_dlt
+
 from .bundle import BundleResult, StaticObs, WandObs, bundle_adjust
-from .camera import Camera
 from .lframe import LFrameError, fit_lframe, identify_markers, triangulate_lframe
-from .triangulation import refine_points, triangulate_dlt
+from .report import BundleReport, CameraCalibrationReport, LFrameReport, WandReport
 
 __all__ = ["CalibrationError", "WandCalConfig", "WandCalibration", "wand_uv", "nominal_intrinsics",
            "label_frames", "calibrate_wand", "calibrate_cameras", "check_converged", "wand_lengths",
@@ -89,7 +92,7 @@ class WandCalConfig:
 @dataclass
 class WandCalibration:
     cameras: list[Camera]
-    report: dict
+    report: CameraCalibrationReport
     uv: np.ndarray = field(repr=False, default=None)          # (C, F, 2, 2) labelled observations used
     centres: np.ndarray = field(repr=False, default=None)     # (F, 3) wand centres (final frame), NaN = unused
     directions: np.ndarray = field(repr=False, default=None)
@@ -129,10 +132,6 @@ def _norm_pts(cam: Camera, uv: np.ndarray) -> np.ndarray:
     return out.reshape(shp)
 
 
-def _skew(t):
-    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
 def _sampson(E: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Sampson distance^2 of normalised points a (n,2) in view 1, b (n,2) in view 2 (b^T E a = 0)."""
     ah = np.hstack([a, np.ones((len(a), 1))])
@@ -161,7 +160,7 @@ def label_frames(cameras: list[Camera], uv: np.ndarray, order: list[int] | None 
         for j in range(C):
             if i != j:
                 R, t = _relative(cameras[i], cameras[j])
-                E[i, j] = _skew(t / max(np.linalg.norm(t), 1e-12)) @ R
+                E[i, j] = skew(t / max(np.linalg.norm(t), 1e-12)) @ R
     out = uv.copy()
     seen = np.all(np.isfinite(uv), axis=(2, 3))
     done = np.zeros((C, F), bool)
@@ -305,7 +304,10 @@ def _pair(ci: Camera, cj: Camera, xi: np.ndarray, xj: np.ndarray, L: float, cfg:
     return _Edge(-1, -1, R, t.ravel() * s, int(both.sum()))
 
 
-def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalConfig):
+def _calibration_pairs(nominal: list[Camera], uv: np.ndarray, L: float,
+                       cfg: WandCalConfig) -> dict[tuple[int, int], _Edge]:
+    """Every camera pair sharing at least min_pair_frames wand frames, with its
+    relative pose from the essential matrix (scaled by the wand length L, mm)."""
     C = len(nominal)
     seen = np.all(np.isfinite(uv), axis=(2, 3))            # (C, F)
     xn = np.stack([_norm_pts(nominal[c], uv[c]) for c in range(C)])
@@ -319,29 +321,56 @@ def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalCon
             if e is not None:
                 e.i, e.j = i, j
                 edges[i, j] = e
-    # maximum spanning tree (Prim), root = the camera with the largest total edge weight
+    return edges
+
+
+def _spanning_tree(C: int, edges: dict[tuple[int, int], _Edge]) -> tuple[int, list[_Edge]]:
+    """Maximum spanning tree of the pair graph (Prim, weight = shared frames), rooted
+    at the camera with the largest total edge weight: (root, edges in the order
+    they reach a new camera)."""
     tot = np.zeros(C)
     for (i, j), e in edges.items():
         tot[i] += e.weight
         tot[j] += e.weight
     root = int(np.argmax(tot))
-    R = {root: np.eye(3)}
-    t = {root: np.zeros(3)}
-    order = [root]
+    reached = {root}
+    tree = []
     while True:
         best = None
         for (i, j), e in edges.items():
-            if (i in R) != (j in R) and (best is None or e.weight > best.weight):
+            if (i in reached) != (j in reached) and (best is None or e.weight > best.weight):
                 best = e
         if best is None:
             break
-        if best.i in R:   # X_j = R_ij X_i + t_ij
-            a, b, Rr, tr = best.i, best.j, best.R, best.t
+        reached.add(best.j if best.i in reached else best.i)
+        tree.append(best)
+    return root, tree
+
+
+def _chain_poses(root: int, tree: list[_Edge]) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], list[int]]:
+    """Camera poses in the root camera's frame, composed along the tree's edges
+    (X_j = R_ij X_i + t_ij): R, t by camera index and the order they were reached."""
+    R = {root: np.eye(3)}
+    t = {root: np.zeros(3)}
+    order = [root]
+    for e in tree:
+        if e.i in R:
+            a, b, Rr, tr = e.i, e.j, e.R, e.t
         else:
-            a, b, Rr, tr = best.j, best.i, best.R.T, -best.R.T @ best.t
+            a, b, Rr, tr = e.j, e.i, e.R.T, -e.R.T @ e.t
         R[b] = Rr @ R[a]
         t[b] = Rr @ t[a] + tr
         order.append(b)
+    return R, t, order
+
+
+def _initialise(nominal: list[Camera], uv: np.ndarray, L: float, cfg: WandCalConfig):
+    """Initial cameras: pairs -> maximum spanning tree -> chained poses (the root
+    camera's frame, wand-length scale); names the cameras the tree cannot reach."""
+    C = len(nominal)
+    edges = _calibration_pairs(nominal, uv, L, cfg)
+    root, tree = _spanning_tree(C, edges)
+    R, t, order = _chain_poses(root, tree)
     missing = [nominal[c].name for c in range(C) if c not in R]
     if missing:
         raise CalibrationError(f"camera(s) {', '.join(repr(m) for m in missing)} share fewer than "
@@ -471,7 +500,7 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
         uvl, nsw = _swap_by_projection(cams, uvl, use, X)
         bad = worst > gate
         stats = {"iteration": it + 1, "gate_px": gate, "dropped": int(bad.sum()), "swapped": nsw,
-                 "rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "nfev": res.nfev}
+                 "rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "nfev": res.nfev}   # of res: the last bundle
         if not np.any(bad) and nsw == 0:
             break
         use[ob_c[bad], ob_f[bad]] = False
@@ -490,17 +519,16 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     used[use] = uvl[use]
     lengths = wand_lengths(cams, used, labelled=True)
     dl = lengths[np.isfinite(lengths)] - length_mm
-    report = {
-        "cameras": per,
-        "wand": {"length_mm": length_mm, "frames": int(F), "frames_used": int((use.sum(0) >= 2).sum()),
-                 "length_error_mean_mm": float(dl.mean()) if dl.size else None,
-                 "length_error_rms_mm": float(np.sqrt((dl ** 2).mean())) if dl.size else None,
-                 "smallest_principal_spread_mm": spread},
-        "bundle": {"rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())), "observations": int(len(obs)),
-                   "root_camera": nominal[root].name, **stats},
-        "spanning_tree": [nominal[c].name for c in order],
-        "warnings": warnings,
-    }
+    report = CameraCalibrationReport(
+        cameras=per,
+        wand=WandReport(length_mm=length_mm, frames=int(F), frames_used=int((use.sum(0) >= 2).sum()),
+                        length_error_mean_mm=float(dl.mean()) if dl.size else None,
+                        length_error_rms_mm=float(np.sqrt((dl ** 2).mean())) if dl.size else None,
+                        smallest_principal_spread_mm=spread),
+        bundle=BundleReport(observations=int(len(obs)), root_camera=nominal[root].name, **stats),
+        spanning_tree=[nominal[c].name for c in order],
+        warnings=warnings,
+    )
     centres = np.full((F, 3), np.nan)
     dirs = np.full((F, 3), np.nan)
     centres[fidx], dirs[fidx] = res.centres, res.directions
@@ -524,20 +552,20 @@ def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     train[:, held] = np.nan
     cal = calibrate_wand(nominal, train, length_mm, cfg)
     if lframe_pts is None:
-        cal.report["lframe"] = None
+        cal.report.lframe = None
         cal.warnings.append("no L-frame: cameras are in the frame of the root camera")
     else:
         _apply_lframe(cal, nominal, lframe_pts, np.asarray(lframe_world, float), length_mm, cfg)
-    cal.report["wand"]["held_out"] = held_out_lengths(cal.cameras, uv[:, held], length_mm)
-    check_converged(cal.report, nominal, cfg)
+    cal.report.wand.held_out = held_out_lengths(cal.cameras, uv[:, held], length_mm)
+    check_converged(cal.report.cameras, nominal, cfg)
     return cal
 
 
-def check_converged(report: dict, nominal: list[Camera], cfg: WandCalConfig) -> None:
+def check_converged(per_camera: list[dict], nominal: list[Camera], cfg: WandCalConfig) -> None:
     """Raise CalibrationError naming the first camera the bundle adjustment did not
     bring to a plausible solution: wand reprojection RMS far above the other cameras',
     or intrinsics far from the nominal lens (a start too far off, a wrong lens)."""
-    per = [p for p in report["cameras"] if p["frames"]]
+    per = [p for p in per_camera if p["frames"]]
     med = float(np.median([p["image_rms_px"] for p in per])) if per else 0.0
     nom = {c.name: c for c in nominal}
     for p in per:
@@ -595,24 +623,23 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
         fidx = np.flatnonzero(np.all(np.isfinite(cal.centres), axis=1))
         uvf = cal.uv[:, fidx]
         obs = _obs(uvf, np.all(np.isfinite(uvf), axis=(2, 3)))
-        sigma_wand = cal.report["bundle"]["rms_px"] / np.sqrt(2.0)
+        sigma_wand = cal.report.bundle.rms_px / np.sqrt(2.0)
         weight = float(sigma_wand / cfg.lframe_sigma_px)
         static = StaticObs(world, cam_i, mk_i, luv, cv2.Rodrigues(Ro)[0].ravel(), to, weight)
-        root = [c.name for c in nominal].index(cal.report["bundle"]["root_camera"])
+        root = [c.name for c in nominal].index(cal.report.bundle.root_camera)
         res = bundle_adjust(cal.cameras, obs, cal.centres[fidx], cal.directions[fidx], length_mm, fixed=root,
                             f_scale_px=cfg.f_scale_px, max_nfev=cfg.max_nfev, static=static,
                             fix_k2=cfg.radial_terms < 2)
         Ro, to = res.static_R, res.static_t
         cal.cameras = res.cameras
         cal.centres[fidx], cal.directions[fidx] = res.centres, res.directions
-        cal.report["cameras"] = _per_camera(res.cameras, obs, res.residuals, _wand_markers(res, length_mm),
+        cal.report.cameras = _per_camera(res.cameras, obs, res.residuals, _wand_markers(res, length_mm),
                                             np.ones(len(obs), bool),
                                             len(nominal))
-        cal.report["bundle"]["with_lframe"] = {
+        cal.report.bundle.with_lframe = joint = {
             "observations": int(len(cam_i)), "weight": weight, "nfev": res.nfev,
             "wand_rms_px": float(np.sqrt((res.residuals ** 2).sum(1).mean())),
             "lframe_rms_px": float(np.sqrt((res.static_residuals ** 2).sum(1).mean())) if len(cam_i) else None}
-        joint = cal.report["bundle"]["with_lframe"]
     # world = Ro^T (gauge - to)
     R, t = Ro.T, -Ro.T @ to
     cal.cameras = transform_cameras(cal.cameras, R, t)
@@ -621,14 +648,15 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
     Xw, _ = triangulate_lframe(cal.cameras, pts)
     idx, _ = identify_markers(Xw, world)
     resid = world - Xw[idx]
-    cal.report["lframe"] = {"markers": int(len(world)), "points_reconstructed": int(len(X)),
-                            "scale": fit.scale, "scale_error_percent": 100 * (fit.scale - 1),
-                            "rms_mm": float(np.sqrt((resid ** 2).sum(1).mean())),
-                            "residuals_mm": resid.tolist(), "in_bundle": joint is not None}
+    cal.report.lframe = LFrameReport(markers=int(len(world)), points_reconstructed=int(len(X)), scale=fit.scale,
+                                     scale_error_percent=100 * (fit.scale - 1),
+                                     rms_mm=float(np.sqrt((resid ** 2).sum(1).mean())),
+                                     residuals_mm=resid.tolist(), in_bundle=joint is not None)
 
 
 def format_report(report: dict) -> str:
-    """The Vicon-like calibration table."""
+    """The Vicon-like calibration table of a report (CameraCalibrationReport.to_json(),
+    the layout of RUN/cameras/report.json)."""
     lines = [f"{'camera':<10} {'frames':>6} {'image px':>9} {'world mm':>9} {'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8} {'k1':>8}"]
     for p in report["cameras"]:
         if not p["frames"]:
