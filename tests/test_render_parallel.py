@@ -12,6 +12,8 @@ import pipeline.render as render
 from common.errors import RenderError
 from pipeline.stage_render import render as render_captures
 
+pytestmark = pytest.mark.render      # starts Blender children
+
 SCENE = "tests/data/mini.toml"
 
 
