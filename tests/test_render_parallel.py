@@ -44,15 +44,20 @@ def test_split_job_covers_every_capture_once():
     assert job == _job(7)                                            # the job itself is not changed
 
 
-@pytest.fixture(scope="module")
-def one_child(tmp_path_factory) -> dict[str, str]:
-    run = tmp_path_factory.mktemp("one") / "run"
+def _render_with(children: int, run: Path) -> None:
+    """Three captures x two cameras of SCENE into run, with that many Blender children."""
     auto = render.render_processes
-    render.render_processes = lambda: 1
+    render.render_processes = lambda: children
     try:
         render_captures(SCENE, run, captures="phase1.1,phase1.2,mask", cameras="cam1,cam2")
     finally:
         render.render_processes = auto
+
+
+@pytest.fixture(scope="module")
+def one_child(tmp_path_factory) -> dict[str, str]:
+    run = tmp_path_factory.mktemp("one") / "run"
+    _render_with(1, run)
     assert not list((run / "jobs").glob("*part*"))
     return _hashes(run)
 
@@ -61,12 +66,7 @@ def test_two_children_render_the_same_bytes(one_child, tmp_path):
     """Cycles seeds each image from (job seed, capture, camera) and a pixel's value
     does not depend on the thread count: the split must not change a byte."""
     run = tmp_path / "run"
-    auto = render.render_processes
-    render.render_processes = lambda: 2
-    try:
-        render_captures(SCENE, run, captures="phase1.1,phase1.2,mask", cameras="cam1,cam2")
-    finally:
-        render.render_processes = auto
+    _render_with(2, run)
     assert len(list((run / "jobs").glob("*.part*of2.json"))) == 2 and len(list((run / "jobs").glob("*.blend.json"))) == 1
     assert _hashes(run) == one_child and len(one_child) == 6
     assert (run / "scene.blend").exists()
