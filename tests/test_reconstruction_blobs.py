@@ -7,6 +7,7 @@ from reconstruction.blobs import SATURATED, SPLIT, BlobConfig, detect_blobs
 from reconstruction.camera import Camera
 from reconstruction.masks import build_mask
 from reconstruction.sensor import SensorModel, frame_rng
+from reconstruction.synthetic import render_markers
 from tests.helpers import disc_image
 
 CAM = Camera("c", 659, 493, [[1212, 0, 329], [0, 1212, 246], [0, 0, 1]])
