@@ -31,6 +31,7 @@ import collections
 import ctypes
 import json
 import os
+import queue
 import re
 import shutil
 import signal
@@ -213,7 +214,7 @@ def _launch(job_path: Path, blender: str | None) -> subprocess.Popen:
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
 
 
-def _pump(k: int, proc: subprocess.Popen, q: "queue.Queue") -> None:
+def _pump(k: int, proc: subprocess.Popen, q: queue.Queue) -> None:
     """Reader thread: the child's lines into the queue, then (k, None) at its end of output."""
     assert proc.stdout is not None
     try:
@@ -237,8 +238,6 @@ def run_jobs(job_paths: list[Path], blender: str | None = None,
     Raises RenderError if a child exits non-zero (the others are stopped, every
     child's partial files removed), RenderInterrupted (after stopping every child
     and removing their partial files) on SIGINT/SIGTERM."""
-    import queue
-
     pending = [Path(p) for p in job_paths]
     parallel = max(1, parallel or render_processes())
     q: queue.Queue = queue.Queue()
