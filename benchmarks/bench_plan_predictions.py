@@ -41,7 +41,8 @@ from calibration.precision import marker_covariances  # noqa: E402
 from calibration.validation import geometry_from_parameters, joint_pose_errors  # noqa: E402
 from rig.bodies import body_transforms  # noqa: E402
 from rig.as_built import as_built_geometry  # noqa: E402
-from rig.geometry import Geometry, design_geometry  # noqa: E402
+from rig.geometry import Geometry  # noqa: E402
+from pipeline.report_plan import quantity_errors  # noqa: E402
 from rig.kinematics import UnreachablePose, forward  # noqa: E402
 from rig.markers import marker_set  # noqa: E402
 from rig.scene import load_scene  # noqa: E402
@@ -55,15 +56,7 @@ GROUPS = {"A_1": ["A_1"], "A_2,3": ["A_2", "A_3"], "S": ["S_1", "S_2", "S_3"], "
 
 def achieved(params: dict, truth: dict, model_geom: Geometry, truth_geom: Geometry, grid: np.ndarray) -> dict:
     """Achieved error per quantity (mm, deg): distances, |l|, |r_p|, angles, pose RMS over the grid."""
-    e = evaluate(params, truth)
-    out = {}
-    for i in range(3):
-        out[f"A_{i + 1}"] = e["A_mm"][i]
-        out[f"S_{i + 1}"] = e["S_mm"][i]
-        out[f"l_{i + 1}"] = abs(e["l_mm"][i])
-        out[f"s_p_{i + 1}"] = e["s_p_deg"][i]
-        out[f"s_r_{i + 1}"] = e["s_r_deg"][i]
-    out["r_p"] = abs(e["r_p_mm"])
+    out = quantity_errors(evaluate(params, truth))
     # the prediction's grid is reachable by the design; a build (and so its model) may
     # not reach every one of its poses: those are left out, and counted
     reach = []

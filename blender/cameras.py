@@ -180,7 +180,6 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
     lensed = "lens" in cam
     dg = bpy.context.evaluated_depsgraph_get()
     near = cam_obj.data.clip_start / MM
-    camkey = (cam_name, repr(cam))
     rects = []
     for ob in scene.objects:
         if ob.type != "MESH" or ob.hide_render or not getattr(ob, "visible_camera", True):
@@ -189,7 +188,7 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
         mw = np.array(ev.matrix_world, dtype=np.float64)
         # a body that has not moved since this camera last saw it keeps its rectangle
         # (the camera ring, the base, the rails: most meshes of a wand or a Phase II pose)
-        key = (camkey, ob.name, ob.data.name)
+        key = (cam_name, ob.name, ob.data.name)     # cameras do not move within a job
         hit = _RECTS.get(key)
         if hit is not None and np.array_equal(hit[0], mw):
             if hit[1] == "straddles":

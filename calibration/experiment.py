@@ -186,7 +186,9 @@ def candidate_q(design: Geometry, n: int, tag: str, seed: int, max_draws: int = 
 
 def robust_geometries(scene: Scene, n: int = 4) -> tuple[Geometry, ...]:
     """n rigs drawn within the scene's [tolerances] (what a user knows of the build), seeded apart
-    from the scene's own draw; none when the tolerances are zero."""
+    from the scene's own draw; none when the tolerances are zero.  Planning only (`prs-mocap
+    plan SCENE`, before a lab exists): hypothetical builds from the tolerance specification,
+    never a run's truth; `prs-mocap analyse` does not reach it."""
     from rig.as_built import as_built_geometry
     t = scene.tolerances
     if not any(getattr(t, f.name) for f in dc.fields(t)):

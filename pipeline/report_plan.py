@@ -46,11 +46,9 @@ def _fit_se(params: dict) -> dict[str, float]:
     return out
 
 
-def _achieved(run: Path, ev: dict, params: dict, grid: np.ndarray) -> dict[str, float]:
-    e = ev.get("calibration", {}).get("ml", {}).get("errors")
-    truth_p = RunDir(run).truth_parameters
-    if not e or not truth_p.exists():
-        return {}
+def quantity_errors(e: dict) -> dict:
+    """The prediction's quantities (A_i, S_i, l_i, s_p_i, s_r_i, r_p: mm, deg) from the
+    evaluation's ML errors (calibration.api.evaluate): distances, |l|, |r_p|, angles."""
     out = {}
     for i in range(3):
         out[f"A_{i + 1}"] = e["A_mm"][i]
@@ -59,6 +57,15 @@ def _achieved(run: Path, ev: dict, params: dict, grid: np.ndarray) -> dict[str, 
         out[f"s_p_{i + 1}"] = e["s_p_deg"][i]
         out[f"s_r_{i + 1}"] = e["s_r_deg"][i]
     out["r_p"] = abs(e["r_p_mm"])
+    return out
+
+
+def _achieved(run: Path, ev: dict, params: dict, grid: np.ndarray) -> dict[str, float]:
+    e = ev.get("calibration", {}).get("ml", {}).get("errors")
+    truth_p = RunDir(run).truth_parameters
+    if not e or not truth_p.exists():
+        return {}
+    out = quantity_errors(e)
     limits = load_run_design(run).geometry
     pe = joint_pose_errors(geometry_from_parameters(params, limits),
                            geometry_from_parameters(read_json(truth_p, "truth parameters"), limits), grid)
