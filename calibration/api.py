@@ -15,6 +15,7 @@ from rig.design import Design
 from rig.scene import Scene
 from rig.schedules import Capture
 
+from .camera_term import CameraTerm
 from .geometric import geometric_estimates, geometric_parameters
 from .ml import calibrate_ml
 from .model import tangent_basis
@@ -39,13 +40,15 @@ def _jsonable(x):
 
 
 def calibrate(method: str, observations: Observations, schedule: list[Capture] | None,
-              design: Design | Scene) -> dict:
+              design: Design | Scene, camera_term: CameraTerm | None = None) -> dict:
     """Identify the parameters by ``method`` ('paper' | 'ml' | 'geometric').
 
     design: what the user knows (a Scene stands for its design part, for
     tests); schedule: the captures (commanded q); default: the design's plan.
     The 'ml' result carries a "validation" extra (nominal vs calibrated model
-    on the observed validation captures, if any).
+    on the observed validation captures, if any).  ``camera_term``: the cameras
+    the markers were triangulated with and their covariance; the ML's standard
+    errors then carry the cameras' uncertainty too (calibration/camera_term.py).
     """
     if method not in METHODS:
         raise UsageError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
@@ -61,7 +64,7 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
         out["details"] = {"method": "geometric"}
         return _jsonable(out)
     geom = design.geometry
-    res = calibrate_ml(observations, schedule, geom)
+    res = calibrate_ml(observations, schedule, geom, camera_term=camera_term)
     out = res.params
     out["model"]["design_rail_origin"] = [l.rail_origin.tolist() for l in geom.legs]
     val_caps = [c for c in schedule if c.kind == "validation" and c.id in observations.markers]

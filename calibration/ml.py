@@ -43,6 +43,7 @@ from rig.geometry import Geometry
 from rig.kinematics import Pose, UnreachablePose, forward
 from rig.truth import truth_parameters
 
+from .camera_term import CameraTerm, camera_parameter_covariance, sensitivity_array
 from .geometric import GeometricEstimate, geometric_estimates
 from .model import KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
 from .observations import Observations, body_of
@@ -329,8 +330,14 @@ def setup_problem(obs: Observations, plan: Plan, design: Geometry,
 
 
 def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | None = None,
-                 start: Geometry | None = None, max_nfev: int = 200) -> MLResult:
-    """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte Carlo warm start)."""
+                 start: Geometry | None = None, max_nfev: int = 200,
+                 camera_term: "CameraTerm | None" = None) -> MLResult:
+    """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte Carlo warm start).
+
+    ``camera_term``: the calibrated cameras and their covariance; when given, the
+    covariance (and the standard errors) also carry the cameras' own uncertainty,
+    common to all captures (calibration/camera_term.py); "standard_errors_markers"
+    keeps the markers-only figure."""
     # a plan without Phase I (e.g. planned general poses only) starts from the design geometry
     phases = any(c.kind == "phase1" for c in schedule) or not any(c.kind == "general" for c in schedule)
     plan = plan or check_plan(schedule, obs, {"platform": 3, "leg": 3, "carriage": 1}, phases=phases)
@@ -352,6 +359,15 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
     cov = s2 * (Vt.T / sv ** 2) @ Vt
     G = key_jacobian(prob.model, th, prob.free)
     key_cov = G @ cov @ G.T
+    key_cov_markers = key_cov
+    cam_info = None
+    if camera_term is not None:
+        S = sensitivity_array(camera_term, obs, prob.capture_ids, prob.model.layout.labels, prob.mask)
+        order = camera_term.covariance.names
+        cov_cam = camera_parameter_covariance(J, prob.W, prob.mask, S, camera_term.covariance.matrix)
+        key_cov = key_cov + G @ cov_cam @ G.T
+        cam_info = {"cameras": list(order), "frame": camera_term.covariance.frame,
+                    "sigma_px": camera_term.covariance.sigma_px}
     geom = prob.model.geometry(th)
     params = truth_parameters(geom)
     as_built = params.pop("as_built")
@@ -369,6 +385,8 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
         "q_offset": as_built["q_offset"],
         "standard_errors": se,
         "covariance": {"keys": key_names(), "matrix": key_cov.tolist()},
+        "standard_errors_markers": unflatten_params(np.sqrt(np.maximum(np.diag(key_cov_markers), 0.0))),
+        "camera_term": cam_info,
         "observability": {"condition": obsv["condition"], "O1": obsv["O1"]},
         "rank": int(mfree),
         "n_parameters": int(prob.model.n_params),

@@ -37,11 +37,16 @@ class Observations:
 
     markers: {capture_id: {label: (3,) world xyz, mm}}
     cov: {capture_id: {label: (3, 3) covariance, mm^2}} or None (unweighted)
+    views: {capture_id: {label: (camera names, their centroid sigmas px)}} or None:
+    the views each marker was triangulated from (image route only; a C3D trial
+    has no per-view record), for the cameras' own uncertainty
+    (calibration/camera_term.py)
     """
     markers: dict[str, dict[str, np.ndarray]]
     cov: dict[str, dict[str, np.ndarray]] | None = None
     source: str = ""
     meta: dict = field(default_factory=dict)
+    views: dict[str, dict[str, tuple[tuple[str, ...], np.ndarray]]] | None = None
 
     @property
     def captures(self) -> list[str]:
@@ -61,7 +66,8 @@ class Observations:
     def subset(self, captures: Iterable[str]) -> "Observations":
         ids = [c for c in captures if c in self.markers]
         cov = None if self.cov is None else {c: self.cov[c] for c in ids if c in self.cov}
-        return Observations({c: self.markers[c] for c in ids}, cov, self.source, dict(self.meta))
+        views = None if self.views is None else {c: self.views[c] for c in ids if c in self.views}
+        return Observations({c: self.markers[c] for c in ids}, cov, self.source, dict(self.meta), views)
 
 
 def _label_key(label: str) -> tuple:
@@ -101,12 +107,13 @@ def load_reconstruction(src: str | Path | Iterable[str | Path],
     keep = None if captures is None else set(captures)
     markers: dict[str, dict[str, np.ndarray]] = {}
     covs: dict[str, dict[str, np.ndarray]] = {}
+    views: dict[str, dict] = {}
     for p in _paths(src):
         d = _read(p)
         cid = d.get("capture", p.stem)
         if keep is not None and cid not in keep:
             continue
-        mk, cv = {}, {}
+        mk, cv, vw = {}, {}, {}
         for lab, rec in d["markers"].items():
             xyz = np.asarray(rec["xyz"] if isinstance(rec, dict) else rec, dtype=float)
             if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
@@ -117,11 +124,20 @@ def load_reconstruction(src: str | Path | Iterable[str | Path],
                 if c.shape != (3, 3):
                     raise RunFileError(f"{p}: marker {lab!r}: cov must be 3x3")
                 cv[lab] = c
+            if isinstance(rec, dict) and rec.get("views") is not None:
+                names, sig = rec["views"], np.asarray(rec.get("view_sigma_px", []), dtype=float)
+                if (not isinstance(names, list) or sig.shape != (len(names),) or len(names) < 2
+                        or not np.all(np.isfinite(sig) & (sig > 0))):
+                    raise RunFileError(f"{p}: marker {lab!r}: 'views' must list >= 2 cameras and "
+                                       f"'view_sigma_px' one positive sigma per view")
+                vw[lab] = (tuple(str(n) for n in names), sig)
         markers[cid] = mk
         if cv:
             covs[cid] = cv
+        if vw:
+            views[cid] = vw
     src_name = str(src) if isinstance(src, (str, Path)) else "files"
-    return Observations(markers, covs or None, source=src_name)
+    return Observations(markers, covs or None, source=src_name, views=views or None)
 
 
 def load_exact_markers(src: str | Path | Iterable[str | Path],

@@ -77,6 +77,14 @@ class BundleResult:
     static_R: np.ndarray | None = None          # object -> gauge frame rotation
     static_t: np.ndarray | None = None          # (3,) mm
     static_residuals: np.ndarray | None = None  # (K, 2) px, unweighted
+    # for the covariance (cameracal/covariance.py): the solution vector, its layout,
+    # the PLAIN (not loss-scaled) sparse Jacobian of the residuals at it (held
+    # distortion columns zero), those columns, and the residual vector
+    x: np.ndarray | None = None
+    layout: "_Layout | None" = None
+    jac: object = None
+    held_cols: tuple = ()
+    fun: np.ndarray | None = None
 
 
 def project_params(rvec, t, intr, X):
@@ -110,6 +118,23 @@ def _sparsity(blocks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, int]:
         cols += [cc[ok], cc[ok]]
         r0 += 2 * n
     return np.concatenate(rows), np.concatenate(cols), r0
+
+
+def _plain_jacobian(jac, fun, loss: str, f_scale: float):
+    """The Jacobian of the plain residuals from least_squares' loss-scaled one.
+
+    scipy returns J_mod = sqrt(rho'(z) + 2 z rho''(z)) J row by row with z =
+    (f / f_scale)^2 and f the true residuals (its ``fun``); for 'soft_l1' that
+    factor is (1 + z)^-3/4, for 'linear' 1.
+    """
+    from scipy.sparse import diags
+    J = jac.tocsr() if hasattr(jac, "tocsr") else np.asarray(jac)
+    if loss == "linear":
+        return J
+    if loss != "soft_l1":
+        raise ValueError(f"bundle covariance: loss {loss!r} not supported (linear, soft_l1)")
+    scale = (1.0 + (np.asarray(fun, float) / f_scale) ** 2) ** 0.75
+    return diags(scale) @ J if hasattr(J, "tocsr") else J * scale[:, None]
 
 
 class _Layout:
@@ -195,7 +220,10 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
     rv, tt, intr, cen, d = unpack(x)
     cams = [Camera.from_params(cam.name, cam.width, cam.height, np.concatenate([rv[c], tt[c], intr[c]]))
             for c, cam in enumerate(cameras)]
-    out = BundleResult(cams, cen, d, resid(x)[:2 * N].reshape(-1, 2), float(res.cost), int(res.nfev), res.message)
+    fun = resid(x)
+    out = BundleResult(cams, cen, d, fun[:2 * N].reshape(-1, 2), float(res.cost), int(res.nfev), res.message,
+                       x=x.copy(), layout=L, jac=_plain_jacobian(res.jac, res.fun, loss, f_scale_px),
+                       held_cols=tuple(dist_cols), fun=fun)
     if static is not None:
         out.static_R = rodrigues(x[L.static0:L.static0 + 3])[0]
         out.static_t = x[L.static0 + 3:L.static0 + 6].copy()

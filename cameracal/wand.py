@@ -97,6 +97,7 @@ class WandCalibration:
     centres: np.ndarray = field(repr=False, default=None)     # (F, 3) wand centres (final frame), NaN = unused
     directions: np.ndarray = field(repr=False, default=None)
     warnings: list = field(default_factory=list)
+    bundle: BundleResult | None = field(repr=False, default=None)  # the last bundle (its Jacobian: the covariance)
 
 
 # ------------------------------------------------------------------ input
@@ -532,7 +533,7 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     centres = np.full((F, 3), np.nan)
     dirs = np.full((F, 3), np.nan)
     centres[fidx], dirs[fidx] = res.centres, res.directions
-    return WandCalibration(cams, report, used, centres, dirs, warnings)
+    return WandCalibration(cams, report, used, centres, dirs, warnings, bundle=res)
 
 
 def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
@@ -551,6 +552,8 @@ def calibrate_cameras(nominal: list[Camera], uv: np.ndarray, length_mm: float,
     train = uv.copy()
     train[:, held] = np.nan
     cal = calibrate_wand(nominal, train, length_mm, cfg)
+    if lframe_pts is not None and not cfg.lframe_in_bundle:
+        cal.bundle = None           # its covariance would miss the L-frame fit: none rather than a wrong one
     if lframe_pts is None:
         cal.report.lframe = None
         cal.warnings.append("no L-frame: cameras are in the frame of the root camera")
@@ -632,6 +635,7 @@ def _apply_lframe(cal: WandCalibration, nominal: list[Camera], pts: list[np.ndar
                             fix_k2=cfg.radial_terms < 2)
         Ro, to = res.static_R, res.static_t
         cal.cameras = res.cameras
+        cal.bundle = res
         cal.centres[fidx], cal.directions[fidx] = res.centres, res.directions
         cal.report.cameras = _per_camera(res.cameras, obs, res.residuals, _wand_markers(res, length_mm),
                                             np.ones(len(obs), bool),

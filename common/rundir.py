@@ -107,6 +107,11 @@ class RunDir:
         return self.cameras / "report.json"
 
     @property
+    def camera_covariance(self) -> Path:
+        """The estimated cameras' covariance (reconstruction/camera_covariance.py)."""
+        return self.cameras / "covariance.json"
+
+    @property
     def reconstruction(self) -> Path:
         return self.root / "reconstruction"
 

@@ -268,6 +268,10 @@ def evaluate_all(run: Path) -> dict:
             ne = normalised_errors(params, truth)
             if ne:
                 entry["normalised_error"] = ne
+            if params.get("camera_term") and params.get("standard_errors_markers"):
+                # the same errors over the markers-only SEs: what the cameras' term changes
+                ne_m = normalised_errors({**params, "standard_errors": params["standard_errors_markers"]}, truth)
+                entry["normalised_error_markers_only"] = {k: ne_m[k] for k in ("rms", "max_abs", "worst", "n")}
             vt = validation_against_truth(run, params, truth)
             if vt:
                 entry["validation_truth"] = vt

@@ -9,7 +9,8 @@ frames).  Stray light is masked with the calibration session's own masks
 (blobs static through the wave: reconstruction/masks.py says why), never with
 the manipulator's masking capture, so the result does not depend on whether
 `reconstruct` ran first.  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
-[k1, k2, 0, 0, 0]) and RUN/cameras/report.json, and prints the report table.
+[k1, k2, 0, 0, 0]), RUN/cameras/covariance.json (their world-frame covariance,
+cameracal/covariance.py) and RUN/cameras/report.json, and prints the report table.
 
 `prs-mocap render-calibration SCENE --out RUN` writes and renders the wand and
 L-frame jobs (resumable: existing renders are skipped).
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cameracal.covariance import bundle_camera_covariance
 from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report, nominal_intrinsics,
                             wand_uv)
 from common.errors import MissingFileError, UsageError
@@ -140,6 +142,10 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     cal.report.wand.captures = ids
     cal.report.wand.static_masks = {cam: int(len(m.radii)) for cam, m in masks.items()}
     save_cameras(RunDir(run).estimated_cameras, cal.cameras)
+    if cal.bundle is not None:
+        bundle_camera_covariance(cal.bundle).save(RunDir(run).camera_covariance)
+    else:
+        RunDir(run).camera_covariance.unlink(missing_ok=True)
     report = cal.report.to_json()
     write_json(RunDir(run).camera_report, report)
     log(format_report(report))

@@ -10,11 +10,14 @@ import argparse
 from pathlib import Path
 
 from calibration.api import calibrate
+from calibration.camera_term import CameraTerm
 from calibration.observations import load_exact_markers, load_reconstruction
 from calibration.plan import PlanError
-from common.errors import MissingFileError, UsageError
+from common.errors import MissingFileError, RunFileError, UsageError
 from common.io import read_json, write_json
 from common.rundir import RunDir
+from reconstruction.camera import load_cameras
+from reconstruction.camera_covariance import CameraCovariance
 from rig.design import load_run_design
 
 
@@ -24,6 +27,23 @@ def reconstruction_cameras(run: Path) -> str:
     if not stamp.exists():
         raise MissingFileError(f"{stamp}: not found (run `prs-mocap reconstruct {run}` first)")
     return str(read_json(stamp, "reconstruction camera stamp").get("cameras"))
+
+
+def camera_term(run: Path, used: str, obs) -> tuple[CameraTerm | None, str]:
+    """The estimated cameras and their covariance when the markers were triangulated
+    with them and carry their views; else None.  Returns (term, what was done)."""
+    rd = RunDir(run)
+    if used != "estimated":
+        return None, f"none: reconstructed with the {used} cameras (taken as exact)"
+    if obs.views is None:
+        return None, "none: the reconstruction files carry no views (made before the camera term)"
+    if not rd.camera_covariance.exists():
+        return None, f"none: {rd.camera_covariance} not found"
+    cov = CameraCovariance.load(rd.camera_covariance)
+    try:
+        return CameraTerm(load_cameras(rd.estimated_cameras), cov), f"{rd.camera_covariance.name} ({cov.frame} frame)"
+    except ValueError as e:
+        raise RunFileError(f"{rd.camera_covariance}: {e}") from None
 
 
 def calibrate_run(run: Path, method: str, markers: str = "reconstructed", cameras: str = "estimated") -> Path:
@@ -46,18 +66,21 @@ def calibrate_run(run: Path, method: str, markers: str = "reconstructed", camera
                              f"`--cameras {used}` (default: estimated)")
         inputs["cameras"] = used
         obs = load_reconstruction(files)
+        term, why = camera_term(run, used, obs)
+        inputs["camera_term"] = why
     elif markers == "truth":
         files = [p for p in map(rd.truth_markers, ids) if p.exists()]
         if not files:
             raise MissingFileError(f"{rd.truth_markers_dir}: no truth markers (run `prs-mocap render --truth-only` first)")
         obs = load_exact_markers(files)
+        term = None
     else:
         raise UsageError(f"--markers must be 'reconstructed' or 'truth', got '{markers}'")
     seen = set(obs.markers)
     schedule = [c for c in design.captures if c.id in seen]
     out, skipped = rd.parameters(method), rd.skipped(method)
     try:
-        params = calibrate(method, obs, schedule, design)
+        params = calibrate(method, obs, schedule, design, camera_term=term if method == "ml" else None)
     except PlanError as e:
         if method != "paper":
             raise

@@ -407,8 +407,13 @@ def reconstruct_capture(
     if n_dropped:
         warnings.append(f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
     Xmean, Xf, std, nfr, cov_mean = _mean_points(cams, tracks, per_cam_xy, tm, uvm, sgF, F, cfg)
+    # the views each point was triangulated from and their centroid sigmas: what the
+    # calibration needs to carry the cameras' own uncertainty (calibration/camera_term.py)
+    used = np.isfinite(uvm[..., 0])                                 # (C, P)
     pts_out = [{"xyz": Xmean[p].tolist(), "cov": cov_mean[p].tolist(), "n_views": int(tm.n_views[p]),
-                "rms_px": float(tm.rms_px[p]), "scatter_mm": std[p].tolist(), "frames": int(nfr[p])}
+                "rms_px": float(tm.rms_px[p]), "scatter_mm": std[p].tolist(), "frames": int(nfr[p]),
+                "views": [cams[c].name for c in np.flatnonzero(used[:, p])],
+                "view_sigma_px": [float(sig_mean[c, p]) for c in np.flatnonzero(used[:, p])]}
                for p in range(P)]
     labels = {}
     unl = list(range(P))

@@ -1,0 +1,137 @@
+"""The cameras' own uncertainty, carried into the kinematic parameters.
+
+Every capture is triangulated with the same calibrated cameras, so a camera
+error moves the markers of all captures together: a strain of the measured
+space, an offset or a tilt of the world frame.  The per-capture marker
+covariances cannot carry an error common to all captures, and the ML
+covariance s^2 (J^T J)^-1 treats the captures as independent.  This module
+adds the missing term to first order:
+
+- a marker triangulated from views i (camera c_i, distorted centroid u_i,
+  sigma_i) minimises sum_i |u_i - pi_i(X; c_i)|^2 / sigma_i^2, so a camera
+  change dc moves it by dX = -H^-1 sum_i A_i^T B_i dc_i / sigma_i^2 with
+  A_i = d pi_i / dX (2 x 3), B_i = d pi_i / dc_i (2 x 12) and
+  H = sum_i A_i^T A_i / sigma_i^2;
+- the ML solution moves by dz = -J^+ W dX (J its whitened Jacobian, W the
+  whitening of each marker's covariance);
+- so the parameters gain the covariance B_z C_cam B_z^T, C_cam the bundle's
+  world-frame camera covariance (cameracal/covariance.py), and the DESIGN
+  keys G B_z C_cam B_z^T G^T.
+
+The camera covariance is in the world frame the L-frame defines, so it holds
+the world frame's own uncertainty too.  Units: mm, rad, px.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from reconstruction.camera_covariance import N_CAM, CameraCovariance
+from reconstruction.camera import Camera
+
+from .observations import Observations
+
+__all__ = ["CameraTerm", "marker_sensitivities", "camera_parameter_covariance"]
+
+_STEP_PARAM = np.array([1e-7] * 3 + [1e-4] * 3 + [1e-3] * 4 + [1e-6] * 2)   # rad, mm, px, 1
+_STEP_X = 1e-3                                                                 # mm
+
+
+@dataclass
+class CameraTerm:
+    """The calibrated cameras the markers were triangulated with, and their covariance."""
+    cameras: list[Camera]
+    covariance: CameraCovariance
+
+    def __post_init__(self) -> None:
+        missing = [c.name for c in self.cameras if c.name not in self.covariance.names]
+        if missing:
+            raise ValueError(f"camera covariance has no entry for camera(s) {missing}")
+
+
+def _jacobians(cam: Camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d pixel / d X (N, 2, 3) and d pixel / d camera parameters (N, 2, 12), by central
+    differences of the camera's full (distorted) projection (steps far inside the
+    linear range: 1e-3 mm, 1e-7 rad, 1e-4 mm, 1e-3 px, 1e-6)."""
+    A = np.empty((len(X), 2, 3))
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = _STEP_X
+        A[:, :, a] = (cam.project(X + e) - cam.project(X - e)) / (2 * _STEP_X)
+    p0 = cam.to_params()
+    B = np.empty((len(X), 2, N_CAM))
+    for k in range(N_CAM):
+        pp, pm = p0.copy(), p0.copy()
+        pp[k] += _STEP_PARAM[k]
+        pm[k] -= _STEP_PARAM[k]
+        cp = Camera.from_params(cam.name, cam.width, cam.height, pp)
+        cm = Camera.from_params(cam.name, cam.width, cam.height, pm)
+        B[:, :, k] = (cp.project(X) - cm.project(X)) / (2 * _STEP_PARAM[k])
+    return A, B
+
+
+def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple[tuple[str, ...], np.ndarray]],
+                         order: list[str]) -> np.ndarray:
+    """dX / d camera parameters (N, 3, 12 K) of N markers X (N, 3) mm, each triangulated
+    from ``views[n]`` = (camera names, centroid sigmas px); columns: the cameras of
+    ``order`` (camera-major, PARAMS order per camera)."""
+    X = np.asarray(X, float).reshape(-1, 3)
+    N, K = len(X), len(order)
+    col = {n: k for k, n in enumerate(order)}
+    by_name = {c.name: c for c in cameras}
+    W = np.zeros((N, K))                                          # 1 / sigma^2 of each view, 0 unseen
+    for n, (names, sig) in enumerate(views):
+        for name, s in zip(names, sig):
+            if name not in col or name not in by_name:
+                raise ValueError(f"marker {n}: view of unknown camera {name!r}")
+            W[n, col[name]] = 1.0 / s ** 2
+    H = np.zeros((N, 3, 3))
+    G = np.zeros((N, 3, K, N_CAM))
+    for k, name in enumerate(order):
+        m = W[:, k] > 0
+        if not np.any(m):
+            continue
+        A, B = _jacobians(by_name[name], X[m])
+        w = W[m, k][:, None, None]
+        H[m] += w * np.einsum("nai,naj->nij", A, A)
+        G[m, :, k] = w * np.einsum("nai,nak->nik", A, B)
+    return -np.linalg.solve(H, G.reshape(N, 3, K * N_CAM))
+
+
+def camera_parameter_covariance(J: np.ndarray, W: np.ndarray, mask: np.ndarray, S: np.ndarray,
+                                cov_cam: np.ndarray) -> np.ndarray:
+    """Covariance the cameras add to the ML's free parameters.
+
+    J (rows, m): whitened Jacobian at the solution (rows: the observed (capture,
+    marker) coordinates in mask order); W (C, M, 3, 3) the whitening; mask (C, M);
+    S (C, M, 3, P) the markers' camera sensitivities (zero where unobserved);
+    cov_cam (P, P).  Returns (m, m)."""
+    WS = np.einsum("cmab,cmbp->cmap", W, S)[mask].reshape(-1, S.shape[-1])
+    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    Bz = -(Vt.T / sv) @ (U.T @ WS)                                # dz / dc
+    return Bz @ cov_cam @ Bz.T
+
+
+def sensitivity_array(term: CameraTerm, obs: Observations, captures: list[str],
+                      labels: list[str], mask: np.ndarray) -> np.ndarray:
+    """(C, M, 3, P) camera sensitivities of the ML problem's observed markers (zero elsewhere);
+    raises ValueError when an observed marker has no view record."""
+    order = term.covariance.names
+    idx, X, views = [], [], []
+    for k, c in enumerate(captures):
+        rec = (obs.views or {}).get(c, {})
+        for n, lab in enumerate(labels):
+            if not mask[k, n]:
+                continue
+            if lab not in rec:
+                raise ValueError(f"capture {c}: marker {lab} has no view record")
+            idx.append((k, n))
+            X.append(obs.markers[c][lab])
+            views.append(rec[lab])
+    S = np.zeros(mask.shape + (3, N_CAM * len(order)))
+    if idx:
+        Sn = marker_sensitivities(term.cameras, np.array(X), views, order)
+        k, n = np.array(idx).T
+        S[k, n] = Sn
+    return S
