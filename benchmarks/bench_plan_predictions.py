@@ -7,9 +7,11 @@ are set against the errors the ML fit achieves:
 
 - marker level: the true (as-built) marker centres plus Gaussian noise drawn
   from the modelled per-marker covariance (the same covariances attached, as
-  the reconstruction attaches its own), over ``--seeds`` noise seeds;
+  the reconstruction attaches its own), over ``--seeds`` noise seeds; these
+  have no camera error, so they are set against the markers-only prediction;
 - through the images: for each finished run given with ``--runs`` (its
-  RUN/results/parameters_ml.json against RUN/truth), one render per run.
+  RUN/results/parameters_ml.json against RUN/truth), one render per run,
+  against the full prediction (with the camera calibration's own term).
 
 Per row: normalised RMS = sqrt(mean over the quantities (A_i, S_i, l_i, r_p,
 s_p,i, s_r,i, pose position and orientation) of (achieved / predicted)^2);
@@ -137,7 +139,9 @@ def main(argv: list[str] | None = None) -> int:
         truth = json.loads(json.dumps(truth_parameters(geom)))
         caps = manipulator_captures(sc, design)
         cal = [c for c in caps if c.kind != "validation"]
-        pred = predict(setup, caps).se
+        pr = predict(setup, caps)
+        # the marker-level simulation has no camera error: against the markers-only prediction
+        pred = pr.se_markers or pr.se
         grid = setup.pose_grid()
         n_img = (len(caps) + 1) * len(sc.cameras.camera)
         ratios = []

@@ -41,7 +41,8 @@ from rig.schedules import Capture
 from .ml import MODEL_BODIES, Problem, key_jacobian, key_names
 from .model import B_, KIN_PER_LEG, N_KIN, MarkerLayout, build_model
 from .observations import body_of
-from .precision import CameraArrays, marker_information, nominal_cameras
+from .camera_term import camera_parameter_covariance, marker_sensitivities
+from .precision import CameraArrays, design_cameras, marker_information, nominal_cameras, planned_camera_covariance, view_sigmas
 
 # target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector, deg), "scalar"
 QUANTITIES = ([(f"A_{i}", f"A[{i - 1}]", "vec") for i in (1, 2, 3)]
@@ -89,7 +90,34 @@ class Setup:
     normals: np.ndarray          # (M, 3) stem normals in the body frames
     cams: CameraArrays
     sigma_sys_px: float | None = None
+    camera_term: bool = True     # include the camera calibration's own uncertainty (predicted)
     _grid: np.ndarray | None = field(default=None, repr=False)
+    _camera_cov: object = field(default=None, repr=False)
+
+    def camera_covariance(self):
+        """The predicted world-frame covariance of the calibrated cameras (precision.py), cached."""
+        if self._camera_cov is None:
+            self._camera_cov = planned_camera_covariance(self.scene)
+        return self._camera_cov
+
+    def camera_parameter_covariance(self, prob: Problem, J: np.ndarray) -> np.ndarray:
+        """(P, P) covariance the cameras add to the free parameters of the design problem
+        ``prob`` (whitened Jacobian J, rows of every (capture, marker, axis))."""
+        cc = self.camera_covariance()
+        cams = design_cameras(self.scene)
+        names = [c.name for c in cams]
+        R, p = prob.solve_poses(prob.th0)
+        X, _, fr = prob.model.predict(prob.th0, R, p, prob.q)
+        nrm = np.stack([fr[b][0] @ self.normals[n] for n, b in enumerate(self.layout.bodies)], axis=1)
+        sig, _ = view_sigmas(self.scene, self.cams, X, nrm, self.sigma_sys_px)       # (C, M, K)
+        seen = np.isfinite(sig)
+        ok = seen.sum(-1) >= 2
+        S = np.zeros(X.shape + (len(cc.names) * 12,))
+        views = [(tuple(names[k] for k in np.flatnonzero(seen[c, m])), sig[c, m][seen[c, m]])
+                 for c, m in zip(*np.nonzero(ok))]
+        if views:
+            S[ok] = marker_sensitivities(cams, X[ok], views, cc.names)
+        return camera_parameter_covariance(J, prob.W, np.ones(ok.shape, bool), S, cc.matrix)
 
     @classmethod
     def from_scene(cls, scene: Scene, sigma_sys_px: float | None = None) -> "Setup":
@@ -291,9 +319,11 @@ class Prediction:
     marker_sigma_mm: float                     # RMS per coordinate of the modelled marker noise
     marker_views: float                        # mean cameras per marker
     unseen_fraction: float                     # markers seen by fewer than 2 cameras
+    se_markers: dict[str, float] | None = None  # the same without the cameras' own uncertainty
 
     def to_json(self) -> dict:
         return {"predicted_se": self.se, "units": {k: UNITS[k] for k in self.se},
+                "predicted_se_markers_only": self.se_markers,
                 "observability": self.observability, "weakly_identified": self.weak,
                 "n_captures": self.n_captures,
                 "marker_precision": {"sigma_per_coordinate_rms_mm": self.marker_sigma_mm,
@@ -335,6 +365,11 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
     J = J[np.any(J != 0, axis=1)]
     cov = covariance(J.T @ J)
     rows = setup.quantity_rows(prob)
+    se_markers = se_of(cov, rows)
+    full = setup.problem(q)
+    if setup.camera_term:
+        # an error common to all captures: it does not shrink with more captures (a floor)
+        cov = cov + setup.camera_parameter_covariance(full, full.jacobian_full(full.th0))
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
     s = np.linalg.svd(J / nrm, compute_uv=False)
@@ -343,7 +378,6 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
            "O3": float(s[-1] / s[0]), "n_parameters": int(J.shape[1]), "n_observations": int(J.shape[0])}
     names = [prob.model.names()[k] for k in prob.free]
     # the modelled marker precision, for the report
-    full = setup.problem(q)
     info = np.einsum("cmba,cmbd->cmad", full.W, full.W)
     seen = np.linalg.det(info) > 0
     cov_m = np.linalg.inv(info[seen])
@@ -353,4 +387,4 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
     nrm_w = np.stack([fr[b][0] @ setup.normals[n] for n, b in enumerate(setup.layout.bodies)], axis=1)
     _, views = marker_information(setup.scene, setup.cams, X, nrm_w, setup.sigma_sys_px)
     return Prediction(se_of(cov, rows), obs, weak_directions(J, names), len(cal), sig,
-                      float(views.mean()), float(1 - seen.mean()))
+                      float(views.mean()), float(1 - seen.mean()), se_markers if setup.camera_term else None)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruction.camera import Camera
 from reconstruction.capture import ReconConfig
 from rig.cameras import opencv_camera
 from rig.scene import Scene
@@ -53,6 +54,16 @@ class CameraArrays:
     centres: np.ndarray
     width: int
     height: int
+
+
+def design_cameras(scene: Scene) -> list[Camera]:
+    """The scene's cameras as designed (nominal lens, no distortion), OpenCV convention."""
+    sc = scene.cameras
+    out = []
+    for c in sc.camera:
+        K, R, t = opencv_camera(c, sc)
+        out.append(Camera(c.name, sc.width, sc.height, K, np.zeros(5), R, t))
+    return out
 
 
 def nominal_cameras(scene: Scene) -> CameraArrays:
@@ -145,3 +156,39 @@ def marker_information(scene: Scene, cams: CameraArrays, X: np.ndarray, normals:
     n = seen.sum(axis=-1)
     info[n < 2] = 0.0
     return info, n
+
+
+def planned_camera_covariance(scene: Scene, frames: int | None = None):
+    """The world-frame covariance the scene's camera calibration will give (a model,
+    before anything is rendered): its wand wave and L-frame seen by the nominal
+    cameras (cameracal/covariance.py predicted_camera_covariance).
+
+    Wand views: one sensor frame each (the wand moves), sigma per axis the RMS over
+    the wave's views of the per-frame centroid sigma of a wand marker
+    (frame_centroid_sigma_px) and the systematic floor; the L-frame's mean centroids
+    weighted as the calibration weights them (WandCalConfig.lframe_sigma_px).
+    ``frames`` overrides ``[wand] frames``.  Returns a CameraCovariance.
+    """
+    from cameracal.covariance import predicted_camera_covariance
+    from cameracal.wand import WandCalConfig
+    from rig.calibration_objects import lframe, wand_wave
+
+    cams = design_cameras(scene)
+    wave = wand_wave(scene, frames)
+    cfg = WandCalConfig(radial_terms=scene.cameras.radial_terms)
+    markers = wave.markers
+    if cfg.held_out_every > 1:          # every n-th frame is held out of the bundle (a length check)
+        keep = np.ones(len(markers), bool)
+        keep[cfg.held_out_every - 1::cfg.held_out_every] = False
+        markers = markers[keep]
+    ca = nominal_cameras(scene)
+    X = markers.reshape(-1, 3)
+    d = np.linalg.norm(X[:, None, :] - ca.centres, axis=-1)                # (N, C)
+    r = ca.K[:, 0, 0] * (scene.wand.marker_diameter_mm / 2) / d
+    sf = frame_centroid_sigma_px(scene, r, (STROBE_REF_MM / d) ** 2)
+    sys = ReconConfig().sigma_sys_px
+    Xc = np.einsum("cab,nb->nca", ca.R, X) + ca.t
+    seen = (Xc[..., 2] > 0) & np.isfinite(sf)
+    sigma = float(np.sqrt(np.mean(sf[seen] ** 2 + sys ** 2))) if np.any(seen) else sys
+    return predicted_camera_covariance(cams, markers, scene.wand.length_mm, lframe(scene).world, sigma,
+                                       cfg.lframe_sigma_px, radial_terms=cfg.radial_terms)
