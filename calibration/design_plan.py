@@ -18,6 +18,13 @@ Greedy sequential design on the Fisher information of calibration/experiment.py:
   that would meet the targets is estimated by the 1/sqrt(N) scaling of the
   worst ratio.
 
+The camera calibration's own uncertainty is part of every predicted SE
+(experiment.py): an error common to all captures, so a floor more captures
+cannot lower.  When a quantity's camera share alone is above its target, the
+greedy stops.  So the planner first sizes the wand wave ([wand] frames; the
+camera variance falls as 1 / frames) to leave the captures at least half of
+every target's variance, up to MAX_WAND_FRAMES, then plans the captures.
+
 Leg marker counts are a design choice too: the planner tries each count in
 ``leg_options`` (the seeded layout of rig/markers.py, glued on the leg's upper
 side between 0.15 and 0.75 of its length) and keeps the one needing the
@@ -35,10 +42,13 @@ from rig.geometry import Geometry
 from rig.scene import Scene
 from rig.schedules import Capture, phase2_travel
 
-from .experiment import SE_FRACTION, Setup, candidate_q, covariance, expand_targets, robust_geometries, se_of
+from .experiment import (SE_FRACTION, Setup, camera_cov_term, candidate_q, covariance, expand_targets,
+                         robust_geometries, se_of)
 
 POWER = 4.0
 N_CANDIDATES = 300
+MAX_WAND_FRAMES = 5000          # rig.scene [wand] frames limit: a long Vicon wave
+CAMERA_SHARE = 0.5              # of a quantity's target variance the camera calibration may take
 
 
 def core_captures(scene: Scene, design: Geometry) -> list[Capture]:
@@ -78,11 +88,19 @@ class DesignResult:
     needed_captures: int                     # = len(captures) when met, else the 1/sqrt(N) estimate
     history: list[tuple[int, float]]         # (captures, worst SE / target)
     options: dict[int, dict]                 # leg markers -> {"captures", "met", "worst"}
+    wand_frames: int = 0                     # the wand wave the plan needs ([wand] frames)
+    camera_share: dict[str, float] = dc.field(default_factory=dict)   # camera variance / target^2
 
 
 def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[str, float],
-            max_captures: int) -> tuple[list[int], dict[str, float], list[tuple[int, float]]]:
-    """Indices of the candidates added to the core, the final SE, and the worst-ratio history."""
+            max_captures: int) -> tuple[list[int], dict[str, float], list[tuple[int, float]], dict[str, float]]:
+    """Indices of the candidates added to the core, the final SE, the worst-ratio history,
+    and the camera calibration's share of each quantity's variance (ratio to target^2).
+
+    The predicted SE includes the camera calibration's own term (experiment.py
+    camera_cov_term), a floor that more captures hardly lower: the greedy stops
+    when the worst quantity's camera share alone exceeds its target (more captures
+    cannot help; a longer wand wave can, see :func:`design`)."""
     qcore = np.array([c.q for c in core])
     Jcore, prob = setup.capture_jacobians(qcore)
     Jc, _ = setup.capture_jacobians(cand)
@@ -91,6 +109,10 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
     H = {q: rows[q] / targets[q] for q in names}             # variance in units of target^2
     F = np.einsum("cri,crj->ij", Jcore, Jcore)
     cov = covariance(F)
+    if setup.camera_term:
+        Ccam = setup.camera_covariance().matrix
+        M = np.einsum("cri,crk->ik", Jcore, setup.capture_camera_sensitivities(qcore))
+        Mc = np.einsum("cri,crk->cik", Jc, setup.capture_camera_sensitivities(cand))
     chosen: list[int] = []
     avail = np.ones(len(cand), bool)
     history = []
@@ -98,8 +120,17 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
     def ratios(cv):
         return np.array([np.einsum("ij,jk,ik->", H[q], cv, H[q]) for q in names])
 
-    r = ratios(cov)
-    history.append((len(core), float(np.sqrt(r.max()))))
+    def floor(cv):
+        return ratios(camera_cov_term(cv, M, Ccam)) if setup.camera_term else np.zeros(len(names))
+
+    def open_ratios(cv):
+        # quantities the cameras alone keep above target cannot be met by captures: they
+        # neither steer the choice nor hold the loop (reported camera-limited)
+        fl = floor(cv)
+        return np.where(fl > 1.0, 0.0, ratios(cv) + fl), fl
+
+    r, fl = open_ratios(cov)
+    history.append((len(core), float(np.sqrt(max(r.max(), fl.max())))))
     while len(core) + len(chosen) < max_captures and r.max() > 1.0:
         w = POWER * np.maximum(r, 1e-12) ** (POWER - 1)
         Q = sum(wi * H[q].T @ H[q] for wi, q in zip(w, names))
@@ -111,12 +142,34 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
         a = Jc[k] @ cov
         cov = cov - a.T @ np.linalg.solve(np.eye(len(a)) + a @ Jc[k].T, a)
         cov = (cov + cov.T) / 2
+        if setup.camera_term:
+            M = M + Mc[k]
         chosen.append(k)
         avail[k] = False
-        r = ratios(cov)
-        history.append((len(core) + len(chosen), float(np.sqrt(r.max()))))
-    se = se_of(cov, {q: rows[q] for q in names})
-    return chosen, se, history
+        r, fl = open_ratios(cov)
+        history.append((len(core) + len(chosen), float(np.sqrt(max(r.max(), fl.max())))))
+    total = cov + camera_cov_term(cov, M, Ccam) if setup.camera_term else cov
+    se = se_of(total, {q: rows[q] for q in names})
+    return chosen, se, history, dict(zip(names, map(float, floor(cov))))
+
+
+def wand_frames_for(setup: Setup, core: list[Capture], targets: dict[str, float]) -> int:
+    """The wand wave the plan needs: the scene's, or longer where the camera calibration's
+    share of a quantity's variance (at the core plan; it hardly depends on the plan: an
+    error common to all captures) is above CAMERA_SHARE of its target^2 (the rest is left
+    to the captures); the camera variance falls as 1 / frames.  Whole hundreds, at most
+    MAX_WAND_FRAMES (a quantity still above then is reported camera-limited)."""
+    n0 = setup.scene.wand.frames
+    if not setup.camera_term:
+        return n0
+    Jcore, prob = setup.capture_jacobians(np.array([c.q for c in core]))
+    cov = covariance(np.einsum("cri,crj->ij", Jcore, Jcore))
+    M = np.einsum("cri,crk->ik", Jcore, setup.capture_camera_sensitivities(np.array([c.q for c in core])))
+    se = se_of(camera_cov_term(cov, M, setup.camera_covariance().matrix), setup.quantity_rows(prob))
+    need = max((se[q] / targets[q]) ** 2 / CAMERA_SHARE for q in targets)
+    if need <= 1.0:
+        return n0
+    return int(min(np.ceil(n0 * need / 100.0) * 100, MAX_WAND_FRAMES))
 
 
 def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,
@@ -135,18 +188,25 @@ def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,
         except ValueError as e:                 # the layout cannot place that many markers
             options[n_leg] = {"error": str(e)}
             continue
-        chosen, se, hist = _greedy(setup, core, cand, targets, max_captures)
-        caps = core + [Capture(f"general.{j + 1}", "general", cand[k]) for j, k in enumerate(chosen)]
+        frames = wand_frames_for(setup, core, targets)
+        if frames != sc.wand.frames:
+            sc = dc.replace(sc, wand=dc.replace(sc.wand, frames=frames))
+            setup = Setup.from_scene(sc)
+        chosen, se, hist, share = _greedy(setup, core, cand, targets, max_captures)
         ratio = {q: se[q] / targets[q] for q in targets}
+        caps = core + [Capture(f"general.{j + 1}", "general", cand[k]) for j, k in enumerate(chosen)]
         worst = max(ratio.values())
         met = worst <= 1.0
-        needed = len(caps) if met else int(np.ceil(len(caps) * worst ** 2))
+        # captures needed for the quantities captures can meet (camera-limited ones cannot)
+        worst_open = max([ratio[q] for q in ratio if share.get(q, 0.0) <= 1.0] or [0.0])
+        needed = len(caps) if worst_open <= 1.0 else int(np.ceil(len(caps) * worst_open ** 2))
         res = DesignResult(caps, n_leg, se, targets, met, sorted(q for q in ratio if ratio[q] > 1.0),
-                           needed, hist, options)
+                           needed, hist, options, sc.wand.frames, share)
         options[n_leg] = {"captures": len(caps), "met": met, "worst_se_over_target": worst,
-                          "needed_captures": needed}
-        key = (not met, needed, n_leg)
-        if best is None or key < (not best.met, best.needed_captures, best.leg_markers):
+                          "needed_captures": needed, "wand_frames": sc.wand.frames,
+                          "camera_limited": sorted(q for q in share if share[q] > 1.0)}
+        key = (not met, needed, sc.wand.frames, n_leg)
+        if best is None or key < (not best.met, best.needed_captures, best.wand_frames, best.leg_markers):
             best = res
     if best is None:
         raise UsageError(f"no leg marker count of {list(leg_options)} can be placed: "

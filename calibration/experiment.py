@@ -41,7 +41,7 @@ from rig.schedules import Capture
 from .ml import MODEL_BODIES, Problem, key_jacobian, key_names
 from .model import B_, KIN_PER_LEG, N_KIN, MarkerLayout, build_model
 from .observations import body_of
-from .camera_term import camera_parameter_covariance, marker_sensitivities
+from .camera_term import marker_sensitivities
 from .precision import CameraArrays, design_cameras, marker_information, nominal_cameras, planned_camera_covariance, view_sigmas
 
 # target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector, deg), "scalar"
@@ -100,9 +100,9 @@ class Setup:
             self._camera_cov = planned_camera_covariance(self.scene)
         return self._camera_cov
 
-    def camera_parameter_covariance(self, prob: Problem, J: np.ndarray) -> np.ndarray:
-        """(P, P) covariance the cameras add to the free parameters of the design problem
-        ``prob`` (whitened Jacobian J, rows of every (capture, marker, axis))."""
+    def camera_sensitivities(self, prob: Problem) -> np.ndarray:
+        """(C, 3M, P_cam) whitened d marker / d camera parameters of the design problem
+        ``prob``'s captures (rows as its capture Jacobians'; zero where a marker is unseen)."""
         cc = self.camera_covariance()
         cams = design_cameras(self.scene)
         names = [c.name for c in cams]
@@ -117,7 +117,13 @@ class Setup:
                  for c, m in zip(*np.nonzero(ok))]
         if views:
             S[ok] = marker_sensitivities(cams, X[ok], views, cc.names)
-        return camera_parameter_covariance(J, prob.W, np.ones(ok.shape, bool), S, cc.matrix)
+        WS = np.einsum("cmab,cmbp->cmap", prob.W, S)
+        return WS.reshape(len(prob.q), -1, WS.shape[-1])
+
+    def capture_camera_sensitivities(self, q: np.ndarray, chunk: int = 200) -> np.ndarray:
+        """(C, 3M, P_cam) :meth:`camera_sensitivities` for commanded q (C, 3)."""
+        return np.concatenate([self.camera_sensitivities(self.problem(q[s:s + chunk]))
+                               for s in range(0, len(q), chunk)])
 
     @classmethod
     def from_scene(cls, scene: Scene, sigma_sys_px: float | None = None) -> "Setup":
@@ -337,6 +343,14 @@ def covariance(F: np.ndarray) -> np.ndarray:
     return (Vt[keep].T / s[keep]) @ Vt[keep]
 
 
+def camera_cov_term(cov: np.ndarray, M: np.ndarray, cov_cam: np.ndarray) -> np.ndarray:
+    """The covariance the cameras add to the free parameters: cov M C_cam M^T cov, with
+    M = sum over captures of J_c^T (W S)_c (calibration/camera_term.py, in information form:
+    dz/dc = -cov M)."""
+    B = cov @ M
+    return B @ cov_cam @ B.T
+
+
 def se_of(cov: np.ndarray, rows: dict[str, np.ndarray]) -> dict[str, float]:
     return {q: float(np.sqrt(max(np.einsum("ij,jk,ik->", H, cov, H), 0.0))) for q, H in rows.items()}
 
@@ -369,7 +383,9 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
     full = setup.problem(q)
     if setup.camera_term:
         # an error common to all captures: it does not shrink with more captures (a floor)
-        cov = cov + setup.camera_parameter_covariance(full, full.jacobian_full(full.th0))
+        WS = setup.capture_camera_sensitivities(q)
+        M = np.einsum("cri,crk->ik", Jc, WS)
+        cov = cov + camera_cov_term(cov, M, setup.camera_covariance().matrix)
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
     s = np.linalg.svd(J / nrm, compute_uv=False)

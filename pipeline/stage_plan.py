@@ -75,9 +75,10 @@ def format_prediction(pred: Prediction, limits: dict[str, float] | None = None) 
 
 
 def planned_scene_text(scene_path: str, res: DesignResult, validation: int) -> str:
-    """The scene file with its [schedule] replaced by the planned capture list and [markers] leg set."""
+    """The scene file with its [schedule] replaced by the planned capture list, [markers] leg
+    and [wand] frames set."""
     text = Path(scene_path).read_text()
-    out, table, in_markers_done = [], None, False
+    out, table, in_markers_done, wand_done = [], None, False, False
     for line in text.splitlines():
         m = re.match(r"\s*\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?", line)
         if m:
@@ -90,12 +91,18 @@ def planned_scene_text(scene_path: str, res: DesignResult, validation: int) -> s
         if table == "markers" and re.match(r"\s*leg\s*=", line):
             line = f"leg = {res.leg_markers}                         # planned (prs-mocap plan)"
             in_markers_done = True
+        if table == "wand" and re.match(r"\s*frames\s*=", line) and res.wand_frames:
+            line = f"frames = {res.wand_frames}                     # planned (prs-mocap plan)"
+            wand_done = True
         out.append(line)
     if not in_markers_done:
         out += ["", "[markers]", f"leg = {res.leg_markers}"]
+    if res.wand_frames and not wand_done:
+        out += ["", "[wand]", f"frames = {res.wand_frames}                     # planned (prs-mocap plan)"]
     n_gen = sum(c.kind == "general" for c in res.captures)
     out += ["", f"# planned by `prs-mocap plan`: {len(res.captures)} calibration captures "
-                f"({len(res.captures) - n_gen} paper-style core, {n_gen} general poses), {res.leg_markers} leg markers;",
+                f"({len(res.captures) - n_gen} paper-style core, {n_gen} general poses), {res.leg_markers} leg markers, "
+                f"{res.wand_frames} wand frames;",
             "# predicted SE / target: " + ", ".join(f"{q} {res.se[q] / res.targets[q]:.2f}" for q in res.se),
             "[schedule]", f"validation_captures = {validation}", ""]
     for c in res.captures:
@@ -121,6 +128,7 @@ def _design(a: argparse.Namespace) -> int:
     summary = {"scene": a.scene, "out": str(out), "met": res.met, "unmet": res.unmet,
                "captures": len(res.captures), "leg_markers": res.leg_markers,
                "needed_captures": res.needed_captures, "max_captures": a.max_captures,
+               "wand_frames": res.wand_frames, "camera_share_of_target_variance": res.camera_share,
                "targets_se": res.targets, "leg_marker_options": res.options, "prediction": pred.to_json()}
     if a.json:
         print(json.dumps(summary, indent=1))
@@ -134,9 +142,15 @@ def _design(a: argparse.Namespace) -> int:
         print(f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; "
               f"every target met (predicted SE <= {SE_FRACTION:.3g} x limit)")
     else:
+        cam = sorted(q for q in res.unmet if res.camera_share.get(q, 0.0) > 1.0)
         print(f"targets NOT met within {a.max_captures} captures: {', '.join(res.unmet)}; wrote the best plan "
               f"within the budget to {out}; about {res.needed_captures} captures would be needed "
               f"(1/sqrt(N) scaling of the worst ratio)")
+        if cam:
+            print(f"camera-limited (the camera calibration's own uncertainty alone is above the target, "
+                  f"with {res.wand_frames} wand frames): {', '.join(cam)}; more captures cannot meet these, "
+                  f"a longer wand wave or a better camera system can")
+    print(f"wand wave: {res.wand_frames} frames (the scene had {scene.wand.frames})")
     return 0
 
 

@@ -128,7 +128,10 @@ def test_geometry_from_parameters_roundtrip():
     sc = load_scene(ROOT / "scenes" / "as_built.toml")
     g = as_built_geometry(sc)
     g2 = geometry_from_parameters(json.loads(json.dumps(truth_parameters(g))), design_geometry(sc))
-    e = joint_pose_errors(g2, g, np.array([[10.0, 60.0, 100.0], [60.0, 60.0, 60.0]]))
+    # inside the workspace: [10, 60, 100] is past a fold of this build (the tilt reaches
+    # ~75 deg on the way), where Newton lands on another branch or none depending on the
+    # BLAS kernel's rounding (it failed on a Zen 1 machine's OpenBLAS Haswell kernel)
+    e = joint_pose_errors(g2, g, np.array([[30.0, 60.0, 90.0], [60.0, 60.0, 60.0]]))
     assert e["position_mm"]["max"] < 1e-9 and e["orientation_deg"]["max"] < 1e-7
 
 
