@@ -123,13 +123,17 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
     def floor(cv):
         return ratios(camera_cov_term(cv, M, Ccam)) if setup.camera_term else np.zeros(len(names))
 
-    def open_ratios(cv):
-        # quantities the cameras alone keep above target cannot be met by captures: they
-        # neither steer the choice nor hold the loop (reported camera-limited)
-        fl = floor(cv)
-        return np.where(fl > 1.0, 0.0, ratios(cv) + fl), fl
+    def open_ratios(cv, n: int):
+        # quantities the cameras keep above target cannot be met by captures: those whose
+        # camera share alone is above it, or leaves so little room that the captures'
+        # share (falling as 1 / captures) would need more than the budget; they neither
+        # steer the choice nor hold the loop (reported camera-limited)
+        fl, m = floor(cv), ratios(cv)
+        need = n * m / np.maximum(1.0 - fl, 1e-9)
+        shut = (fl > 1.0) | ((fl > 0.0) & (need > max_captures) & (m + fl > 1.0))
+        return np.where(shut, 0.0, m + fl), np.where(shut, np.maximum(fl, 1.0 + 1e-9), fl)
 
-    r, fl = open_ratios(cov)
+    r, fl = open_ratios(cov, len(core))
     history.append((len(core), float(np.sqrt(max(r.max(), fl.max())))))
     while len(core) + len(chosen) < max_captures and r.max() > 1.0:
         w = POWER * np.maximum(r, 1e-12) ** (POWER - 1)
@@ -146,11 +150,12 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
             M = M + Mc[k]
         chosen.append(k)
         avail[k] = False
-        r, fl = open_ratios(cov)
+        r, fl = open_ratios(cov, len(core) + len(chosen))
         history.append((len(core) + len(chosen), float(np.sqrt(max(r.max(), fl.max())))))
     total = cov + camera_cov_term(cov, M, Ccam) if setup.camera_term else cov
     se = se_of(total, {q: rows[q] for q in names})
-    return chosen, se, history, dict(zip(names, map(float, floor(cov))))
+    # the camera share; above 1 also where it leaves the captures too little room in the budget
+    return chosen, se, history, dict(zip(names, map(float, fl)))
 
 
 def wand_frames_for(setup: Setup, core: list[Capture], targets: dict[str, float]) -> int:

@@ -79,7 +79,7 @@ def test_blind_analysis_gives_identical_results(chain, tmp_path):
     p = prs_mocap("analyse", str(blind), check=False)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert not (blind / "truth").exists() and "nothing to evaluate against" in p.stdout
-    results = ["cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
+    results = ["cameras/estimated.json", "cameras/covariance.json", "cameras/report.json", "results/parameters_paper.json",
                "results/parameters_ml.json", "results/markers.c3d"] + \
         [str(f.relative_to(run)) for f in sorted((run / "reconstruction").glob("*.json"))] + \
         [str(f.relative_to(run)) for f in sorted((run / "results" / "trials").glob("*.c3d"))]

@@ -27,7 +27,7 @@ def chain(tmp_path_factory) -> tuple[Path, str]:
 def test_run_prints_table1_and_writes_every_stage(chain):
     run, out = chain
     assert "paper (Table 1)" in out and "A2" in out and "report:" in out
-    for f in ("cameras/estimated.json", "cameras/report.json", "results/parameters_paper.json",
+    for f in ("cameras/estimated.json", "cameras/covariance.json", "cameras/report.json", "results/parameters_paper.json",
               "results/parameters_ml.json", "results/evaluation.json", "results/report.html",
               "results/report.md", "results/markers.c3d", "results/cameras_anipose.toml", "results/timings.json"):
         assert (run / f).exists(), f

@@ -22,7 +22,7 @@ import pytest
 from tests.helpers import prs_mocap
 
 SCENE = "tests/data/study_tiny.toml"
-FIXED = ["cameras/estimated.json", "results/parameters_paper.json", "results/parameters_ml.json",
+FIXED = ["cameras/estimated.json", "cameras/covariance.json", "results/parameters_paper.json", "results/parameters_ml.json",
          "results/evaluation.json", "truth/parameters.json", "truth/poses.json"]
 
 
