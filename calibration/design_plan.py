@@ -129,8 +129,11 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
         # share (falling as 1 / captures) would need more than the budget; they neither
         # steer the choice nor hold the loop (reported camera-limited)
         fl, m = floor(cv), ratios(cv)
-        need = n * m / np.maximum(1.0 - fl, 1e-9)
-        shut = (fl > 1.0) | ((fl > 0.0) & (need > max_captures) & (m + fl > 1.0))
+        need = n * m / np.maximum(1.0 - fl, 1e-9)           # captures to meet it (m falls as 1/n)
+        # shut: the cameras alone are above the target, or they are what puts it out of the
+        # budget (without them the budget would do); a quantity the budget cannot meet even
+        # without the cameras stays open, so the budget is spent on it
+        shut = (fl > 1.0) | ((m + fl > 1.0) & (need > max_captures) & (n * m <= max_captures))
         return np.where(shut, 0.0, m + fl), np.where(shut, np.maximum(fl, 1.0 + 1e-9), fl)
 
     r, fl = open_ratios(cov, len(core))

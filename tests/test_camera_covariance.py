@@ -60,6 +60,7 @@ def test_standard_errors_cover_the_camera_errors(draws):
         z.append((est - tru)[keep] / se[keep])
     z = np.concatenate(z)
     rms = float(np.sqrt(np.mean(z ** 2)))
+    print(f"camera parameters over {DRAWS} draws: normalised RMS {rms:.3f}, max {np.abs(z).max():.2f} ({z.size} values)")
     assert 0.75 < rms < 1.33, rms
     assert np.abs(z).max() < 4.5, np.abs(z).max()
 

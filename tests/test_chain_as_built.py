@@ -66,6 +66,13 @@ def test_ml_beats_the_paper_and_its_errors_are_honest(ev):
     ff = ne["frame_free"]
     assert ff["n"] == 4 and ff["rms"] < 1.9 and ff["max_abs"] < 3.5
     assert ne["n"] == 31
+    # with the cameras' own uncertainty (calibration/camera_term.py) ALL 31 are honest: RMS
+    # within 0.6-1.6 (sqrt(chi2_31 / 31) has a 99 % range of ~0.6-1.4; the errors share the
+    # cameras, which widens it) and none beyond 3.5.  Measured 0.88 and 1.46 on this seed
+    # (0.67-1.17 over 4 other draws); the markers-only SEs gave 2.92 here (1.09-2.71)
+    assert 0.6 < ne["rms"] < 1.6 and ne["max_abs"] < 3.5, ne
+    nm = ev["calibration"]["ml"]["normalised_error_markers_only"]
+    assert nm["rms"] > ne["rms"]
 
 
 def test_blind_analysis_gives_identical_results(chain, tmp_path):

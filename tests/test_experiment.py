@@ -142,10 +142,17 @@ def test_design_meets_loose_targets_and_reports_unmet_ones():
     loose = design(sc, {"A_2": 3.0, "A_3": 3.0, "s_r": 0.2}, max_captures=40, leg_options=(3,), n_candidates=40)
     assert loose.met and len(loose.captures) < 40 and not loose.unmet
     assert all(loose.se[q] <= loose.targets[q] for q in loose.targets)
-    tight = design(sc, {"s_r": 0.002}, max_captures=16, leg_options=(3,), n_candidates=40)
+    # beyond the budget (even without the camera term): the budget is spent, the need estimated
+    tight = design(sc, {"s_r": 0.02}, max_captures=16, leg_options=(3,), n_candidates=40)
     assert not tight.met and len(tight.captures) == 16
     assert set(tight.unmet) <= {"s_r_1", "s_r_2", "s_r_3"} and tight.unmet
     assert tight.needed_captures > 16
+    # below the camera calibration's floor even with the longest wand wave (SE target 0.00067
+    # deg; the cameras alone give ~0.001 deg with 5000 frames): camera-limited, and no
+    # capture is added, since none can help
+    floor = design(sc, {"s_r": 0.002}, max_captures=16, leg_options=(3,), n_candidates=40)
+    assert not floor.met and len(floor.captures) == 12 and floor.wand_frames == 5000
+    assert floor.unmet and all(floor.camera_share[q] > 1.0 for q in floor.unmet)
     with pytest.raises(ValueError, match="unknown target 'A_9'"):
         design(sc, {"A_9": 1.0})
 
