@@ -143,9 +143,14 @@ def _design(a: argparse.Namespace) -> int:
               f"every target met (predicted SE <= {SE_FRACTION:.3g} x limit)")
     else:
         cam = sorted(q for q in res.unmet if res.camera_share.get(q, 0.0) > 1.0)
-        print(f"targets NOT met within {a.max_captures} captures: {', '.join(res.unmet)}; wrote the best plan "
-              f"within the budget to {out}; about {res.needed_captures} captures would be needed "
-              f"(1/sqrt(N) scaling of the worst ratio)")
+        rest = [q for q in res.unmet if q not in cam]
+        if rest:
+            print(f"targets NOT met within {a.max_captures} captures: {', '.join(rest)}; wrote the best plan "
+                  f"within the budget to {out}; about {res.needed_captures} captures would be needed "
+                  f"(1/sqrt(N) scaling of the worst ratio)")
+        else:
+            print(f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; every "
+                  f"target the captures can meet is met")
         if cam:
             print(f"camera-limited (the camera calibration's own uncertainty alone is above the target, "
                   f"with {res.wand_frames} wand frames): {', '.join(cam)}; more captures cannot meet these, "
