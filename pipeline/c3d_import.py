@@ -7,9 +7,10 @@ turns those trials into the run folder the analysis side reads:
 - RUN/design.toml, RUN/plan.json: copies of the inputs;
 - RUN/reconstruction/<capture>.json, in the schema of `prs-mocap reconstruct`
   (DESIGN.md): per marker the mean over the static frames that see it, the
-  covariance of that mean (frame scatter / n plus a settable floor,
-  reconstruction/trials.py), ``n_views`` and ``rms_px`` None (a trial has no
-  per-view record);
+  covariance of that mean (frame scatter / n, plus an error common to the
+  frames whose shape is pooled over the trial's markers, plus a settable
+  floor; reconstruction/trials.py), ``n_views`` and ``rms_px`` None (a trial
+  has no per-view record);
 - RUN/reconstruction/source.json: where each capture came from (file, sha256,
   frames, rate, units, subject prefix, markers dropped or missing) and the
   settings; RUN/reconstruction/cameras_used.json says the cameras are
@@ -43,7 +44,7 @@ import numpy as np
 
 from common.atomic import write_bytes_atomic
 from common.errors import MissingFileError, RunFileError
-from reconstruction.trials import Trial, TrialConfig, summarise
+from reconstruction.trials import COMMON_SHAPES, Trial, TrialConfig, summarise
 
 from .c3d_trials import C3DTrial, read_trial
 from common.io import read_json, write_json
@@ -241,6 +242,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--common-ratio", type=float, default=d.common_ratio,
                    help="error common to a trial's frames as a fraction of one frame's scatter (variance ratio; "
                         f"default {d.common_ratio})")
+    p.add_argument("--common-shape", choices=COMMON_SHAPES, default=d.common_shape,
+                   help="shape of that common error: 'trial' pools the scatter shapes of the trial's markers "
+                        "(the camera geometry they share), 'own' keeps each marker's own (default "
+                        f"{d.common_shape})")
     p.add_argument("--cov-floor-mm", type=float, default=d.cov_floor_mm,
                    help=f"sigma (mm) added in quadrature to each marker's covariance of the mean (default {d.cov_floor_mm})")
     p.add_argument("--min-frames", type=int, default=d.min_frames,
@@ -249,8 +254,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"fewest fraction of a trial's frames a marker needs (default {d.min_presence})")
 
     def _run(a: argparse.Namespace) -> int:
-        cfg = TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, min_frames=a.min_frames,
-                          min_presence=a.min_presence)
+        cfg = TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, common_shape=a.common_shape,
+                          min_frames=a.min_frames, min_presence=a.min_presence)
         src = import_c3d(a.design, a.plan, a.trials, a.out, cfg)
         print(f"imported {len(src['captures'])} captures into {a.out / 'reconstruction'} "
               f"(world frame: {WORLD_FRAME}); next: prs-mocap calibrate {a.out}")

@@ -180,8 +180,10 @@ def build_report(run: Path) -> tuple[Path, Path]:
         cfg = src.get("config", {})
         sections.append(("Markers from C3D trials", c3d,
                          "Imported by prs-mocap import-c3d: each marker is the mean over the static frames that "
-                         "see it, its covariance the frame scatter x (1/n + "
-                         f"{cfg.get('common_ratio', 0):g}) + ({cfg.get('cov_floor_mm', 0):g} mm)^2 I. World frame: "
+                         "see it, its covariance the frame scatter S / n + "
+                         f"{cfg.get('common_ratio', 0):g} x (S's scale in the "
+                         f"{'trial-pooled' if cfg.get('common_shape', 'own') == 'trial' else 'own'} scatter shape) + "
+                         f"({cfg.get('cov_floor_mm', 0):g} mm)^2 I. World frame: "
                          "the mocap system's (its L-frame / wand origin), not the manipulator base frame; every "
                          "parameter above is in that frame."))
     sections.append(("Camera calibration", _camera_rows(run, ev), "From RUN/cameras/report.json and evaluation.json."))

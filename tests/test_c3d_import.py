@@ -13,6 +13,7 @@ from pipeline.c3d_import import import_c3d
 from pipeline.cli import main
 from common.io import read_json
 from reconstruction.trials import TrialConfig
+from tests.test_c3d_trials import reference_cov
 from rig.bodies import body_transforms
 from rig.design import Design, design_files
 from rig.as_built import as_built_geometry, glued_markers
@@ -97,15 +98,14 @@ def test_trials_from_another_writer_import_correctly(tmp_path, lab):
     assert sorted(rec["markers"]) == sorted(set(labels) - {lab_drop})
     assert rec["frames"] == F and len(rec["unlabelled"]) == 1
     assert rec["markers"][lab_gap]["frames"] == F - 6 and rec["markers"][lab_zero]["frames"] == F - 3
-    for j, k in enumerate(order):
-        lb = labels[k]
-        if lb == lab_drop:
-            continue
-        seen = np.isfinite(X[:, j, 0]) & ~zero[:, j]
-        m = rec["markers"][lb]
+    kept = [j for j, k in enumerate(order) if labels[k] != lab_drop]
+    seen = {j: np.isfinite(X[:, j, 0]) & ~zero[:, j] for j in kept}
+    ref = reference_cov([np.cov(X[seen[j], j].T) for j in kept], [seen[j].sum() for j in kept], 0.05, 0.004)
+    for j, cov in zip(kept, ref):
+        m = rec["markers"][labels[order[j]]]
         # metres in the file -> mm; float32 of ~0.5 m is 3e-8 m = 3e-5 mm
-        assert np.abs(np.asarray(m["xyz"]) - X[seen, j].mean(0)).max() < 1e-4
-        cov = np.cov(X[seen, j].T) * (1 / seen.sum() + 0.05) + 0.004 ** 2 * np.eye(3)
+        assert np.abs(np.asarray(m["xyz"]) - X[seen[j], j].mean(0)).max() < 1e-4
+        # float32 moves the 0.02 mm scatter by ~3e-5 mm: 1e-3 relative
         assert np.allclose(m["cov"], cov, rtol=1e-3)
         assert m["n_views"] is None
     assert src["captures"][cap.id]["units"] == "m" and src["captures"][cap.id]["subjects"] == ["PRS"]

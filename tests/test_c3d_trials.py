@@ -4,7 +4,17 @@ import numpy as np
 import pytest
 
 from pipeline.c3d_trials import read_trial, write_trial
-from reconstruction.trials import Trial, TrialConfig, labelled_frames, load_npz, save_npz, summarise
+from reconstruction.trials import Trial, TrialConfig, labelled_frames, load_npz, save_npz, pooled_shape, summarise
+
+
+def reference_cov(scatters: list[np.ndarray], frames: list[int], ratio: float, floor_mm: float) -> list[np.ndarray]:
+    """The covariances of the means with the trial-pooled common shape, written out
+    independently of reconstruction/trials.py: P = the mean of the scatters scaled to
+    determinant 1, itself scaled to determinant 1; cov = S/n + ratio tr(P^-1 S)/3 P + floor^2 I."""
+    P = sum(S / np.linalg.det(S) ** (1 / 3) for S in scatters) / len(scatters)
+    P = P / np.linalg.det(P) ** (1 / 3)
+    return [S / n + ratio * np.trace(np.linalg.inv(P) @ S) / 3 * P + floor_mm ** 2 * np.eye(3)
+            for S, n in zip(scatters, frames)]
 
 
 def _trial(rng, F=60, n=4, sigma=0.02):
@@ -27,9 +37,63 @@ def test_summary_mean_and_covariance_over_the_frames_without_gaps():
     assert m["frames"] == 50
     # the same numbers numpy gives on the 50 frames that see the marker (float64: 1e-9 mm)
     assert np.allclose(m["xyz"], tr.X[seen, 1].mean(0), atol=1e-9)
-    cov = np.cov(tr.X[seen, 1].T, ddof=1) * (1 / 50 + 0.05) + 0.01 ** 2 * np.eye(3)
-    assert np.allclose(m["cov"], cov, rtol=1e-9, atol=1e-15)
+    # the common part's shape pooled over the three markers kept (leg1.4 is not in the pool)
+    frames = [tr.X[:, j][np.isfinite(tr.X[:, j, 0])] for j in range(3)]
+    ref = reference_cov([np.cov(f.T, ddof=1) for f in frames], [len(f) for f in frames], 0.05, 0.01)
+    for j in range(3):
+        assert np.allclose(s.markers[f"leg1.{j + 1}"]["cov"], ref[j], rtol=1e-9, atol=1e-15)
     assert m["n_views"] is None and m["rms_px"] is None
+    # "own": each marker's own scatter shape, S (1/n + ratio) + floor^2 I
+    own = summarise(tr, TrialConfig(cov_floor_mm=0.01, common_ratio=0.05, common_shape="own")).markers["leg1.2"]
+    cov = np.cov(tr.X[seen, 1].T, ddof=1) * (1 / 50 + 0.05) + 0.01 ** 2 * np.eye(3)
+    assert np.allclose(own["cov"], cov, rtol=1e-9, atol=1e-15)
+    assert own["xyz"] == m["xyz"]
+
+
+def test_pooled_common_shape_is_nearer_the_shared_shape_than_each_markers_own():
+    """Markers that share a camera geometry share their scatter's shape (here a depth
+    direction 3x the lateral sigma, turned), each at its own scale: the trial's pooled shape
+    is the mean of 12 markers' shapes, so its error is ~1/sqrt(12) = 0.29 of one marker's.
+    Over 50 trials of 40 frames the pool's mean Frobenius error must be below a third of
+    the markers' own (0.29 expected; with no pooling the ratio would be 1)."""
+    rng = np.random.default_rng(21)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    shape = Q @ np.diag([1.0, 1.0, 9.0]) @ Q.T
+    shape /= np.linalg.det(shape) ** (1 / 3)
+    L = np.linalg.cholesky(shape)
+    own_err, pool_err = [], []
+    for _ in range(50):
+        scale = rng.uniform(0.01, 0.04, 12)                       # mm: markers differ in noise level
+        X = rng.normal(size=(40, 12, 3)) @ L.T * scale[None, :, None] + rng.normal(0, 300, (12, 3))
+        tr = Trial([f"leg1.{j + 1:02d}" for j in range(12)], X, 100.0)
+        S = np.array([np.cov(X[:, j].T) for j in range(12)])
+        own = S / np.cbrt(np.linalg.det(S))[:, None, None]
+        own_err.append(np.linalg.norm(own - shape, axis=(1, 2)).mean())
+        P = pooled_shape(S)
+        pool_err.append(np.linalg.norm(P - shape))
+        # summarise uses that pool: each marker's common part is its own scale in P times P
+        m = summarise(tr, TrialConfig(common_ratio=1.0)).markers["leg1.05"]
+        ref = reference_cov(list(S), [40] * 12, 1.0, 0.0)[4]
+        assert np.allclose(m["cov"], ref, rtol=1e-9)
+    assert np.mean(pool_err) < np.mean(own_err) / 3
+
+
+def test_common_shape_edge_cases():
+    rng = np.random.default_rng(5)
+    _, tr = _trial(rng, F=30, n=3)
+    # one marker: the pool is its own shape, the same numbers as "own"
+    one = Trial(tr.labels[:1], tr.X[:, :1], 100.0)
+    a = summarise(one, TrialConfig()).markers["leg1.1"]["cov"]
+    b = summarise(one, TrialConfig(common_shape="own")).markers["leg1.1"]["cov"]
+    assert np.allclose(a, b, rtol=1e-12)
+    # a marker whose frames are all the same point (a scatter of rank 0) stays out of the
+    # pool and gets no common part (its scale in the pool's shape is 0), not NaN
+    tr.X[:, 2] = tr.X[0, 2]
+    s = summarise(tr, TrialConfig(cov_floor_mm=0.001))
+    assert np.allclose(s.markers["leg1.3"]["cov"], 0.001 ** 2 * np.eye(3), rtol=1e-9)
+    assert all(np.isfinite(m["cov"]).all() for m in s.markers.values())
+    with pytest.raises(ValueError, match="common shape"):
+        TrialConfig(common_shape="body")
 
 
 def test_summary_covariance_is_honest_for_independent_frames():
