@@ -3,13 +3,15 @@ imported into a new folder that holds only design.toml and plan.json, and
 calibrated there; the ML parameters against the original run's.
 
 A C3D trial carries no per-view information, so the imported covariances come
-from the frame scatter plus a floor (``--cov-floor-mm``) instead of the image
-route's per-view propagation: the means are the same numbers (to C3D's float32),
+from the frame scatter (S / n, plus the error common to the frames: ``--common-ratio``
+times the marker's scale in the ``--common-shape``, pooled over the trial's
+markers by default, plus ``--cov-floor-mm``) instead of the image route's
+per-view propagation: the means are the same numbers (to C3D's float32),
 the weights are not.  Issue 18's target: every ML parameter within a quarter of
 its standard error of the original's.  Prints, per parameter, |diff| / SE (the
 original run's SE) and the ratio of the two runs' SEs, then the maximum.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--cov-floor-mm S] [--wishart K]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--common-shape trial|own] [--cov-floor-mm S] [--wishart K]
 
 ``--wishart K``: the floor any frame-scatter weighting meets.  K times, the
 image route's own means are re-weighted with the sample covariance of
@@ -38,7 +40,7 @@ from pipeline.c3d_import import import_c3d  # noqa: E402
 from pipeline.exports import export_trials  # noqa: E402
 from common.io import read_json  # noqa: E402
 from pipeline.stage_kinematic_calibration import calibrate_run  # noqa: E402
-from reconstruction.trials import TrialConfig  # noqa: E402
+from reconstruction.trials import COMMON_SHAPES, TrialConfig  # noqa: E402
 
 
 def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
@@ -86,6 +88,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--cov-floor-mm", type=float, default=TrialConfig().cov_floor_mm)
     ap.add_argument("--common-ratio", type=float, default=TrialConfig().common_ratio)
+    ap.add_argument("--common-shape", choices=COMMON_SHAPES, default=TrialConfig().common_shape)
     ap.add_argument("--wishart", type=int, default=0, help="re-weightings of the image route's means (see above)")
     ap.add_argument("--wishart-frames", type=int, help="frames of those scatters (default: the trials')")
     a = ap.parse_args()
@@ -101,12 +104,13 @@ def main() -> int:
     # the new folder starts with only what a user has: the design and the plan
     shutil.copy(run / "design.toml", new / "design.toml")
     shutil.copy(run / "plan.json", new / "plan.json")
-    import_c3d(new / "design.toml", new / "plan.json", [trials], new, TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio),
-               log=lambda *_: None)
+    cfg = TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, common_shape=a.common_shape)
+    import_c3d(new / "design.toml", new / "plan.json", [trials], new, cfg, log=lambda *_: None)
     calibrate_run(new, "ml")
     orig, back = read_json(run / "results" / "parameters_ml.json"), read_json(new / "results" / "parameters_ml.json")
     rows = compare(orig, back)
     print(f"ML parameters, C3D round trip ({len(ids)} captures, common ratio {a.common_ratio}, "
+          f"common shape {a.common_shape}, "
           f"cov floor {a.cov_floor_mm} mm) vs the image route:")
     print(f"{'parameter':<12}{'diff':>12}{'SE':>12}{'|diff|/SE':>11}{'SE_c3d/SE':>11}")
     for n, dv, se, ratio in rows:

@@ -55,7 +55,7 @@ def test_pooled_common_shape_is_nearer_the_shared_shape_than_each_markers_own():
     direction 3x the lateral sigma, turned), each at its own scale: the trial's pooled shape
     is the mean of 12 markers' shapes, so its error is ~1/sqrt(12) = 0.29 of one marker's.
     Over 50 trials of 40 frames the pool's mean Frobenius error must be below a third of
-    the markers' own (0.29 expected; with no pooling the ratio would be 1)."""
+    the markers' own (0.29 expected and measured; with no pooling the ratio would be 1)."""
     rng = np.random.default_rng(21)
     Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     shape = Q @ np.diag([1.0, 1.0, 9.0]) @ Q.T
