@@ -13,11 +13,13 @@ original run's SE) and the ratio of the two runs' SEs, then the maximum.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--common-shape trial|own] [--cov-floor-mm S] [--wishart K]
 
-``--wishart K``: the floor any frame-scatter weighting meets.  K times, the
-image route's own means are re-weighted with the sample covariance of
-``frames`` Gaussian draws from the image route's own covariance of each marker
-(what a scatter over that many frames would give if it were exactly right in
-expectation), calibrated, and compared in the same way.
+``--wishart K``: the floor that a marker's own frame scatter meets as its weight
+(``--common-shape own``).  K times, the image route's own means are re-weighted
+with the sample covariance of ``frames`` Gaussian draws from the image route's
+own covariance of each marker (what a scatter over that many frames would give
+if it were exactly right in expectation), calibrated, and compared in the same
+way.  The default trial-pooled shape is not bound by it: its shape is the mean
+of a trial's ~24 markers' scatters (benchmarks/diag_c3d_weights.py).
 
 RUN must have been made by `prs-mocap run` (results/trials/*.c3d, or
 reconstruction/frames/*.npz to export them from, and results/parameters_ml.json).
