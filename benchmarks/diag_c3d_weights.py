@@ -9,7 +9,12 @@ route) run's.  Some variants read what a C3D does not have (marked "oracle":
 the image route's own covariances, n_views and rms_px): they say what the
 weights are missing, not what an importer can do.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/diag_c3d_weights.py RUN NEW
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/diag_c3d_weights.py RUN NEW [--bootstrap K]
+
+``--bootstrap K``: the spread of the figure over the scatter's own noise.  K
+times, every trial's frames are resampled with replacement (the means kept:
+only the weights are redrawn), and the "own" and "trial" weights are
+calibrated again.
 
 Variants (S the marker's frame scatter, n its frames, c the common ratio 0.05,
 P a unit-determinant shape, s = tr(P^-1 S) / 3 the marker's scale in it):
@@ -74,26 +79,35 @@ def calibrate_with(run: Path, new: Path, covs: dict) -> dict:
     return normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
 
 
+def scatters(frames: dict) -> tuple[dict, dict]:
+    """{capture: {label: (F, 3) mm, NaN gaps}} -> (sample covariances, frame counts) of the frames seen."""
+    S, n = {}, {}
+    for i, d in frames.items():
+        S[i], n[i] = {}, {}
+        for lab, X in d.items():
+            X = X[np.isfinite(X).all(axis=1)]
+            S[i][lab], n[i][lab] = np.cov(X.T), len(X)
+    return S, n
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("new", type=Path, help="the folder bench_c3d_round_trip.py imported into")
+    ap.add_argument("--bootstrap", type=int, default=0, help="frame resamplings of the own and trial weights")
     a = ap.parse_args()
     run, new = a.run, a.new
     ids = [c["id"] for c in read_json(run / "plan.json")["captures"]]
     img = {i: read_json(run / "reconstruction" / f"{i}.json")["markers"] for i in ids}
     labs = {i: sorted(read_json(new / "reconstruction" / f"{i}.json")["markers"]) for i in ids}
-    S, n = {}, {}
+    frames = {}
     for i in ids:
         t = read_trial(run / "results" / "trials" / f"{i}.c3d").trial
         names = [x.split(":")[-1] for x in t.labels]
-        S[i], n[i] = {}, {}
-        for lab in labs[i]:
-            X = t.X[:, names.index(lab)]
-            X = X[np.isfinite(X).all(axis=1)]
-            S[i][lab], n[i][lab] = np.cov(X.T), len(X)
+        frames[i] = {lab: t.X[:, names.index(lab)] for lab in labs[i]}
+    S, n = scatters(frames)
 
-    def model(common, shrink=None, factor=lambda i, lab: 1.0):
+    def model(common, shrink=None, factor=lambda i, lab: 1.0, S=S):
         covs = {}
         for i in ids:
             covs[i] = {}
@@ -109,6 +123,17 @@ def main() -> int:
         return covs
 
     trial_P = {i: pooled_shape(np.array([S[i][k] for k in labs[i]])) for i in ids}
+    if a.bootstrap:
+        rng = np.random.default_rng(0)
+        print(f"bootstrap of the frames (means kept), {a.bootstrap} resamplings: max |diff|/SE (RMS)")
+        for k in range(a.bootstrap):
+            Sb, _ = scatters({i: {lab: X[rng.integers(0, len(X), len(X))] for lab, X in d.items()}
+                              for i, d in frames.items()})
+            Pb = {i: pooled_shape(np.array([Sb[i][lab] for lab in labs[i]])) for i in ids}
+            eo = calibrate_with(run, new, model(lambda i, lab: unit_shape(Sb[i][lab])[0], S=Sb))
+            et = calibrate_with(run, new, model(lambda i, lab: Pb[i], S=Sb))
+            print(f"  #{k}: own {eo['max_abs']:.3f} ({eo['rms']:.3f})   trial {et['max_abs']:.3f} ({et['rms']:.3f})")
+        return 0
 
     def pooled_by(key):
         cache = {}

@@ -86,3 +86,31 @@ def test_blind_analysis_gives_identical_results(chain, tmp_path):
     assert len(results) > 8 and any("trials/" in f for f in results)
     for f in results:
         assert (blind / f).read_bytes() == (run / f).read_bytes(), f
+
+
+def test_c3d_round_trip_agrees_with_the_image_route(chain, tmp_path):
+    """Issue 18's round trip: the run's per-trial C3D exports, imported into a folder that
+    holds only design.toml and plan.json, calibrated (ML) from the command line: every
+    first-order parameter within a quarter of the image route's own SE of the image route's
+    value (the issue's target; SE the original run's).  The importer never sees the image
+    route's covariances: the weights differ, the means are the same to float32.  Measured
+    on the rendered scenes (bench_c3d_round_trip.py): MINI on this one, 0.209 on the default
+    scene and SEVEN on its seed-7 copy; with each marker's own scatter shape
+    (--common-shape own) 0.425 on the default scene."""
+    from pipeline.evaluate import normalised_errors
+
+    new = tmp_path / "c3d"
+    new.mkdir()
+    for name in ("design.toml", "plan.json"):
+        shutil.copy(chain / name, new / name)
+    p = prs_mocap("import-c3d", str(new / "design.toml"), str(new / "plan.json"),
+                  str(chain / "results" / "trials"), "--out", str(new), check=False)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert not (new / "renders").exists() and not (new / "truth").exists()
+    p = prs_mocap("calibrate", str(new), "--method", "ml", check=False)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    orig = json.loads((chain / "results" / "parameters_ml.json").read_text())
+    back = json.loads((new / "results" / "parameters_ml.json").read_text())
+    ne = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
+    print(json.dumps({k: ne[k] for k in ("n", "max_abs", "rms", "worst")}))
+    assert ne["n"] == 31 and ne["max_abs"] <= 0.25, ne["worst"]
