@@ -74,9 +74,12 @@ class TrialConfig:
       cameras, 2-4 m away, within half a metre of each other), not the frame
       noise of one marker's own blobs; and the pool is the mean of many
       markers' scatters, where one marker's 3x3 scatter from 120 frames has
-      ~13 % noise in each element.  On the rendered default scene this moves
-      the round trip's ML parameters to within 0.21 of their SEs of the image
-      route's, against 0.42 with "own" (benchmarks/bench_c3d_round_trip.py).
+      ~13 % noise in each element.  The round trip's ML parameters against the
+      image route's, max |diff| / SE (RMS) over the 31 first-order parameters
+      (benchmarks/bench_c3d_round_trip.py), "trial" against "own": rendered
+      default scene 0.209 (0.125) against 0.425 (0.207); its seed-7 copy 0.497
+      (0.249) against 0.558 (0.262); tests/data/as_built_mini.toml 1.37 (0.55)
+      against 1.17 (0.61).
       "own": P is the marker's own scatter shape, i.e. cov = S (1/n +
       common_ratio) + cov_floor_mm^2 I.  A trial with one marker is "own".
     cov_floor_mm: isotropic sigma (mm) added in quadrature, for what the scatter
