@@ -178,12 +178,16 @@ def build_report(run: Path) -> tuple[Path, Path]:
     if c3d:
         src = read_json(rd.import_source)
         cfg = src.get("config", {})
+        # an import from before common_shape existed used each marker's own shape
+        shape = "mean scatter shape of the trial" if cfg.get("common_shape", "own") == "trial" \
+            else "marker's own scatter shape"
         sections.append(("Markers from C3D trials", c3d,
                          "Imported by prs-mocap import-c3d: each marker is the mean over the static frames that "
-                         "see it, its covariance the frame scatter S / n + "
-                         f"{cfg.get('common_ratio', 0):g} x (S's scale in the "
-                         f"{'trial-pooled' if cfg.get('common_shape', 'own') == 'trial' else 'own'} scatter shape) + "
-                         f"({cfg.get('cov_floor_mm', 0):g} mm)^2 I. World frame: "
+                         "see it, its covariance S / n + "
+                         f"{cfg.get('common_ratio', 0):g} s P + ({cfg.get('cov_floor_mm', 0):g} mm)^2 I: S the "
+                         "marker's frame scatter over its n frames, P the "
+                         f"{shape}"
+                         " (determinant 1), s = tr(P^-1 S) / 3. World frame: "
                          "the mocap system's (its L-frame / wand origin), not the manipulator base frame; every "
                          "parameter above is in that frame."))
     sections.append(("Camera calibration", _camera_rows(run, ev), "From RUN/cameras/report.json and evaluation.json."))

@@ -145,6 +145,7 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     md = build_report(out)[0].read_text()
     assert "## Calibrated parameters" in md and "## Markers from C3D trials" in md
     assert "the mocap system's (its L-frame / wand origin), not the manipulator base frame" in md
+    assert "covariance S / n + 0.05 s P + (0 mm)^2 I" in md and "P the mean scatter shape of the trial" in md
     assert f"| {design.captures[0].id} | {design.captures[0].id}.c3d | 20 | 100 | m | 24 |" in md
 
 
