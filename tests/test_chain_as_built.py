@@ -123,9 +123,16 @@ def test_c3d_round_trip_calibrates_as_the_image_route_does(chain, tmp_path):
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     orig = json.loads((chain / "results" / "parameters_ml.json").read_text())
     back = json.loads((new / "results" / "parameters_ml.json").read_text())
-    trip = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
+    # the image route's SEs carry the cameras' own uncertainty (calibration/camera_term.py),
+    # which a C3D route cannot know and which both routes share; like with like, the
+    # figures here are over the markers-only SEs (the honest-SE figure is printed too)
+    se_m = orig["standard_errors_markers"]
+    trip = normalised_errors({**back, "standard_errors": se_m}, orig)
+    trip_honest = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
     truth = json.loads((chain / "truth" / "parameters.json").read_text())
-    e_img, e_c3d = normalised_errors(orig, truth), normalised_errors(back, truth)
-    print(json.dumps({k: trip[k] for k in ("n", "max_abs", "rms", "worst")}), e_img["rms"], e_c3d["rms"])
+    e_img, e_c3d = normalised_errors({**orig, "standard_errors": se_m}, truth), normalised_errors(back, truth)
+    print(json.dumps({k: trip[k] for k in ("n", "max_abs", "rms", "worst")}), trip_honest["max_abs"],
+          e_img["rms"], e_c3d["rms"])
     assert trip["n"] == 31 and trip["max_abs"] < 1.6, trip["worst"]
+    assert trip_honest["max_abs"] <= trip["max_abs"]
     assert abs(e_c3d["rms"] - e_img["rms"]) < 0.3
