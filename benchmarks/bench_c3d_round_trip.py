@@ -45,12 +45,20 @@ from pipeline.stage_kinematic_calibration import calibrate_run  # noqa: E402
 from reconstruction.trials import COMMON_SHAPES, TrialConfig  # noqa: E402
 
 
+def markers_se(params: dict) -> dict:
+    """The ML standard errors from the markers alone: "standard_errors_markers" when the fit
+    also carries the cameras' own uncertainty (calibration/camera_term.py), which a C3D route
+    cannot know and both routes share, else "standard_errors".  Issue 18's figure divides by
+    the ORIGINAL run's markers-only SE (like with like); the honest-SE figure is printed too."""
+    return params.get("standard_errors_markers") or params["standard_errors"]
+
+
 def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
-    """[(key, diff, SE of the original, SE new / SE original)] over the parameters with SE > 0."""
+    """[(key, diff, markers-only SE of the original, SE new / SE original)] over the parameters with SE > 0."""
     names = key_names()
     d = flatten_params(new) - flatten_params(orig)
-    se0 = flatten_params(orig["standard_errors"])
-    se1 = flatten_params(new["standard_errors"])
+    se0 = flatten_params(markers_se(orig))
+    se1 = flatten_params(markers_se(new))
     return [(n, float(d[k]), float(se0[k]), float(se1[k] / se0[k])) for k, n in enumerate(names) if se0[k] > 0]
 
 
@@ -78,7 +86,7 @@ def wishart_floor(run: Path, new: Path, k: int, frames: int, seed: int = 0) -> l
             write_json(w / "reconstruction" / f"{cid}.json", rec)
         calibrate_run(w, "ml")
         e = normalised_errors({**read_json(w / "results" / "parameters_ml.json"),
-                               "standard_errors": orig["standard_errors"]}, orig)
+                               "standard_errors": markers_se(orig)}, orig)
         out.append((e["max_abs"], e["rms"]))
         shutil.rmtree(w)
     return out
@@ -123,9 +131,13 @@ def main() -> int:
           f" target < 0.25")
     # the same over the first-order parameters of `evaluate`'s normalised errors (the Table-1 set)
     ne = normalised_errors(back, orig)
-    ne_se = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
+    ne_se = normalised_errors({**back, "standard_errors": markers_se(orig)}, orig)
     print(f"first-order parameters ({ne_se['n']}): max |diff|/SE {ne_se['max_abs']:.3f} ({ne_se['worst']}), "
           f"RMS {ne_se['rms']:.3f}  [with the C3D route's own SEs: max {ne['max_abs']:.3f}]")
+    if orig.get("standard_errors_markers"):
+        hon = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
+        print(f"  over the image route's SEs with the cameras' uncertainty: max {hon['max_abs']:.3f} "
+              f"({hon['worst']}), RMS {hon['rms']:.3f}")
     truth = run / "truth" / "parameters.json"
     if truth.exists():       # evaluation only: how far each route is from the truth
         t = read_json(truth)

@@ -76,7 +76,9 @@ def calibrate_with(run: Path, new: Path, covs: dict) -> dict:
     orig = read_json(run / "results" / "parameters_ml.json")
     back = read_json(w / "results" / "parameters_ml.json")
     shutil.rmtree(w)
-    return normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
+    # the markers-only SEs when the fit also carries the cameras' (bench_c3d_round_trip.markers_se)
+    se = orig.get("standard_errors_markers") or orig["standard_errors"]
+    return normalised_errors({**back, "standard_errors": se}, orig)
 
 
 def scatters(frames: dict) -> tuple[dict, dict]:
