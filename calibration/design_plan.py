@@ -20,10 +20,11 @@ Greedy sequential design on the Fisher information of calibration/experiment.py:
 
 The camera calibration's own uncertainty is part of every predicted SE
 (experiment.py): an error common to all captures, so a floor more captures
-cannot lower.  When a quantity's camera share alone is above its target, the
-greedy stops.  So the planner first sizes the wand wave ([wand] frames; the
-camera variance falls as 1 / frames) to leave the captures at least half of
-every target's variance, up to MAX_WAND_FRAMES, then plans the captures.
+cannot lower: a quantity whose camera share leaves the captures no room is
+left out of the greedy's choice.  So the planner first sizes the wand wave ([wand] frames; the
+wand's part of the camera variance falls as 1 / frames, the L-frame's does not)
+to leave the captures at least half of every target's variance, up to
+MAX_WAND_FRAMES, then plans the captures.
 
 Leg marker counts are a design choice too: the planner tries each count in
 ``leg_options`` (the seeded layout of rig/markers.py, glued on the leg's upper
@@ -161,23 +162,43 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
     return chosen, se, history, dict(zip(names, map(float, fl)))
 
 
+def _camera_se(setup: Setup, Jcore: np.ndarray, WS: np.ndarray, rows: dict) -> dict[str, float]:
+    cov = covariance(np.einsum("cri,crj->ij", Jcore, Jcore))
+    M = np.einsum("cri,crk->ik", Jcore, WS)
+    return se_of(camera_cov_term(cov, M, setup.camera_covariance().matrix), rows)
+
+
 def wand_frames_for(setup: Setup, core: list[Capture], targets: dict[str, float]) -> int:
     """The wand wave the plan needs: the scene's, or longer where the camera calibration's
     share of a quantity's variance (at the core plan; it hardly depends on the plan: an
     error common to all captures) is above CAMERA_SHARE of its target^2 (the rest is left
-    to the captures); the camera variance falls as 1 / frames.  Whole hundreds, at most
-    MAX_WAND_FRAMES (a quantity still above then is reported camera-limited)."""
+    to the captures).  That share is a + b / frames: the wand wave's part falls with its
+    frames, the L-frame's (the world frame) does not; a and b from the predictions at the
+    scene's frames and at 4x.  Whole hundreds, at most MAX_WAND_FRAMES; a quantity whose
+    L-frame part alone is above the share does not ask for frames it cannot use (it is
+    reported camera-limited)."""
     n0 = setup.scene.wand.frames
     if not setup.camera_term:
         return n0
-    Jcore, prob = setup.capture_jacobians(np.array([c.q for c in core]))
-    cov = covariance(np.einsum("cri,crj->ij", Jcore, Jcore))
-    M = np.einsum("cri,crk->ik", Jcore, setup.capture_camera_sensitivities(np.array([c.q for c in core])))
-    se = se_of(camera_cov_term(cov, M, setup.camera_covariance().matrix), setup.quantity_rows(prob))
-    need = max((se[q] / targets[q]) ** 2 / CAMERA_SHARE for q in targets)
-    if need <= 1.0:
+    q = np.array([c.q for c in core])
+    Jcore, prob = setup.capture_jacobians(q)
+    rows = setup.quantity_rows(prob)
+    v0 = {k: v ** 2 for k, v in _camera_se(setup, Jcore, setup.capture_camera_sensitivities(q), rows).items()}
+    if all(v0[k] <= CAMERA_SHARE * targets[k] ** 2 for k in targets):
         return n0
-    return int(min(np.ceil(n0 * need / 100.0) * 100, MAX_WAND_FRAMES))
+    sc4 = dc.replace(setup.scene, wand=dc.replace(setup.scene.wand, frames=4 * n0))
+    s4 = dc.replace(setup, scene=sc4, _camera_cov=None)
+    v4 = {k: v ** 2 for k, v in _camera_se(s4, Jcore, s4.capture_camera_sensitivities(q), rows).items()}
+    need = n0
+    for k in targets:
+        room = CAMERA_SHARE * targets[k] ** 2
+        if v0[k] <= room:
+            continue
+        a = max((4 * v4[k] - v0[k]) / 3, 0.0)          # the part frames cannot lower
+        b = max(v0[k] - a, 0.0) * n0
+        if a < room:
+            need = max(need, b / (room - a))
+    return int(min(np.ceil(need / 100.0) * 100, MAX_WAND_FRAMES))
 
 
 def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,

@@ -147,11 +147,11 @@ def test_design_meets_loose_targets_and_reports_unmet_ones():
     assert not tight.met and len(tight.captures) == 16
     assert set(tight.unmet) <= {"s_r_1", "s_r_2", "s_r_3"} and tight.unmet
     assert tight.needed_captures > 16
-    # below the camera calibration's floor even with the longest wand wave (SE target 0.00067
-    # deg; the cameras alone give ~0.001 deg with 5000 frames): camera-limited, and no
-    # capture is added, since none can help
+    # below the camera calibration's floor whatever the wand wave (SE target 0.00067 deg; the
+    # cameras alone give ~0.002 deg, most of it the L-frame's, which wand frames do not
+    # lower): camera-limited, and no capture is added, since none can help
     floor = design(sc, {"s_r": 0.002}, max_captures=16, leg_options=(3,), n_candidates=40)
-    assert not floor.met and len(floor.captures) == 12 and floor.wand_frames == 5000
+    assert not floor.met and len(floor.captures) == 12
     assert floor.unmet and all(floor.camera_share[q] > 1.0 for q in floor.unmet)
     with pytest.raises(ValueError, match="unknown target 'A_9'"):
         design(sc, {"A_9": 1.0})
