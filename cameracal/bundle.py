@@ -20,14 +20,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 
 from common.geometry import rodrigues, rot_z_to
 
 from reconstruction.camera import Camera
 from reconstruction.projection import project_camera_frame
+
+from .lm import levenberg_marquardt
 
 __all__ = ["WandObs", "StaticObs", "BundleResult", "bundle_adjust", "project_params", "rodrigues", "rot_z_to"]
 
@@ -79,12 +82,13 @@ class BundleResult:
     static_residuals: np.ndarray | None = None  # (K, 2) px, unweighted
 
 
-def project_params(rvec, t, intr, X):
+def project_params(rvec, t, intr, X, R=None):
     """Per-observation projection, vectorised over observations: rvec (N,3), t (N,3),
     intr (N,6) = fx, fy, cx, cy, k1, k2 (Camera.to_params), X (N,3) -> (N,2) px;
     the camera model of reconstruction/projection.py (zero skew, p1 = p2 = k3 = 0),
-    z clamped at 1e-6 mm so that residuals stay finite."""
-    R = rodrigues(rvec)
+    z clamped at 1e-6 mm so that residuals stay finite.  R: rodrigues(rvec) when the
+    caller has it (e.g. one per camera, indexed per observation: the same values)."""
+    R = rodrigues(rvec) if R is None else R
     Xc = np.einsum("nij,nj->ni", R, X) + t
     return project_camera_frame(Xc, intr[:, 0], intr[:, 1], 0.0, intr[:, 2], intr[:, 3],
                                 (intr[:, 4], intr[:, 5], 0.0, 0.0, 0.0), min_z=1e-6)
@@ -112,6 +116,28 @@ def _sparsity(blocks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, int]:
     return np.concatenate(rows), np.concatenate(cols), r0
 
 
+def _assemble(parts: list[np.ndarray], blocks: list[np.ndarray], n_rows: int, n: int,
+              free_cols: np.ndarray) -> csr_matrix:
+    """The sparse Jacobian (n_rows, free columns) of observation blocks: parts[k]
+    (n_k, 2, m_k) derivatives of the u and v rows by the parameters blocks[k]
+    (n_k, m_k) (column -1: not a parameter)."""
+    rows, cols, data, r0 = [], [], [], 0
+    for val, cc in zip(parts, blocks):
+        nk = len(cc)
+        ok = cc >= 0
+        rr = np.broadcast_to(np.arange(nk)[:, None], cc.shape)[ok]
+        rows += [r0 + 2 * rr, r0 + 2 * rr + 1]
+        cols += [cc[ok], cc[ok]]
+        data += [val[:, 0][ok], val[:, 1][ok]]
+        r0 += 2 * nk
+    remap = -np.ones(n, int)
+    remap[free_cols] = np.arange(free_cols.size)
+    c = remap[np.concatenate(cols)]
+    keep = c >= 0
+    return csr_matrix((np.concatenate(data)[keep], (np.concatenate(rows)[keep], c[keep])),
+                      shape=(n_rows, free_cols.size))
+
+
 class _Layout:
     def __init__(self, C: int, F: int, fixed: int, static: bool = False):
         self.C, self.F, self.fixed = C, F, fixed
@@ -126,8 +152,13 @@ class _Layout:
 def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, directions: np.ndarray,
                   length_mm: float, fixed: int = 0, loss: str = "soft_l1", f_scale_px: float = 0.1,
                   max_nfev: int = 200, fix_distortion: bool = False,
-                  static: StaticObs | None = None, fix_k2: bool = False) -> BundleResult:
-    """Refine cameras and wand poses (and the static object's pose); see the module docstring."""
+                  static: StaticObs | None = None, fix_k2: bool = False, solver: str = "lm") -> BundleResult:
+    """Refine cameras and wand poses (and the static object's pose); see the module docstring.
+
+    solver: "lm" (cameracal/lm.py: analytic Jacobian, sparse direct steps) or "trf"
+    (scipy.optimize.least_squares with finite differences and LSMR, the solver this
+    module used before; both minimise the same robust cost, see
+    tests/test_bundle_solver.py)."""
     C, F = len(cameras), len(centres)
     L = _Layout(C, F, fixed, static is not None)
     R0f = rot_z_to(np.asarray(directions, float))
@@ -166,7 +197,7 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
             x[dist_cols] = 0.0
         rv, tt, intr, cen, d = unpack(x)
         X = cen[frm_i] + sign[:, None] * d[frm_i]
-        r = (project_params(rv[cam_i], tt[cam_i], intr[cam_i], X) - obs.uv).ravel()
+        r = (project_params(rv[cam_i], tt[cam_i], intr[cam_i], X, rodrigues(rv)[cam_i]) - obs.uv).ravel()
         if static is None:
             return r
         return np.concatenate([r, static.weight * static_resid(x, rv, tt, intr).ravel()])
@@ -175,7 +206,50 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
         Ro = rodrigues(x[L.static0:L.static0 + 3])[0]
         Xs = static.local[static.marker] @ Ro.T + x[L.static0 + 3:L.static0 + 6]
         sc = static.cam
-        return project_params(rv[sc], tt[sc], intr[sc], Xs) - static.uv
+        return project_params(rv[sc], tt[sc], intr[sc], Xs, rodrigues(rv)[sc]) - static.uv
+
+    def jac(x):
+        """Analytic Jacobian (sparse, the layout of the sparsity pattern): per camera,
+        cv2.projectPoints' derivatives by rvec, t, fx, fy, cx, cy, k1, k2 (the camera
+        model of project_params), chained to the wand pose (centre, a, b) and the
+        static object's pose through d uv / d X = (d uv / d t) R."""
+        rv, tt, intr, cen, d = unpack(x)
+        f = x[L.frame0:L.static0].reshape(F, N_FRAME)
+        v = np.concatenate([f[:, 3:5], np.ones((F, 1))], axis=1)
+        nv = np.linalg.norm(v, axis=1)
+        u = v / nv[:, None]
+        # d d / d(a, b) = R0f (I - u u^T) / |v| restricted to the first two columns: (F, 3, 2)
+        P = (np.eye(3)[None, :, :2] - u[:, :, None] * u[:, None, :2]) / nv[:, None, None]
+        ddab = np.einsum("fij,fjk->fik", R0f, P)
+        X = cen[frm_i] + sign[:, None] * d[frm_i]
+        vals = np.zeros((N, 2, 12 + N_FRAME))
+        dXs = None
+        if static is not None:
+            Ro, dRo = cv2.Rodrigues(x[L.static0:L.static0 + 3])
+            loc = static.local[static.marker]
+            Xs = loc @ Ro.T + x[L.static0 + 3:L.static0 + 6]
+            # d Xs / d rvec_o: (K, 3, 3), column k = (dRo / d r_k) local
+            dXs = np.einsum("kij,nj->nik", dRo.reshape(3, 3, 3), loc)
+            svals = np.zeros((len(static.cam), 2, 12 + 6))
+        for c in range(C):
+            Rc = cv2.Rodrigues(rv[c])[0]
+            K = np.array([[intr[c, 0], 0.0, intr[c, 2]], [0.0, intr[c, 1], intr[c, 3]], [0.0, 0.0, 1.0]])
+            dist = np.array([intr[c, 4], intr[c, 5], 0.0, 0.0, 0.0])
+            for pts, sel, tail in ((X, cam_rows[c], "frame"), (None if static is None else Xs, stat_rows[c], "static")):
+                if pts is None or sel.size == 0:
+                    continue
+                Jc = cv2.projectPoints(pts[sel], rv[c], tt[c], K, dist)[1].reshape(-1, 2, 15)
+                dX = Jc[:, :, 3:6] @ Rc                       # d uv / d X
+                blk = np.concatenate([Jc[:, :, 6:12], Jc[:, :, 0:6]], axis=2)   # intrinsics, extrinsics
+                if tail == "frame":
+                    ab = np.einsum("nij,njk->nik", dX, sign[sel, None, None] * ddab[frm_i[sel]])
+                    vals[sel] = np.concatenate([blk, dX, ab], axis=2)
+                else:
+                    svals[sel] = static.weight * np.concatenate([blk, dX @ dXs[sel], dX], axis=2)
+        parts = [vals]
+        if static is not None:
+            parts.append(svals)
+        return _assemble(parts, jac_cols, n_rows, L.n, free_cols)
 
     N = len(obs)
     blocks = [np.concatenate([_camera_cols(L, cam_i), L.frame0 + N_FRAME * frm_i[:, None] + np.arange(N_FRAME)],
@@ -185,10 +259,42 @@ def bundle_adjust(cameras: list[Camera], obs: WandObs, centres: np.ndarray, dire
         blocks.append(np.concatenate([_camera_cols(L, static.cam),
                                       np.broadcast_to(L.static0 + np.arange(6), (K, 6))], axis=1))
     r_all, c_all, n_rows = _sparsity(blocks)
-    S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(n_rows, L.n))
-    res = least_squares(resid, x0, jac_sparsity=S.tocsr(), loss=loss, f_scale=f_scale_px, x_scale="jac",
-                        method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10,
-                        tr_solver="lsmr", tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 5000})
+    if solver == "trf":         # scipy's trust-region solver, finite differences and LSMR (the reference)
+        S = coo_matrix((np.ones(r_all.size, np.int8), (r_all, c_all)), shape=(n_rows, L.n))
+        res = least_squares(resid, x0, jac_sparsity=S.tocsr(), loss=loss, f_scale=f_scale_px, x_scale="jac",
+                            method="trf", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10,
+                            tr_solver="lsmr", tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 5000})
+    elif solver == "lm":
+        cam_rows = [np.flatnonzero(cam_i == c) for c in range(C)]
+        stat_rows = [np.flatnonzero(static.cam == c) if static is not None else np.zeros(0, int) for c in range(C)]
+        jac_cols = blocks
+        free_cols = np.setdiff1d(np.arange(L.n), dist_cols)
+        x0 = x0.copy()
+        x0[dist_cols] = 0.0
+        xf = x0[free_cols]
+
+        def full(xr):
+            xx = x0.copy()
+            xx[free_cols] = xr
+            return xx
+
+        fun, jf = (lambda xr: resid(full(xr))), (lambda xr: jac(full(xr)))
+        nd = int(np.sum(np.asarray(dist_cols, int) < L.frame0))       # fixed columns before the frames
+        fblocks = (L.frame0 - nd, L.static0 - nd, N_FRAME)            # per-frame poses: 5 x 5 blocks
+        nfev = 0
+        if loss != "linear" and np.median(np.abs(fun(xf))) > f_scale_px:
+            # from a far start (the first bundle: chained essential matrices, most
+            # residuals beyond the loss scale) the robust loss is nearly L1, where
+            # reweighted Gauss-Newton crawls: least squares first brings them down
+            pre = levenberg_marquardt(fun, jf, xf, loss="linear", max_nfev=max(1, max_nfev // 4), ftol=1e-4,
+                                      blocks=fblocks)
+            xf, nfev = pre.x, pre.nfev
+        res = levenberg_marquardt(fun, jf, xf, loss=loss, f_scale=f_scale_px, max_nfev=max(1, max_nfev - nfev),
+                                  ftol=1e-12, xtol=1e-12, gtol=1e-10, blocks=fblocks)
+        res.x = full(res.x)
+        res.nfev += nfev
+    else:
+        raise ValueError(f"bundle_adjust: unknown solver {solver!r} (lm, trf)")
     x = res.x
     if dist_cols:
         x[dist_cols] = 0.0

@@ -20,6 +20,8 @@ from common.rng import stable_rng
 
 __all__ = ["SensorModel", "frame_rng"]
 
+_BOUNDS: dict[tuple, float | None] = {}     # SensorModel._support_bound, per (model, floor_e, n_sigma)
+
 
 def frame_rng(seed: int, *ids: str) -> np.random.Generator:
     """A reproducible Generator from an integer seed and stable string ids
@@ -122,19 +124,36 @@ class SensorModel:
         the float64 test runs on those only: the same set, ~10x faster."""
         r = np.asarray(radiance).ravel()
         floor_e = floor * self.max_dn / self.dn_per_e
-        lo, hi = 0.0, max(floor_e, 1.0) / self.electrons_per_unit + 1.0
-        if self._reaches(np.array([0.0]), floor_e, n_sigma)[0]:
-            return self._support_exact(r, floor_e, n_sigma)      # even a dark pixel can: (nearly) all
-        if not self._reaches(np.array([hi]), floor_e, n_sigma)[0]:
-            return self._support_exact(r, floor_e, n_sigma)      # bound not found (unusual model): full test
-        for _ in range(60):                 # bisection: smallest radiance that passes (float64)
-            mid = 0.5 * (lo + hi)
-            if self._reaches(np.array([mid]), floor_e, n_sigma)[0]:
-                hi = mid
-            else:
-                lo = mid
+        lo = self._support_bound(floor_e, n_sigma)
+        if lo is None:
+            return self._support_exact(r, floor_e, n_sigma)
         cand = np.flatnonzero(r >= np.float32(lo * (1 - 1e-4)))
         return cand[self._reaches(r[cand], floor_e, n_sigma)]
+
+    def _support_bound(self, floor_e: float, n_sigma: float) -> float | None:
+        """The lower end of the bisection bracket of the smallest radiance that passes
+        _reaches (float64), None when no bound is used (every pixel gets the full test).
+        It depends only on the model and (floor_e, n_sigma), so it is kept per model
+        state: the 60 bisection steps cost ~3 ms, more than the pixel test of an image."""
+        key = (tuple(getattr(self, f.name) for f in fields(self)), float(floor_e), float(n_sigma))
+        if key in _BOUNDS:
+            return _BOUNDS[key]
+        lo, hi = 0.0, max(floor_e, 1.0) / self.electrons_per_unit + 1.0
+        if self._reaches(np.array([0.0]), floor_e, n_sigma)[0]:
+            lo = None                       # even a dark pixel can: (nearly) all
+        elif not self._reaches(np.array([hi]), floor_e, n_sigma)[0]:
+            lo = None                       # bound not found (unusual model): full test
+        else:
+            for _ in range(60):             # bisection: smallest radiance that passes (float64)
+                mid = 0.5 * (lo + hi)
+                if self._reaches(np.array([mid]), floor_e, n_sigma)[0]:
+                    hi = mid
+                else:
+                    lo = mid
+        if len(_BOUNDS) > 256:
+            _BOUNDS.clear()
+        _BOUNDS[key] = lo
+        return lo
 
     def _reaches(self, r: np.ndarray, floor_e: float, n_sigma: float) -> np.ndarray:
         mu = np.minimum(self.mean_electrons(r), self.full_well_e)
