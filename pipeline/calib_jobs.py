@@ -46,6 +46,9 @@ def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
             "part_samples": min(int(samples), scene.render.part_samples), "seed": scene.seed,
             "resolution": [scene.cameras.width, scene.cameras.height], "blend_file": None,
             "write_truth": False, "markers_only": False,
+            # RUN/truth/visibility (ray casts per capture and camera, ~5 % of a wand frame's
+            # render) is for the manipulator's captures; nothing reads it for the wand or L-frame
+            "write_visibility": False,
             "glints": False,            # matte calibration objects: no stray specular blobs
             "cameras": _cameras(scene, names)}
 

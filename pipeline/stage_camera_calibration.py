@@ -28,7 +28,7 @@ from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, f
 from common.errors import MissingFileError, UsageError
 from common.io import write_json
 from common.rundir import RunDir
-from reconstruction.blobs import Blobs, detect_blobs
+from reconstruction.blobs import Blobs, detect_blobs, detect_blobs_many
 from reconstruction.camera import Camera, save_cameras
 from reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs
 from reconstruction.exr import ExrError, read_render
@@ -54,18 +54,25 @@ def _wand_frame_blobs(run: Path, names: list[str], seed: int, sensor, bcfg, floo
                       cid: str) -> tuple[list[Blobs | None], list[str]]:
     """Every blob of one wand frame in every camera (one noisy sensor frame each; None:
     no usable image) and the image problems (a missing or corrupt image drops that view)."""
-    out: list[Blobs | None] = []
+    out: list[Blobs | None] = [None] * len(names)
     problems = []
-    for cam in names:
+    frames, pixels, at = [], [], []
+    for c, cam in enumerate(names):
         try:
             img = read_render(run, cid, cam)
         except ExrError as e:
-            out.append(None)
             problems.append(str(e))
             continue
         pix = sensor.simulated_pixels(img, floor)
-        frame = next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor, pixels=pix))
-        out.append(detect_blobs(frame, bcfg, candidates=pix))
+        frames.append(next(sensor.iter_frames(img, frame_rng(seed, cid, cam), n_frames=1, floor=floor, pixels=pix)))
+        pixels.append(pix)
+        at.append(c)
+    if len({f.shape for f in frames}) > 1:          # images of different sizes: one by one
+        found = [detect_blobs(f, bcfg, candidates=p) for f, p in zip(frames, pixels)]
+    else:                                           # the frame's cameras in one pass (the same blobs)
+        found = detect_blobs_many(frames, bcfg, candidates=pixels)
+    for c, b in zip(at, found):
+        out[c] = b
     return out, problems
 
 
@@ -127,9 +134,10 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
                 continue
             fb = []
             pix = sensor.simulated_pixels(img, floor)
-            for fr in sensor.iter_frames(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
-                b = apply_masks(detect_blobs(fr, bcfg, candidates=pix), cam, masks)
-                fb.append(b.select(b.valid))
+            for frs in sensor.frame_chunks(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
+                for b in detect_blobs_many(frs, bcfg, candidates=[pix] * len(frs)):
+                    b = apply_masks(b, cam, masks)
+                    fb.append(b.select(b.valid))
             xy, _, _ = link_blobs(fb, static.link_px, static.min_presence)
             with np.errstate(invalid="ignore"):
                 lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))

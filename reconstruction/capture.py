@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from common.io import write_json
 
-from .blobs import BlobConfig, Blobs, detect_blobs
+from .blobs import BlobConfig, Blobs, detect_blobs_many
 from .camera import Camera, CameraGroup
 from .correspondence import MatchConfig, match_views
 from .flux import flux_outliers, window_flux
@@ -174,14 +174,17 @@ def _camera_tracks(img: np.ndarray | None, cam: Camera, sensor: SensorModel, blo
     # others are 0 in every frame): ~1/100 of the image
     pix = sensor.simulated_pixels(img, floor)
     acc = np.zeros(img.size)
-    for frame in sensor.iter_frames(img, rng, floor=floor, pixels=pix):
-        if pix is None:
-            acc += frame.reshape(-1)
-        else:
-            acc[pix] += frame.reshape(-1)[pix]
-        b = apply_masks(detect_blobs(frame, blob_cfg, candidates=pix), cam.name, masks)
-        nsat += int((~b.valid).sum())
-        fb.append(b.select(b.valid))
+    for frames in sensor.frame_chunks(img, rng, floor=floor, pixels=pix):
+        for frame in frames:
+            if pix is None:
+                acc += frame.reshape(-1)
+            else:
+                acc[pix] += frame.reshape(-1)[pix]
+        # the chunk's frames in one pass: the same blobs as one by one
+        for b in detect_blobs_many(frames, blob_cfg, candidates=[pix] * len(frames)):
+            b = apply_masks(b, cam.name, masks)
+            nsat += int((~b.valid).sum())
+            fb.append(b.select(b.valid))
     if nsat:
         warnings.append(f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames")
     xy, fl, area = link_blobs(fb, cfg.link_px, cfg.min_presence)

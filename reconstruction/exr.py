@@ -24,12 +24,13 @@ _MAGIC = b"\x76\x2f\x31\x01"
 _LINES = {0: 1, 2: 1, 3: 16}           # NONE, ZIPS, ZIP: scanlines per chunk
 
 
-def _read_scanline_float(buf: bytes) -> dict[str, np.ndarray] | None:
-    """{channel: (H, W) float32} of a single-part scanline OpenEXR file with FLOAT
+def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
+    """({channel: (H, W) float32}, lit (H,) bool) of a single-part scanline OpenEXR file with FLOAT
     channels, NONE/ZIPS/ZIP compression and increasing line order (what every
     render of this project is: render.py's composites and Cycles' full frames),
     decoded with zlib + numpy; None for anything else or anything unexpected, so
     that the caller falls back to the OpenEXR library (and its error messages).
+    lit: False on lines known to be all zero (chunks that decode to zero bytes).
     ~10x faster than OpenEXR's Python binding on a mostly black IR image."""
     if len(buf) < 8 or buf[:4] != _MAGIC or struct.unpack_from("<I", buf, 4)[0] != 2:
         return None               # flags: tiled, long names, deep or multi-part
@@ -58,7 +59,8 @@ def _read_scanline_float(buf: bytes) -> dict[str, np.ndarray] | None:
     lines = _LINES[comp[0]]
     n_chunks = -(-H // lines)
     offsets = struct.unpack_from("<%dQ" % n_chunks, buf, p)
-    out = np.empty((C, H, W), np.float32)      # channel planes, so that each is contiguous
+    out = np.zeros((C, H, W), np.float32)      # channel planes, so that each is contiguous
+    lit = np.zeros(H, bool)                    # lines of chunks with a non-zero byte
     for o in offsets:
         y, size = struct.unpack_from("<ii", buf, o)
         y -= y0
@@ -77,8 +79,23 @@ def _read_scanline_float(buf: bytes) -> dict[str, np.ndarray] | None:
             raw = np.frombuffer(data, np.uint8)
         else:
             return None
+        if raw is _ZERO.get(want) or (len(data) < 2048 and _is_zero(raw, want)):
+            continue                          # an all-black band: the zeros are there already
         out[:, y:y + k] = raw.view("<f4").reshape(k, C, W).transpose(1, 0, 2)
-    return dict(zip(chans, out))
+        lit[y:y + k] = True
+    return dict(zip(chans, out)), lit
+
+
+_ZERO: dict[int, np.ndarray] = {}               # the decoded all-zero band of each size, once seen
+
+
+def _is_zero(raw: np.ndarray, want: int) -> bool:
+    """Whether a small chunk's decoded bytes are all zero (remembered by identity)."""
+    if raw.any():
+        return False
+    if not raw.flags.writeable:               # a cached chunk (_SMALL_CHUNKS): the same object next time
+        _ZERO[want] = raw
+    return True
 
 
 _SMALL_CHUNKS: dict[bytes, np.ndarray] = {}     # decoded chunks of a few hundred bytes: black bands
@@ -109,7 +126,8 @@ def _unzip(data: bytes, want: int) -> np.ndarray | None:
     return raw
 
 
-def _channels(path: str) -> dict[str, np.ndarray]:
+def _channels(path: str) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """The channels and the lines known to hold a non-zero pixel (None: not known)."""
     try:
         with open(path, "rb") as f:
             fast = _read_scanline_float(f.read())
@@ -118,7 +136,7 @@ def _channels(path: str) -> dict[str, np.ndarray]:
     if fast is not None:
         return fast
     with OpenEXR.File(path, separate_channels=True) as f:
-        return {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+        return {k: np.asarray(v.pixels) for k, v in f.channels().items()}, None
 
 
 def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
@@ -132,11 +150,18 @@ def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
     if not os.path.isfile(path):
         raise ExrError(f"{label}: render file not found")
     try:
-        ch = _channels(path)
+        ch, lit = _channels(path)
     except Exception as exc:  # OpenEXR raises RuntimeError on bad data
         raise ExrError(f"{label}: cannot read EXR ({exc})") from None
     if "Y" in ch:
         img = ch["Y"].astype(np.float32)
+    elif all(k in ch for k in ("R", "G", "B")) and lit is not None and ch["R"].ndim == 2:
+        # elementwise, so only the lit lines (the others are 0 + 0 + 0 = 0): the same image
+        img = np.zeros(ch["R"].shape, np.float32)
+        img[lit] = (ch["R"][lit] + ch["G"][lit] + ch["B"][lit]) / np.float32(3.0)
+        if not np.all(np.isfinite(img[lit])):
+            raise ExrError(f"{label}: contains non-finite pixels")
+        return img
     elif all(k in ch for k in ("R", "G", "B")):
         img = (ch["R"].astype(np.float32) + ch["G"] + ch["B"]) / np.float32(3.0)
     elif len(ch) == 1:

@@ -202,7 +202,7 @@ class SensorModel:
                 yield self._digitise(lam, rng)
             return
         idx = self.support(radiance, floor) if pixels is None else pixels
-        lam = self.mean_electrons(radiance).ravel()[idx]
+        lam = self.mean_electrons(radiance.ravel()[idx])    # elementwise: the simulated pixels only
         out = np.zeros(radiance.shape, np.float32)
         flat = out.reshape(-1)
         done = 0
@@ -212,6 +212,42 @@ class SensorModel:
             for i in range(k):
                 flat[idx] = vals[i]
                 yield out
+            done += k
+
+    def frame_chunks(
+        self,
+        radiance: np.ndarray,
+        rng: np.random.Generator,
+        n_frames: int | None = None,
+        floor: float | None = None,
+        pixels: np.ndarray | None = None,
+        chunk: int = 16,
+    ) -> Iterator[list[np.ndarray]]:
+        """The frames of iter_frames (same draws, same order) in lists of up to
+        ``chunk`` distinct arrays, for batch consumers (blobs.detect_blobs_many);
+        the arrays are reused from one list to the next: copy them to keep them."""
+        radiance = np.asarray(radiance, dtype=np.float32)
+        if floor is None or not self.noise or radiance.ndim != 2:
+            batch: list[np.ndarray] = []
+            for f in self.iter_frames(radiance, rng, n_frames, floor, chunk, pixels):
+                batch.append(f.copy())
+                if len(batch) == chunk:
+                    yield batch
+                    batch = []
+            if batch:
+                yield batch
+            return
+        n = self.frames if n_frames is None else int(n_frames)
+        idx = self.support(radiance, floor) if pixels is None else pixels
+        lam = self.mean_electrons(radiance.ravel()[idx])    # elementwise: the simulated pixels only
+        bufs = [np.zeros(radiance.shape, np.float32) for _ in range(min(chunk, n))]
+        done = 0
+        while done < n:
+            k = min(chunk, n - done)
+            vals = self._digitise(np.broadcast_to(lam, (k, lam.size)), rng)
+            for i in range(k):
+                bufs[i].reshape(-1)[idx] = vals[i]
+            yield bufs[:k]
             done += k
 
     def simulate(
@@ -229,7 +265,7 @@ class SensorModel:
         if floor is None or not self.noise or radiance.ndim != 2:
             return np.stack([f.copy() for f in self.iter_frames(radiance, rng, n, floor)])
         idx = self.support(radiance, floor)
-        lam = self.mean_electrons(radiance).ravel()[idx]
+        lam = self.mean_electrons(radiance.ravel()[idx])    # elementwise: the simulated pixels only
         out = np.zeros((n, radiance.size), np.float32)
         for done in range(0, n, 16):             # the chunks of iter_frames: same draws
             k = min(16, n - done)

@@ -41,7 +41,7 @@ def test_library_written_files_decode_bit_for_bit(tmp_path, compression):
     with OpenEXR.File(header, chans) as f:
         f.write(str(path))
     fast = exr._read_scanline_float(path.read_bytes())
-    assert fast is not None and _same_bits(fast, _library(path))
+    assert fast is not None and _same_bits(fast[0], _library(path))
 
 
 def test_render_composites_decode_bit_for_bit(tmp_path):
@@ -52,10 +52,12 @@ def test_render_composites_decode_bit_for_bit(tmp_path):
         path = tmp_path / f"c{k}.exr"
         exrmeta.write_rgb(str(path), _ir_image(rng, 493, 659))
         fast = exr._read_scanline_float(path.read_bytes())
-        assert fast is not None and _same_bits(fast, _library(path))
+        assert fast is not None and _same_bits(fast[0], _library(path))
         img = exr.read_exr(path)
         lib = _library(path)
-        assert np.array_equal(img, (lib["R"] + lib["G"] + lib["B"]) / np.float32(3.0))
+        assert np.array_equal(img.view(np.uint32), ((lib["R"] + lib["G"] + lib["B"]) / np.float32(3.0)).view(np.uint32))
+        # the lines it reports unlit are all zero in the file
+        assert not np.any(np.stack([lib[c] for c in "RGB"])[:, ~fast[1]].view(np.uint32))
 
 
 def test_other_layouts_fall_back_to_the_library(tmp_path):
