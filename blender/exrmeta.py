@@ -119,7 +119,9 @@ def _zip_chunk(raw, zero=None):
     t = np.concatenate([raw[0::2], raw[1::2]])
     d = t.copy()
     d[1:] = t[1:] - t[:-1] + np.uint8(128)     # uint8 arithmetic wraps mod 256, as ImfZip's & 0xff
-    z = zlib.compress(d.tobytes(), 4)
+    # level 1: ~3.5x faster than 4 on a lit band (0.24 against 0.83 ms), ~2x the bytes of
+    # a mostly black chunk (1 kB); the pixels are the same, the analysis reads pixels
+    z = zlib.compress(d.tobytes(), 1)
     out = z if len(z) < raw.size else raw.tobytes()
     if zero:
         _ZERO_CHUNKS[raw.size] = out
