@@ -485,8 +485,14 @@ def calibrate_wand(nominal: list[Camera], uv: np.ndarray, length_mm: float,
         cen = X[fidx].mean(1)
         d = X[fidx, 0] - X[fidx, 1]
         d /= np.linalg.norm(d, axis=1, keepdims=True)
+        # the first bundle starts far off (chained essential matrices) and stops at max_nfev
+        # unconverged; the outlier gate of the next iteration is taken from it, so it keeps
+        # scipy's trust-region solver, whose path the gate was tuned on; the later bundles
+        # start at a minimum's neighbour, where cameracal/lm.py reaches the same minimum
+        # (tests/test_bundle_solver.py) 5-10x faster
         res = bundle_adjust(cams, obs, cen, d, length_mm, fixed=root, f_scale_px=cfg.f_scale_px,
-                            max_nfev=cfg.max_nfev, fix_k2=cfg.radial_terms < 2)
+                            max_nfev=cfg.max_nfev, fix_k2=cfg.radial_terms < 2,
+                            solver="trf" if it == 0 else "lm")
         cams = res.cameras
         Xf = np.full((F, 2, 3), np.nan)
         Xf[fidx] = _wand_markers(res, length_mm)
