@@ -7,11 +7,11 @@ residuals f(x) (m,) and their analytic Jacobian J(x) (sparse, m x n).
 
 Each iteration solves the iteratively reweighted Gauss-Newton system
 (J^T W J + lambda diag(J^T W J)) dx = -J^T g (g = rho'(z) f, W = diag(rho'(z))),
-with one
-sparse LU factorisation (scipy.sparse.linalg.splu; a bundle's normal matrix is
-block-arrow shaped: the column ordering eliminates the small per-frame blocks
-first and leaves a dense camera block, i.e. the Schur complement).  A step is
-taken when it lowers the robust cost (lambda / 3), else lambda * 4 and retry.
+solved by the Schur complement when the caller names a block-diagonal range of
+columns (a bundle's 5 x 5 per-frame poses: a batched 5 x 5 inverse and a dense
+system of the ~100 camera columns), else by one sparse LU (scipy's splu).
+A step is taken when it lowers the robust cost (lambda / 3), else lambda * 4
+and retry.
 Its fixed points are the stationary points of the robust cost (J^T g = 0),
 the same as least_squares' ones; it needs far fewer operations on a bundle than
 least_squares' finite-difference Jacobian with an iterative (LSMR) trust-region
