@@ -3,17 +3,24 @@
 Per camera and marker of a static capture (default ``lframe``), the image residual
 (centroid - exact rendered projection of the truth marker centre, px) of
 
+- ``ideal``: a perfect sphere ray-traced here through the exact lens
+  (rig.lens.PolynomialLens), radiance |cos| / d^2 as blender/materials.py, on a
+  fine subpixel grid: the physics, the sphere's perspective eccentricity included;
+- ``raw``: the render's radiance-weighted centroid (pixels > 0.01: the IR-dark
+  parts' ~0.001 left out), isolated markers only;
+- ``clean``: the blob detector on the noise-free sensor image (SensorModel.expected);
 - ``noisy``: the pipeline's measurement (mean centroid over the [sensor] frames);
-- ``clean``: the centroid of the noise-free sensor image (SensorModel.expected);
-- ``ideal``: the centroid of a sphere ray-traced here through the exact lens
-  (rig.lens.PolynomialLens), radiance |cos| / d^2 as blender/materials.py,
-  supersampled and filtered with Cycles' Blackman-Harris pixel filter (1.5 px),
-  through the same sensor expectation and blob detector: the centroid the render
-  should give (the sphere's perspective eccentricity included);
 
 each split into its component along the image of the world's -z at the marker
 ("down", px) and the rest.  Then the capture's markers triangulated with the
 truth cameras from each centroid set: the mean 3D error (mm), z in particular.
+
+Default vandriel2009 run (40 views): down +0.00028 (ideal), +0.00159 (raw: raw - ideal
++0.00131 +- 0.00029 px SE), +0.00131 (clean), +0.00194 px (noisy); L-frame markers' z
+with the truth cameras -0.00065, -0.00372, -0.0029, -0.00453 mm.  L-frame-only
+re-renders (the run's calib_lframe.json with one change): no bar +0.00086 (the
+bar's IR reflectance, 0.0008, adds to the rim on its side), no stem +0.00129,
+marker upside down +0.00129, a 192x96 sphere mesh +0.00173, seed 77 +0.00133.
 
 Run: .venv/bin/python benchmarks/diag_lframe_bias.py RUN [--capture lframe] [--per-view]
 """
@@ -199,8 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         ac = np.array([res[k][q] @ [-down[q][1], down[q][0]] for q in keys])
         print(f"{k:<6} {len(keys):>5} {dn.mean():>+12.5f} {dn.std():>8.5f} {ac.mean():>+11.5f} "
               f"{np.sqrt((r ** 2).sum(1).mean()):>10.5f}")
-    if True:
-        keys = [q for q in down if all(np.all(np.isfinite(res[k][q])) for k in kinds)]
+    keys = [q for q in down if all(np.all(np.isfinite(res[k][q])) for k in kinds)]
+    if keys:
         for k1, k2 in [p for p in (("raw", "ideal"), ("clean", "raw"), ("noisy", "clean")) if p[0] in kinds]:
             dd = np.array([(res[k1][q] - res[k2][q]) @ down[q] for q in keys])
             print(f"{k1} - {k2}: down {dd.mean():+.5f} +- {dd.std() / np.sqrt(len(dd)):.5f} px (SE)")
@@ -212,8 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     for k in kinds:
         E = []
         for lab, X in truth.items():
-            uv = {c.name: X_ for c in cams if np.all(np.isfinite(X_ := res[k].get((c.name, lab), np.full(2, np.nan))))}
-            uv = {n: c.project(X)[0] + v for c in cams for n, v in uv.items() if n == c.name}
+            # the exact projection moved by the measured residual (the same for each centroid set)
+            uv = {c.name: c.project(X)[0] + r for c in cams
+                  if np.all(np.isfinite(r := res[k].get((c.name, lab), np.full(2, np.nan))))}
             if len(uv) < 2:
                 continue
             E.append(refine(cams, uv, triangulate(cams, uv)) - X)
