@@ -22,7 +22,14 @@ left after it); and with --variants, the proxy after calibrating the run's own
 wand wave again with other L-frame observations: ``pipeline`` (the stage's mean
 centroids, the run's cameras again), ``exact`` (the truth markers' exact
 projections), ``ideal`` (a perfect sphere's centroid, benchmarks/diag_lframe_bias.py)
-and ``nobundle`` (the pipeline's observations, L-frame not in the bundle).
+``nobundle`` (the pipeline's observations, L-frame not in the bundle) and
+``perfect`` (every wand observation the exact projection of the truth marker, no
+noise, and the exact L-frame: what the calibration method alone gives).
+
+Default vandriel2009 run (480 markers): run's cameras 1.55 (offset (0.0047, 0.0001,
+0.0106) mm, rotation 0.0024 deg, affine residual 0.0019 mm); ideal 1.56; exact 1.52;
+nobundle 1.78; perfect 1.51 (a pure rigid motion: rotation 0.0031 deg, offset
+(0.001, 0.000, 0.0097) mm, affine residual 0.0004 mm).
 
 Run: .venv/bin/python benchmarks/diag_world_field.py RUN TRUTHREC [--variants exact,ideal] [--cache FILE]
 """
@@ -132,11 +139,25 @@ def wand_and_lframe_observations(run: Path, cache: Path | None) -> dict:
     return got
 
 
+def exact_wand(run: Path, tcams: list[TruthCam], uv: np.ndarray) -> np.ndarray:
+    """The stage's wand observations (C, F, 2, 2) with each blob replaced by the exact
+    projection of the truth wand marker nearest to it (same frames and views, no noise)."""
+    uv = uv.copy()
+    for f in range(uv.shape[1]):
+        m = json.loads((run / "truth" / "markers" / f"wand.{f + 1}.json").read_text())["markers"]
+        X = np.array([m["wand.1"], m["wand.2"]])
+        for c in range(uv.shape[0]):
+            if np.isfinite(uv[c, f]).all():
+                p = tcams[c].project(X)
+                uv[c, f] = p[np.argmin(np.linalg.norm(p[None] - uv[c, f][:, None], axis=2), axis=1)]
+    return uv
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("truthrec", type=Path, help="RUN's clone reconstructed with the truth cameras")
-    ap.add_argument("--variants", default="", help="comma list of pipeline, exact, ideal, nobundle")
+    ap.add_argument("--variants", default="", help="comma list of pipeline, exact, ideal, nobundle, perfect")
     ap.add_argument("--cache", type=Path, help="pickle of the wand/L-frame observations (made if missing)")
     a = ap.parse_args(argv)
     run = a.run
@@ -154,8 +175,10 @@ def main(argv: list[str] | None = None) -> int:
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     for v in variants:
         cfg = WandCalConfig(radial_terms=sc.radial_terms)
-        lf = obs["lf"]
-        if v == "exact":
+        lf, uv = obs["lf"], obs["uv"]
+        if v == "perfect":
+            lf, uv = [c.project(LX) for c in tcams], exact_wand(run, tcams, uv)
+        elif v == "exact":
             lf = [c.project(LX) for c in tcams]
         elif v == "ideal":
             lf = [np.array([ideal_centroid(c, X, radius) for X in LX]) for c in tcams]
@@ -163,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = WandCalConfig(radial_terms=sc.radial_terms, lframe_in_bundle=False)
         elif v != "pipeline":
             raise SystemExit(f"unknown variant {v!r}")
-        cams = calibrate_cameras(nominal, obs["uv"], scene.wand.length_mm, lf, lframe(scene).local, cfg).cameras
+        cams = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf, lframe(scene).local, cfg).cameras
         mk.affine(mk.proxy(v, cams))
     return 0
 
