@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.errors import MocapError
-from common.geometry import rot_y, rot_z, rotvec_to_matrix, skew
+from common.geometry import rot_y, rot_z, rotation_angle, rotvec_to_matrix, skew
 
 from .geometry import Geometry
 
@@ -32,6 +32,10 @@ from .geometry import Geometry
 # the ideal workspace the median is ~4 and the 99th percentile ~40, and near
 # 100 two assembly modes come within a fraction of a millimetre of each other.
 MAX_FORWARD_CONDITION = 50.0
+# largest change of a leg elevation or of the platform orientation (rad) in one
+# continuation step of forward(); steps are at most 1/4 of the way, and legit
+# steps of the workspace change either by a few degrees
+MAX_BRANCH_STEP_RAD = np.radians(20.0)
 
 
 class UnreachablePose(MocapError, ValueError):
@@ -113,18 +117,32 @@ def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) 
         # homotopy from the level pose of equal displacements (where the level
         # guess is nearly exact) to q, so Newton stays on the assembled branch;
         # a step that fails is halved
+        # a step whose solution jumps (to another assembly mode, past the end
+        # of the branch) counts as failed too: which mode Newton falls into
+        # then depends on rounding, i.e. on the CPU
         qm = np.full(3, q.mean())
         pose = _solve_pose(geom, qm, _level_guess(geom, qm))
+        el = leg_elevations(geom, pose, qm)
         s, ds = 0.0, min(1.0, 10.0 / max(np.abs(q - qm).max(), 1e-12))
         while s < 1.0:
             t = min(1.0, s + ds)
+            qt = qm + t * (q - qm)
             try:
-                pose = _solve_pose(geom, qm + t * (q - qm), pose)
+                nxt = _solve_pose(geom, qt, pose)
+                el_nxt = leg_elevations(geom, nxt, qt)
+                if (np.abs(el_nxt - el).max() > MAX_BRANCH_STEP_RAD
+                        or rotation_angle(nxt.R @ pose.R.T) > MAX_BRANCH_STEP_RAD):
+                    raise UnreachablePose("branch jump")
             except UnreachablePose:
                 ds /= 2
                 if ds < 1e-2:
-                    raise
+                    raise UnreachablePose(
+                        f"no pose on the assembled branch at q = {np.round(q, 6).tolist()} mm: the branch "
+                        f"from the level pose ends at {100 * s:.0f} % of the way, at platform tilt "
+                        f"{np.degrees(pose.tilt):.2f} deg (max_tilt_deg {geom.max_tilt_deg:g}), leg elevations "
+                        f"{np.round(np.degrees(el), 2).tolist()} deg") from None
                 continue
+            pose, el = nxt, el_nxt
             s, ds = t, min(2 * ds, 0.25)
     else:
         pose = _solve_pose(geom, q, initial)

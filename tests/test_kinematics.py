@@ -1,11 +1,13 @@
 """Inverse/forward kinematics of the 3-PRS on the ideal and the as-built geometry."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from rig.as_built import as_built_geometry
 from common.rng import stable_rng
 from rig.geometry import design_geometry
-from rig.kinematics import UnreachablePose, forward, inverse, joint_centres, residuals
+from rig.kinematics import UnreachablePose, forward, inverse, joint_centres, leg_elevations, residuals
 from rig.scene import load_scene
 from rig.schedules import phase2
 
@@ -104,3 +106,25 @@ def test_residuals_vanish_at_solution():
     geom = as_built_geometry(BUILT)
     q = np.array([40.0, 60.0, 80.0])
     assert np.abs(residuals(geom, forward(geom, q), q)).max() < 1e-9
+
+
+def test_forward_stays_on_the_assembled_branch(tmp_path):
+    """Past the end of the assembled branch, forward() refuses instead of landing
+    in another assembly mode (which mode Newton fell into depended on the CPU's
+    rounding: tilt 37.9 deg on one machine, a leg 44.9 deg below the base plane on
+    another).  The rig is study_tiny's seed 2009 build, whose branch towards this
+    q (a validation pose of the design) ends 97 % of the way, at tilt 29 deg."""
+    from pipeline.study import pin_layout_text
+    text = Path("tests/data/study_tiny.toml").read_text().replace("seed = 2010", "seed = 2009", 1)
+    p = tmp_path / "s.toml"
+    p.write_text(pin_layout_text(text, 2010, "s"))
+    geom = as_built_geometry(load_scene(str(p)))
+    q = np.array([1.247076, 0.814096, 56.368262])
+    for check in (True, False):
+        with pytest.raises(UnreachablePose, match="assembled branch.*max_tilt_deg 30"):
+            forward(geom, q, check=check)
+    # 90 % of the way is on the branch: a proper pose with every leg well above the base
+    qm = np.full(3, q.mean())
+    pose = forward(geom, qm + 0.9 * (q - qm), check=False)
+    assert np.degrees(leg_elevations(geom, pose, qm + 0.9 * (q - qm))).min() > 25
+    assert 20 < np.degrees(pose.tilt) < 30

@@ -77,10 +77,13 @@ def test_a_failing_child_stops_the_others(tmp_path, one_child):
     """A bad job among good ones: RenderError naming it, nothing partial left, no image of
     the good jobs half-written (each is final or absent)."""
     run = tmp_path / "run"
-    render_captures(SCENE, run, captures="phase1.1", cameras="cam1", truth_only=True)
+    # the job names both cameras so that ok.json is a valid job: only bad.json may fail
+    # (a job lists only the cameras it renders; with cam1 alone ok.json was refused too,
+    # and which refusal came first was a race)
+    render_captures(SCENE, run, captures="phase1.1", cameras="cam1,cam2", truth_only=True)
     good = next(p for p in (run / "jobs").glob("render_*.json") if "part" not in p.name and "blend" not in p.name)
     job = json.loads(good.read_text())
-    job["captures"] = [dict(c, cameras=["cam1", "cam2"]) for c in job["captures"]]
+    assert [c["name"] for c in job["cameras"]] == ["cam1", "cam2"]
     ok = tmp_path / "ok.json"
     ok.write_text(json.dumps(job))
     bad = tmp_path / "bad.json"

@@ -138,8 +138,8 @@ def test_killed_worker_changes_nothing(study, client, tmp_path):
 def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
     from pipeline.study import run_study
     ref, _ = study
-    # seed 2009 builds a manipulator that cannot reach validation.2 (tilt 37.9 deg
-    # beyond max_tilt_deg 30); its draw 1 is seed 2010 with the layout of 2010
+    # seed 2009 builds a manipulator that cannot reach validation.2 (its assembled
+    # branch ends at tilt 29.0 deg, near max_tilt_deg 30, 97 % of the way there); its draw 1 is seed 2010 with the layout of 2010
     # (pinned in the scene), i.e. draw 0 of the study above, copied in as if an
     # earlier invocation had made it
     scene = tmp_path / "tilt.toml"
