@@ -71,9 +71,9 @@ from rig.scene import load_scene  # noqa: E402
 def odd_polynomial(f_px: float, k1: float, pixel_mm: float, r_max_px: float) -> np.ndarray:
     """The counterfactual odd lens, in rig/lens.py fit_polynomial's signature: Blender
     k1, k3 (float32) of theta = r/f + b r^3 whose radial displacement at the corner
-    radius (r_max_px / 1.25, as rig/drawn_cameras.py calls it) is the Brown k1 lens's
+    radius (r_max_px / FIT_RADIUS_FACTOR, as rig/drawn_cameras.py calls it) is the Brown k1 lens's
     first-order one, k1 f u^3."""
-    r_c = r_max_px / 1.25
+    r_c = r_max_px / drawn_mod.FIT_RADIUS_FACTOR
     u = r_c / f_px
     corner_px = k1 * f_px * u ** 3
     f_mm, r_mm = f_px * pixel_mm, r_c * pixel_mm
