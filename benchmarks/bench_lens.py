@@ -26,9 +26,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)            # a script: the repository root, for tests.helpers
 from tests import helpers as bh  # noqa: E402
 from tests.helpers import grid_job, run_job  # noqa: E402
-from tests.test_lens_render import F_PX, HALF_DIAG, PIXEL_MM, SHIFT, W, H, k1_for  # noqa: E402
+from tests.test_lens_render import F_PX, HALF_DIAG, PIXEL_MM, SHIFT, W, H  # noqa: E402
 
-from rig.lens import PolynomialLens, fit_polynomial, opencv_fit  # noqa: E402
+from rig.lens import PolynomialLens, odd_polynomial, opencv_fit  # noqa: E402
 
 
 def job_for(run_dir, corners, samples):
@@ -43,7 +43,7 @@ def job_for(run_dir, corners, samples):
     for c in corners:
         cam = copy.deepcopy(base)
         name = "corner%+g" % c
-        poly = fit_polynomial(F_PX, k1_for(abs(c), np.sign(c)), PIXEL_MM, 1.25 * HALF_DIAG)
+        poly = odd_polynomial(F_PX, c, HALF_DIAG, PIXEL_MM)
         cam.update(name=name, shift_x=SHIFT[0], shift_y=SHIFT[1], lens={"polynomial": poly.tolist()})
         job["cameras"].append(cam)
         names.append(name)

@@ -12,38 +12,25 @@ rotation and shift.  The same for the truth file's OpenCV fit of each lens
 (``truth-fit``) shows what the model alone costs.
 
 Lenses:
-- ``even``: the scenes' lens (rig/lens.py fit_polynomial): a quartic in r (k1..k4,
-  even terms included) least-squares fitted to a Brown k1 lens.  OpenCV's radial
-  model, odd in tan(theta), cannot follow its even terms (0.001-0.002 px RMS over
-  the image, all cameras alike);
-- ``odd``: a counterfactual (``odd_polynomial`` here): theta = r/f + b r^3, the
-  focal length exact on the axis and the same corner displacement.  A lens
-  symmetric about its axis maps -theta to -r, so a real lens is odd; OpenCV's
-  k1, k2 follow this one to ~0.001 px (k1 alone: 0.15-0.35 px at the corners).
+- ``odd``: the scene's lens (rig/lens.py odd_polynomial: theta = r/f + b r^3);
+- ``even``: the lens of sessions 1-6, a quartic in r (k1..k4, even terms
+  included) least-squares fitted to the Brown k1 lens of the same corner
+  displacement.  OpenCV's radial model, odd in tan(theta), cannot follow its
+  even terms (0.001-0.002 px RMS over the image, all cameras alike).
 
-Measured (800 wand frames, 2026-12-20; the noisy rows over seeds 4-6):
+Measured (800 wand frames, 2026-12-20, seeds 4-6):
 
 | lens, radial terms | inputs | e_cam RMS (mm) | rotation (deg) | z shift (mm) |
 |---|---|---|---|---|
-| even, k1 | perfect | 0.0161 | 0.0031 | +0.011 |
+| even, k1 | perfect | 0.0155 | 0.0031 | +0.010 |
 | even, k1, k2 | perfect | 0.0160 | 0.0032 | +0.011 |
-| odd, k1, k2 | perfect | 0.0007 | 0.0001 | -0.0004 |
+| odd, k1, k2 | perfect | 0.0004 | 0.00005 | -0.0002 |
 | even, k1 | wand 0.02 px, L-frame exact | 0.013-0.016 | 0.0030-0.0032 | +0.005-0.010 |
 | odd, k1, k2 | wand 0.02 px, L-frame exact | 0.003-0.008 | 0.0002-0.0004 | -0.001-(-0.006) |
 
 The even lens's rigid error (0.0031 deg, +0.010 mm) is what the rendered runs of
 sessions 5-6 showed with perfect wand and L-frame observations (issue-world12.md:
 0.0031 deg, 0.0097 mm): the model, not the images, made it.
-
-Tried through the images (a branch, not adopted): the default scene rendered with
-the odd lens and calibrated with k1, k2 gave the same marker figure as the even
-lens (bench_camera_calibration: 0.0191 mm against 0.0128 with the truth cameras,
-ratio 1.49, against 1.50; world-frame rotation 0.0032 deg), model error 0.0165 px
-RMS, 0.074 px max.  So in the rendered chain the world frame's rotation has another
-cause as large (the L-frame's 40 mean centroids: with their 0.008 px noise the
-synthetic runs above rotate by 0.001-0.005 deg), and k2 costs precision where the
-wave is short (as_built_mini's 100 frames: model error up to 0.21 px max, and a
-rail marker seen by two cameras 5 mm off).
 
     .venv/bin/python benchmarks/diag_lens_model.py [--lens odd|even] [--radial-terms 2]
         [--noise-px 0] [--frames 800] [--seeds 4 5 6] [--lframe-exact] [--scene S]
@@ -68,17 +55,20 @@ from rig.calibration_objects import lframe, wand_wave, world_from_base  # noqa: 
 from rig.scene import load_scene  # noqa: E402
 
 
-def odd_polynomial(f_px: float, k1: float, pixel_mm: float, r_max_px: float) -> np.ndarray:
-    """The counterfactual odd lens, in rig/lens.py fit_polynomial's signature: Blender
-    k1, k3 (float32) of theta = r/f + b r^3 whose radial displacement at the corner
-    radius (r_max_px / FIT_RADIUS_FACTOR, as rig/drawn_cameras.py calls it) is the Brown k1 lens's
-    first-order one, k1 f u^3."""
-    r_c = r_max_px / drawn_mod.FIT_RADIUS_FACTOR
-    u = r_c / f_px
-    corner_px = k1 * f_px * u ** 3
-    f_mm, r_mm = f_px * pixel_mm, r_c * pixel_mm
-    b = (np.arctan((r_c - corner_px) / f_px) - r_mm / f_mm) / r_mm ** 3
-    return np.array([0.0, -1.0 / f_mm, 0.0, -b, 0.0]).astype(np.float32).astype(float)
+def even_polynomial(f_px: float, corner_px: float, r_corner_px: float, pixel_mm: float) -> np.ndarray:
+    """The lens of sessions 1-6: Blender k1..k4 (even terms too) least-squares fitted in
+    theta to the Brown lens r_d = f t (1 + k1 t^2) of that corner displacement, over
+    0 .. 1.25 corner radii."""
+    u_c = r_corner_px / f_px
+    k1 = corner_px / (f_px * u_c ** 3)
+    rd = np.linspace(0.0, 1.25 * r_corner_px, 4001)
+    u = rd / f_px
+    for _ in range(50):
+        u = u - (u * (1 + k1 * u * u) - rd / f_px) / (1 + 3 * k1 * u * u)
+    r_mm = rd * pixel_mm
+    A = np.stack([r_mm, r_mm ** 2, r_mm ** 3, r_mm ** 4], axis=1)
+    a, *_ = np.linalg.lstsq(A, np.arctan(u), rcond=None)
+    return np.concatenate([[0.0], -a]).astype(np.float32).astype(float)
 
 
 def observe(drawn, wfb, truth: list[Camera], X: np.ndarray, noise_px: float, rng) -> np.ndarray:
@@ -106,15 +96,15 @@ def field_error(cams: list[Camera], drawn, wfb, grid: np.ndarray) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scene", default="scenes/vandriel2009.toml")
-    ap.add_argument("--lens", choices=("even", "odd"), default="even")
-    ap.add_argument("--radial-terms", type=int, default=1, choices=(1, 2))
+    ap.add_argument("--lens", choices=("odd", "even"), default="odd")
+    ap.add_argument("--radial-terms", type=int, default=2, choices=(1, 2))
     ap.add_argument("--noise-px", type=float, default=0.0, help="wand centroid noise (px)")
     ap.add_argument("--frames", type=int, default=800)
     ap.add_argument("--seeds", type=int, nargs="+", default=[4])
     ap.add_argument("--lframe-exact", action="store_true", help="no noise on the L-frame's centroids")
     a = ap.parse_args(argv)
-    if a.lens == "odd":
-        drawn_mod.fit_polynomial = odd_polynomial           # the drawn cameras' lens shape
+    if a.lens == "even":
+        drawn_mod.odd_polynomial = even_polynomial          # the drawn cameras' lens shape
     scene = load_scene(a.scene)
     wfb = world_from_base(scene)
     drawn = drawn_mod.drawn_cameras(scene)

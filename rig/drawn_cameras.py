@@ -5,10 +5,11 @@ Per camera (scene order, seeded by the scene seed and the camera name, every
 error drawn even when its sigma is 0 so that each sigma moves only its own error):
 - focal length: lens_mm (1 + focal_pct/100 N(0,1)) (square pixels: fx = fy);
 - principal point: (cx, cy) + principal_point_px N(0,1)^2, rendered as Blender shift;
-- radial distortion: a Brown lens k1 whose displacement at the image corner (the
-  half-diagonal from the principal point) is distortion_corner_px (1 + spread U(-1,1)),
-  barrel on even camera indices, pincushion on odd ones, rendered by Cycles'
-  FISHEYE_LENS_POLYNOMIAL fitted to it (rig/lens.py);
+- radial distortion: an odd lens (rig/lens.py odd_polynomial) whose displacement
+  at the image corner (the half-diagonal from the principal point) is
+  distortion_corner_px (1 + spread U(-1,1)), barrel on even camera indices,
+  pincushion on odd ones, rendered by Cycles' FISHEYE_LENS_POLYNOMIAL; the truth
+  file also records the Brown k1 of about that displacement (brown_k1, first order);
 - mounting: centre + position_mm N(0,1)^3; rotation by rotation_deg N(0,1) about
   a random axis (base frame).
 
@@ -25,13 +26,10 @@ import numpy as np
 
 from .cameras import blender_rotation
 from common.rng import stable_rng
-from .lens import PolynomialLens, fit_polynomial, opencv_fit
+from .lens import PolynomialLens, odd_polynomial, opencv_fit
 from .scene import Scene
 
 FLIP = np.diag([1.0, -1.0, -1.0])      # Blender camera axes -> OpenCV camera axes
-# the polynomial is fitted beyond the corner radius so that the blobs of markers cut
-# by the image edge (and principal points off centre) stay inside the fitted range
-FIT_RADIUS_FACTOR = 1.25
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,8 +153,9 @@ def drawn_cameras(scene: Scene) -> list[DrawnCamera]:
         if tol.distortion_corner_px > 0:
             mag = tol.distortion_corner_px * (1 + tol.distortion_spread * spread)
             u = r_corner / f                       # undistorted tan(theta) at the corner, to first order
-            k1 = (-1.0 if i % 2 == 0 else 1.0) * mag / (f * u ** 3)
-            poly = fit_polynomial(f, k1, cam.pixel_mm, FIT_RADIUS_FACTOR * r_corner)
+            sign = -1.0 if i % 2 == 0 else 1.0
+            k1 = sign * mag / (f * u ** 3)        # the Brown k1 of about that displacement (truth file, info)
+            poly = odd_polynomial(f, sign * mag, r_corner, cam.pixel_mm)
         depth = float((FLIP @ Rbw.T @ (np.asarray(spec.target_mm, float) - C))[2])
         out.append(DrawnCamera(spec.name, W, H, cams.sensor_width_mm, lens_mm, shift_x, shift_y, C, Rbw, k1, poly,
                                depth))

@@ -11,11 +11,18 @@ projection of a camera-frame point (OpenCV axes: x right, y down, z forward) is
 
     theta = atan2(|(x, y)|, z);  r = theta^-1(theta);  pixel = c + (r / pixel_mm) (x, y) / |(x, y)|
 
-with c the principal point (px, pixel centres on integers).  A Brown radial
-lens r_d = f tan(theta) (1 + k1 tan^2(theta)) (px) is reproduced by fitting the
-polynomial to it (``fit_polynomial``); the OpenCV model closest to a polynomial
-over the image is ``opencv_fit``.  Coefficients are rounded to float32, the
-precision Cycles keeps, so the polynomial here IS the rendered one.
+with c the principal point (px, pixel centres on integers).  A scene's lens is
+odd (``odd_polynomial``: theta = r / f + b r^3, k0 = k2 = k4 = 0), with the focal
+length exact on the axis and a given radial displacement at the image corner:
+a lens symmetric about its axis maps -theta to -r, so r(theta) is odd, and
+OpenCV's radial model (odd in tan(theta)) follows it to ~1e-4 px with k1, k2, k3
+and ~0.001 px with k1, k2.  Even terms bend the image in a way no OpenCV model
+can follow: a quartic fitted to a Brown k1 lens left 0.001-0.002 px RMS that
+does not average out, and a camera calibration from perfect wand and L-frame
+images of it came out 0.0031 deg and 0.010 mm off in the world frame
+(benchmarks/diag_lens_model.py).  The OpenCV model closest to a polynomial over
+the image is ``opencv_fit``.  Coefficients are rounded to float32, the precision
+Cycles keeps, so the polynomial here IS the rendered one.
 """
 from __future__ import annotations
 
@@ -47,20 +54,14 @@ def r_of_theta(coeffs: np.ndarray, theta: np.ndarray, iterations: int = 30) -> n
     return r
 
 
-def fit_polynomial(f_px: float, k1: float, pixel_mm: float, r_max_px: float) -> np.ndarray:
-    """Blender coefficients (k0 = 0, k1..k4; float32-exact) of the Brown radial lens
-    r_d = f tan(theta) (1 + k1 tan^2 theta) (px), least squares in theta over the
-    sensor radii 0 .. r_max_px (px)."""
-    # theta samples whose Brown radius covers 0 .. r_max_px (Newton on tan(theta))
-    rd = np.linspace(0.0, r_max_px, 4001)
-    u = rd / f_px
-    for _ in range(50):
-        u = u - (u * (1 + k1 * u * u) - rd / f_px) / (1 + 3 * k1 * u * u)
-    theta = np.arctan(u)
-    r_mm = rd * pixel_mm
-    A = np.stack([r_mm, r_mm ** 2, r_mm ** 3, r_mm ** 4], axis=1)
-    a, *_ = np.linalg.lstsq(A, theta, rcond=None)
-    return np.concatenate([[0.0], -a]).astype(np.float32).astype(float)
+def odd_polynomial(f_px: float, corner_px: float, r_corner_px: float, pixel_mm: float) -> np.ndarray:
+    """Blender coefficients (k0..k4, float32-exact; k1 and k3 only) of the odd lens
+    theta(r) = r / f + b r^3 whose radial displacement r - f tan(theta(r)) at the
+    sensor radius r_corner_px is corner_px (px; + outward: pincushion, - inward: barrel)."""
+    f_mm, r_mm = f_px * pixel_mm, r_corner_px * pixel_mm
+    theta_c = np.arctan((r_corner_px - corner_px) / f_px)
+    b = (theta_c - r_mm / f_mm) / r_mm ** 3
+    return np.array([0.0, -1.0 / f_mm, 0.0, -b, 0.0]).astype(np.float32).astype(float)
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,8 @@
 
 The markers-only grid of tests/test_blender_render.py (98 markers filling the
 image up to its corners, depth 1.7-2.4 m) seen by two cameras at the same place
-with lenses fitted to Brown lenses of about 4 px at the image corner, one barrel
-(k1 < 0, principal point shifted) and one pincushion (k1 > 0): the isolated
+with odd lenses of 4 px radial displacement at the image corner, one barrel
+(principal point shifted) and one pincushion: the isolated
 markers' intensity-weighted centroids must lie on the exact lens projection
 (rig/lens.py) as closely as today's pinhole figures, near the corners as well as
 in the centre, and 4 px away from the pinhole projection there (so the test
@@ -19,7 +19,7 @@ import pytest
 from tests import helpers as bh
 from tests.helpers import RUNTIMES, grid_job, run_job, tiny_job
 
-from rig.lens import PolynomialLens, fit_polynomial, theta_of_r
+from rig.lens import PolynomialLens, odd_polynomial, opencv_fit, theta_of_r
 
 W, H = 659, 493
 PIXEL_MM = 6.5241 / W
@@ -32,9 +32,9 @@ SAMPLES = 32
 SHIFT = (0.004, -0.003)          # principal point 2.6 px left, 2.0 px up of the centre
 
 
-def k1_for(corner_px, sign):
-    u = HALF_DIAG / F_PX
-    return sign * corner_px / (F_PX * u ** 3)
+def lens_for(corner_px):
+    """The odd lens of corner_px radial displacement at the half-diagonal (+ pincushion)."""
+    return {"polynomial": odd_polynomial(F_PX, corner_px, HALF_DIAG, PIXEL_MM).tolist()}
 
 
 def lens_job(run_dir):
@@ -44,10 +44,10 @@ def lens_job(run_dir):
     cam1 = job["cameras"][0]
     barrel = copy.deepcopy(cam1)
     barrel.update(name="barrel", shift_x=SHIFT[0], shift_y=SHIFT[1],
-                  lens={"polynomial": fit_polynomial(F_PX, k1_for(CORNER_PX, -1), PIXEL_MM, 1.25 * HALF_DIAG).tolist()})
+                  lens=lens_for(-CORNER_PX))
     pin = copy.deepcopy(cam1)
     pin.update(name="pincushion",
-               lens={"polynomial": fit_polynomial(F_PX, k1_for(CORNER_PX, 1), PIXEL_MM, 1.25 * HALF_DIAG).tolist()})
+               lens=lens_for(CORNER_PX))
     job["cameras"] += [barrel, pin]
     job["captures"][0]["cameras"] = ["barrel", "pincushion"]
     return job
@@ -61,17 +61,25 @@ def lens_run(request, tmp_path_factory):
     return request.param, str(base / "RUN"), job
 
 
-def test_lens_polynomial_reproduces_brown_lens():
-    """The fitted polynomial is the Brown lens to < 0.01 px over the image (rig/lens.py)."""
+def test_lens_polynomial_is_an_odd_lens_opencv_follows():
+    """rig/lens.py odd_polynomial: odd (k0 = k2 = k4 = 0), the focal length on the axis,
+    CORNER_PX of displacement at the corner (inward for barrel; float32 rounding of the
+    coefficients moves it by < 1e-3 px), monotonic out to 1.3 half-diagonals, and the
+    OpenCV radial model follows it: k1, k2, k3 to < 0.002 px anywhere in the image
+    (measured 0.0001-0.0005 px at 3-4.8 px corners), which a quartic with even terms
+    fitted to a Brown lens missed by 0.004-0.009 px (rig/lens.py)."""
     for sign in (-1, 1):
-        k1 = k1_for(CORNER_PX, sign)
-        poly = fit_polynomial(F_PX, k1, PIXEL_MM, 1.25 * HALF_DIAG)
-        r = np.linspace(0, HALF_DIAG, 400)
-        t = np.tan(theta_of_r(poly, r * PIXEL_MM))
-        assert np.abs(F_PX * t * (1 + k1 * t * t) - r).max() < 0.01
-        # about CORNER_PX of distortion at the corner, inward for barrel
+        poly = odd_polynomial(F_PX, sign * CORNER_PX, HALF_DIAG, PIXEL_MM)
+        assert poly[0] == poly[2] == poly[4] == 0.0
+        assert abs(-poly[1] * F_PX * PIXEL_MM - 1) < 1e-6
         d = HALF_DIAG - F_PX * np.tan(theta_of_r(poly, HALF_DIAG * PIXEL_MM))
-        assert abs(abs(d) - CORNER_PX) < 0.2 and np.sign(d) == sign
+        assert abs(d - sign * CORNER_PX) < 1e-3, d
+        r = np.linspace(0, 1.3 * HALF_DIAG, 500)
+        assert np.all(np.diff(theta_of_r(poly, r * PIXEL_MM)) > 0)
+        lens = PolynomialLens(poly, PIXEL_MM, (W - 1) / 2 + 3, (H - 1) / 2 - 2)
+        _, dist, fit = opencv_fit(lens, W, H)
+        assert fit["max_px"] < 0.002, fit
+        assert np.sign(dist[0]) == sign
 
 
 @pytest.mark.render
@@ -129,8 +137,7 @@ def test_lensed_region_renders_equal_full_frame(runtime, tmp_path):
     1 no pixel appears outside the regions (tests/test_blender_render.py, pinhole)."""
     def lensed(job):
         for cam, (corner, sign) in zip(job["cameras"], ((CORNER_PX, -1), (2 * CORNER_PX, 1))):
-            cam["lens"] = {"polynomial": fit_polynomial(F_PX, k1_for(corner, sign), PIXEL_MM,
-                                                        1.25 * HALF_DIAG).tolist()}
+            cam["lens"] = lens_for(sign * corner)
         return job
     full = lensed(tiny_job(tmp_path / "full", regions=False, probe=False, write_visibility=False))
     same = lensed(tiny_job(tmp_path / "same", probe=False, write_visibility=False))   # the probe: test_blender_render
