@@ -108,17 +108,25 @@ def lens_polynomial(data):
 
 
 def _r_of_theta(poly, theta):
-    """Sensor radius (mm) of ray angle theta: Newton on theta(r) = -(k0 + k1 r + ..)."""
+    """Sensor radius (mm) of ray angle theta: Newton on theta(r) = -(k0 + k1 r + ..).
+    Rays beyond the largest angle the polynomial reaches (where it stops growing)
+    get a radius far outside any sensor, not another root."""
     k = np.asarray(poly, dtype=np.float64)
-    r = theta / -k[1]
+    theta = np.asarray(theta, dtype=np.float64)
+    d = np.polynomial.polynomial.polyroots([-k[1], -2 * k[2], -3 * k[3], -4 * k[4]])
+    d = np.real(d[(np.abs(np.imag(d)) < 1e-12) & (np.real(d) > 0)])
+    r_turn = float(d.min()) if d.size else np.inf
+    th_max = -(k[0] + r_turn * (k[1] + r_turn * (k[2] + r_turn * (k[3] + r_turn * k[4])))) \
+        if np.isfinite(r_turn) else np.inf
+    r = np.minimum(theta / -k[1], 0.999 * r_turn)
     for _ in range(30):
         f = -(k[0] + r * (k[1] + r * (k[2] + r * (k[3] + r * k[4])))) - theta
         df = -(k[1] + r * (2 * k[2] + r * (3 * k[3] + r * 4 * k[4])))
         step = f / df
-        r = r - step
+        r = np.clip(r - step, 0.0, r_turn)
         if np.max(np.abs(step), initial=0.0) < 1e-13:
             break
-    return r
+    return np.where(theta < th_max, r, 1e6)
 
 
 def project_camera_points(cam, pc):

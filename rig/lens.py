@@ -40,18 +40,25 @@ def theta_of_r(coeffs: np.ndarray, r_mm: np.ndarray) -> np.ndarray:
 
 
 def r_of_theta(coeffs: np.ndarray, theta: np.ndarray, iterations: int = 30) -> np.ndarray:
-    """Sensor radius (mm) of ray angle theta (rad): Newton on theta_of_r (monotonic over the image)."""
+    """Sensor radius (mm) of ray angle theta (rad): Newton on theta_of_r, on the branch
+    where it grows.  Rays beyond the largest angle the polynomial reaches (an odd
+    cubic with k3 > 0 turns at 35-46 deg for the scenes' lenses) get a radius far
+    outside any sensor (1e6 mm), not another root (which could fall inside the image)."""
     k = np.asarray(coeffs, float)
     theta = np.asarray(theta, float)
-    r = theta / -k[1]
+    d = np.polynomial.polynomial.polyroots([-k[1], -2 * k[2], -3 * k[3], -4 * k[4]])
+    d = np.real(d[(np.abs(np.imag(d)) < 1e-12) & (np.real(d) > 0)])
+    r_turn = float(d.min()) if d.size else np.inf
+    th_max = float(theta_of_r(k, r_turn)) if np.isfinite(r_turn) else np.inf
+    r = np.minimum(theta / -k[1], 0.999 * r_turn)
     for _ in range(iterations):
         f = theta_of_r(k, r) - theta
         df = -(k[1] + r * (2 * k[2] + r * (3 * k[3] + r * 4 * k[4])))
         step = f / df
-        r = r - step
+        r = np.clip(r - step, 0.0, r_turn)
         if np.nanmax(np.abs(step), initial=0.0) < 1e-13:
             break
-    return r
+    return np.where(theta < th_max, r, 1e6)
 
 
 def odd_polynomial(f_px: float, corner_px: float, r_corner_px: float, pixel_mm: float) -> np.ndarray:
