@@ -38,7 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.evaluate import camera_errors, world_frame_error  # noqa: E402
+from pipeline.evaluate import (_manipulator_truth_points, camera_errors, camera_pose_frame_error,  # noqa: E402
+                               working_volume_grid, world_frame_error)
 from pipeline.stage_reconstruct import reconstruct_run  # noqa: E402
 from reconstruction.camera import load_cameras  # noqa: E402
 from common.geometry import umeyama  # noqa: E402
@@ -154,7 +155,8 @@ def print_model_errors(title: str, est: list, truth: list, truth_dicts: list, ru
     """Issue 12's camera figures: model error over the image (px), centres, orientations, world frame;
     with ``run`` also the model error over the part of the image the wand wave covered."""
     ce = camera_errors(est, truth, truth_dicts)
-    wf = world_frame_error(est, truth)
+    wf = world_frame_error(est, truth_dicts, working_volume_grid(_manipulator_truth_points(run))) if run else None
+    pf = camera_pose_frame_error(est, truth)
     if run is not None:
         from pipeline.evaluate import model_error
         cov = wand_coverage(run, truth_dicts)
@@ -177,8 +179,14 @@ def print_model_errors(title: str, est: list, truth: list, truth_dicts: list, ru
     print(f"  max: model error RMS {max(e['model_error_px']['rms'] for e in ce.values()):.4f} px (target 0.05), "
           f"max {max(e['model_error_px']['max'] for e in ce.values()):.4f} px (0.1); centre "
           f"{max(e['centre_mm'] for e in ce.values()):.3f} mm (1); orientation "
-          f"{max(e['rotation_deg'] for e in ce.values()):.4f} deg (0.02); world frame origin {wf['origin_mm']:.4f} mm "
-          f"(0.1), rotation {wf['rotation_deg']:.4f} deg (0.01)")
+          f"{max(e['rotation_deg'] for e in ce.values()):.4f} deg (0.02)")
+    if wf is not None:
+        print(f"  world frame (the working volume triangulated by these cameras, {wf['points']} points): origin "
+              f"{wf['origin_mm']:.4f} mm (0.1), rotation {wf['rotation_deg']:.4f} deg (0.01), at the volume's "
+              f"centre {wf['offset_at_centre_mm']:.4f} mm; RMS {wf['rms_mm']:.4f} mm, "
+              f"{wf['rms_after_rigid_fit_mm']:.4f} mm after the rigid fit")
+    print(f"  (the cameras' poses move together by {pf['origin_mm']:.4f} mm, {pf['rotation_deg']:.4f} deg: "
+          f"centre errors along the axes trade off with focal lengths, not a frame of the measurements)")
 
 
 def robust_start(run: Path, truth: list, truth_dicts: list, focal_pct: float, pp_px: float) -> None:

@@ -60,6 +60,20 @@ class CalibrationError(MocapError, ValueError):
     """Degenerate or inconsistent calibration input; the message names the problem."""
 
 
+# per-frame centroid noise of an L-frame marker (px; the rendered default scene's
+# sensor) and the Cycles render error of a static marker's centroid at 256 samples (px)
+LFRAME_FRAME_SIGMA_PX = 0.044
+LFRAME_RENDER_SIGMA_PX_256 = 0.005
+
+
+def lframe_centroid_sigma_px(frames: int, samples: int) -> float:
+    """The sigma (px) of an L-frame marker's mean centroid over ``frames`` sensor frames
+    of a render at ``samples`` Cycles samples: sensor noise / sqrt(frames) and the
+    render error, which falls as 1 / sqrt(samples) and is the same in every frame."""
+    return float(np.hypot(LFRAME_FRAME_SIGMA_PX / np.sqrt(max(frames, 1)),
+                          LFRAME_RENDER_SIGMA_PX_256 * np.sqrt(256.0 / max(samples, 1))))
+
+
 @dataclass
 class WandCalConfig:
     min_frames_warn: int = 20        # a camera seeing fewer wand frames gets a warning (Vicon-like)
@@ -76,8 +90,8 @@ class WandCalConfig:
     held_out_every: int = 10         # every n-th wand frame is left out of the bundle and
                                      # checks the wand length afterwards (0: none held out)
     lframe_in_bundle: bool = True    # final bundle with the L-frame's markers (known shape, pose free)
-    lframe_sigma_px: float = 0.008   # L-frame mean centroids: sensor noise / sqrt(120 frames)
-                                     # ~0.004 px and the 256-sample render error ~0.005 px
+    lframe_sigma_px: float = 0.008   # L-frame mean centroids (lframe_centroid_sigma_px(120, 256));
+                                     # the stage sets it from the scene's [lframe] frames and samples
     lframe_match_px: float = 1.5     # projected identified L-frame marker to its blob
     # convergence: a camera whose wand RMS exceeds this multiple of the median camera's
     # (and the floor) or whose intrinsics left these bounds did not converge

@@ -66,10 +66,37 @@ def model_error(est: Camera, true_dict: dict, true_cam: Camera, grid: np.ndarray
                                     "corner_true_px": float(d_true[-1]), "corner_estimated_px": float(d_est[-1])}}
 
 
-def world_frame_error(estimated: list, truth: list) -> dict:
-    """The common rigid error G of the estimated world frame (X_est = G X_true): rotation
-    from the cameras' orientations (mean of R_true^T R_est = G^T, projected on SO(3)),
-    translation from their centres; reported as the angle (deg) and the origin's offset (mm)."""
+def true_projection(d: dict, X: np.ndarray) -> np.ndarray:
+    """Pixels (N, 2) of world points X (N, 3) mm through a truth camera dict: its exact
+    rendered lens when it has one, else its OpenCV model; NaN behind the camera."""
+    R, t = np.asarray(d["R"], float), np.asarray(d["t"], float)
+    Xc = np.asarray(X, float) @ R.T + t
+    lens = d.get("lens") or {}
+    if lens.get("model") == "fisheye_lens_polynomial":
+        uv = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"],
+                            *lens["principal_point_px"]).project_camera(Xc)
+    else:
+        uv = Camera.from_dict(d).project(X)
+    uv = np.array(uv, float)
+    uv[Xc[:, 2] <= 0] = np.nan
+    return uv
+
+
+def _rigid(G: np.ndarray, g: np.ndarray, centre: np.ndarray) -> dict:
+    ang = np.degrees(np.arccos(np.clip((np.trace(G) - 1) / 2, -1.0, 1.0)))
+    at_c = G @ centre + g - centre
+    return {"rotation_deg": float(ang), "origin_mm": float(np.linalg.norm(g)), "offset_mm": np.asarray(g).tolist(),
+            "G": np.asarray(G).tolist(), "centre_mm": np.asarray(centre).tolist(),
+            "offset_at_centre_mm": float(np.linalg.norm(at_c))}
+
+
+def camera_pose_frame_error(estimated: list, truth: list) -> dict:
+    """The common rigid motion of the estimated cameras' poses against the true ones
+    (C_est = G C_true + g): rotation from their orientations (mean of R_true^T R_est =
+    G^T, projected on SO(3)), translation from their centres.  Not the frame the
+    measurements are in: each centre's error along its optical axis trades off with
+    its focal length, and across it with its orientation, and neither moves a point
+    triangulated in the working volume (``world_frame_error`` measures that)."""
     tr = {c.name: c for c in truth}
     pairs = [(c, tr[c.name]) for c in estimated if c.name in tr]
     M = sum(t.R.T @ c.R for c, t in pairs)
@@ -77,9 +104,43 @@ def world_frame_error(estimated: list, truth: list) -> dict:
     GT = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     G = GT.T
     g = np.mean([c.center - G @ t.center for c, t in pairs], axis=0)
-    ang = np.degrees(np.arccos(np.clip((np.trace(G) - 1) / 2, -1.0, 1.0)))
-    return {"rotation_deg": float(ang), "origin_mm": float(np.linalg.norm(g)), "offset_mm": g.tolist(),
-            "G": G.tolist()}
+    return _rigid(G, g, np.mean([t.center for _, t in pairs], axis=0))
+
+
+def working_volume_grid(points: np.ndarray, n: int = 5) -> np.ndarray:
+    """An n x n x n grid (world mm) over the bounding box of ``points`` (N, 3)."""
+    lo, hi = np.min(points, axis=0), np.max(points, axis=0)
+    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def world_frame_error(estimated: list, truth_dicts: list, X: np.ndarray) -> dict:
+    """The frame the measurements are in: world points X (N, 3) mm (the working volume)
+    imaged by the true cameras (exact rendered projection, noise-free) and triangulated
+    by the estimated ones; G, g is the best rigid map X_est = G X_true + g (Umeyama).
+    Reported: its angle (deg), the offset of the world origin (mm) and of the points'
+    centroid (mm), and the RMS (mm) of the triangulated points before and after it
+    (what is left is the estimated cameras' distortion of the measured space)."""
+    from common.geometry import umeyama
+    from reconstruction.triangulation import refine_points
+
+    td = {d["name"]: d for d in truth_dicts}
+    cams = [c for c in estimated if c.name in td]
+    X = np.asarray(X, float)
+    uv = np.full((len(cams), len(X), 2), np.nan)
+    for i, c in enumerate(cams):
+        u = true_projection(td[c.name], X)
+        ok = np.all(np.isfinite(u), axis=1) & c.in_image(np.nan_to_num(u, nan=-1.0))
+        uv[i, ok] = c.undistort_points(u[ok])
+    keep = np.isfinite(uv[..., 0]).sum(0) >= 2
+    Xe = refine_points(cams, uv[:, keep], sigma=1.0, iterations=10).X
+    Xt = X[keep]
+    _, R, t = umeyama(Xt, Xe, with_scale=False)          # Xe ~ R Xt + t
+    out = _rigid(R, t, Xt.mean(0))
+    out.update({"points": int(keep.sum()),
+                "rms_mm": float(np.sqrt(np.mean(np.sum((Xe - Xt) ** 2, axis=1)))),
+                "rms_after_rigid_fit_mm": float(np.sqrt(np.mean(np.sum((Xe - (Xt @ R.T + t)) ** 2, axis=1))))})
+    return out
 
 
 def camera_errors(estimated: list, truth: list, truth_dicts: list | None = None) -> dict:
@@ -173,6 +234,18 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
     }
 
 
+def _manipulator_truth_points(run: Path) -> np.ndarray:
+    """Every true marker of the run's manipulator captures (world mm): the working volume
+    (not the wand wave's, nor the L-frame's on the floor)."""
+    pts = []
+    d = RunDir(run).truth_markers_dir
+    for f in sorted(d.glob("*.json")) if d.is_dir() else []:
+        if f.stem.startswith(("wand", "lframe")):
+            continue
+        pts += list(read_json(f, "truth markers")["markers"].values())
+    return np.array(pts, float).reshape(-1, 3)
+
+
 def evaluate_run(run: Path) -> dict:
     """Every stage's error figures that the run has produced."""
     out: dict = {}
@@ -181,7 +254,11 @@ def evaluate_run(run: Path) -> dict:
         ce = camera_errors(load_cameras(est), load_cameras(tru), read_json(tru, "truth cameras"))
         out["cameras"] = {"per_camera": ce, **{
             f"max_{k}": max(v[k] for v in ce.values()) for k in ("centre_mm", "rotation_deg", "focal_pct")}}
-        out["cameras"]["world_frame"] = world_frame_error(load_cameras(est), load_cameras(tru))
+        vol = _manipulator_truth_points(run)
+        if len(vol):
+            out["cameras"]["world_frame"] = world_frame_error(load_cameras(est), read_json(tru, "truth cameras"),
+                                                              working_volume_grid(vol))
+        out["cameras"]["camera_pose_frame"] = camera_pose_frame_error(load_cameras(est), load_cameras(tru))
         if ce and all("model_error_px" in v for v in ce.values()):
             out["cameras"]["max_model_error_px"] = max(v["model_error_px"]["rms"] for v in ce.values())
             out["cameras"]["max_model_error_max_px"] = max(v["model_error_px"]["max"] for v in ce.values())

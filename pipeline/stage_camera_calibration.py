@@ -4,7 +4,7 @@ Honest inputs only (never RUN/truth): RUN/design.toml for the nominal lens and
 sensor (initial intrinsics), the known wand length and the known L-frame marker
 coordinates; the renders RUN/renders/wand.<k>/<camera>.exr (one noisy sensor
 frame per wand frame: the wand moves, a dynamic capture) and
-RUN/renders/lframe/<camera>.exr (static: mean centroids over the [sensor]
+RUN/renders/lframe/<camera>.exr (static: mean centroids over the [lframe]
 frames).  Stray light is masked with the calibration session's own masks
 (blobs static through the wave: reconstruction/masks.py says why), never with
 the manipulator's masking capture, so the result does not depend on whether
@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from cameracal.covariance import bundle_camera_covariance
-from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report, nominal_intrinsics,
-                            wand_uv)
+from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
+                            lframe_centroid_sigma_px, nominal_intrinsics, wand_uv)
 from common.errors import MissingFileError, UsageError
 from common.io import write_json
 from common.rundir import RunDir
@@ -99,7 +99,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     run = Path(run)
     scene = load_run_design(run).scene
     sc = scene.cameras
-    cfg = cfg or WandCalConfig(radial_terms=sc.radial_terms)
+    cfg = cfg or WandCalConfig(radial_terms=sc.radial_terms,
+                               lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames, scene.lframe.samples))
     names = [c.name for c in sc.camera]
     if nominal is None:
         nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
@@ -136,7 +137,8 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
                 continue
             fb = []
             pix = sensor.simulated_pixels(img, floor)
-            for frs in sensor.frame_chunks(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam), floor=floor, pixels=pix):
+            for frs in sensor.frame_chunks(img, frame_rng(scene.seed, LFRAME_CAPTURE, cam),
+                                           n_frames=scene.lframe.frames, floor=floor, pixels=pix):
                 for b in detect_blobs_many(frs, bcfg, candidates=[pix] * len(frs)):
                     b = apply_masks(b, cam, masks)
                     fb.append(b.select(b.valid))

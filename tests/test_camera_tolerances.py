@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.evaluate import model_error, world_frame_error
+from pipeline.evaluate import camera_pose_frame_error, model_error, working_volume_grid, world_frame_error
 from pipeline.jobs import nominal_camera
 from reconstruction.camera import Camera
 from cameracal.wand import CalibrationError, WandCalConfig, check_converged, nominal_intrinsics
@@ -132,10 +132,31 @@ def test_model_error_of_the_truth_fit_and_of_a_wrong_camera():
     a = math.radians(0.01)
     G = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
     g = np.array([0.2, 0.0, 0.0])
-    truth = [Camera.from_dict(c.truth_dict(Tw)) for c in drawn_cameras(REAL)]
+    dicts = [c.truth_dict(Tw) for c in drawn_cameras(REAL)]
+    truth = [Camera.from_dict(d) for d in dicts]
     moved = [Camera(c.name, c.width, c.height, c.K, c.dist, c.R @ G.T, c.t + c.R @ G.T @ g) for c in truth]
-    wf = world_frame_error(moved, truth)
+    wf = camera_pose_frame_error(moved, truth)
     assert abs(wf["rotation_deg"] - 0.01) < 1e-6 and abs(wf["origin_mm"] - 0.2) < 1e-6
+    # the frame of the measurements: points of the working volume triangulated by the
+    # moved cameras from the exact rendered projection.  The OpenCV fit's own residual
+    # (< 0.005 px, above) is all that separates it from G: 0.005 px is 1 um at 2.5 m
+    vol = working_volume_grid(np.array([[-350.0, -350.0, 0.0], [350.0, 350.0, 350.0]]))
+    wf = world_frame_error(moved, dicts, vol)
+    assert wf["points"] == len(vol)
+    assert abs(wf["rotation_deg"] - 0.01) < 2e-4 and abs(wf["origin_mm"] - 0.2) < 0.005, wf
+    assert wf["rms_after_rigid_fit_mm"] < 0.005, wf
+    # ... and the cameras' poses moved without moving the measured space: each camera
+    # slid 0.3 mm along its optical axis with its focal length scaled to match at the
+    # working distance is a 0.3 mm pose "frame" error, but barely a world-frame one
+    slid = []
+    for c, d in zip(truth, dicts):
+        z = d["lens"]["working_distance_mm"]
+        K = c.K.copy()
+        K[:2, :2] *= (z + 0.3) / z
+        slid.append(Camera(c.name, c.width, c.height, K, c.dist, c.R, c.t + np.array([0.0, 0.0, 0.3])))
+    assert camera_pose_frame_error(slid, truth)["origin_mm"] > 0.05
+    wf = world_frame_error(slid, dicts, vol)
+    assert wf["origin_mm"] < 0.02 and wf["rotation_deg"] < 1e-3, wf
 
 
 def test_convergence_check_names_the_camera():
