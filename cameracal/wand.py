@@ -60,18 +60,23 @@ class CalibrationError(MocapError, ValueError):
     """Degenerate or inconsistent calibration input; the message names the problem."""
 
 
-# per-frame centroid noise of an L-frame marker (px; the rendered default scene's
-# sensor) and the Cycles render error of a static marker's centroid at 256 samples (px)
+# an L-frame marker's centroid (px): per-frame sensor noise (rendered default scene), and
+# the render's error of a static centroid, measured against the exact projection
+# (benchmarks/bench_render.py --curve, 98 isolated markers): 0.0071 px RMS at 32 samples,
+# 0.0047 at 256, 0.0046 at 1024 and 4096.  So a floor of 0.0046 px (the pixels' bias of
+# the centroid, the same in every frame) plus sampling noise of 0.0054 px at 32 samples
 LFRAME_FRAME_SIGMA_PX = 0.044
-LFRAME_RENDER_SIGMA_PX_256 = 0.005
+RENDER_CENTROID_FLOOR_PX = 0.0046
+RENDER_SAMPLING_SIGMA_PX_32 = 0.0054
 
 
 def lframe_centroid_sigma_px(frames: int, samples: int) -> float:
     """The sigma (px) of an L-frame marker's mean centroid over ``frames`` sensor frames
-    of a render at ``samples`` Cycles samples: sensor noise / sqrt(frames) and the
-    render error, which falls as 1 / sqrt(samples) and is the same in every frame."""
-    return float(np.hypot(LFRAME_FRAME_SIGMA_PX / np.sqrt(max(frames, 1)),
-                          LFRAME_RENDER_SIGMA_PX_256 * np.sqrt(256.0 / max(samples, 1))))
+    of one render at ``samples`` Cycles samples: sensor noise / sqrt(frames), and the
+    render's error, which no frame averages away (sampling noise ~ 1 / sqrt(samples)
+    above a floor)."""
+    return float(np.sqrt((LFRAME_FRAME_SIGMA_PX ** 2 / max(frames, 1)) + RENDER_CENTROID_FLOOR_PX ** 2
+                         + RENDER_SAMPLING_SIGMA_PX_32 ** 2 * 32.0 / max(samples, 1)))
 
 
 @dataclass

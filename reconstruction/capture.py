@@ -421,7 +421,12 @@ def reconstruct_capture(
     labels = {}
     unl = list(range(P))
     if templates:
-        lr = label_points(Xmean, templates, priors, cfg.label)
+        # points whose views disagree beyond the outlier gate (two views: no view can be
+        # dropped) lose a label to any candidate made of points whose views agree
+        with np.errstate(invalid="ignore"):
+            rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean
+        suspect = np.nanmax(np.where(np.isfinite(rn), rn, -1.0), axis=0) > cfg.outlier_sigma
+        lr = label_points(Xmean, templates, priors, cfg.label, suspect=suspect)
         labels = {lb: i for lb, i in lr.labels.items()}
         unl = lr.unlabelled
         warnings += [f"capture {capture!r}: {w}" for w in lr.warnings]

@@ -128,11 +128,14 @@ def _scored(tuples: list[list[int]], Ts: np.ndarray, P: np.ndarray, Dl, d01: flo
     return out
 
 
-def _assign(cands: list[tuple], M: int, templates, priors: dict, cfg: LabelConfig, warnings: list[str]):
-    """Greedy assignment, most markers then best score first, one assignment per body
-    and point; a body whose best assignment has an equally good mirror (and no
-    prior) stays unlabelled.  Returns ({label: point}, used (M,) bool, bodies)."""
-    cands.sort(key=lambda c: (-c[0], c[1]))
+def _assign(cands: list[tuple], M: int, templates, priors: dict, cfg: LabelConfig, warnings: list[str],
+            suspect: np.ndarray | None = None):
+    """Greedy assignment, most markers, then fewest suspect points, then best score
+    first, one assignment per body and point; a body whose best assignment has an
+    equally good mirror (and no prior) stays unlabelled.  Returns ({label: point},
+    used (M,) bool, bodies)."""
+    bad = np.zeros(M, bool) if suspect is None else np.asarray(suspect, bool)
+    cands.sort(key=lambda c: (-c[0], int(sum(bad[p] for p in c[3].values())), c[1]))
     used = np.zeros(M, bool)
     done_bodies: set[str] = set()
     out: dict[str, int] = {}
@@ -164,8 +167,14 @@ def label_points(
     templates: Mapping[str, Mapping[str, np.ndarray]],
     priors: Mapping[str, np.ndarray] | None = None,
     cfg: LabelConfig | None = None,
+    suspect: np.ndarray | None = None,
 ) -> LabelResult:
     """Label points (M,3) mm. Returns LabelResult (indices into points).
+
+    suspect (M,) bool: points whose views disagree (a mismatched or partly hidden
+    view the reconstruction could not drop); a body takes a candidate without them
+    over one with them, whatever the scores: a two-marker body's fit is one distance,
+    which a point millimetres off along an epipolar line can match as well.
 
     Candidates are pruned by the prior gate before any distance test: a
     template marker with a prior can only be matched by the points within
@@ -202,5 +211,5 @@ def label_points(
                 tuples = _signature_tuples(lsub, Dt, D, Dl, near_idx, pnear, cfg.dist_tol_mm)
                 if tuples:
                     cands += _scored(tuples, T[sl], P, Dl, Dt[0][1], lsub, body, pdist, cfg)
-    out, used, bodies = _assign(cands, M, templates, priors, cfg, warnings)
+    out, used, bodies = _assign(cands, M, templates, priors, cfg, warnings, suspect)
     return LabelResult(out, [int(i) for i in np.flatnonzero(~used)], bodies, warnings)

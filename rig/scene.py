@@ -232,10 +232,11 @@ class LFrame:
     placement_yaw_deg: float = _f(0.0, ge=0, le=10, doc="sigma of the yaw placement error (deg)")
     placement_tilt_deg: float = _f(0.0, ge=0, le=2, doc="sigma of the tilt of an uneven floor (deg)")
     # one static capture sets the world frame of every camera, so neither its render
-    # error (0.007 px at 32 samples, ~0.005 px at 256) nor its sensor noise (0.044 px
-    # per frame) is averaged away by anything else: a rotation of 0.003 deg already
-    # moves the manipulator's markers by 0.015 mm.  A Vicon L-frame capture lasts
-    # 10-20 s (1200 frames at 60-120 Hz); the render costs ~1 s per camera at 1024 samples
+    # error (0.0071 px at 32 samples, 0.0047 at 256, 0.0046 at 1024: a floor) nor its
+    # sensor noise (0.044 px per frame) is averaged away by anything else, and a
+    # rotation of 0.003 deg moves the manipulator's markers by 0.015 mm.  A Vicon
+    # L-frame capture lasts 10-20 s (1200 frames at 60-120 Hz: 1.49 -> 1.33x the
+    # truth cameras' marker error, rendered default scene); ~1 s per camera at 1024 samples
     samples: int = _f(1024, ge=1, le=4096, doc="Cycles samples of the L-frame render")
     frames: int = _f(1200, ge=1, le=20000, doc="sensor frames of the L-frame capture (static; their mean centroids)")
     # stray reflections in the L-frame capture (render side only: the analysis is

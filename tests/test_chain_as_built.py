@@ -34,7 +34,7 @@ def ev(chain) -> dict:
 def test_glued_markers_are_all_labelled(ev):
     rec = ev["reconstruction"]
     assert rec["misses"] == 0 and rec["mislabels"] == 0
-    # 100-frame wand wave: labelled markers to a few hundredths of a millimetre (0.020 measured)
+    # 300-frame wand wave: labelled markers to a few hundredths of a millimetre (0.022 measured)
     assert rec["rms_mm"] < 0.04
 
 

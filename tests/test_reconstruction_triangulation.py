@@ -142,6 +142,23 @@ def test_labelling_without_priors_symmetric_left_unlabelled():
     assert res.labels == {} and res.warnings
 
 
+def test_labelling_prefers_points_whose_views_agree():
+    """A 2-marker body (a rail's pair) is fitted by one distance.  Glued by hand, the
+    good pair is 1.5 mm off the designed distance; a mismatched 2-view point 5 mm off
+    along an epipolar line happens to fit it to 0.2 mm (as_built_mini, phase2.2.4, rail2.2).
+    Flagged suspect, it loses the label to the good point whatever the scores; unflagged,
+    the better fit wins (the behaviour the flag corrects)."""
+    body = {"rail": {"r1": [0.0, 0.0, 0.0], "r2": [0.0, 0.0, 100.0]}}
+    priors = {"r1": np.array([0.0, 0.0, 0.0]), "r2": np.array([0.0, 0.0, 100.0])}
+    pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 101.5], [0.0, 0.0, 100.2]])
+    assert label_points(pts, body, priors).labels == {"r1": 0, "r2": 2}
+    res = label_points(pts, body, priors, suspect=np.array([False, False, True]))
+    assert res.labels == {"r1": 0, "r2": 1} and res.unlabelled == [2]
+    # a suspect point still takes a label nothing better claims
+    res = label_points(pts[[0, 2]], body, priors, suspect=np.array([False, True]))
+    assert res.labels == {"r1": 0, "r2": 1}
+
+
 def test_reconstruct_capture_end_to_end():
     from reconstruction.capture import reconstruct_capture
     from reconstruction.sensor import SensorModel
