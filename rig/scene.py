@@ -219,7 +219,11 @@ class LFrame:
     Vicon system defines it); all placement values 0 (default): it is the base frame."""
     x_arm_markers_mm: tuple[float, ...] = _f((0.0, 160.0, 400.0),
                                              doc="marker x positions on the x arm (0: corner)")
-    y_arm_markers_mm: tuple[float, ...] = _f((110.0, 260.0), doc="marker y positions on the y arm")
+    # three markers on each arm: the tilt about the long arm is held by the y arm's
+    # spread (110, 260: 0.0020-0.0027 deg and 1.18-1.34x the truth cameras' marker
+    # error over three noise draws of the rendered default scene; 110, 260, 340:
+    # 0.0006-0.0018 deg and 1.07-1.24x)
+    y_arm_markers_mm: tuple[float, ...] = _f((110.0, 260.0, 340.0), doc="marker y positions on the y arm")
     marker_height_mm: float = _f(26.0, gt=0, le=500, doc="z of the marker centres in the L-frame frame")
     marker_diameter_mm: float = _f(14.0, gt=0, le=50)
     bar_width_mm: float = _f(25.0, gt=0)
