@@ -55,9 +55,13 @@ def test_calibrated_model_predicts_the_true_poses(ev):
 
 def test_ml_beats_the_paper_and_its_errors_are_honest(ev):
     ml, paper = (ev["calibration"][m]["errors"] for m in ("ml", "paper"))
-    # the points the plan identifies well: ML ahead on every one
-    for key in ("S_mm", "l_mm"):
-        assert np.all(np.abs(ml[key]) < np.abs(paper[key])), key
+    # the points the plan identifies well: ML ahead on every S component, and on the leg
+    # lengths as a group.  Not on each l: the paper's l errors are a millimetre or two,
+    # and one of three can land near 0 by chance (l_3 0.005 mm on this draw, against 1.38
+    # and 1.50; ML 0.021-0.027 mm, within its SEs), which says nothing of the method
+    assert np.all(np.abs(ml["S_mm"]) < np.abs(paper["S_mm"]))
+    l_ml, l_paper = np.abs(ml["l_mm"]), np.abs(paper["l_mm"])
+    assert np.sqrt(np.mean(l_ml ** 2)) < 0.1 * np.sqrt(np.mean(l_paper ** 2)) and l_ml.max() < 0.1, (l_ml, l_paper)
     assert abs(ml["r_p_mm"]) < abs(paper["r_p_mm"]) and ml["A_mm"][0] < paper["A_mm"][0]
     ne = ev["calibration"]["ml"]["normalised_error"]
     print(json.dumps({k: v for k, v in ne.items() if k != "per_parameter"}))
