@@ -131,20 +131,15 @@ def wand_coverage(run: Path, truth_dicts: list) -> dict:
     wand wave calibrates.  {name: (grid (N, 2), inside (N,) bool)}."""
     import cv2
 
-    from rig.lens import PolynomialLens, image_grid
+    from pipeline.evaluate import true_projection
+    from rig.lens import image_grid
     X = np.array([v for f in sorted((run / "truth" / "markers").glob("wand.*.json"))
                   for v in json.loads(f.read_text())["markers"].values()])
     out = {}
     for d in truth_dicts:
-        lens = d["lens"]
-        R, t = np.array(d["R"]), np.array(d["t"])
-        Xc = X @ R.T + t
-        if lens["model"] == "fisheye_lens_polynomial":
-            uv = PolynomialLens(np.array(lens["polynomial"]), lens["pixel_mm"], *lens["principal_point_px"]).project_camera(Xc)
-        else:
-            uv = Xc[:, :2] / Xc[:, 2:3] * lens["focal_px"] + lens["principal_point_px"]
+        uv = true_projection(d, X)
         W, H = d["width"], d["height"]
-        ok = (Xc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        ok = np.isfinite(uv[:, 0]) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
         hull = cv2.convexHull(uv[ok].astype(np.float32))
         g = image_grid(W, H)
         out[d["name"]] = (g, np.array([cv2.pointPolygonTest(hull, (float(u), float(v)), False) >= 0 for u, v in g]))
