@@ -176,7 +176,7 @@ def planned_camera_covariance(scene: Scene, frames: int | None = None):
     cams = design_cameras(scene)
     wave = wand_wave(scene, frames)
     cfg = WandCalConfig(radial_terms=scene.cameras.radial_terms,
-                        lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames, scene.lframe.samples))
+                        lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames))
     markers = wave.markers
     if cfg.held_out_every > 1:          # every n-th frame is held out of the bundle (a length check)
         keep = np.ones(len(markers), bool)

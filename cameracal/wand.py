@@ -63,20 +63,17 @@ class CalibrationError(MocapError, ValueError):
 # an L-frame marker's centroid (px): per-frame sensor noise (rendered default scene), and
 # the render's error of a static centroid, measured against the exact projection
 # (benchmarks/bench_render.py --curve, 98 isolated markers): 0.0071 px RMS at 32 samples,
-# 0.0047 at 256, 0.0046 at 1024 and 4096.  So a floor of 0.0046 px (the pixels' bias of
-# the centroid, the same in every frame) plus sampling noise of 0.0054 px at 32 samples
+# 0.0047 at 256, 0.0046 at 1024 and 4096: a floor (the pixels' bias of the centroid,
+# the same in every frame), which a real camera has too
 LFRAME_FRAME_SIGMA_PX = 0.044
-RENDER_CENTROID_FLOOR_PX = 0.0046
-RENDER_SAMPLING_SIGMA_PX_32 = 0.0054
+CENTROID_FLOOR_PX = 0.0046
 
 
-def lframe_centroid_sigma_px(frames: int, samples: int) -> float:
+def lframe_centroid_sigma_px(frames: int) -> float:
     """The sigma (px) of an L-frame marker's mean centroid over ``frames`` sensor frames
-    of one render at ``samples`` Cycles samples: sensor noise / sqrt(frames), and the
-    render's error, which no frame averages away (sampling noise ~ 1 / sqrt(samples)
-    above a floor)."""
-    return float(np.sqrt((LFRAME_FRAME_SIGMA_PX ** 2 / max(frames, 1)) + RENDER_CENTROID_FLOOR_PX ** 2
-                         + RENDER_SAMPLING_SIGMA_PX_32 ** 2 * 32.0 / max(samples, 1)))
+    of a static capture: sensor noise / sqrt(frames), and the centroid floor, which no
+    frame averages away.  (What the user knows: the capture's length, not render settings.)"""
+    return float(np.hypot(LFRAME_FRAME_SIGMA_PX / np.sqrt(max(frames, 1)), CENTROID_FLOOR_PX))
 
 
 @dataclass
@@ -95,8 +92,8 @@ class WandCalConfig:
     held_out_every: int = 10         # every n-th wand frame is left out of the bundle and
                                      # checks the wand length afterwards (0: none held out)
     lframe_in_bundle: bool = True    # final bundle with the L-frame's markers (known shape, pose free)
-    lframe_sigma_px: float = 0.008   # L-frame mean centroids (lframe_centroid_sigma_px(120, 256));
-                                     # the stage sets it from the scene's [lframe] frames and samples
+    lframe_sigma_px: float = 0.0061  # L-frame mean centroids (lframe_centroid_sigma_px(120));
+                                     # the stage sets it from the scene's [lframe] frames
     lframe_match_px: float = 1.5     # projected identified L-frame marker to its blob
     # convergence: a camera whose wand RMS exceeds this multiple of the median camera's
     # (and the floor) or whose intrinsics left these bounds did not converge

@@ -100,7 +100,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     scene = load_run_design(run).scene
     sc = scene.cameras
     cfg = cfg or WandCalConfig(radial_terms=sc.radial_terms,
-                               lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames, scene.lframe.samples))
+                               lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames))
     names = [c.name for c in sc.camera]
     if nominal is None:
         nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]

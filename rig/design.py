@@ -53,7 +53,7 @@ _USER_KEYS: dict[str, tuple[str, ...] | None] = {
     "blobs": None,
     "wand": ("length_mm", "frames", "volume_min_mm", "volume_max_mm", "marker_diameter_mm", "rod_diameter_mm"),
     "lframe": ("x_arm_markers_mm", "y_arm_markers_mm", "marker_height_mm", "marker_diameter_mm",
-               "bar_width_mm", "bar_height_mm"),
+               "bar_width_mm", "bar_height_mm", "frames"),      # frames: how long the user recorded it
 }
 _CAMERA_KEYS = ("width", "height", "pixel_um", "radial_terms")   # radial_terms: the user's lens-model choice
 _CAMERA_SPEC_KEYS = ("name", "position_mm", "target_mm", "lens_mm", "shift_x", "shift_y")

@@ -35,6 +35,17 @@ def test_design_round_trip_is_exact(tmp_path):
     assert loaded.scene.cameras == d.scene.cameras and loaded.scene.sensor == d.scene.sensor
 
 
+def test_design_carries_the_lframe_capture_length_not_its_render(tmp_path):
+    """How long the L-frame was recorded is the user's (it weights the L-frame in the bundle:
+    cameracal.wand.lframe_centroid_sigma_px); how it was rendered, and where it was laid, is not."""
+    import dataclasses as dc
+    scene = dc.replace(BUILT, lframe=dc.replace(BUILT.lframe, frames=600, samples=64))
+    _, loaded = _write(tmp_path, scene)
+    lf = loaded.scene.lframe
+    assert lf.frames == 600 and lf.samples != 64 and lf.y_arm_markers_mm == BUILT.lframe.y_arm_markers_mm
+    assert lf.placement_offset_mm == 0 and lf.placement_yaw_deg == 0 and lf.placement_tilt_deg == 0
+
+
 def test_design_cannot_rebuild_the_truth(tmp_path):
     _, loaded = _write(tmp_path, BUILT)
     text = (tmp_path / "design.toml").read_text()
