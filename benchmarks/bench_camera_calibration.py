@@ -38,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.evaluate import (_manipulator_truth_points, camera_errors, camera_pose_frame_error,  # noqa: E402
+from pipeline.evaluate import (camera_errors, camera_pose_frame_error, manipulator_truth_points,  # noqa: E402
                                working_volume_grid, world_frame_error)
 from pipeline.stage_reconstruct import reconstruct_run  # noqa: E402
 from reconstruction.camera import load_cameras  # noqa: E402
@@ -150,7 +150,7 @@ def print_model_errors(title: str, est: list, truth: list, truth_dicts: list, ru
     """Issue 12's camera figures: model error over the image (px), centres, orientations, world frame;
     with ``run`` also the model error over the part of the image the wand wave covered."""
     ce = camera_errors(est, truth, truth_dicts)
-    wf = world_frame_error(est, truth_dicts, working_volume_grid(_manipulator_truth_points(run))) if run else None
+    wf = world_frame_error(est, truth_dicts, working_volume_grid(manipulator_truth_points(run))) if run else None
     pf = camera_pose_frame_error(est, truth)
     if run is not None:
         from pipeline.evaluate import model_error

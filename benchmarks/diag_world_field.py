@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     radius = scene.lframe.marker_diameter_mm / 2
     nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
     for v in variants:
-        cfg = WandCalConfig(radial_terms=sc.radial_terms)
+        cfg = WandCalConfig.for_scene(scene)         # as the stage configures it
         lf, uv = obs["lf"], obs["uv"]
         if v == "perfect":
             lf, uv = [c.project(LX) for c in tcams], exact_wand(run, tcams, uv)
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         elif v == "ideal":
             lf = [np.array([ideal_centroid(c, X, radius) for X in LX]) for c in tcams]
         elif v == "nobundle":
-            cfg = WandCalConfig(radial_terms=sc.radial_terms, lframe_in_bundle=False)
+            cfg = WandCalConfig.for_scene(scene, lframe_in_bundle=False)
         elif v != "pipeline":
             raise SystemExit(f"unknown variant {v!r}")
         cams = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf, lframe(scene).local, cfg).cameras

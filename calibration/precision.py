@@ -170,13 +170,12 @@ def planned_camera_covariance(scene: Scene, frames: int | None = None):
     ``frames`` overrides ``[wand] frames``.  Returns a CameraCovariance.
     """
     from cameracal.covariance import predicted_camera_covariance
-    from cameracal.wand import WandCalConfig, lframe_centroid_sigma_px
+    from cameracal.wand import WandCalConfig
     from rig.calibration_objects import lframe, wand_wave
 
     cams = design_cameras(scene)
     wave = wand_wave(scene, frames)
-    cfg = WandCalConfig(radial_terms=scene.cameras.radial_terms,
-                        lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames))
+    cfg = WandCalConfig.for_scene(scene)
     markers = wave.markers
     if cfg.held_out_every > 1:          # every n-th frame is held out of the bundle (a length check)
         keep = np.ones(len(markers), bool)

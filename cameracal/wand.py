@@ -104,6 +104,13 @@ class WandCalConfig:
     converged_max_k1: float = 1.0
     radial_terms: int = 2                  # distortion estimated: 2 (k1, k2) or 1 (k1 only)
 
+    @classmethod
+    def for_scene(cls, scene, **overrides) -> "WandCalConfig":
+        """The configuration a scene asks for (a rig.scene.Scene, read by duck typing: its
+        [cameras] radial_terms, and its [lframe] frames for the L-frame's weight)."""
+        return cls(**{"radial_terms": scene.cameras.radial_terms,
+                      "lframe_sigma_px": lframe_centroid_sigma_px(scene.lframe.frames), **overrides})
+
 
 @dataclass
 class WandCalibration:

@@ -26,12 +26,17 @@ from rig.design import load_run_design
 from rig.lens import PolynomialLens, image_grid
 
 
+def _polynomial_lens(lens: dict) -> PolynomialLens:
+    """The exact rendered lens of a truth camera dict's ``lens`` entry."""
+    return PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"], *lens["principal_point_px"])
+
+
 def _true_lens(d: dict, cam: Camera):
     """(normalised-coordinates function of pixels, focal px, principal point) of a truth
     camera dict: its exact rendered lens when it has one, else its OpenCV model."""
     lens = d.get("lens") or {}
     if lens.get("model") == "fisheye_lens_polynomial":
-        pl = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"], *lens["principal_point_px"])
+        pl = _polynomial_lens(lens)
         return pl.normalized, float(lens["focal_px"]), np.array([pl.cx, pl.cy])
     f = float(lens.get("focal_px", cam.K[0, 0]))
     return cam.pixel_to_normalized, f, cam.K[:2, 2].copy()
@@ -73,8 +78,7 @@ def true_projection(d: dict, X: np.ndarray) -> np.ndarray:
     Xc = np.asarray(X, float) @ R.T + t
     lens = d.get("lens") or {}
     if lens.get("model") == "fisheye_lens_polynomial":
-        uv = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"],
-                            *lens["principal_point_px"]).project_camera(Xc)
+        uv = _polynomial_lens(lens).project_camera(Xc)
     else:
         uv = Camera.from_dict(d).project(X)
     uv = np.array(uv, float)
@@ -234,7 +238,7 @@ def reconstruction_errors(run: Path, min_views_truth: int = 2) -> dict:
     }
 
 
-def _manipulator_truth_points(run: Path) -> np.ndarray:
+def manipulator_truth_points(run: Path) -> np.ndarray:
     """Every true marker of the run's manipulator captures (world mm): the working volume
     (not the wand wave's, nor the L-frame's on the floor)."""
     pts = []
@@ -251,14 +255,14 @@ def evaluate_run(run: Path) -> dict:
     out: dict = {}
     est, tru = RunDir(run).estimated_cameras, RunDir(run).truth_cameras
     if est.exists() and tru.exists():
-        ce = camera_errors(load_cameras(est), load_cameras(tru), read_json(tru, "truth cameras"))
+        cams_est, cams_true, true_dicts = load_cameras(est), load_cameras(tru), read_json(tru, "truth cameras")
+        ce = camera_errors(cams_est, cams_true, true_dicts)
         out["cameras"] = {"per_camera": ce, **{
             f"max_{k}": max(v[k] for v in ce.values()) for k in ("centre_mm", "rotation_deg", "focal_pct")}}
-        vol = _manipulator_truth_points(run)
+        vol = manipulator_truth_points(run)
         if len(vol):
-            out["cameras"]["world_frame"] = world_frame_error(load_cameras(est), read_json(tru, "truth cameras"),
-                                                              working_volume_grid(vol))
-        out["cameras"]["camera_pose_frame"] = camera_pose_frame_error(load_cameras(est), load_cameras(tru))
+            out["cameras"]["world_frame"] = world_frame_error(cams_est, true_dicts, working_volume_grid(vol))
+        out["cameras"]["camera_pose_frame"] = camera_pose_frame_error(cams_est, cams_true)
         if ce and all("model_error_px" in v for v in ce.values()):
             out["cameras"]["max_model_error_px"] = max(v["model_error_px"]["rms"] for v in ce.values())
             out["cameras"]["max_model_error_max_px"] = max(v["model_error_px"]["max"] for v in ce.values())

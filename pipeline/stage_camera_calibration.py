@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from cameracal.covariance import bundle_camera_covariance
-from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report,
-                            lframe_centroid_sigma_px, nominal_intrinsics, wand_uv)
+from cameracal.wand import (WandCalConfig, WandCalibration, calibrate_cameras, format_report, nominal_intrinsics,
+                            wand_uv)
 from common.errors import MissingFileError, UsageError
 from common.io import write_json
 from common.rundir import RunDir
@@ -99,8 +99,7 @@ def calibrate_run(run: Path, cfg: WandCalConfig | None = None, log=print,
     run = Path(run)
     scene = load_run_design(run).scene
     sc = scene.cameras
-    cfg = cfg or WandCalConfig(radial_terms=sc.radial_terms,
-                               lframe_sigma_px=lframe_centroid_sigma_px(scene.lframe.frames))
+    cfg = cfg or WandCalConfig.for_scene(scene)
     names = [c.name for c in sc.camera]
     if nominal is None:
         nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
