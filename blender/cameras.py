@@ -12,6 +12,7 @@ in the materials (materials.py): radiance from the rendering camera's strobe,
 with that camera's strength, set per render.
 """
 
+import functools
 import math
 
 import bpy
@@ -107,17 +108,24 @@ def lens_polynomial(data):
     return [float(getattr(own, "fisheye_polynomial_k%d" % i)) for i in range(5)]
 
 
+@functools.lru_cache(maxsize=64)
+def _turning_point(k):
+    """(r, theta) where theta(r) of the polynomial k (a tuple) stops growing (inf, inf: never)."""
+    d = np.polynomial.polynomial.polyroots([-k[1], -2 * k[2], -3 * k[3], -4 * k[4]])
+    d = np.real(d[(np.abs(np.imag(d)) < 1e-12) & (np.real(d) > 0)])
+    r_turn = float(d.min()) if d.size else np.inf
+    th_max = -(k[0] + r_turn * (k[1] + r_turn * (k[2] + r_turn * (k[3] + r_turn * k[4])))) \
+        if np.isfinite(r_turn) else np.inf
+    return r_turn, th_max
+
+
 def _r_of_theta(poly, theta):
     """Sensor radius (mm) of ray angle theta: Newton on theta(r) = -(k0 + k1 r + ..).
     Rays beyond the largest angle the polynomial reaches (where it stops growing)
     get a radius far outside any sensor, not another root."""
     k = np.asarray(poly, dtype=np.float64)
     theta = np.asarray(theta, dtype=np.float64)
-    d = np.polynomial.polynomial.polyroots([-k[1], -2 * k[2], -3 * k[3], -4 * k[4]])
-    d = np.real(d[(np.abs(np.imag(d)) < 1e-12) & (np.real(d) > 0)])
-    r_turn = float(d.min()) if d.size else np.inf
-    th_max = -(k[0] + r_turn * (k[1] + r_turn * (k[2] + r_turn * (k[3] + r_turn * k[4])))) \
-        if np.isfinite(r_turn) else np.inf
+    r_turn, th_max = _turning_point(tuple(float(v) for v in k))
     r = np.minimum(theta / -k[1], 0.999 * r_turn)
     for _ in range(30):
         f = -(k[0] + r * (k[1] + r * (k[2] + r * (k[3] + r * k[4])))) - theta
@@ -179,12 +187,19 @@ REGION_OVERHEAD_PIXEL_SAMPLES = 80000
 MARKER_PREFIX = "marker:"
 
 
-def _pixel_rects(scene, cam_name, cam_obj, W, H):
+def _pixel_rects(scene, cam_name, cam_obj, W, H, strength=None, dark=0.0):
     """[(rect, is_marker)] for every renderable mesh in view: rect = (x0, x1, y0, y1),
     the pixels (Blender raster, y up, x1 and y1 exclusive) of its projected bounding
-    box padded for the pixel filter; None if a mesh straddles the camera plane."""
-    cam = truth_camera(cam_name, cam_obj, W, H)
+    box padded for the pixel filter; None if a mesh straddles the camera plane.
+
+    strength: the camera's strobe strength. With it, a mesh other than a marker
+    whose radiance cannot reach `dark` in this camera (the job's dark_radiance; an
+    IR-dark part without glints, far enough: materials.radiance_bound) gets no rectangle:
+    none of its pixels can reach the sensor, so rendering them would change no
+    sensor frame. It still hides what is behind it inside the rectangles rendered."""
+    cam = _truth_camera_cached(cam_name, cam_obj, W, H)
     R, t = (np.array(cam[k]) for k in ("R", "t"))
+    centre = -R.T @ t
     lensed = "lens" in cam
     dg = bpy.context.evaluated_depsgraph_get()
     near = cam_obj.data.clip_start / MM
@@ -205,6 +220,9 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
                 rects.append(hit[1])
             continue
         r = _object_rect(ev, ob.name, mw, R, t, cam, lensed, near, W, H)
+        if (strength is not None and r not in (None, "straddles") and not r[1]
+                and materials.radiance_bound(ob, strength, _distance_lower_bound_m(ev, mw, centre)) < dark):
+            r = None                  # dark in this camera: nothing of it reaches the sensor
         _RECTS[key] = (mw, r)
         if r == "straddles":
             return None
@@ -214,11 +232,31 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H):
 
 
 _RECTS: dict = {}
+_CAMS: dict = {}
 
 
 def clear_rect_cache():
-    """Forget the rectangles of _pixel_rects (a new job builds a new scene)."""
+    """Forget the rectangles and cameras of _pixel_rects (a new job builds a new scene)."""
     _RECTS.clear()
+    _CAMS.clear()
+
+
+def _truth_camera_cached(name, cam_obj, W, H):
+    """truth_camera, computed once per camera pose (cameras do not move within a job)."""
+    mw = np.array(cam_obj.matrix_world, dtype=np.float64)
+    hit = _CAMS.get(name)
+    if hit is None or not np.array_equal(hit[0], mw) or hit[1] != (W, H):
+        hit = (mw, (W, H), truth_camera(name, cam_obj, W, H))
+        _CAMS[name] = hit
+    return hit[2]
+
+
+def _distance_lower_bound_m(ev, mw, centre_mm):
+    """A lower bound (m) of the distance from the point centre_mm (world, mm) to the
+    evaluated mesh ev: to the sphere around its world bounding-box corners."""
+    bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64) @ mw[:3, :3].T + mw[:3, 3]
+    mid = bb.mean(axis=0)
+    return max(0.0, float(np.linalg.norm(centre_mm * MM - mid) - np.linalg.norm(bb - mid, axis=1).max()))
 
 
 def _object_rect(ev, name, mw, R, t, cam, lensed, near, W, H):
@@ -266,7 +304,7 @@ def merge_rects(rects, overhead_px):
     return [tuple(int(v) for v in row) for row in r]
 
 
-def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples):
+def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, strength=None, dark=0.0):
     """Pixel regions that can be non-black for this camera, with their Cycles samples.
 
     The world is black, so only pixels covered by some renderable mesh (plus the
@@ -276,10 +314,12 @@ def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples):
     indices in Blender's raster (y from the bottom, x1 and y1 exclusive), ordered
     so that marker regions come last (they are composited over the parts);
     None for one full-frame render at ``samples``; [] when nothing is in view.
+    strength, dark: the camera's strobe strength and the job's dark_radiance; a mesh
+    that stays below dark in this camera gets no region (_pixel_rects).
     A pixel's value depends only on its own samples (Cycles seeds each pixel from
     its image coordinates), not on the region it is rendered in.
     """
-    rects = _pixel_rects(scene, cam_name, cam_obj, W, H)
+    rects = _pixel_rects(scene, cam_name, cam_obj, W, H, strength, dark)
     if rects is None:
         return None
 

@@ -21,6 +21,10 @@ Schema (version 1)::
       "probe": true,                      # optional (default true): a parts region is rendered
                                           # at 1 sample first and at part_samples only near its
                                           # pixels that can reach the sensor (render.PROBE_LEVEL)
+      "dark_radiance": 0.004,             # optional (default DEFAULT_DARK_RADIANCE): pixels below
+                                          # it cannot reach the sensor; the probe's level, and a
+                                          # mesh that stays below it in a camera (an IR-dark part
+                                          # without glints, materials.radiance_bound) gets no region
       "seed": 2009,                       # base seed; the Cycles seed of one image is
                                           # (seed + crc32("<capture>/<camera>")) mod 2**31
       "resolution": [659, 493],           # [W, H] pixels, 100 %, pixel aspect 1
@@ -90,6 +94,9 @@ DEFAULT_STROBE = {"radius_mm": 40.0, "strength": 1.0}
 # the owner is the scene's [render] samples (rig/scene.py Render.samples, what pipeline/ writes
 # into every job); blender/ cannot import rig/, so tests/test_scene.py checks the two agree
 DEFAULT_SAMPLES = 32
+# radiance below which a pixel never reaches the sensor's simulation: half the
+# 0.0083 of the default sensor (reconstruction/sensor.py SensorModel.dark_radiance)
+DEFAULT_DARK_RADIANCE = 0.004
 
 
 class JobError(Exception):
@@ -203,6 +210,7 @@ def _settings(c, raw, path, job):
         c.fail("part_samples", "%d is more than samples (%d)" % (job["part_samples"], job["samples"]))
     job["regions"] = c.boolean(raw, "regions", "", True)
     job["probe"] = c.boolean(raw, "probe", "", True)
+    job["dark_radiance"] = c.number(raw, "dark_radiance", "", DEFAULT_DARK_RADIANCE, nonneg=True)
     job["seed"] = c.integer(raw, "seed", "", minimum=0)
     res, full = c.get(raw, "resolution", "")
     if (not isinstance(res, list) or len(res) != 2

@@ -16,6 +16,7 @@ centre and the intensity-weighted centroid sits on the centre's projection.
 camera at 2 m peaks at radiance ``strength``.
 """
 
+import math
 import warnings
 
 import bpy
@@ -25,6 +26,7 @@ RING_RADIANCE = 2.0          # radiance of a strobe ring seen from the front, pe
 PART_DIFFUSE = 0.002         # IR-dark parts: radiance at 2 m, facing, relative to a marker (1.0)
 GLINT_PEAK = 0.6             # machined-aluminium glint: radiance of a facet facing the camera at 2 m
 GLINT_ALPHA = 0.15           # GGX alpha of the glint lobe (half-width ~5 deg: thin lines on rods)
+PEAK_PROPERTY = "strobe_peak"   # material property: radiance at 2 m, facing, per unit strength
 
 
 def _new_material(name):
@@ -66,13 +68,15 @@ def _math(nt, op, a=None, b=None):
     return n.outputs[0]
 
 
-def _strobe_lit(name, radiance):
+def _strobe_lit(name, radiance, peak):
     """Emission material lit by the rendering camera's strobe at the camera centre.
 
     radiance(nt, c) builds the radiance at 2 m-normalised gain from c = |dot(I, N)|;
-    the result is scaled by the strobe gain node and falls with 1/d^2.
+    the result is scaled by the strobe gain node and falls with 1/d^2. peak: its
+    largest value (at c = 1), kept on the material for radiance_bound.
     """
     mat, nt, out = _new_material(name)
+    mat[PEAK_PROPERTY] = float(peak)
     geo = nt.nodes.new("ShaderNodeNewGeometry")
     cam = nt.nodes.new("ShaderNodeCameraData")
     dot = nt.nodes.new("ShaderNodeVectorMath")
@@ -95,7 +99,7 @@ def _strobe_lit(name, radiance):
 
 def marker_material():
     """Retroreflective marker: radiance proportional to |dot(I, N)| (limb darkening)."""
-    return _strobe_lit("IR_marker", lambda nt, c: c)
+    return _strobe_lit("IR_marker", lambda nt, c: c, 1.0)
 
 
 def set_strobe_gain(mats, strength):
@@ -131,7 +135,21 @@ def part_material(glints):
             rad = _math(nt, "ADD", rad, _math(nt, "MULTIPLY", dn, GLINT_PEAK))
         return rad
 
-    return _strobe_lit("IR_dark_metal" if glints else "IR_dark", radiance)
+    return _strobe_lit("IR_dark_metal" if glints else "IR_dark", radiance,
+                       PART_DIFFUSE + (GLINT_PEAK if glints else 0.0))
+
+
+def radiance_bound(obj, strength, distance_m):
+    """Largest radiance any surface of mesh object obj can have in a camera of strobe
+    strength `strength` whose centre is at least distance_m (m) from it: the
+    strobe-lit materials fall as 4 strength peak / d^2; inf when some material has
+    no such bound (a strobe ring is emissive, a material not made here is unknown)."""
+    peaks = [m.get(PEAK_PROPERTY) if m is not None else None for m in obj.data.materials]
+    if not peaks or any(p is None for p in peaks):
+        return math.inf
+    if distance_m <= 0.0:
+        return math.inf
+    return 4.0 * float(strength) * max(peaks) / distance_m ** 2
 
 
 def ring_material(name, strength):

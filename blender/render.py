@@ -19,6 +19,7 @@ import numpy as np
 
 import cameras
 import exrmeta
+from job import DEFAULT_DARK_RADIANCE
 
 
 def image_seed(job_seed, capture_id, camera):
@@ -129,7 +130,7 @@ def _tmp_path(out_path, tag=""):
 # their region's samples, in tight rectangles (bit for bit the pixels of the
 # plain region render: Cycles seeds each pixel from its coordinates and sample
 # index), and every other pixel keeps its 1-sample value (< PROBE_LEVEL).
-PROBE_LEVEL = 0.004
+PROBE_LEVEL = DEFAULT_DARK_RADIANCE    # the job's dark_radiance
 PROBE_PAD_PX = 3          # 1-sample pixels can miss the rim that the filter (1.5 px) and more samples reach
 # Cost of one extra Cycles call (render and crop read-back, ~6 ms CPU) in
 # pixel-samples of the manipulator scene (~0.37 us CPU each: its parts region
@@ -239,7 +240,7 @@ def _area(rect):
     return (rect[1] - rect[0]) * (rect[3] - rect[2])
 
 
-def render_regions(scene, regions, out_path, W, H, probe=False):
+def render_regions(scene, regions, out_path, W, H, probe=False, level=PROBE_LEVEL):
     """Render the regions of cameras.render_regions (None: full frame, []: nothing
     in view: a black image) into one full-size EXR at out_path, atomically.
 
@@ -251,7 +252,7 @@ def render_regions(scene, regions, out_path, W, H, probe=False):
 
     probe: every region is rendered at 1 sample first (a region inside an earlier
     one is not rendered again), then only the pixels near the ones above
-    PROBE_LEVEL at their region's samples (probe_plan); those pixels equal the
+    level (the job's dark_radiance) at their region's samples (probe_plan); those pixels equal the
     plain region render bit for bit, the others keep their 1-sample value. Only
     where that saves more than the extra Cycles calls cost (not a small wand).
     """
@@ -276,7 +277,7 @@ def render_regions(scene, regions, out_path, W, H, probe=False):
                     continue
                 acc[y0:y1, x0:x1] = _render_crop(scene, rect, 1, out_path, ".p%d" % k, parts)
                 done.append(rect)
-            for k, (rect, n, m) in enumerate(probe_plan(acc[..., 0], need)):
+            for k, (rect, n, m) in enumerate(probe_plan(acc[..., 0], need, level=level)):
                 x0, x1, y0, y1 = rect
                 acc[y0:y1, x0:x1][m] = _render_crop(scene, rect, n, out_path, ".r%d" % k, parts)[m]
         else:

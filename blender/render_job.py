@@ -164,9 +164,10 @@ def run(job_path):
         materials.set_strobe_gain(strobe_mats, c["strobe"]["strength"])
         scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
         W, H = job["resolution"]
-        regions = (cameras.render_regions(scene, cam, cam_objs[cam], W, H, job["samples"], job["part_samples"])
+        regions = (cameras.render_regions(scene, cam, cam_objs[cam], W, H, job["samples"], job["part_samples"],
+                                          c["strobe"]["strength"], job["dark_radiance"])
                    if job["regions"] else None)
-        dt = render.timed(render.render_regions, scene, regions, out, W, H, job["probe"])
+        dt = render.timed(render.render_regions, scene, regions, out, W, H, job["probe"], job["dark_radiance"])
         render.log("%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions)))
     return 0
 

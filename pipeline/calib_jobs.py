@@ -24,6 +24,7 @@ from rig.calibration_objects import (LFRAME_BODY, LFRAME_CAPTURE, WAND_BODY, WAN
 from rig.drawn_cameras import drawn_by_name
 from rig.scene import Scene
 
+from .jobs import dark_radiance
 from .render import run_jobs, write_parts
 from .truth_export import write_cameras
 
@@ -44,6 +45,7 @@ def _cameras(scene: Scene, names: list[str]) -> list[dict]:
 def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
     return {"version": 1, "run_dir": str(Path(run).resolve()), "samples": int(samples),
             "part_samples": min(int(samples), scene.render.part_samples), "seed": scene.seed,
+            "dark_radiance": dark_radiance(scene),
             "resolution": [scene.cameras.width, scene.cameras.height], "blend_file": None,
             "write_truth": False, "markers_only": False,
             # RUN/truth/visibility (ray casts per capture and camera, ~5 % of a wand frame's

@@ -26,6 +26,7 @@ from rig.kinematics import forward
 from rig.markers import MarkerSet
 from rig.scene import CameraSpec, Scene
 from rig.schedules import Capture
+from reconstruction.capture import sensor_and_blobs
 
 
 
@@ -78,6 +79,20 @@ def _m(T: np.ndarray) -> list:
     return np.asarray(T, float).tolist()
 
 
+
+# blender/job.py DEFAULT_DARK_RADIANCE: the renderer's level for the default sensor
+RENDER_DARK_RADIANCE = 0.004
+
+
+def dark_radiance(sc: Scene) -> float:
+    """The render jobs' dark_radiance: half the radiance under which the scene's sensor
+    never simulates a pixel at its blob floor (SensorModel.dark_radiance; 0.0081 for
+    the default sensor), at most the renderer's 0.004 (the level the default scenes'
+    renders were made with), 0 for a noise-free sensor (every pixel counts)."""
+    sensor, blobs = sensor_and_blobs(sc)
+    return min(RENDER_DARK_RADIANCE, 0.5 * sensor.dark_radiance(blobs.frame_floor()))
+
+
 def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: list[str],
                samples: int, blend_file: str | None = "scene.blend", markers_only: bool = False) -> dict:
     """The render job (JSON-ready) for some captures and cameras of a lab."""
@@ -100,6 +115,7 @@ def render_job(lab: Lab, run_dir: Path, capture_ids: list[str], camera_names: li
         "run_dir": str(Path(run_dir).resolve()),
         "samples": samples,
         "part_samples": min(samples, sc.render.part_samples),
+        "dark_radiance": dark_radiance(sc),
         "seed": sc.seed,
         "resolution": [sc.cameras.width, sc.cameras.height],
         "blend_file": blend_file,

@@ -130,6 +130,16 @@ class SensorModel:
         cand = np.flatnonzero(r >= np.float32(lo * (1 - 1e-4)))
         return cand[self._reaches(r[cand], floor_e, n_sigma)]
 
+    def dark_radiance(self, floor: float | None, n_sigma: float = 4.0) -> float:
+        """Radiance (render units) under which support(., floor) never takes a pixel,
+        a little below the exact bound; 0 when every pixel is simulated (no floor, a
+        noise-free model, or one where even a dark pixel can reach the floor).
+        The renderer need not resolve pixels below it (blender/job.py dark_radiance)."""
+        if floor is None or not self.noise:
+            return 0.0
+        lo = self._support_bound(floor * self.max_dn / self.dn_per_e, n_sigma)
+        return 0.0 if lo is None else float(lo * (1 - 1e-4))
+
     def _support_bound(self, floor_e: float, n_sigma: float) -> float | None:
         """The lower end of the bisection bracket of the smallest radiance that passes
         _reaches (float64), None when no bound is used (every pixel gets the full test).

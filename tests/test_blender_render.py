@@ -328,6 +328,35 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
     assert any(not np.array_equal(c[k], img) for k, img in lit)  # the probe kept 1-sample pixels
 
 
+@pytest.mark.render
+@pytest.mark.parametrize("runtime", RUNTIMES)
+def test_dark_parts_are_not_rendered_where_the_sensor_cannot_see_them(runtime, tmp_path):
+    """Without glints an IR-dark part 2 m from the camera peaks at 0.002 (materials.py
+    PART_DIFFUSE), under materials.DARK_RADIANCE (0.004, half of the 0.0083 a pixel needs
+    to reach the sensor's simulation, reconstruction/sensor.py support): its pixels
+    get no region and stay 0. Every pixel the sensor can see is the full-frame render's
+    bit for bit (the markers hide what is behind them as before), only pixels under
+    DARK_RADIANCE change, and the sensor's simulated pixels are the same set."""
+    from reconstruction.sensor import SensorModel
+    full = tiny_job(tmp_path / "full", regions=False, glints=False, write_visibility=False)
+    dark = tiny_job(tmp_path / "dark", glints=False, part_samples=32, probe=False, write_visibility=False)
+    run_job(runtime, full, str(tmp_path / "full"))
+    run_job(runtime, dark, str(tmp_path / "dark"))
+    ref, got = bh.images(full["run_dir"]), bh.images(dark["run_dir"])
+    assert ref.keys() == got.keys() and len(ref) == 4
+    sensor = SensorModel()
+    n_dropped = 0
+    for k, img in ref.items():
+        seen = img >= 0.0083
+        assert seen.sum() > 100, k                                   # markers (and rings) in view
+        assert np.array_equal(got[k][seen], img[seen]), k
+        changed = got[k] != img
+        assert np.all(img[changed] < 0.004) and np.all(got[k][changed] == 0), k
+        n_dropped += int((changed & (img > 0)).sum())
+        assert np.array_equal(sensor.simulated_pixels(got[k], 0.05), sensor.simulated_pixels(img, 0.05)), k
+    assert n_dropped > 1000          # the parts were really left out (the tiny job's rails, legs, platform)
+
+
 def test_part_samples_above_samples_rejected(tmp_path):
     from blender.job import JobError, validate_job
     job = tiny_job(tmp_path, part_samples=64)
