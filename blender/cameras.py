@@ -304,7 +304,8 @@ def merge_rects(rects, overhead_px):
     return [tuple(int(v) for v in row) for row in r]
 
 
-def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, strength=None, dark=0.0):
+def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, strength=None, dark=0.0,
+                   overhead=REGION_OVERHEAD_PIXEL_SAMPLES):
     """Pixel regions that can be non-black for this camera, with their Cycles samples.
 
     The world is black, so only pixels covered by some renderable mesh (plus the
@@ -316,6 +317,8 @@ def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, streng
     None for one full-frame render at ``samples``; [] when nothing is in view.
     strength, dark: the camera's strobe strength and the job's dark_radiance; a mesh
     that stays below dark in this camera gets no region (_pixel_rects).
+    overhead: the cost of one more region in pixel-samples (the job's
+    region_overhead_pixel_samples): two regions that save less are rendered as one.
     A pixel's value depends only on its own samples (Cycles seeds each pixel from
     its image coordinates), not on the region it is rendered in.
     """
@@ -327,11 +330,11 @@ def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, streng
         out = []
         for group, n in groups:
             if group:
-                out += [(r, n) for r in merge_rects(group, REGION_OVERHEAD_PIXEL_SAMPLES / n)]
+                out += [(r, n) for r in merge_rects(group, overhead / n)]
         return out
 
     def cost(p):
-        return sum((r[1] - r[0]) * (r[3] - r[2]) * n + REGION_OVERHEAD_PIXEL_SAMPLES for r, n in p)
+        return sum((r[1] - r[0]) * (r[3] - r[2]) * n + overhead for r, n in p)
 
     out = plan([([r for r, _ in rects], samples)])
     if part_samples != samples:     # parts at fewer samples, unless one render is cheaper (a wand)

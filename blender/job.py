@@ -25,6 +25,9 @@ Schema (version 1)::
                                           # it cannot reach the sensor; the probe's level, and a
                                           # mesh that stays below it in a camera (an IR-dark part
                                           # without glints, materials.radiance_bound) gets no region
+      "region_overhead_pixel_samples": 80000,  # optional (default DEFAULT_REGION_OVERHEAD): the
+                                          # cost of one more region, in pixel-samples; two
+                                          # regions that save less are rendered as one
       "seed": 2009,                       # base seed; the Cycles seed of one image is
                                           # (seed + crc32("<capture>/<camera>")) mod 2**31
       "resolution": [659, 493],           # [W, H] pixels, 100 %, pixel aspect 1
@@ -97,6 +100,8 @@ DEFAULT_SAMPLES = 32
 # radiance below which a pixel never reaches the sensor's simulation: half the
 # 0.0083 of the default sensor (reconstruction/sensor.py SensorModel.dark_radiance)
 DEFAULT_DARK_RADIANCE = 0.004
+# cost of one more render region in pixel-samples (blender/cameras.py REGION_OVERHEAD_PIXEL_SAMPLES)
+DEFAULT_REGION_OVERHEAD = 80000
 
 
 class JobError(Exception):
@@ -211,6 +216,8 @@ def _settings(c, raw, path, job):
     job["regions"] = c.boolean(raw, "regions", "", True)
     job["probe"] = c.boolean(raw, "probe", "", True)
     job["dark_radiance"] = c.number(raw, "dark_radiance", "", DEFAULT_DARK_RADIANCE, nonneg=True)
+    job["region_overhead_pixel_samples"] = c.number(raw, "region_overhead_pixel_samples", "",
+                                                    DEFAULT_REGION_OVERHEAD, nonneg=True)
     job["seed"] = c.integer(raw, "seed", "", minimum=0)
     res, full = c.get(raw, "resolution", "")
     if (not isinstance(res, list) or len(res) != 2

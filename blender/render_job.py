@@ -165,7 +165,8 @@ def run(job_path):
         scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
         W, H = job["resolution"]
         regions = (cameras.render_regions(scene, cam, cam_objs[cam], W, H, job["samples"], job["part_samples"],
-                                          c["strobe"]["strength"], job["dark_radiance"])
+                                          c["strobe"]["strength"], job["dark_radiance"],
+                                          job["region_overhead_pixel_samples"])
                    if job["regions"] else None)
         dt = render.timed(render.render_regions, scene, regions, out, W, H, job["probe"], job["dark_radiance"])
         render.log("%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions)))

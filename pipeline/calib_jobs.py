@@ -46,6 +46,11 @@ def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
     return {"version": 1, "run_dir": str(Path(run).resolve()), "samples": int(samples),
             "part_samples": min(int(samples), scene.render.part_samples), "seed": scene.seed,
             "dark_radiance": dark_radiance(scene),
+            # a wand frame is two small markers on a black field (its IR-dark rod gets no
+            # region where it stays dark): one more Cycles call costs ~3 ms, ~25000 of its
+            # pixel-samples, not the manipulator scene's 80000 (blender/cameras.py); the
+            # wand and L-frame render then takes 0.81x the wall time, same sensor frames
+            "region_overhead_pixel_samples": 25000,
             "resolution": [scene.cameras.width, scene.cameras.height], "blend_file": None,
             "write_truth": False, "markers_only": False,
             # RUN/truth/visibility (ray casts per capture and camera, ~5 % of a wand frame's
