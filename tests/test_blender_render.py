@@ -357,6 +357,15 @@ def test_dark_parts_are_not_rendered_where_the_sensor_cannot_see_them(runtime, t
     assert n_dropped > 1000          # the parts were really left out (the tiny job's rails, legs, platform)
 
 
+def test_negative_dark_radiance_or_region_overhead_rejected(tmp_path):
+    from blender.job import JobError, validate_job
+    for key in ("dark_radiance", "region_overhead_pixel_samples"):
+        with pytest.raises(JobError, match=key):
+            validate_job(tiny_job(tmp_path, **{key: -1.0}), "tiny_job.json")
+    job = validate_job(tiny_job(tmp_path), "tiny_job.json")
+    assert job["dark_radiance"] == 0.004 and job["region_overhead_pixel_samples"] == 80000
+
+
 def test_part_samples_above_samples_rejected(tmp_path):
     from blender.job import JobError, validate_job
     job = tiny_job(tmp_path, part_samples=64)

@@ -221,3 +221,24 @@ def test_detect_blobs_many_equals_one_by_one():
                 assert one.rejected == m.rejected
     with pytest.raises(ValueError, match="different shapes"):
         detect_blobs_many([blank, blank[:10]])
+
+
+def test_dark_radiance_is_where_the_sensor_support_starts():
+    """SensorModel.dark_radiance: no pixel below it is ever simulated at that floor, and
+    one a little above it is (0.0081 for the default sensor at the 0.05 support floor).
+    The render jobs get half of it, capped at the renderer's 0.004 (pipeline/jobs.py);
+    a noise-free sensor simulates every pixel, so nothing is dark."""
+    import os
+    from pipeline.jobs import dark_radiance
+    from rig.scene import load_scene
+    from tests.helpers import ROOT
+    s = SensorModel()
+    floor = BlobConfig().frame_floor()
+    d = s.dark_radiance(floor)
+    assert 0.0079 < d < 0.0083
+    r = np.linspace(0.0, 2 * d, 20001, dtype=np.float32)
+    sim = np.zeros(r.size, bool)
+    sim[s.support(r, floor)] = True
+    assert not sim[r < d].any() and sim[r > d * 1.001].all()
+    assert SensorModel(noise=False).dark_radiance(floor) == 0.0 and s.dark_radiance(None) == 0.0
+    assert dark_radiance(load_scene(os.path.join(ROOT, "scenes", "vandriel2009.toml"))) == 0.004
