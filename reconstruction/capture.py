@@ -17,6 +17,7 @@ from typing import Mapping
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.stats import chi2 as chi2_dist
 
 from common.io import write_json
 
@@ -63,6 +64,14 @@ class ReconConfig:
     # the disc 0.012-0.12 px RMS (0.0074 px at 4-7 mm, 0.0071 px beyond 20 mm)
     hidden_margin_mm: float = 5.0
     glint_margin_mm: float = 4.0
+    # views those margins keep, but within marginal_mm more of them, are marginal: the
+    # as-built bodies and the glued markers sit ~1 mm each from the drawing the margins
+    # are measured on. A point of 3 or more views whose views disagree (chi-square
+    # p-value < marginal_p) drops its worst view if that one is marginal
+    # (_drop_marginal_views): a 3-view point with one view biased by 0.06 px is
+    # 2-3 sigma in each residual, under outlier_sigma, but p ~ 0.002 as a whole
+    marginal_mm: float = 3.0
+    marginal_p: float = 0.01
     match: MatchConfig = field(default_factory=MatchConfig)
     label: LabelConfig = field(default_factory=LabelConfig)
 
@@ -246,10 +255,11 @@ def _drop_partial_views(tracks: np.ndarray, nobs: np.ndarray, F: int, cfg: Recon
 
 
 def _drop_hidden_views(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],
-                       solids: list[Solid], marker_radius_mm: float, cfg: ReconConfig) -> int:
+                       solids: list[Solid], marker_radius_mm: float, cfg: ReconConfig) -> tuple[int, np.ndarray]:
     """Drop (in place) the views a body of the design may cut into or glint into
     (reconstruction/occlusion.py), the riskiest first, while a point keeps two
-    views; returns how many."""
+    views; returns how many, and the (C, P) kept views within cfg.marginal_mm of a
+    margin (marginal)."""
     C, P = nobs.shape
     centres = np.array([c.center for c in cams])
     okX = np.isfinite(X0).all(axis=1)
@@ -269,7 +279,7 @@ def _drop_hidden_views(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cam
             tracks[p, c] = -1
             nobs[c, p] = 0
             n_hidden += 1
-    return n_hidden
+    return n_hidden, (clear < cfg.marginal_mm) & (tracks.T >= 0)
 
 
 def _drop_flux_outliers(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],
@@ -311,6 +321,32 @@ def _drop_outlier_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[n
             break
         tracks[np.flatnonzero(bad), worst[bad]] = -1
         n_dropped += int(bad.sum())
+    return tm, uvm, n_dropped
+
+
+def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[np.ndarray],
+                         sig_mean: np.ndarray, marginal: np.ndarray, tm, cfg: ReconConfig):
+    """Drop (in place) the worst view of each point of three or more views while its
+    mean centroids disagree beyond their sigmas (chi-square p-value below
+    cfg.marginal_p) and that view (largest normalised residual) is marginal ((C, P)
+    bool, _drop_hidden_views). tm: the points as they stand; returns (refined mean
+    points, their observations (C, P, 2) ideal px, how many views were dropped)."""
+    C, P = len(cams), len(tracks)
+    n_dropped = 0
+    uvm = _gather(tracks, mean_pts, (2,))
+    for _ in range(C):
+        n = (tracks >= 0).sum(1)
+        with np.errstate(invalid="ignore"):
+            p = chi2_dist.sf(np.nan_to_num(tm.chi2, nan=0.0), np.maximum(2 * n - 3, 1))
+            rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean
+        worst = np.argmax(np.where(np.isfinite(rn), rn, -1.0), axis=0)
+        bad = (n > 2) & (p < cfg.marginal_p) & marginal[worst, np.arange(P)]
+        if not np.any(bad):
+            break
+        tracks[np.flatnonzero(bad), worst[bad]] = -1
+        n_dropped += int(bad.sum())
+        uvm = _gather(tracks, mean_pts, (2,))
+        tm = refine_points(cams, uvm, sigma=sig_mean, iterations=8)
     return tm, uvm, n_dropped
 
 
@@ -396,7 +432,8 @@ def reconstruct_capture(
         warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
                         f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
     X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
-    n_hidden = _drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg) if solids else 0
+    n_hidden, marginal = (_drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg) if solids
+                          else (0, None))
     if n_hidden:
         warnings.append(f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
                         f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)")
@@ -409,6 +446,11 @@ def reconstruct_capture(
     tm, uvm, n_dropped = _drop_outlier_views(tracks, cams, mean_pts, sig_mean, cfg)
     if n_dropped:
         warnings.append(f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
+    if marginal is not None and cfg.marginal_p > 0:
+        tm, uvm, n_marginal = _drop_marginal_views(tracks, cams, mean_pts, sig_mean, marginal, tm, cfg)
+        if n_marginal:
+            warnings.append(f"capture {capture!r}: {n_marginal} view(s) dropped within {cfg.marginal_mm:g} mm of the "
+                            f"hidden-view margins whose point's views disagree (chi-square p < {cfg.marginal_p:g})")
     Xmean, Xf, std, nfr, cov_mean = _mean_points(cams, tracks, per_cam_xy, tm, uvm, sgF, F, cfg)
     # the views each point was triangulated from and their centroid sigmas: what the
     # calibration needs to carry the cameras' own uncertainty (calibration/camera_term.py)

@@ -207,3 +207,47 @@ def test_match_views_equals_the_reference():
         assert a.shape == b.shape and np.array_equal(a, b), t
         tracks += len(a)
     assert tracks > 600
+
+
+def _three_view_points(n, rng, sigma=0.008):
+    """n points seen by cam1, cam2, cam3 of the ring with Gaussian centroid noise
+    (sigma px): tracks (n, 8) and per-camera mean centroids, as reconstruct_capture has them."""
+    from reconstruction.capture import ReconConfig  # noqa: F401  (the config the rule reads)
+    cams = camera_ring(8)
+    X = random_markers(rng, n, min_sep_mm=5.0)
+    uv = project_ideal(cams, X)                                       # (C, n, 2)
+    tracks = -np.ones((n, len(cams)), int)
+    tracks[:, :3] = np.arange(n)[:, None]
+    mean_pts = [uv[c] + rng.normal(0.0, sigma, uv[c].shape) for c in range(len(cams))]
+    return cams, X, tracks, mean_pts, np.full((len(cams), n), sigma)
+
+
+def test_a_marginal_view_that_disagrees_is_dropped_and_a_good_one_kept():
+    """cam5's view of leg3.1 in the planned as-built run: 3 views, that one biased by
+    ~0.06 px against sigmas of 0.008 px. Each residual stays under the 5-sigma gate, but
+    the point's chi-square (3 dof) is ~15 (p ~ 0.002): its worst view is dropped when
+    that view is within marginal_mm of a hidden-view margin. A biased view that is not
+    marginal, and a marginal view that agrees, are kept. Over noise-only points with
+    one marginal view of three, the rule drops at most marginal_p (1 %) of them (when
+    the test fails and the marginal view is the worst): 20 of 2000 at most on average,
+    1-40 allowed (6-21 over seeds 3-7; this draw is seeded)."""
+    from reconstruction.capture import ReconConfig, _drop_marginal_views, _drop_outlier_views
+    rng = np.random.default_rng(3)
+    cfg = ReconConfig()
+    cams, X, tracks, mean_pts, sig = _three_view_points(2003, rng)
+    for p, c in ((0, 2), (1, 2)):
+        mean_pts[c][p] += np.array([0.045, 0.045])                    # 0.064 px off
+    marginal = np.zeros(sig.shape, bool)
+    marginal[2, 0] = True                                             # point 0: its biased view is marginal
+    marginal[0, 1] = True                                             # point 1: a good view is marginal, not the biased one
+    marginal[1, 3:] = True                                            # the rest: one good marginal view each
+    tm, uvm, n_out = _drop_outlier_views(tracks, cams, mean_pts, sig, cfg)
+    assert n_out == 0                                                 # under the 5-sigma gate
+    kept0 = tracks.copy()
+    tm, uvm, n = _drop_marginal_views(tracks, cams, mean_pts, sig, marginal, tm, cfg)
+    assert tracks[0, 2] == -1 and (tracks[0, :2] >= 0).all()          # the biased marginal view went
+    assert np.array_equal(tracks[1], kept0[1])                        # no marginal view to blame: kept
+    dropped = int((tracks[3:] != kept0[3:]).sum())
+    assert 1 <= dropped <= 40, dropped
+    assert n == dropped + 1
+    assert np.linalg.norm(tm.X[0] - X[0]) < 0.05                      # the point is right again
