@@ -67,8 +67,8 @@ class ReconConfig:
     # views those margins keep, but within marginal_mm more of them, are marginal: the
     # as-built bodies and the glued markers sit ~1 mm each from the drawing the margins
     # are measured on. A point of 3 or more views whose views disagree (chi-square
-    # p-value < marginal_p) drops its worst view if that one is marginal
-    # (_drop_marginal_views): a 3-view point with one view biased by 0.06 px is
+    # p-value < marginal_p) drops the view whose removal agrees best, if that one is
+    # marginal (_drop_marginal_views): a 3-view point with one view biased by 0.06 px is
     # 2-3 sigma in each residual, under outlier_sigma, but p ~ 0.002 as a whole
     marginal_mm: float = 3.0
     marginal_p: float = 0.01
@@ -326,24 +326,39 @@ def _drop_outlier_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[n
 
 def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[np.ndarray],
                          sig_mean: np.ndarray, marginal: np.ndarray, tm, cfg: ReconConfig):
-    """Drop (in place) the worst view of each point of three or more views while its
-    mean centroids disagree beyond their sigmas (chi-square p-value below
-    cfg.marginal_p) and that view (largest normalised residual) is marginal ((C, P)
-    bool, _drop_hidden_views). tm: the points as they stand; returns (refined mean
-    points, their observations (C, P, 2) ideal px, how many views were dropped)."""
-    C, P = len(cams), len(tracks)
+    """Drop (in place) a view of each point of three or more views whose mean centroids
+    disagree beyond their sigmas (chi-square p-value below cfg.marginal_p): the view
+    whose removal leaves the smallest chi-square, when that one is marginal ((C, P)
+    bool, _drop_hidden_views), again while the test fails. A point whose culprit is
+    not marginal keeps its views (the 5-sigma gate had its chance). tm: the points as
+    they stand; returns (refined mean points, their observations (C, P, 2) ideal px,
+    how many views were dropped)."""
+    C = len(cams)
     n_dropped = 0
     uvm = _gather(tracks, mean_pts, (2,))
     for _ in range(C):
-        n = (tracks >= 0).sum(1)
+        kept = tracks.T >= 0                                              # (C, P)
+        n = kept.sum(0)
         with np.errstate(invalid="ignore"):
             p = chi2_dist.sf(np.nan_to_num(tm.chi2, nan=0.0), np.maximum(2 * n - 3, 1))
-            rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean
-        worst = np.argmax(np.where(np.isfinite(rn), rn, -1.0), axis=0)
-        bad = (n > 2) & (p < cfg.marginal_p) & marginal[worst, np.arange(P)]
-        if not np.any(bad):
+        sel = np.flatnonzero((n > 2) & (p < cfg.marginal_p) & (marginal & kept).any(0))
+        if sel.size == 0:
             break
-        tracks[np.flatnonzero(bad), worst[bad]] = -1
+        left = np.full((C, sel.size), np.inf)                             # chi-square without view c
+        for c in range(C):
+            on = kept[c, sel]
+            if not on.any():
+                continue
+            pts = sel[on]
+            uv2 = uvm[:, pts].copy()
+            uv2[c] = np.nan
+            left[c, on] = np.nan_to_num(refine_points(cams, uv2, X0=np.nan_to_num(tm.X[pts]),
+                                                      sigma=sig_mean[:, pts], iterations=4).chi2, nan=np.inf)
+        culprit = np.argmin(left, axis=0)
+        bad = marginal[culprit, sel] & np.isfinite(left[culprit, np.arange(sel.size)])
+        if not bad.any():
+            break
+        tracks[sel[bad], culprit[bad]] = -1
         n_dropped += int(bad.sum())
         uvm = _gather(tracks, mean_pts, (2,))
         tm = refine_points(cams, uvm, sigma=sig_mean, iterations=8)

@@ -225,12 +225,12 @@ def _three_view_points(n, rng, sigma=0.008):
 def test_a_marginal_view_that_disagrees_is_dropped_and_a_good_one_kept():
     """cam5's view of leg3.1 in the planned as-built run: 3 views, that one biased by
     ~0.06 px against sigmas of 0.008 px. Each residual stays under the 5-sigma gate, but
-    the point's chi-square (3 dof) is ~15 (p ~ 0.002): its worst view is dropped when
-    that view is within marginal_mm of a hidden-view margin. A biased view that is not
-    marginal, and a marginal view that agrees, are kept. Over noise-only points with
-    one marginal view of three, the rule drops at most marginal_p (1 %) of them (when
-    the test fails and the marginal view is the worst): 20 of 2000 at most on average,
-    1-40 allowed (6-21 over seeds 3-7; this draw is seeded)."""
+    the point's chi-square (3 dof) is ~15 (p ~ 0.002): the view whose removal leaves
+    the smallest chi-square is dropped when it is within marginal_mm of a hidden-view
+    margin. A biased view that is not marginal, and a marginal view that agrees, are
+    kept. Over noise-only points with one marginal view of three, the rule drops at
+    most marginal_p (1 %) of them (when the test fails and the marginal view is the
+    culprit): 20 of 2000 at most on average, 1-40 allowed (this draw is seeded)."""
     from reconstruction.capture import ReconConfig, _drop_marginal_views, _drop_outlier_views
     rng = np.random.default_rng(3)
     cfg = ReconConfig()
