@@ -19,7 +19,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from job import MM
+from job import DEFAULT_REGION_OVERHEAD, MM
 import materials
 import meshes
 
@@ -180,10 +180,11 @@ BORDER_PAD_PX = 4
 EDGES = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
                   (0, 4), (1, 5), (2, 6), (3, 7)])
 EDGE_T = np.linspace(0.0, 1.0, 9)
-# Cost of one extra region render (Cycles call, EXR write and read-back, ~10 ms)
-# in pixel-samples of black background (~0.12 us each): below this saving, two
-# regions are rendered as their bounding rectangle.
-REGION_OVERHEAD_PIXEL_SAMPLES = 80000
+# Cost of one extra region render (Cycles call, EXR write and read-back, ~10 ms in the
+# manipulator scene) in pixel-samples of black background (~0.12 us each): below this
+# saving, two regions are rendered as their bounding rectangle (job key
+# region_overhead_pixel_samples, default job.DEFAULT_REGION_OVERHEAD).
+REGION_OVERHEAD_PIXEL_SAMPLES = DEFAULT_REGION_OVERHEAD
 MARKER_PREFIX = "marker:"
 
 

@@ -26,7 +26,6 @@ from rig.kinematics import forward
 from rig.markers import MarkerSet
 from rig.scene import CameraSpec, Scene
 from rig.schedules import Capture
-from reconstruction.capture import sensor_and_blobs
 
 
 
@@ -89,6 +88,7 @@ def dark_radiance(sc: Scene) -> float:
     never simulates a pixel at its blob floor (SensorModel.dark_radiance; 0.0081 for
     the default sensor), at most the renderer's 0.004 (the level the default scenes'
     renders were made with), 0 for a noise-free sensor (every pixel counts)."""
+    from reconstruction.capture import sensor_and_blobs     # the reconstruction stack, only when a job is written
     sensor, blobs = sensor_and_blobs(sc)
     return min(RENDER_DARK_RADIANCE, 0.5 * sensor.dark_radiance(blobs.frame_floor()))
 

@@ -17,7 +17,7 @@ from typing import Mapping
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import chi2 as chi2_dist
+from scipy.special import chdtrc     # chi-square survival function (scipy.stats costs ~1 s to import)
 
 from common.io import write_json
 
@@ -340,7 +340,7 @@ def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[
         kept = tracks.T >= 0                                              # (C, P)
         n = kept.sum(0)
         with np.errstate(invalid="ignore"):
-            p = chi2_dist.sf(np.nan_to_num(tm.chi2, nan=0.0), np.maximum(2 * n - 3, 1))
+            p = chdtrc(np.maximum(2 * n - 3, 1), np.nan_to_num(tm.chi2, nan=0.0))
         sel = np.flatnonzero((n > 2) & (p < cfg.marginal_p) & (marginal & kept).any(0))
         if sel.size == 0:
             break

@@ -212,7 +212,6 @@ def test_match_views_equals_the_reference():
 def _three_view_points(n, rng, sigma=0.008):
     """n points seen by cam1, cam2, cam3 of the ring with Gaussian centroid noise
     (sigma px): tracks (n, 8) and per-camera mean centroids, as reconstruct_capture has them."""
-    from reconstruction.capture import ReconConfig  # noqa: F401  (the config the rule reads)
     cams = camera_ring(8)
     X = random_markers(rng, n, min_sep_mm=5.0)
     uv = project_ideal(cams, X)                                       # (C, n, 2)
