@@ -19,7 +19,16 @@ adds the missing term to first order:
   keys G B_z C_cam B_z^T G^T.
 
 The camera covariance is in the world frame the L-frame defines, so it holds
-the world frame's own uncertainty too.  Units: mm, rad, px.
+the world frame's own uncertainty too.
+
+A marker's image has a centroid bias of its own that repeats from capture to
+capture (the render's centroid floor, which more samples do not lower; in a
+lab, the marker's shape and glue): ``view_bias_px`` per axis and per (marker
+label, camera), shared by every capture.  It enters as the cameras do, with
+dX = H^-1 A_i^T du_i / sigma_i^2 for view i, as more columns of the same
+sensitivities with covariance view_bias_px^2 I.  Without it a large plan's
+standard errors read ~1.9x too small (session 9, benchmarks/diag_view_bias_term.py).
+Units: mm, rad, px.
 """
 from __future__ import annotations
 
@@ -32,7 +41,8 @@ from reconstruction.camera import Camera
 
 from .observations import Observations
 
-__all__ = ["CameraTerm", "marker_sensitivities", "camera_parameter_covariance"]
+__all__ = ["CameraTerm", "marker_sensitivities", "camera_parameter_covariance", "common_covariance",
+           "scatter_sensitivities"]
 
 _STEP_PARAM = np.array([1e-7] * 3 + [1e-4] * 3 + [1e-3] * 4 + [1e-6] * 2)   # rad, mm, px, 1
 _STEP_X = 1e-3                                                                 # mm
@@ -43,11 +53,31 @@ class CameraTerm:
     """The calibrated cameras the markers were triangulated with, and their covariance."""
     cameras: list[Camera]
     covariance: CameraCovariance
+    view_bias_px: float = 0.0      # per-axis centroid bias per (label, camera), common to all captures
 
     def __post_init__(self) -> None:
         missing = [c.name for c in self.cameras if c.name not in self.covariance.names]
         if missing:
             raise ValueError(f"camera covariance has no entry for camera(s) {missing}")
+        if not self.view_bias_px >= 0:
+            raise ValueError(f"view_bias_px must be >= 0, got {self.view_bias_px}")
+
+    def parameter_covariance(self, n_labels: int) -> np.ndarray:
+        """(P, P) covariance of the common parameters :func:`sensitivity_array` has columns
+        for: the cameras' (12 K), then, when view_bias_px > 0, a bias per (label, camera, axis)."""
+        return common_covariance(self.covariance.matrix, self.view_bias_px, n_labels, len(self.covariance.names))
+
+
+def common_covariance(cov_cam: np.ndarray, view_bias_px: float, n_labels: int, n_cameras: int) -> np.ndarray:
+    """block-diag(cov_cam, view_bias_px^2 I (2 n_labels n_cameras)); cov_cam alone when the bias is 0."""
+    if view_bias_px <= 0:
+        return cov_cam
+    nb = 2 * n_labels * n_cameras
+    P = len(cov_cam)
+    out = np.zeros((P + nb, P + nb))
+    out[:P, :P] = cov_cam
+    out[P:, P:] = np.eye(nb) * view_bias_px ** 2
+    return out
 
 
 def _jacobians(cam: Camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,10 +102,12 @@ def _jacobians(cam: Camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple[tuple[str, ...], np.ndarray]],
-                         order: list[str]) -> np.ndarray:
+                         order: list[str], with_views: bool = False):
     """dX / d camera parameters (N, 3, 12 K) of N markers X (N, 3) mm, each triangulated
     from ``views[n]`` = (camera names, centroid sigmas px); columns: the cameras of
-    ``order`` (camera-major, PARAMS order per camera)."""
+    ``order`` (camera-major, PARAMS order per camera).  ``with_views``: also dX / d
+    (centroid of its view in each camera) (N, 3, 2 K) (camera-major, u then v; zero
+    where a camera does not see the marker), returned second."""
     X = np.asarray(X, float).reshape(-1, 3)
     N, K = len(X), len(order)
     col = {n: k for k, n in enumerate(order)}
@@ -88,6 +120,7 @@ def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple
             W[n, col[name]] = 1.0 / s ** 2
     H = np.zeros((N, 3, 3))
     G = np.zeros((N, 3, K, N_CAM))
+    V = np.zeros((N, 3, K, 2))
     for k, name in enumerate(order):
         m = W[:, k] > 0
         if not np.any(m):
@@ -96,7 +129,11 @@ def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple
         w = W[m, k][:, None, None]
         H[m] += w * np.einsum("nai,naj->nij", A, A)
         G[m, :, k] = w * np.einsum("nai,nak->nik", A, B)
-    return -np.linalg.solve(H, G.reshape(N, 3, K * N_CAM))
+        V[m, :, k] = w * np.transpose(A, (0, 2, 1))
+    S = -np.linalg.solve(H, G.reshape(N, 3, K * N_CAM))
+    if not with_views:
+        return S
+    return S, np.linalg.solve(H, V.reshape(N, 3, 2 * K))
 
 
 def camera_parameter_covariance(J: np.ndarray, W: np.ndarray, mask: np.ndarray, S: np.ndarray,
@@ -115,7 +152,9 @@ def camera_parameter_covariance(J: np.ndarray, W: np.ndarray, mask: np.ndarray, 
 
 def sensitivity_array(term: CameraTerm, obs: Observations, captures: list[str],
                       labels: list[str], mask: np.ndarray) -> np.ndarray:
-    """(C, M, 3, P) camera sensitivities of the ML problem's observed markers (zero elsewhere);
+    """(C, M, 3, P) sensitivities of the ML problem's observed markers (zero elsewhere) to the
+    common parameters of ``term.parameter_covariance(len(labels))``: the cameras', then the
+    view biases (label-major, then camera, then axis) when term.view_bias_px > 0;
     raises ValueError when an observed marker has no view record."""
     order = term.covariance.names
     idx, X, views = [], [], []
@@ -129,9 +168,25 @@ def sensitivity_array(term: CameraTerm, obs: Observations, captures: list[str],
             idx.append((k, n))
             X.append(obs.markers[c][lab])
             views.append(rec[lab])
-    S = np.zeros(mask.shape + (3, N_CAM * len(order)))
-    if idx:
-        Sn = marker_sensitivities(term.cameras, np.array(X), views, order)
-        k, n = np.array(idx).T
-        S[k, n] = Sn
+    return scatter_sensitivities(term.cameras, mask.shape, idx, X, views, order, term.view_bias_px > 0)
+
+
+def scatter_sensitivities(cameras: list[Camera], shape: tuple[int, int], idx: list[tuple[int, int]],
+                          X: list, views: list, order: list[str], view_bias: bool) -> np.ndarray:
+    """(C, M, 3, P) sensitivities (see :func:`sensitivity_array`) of the markers (capture k,
+    label n) = idx[i] at X[i] seen by views[i]; zero for the markers not in idx."""
+    K, M = len(order), shape[1]
+    P = N_CAM * K
+    S = np.zeros(tuple(shape) + (3, P + (2 * M * K if view_bias else 0)))
+    if not idx:
+        return S
+    k, n = np.array(idx).T
+    if not view_bias:
+        S[k, n] = marker_sensitivities(cameras, np.array(X), views, order)
+        return S
+    Sc, Sv = marker_sensitivities(cameras, np.array(X), views, order, with_views=True)
+    S[k, n, :, :P] = Sc
+    for lab in np.unique(n):                     # label n's bias columns: P + 2 K n ...
+        i = n == lab
+        S[k[i], lab, :, P + 2 * K * lab:P + 2 * K * (lab + 1)] = Sv[i]
     return S

@@ -335,9 +335,9 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
     """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte Carlo warm start).
 
     ``camera_term``: the calibrated cameras and their covariance; when given, the
-    covariance (and the standard errors) also carry the cameras' own uncertainty,
-    common to all captures (calibration/camera_term.py); "standard_errors_markers"
-    keeps the markers-only figure."""
+    covariance (and the standard errors) also carry the cameras' own uncertainty and
+    the markers' view biases (term.view_bias_px), common to all captures
+    (calibration/camera_term.py); "standard_errors_markers" keeps the markers-only figure."""
     # a plan without Phase I (e.g. planned general poses only) starts from the design geometry
     phases = any(c.kind == "phase1" for c in schedule) or not any(c.kind == "general" for c in schedule)
     plan = plan or check_plan(schedule, obs, {"platform": 3, "leg": 3, "carriage": 1}, phases=phases)
@@ -364,10 +364,11 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
     if camera_term is not None:
         S = sensitivity_array(camera_term, obs, prob.capture_ids, prob.model.layout.labels, prob.mask)
         order = camera_term.covariance.names
-        cov_cam = camera_parameter_covariance(J, prob.W, prob.mask, S, camera_term.covariance.matrix)
+        C_common = camera_term.parameter_covariance(len(prob.model.layout.labels))
+        cov_cam = camera_parameter_covariance(J, prob.W, prob.mask, S, C_common)
         key_cov = key_cov + G @ cov_cam @ G.T
         cam_info = {"cameras": list(order), "frame": camera_term.covariance.frame,
-                    "sigma_px": camera_term.covariance.sigma_px}
+                    "sigma_px": camera_term.covariance.sigma_px, "view_bias_px": camera_term.view_bias_px}
     geom = prob.model.geometry(th)
     params = truth_parameters(geom)
     as_built = params.pop("as_built")

@@ -18,6 +18,7 @@ from common.io import read_json, write_json
 from common.rundir import RunDir
 from reconstruction.camera import load_cameras
 from reconstruction.camera_covariance import CameraCovariance
+from reconstruction.capture import ReconConfig
 from rig.design import load_run_design
 
 
@@ -41,7 +42,9 @@ def camera_term(run: Path, used: str, obs) -> tuple[CameraTerm | None, str]:
         return None, f"none: {rd.camera_covariance} not found"
     cov = CameraCovariance.load(rd.camera_covariance)
     try:
-        return CameraTerm(load_cameras(rd.estimated_cameras), cov), f"{rd.camera_covariance.name} ({cov.frame} frame)"
+        bias = ReconConfig().view_bias_px
+        return (CameraTerm(load_cameras(rd.estimated_cameras), cov, view_bias_px=bias),
+                f"{rd.camera_covariance.name} ({cov.frame} frame), view bias {bias:g} px")
     except ValueError as e:
         raise RunFileError(f"{rd.camera_covariance}: {e}") from None
 

@@ -50,6 +50,13 @@ class ReconConfig:
     # bias, 0.0069-0.0074 px RMS on clean views of the 32-sample default renders
     # (reconstruction/blobs.py, weight_floor); 0.011 px before weight_floor 0
     sigma_sys_px: float = 0.0075
+    # the part of a marker image's centroid bias that repeats over captures, per axis and
+    # per (label, camera) (px): it does not average over captures, so the ML and the
+    # planner carry it as a term common to all captures (calibration/camera_term.py).
+    # 0.005 px: the render's centroid floor that more samples do not lower (0.0046 px,
+    # session 8); it took the planned as_built run's normalised errors from 1.72 to 1.01
+    # and the paper plan's from 0.74 to 0.68 (session 9, benchmarks/diag_view_bias_term.py)
+    view_bias_px: float = 0.005
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
     outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
     full_presence: float = 0.95   # a view seen in fewer frames is a partial view (below)
