@@ -111,7 +111,7 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
     F = np.einsum("cri,crj->ij", Jcore, Jcore)
     cov = covariance(F)
     if setup.camera_term:
-        Ccam = setup.camera_covariance().matrix
+        Ccam = setup.common_covariance()
         M = np.einsum("cri,crk->ik", Jcore, setup.capture_camera_sensitivities(qcore))
         Mc = np.einsum("cri,crk->cik", Jc, setup.capture_camera_sensitivities(cand))
     chosen: list[int] = []
@@ -165,7 +165,7 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
 def _camera_se(setup: Setup, Jcore: np.ndarray, WS: np.ndarray, rows: dict) -> dict[str, float]:
     cov = covariance(np.einsum("cri,crj->ij", Jcore, Jcore))
     M = np.einsum("cri,crk->ik", Jcore, WS)
-    return se_of(camera_cov_term(cov, M, setup.camera_covariance().matrix), rows)
+    return se_of(camera_cov_term(cov, M, setup.common_covariance()), rows)
 
 
 def wand_frames_for(setup: Setup, core: list[Capture], targets: dict[str, float]) -> int:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.errors import UsageError
+from reconstruction.capture import ReconConfig
 from rig.design import Design
 from common.rng import stable_rng
 from rig.geometry import Geometry
@@ -41,7 +42,7 @@ from rig.schedules import Capture
 from .ml import MODEL_BODIES, Problem, key_jacobian, key_names
 from .model import B_, KIN_PER_LEG, N_KIN, MarkerLayout, build_model
 from .observations import body_of
-from .camera_term import marker_sensitivities
+from .camera_term import common_covariance, scatter_sensitivities
 from .precision import CameraArrays, design_cameras, marker_information, nominal_cameras, planned_camera_covariance, view_sigmas
 
 # target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector, deg), "scalar"
@@ -90,7 +91,10 @@ class Setup:
     normals: np.ndarray          # (M, 3) stem normals in the body frames
     cams: CameraArrays
     sigma_sys_px: float | None = None
-    camera_term: bool = True     # include the camera calibration's own uncertainty (predicted)
+    # include the camera calibration's own uncertainty (predicted) and the markers' view
+    # biases (ReconConfig.view_bias_px; None: its default), as the ML does (camera_term.py)
+    camera_term: bool = True
+    view_bias_px: float | None = None
     _grid: np.ndarray | None = field(default=None, repr=False)
     _camera_cov: object = field(default=None, repr=False)
 
@@ -100,9 +104,20 @@ class Setup:
             self._camera_cov = planned_camera_covariance(self.scene)
         return self._camera_cov
 
+    @property
+    def bias_px(self) -> float:
+        return ReconConfig().view_bias_px if self.view_bias_px is None else self.view_bias_px
+
+    def common_covariance(self) -> np.ndarray:
+        """(P, P) covariance of the parameters common to all captures that
+        :meth:`camera_sensitivities` has columns for: the cameras', then the view biases."""
+        cc = self.camera_covariance()
+        return common_covariance(cc.matrix, self.bias_px, len(self.layout.labels), len(cc.names))
+
     def camera_sensitivities(self, prob: Problem) -> np.ndarray:
-        """(C, 3M, P_cam) whitened d marker / d camera parameters of the design problem
-        ``prob``'s captures (rows as its capture Jacobians'; zero where a marker is unseen)."""
+        """(C, 3M, P) whitened d marker / d common parameters (the cameras', then the view
+        biases per (label, camera)) of the design problem ``prob``'s captures (rows as its
+        capture Jacobians'; zero where a marker is unseen)."""
         cc = self.camera_covariance()
         cams = design_cameras(self.scene)
         names = [c.name for c in cams]
@@ -112,11 +127,9 @@ class Setup:
         sig, _ = view_sigmas(self.scene, self.cams, X, nrm, self.sigma_sys_px)       # (C, M, K)
         seen = np.isfinite(sig)
         ok = seen.sum(-1) >= 2
-        S = np.zeros(X.shape + (len(cc.names) * 12,))
-        views = [(tuple(names[k] for k in np.flatnonzero(seen[c, m])), sig[c, m][seen[c, m]])
-                 for c, m in zip(*np.nonzero(ok))]
-        if views:
-            S[ok] = marker_sensitivities(cams, X[ok], views, cc.names)
+        idx = list(zip(*np.nonzero(ok)))
+        views = [(tuple(names[k] for k in np.flatnonzero(seen[c, m])), sig[c, m][seen[c, m]]) for c, m in idx]
+        S = scatter_sensitivities(cams, ok.shape, idx, list(X[ok]), views, cc.names, self.bias_px > 0)
         WS = np.einsum("cmab,cmbp->cmap", prob.W, S)
         return WS.reshape(len(prob.q), -1, WS.shape[-1])
 
@@ -385,7 +398,7 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
         # an error common to all captures: it does not shrink with more captures (a floor)
         WS = setup.capture_camera_sensitivities(q)
         M = np.einsum("cri,crk->ik", Jc, WS)
-        cov = cov + camera_cov_term(cov, M, setup.camera_covariance().matrix)
+        cov = cov + camera_cov_term(cov, M, setup.common_covariance())
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
     s = np.linalg.svd(J / nrm, compute_uv=False)
