@@ -43,7 +43,8 @@ from .ml import MODEL_BODIES, Problem, key_jacobian, key_names
 from .model import B_, KIN_PER_LEG, N_KIN, MarkerLayout, build_model
 from .observations import body_of
 from .camera_term import common_covariance, scatter_sensitivities
-from .precision import CameraArrays, design_cameras, marker_information, nominal_cameras, planned_camera_covariance, view_sigmas
+from .precision import (CameraArrays, design_cameras, design_clearances, marker_information, nominal_cameras,
+                        planned_camera_covariance, view_sigmas)
 
 # target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector, deg), "scalar"
 QUANTITIES = ([(f"A_{i}", f"A[{i - 1}]", "vec") for i in (1, 2, 3)]
@@ -95,8 +96,20 @@ class Setup:
     # biases (ReconConfig.view_bias_px; None: its default), as the ML does (camera_term.py)
     camera_term: bool = True
     view_bias_px: float | None = None
+    hidden_views: bool = True    # the reconstruction's hidden-view rule on the design's bodies
     _grid: np.ndarray | None = field(default=None, repr=False)
     _camera_cov: object = field(default=None, repr=False)
+    _clear: dict = field(default_factory=dict, repr=False)
+
+    def clearances(self, q: np.ndarray, X: np.ndarray) -> np.ndarray | None:
+        """(C, M, K) view clearances (precision.design_clearances) of the design's markers X
+        (C, M, 3) at commanded q (C, 3), cached by q; None when hidden_views is off."""
+        if not self.hidden_views:
+            return None
+        key = np.asarray(q, float).tobytes()
+        if key not in self._clear:
+            self._clear[key] = design_clearances(self.scene, self.design, self.cams, q, X)
+        return self._clear[key]
 
     def camera_covariance(self):
         """The predicted world-frame covariance of the calibrated cameras (precision.py), cached."""
@@ -124,7 +137,7 @@ class Setup:
         R, p = prob.solve_poses(prob.th0)
         X, _, fr = prob.model.predict(prob.th0, R, p, prob.q)
         nrm = np.stack([fr[b][0] @ self.normals[n] for n, b in enumerate(self.layout.bodies)], axis=1)
-        sig, _ = view_sigmas(self.scene, self.cams, X, nrm, self.sigma_sys_px)       # (C, M, K)
+        sig, _ = view_sigmas(self.scene, self.cams, X, nrm, self.sigma_sys_px, self.clearances(prob.q, X))
         seen = np.isfinite(sig)
         ok = seen.sum(-1) >= 2
         idx = list(zip(*np.nonzero(ok)))
@@ -167,7 +180,7 @@ class Setup:
         nrm = np.empty_like(X)
         for n, body in enumerate(self.layout.bodies):
             nrm[:, n] = fr[body][0] @ self.normals[n]
-        info, _ = marker_information(self.scene, self.cams, X, nrm, self.sigma_sys_px)
+        info, _ = marker_information(self.scene, self.cams, X, nrm, self.sigma_sys_px, self.clearances(prob.q, X))
         # whitening W with W^T W = information (Cholesky of the information; zero where unseen)
         W = np.zeros_like(info)
         ok = np.linalg.det(info) > 0
@@ -414,6 +427,6 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
     R, p = full.solve_poses(full.th0)
     X, _, fr = full.model.predict(full.th0, R, p, full.q)
     nrm_w = np.stack([fr[b][0] @ setup.normals[n] for n, b in enumerate(setup.layout.bodies)], axis=1)
-    _, views = marker_information(setup.scene, setup.cams, X, nrm_w, setup.sigma_sys_px)
+    _, views = marker_information(setup.scene, setup.cams, X, nrm_w, setup.sigma_sys_px, setup.clearances(full.q, X))
     return Prediction(se_of(cov, rows), obs, weak_directions(J, names), len(cal), sig,
                       float(views.mean()), float(1 - seen.mean()), se_markers if setup.camera_term else None)

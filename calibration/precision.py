@@ -37,6 +37,7 @@ import numpy as np
 
 from reconstruction.camera import Camera
 from reconstruction.capture import ReconConfig
+from reconstruction.occlusion import body_solids, keep_two_views, view_clearance_mm
 from rig.cameras import opencv_camera
 from rig.scene import Scene
 
@@ -97,10 +98,13 @@ def frame_centroid_sigma_px(scene: Scene, radius_px: np.ndarray, peak_radiance: 
 
 
 def view_sigmas(scene: Scene, cams: CameraArrays, X: np.ndarray, normals: np.ndarray,
-                sigma_sys_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                sigma_sys_px: float | None = None, clear: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(sigma (..., C) px of the capture mean, inf where not seen; Xc (..., C, 3) camera coordinates mm).
 
-    X, normals: (..., 3) world marker centres (mm) and stem normals.
+    X, normals: (..., 3) world marker centres (mm) and stem normals.  ``clear``: (..., C)
+    each view's clearance from the design's bodies less the reconstruction's margins
+    (reconstruction/occlusion.py view_clearance_mm); the views it puts at risk are not
+    seen, riskiest first while a marker keeps two (as the reconstruction drops them).
     """
     sys = ReconConfig().sigma_sys_px if sigma_sys_px is None else sigma_sys_px
     Xc = np.einsum("cab,...b->...ca", cams.R, X) + cams.t
@@ -116,17 +120,41 @@ def view_sigmas(scene: Scene, cams: CameraArrays, X: np.ndarray, normals: np.nda
     facing = np.einsum("...a,...ca->...c", normals, ray) > FACING_MIN
     inside = (z > 0) & (u > r + 1) & (v > r + 1) & (u < cams.width - r - 2) & (v < cams.height - r - 2)
     sig = np.sqrt(sf ** 2 / scene.sensor.frames + sys ** 2)
-    return np.where(inside & facing & np.isfinite(sf), sig, np.inf), Xc
+    seen = inside & facing & np.isfinite(sf)
+    if clear is not None:
+        seen = keep_two_views(seen, clear)
+    return np.where(seen, sig, np.inf), Xc
+
+
+def design_clearances(scene: Scene, design, cams: CameraArrays, q: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(N, M, C) clearance (mm) of each view of markers X (N, M, 3) at commanded q (N, 3)
+    from the design's bodies (rig.bodies.shapes, posed by the design kinematics) less
+    the reconstruction's hidden and glint margins (ReconConfig): negative at risk."""
+    from rig.bodies import body_transforms, shapes
+    from rig.kinematics import UnreachablePose, forward
+
+    cfg = ReconConfig()
+    body_shapes = shapes(scene, design)
+    out = np.full(X.shape[:-1] + (len(cams.centres),), np.inf)
+    for k, qk in enumerate(np.asarray(q, float)):
+        try:
+            T = body_transforms(design, qk, forward(design, qk, check=False))
+        except UnreachablePose:               # planned poses are reachable; a stray one hides nothing
+            continue
+        out[k] = view_clearance_mm(cams.centres, X[k], scene.markers.diameter_mm / 2, body_solids(body_shapes, T),
+                                   cfg.hidden_margin_mm, cfg.glint_margin_mm).T
+    return out
 
 
 def marker_covariances(scene: Scene, cams: CameraArrays, X: np.ndarray, normals: np.ndarray,
-                       sigma_sys_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       sigma_sys_px: float | None = None, clear: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """(cov (..., 3, 3) mm^2 of each triangulated capture-mean marker, views (...,) count).
 
     Markers seen by fewer than two cameras get an infinite covariance (nan-free:
     the information matrix is returned as zero through ``information``).
     """
-    info, n = marker_information(scene, cams, X, normals, sigma_sys_px)
+    info, n = marker_information(scene, cams, X, normals, sigma_sys_px, clear)
     cov = np.full(info.shape, np.inf)
     ok = n >= 2
     cov[ok] = np.linalg.inv(info[ok])
@@ -134,12 +162,13 @@ def marker_covariances(scene: Scene, cams: CameraArrays, X: np.ndarray, normals:
 
 
 def marker_information(scene: Scene, cams: CameraArrays, X: np.ndarray, normals: np.ndarray,
-                       sigma_sys_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       sigma_sys_px: float | None = None, clear: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """(information (..., 3, 3) 1/mm^2 = sum J^T J / sigma^2 over the views, views (...,) count).
 
     Zero information where fewer than two cameras see the marker.
     """
-    sig, Xc = view_sigmas(scene, cams, X, normals, sigma_sys_px)
+    sig, Xc = view_sigmas(scene, cams, X, normals, sigma_sys_px, clear)
     seen = np.isfinite(sig)
     z = Xc[..., 2]
     fx, fy = cams.K[:, 0, 0], cams.K[:, 1, 1]

@@ -24,7 +24,7 @@ from reconstruction.capture import CaptureResult, ReconConfig, reconstruct_captu
 from reconstruction.exr import ExrError, read_render
 from reconstruction.labelling import LabelConfig
 from reconstruction.masks import build_masks, load_masks, save_masks
-from reconstruction.occlusion import Solid
+from reconstruction.occlusion import Solid, body_solids
 from reconstruction.sensor import SensorModel, frame_rng
 from reconstruction.trials import labelled_frames, save_npz
 from rig.bodies import body_transforms, shapes
@@ -73,12 +73,7 @@ _CTX: dict = {}       # state of the capture tasks in this process
 
 def design_solids(design, T: dict[str, np.ndarray]) -> list[Solid]:
     """The design's bodies (boxes, cylinders) at body transforms T, world mm."""
-    out = []
-    for body, lst in shapes(design.scene, design.geometry).items():
-        for sh in lst:
-            half = (np.array(sh.size_mm) / 2 if sh.kind == "box" else np.array([sh.radius_mm, sh.length_mm / 2]))
-            out.append(Solid(sh.kind, T[body] @ sh.matrix, half))
-    return out
+    return body_solids(shapes(design.scene, design.geometry), T)
 
 
 def _context(run: Path, cam_path: Path) -> dict:

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Solid", "clearance_mm", "glint_clearance_mm", "hidden_views"]
+__all__ = ["Solid", "body_solids", "clearance_mm", "glint_clearance_mm", "hidden_views", "view_clearance_mm",
+           "keep_two_views"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +39,17 @@ class Solid:
         radial = np.maximum(np.hypot(L[..., 0], L[..., 1]) - self.half[0], 0.0)
         axial = np.maximum(np.abs(L[..., 2]) - self.half[1], 0.0)
         return np.hypot(radial, axial)
+
+
+def body_solids(body_shapes: dict, T: dict[str, np.ndarray]) -> list[Solid]:
+    """Solids of bodies' shapes ({body: [rig.bodies.Shape]}, body frame) at body transforms
+    T ({body: 4x4 world from body}, mm): what the design draws where the commanded pose puts it."""
+    out = []
+    for body, lst in body_shapes.items():
+        for sh in lst:
+            half = (np.array(sh.size_mm) / 2 if sh.kind == "box" else np.array([sh.radius_mm, sh.length_mm / 2]))
+            out.append(Solid(sh.kind, T[body] @ sh.matrix, half))
+    return out
 
 
 def clearance_mm(centres: np.ndarray, X: np.ndarray, radius_mm: float, solids: list[Solid],
@@ -94,6 +106,29 @@ def glint_clearance_mm(centres: np.ndarray, X: np.ndarray, radius_mm: float, sol
         lateral = D[..., None] * np.sqrt(1.0 - cosang ** 2)
         out = np.minimum(out, lateral.min(axis=-1) - radius_mm)
     return out
+
+
+def view_clearance_mm(centres: np.ndarray, X: np.ndarray, radius_mm: float, solids: list[Solid],
+                      margin_mm: float, glint_margin_mm: float) -> np.ndarray:
+    """(C, P) the smaller of the sight line's clearance less ``margin_mm`` and the glint's
+    less ``glint_margin_mm`` (mm): negative where a view is at risk (inf for a non-finite X)."""
+    ok = np.isfinite(X).all(axis=1)
+    out = np.full((len(centres), len(X)), np.inf)
+    if ok.any():
+        out[:, ok] = np.minimum(clearance_mm(centres, X[ok], radius_mm, solids) - margin_mm,
+                                glint_clearance_mm(centres, X[ok], radius_mm, solids) - glint_margin_mm)
+    return out
+
+
+def keep_two_views(seen: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """(..., C) the views of ``seen`` (..., C) kept when the views at risk (clear < 0) are
+    dropped riskiest first while a point keeps two views (the reconstruction's rule)."""
+    risky = seen & (clear < 0)
+    order = np.argsort(np.where(risky, clear, np.inf), axis=-1, kind="stable")
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(seen.shape[-1]), axis=-1)
+    allowed = np.maximum(seen.sum(-1, keepdims=True) - 2, 0)
+    return seen & ~(risky & (rank < allowed))
 
 
 def hidden_views(centres: np.ndarray, X: np.ndarray, radius_mm: float, solids: list[Solid],
