@@ -27,7 +27,7 @@ from .correspondence import MatchConfig, match_views
 from .flux import flux_outliers, window_flux
 from .labelling import LabelConfig, label_points
 from .masks import CameraMask, apply_masks
-from .occlusion import Solid, clearance_mm, glint_clearance_mm
+from .occlusion import Solid, keep_two_views, view_clearance_mm
 from .sensor import SensorModel, frame_rng
 from .triangulation import refine_points
 
@@ -267,26 +267,13 @@ def _drop_hidden_views(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cam
     (reconstruction/occlusion.py), the riskiest first, while a point keeps two
     views; returns how many, and the (C, P) kept views within cfg.marginal_mm of a
     margin (marginal)."""
-    C, P = nobs.shape
     centres = np.array([c.center for c in cams])
-    okX = np.isfinite(X0).all(axis=1)
-    clear = np.full((C, P), np.inf)
-    if okX.any():
-        Xo = X0[okX]
-        clear[:, okX] = np.minimum(clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.hidden_margin_mm,
-                                   glint_clearance_mm(centres, Xo, marker_radius_mm, solids) - cfg.glint_margin_mm)
-    risky = (clear < 0) & (tracks.T >= 0)
-    n_hidden = 0
-    for p in np.flatnonzero(risky.any(axis=0)):
-        for c in np.argsort(clear[:, p]):
-            if (tracks[p] >= 0).sum() <= 2:
-                break
-            if not risky[c, p]:
-                continue
-            tracks[p, c] = -1
-            nobs[c, p] = 0
-            n_hidden += 1
-    return n_hidden, (clear < cfg.marginal_mm) & (tracks.T >= 0)
+    clear = view_clearance_mm(centres, X0, marker_radius_mm, solids, cfg.hidden_margin_mm, cfg.glint_margin_mm)
+    seen = tracks >= 0                                        # (P, C)
+    drop = seen & ~keep_two_views(seen, clear.T)
+    tracks[drop] = -1
+    nobs[drop.T] = 0
+    return int(drop.sum()), (clear < cfg.marginal_mm) & (tracks.T >= 0)
 
 
 def _drop_flux_outliers(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],

@@ -17,8 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Solid", "body_solids", "clearance_mm", "glint_clearance_mm", "hidden_views", "view_clearance_mm",
-           "keep_two_views"]
+__all__ = ["Solid", "body_solids", "clearance_mm", "glint_clearance_mm", "view_clearance_mm", "keep_two_views"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,14 +129,3 @@ def keep_two_views(seen: np.ndarray, clear: np.ndarray) -> np.ndarray:
     allowed = np.maximum(seen.sum(-1, keepdims=True) - 2, 0)
     return seen & ~(risky & (rank < allowed))
 
-
-def hidden_views(centres: np.ndarray, X: np.ndarray, radius_mm: float, solids: list[Solid],
-                 margin_mm: float, glint_margin_mm: float) -> np.ndarray:
-    """(C, P) True where a solid comes within ``margin_mm`` of the sphere's silhouette
-    cone, or a cylinder's glint within ``glint_margin_mm`` of the disc."""
-    ok = np.isfinite(X).all(axis=1)
-    out = np.zeros((len(centres), len(X)), bool)
-    if ok.any():
-        out[:, ok] = ((clearance_mm(centres, X[ok], radius_mm, solids) < margin_mm)
-                      | (glint_clearance_mm(centres, X[ok], radius_mm, solids) < glint_margin_mm))
-    return out

@@ -118,3 +118,69 @@ def test_camera_term_makes_standard_errors_honest(setup):
     print(f"normalised RMS: {rms:.3f} with the camera term, {rms_m:.3f} markers only ({len(z)} values)")
     assert 0.7 < rms < 1.4, (rms, rms_m)
     assert rms_m > 1.5 * rms, (rms, rms_m)
+
+
+BIAS_PX = 0.04       # a view's centroid bias shared by every capture: 4x its noise
+
+
+def test_view_sensitivities_match_retriangulation(setup):
+    """dX / d(centroid of one view) against re-triangulating with that view's pixel moved by
+    0.01 px; tolerance 1 % of the largest move (the distorted/undistorted weights differ by
+    the lens's local scale, as in the camera sensitivities above)."""
+    scene, design, caps, labels, exact, cams, cov, A = setup
+    P = exact[0]
+    uv = np.stack([c.project(P) for c in cams])
+    views = [(tuple(c.name for c in cams), np.full(len(cams), SIGMA_PX))] * len(P)
+    _, Sv = marker_sensitivities(cams, P, views, [c.name for c in cams], with_views=True)
+    du = np.random.default_rng(4).normal(0, 0.01, uv.shape)
+    ideal = np.stack([c.undistort_points(u) for c, u in zip(cams, uv + du)])
+    dX = refine_points(CameraGroup(cams), ideal, X0=P, iterations=10).X - P
+    pred = np.einsum("nak,nk->na", Sv, np.transpose(du, (1, 0, 2)).reshape(len(P), -1))
+    assert np.abs(dX - pred).max() < 1e-2 * np.abs(dX).max(), (dX, pred)
+
+
+def test_view_bias_term_makes_standard_errors_honest(setup):
+    """Exact cameras; every view (label, camera) has a centroid bias of BIAS_PX per axis,
+    drawn once per draw and shared by all 20 captures, on top of independent noise.
+    Over 10 draws: normalised RMS 0.7-1.4 with the view-bias term at BIAS_PX (the
+    issue's band), and at least 1.5x that without it: the bias does not average over
+    captures (the ML's s^2 absorbs part of it, and the free marker positions another).
+    Measured: 1.03 with the term, 1.79 without (310 values)."""
+    scene, design, caps, labels, exact, cams, cov, A = setup
+    truth = truth_parameters(design)
+    names = [c.name for c in cams]
+    zero = CameraCovariance(names, np.zeros((N_CAM * len(cams),) * 2), "world", SIGMA_PX, 0)
+    L = len(labels)
+    z, z_plain = [], []
+    for k in range(DRAWS):
+        rng = np.random.default_rng(2000 + k)
+        bias = rng.normal(0, BIAS_PX, (len(cams), L, 2))
+        P = exact.reshape(-1, 3)
+        uv = (np.stack([c.project(P) for c in cams]) + np.tile(bias, (1, len(caps), 1))
+              + rng.normal(0, SIGMA_PX, (len(cams), len(P), 2)))
+        seen = np.stack([c.in_image(u, 5) for c, u in zip(cams, uv)])
+        uv[~seen] = np.nan
+        ideal = np.stack([c.undistort_points(u) for c, u in zip(cams, uv)])
+        # the reconstruction's covariance of the mean: its noise only (a bias does not
+        # show in the frame-to-frame scatter it is measured from)
+        sig = SIGMA_PX
+        tri = refine_points(CameraGroup(cams), ideal, sigma=sig)
+        markers, covs, views = {}, {}, {}
+        for kc, cap in enumerate(caps):
+            markers[cap.id], covs[cap.id], views[cap.id] = {}, {}, {}
+            for n, lab in enumerate(labels):
+                i = kc * L + n
+                vn = tuple(c.name for c, s in zip(cams, seen[:, i]) if s)
+                if len(vn) < 2:
+                    continue
+                markers[cap.id][lab], covs[cap.id][lab] = tri.X[i], tri.cov[i]
+                views[cap.id][lab] = (vn, np.full(len(vn), sig))
+        obs = Observations(markers, covs, views=views)
+        for b, out in ((BIAS_PX, z), (0.0, z_plain)):
+            p = calibrate_ml(obs, caps, design, camera_term=CameraTerm(cams, zero, view_bias_px=b)).params
+            assert p["camera_term"]["view_bias_px"] == b
+            out += list(normalised_errors(p, truth)["per_parameter"].values())
+    rms, rms_p = (float(np.sqrt(np.mean(np.square(v)))) for v in (z, z_plain))
+    print(f"normalised RMS: {rms:.3f} with the view-bias term, {rms_p:.3f} without ({len(z)} values)")
+    assert 0.7 < rms < 1.4, (rms, rms_p)
+    assert rms_p > 1.5 * rms, (rms, rms_p)

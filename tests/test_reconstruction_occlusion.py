@@ -45,3 +45,22 @@ def test_box_distance_is_exact():
     box = Solid("box", np.eye(4), np.array([10.0, 20.0, 30.0]))
     P = np.array([[0, 0, 0], [15, 0, 0], [13, 24, 0], [0, 0, -31]], float)
     np.testing.assert_allclose(box.distance(P), [0, 5, 5, 1])
+
+
+def test_keep_two_views_drops_riskiest_first_and_keeps_two():
+    """The rule the reconstruction drops hidden views by and the planner predicts them by:
+    against a plain loop (riskiest first, stop at two views) on random patterns."""
+    from reconstruction.occlusion import keep_two_views
+    rng = np.random.default_rng(5)
+    seen = rng.random((400, 8)) < 0.7
+    clear = rng.normal(0, 3, (400, 8))
+    kept = keep_two_views(seen, clear)
+    for s, c, k in zip(seen, clear, kept):
+        ref = s.copy()
+        for j in np.argsort(c):
+            if ref.sum() <= 2:
+                break
+            if s[j] and c[j] < 0:
+                ref[j] = False
+        assert np.array_equal(k, ref), (s, c, k, ref)
+    assert (kept <= seen).all() and (kept.sum(1) >= np.minimum(seen.sum(1), 2)).all()
