@@ -23,11 +23,25 @@ achieved error.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_plan_predictions.py \\
         --scenes scenes/vandriel2009.toml scenes/planned/vandriel2009_planned.toml [--seeds 3] [--runs RUN ...]
+
+Through the images over render and noise seeds: ``--render-seeds SCENE N --work DIR``
+runs the whole chain (`prs-mocap run`) on N copies of SCENE with seeds 1..N (a new
+rig, lens, L-frame, gluing and sensor noise each) into DIR/seed<k>, skipping a
+finished one (resumable), and adds them to ``--runs``.  Each image run also gives
+the ML's own normalised errors (RUN/results/evaluation.json: its standard errors
+with the cameras' and the view biases' terms against the truth, 31 first-order
+parameters).  ~4 min per seed of the default scene on 2 cores.
+
+Session 10 (view-bias term and hidden views in the planner), default scene seeds
+2009, 11, 12, 13 and the two planned scenes: planner 0.59-1.15 per run, 0.89 pooled
+over 108 errors; the ML's own 0.68-1.01.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -39,7 +53,7 @@ import numpy as np  # noqa: E402
 from calibration.api import calibrate, evaluate  # noqa: E402
 from calibration.experiment import DEFAULT_LIMITS, SE_FRACTION, Setup, expand_targets, predict  # noqa: E402
 from calibration.observations import from_arrays  # noqa: E402
-from calibration.precision import marker_covariances  # noqa: E402
+from calibration.precision import design_clearances, marker_covariances  # noqa: E402
 from calibration.validation import geometry_from_parameters, joint_pose_errors  # noqa: E402
 from rig.bodies import body_transforms  # noqa: E402
 from rig.as_built import as_built_geometry  # noqa: E402
@@ -98,7 +112,9 @@ def simulated_observations(scene, setup: Setup, geom: Geometry, caps, rng: np.ra
         X[k] = ms.world(T)
         for n, (body, nv) in enumerate(zip(ms.bodies, ms.normals)):
             N[k, n] = T[body][:3, :3] @ nv
-    cov, views = marker_covariances(scene, setup.cams, X, N, setup.sigma_sys_px)
+    # the views the reconstruction drops as hidden, as the prediction drops them (design bodies)
+    clear = design_clearances(scene, setup.design, setup.cams, np.array([c.q for c in caps]), X)
+    cov, views = marker_covariances(scene, setup.cams, X, N, setup.sigma_sys_px, clear)
     seen = views >= 2
     cov = np.where(seen[..., None, None], cov, np.eye(3))
     L = np.linalg.cholesky(cov)
@@ -109,6 +125,27 @@ def simulated_observations(scene, setup: Setup, geom: Geometry, caps, rng: np.ra
             obs.markers[c.id].pop(ms.labels[n])
             obs.cov[c.id].pop(ms.labels[n])
     return obs
+
+
+def render_seeds(scene: Path, n: int, work: Path) -> list[Path]:
+    """Run the chain on copies of ``scene`` with seeds 1..n into work/seed<k>; a run with a
+    results/evaluation.json is kept as it is (resumable).  Returns the run folders."""
+    text = scene.read_text()
+    if not re.search(r"^seed\s*=", text, flags=re.M):
+        raise SystemExit(f"{scene}: no top-level 'seed = ...' line to vary")
+    work.mkdir(parents=True, exist_ok=True)
+    runs = []
+    for k in range(1, n + 1):
+        run = work / f"seed{k}"
+        runs.append(run)
+        if (run / "results" / "evaluation.json").exists():
+            continue
+        sc = work / f"seed{k}.toml"
+        sc.write_text(re.sub(r"^seed\s*=.*$", f"seed = {k}", text, count=1, flags=re.M))
+        print(f"seed {k}: prs-mocap run {sc} --out {run}", flush=True)
+        subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(sc), "--out", str(run)], check=True,
+                       stdout=subprocess.DEVNULL, cwd=Path(__file__).resolve().parents[1])
+    return runs
 
 
 def _row(name, n_caps, n_img, pred, ach):
@@ -128,8 +165,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--runs", nargs="*", default=[], help="finished image runs (RUN directories)")
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--render-seeds", nargs=2, metavar=("SCENE", "N"),
+                    help="run the chain on SCENE with seeds 1..N into --work, and add those runs")
+    ap.add_argument("--work", type=Path, help="folder of the --render-seeds runs")
     a = ap.parse_args(argv)
     t0 = time.time()
+    if a.render_seeds:
+        if a.work is None:
+            ap.error("--render-seeds needs --work")
+        a.runs = list(a.runs) + [str(p) for p in render_seeds(Path(a.render_seeds[0]), int(a.render_seeds[1]), a.work)]
     table, norm_rows, dump = [], [], {}
     for path in a.scenes:
         sc = load_scene(path)
@@ -158,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         norm_rows.append((f"{Path(path).stem}: marker level, {a.seeds} noise seeds", nrms, len(ratios)))
         dump[path] = {"predicted": pred, "achieved_rms_over_seeds": mean_ach, "normalised_rms": nrms}
     pooled: list[float] = []
+    own: list[tuple[str, float, int]] = []
+    own_pooled: list[float] = []
     for run in a.runs:
         run = Path(run)
         sc = load_scene(run / "scene.toml")
@@ -179,6 +225,12 @@ def main(argv: list[str] | None = None) -> int:
         dump[str(run)] = {"predicted": pred, "achieved": ach, "normalised_rms": nrms,
                           "within_limit": {q: ach[q] <= lim[q] for q in pred}}
         pooled += ratios
+        ev = json.loads((run / "results" / "evaluation.json").read_text())["calibration"]["ml"]
+        ne = ev.get("normalised_error")
+        if ne:
+            own.append((f"{run.name}: the ML's own SEs (worst {ne['worst']} {ne['max_abs']:.2f})", ne["rms"], ne["n"]))
+            own_pooled += [float(v) for v in ne["per_parameter"].values()]
+            dump[str(run)]["ml_normalised_rms"] = ne["rms"]
     print("Plans: predicted SE / achieved error, worst of each group (mm; deg for s_p, s_r, pose_ori); "
           "* predicted SE above a third of the limit")
     hdr = f"{'plan':34s} {'caps':>5s} {'images':>6s} " + " ".join(f"{g:>16s}" for g in GROUPS)
@@ -193,6 +245,13 @@ def main(argv: list[str] | None = None) -> int:
         norm_rows.append((f"{len(a.runs)} image runs pooled", float(np.sqrt(np.mean(np.square(pooled)))), len(pooled)))
     for name, v, n in norm_rows:
         print(f"  {name:60s} {v:.3f}  ({n} errors)")
+    if own:
+        print("\nThe ML's own standard errors against the truth (honest: 0.7-1.4)")
+        if len(own) > 1:
+            own.append((f"{len(own)} image runs pooled", float(np.sqrt(np.mean(np.square(own_pooled)))),
+                        len(own_pooled)))
+        for name, v, n in own:
+            print(f"  {name:60s} {v:.3f}  ({n} errors)")
     print(f"({time.time() - t0:.0f} s)")
     if a.json:
         Path(a.json).write_text(json.dumps(dump, indent=1))

@@ -18,10 +18,11 @@ Greedy sequential design on the Fisher information of calibration/experiment.py:
   that would meet the targets is estimated by the 1/sqrt(N) scaling of the
   worst ratio.
 
-The camera calibration's own uncertainty is part of every predicted SE
-(experiment.py): an error common to all captures, so a floor more captures
-cannot lower: a quantity whose camera share leaves the captures no room is
-left out of the greedy's choice.  So the planner first sizes the wand wave ([wand] frames; the
+The camera calibration's own uncertainty and the markers' view biases
+(ReconConfig.view_bias_px) are part of every predicted SE (experiment.py):
+errors common to all captures, so a floor more captures cannot lower: a
+quantity whose common share leaves the captures no room is left out of the
+greedy's choice.  So the planner first sizes the wand wave ([wand] frames; the
 wand's part of the camera variance falls as 1 / frames, the L-frame's does not)
 to leave the captures at least half of every target's variance, up to
 MAX_WAND_FRAMES, then plans the captures.
@@ -90,13 +91,16 @@ class DesignResult:
     history: list[tuple[int, float]]         # (captures, worst SE / target)
     options: dict[int, dict]                 # leg markers -> {"captures", "met", "worst"}
     wand_frames: int = 0                     # the wand wave the plan needs ([wand] frames)
-    camera_share: dict[str, float] = dc.field(default_factory=dict)   # camera variance / target^2
+    camera_share: dict[str, float] = dc.field(default_factory=dict)   # common-term variance / target^2
+    bias_fraction: dict[str, float] = dc.field(default_factory=dict)  # the view biases' fraction of it
 
 
 def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[str, float],
             max_captures: int) -> tuple[list[int], dict[str, float], list[tuple[int, float]], dict[str, float]]:
     """Indices of the candidates added to the core, the final SE, the worst-ratio history,
-    and the camera calibration's share of each quantity's variance (ratio to target^2).
+    the share of each quantity's variance (ratio to target^2) of what all captures share
+    (the camera calibration's own uncertainty and the markers' view biases), and the view
+    biases' fraction of that common variance.
 
     The predicted SE includes the camera calibration's own term (experiment.py
     camera_cov_term), a floor that more captures hardly lower: the greedy stops
@@ -158,8 +162,12 @@ def _greedy(setup: Setup, core: list[Capture], cand: np.ndarray, targets: dict[s
         history.append((len(core) + len(chosen), float(np.sqrt(max(r.max(), fl.max())))))
     total = cov + camera_cov_term(cov, M, Ccam) if setup.camera_term else cov
     se = se_of(total, {q: rows[q] for q in names})
-    # the camera share; above 1 also where it leaves the captures too little room in the budget
-    return chosen, se, history, dict(zip(names, map(float, fl)))
+    frac = np.zeros(len(names))
+    if setup.camera_term:                   # the view biases' fraction of the common variance
+        raw = floor(cov)
+        frac = ratios(camera_cov_term(cov, M, setup.common_covariance(cameras=False))) / np.maximum(raw, 1e-300)
+    # the common share; above 1 also where it leaves the captures too little room in the budget
+    return chosen, se, history, dict(zip(names, map(float, fl))), dict(zip(names, map(float, frac)))
 
 
 def _camera_se(setup: Setup, Jcore: np.ndarray, WS: np.ndarray, rows: dict) -> dict[str, float]:
@@ -196,13 +204,15 @@ def wand_frames_for(setup: Setup, core: list[Capture], targets: dict[str, float]
             continue
         a = max((4 * v4[k] - v0[k]) / 3, 0.0)          # the part frames cannot lower
         b = max(v0[k] - a, 0.0) * n0
-        if a < room:
+        # frames are asked only where they can make room within MAX_WAND_FRAMES (the view
+        # biases and the L-frame are in a: a quantity they fill is not helped by frames)
+        if a < room and b / (room - a) <= MAX_WAND_FRAMES:
             need = max(need, b / (room - a))
     return int(min(np.ceil(need / 100.0) * 100, MAX_WAND_FRAMES))
 
 
 def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,
-           leg_options: tuple[int, ...] = (3, 4), n_candidates: int = N_CANDIDATES) -> DesignResult:
+           leg_options: tuple[int, ...] = (3, 4, 5), n_candidates: int = N_CANDIDATES) -> DesignResult:
     """The plan meeting SE <= SE_FRACTION x limit for every quantity with the fewest captures."""
     targets = {q: v * SE_FRACTION for q, v in expand_targets(limits).items()}
     best: DesignResult | None = None
@@ -221,7 +231,7 @@ def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,
         if frames != sc.wand.frames:
             sc = dc.replace(sc, wand=dc.replace(sc.wand, frames=frames))
             setup = Setup.from_scene(sc)
-        chosen, se, hist, share = _greedy(setup, core, cand, targets, max_captures)
+        chosen, se, hist, share, bias = _greedy(setup, core, cand, targets, max_captures)
         ratio = {q: se[q] / targets[q] for q in targets}
         caps = core + [Capture(f"general.{j + 1}", "general", cand[k]) for j, k in enumerate(chosen)]
         worst = max(ratio.values())
@@ -230,10 +240,11 @@ def design(scene: Scene, limits: dict[str, float], max_captures: int = 200,
         worst_open = max([ratio[q] for q in ratio if share.get(q, 0.0) <= 1.0] or [0.0])
         needed = len(caps) if worst_open <= 1.0 else int(np.ceil(len(caps) * worst_open ** 2))
         res = DesignResult(caps, n_leg, se, targets, met, sorted(q for q in ratio if ratio[q] > 1.0),
-                           needed, hist, options, sc.wand.frames, share)
+                           needed, hist, options, sc.wand.frames, share, bias)
         options[n_leg] = {"captures": len(caps), "met": met, "worst_se_over_target": worst,
                           "needed_captures": needed, "wand_frames": sc.wand.frames,
-                          "camera_limited": sorted(q for q in share if share[q] > 1.0)}
+                          "camera_limited": sorted(q for q in share if share[q] > 1.0),
+                          "view_bias_fraction": {q: round(v, 3) for q, v in bias.items()}}
         key = (not met, needed, sc.wand.frames, n_leg)
         if best is None or key < (not best.met, best.needed_captures, best.wand_frames, best.leg_markers):
             best = res

@@ -121,11 +121,16 @@ class Setup:
     def bias_px(self) -> float:
         return ReconConfig().view_bias_px if self.view_bias_px is None else self.view_bias_px
 
-    def common_covariance(self) -> np.ndarray:
+    def common_covariance(self, cameras: bool = True) -> np.ndarray:
         """(P, P) covariance of the parameters common to all captures that
-        :meth:`camera_sensitivities` has columns for: the cameras', then the view biases."""
+        :meth:`camera_sensitivities` has columns for: the cameras', then the view biases;
+        ``cameras=False``: the cameras' block zeroed (the view biases' part alone)."""
         cc = self.camera_covariance()
-        return common_covariance(cc.matrix, self.bias_px, len(self.layout.labels), len(cc.names))
+        C = common_covariance(cc.matrix, self.bias_px, len(self.layout.labels), len(cc.names))
+        if not cameras:
+            C = C.copy()
+            C[:len(cc.matrix), :len(cc.matrix)] = 0.0
+        return C
 
     def camera_sensitivities(self, prob: Problem) -> np.ndarray:
         """(C, 3M, P) whitened d marker / d common parameters (the cameras', then the view

@@ -129,6 +129,7 @@ def _design(a: argparse.Namespace) -> int:
                "captures": len(res.captures), "leg_markers": res.leg_markers,
                "needed_captures": res.needed_captures, "max_captures": a.max_captures,
                "wand_frames": res.wand_frames, "camera_share_of_target_variance": res.camera_share,
+               "view_bias_fraction_of_shared_variance": res.bias_fraction,
                "targets_se": res.targets, "leg_marker_options": res.options, "prediction": pred.to_json()}
     if a.json:
         print(json.dumps(summary, indent=1))
@@ -152,9 +153,12 @@ def _design(a: argparse.Namespace) -> int:
             print(f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; every "
                   f"target the captures can meet is met")
         if cam:
-            print(f"camera-limited (the camera calibration's own uncertainty alone is above the target, "
-                  f"with {res.wand_frames} wand frames): {', '.join(cam)}; more captures cannot meet these, "
-                  f"a longer wand wave or a better camera system can")
+            parts = ", ".join(f"{q} (cameras {100 * (1 - res.bias_fraction.get(q, 0.0)):.0f} %, view biases "
+                              f"{100 * res.bias_fraction.get(q, 0.0):.0f} %)" for q in cam)
+            print(f"limited by what every capture shares (that part alone is above the target, or leaves the "
+                  f"captures too little room, with {res.wand_frames} wand frames): {parts}; more captures cannot "
+                  f"meet these; a longer wand wave lowers the cameras' part, more markers on the bodies or "
+                  f"more cameras on them the view biases' part (ReconConfig.view_bias_px)")
     print(f"wand wave: {res.wand_frames} frames (the scene had {scene.wand.frames})")
     return 0
 

@@ -153,6 +153,7 @@ def test_design_meets_loose_targets_and_reports_unmet_ones():
     floor = design(sc, {"s_r": 0.002}, max_captures=16, leg_options=(3,), n_candidates=40)
     assert not floor.met and len(floor.captures) == 12
     assert floor.unmet and all(floor.camera_share[q] > 1.0 for q in floor.unmet)
+    assert all(0.0 <= floor.bias_fraction[q] <= 1.0 for q in floor.targets)
     with pytest.raises(ValueError, match="unknown target 'A_9'"):
         design(sc, {"A_9": 1.0})
 
