@@ -24,9 +24,9 @@ achieved error.
     PYTHONPATH=. .venv/bin/python benchmarks/bench_plan_predictions.py \\
         --scenes scenes/vandriel2009.toml scenes/planned/vandriel2009_planned.toml [--seeds 3] [--runs RUN ...]
 
-Through the images over render and noise seeds: ``--render-seeds SCENE N --work DIR``
-runs the whole chain (`prs-mocap run`) on N copies of SCENE with seeds 1..N (a new
-rig, lens, L-frame, gluing and sensor noise each) into DIR/seed<k>, skipping a
+Through the images over render and noise seeds: ``--render-seeds SCENE SEED [SEED ...]
+--work DIR`` runs the whole chain (`prs-mocap run`) on copies of SCENE with those seeds
+(a new rig, lens, L-frame, gluing and sensor noise each) into DIR/seed<k>, skipping a
 finished one (resumable), and adds them to ``--runs``.  Each image run also gives
 the ML's own normalised errors (RUN/results/evaluation.json: its standard errors
 with the cameras' and the view biases' terms against the truth, 31 first-order
@@ -127,15 +127,15 @@ def simulated_observations(scene, setup: Setup, geom: Geometry, caps, rng: np.ra
     return obs
 
 
-def render_seeds(scene: Path, n: int, work: Path) -> list[Path]:
-    """Run the chain on copies of ``scene`` with seeds 1..n into work/seed<k>; a run with a
+def render_seeds(scene: Path, seeds: list[int], work: Path) -> list[Path]:
+    """Run the chain on copies of ``scene`` with each seed into work/seed<k>; a run with a
     results/evaluation.json is kept as it is (resumable).  Returns the run folders."""
     text = scene.read_text()
     if not re.search(r"^seed\s*=", text, flags=re.M):
         raise SystemExit(f"{scene}: no top-level 'seed = ...' line to vary")
     work.mkdir(parents=True, exist_ok=True)
     runs = []
-    for k in range(1, n + 1):
+    for k in seeds:
         run = work / f"seed{k}"
         runs.append(run)
         if (run / "results" / "evaluation.json").exists():
@@ -165,15 +165,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--runs", nargs="*", default=[], help="finished image runs (RUN directories)")
     ap.add_argument("--json", help="write the figures here")
-    ap.add_argument("--render-seeds", nargs=2, metavar=("SCENE", "N"),
-                    help="run the chain on SCENE with seeds 1..N into --work, and add those runs")
+    ap.add_argument("--render-seeds", nargs="+", metavar="SCENE SEED",
+                    help="run the chain on SCENE with each SEED into --work, and add those runs")
     ap.add_argument("--work", type=Path, help="folder of the --render-seeds runs")
     a = ap.parse_args(argv)
     t0 = time.time()
     if a.render_seeds:
-        if a.work is None:
-            ap.error("--render-seeds needs --work")
-        a.runs = list(a.runs) + [str(p) for p in render_seeds(Path(a.render_seeds[0]), int(a.render_seeds[1]), a.work)]
+        if a.work is None or len(a.render_seeds) < 2:
+            ap.error("--render-seeds needs a scene, at least one seed, and --work")
+        seeds = [int(v) for v in a.render_seeds[1:]]
+        a.runs = list(a.runs) + [str(p) for p in render_seeds(Path(a.render_seeds[0]), seeds, a.work)]
     table, norm_rows, dump = [], [], {}
     for path in a.scenes:
         sc = load_scene(path)

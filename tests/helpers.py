@@ -245,3 +245,19 @@ def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0
                 continue
         errs[lab] = (b[i, 0] - p[0], b[i, 1] - p[1])
     return errs, b
+
+
+def views_predicted_and_reconstructed(run: Path) -> tuple[float, float]:
+    """(the planner's mean cameras per model marker over the calibration captures, from
+    RUN/results/prediction.json (pipeline/report_plan.py); the same mean over what the reconstruction kept, from
+    RUN/reconstruction).  Model markers: the bodies the ML fits (calibration.ml.MODEL_BODIES)."""
+    from calibration.ml import MODEL_BODIES
+    from calibration.observations import body_of, load_reconstruction
+    from pipeline.report_plan import prediction
+    from rig.design import load_run_design
+
+    pred = prediction(run)["marker_precision"]["mean_views"]          # computed and kept when absent
+    cal = [c.id for c in load_run_design(run).captures if c.kind != "validation"]
+    obs = load_reconstruction([run / "reconstruction" / f"{c}.json" for c in cal])
+    n = [len(v[0]) for rec in obs.views.values() for lab, v in rec.items() if body_of(lab) in MODEL_BODIES]
+    return float(pred), float(np.mean(n))
