@@ -247,10 +247,16 @@ def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0
     return errs, b
 
 
-def views_predicted_and_reconstructed(run: Path) -> tuple[float, float]:
-    """(the planner's mean cameras per model marker over the calibration captures, from
-    RUN/results/prediction.json (pipeline/report_plan.py); the same mean over what the reconstruction kept, from
-    RUN/reconstruction).  Model markers: the bodies the ML fits (calibration.ml.MODEL_BODIES)."""
+def assert_planner_predicts_the_views_kept(run: Path) -> None:
+    """The planner's visibility model (calibration/precision.py, with the reconstruction's
+    hidden-view rule on the design's bodies) against the views the reconstruction kept:
+    mean cameras per model marker (calibration.ml.MODEL_BODIES) in the calibration
+    captures within 20 %.  On six rendered runs (default scene seeds 2009, 11, 12, 13;
+    planned vandriel2009 and as_built) it predicts 6-18 % more than the reconstruction
+    keeps (which also drops views by flux and by their disagreement), 9-10 % on the two
+    test chains; without the hidden
+    views 7.2-7.5, 43-64 % more.  Prediction: RUN/results/prediction.json
+    (pipeline/report_plan.py); kept: RUN/reconstruction."""
     from calibration.ml import MODEL_BODIES
     from calibration.observations import body_of, load_reconstruction
     from pipeline.report_plan import prediction
@@ -259,5 +265,7 @@ def views_predicted_and_reconstructed(run: Path) -> tuple[float, float]:
     pred = prediction(run)["marker_precision"]["mean_views"]          # computed and kept when absent
     cal = [c.id for c in load_run_design(run).captures if c.kind != "validation"]
     obs = load_reconstruction([run / "reconstruction" / f"{c}.json" for c in cal])
-    n = [len(v[0]) for rec in obs.views.values() for lab, v in rec.items() if body_of(lab) in MODEL_BODIES]
-    return float(pred), float(np.mean(n))
+    kept = float(np.mean([len(v[0]) for rec in obs.views.values() for lab, v in rec.items()
+                          if body_of(lab) in MODEL_BODIES]))
+    print(f"views per model marker: predicted {pred:.2f}, kept {kept:.2f}")
+    assert abs(pred - kept) < 0.2 * kept, (pred, kept)

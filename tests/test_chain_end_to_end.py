@@ -58,16 +58,9 @@ def test_chain_accuracy_through_the_images(chain):
 
 @pytest.mark.render
 def test_planner_predicts_the_views_the_reconstruction_keeps(chain):
-    """The planner's visibility model (calibration/precision.py, with the reconstruction's
-    hidden-view rule on the design's bodies) against the views the reconstruction kept:
-    mean cameras per model marker in the calibration captures within 20 %.  On six rendered
-    runs (default scene seeds 2009, 11, 12, 13; planned vandriel2009 and as_built) it
-    predicts 6-18 % more than the reconstruction keeps (which also drops views by flux
-    and by their disagreement); without the hidden views 7.2-7.5, 43-64 % more."""
-    from tests.helpers import views_predicted_and_reconstructed
-    pred, kept = views_predicted_and_reconstructed(chain[0])
-    print(f"views per model marker: predicted {pred:.2f}, kept {kept:.2f}")
-    assert abs(pred - kept) < 0.2 * kept, (pred, kept)
+    """tests/helpers.py assert_planner_predicts_the_views_kept: within 20 %."""
+    from tests.helpers import assert_planner_predicts_the_views_kept
+    assert_planner_predicts_the_views_kept(chain[0])
 
 
 @pytest.mark.render
