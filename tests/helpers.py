@@ -254,9 +254,8 @@ def assert_planner_predicts_the_views_kept(run: Path) -> None:
     captures within 20 %.  On six rendered runs (default scene seeds 2009, 11, 12, 13;
     planned vandriel2009 and as_built) it predicts 6-18 % more than the reconstruction
     keeps (which also drops views by flux and by their disagreement), 9-10 % on the two
-    test chains; without the hidden
-    views 7.2-7.5, 43-64 % more.  Prediction: RUN/results/prediction.json
-    (pipeline/report_plan.py); kept: RUN/reconstruction."""
+    test chains; without the hidden views 7.2-7.5, 43-64 % more.  Prediction:
+    RUN/results/prediction.json (pipeline/report_plan.py); kept: RUN/reconstruction."""
     from calibration.ml import MODEL_BODIES
     from calibration.observations import body_of, load_reconstruction
     from pipeline.report_plan import prediction
