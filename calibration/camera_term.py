@@ -27,7 +27,7 @@ lab, the marker's shape and glue): ``view_bias_px`` per axis and per (marker
 label, camera), shared by every capture.  It enters as the cameras do, with
 dX = H^-1 A_i^T du_i / sigma_i^2 for view i, as more columns of the same
 sensitivities with covariance view_bias_px^2 I.  Without it a large plan's
-standard errors read ~1.9x too small (session 9, benchmarks/diag_view_bias_term.py).
+standard errors read ~1.7x too small (session 9, benchmarks/diag_view_bias_term.py).
 Units: mm, rad, px.
 """
 from __future__ import annotations
