@@ -23,9 +23,18 @@ In the same run:
 - both cores: the current pipeline in --workers forked processes, each taking
   every K-th 8-camera frame (frames shared copy-on-write, results are the
   labelled points), frames/s over the wall time of the batch (a warm-up frame
-  per worker excluded) and over the workers' CPU time (the rate on free cores).
+  per worker excluded) and over the workers' CPU time (the rate on free cores);
+- a moving stream (--stream N frames of 10 compact 3-marker bodies swaying at
+  200 Hz, rendered and sensed frame by frame): the unlabelled path on every
+  frame against reconstruction.tracking.MarkerTracker, the same blobs for both,
+  their labels compared frame by frame and both against the true centres; then
+  the tracker in --workers processes, each on a contiguous part of the stream.
 
-Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline] [--workers K]
+The matched tracks' own refined points start the weighted refinement
+(match_points); the baseline triangulates from the DLT, as it did. One BLAS
+thread per process, as `prs-mocap` runs (common/blas.py).
+
+Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline] [--workers K] [--stream N]
 """
 from __future__ import annotations
 
@@ -39,10 +48,14 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+
+from common.blas import pin_blas_threads  # noqa: E402
+
+pin_blas_threads()      # as `prs-mocap` does: one BLAS thread per process, before numpy loads
+
+import numpy as np  # noqa: E402
 
 from reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
 from reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
@@ -80,6 +93,7 @@ def run_frame(mods, cams, images, templates, priors, wall, cpu):
     detect = mods["blobs"].detect_blobs
     many = getattr(mods["blobs"], "detect_blobs_many", None)
     match = mods["correspondence"].match_views
+    match_points = getattr(mods["correspondence"], "match_points", None)
     gather = mods["correspondence"]._gather
     refine = mods["triangulation"].refine_points
     label = mods["labelling"].label_points
@@ -96,9 +110,12 @@ def run_frame(mods, cams, images, templates, priors, wall, cpu):
     t, c = tick("blobs", t, c)
     pts = [cam.undistort_points(b.xy) for cam, b in zip(cams, bl)]
     t, c = tick("undistort", t, c)
-    T, _ = match(cams, pts)
+    if match_points is not None:      # the match's own refined points start the weighted refinement
+        T, X0, _ = match_points(cams, pts)
+    else:
+        (T, _), X0 = match(cams, pts), None
     t, c = tick("correspondence", t, c)
-    tri = refine(cams, gather(pts, T), sigma=0.03, iterations=4)
+    tri = refine(cams, gather(pts, T), X0=X0, sigma=0.03, iterations=4)
     t, c = tick("triangulation", t, c)
     res = label(tri.X, templates, priors)
     tick("labelling", t, c)
@@ -196,6 +213,111 @@ def parallel(workers, cams, frames, n, templates, priors):
           f"(CPU {1e3 * cpu / n:.2f} ms per frame); load average {os.getloadavg()[0]:.1f}")
 
 
+def stream_bodies(rng, n_bodies=10):
+    """Rest pose (3 n_bodies, 3) mm of compact 3-marker bodies (marker clusters
+    within 50 mm of their centre, markers >= 35 mm apart, centres >= 160 mm
+    apart) and their templates / priors."""
+    centres = random_markers(rng, n_bodies, min_sep_mm=160.0)
+    X = np.concatenate([c + random_markers(rng, 3, half_extent=(50.0, 50.0, 50.0), center=(0.0, 0.0, 0.0),
+                                           min_sep_mm=35.0) for c in centres])
+    templates = {f"b{i}": {f"b{i}.{j}": X[3 * i + j] for j in range(3)} for i in range(n_bodies)}
+    return X, templates
+
+
+def stream(n, workers):
+    """A moving stream (rigid bodies swaying at 200 Hz, synthetic/moving_bodies):
+    the unlabelled path on every frame against MarkerTracker, interleaved frame
+    by frame, both from the same blobs; the labels and points compared; then the
+    tracker over `workers` forked processes, each on a contiguous part of the
+    stream (a tracker needs consecutive frames; each part starts unlabelled)."""
+    from reconstruction.blobs import detect_blobs_many
+    from reconstruction.correspondence import match_points
+    from reconstruction.labelling import label_points
+    from reconstruction.synthetic import moving_bodies
+    from reconstruction.tracking import MarkerTracker
+    from reconstruction.triangulation import refine_points
+    from reconstruction.correspondence import _gather
+    import cv2
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)     # both paths single-threaded; and a pool forked while cv2's threads run can deadlock
+    cams = camera_ring()
+    rng = np.random.default_rng(1)
+    X0, templates = stream_bodies(rng)
+    path = moving_bodies(rng, X0, [np.arange(3 * i, 3 * i + 3) for i in range(10)], n)
+    sensor = SensorModel()
+    frames = [[sensor.simulate(render_markers(c, path[f]), frame_rng(f, "stream", c.name), 1, floor=0.05)[0]
+               for c in cams] for f in range(n)]
+    # the first frame's priors: where the bodies start (label_points' 50 mm gate)
+    priors = {f"b{i}.{j}": path[0][3 * i + j] for i in range(10) for j in range(3)}
+
+    def blobs(images):
+        return [c.undistort_points(b.xy) for c, b in zip(cams, detect_blobs_many(images))]
+
+    tracker = MarkerTracker(cams, templates, priors)
+    last = dict(priors)
+    t_full = t_track = 0.0
+    same, dmax, n_lab = True, 0.0, []
+    e_full, e_track = [], []
+
+    def truth(f, lb):
+        b, j = lb[1:].split(".")
+        return path[f][3 * int(b) + int(j)]
+
+    for f in range(n):
+        c0 = time.process_time()
+        pts = blobs(frames[f])
+        T, Xm, _ = match_points(cams, pts)
+        tri = refine_points(cams, _gather(pts, T), X0=Xm, sigma=0.03, iterations=4)
+        res = label_points(tri.X, templates, last)
+        full = {lb: tri.X[i] for lb, i in res.labels.items()}
+        t_full += time.process_time() - c0
+        last.update(full)                       # the unlabelled path's priors: the last frame
+        c0 = time.process_time()
+        out = tracker.frame(blobs(frames[f]))
+        t_track += time.process_time() - c0
+        same &= out.labels.keys() == full.keys()
+        dmax = max([dmax] + [float(np.abs(out.labels[lb] - full[lb]).max()) for lb in full if lb in out.labels])
+        n_lab.append(len(out.labels))
+        e_full += [np.linalg.norm(x - truth(f, lb)) for lb, x in full.items()]
+        e_track += [np.linalg.norm(x - truth(f, lb)) for lb, x in out.labels.items()]
+    print(f"moving stream: {n} frames at 200 Hz, 10 bodies of 3 markers (up to "
+          f"{np.linalg.norm(np.diff(path, axis=0), axis=2).max():.1f} mm per frame), {np.mean(n_lab):.1f} / 30 labelled")
+    print(f"  unlabelled path every frame: {1e3 * t_full / n:.2f} ms CPU per 8-camera frame ({1000 * workers * n / (1e3 * t_full):.0f} frames/s on {workers} free cores)")
+    print(f"  MarkerTracker: {1e3 * t_track / n:.2f} ms CPU per frame ({1000 * workers * n / (1e3 * t_track):.0f} frames/s on {workers} free cores), "
+          f"{tracker.booted} of {n} frames through the unlabelled path")
+    print(f"  same labels as the unlabelled path in every frame: {same}; max |dX| {dmax:.2e} mm (views left out "
+          f"where blobs merge); against the true marker centres, RMS: unlabelled path {np.sqrt(np.mean(np.square(e_full))):.4f} mm "
+          f"({len(e_full)} points), tracker {np.sqrt(np.mean(np.square(e_track))):.4f} mm ({len(e_track)})")
+    if workers > 1:
+        _SHARED.update(stream=(cams, templates, path, frames))
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(workers) as pool:
+            pool.map(_stream_worker, [range(0, 2)] * workers, chunksize=1)          # warm-up
+            parts = [range(w * n // workers, (w + 1) * n // workers) for w in range(workers)]
+            t0 = time.perf_counter()
+            res = pool.map(_stream_worker, parts, chunksize=1)
+            wall = time.perf_counter() - t0
+        cpu = sum(c for c, _b in res)
+        print(f"  MarkerTracker in {workers} worker processes (cv2 single-threaded): {n / wall:.1f} frames/s wall, "
+              f"{workers * n / cpu:.1f} frames/s on {workers} free cores (CPU {1e3 * cpu / n:.2f} ms per frame), "
+              f"{sum(b for _c, b in res)} unlabelled frames; load average {os.getloadavg()[0]:.1f}")
+    cv2.setNumThreads(threads)
+
+
+def _stream_worker(frames_idx):
+    import cv2
+    cv2.setNumThreads(1)
+    from reconstruction.blobs import detect_blobs_many
+    from reconstruction.tracking import MarkerTracker
+    cams, templates, path, frames = _SHARED["stream"]
+    f0 = frames_idx[0]      # each part's priors: where the bodies are at its start
+    tr = MarkerTracker(cams, templates, {f"b{i}.{j}": path[f0][3 * i + j] for i in range(10) for j in range(3)})
+    c0 = time.process_time()
+    for f in frames_idx:
+        tr.frame([c.undistort_points(b.xy) for c, b in zip(cams, detect_blobs_many(frames[f]))])
+    return time.process_time() - c0, tr.booted
+
+
 def report(name, n, wall, cpu):
     tw, tc = sum(wall.values()), sum(cpu.values())
     print(f"{name}: {n / tw:7.1f} frames/s wall, {n / tc:7.1f} frames/s CPU "
@@ -211,6 +333,8 @@ def main(argv=None):
     ap.add_argument("--baseline", default=BASELINE_REV, help=f"git revision to compare with (default {BASELINE_REV})")
     ap.add_argument("--no-baseline", action="store_true", help="time the current package only")
     ap.add_argument("--workers", type=int, default=2, help="processes of the parallel run (default 2; 0: none)")
+    ap.add_argument("--stream", type=int, default=200, metavar="N",
+                    help="frames of the moving stream for MarkerTracker (default 200; 0: none)")
     a = ap.parse_args(argv)
     n = a.n
     cams = camera_ring()
@@ -263,6 +387,8 @@ def main(argv=None):
     floor_ratio(cams, frames, min(n, 10), pix)
     if a.workers > 1:
         parallel(a.workers, cams, frames, n, templates, priors)
+    if a.stream:
+        stream(a.stream, max(a.workers, 1))
     print(f"(sensor simulation, not part of the camera pipeline: {1e3 * t_sim:.1f} ms wall, "
           f"{1e3 * c_sim:.1f} ms CPU per 8-camera frame)")
 

@@ -6,7 +6,11 @@ import json
 import signal
 import sys
 
-from common.errors import MocapError, RenderInterrupted
+from common.blas import pin_blas_threads
+
+pin_blas_threads()      # before numpy loads (common.blas says why)
+
+from common.errors import MocapError, RenderInterrupted  # noqa: E402
 from rig.scene import load_scene
 
 

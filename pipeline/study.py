@@ -30,6 +30,7 @@ import zlib
 from dataclasses import asdict
 from pathlib import Path
 
+from common.blas import BLAS_THREADS
 from common.errors import UsageError
 from rig.scene import load_scene
 
@@ -130,23 +131,19 @@ def plan_batches(scene_path: str, samples: int | None, task_seconds: float) -> l
     return [b for b in out if b.captures]
 
 
-BLAS_THREADS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-
-
 def local_cluster(workers: int, **kw):
     """A LocalCluster of ``workers`` processes, one thread each: one render or
     analysis per core, and a killed worker process is restarted by its nanny.
 
-    Dask starts its workers with OMP/MKL/OPENBLAS_NUM_THREADS=1; the chain's
-    results depend on the BLAS thread count in their last bits (a matrix product
-    sums in another order), so the workers keep this process's settings
-    instead, and a draw equals `prs-mocap run` on the same machine bit for bit.
+    The chain's results depend on the BLAS thread count in their last bits (a
+    matrix product sums in another order). The workers get `prs-mocap`'s own
+    setting (common.blas: one thread unless this process's environment says
+    otherwise), so a draw equals `prs-mocap run` bit for bit.
     """
     import dask
     from distributed import LocalCluster
-    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
-           if k not in BLAS_THREADS}
-    env.update({k: os.environ[k] for k in BLAS_THREADS if k in os.environ})
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+    env.update({k: os.environ.get(k, "1") for k in BLAS_THREADS})
     with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", **kw)
 

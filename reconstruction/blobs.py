@@ -532,29 +532,54 @@ def _split_many(jobs, cfg: BlobConfig) -> list:
         seeds.append((cx, cy, nc, sx, sy, mx, my))
         covs.append(_cov2(cx - mx, cy - my))
     ev, evec = np.linalg.eigh(np.stack(covs))
-    out = []
-    for (x, y, w, core), (cx, cy, nc, sx, sy, mx, my), e, v in zip(jobs, seeds, ev.tolist(), evec.tolist()):
+    cent = np.empty((len(jobs), 4))
+    for i, ((cx, cy, nc, sx, sy, mx, my), e, v) in enumerate(zip(seeds, ev.tolist(), evec.tolist())):
         s = float(np.sqrt(max(e[1] - e[0], 1e-9)))
         e0, e1 = v[0][1], v[1][1]
-        cent = [mx - s * e0, my - s * e1, mx + s * e0, my + s * e1]
-        cxy = np.stack([cx, cy])
-        for _ in range(20):
-            a0x, a0y, a1x, a1y = cent
-            a = (cx - a1x) ** 2 + (cy - a1y) ** 2 < (cx - a0x) ** 2 + (cy - a0y) ** 2
-            n1 = int(np.count_nonzero(a))
-            n0 = nc - n1
-            s1x, s1y = cxy @ a
-            s1x, s1y = float(s1x), float(s1y)
-            new = list(cent)
-            if n0:
-                new[0], new[1] = (sx - s1x) / n0, (sy - s1y) / n0
-            if n1:
-                new[2], new[3] = s1x / n1, s1y / n1
-            if all(abs(u - c) <= 1e-9 + 1e-5 * abs(c) for u, c in zip(new, cent)):
-                break
-            cent = new
-        out.append(_halves(x, y, w, core, cent, cfg))
-    return out
+        cent[i] = (mx - s * e0, my - s * e1, mx + s * e0, my + s * e1)
+    cent = _two_means(seeds, cent)
+    return [_halves(x, y, w, core, c, cfg) for (x, y, w, core), c in zip(jobs, cent.tolist())]
+
+
+def _two_means(seeds, cent: np.ndarray) -> np.ndarray:
+    """The 2-means rounds of all jobs at once: (J, 4) centres (x0, y0, x1, y1)
+    from the seeds. A job stops at its first round whose centres move by
+    <= 1e-9 + 1e-5 |c| (keeping the centres it had), or after 20 rounds.
+
+    Element for element the operations of one job's own loop: the nearer-centre
+    test per pixel, and sums of integer pixel coordinates (exact in any order),
+    so the centres are the same bit for bit."""
+    J = len(seeds)
+    cx = np.concatenate([sd[0] for sd in seeds])
+    cy = np.concatenate([sd[1] for sd in seeds])
+    nc = np.array([sd[2] for sd in seeds], np.int64)
+    sx = np.array([sd[3] for sd in seeds])
+    sy = np.array([sd[4] for sd in seeds])
+    job = np.repeat(np.arange(J), nc)
+    active = np.arange(J)
+    pix = np.arange(cx.size)
+    for _ in range(20):
+        c = cent[active]
+        jb = np.repeat(np.arange(active.size), nc[active])
+        px, py = cx[pix], cy[pix]
+        a = (px - c[jb, 2]) ** 2 + (py - c[jb, 3]) ** 2 < (px - c[jb, 0]) ** 2 + (py - c[jb, 1]) ** 2
+        n1 = np.bincount(jb, a, active.size).astype(np.int64)
+        s1x = np.bincount(jb, np.where(a, px, 0.0), active.size)
+        s1y = np.bincount(jb, np.where(a, py, 0.0), active.size)
+        n0 = nc[active] - n1
+        new = c.copy()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            new[:, 0] = np.where(n0 > 0, (sx[active] - s1x) / n0, c[:, 0])
+            new[:, 1] = np.where(n0 > 0, (sy[active] - s1y) / n0, c[:, 1])
+            new[:, 2] = np.where(n1 > 0, s1x / n1, c[:, 2])
+            new[:, 3] = np.where(n1 > 0, s1y / n1, c[:, 3])
+        done = np.all(np.abs(new - c) <= 1e-9 + 1e-5 * np.abs(c), axis=1)
+        cent[active[~done]] = new[~done]
+        active = active[~done]
+        if active.size == 0:
+            break
+        pix = np.flatnonzero(np.isin(job, active))
+    return cent
 
 
 def _halves(x, y, w, core, cent, cfg: BlobConfig):

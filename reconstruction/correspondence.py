@@ -20,7 +20,7 @@ import numpy as np
 from .camera import Camera, CameraGroup
 from .triangulation import _geom, _solve3, _to_cam, refine_points
 
-__all__ = ["MatchConfig", "match_views"]
+__all__ = ["MatchConfig", "match_points", "match_views"]
 
 
 @dataclass
@@ -268,11 +268,14 @@ def _select(uniq, first, nv, scores: _Scores, n, ca, ia, cb, ib, cfg: MatchConfi
 
 def _refine_tracks(cl, pts, T, Xs, max_rms_px: float):
     """Final refinement with the rms gate: drop the worst view of a track while
-    its rms exceeds max_rms_px (tracks left with < 2 views are dropped)."""
+    its rms exceeds max_rms_px (tracks left with < 2 views are dropped).
+    Returns (tracks, their refined points (T, 3) mm)."""
     C = len(cl)
+    X = np.zeros((0, 3))
     for _ in range(C):
         uvt = _gather(pts, T)
         tri = refine_points(cl, uvt, X0=Xs, sigma=1.0, iterations=4)
+        X = tri.X
         bad = ~(tri.rms_px <= max_rms_px)
         if not np.any(bad):
             break
@@ -285,16 +288,28 @@ def _refine_tracks(cl, pts, T, Xs, max_rms_px: float):
                 T[ti] = -1
         keep = (T >= 0).sum(1) >= 2
         T, Xs = T[keep], tri.X[keep]
+        X = Xs
         if len(T) == 0:
             break
-    return T
+    return T, X
 
 
 def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
                 sigma_px: float = 0.05) -> tuple[np.ndarray, list[str]]:
+    """Find multi-view tracks among unlabelled ideal-pixel blobs: match_points
+    without the points. Returns (tracks (T, C) int, warnings)."""
+    tracks, _X, warnings = match_points(cams, pts, cfg, sigma_px)
+    return tracks, warnings
+
+
+def match_points(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
+                 sigma_px: float = 0.05) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Find multi-view tracks among unlabelled ideal-pixel blobs.
 
-    Returns (tracks (T, C) int, warnings). Steps: epipolar candidate pairs
+    Returns (tracks (T, C) int, their points (T, 3) world mm, warnings). The
+    points are the final refinement's (Gauss-Newton on the track's views, equal
+    weights): a start that a weighted refinement of the same views converges
+    from at once. Steps: epipolar candidate pairs
     (_epipolar_candidates), their 2-view points (_triangulate_pairs), the nearest
     blob within support_px in every other view (_support), one entry per
     distinct support set (_support_sets), greedy selection by (views desc, rms
@@ -311,10 +326,10 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
     for c, p in zip(cl, pts):
         if len(p) == 0:
             warnings.append(f"camera {c.name!r}: no blobs")
-    none = np.zeros((0, C), int)
+    none, nopts = np.zeros((0, C), int), np.zeros((0, 3))
     ca, ia, cb, ib = _epipolar_candidates(cl, pts, cfg.epipolar_px)
     if ca.size == 0:
-        return none, warnings
+        return none, nopts, warnings
     n = np.array([len(p) for p in pts])
     nmax = int(n.max())
     pad = np.full((C, nmax, 2), np.nan)
@@ -323,7 +338,7 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
     g = _geom(cl)
     X, Xc, good = _triangulate_pairs(g, pad, ca, ia, cb, ib, cfg)
     if good.size == 0:
-        return none, warnings
+        return none, nopts, warnings
     sup = _support(g, Xc[:, good], pad, cfg.support_px)
     gr = np.arange(good.size)
     sup[gr, ca[good]] = ia[good]
@@ -338,8 +353,9 @@ def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | No
     scores = _Scores(cl, uvs, X[good[first]])
     tracks, starts = _select(uniq, first, nv, scores, n, ca, ia, cb, ib, cfg)
     if not tracks:
-        return none, warnings
-    return _refine_tracks(cl, pts, np.array(tracks), scores.X[starts], cfg.max_rms_px), warnings
+        return none, nopts, warnings
+    T, X = _refine_tracks(cl, pts, np.array(tracks), scores.X[starts], cfg.max_rms_px)
+    return T, X, warnings
 
 
 def _gather(pts: list[np.ndarray], T: np.ndarray) -> np.ndarray:

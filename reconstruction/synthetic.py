@@ -10,7 +10,7 @@ import numpy as np
 
 from .camera import Camera
 
-__all__ = ["camera_ring", "render_markers", "random_markers"]
+__all__ = ["camera_ring", "render_markers", "random_markers", "moving_bodies"]
 
 
 def camera_ring(
@@ -46,6 +46,33 @@ def random_markers(rng: np.random.Generator, n: int, half_extent=(300.0, 300.0, 
         if all(np.linalg.norm(p - q) >= min_sep_mm for q in pts):
             pts.append(p)
     return np.array(pts)
+
+
+def moving_bodies(rng: np.random.Generator, X: np.ndarray, bodies: list[np.ndarray], n_frames: int,
+                  rate_hz: float = 200.0, amplitude_mm: float = 50.0, angle_deg: float = 20.0,
+                  freq_hz: float = 1.0) -> np.ndarray:
+    """Marker positions (n_frames, N, 3) mm of rigid bodies swaying about their
+    rest pose X (N,3): each body (indices into X) translates by amplitude_mm
+    along a random direction and turns by angle_deg about a random axis through
+    its centroid, both sinusoidally at freq_hz with random phases, sampled at
+    rate_hz. The defaults peak at ~0.3 m/s and ~2 m/s^2 for a marker 150 mm
+    from its body's centre: a hand-moved object."""
+    from common.geometry import rotvec_to_matrix
+    X = np.asarray(X, float)
+    t = np.arange(n_frames) / rate_hz
+    out = np.repeat(X[None], n_frames, axis=0)
+    for idx in bodies:
+        idx = np.asarray(idx)
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        ax = rng.normal(size=3)
+        ax /= np.linalg.norm(ax)
+        p1, p2 = rng.uniform(0, 2 * np.pi, 2)
+        c = X[idx].mean(0)
+        for f, tf in enumerate(t):
+            R = rotvec_to_matrix(ax * np.radians(angle_deg) * np.sin(2 * np.pi * freq_hz * tf + p1))
+            out[f, idx] = (X[idx] - c) @ R.T + c + d * amplitude_mm * np.sin(2 * np.pi * freq_hz * tf + p2)
+    return out
 
 
 def render_markers(
