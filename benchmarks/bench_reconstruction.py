@@ -285,7 +285,7 @@ def stream(n, workers):
     print(f"  unlabelled path every frame: {1e3 * t_full / n:.2f} ms CPU per 8-camera frame ({1000 * workers * n / (1e3 * t_full):.0f} frames/s on {workers} free cores)")
     print(f"  MarkerTracker: {1e3 * t_track / n:.2f} ms CPU per frame ({1000 * workers * n / (1e3 * t_track):.0f} frames/s on {workers} free cores), "
           f"{tracker.booted} of {n} frames through the unlabelled path")
-    print(f"  same labels as the unlabelled path in every frame: {same}; max |dX| {dmax:.2e} mm (views left out "
+    print(f"  same labels as the unlabelled path in every frame: {same}; max |dX| {dmax:.2e} mm (other views "
           f"where blobs merge); against the true marker centres, RMS: unlabelled path {np.sqrt(np.mean(np.square(e_full))):.4f} mm "
           f"({len(e_full)} points), tracker {np.sqrt(np.mean(np.square(e_track))):.4f} mm ({len(e_track)})")
     if workers > 1:

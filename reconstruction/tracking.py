@@ -134,16 +134,19 @@ class MarkerTracker:
             return None
         x, y = Xc[..., 0] / z, Xc[..., 1] / z
         proj = np.stack([g.fx * x + g.sk * y + g.cx, g.fy * y + g.cy], axis=-1)   # (C,L,2)
-        uv = np.full((C, L, 2), np.nan)
+        nmax = max(len(p) for p in pts)
+        if nmax == 0:
+            return None
+        pad = np.full((C, nmax, 2), 1e9)                      # padding: never near
         for c, p in enumerate(pts):
-            if len(p) == 0:
-                continue
-            d2 = ((proj[c][:, None, :] - p[None]) ** 2).sum(-1)     # (L,n_c)
-            k = d2.argmin(1)
-            # the nearest blob within the gate, when the prediction is that blob's nearest too
-            # (the unlabelled path takes the nearest blob to a track's projection)
-            one = (d2[np.arange(L), k] < cfg.gate_px ** 2) & (d2.argmin(0)[k] == np.arange(L))
-            uv[c, one] = p[k[one]]
+            pad[c, : len(p)] = p
+        d2 = ((proj[:, :, None, :] - pad[:, None]) ** 2).sum(-1)     # (C,L,nmax)
+        k = d2.argmin(2)                                             # (C,L)
+        cc, ll = np.indices((C, L))
+        # the nearest blob within the gate, when the prediction is that blob's nearest too
+        # (the unlabelled path takes the nearest blob to a track's projection)
+        one = (d2[cc, ll, k] < cfg.gate_px ** 2) & (d2.argmin(1)[cc, k] == ll)
+        uv = np.where(one[..., None], pad[cc, k], np.nan)
         tri = refine_points(self.cams, uv, X0=Xp, sigma=cfg.sigma_px, iterations=cfg.iterations)
         if np.any(tri.n_views < cfg.min_views) or not np.all(tri.rms_px <= cfg.max_rms_px):
             return None
