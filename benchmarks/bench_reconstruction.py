@@ -69,7 +69,9 @@ def load_baseline(rev: str, tmp: str):
     """Import reconstruction/ at git revision `rev` as package `reconstruction_baseline`."""
     pkg = os.path.join(tmp, "reconstruction_baseline")
     os.makedirs(pkg, exist_ok=True)
-    for m in MODULES:
+    names = subprocess.run(["git", "-C", ROOT, "ls-tree", "--name-only", rev, "reconstruction/"],
+                           check=True, capture_output=True, text=True).stdout.split()
+    for m in [os.path.basename(n)[:-3] for n in names if n.endswith(".py")]:     # the whole package at rev
         src = subprocess.run(["git", "-C", ROOT, "show", f"{rev}:reconstruction/{m}.py"],
                              check=True, capture_output=True, text=True).stdout
         with open(os.path.join(pkg, f"{m}.py"), "w") as fh:
