@@ -233,12 +233,8 @@ def stream(n, workers):
     tracker over `workers` forked processes, each on a contiguous part of the
     stream (a tracker needs consecutive frames; each part starts unlabelled)."""
     from reconstruction.blobs import detect_blobs_many
-    from reconstruction.correspondence import match_points
-    from reconstruction.labelling import label_points
     from reconstruction.synthetic import moving_bodies
-    from reconstruction.tracking import MarkerTracker
-    from reconstruction.triangulation import refine_points
-    from reconstruction.correspondence import _gather
+    from reconstruction.tracking import MarkerTracker, unlabelled_frame
     import cv2
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)     # both paths single-threaded; and a pool forked while cv2's threads run can deadlock
@@ -267,11 +263,7 @@ def stream(n, workers):
 
     for f in range(n):
         c0 = time.process_time()
-        pts = blobs(frames[f])
-        T, Xm, _ = match_points(cams, pts)
-        tri = refine_points(cams, _gather(pts, T), X0=Xm, sigma=0.03, iterations=4)
-        res = label_points(tri.X, templates, last)
-        full = {lb: tri.X[i] for lb, i in res.labels.items()}
+        full, _ = unlabelled_frame(cams, blobs(frames[f]), templates, last)
         t_full += time.process_time() - c0
         last.update(full)                       # the unlabelled path's priors: the last frame
         c0 = time.process_time()

@@ -35,7 +35,7 @@ from .correspondence import MatchConfig, _gather, match_points
 from .labelling import LabelConfig, label_points
 from .triangulation import _geom, _to_cam, refine_points
 
-__all__ = ["TrackConfig", "TrackedFrame", "MarkerTracker"]
+__all__ = ["TrackConfig", "TrackedFrame", "MarkerTracker", "unlabelled_frame"]
 
 
 @dataclass
@@ -69,6 +69,19 @@ class TrackedFrame:
     labels: dict
     tracked: bool
     warnings: list = field(default_factory=list)
+
+
+def unlabelled_frame(cams: list[Camera], pts: list[np.ndarray], templates, priors: Mapping[str, np.ndarray],
+                     match: MatchConfig | None = None, label: LabelConfig | None = None,
+                     sigma_px: float = 0.03, iterations: int = 4) -> tuple[dict, list[str]]:
+    """The unlabelled path on one frame: match_points, refine_points (sigma_px, from
+    the match's points) and label_points with priors. Returns ({label: (3,) mm}, warnings)."""
+    T, X0, warnings = match_points(cams, pts, match)
+    if not len(T):
+        return {}, warnings
+    tri = refine_points(cams, _gather(pts, T), X0=X0, sigma=sigma_px, iterations=iterations)
+    res = label_points(tri.X, templates, priors, label)
+    return {lb: tri.X[i] for lb, i in res.labels.items()}, warnings + res.warnings
 
 
 class MarkerTracker:
@@ -158,14 +171,8 @@ class MarkerTracker:
     def _boot(self, pts: list[np.ndarray]) -> TrackedFrame:
         """The unlabelled path; the stream's state restarts from its labels."""
         self.booted += 1
-        T, X0, warnings = match_points(self.cams, pts, self.match)
-        labels: dict = {}
-        if len(T):
-            tri = refine_points(self.cams, _gather(pts, T), X0=X0, sigma=self.cfg.sigma_px,
-                                iterations=self.cfg.iterations)
-            res = label_points(tri.X, self.templates, self.priors, self.label)
-            labels = {lb: tri.X[i] for lb, i in res.labels.items()}
-            warnings = warnings + res.warnings
+        labels, warnings = unlabelled_frame(self.cams, pts, self.templates, self.priors, self.match, self.label,
+                                            self.cfg.sigma_px, self.cfg.iterations)
         self.priors.update(labels)
         if all(lb in labels for lb in self.labels):
             X = np.array([labels[lb] for lb in self.labels])

@@ -12,12 +12,9 @@ import numpy as np
 import pytest
 
 from reconstruction.blobs import detect_blobs_many
-from reconstruction.correspondence import _gather, match_points
-from reconstruction.labelling import label_points
 from reconstruction.sensor import SensorModel, frame_rng
 from reconstruction.synthetic import camera_ring, moving_bodies, random_markers, render_markers
-from reconstruction.tracking import MarkerTracker, TrackConfig
-from reconstruction.triangulation import refine_points
+from reconstruction.tracking import MarkerTracker, TrackConfig, unlabelled_frame
 
 CAMS = camera_ring()
 NOISE_PX = 0.03
@@ -47,10 +44,7 @@ def projected(rng, X):
 
 
 def unlabelled(pts, templates, priors):
-    T, X0, _ = match_points(CAMS, pts)
-    tri = refine_points(CAMS, _gather(pts, T), X0=X0, sigma=NOISE_PX, iterations=4)
-    res = label_points(tri.X, templates, priors)
-    return {lb: tri.X[i] for lb, i in res.labels.items()}
+    return unlabelled_frame(CAMS, pts, templates, priors, sigma_px=NOISE_PX)[0]
 
 
 @pytest.mark.parametrize("seed", [3, 17])
@@ -163,10 +157,7 @@ def test_rendered_stream_tracks_through_the_blob_detector():
                   for c in CAMS]
         pts = [c.undistort_points(b.xy) for c, b in zip(CAMS, detect_blobs_many(images))]
         out = tr.frame(pts)
-        T, X0, _ = match_points(CAMS, pts)
-        tri = refine_points(CAMS, _gather(pts, T), X0=X0, sigma=0.03, iterations=4)
-        res = label_points(tri.X, templates, last)
-        ref = {lb: tri.X[i] for lb, i in res.labels.items()}
+        ref, _ = unlabelled_frame(CAMS, pts, templates, last)
         last.update(ref)
         assert sorted(out.labels) == sorted(ref), f"frame {f}"
         e_t += [np.linalg.norm(out.labels[lb] - path[f][i]) for i, lb in enumerate(labels) if lb in out.labels]
