@@ -1,7 +1,7 @@
 """Our triangulation side by side with aniposelib's CameraGroup.triangulate.
 
 Same 2D observations for both: the default scene's eight cameras
-(pipeline.jobs.nominal_camera for every camera of scenes/vandriel2009.toml),
+(prs_mocap.lab.jobs.nominal_camera for every camera of scenes/vandriel2009.toml),
 the scene's marker set at capture phase1.3 (24 markers), projected into every
 camera with Gaussian centroid noise (default 0.03 px, the per-frame centroid
 noise of the default sensor), for n_frames independent noise draws.
@@ -16,6 +16,7 @@ not counted (the first call, with compilation, is printed separately).
 
 Run: .venv/bin/python benchmarks/bench_aniposelib.py [--frames 200] [--noise 0.03] [--repeat 3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -71,15 +72,18 @@ def ensure_bench_venv(setup: bool) -> None:
         return
     if not setup:
         sys.exit(f"{BENCH_PY} missing: run without --no-setup, or make bench-venv")
-    print(f"creating {BENCH_VENV} (python3.11 -m venv; pip install {' '.join(REQUIREMENTS)}) ...", flush=True)
+    print(
+        f"creating {BENCH_VENV} (python3.11 -m venv; pip install {' '.join(REQUIREMENTS)}) ...",
+        flush=True,
+    )
     subprocess.run(["python3.11", "-m", "venv", BENCH_VENV], check=True)
     subprocess.run([BENCH_PY, "-m", "pip", "install", "-q", *REQUIREMENTS], check=True)
 
 
 def observations(n_frames: int, noise_px: float, seed: int = 0):
     """Cameras, truth points (F*N, 3) and noisy distorted pixels (C, F*N, 2)."""
-    from pipeline.jobs import Lab, nominal_camera
-    from rig.scene import load_scene
+    from prs_mocap.lab.jobs import Lab, nominal_camera
+    from prs_mocap.rig.scene import load_scene
 
     scene = load_scene(os.path.join(ROOT, "scenes", "vandriel2009.toml"))
     cams = [nominal_camera(spec, scene) for spec in scene.cameras.camera]
@@ -102,8 +106,12 @@ def rms3(X, Xt):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=200, help="noise draws of the marker set (default 200)")
-    ap.add_argument("--noise", type=float, default=0.03, help="centroid noise sigma, px (default 0.03)")
+    ap.add_argument(
+        "--frames", type=int, default=200, help="noise draws of the marker set (default 200)"
+    )
+    ap.add_argument(
+        "--noise", type=float, default=0.03, help="centroid noise sigma, px (default 0.03)"
+    )
     ap.add_argument("--repeat", type=int, default=3, help="timing repeats, best kept (default 3)")
     ap.add_argument("--no-setup", action="store_true", help="do not create .venv-bench")
     a = ap.parse_args(argv)
@@ -111,17 +119,24 @@ def main(argv=None):
 
     from scipy.spatial.transform import Rotation
 
-    from reconstruction.triangulation import refine_points, triangulate_dlt
+    from prs_mocap.reconstruction.triangulation import refine_points, triangulate_dlt
 
     cams, X, Xt, uv = observations(a.frames, a.noise)
     C, N = uv.shape[:2]
-    print(f"{C} cameras (vandriel2009 nominal), {len(X)} markers x {a.frames} noise draws = {N} points, "
-          f"noise {a.noise} px; seen in {np.isfinite(uv[..., 0]).sum(0).mean():.2f} views on average")
+    print(
+        f"{C} cameras (vandriel2009 nominal), {len(X)} markers x {a.frames} noise draws = {N} points, "
+        f"noise {a.noise} px; seen in {np.isfinite(uv[..., 0]).sum(0).mean():.2f} views on average"
+    )
 
     # ours: distorted -> ideal px, then DLT and Gauss-Newton (what reconstruction/ does)
     ours = {}
-    for name, fn in (("ours DLT", lambda ideal: triangulate_dlt(cams, ideal)),
-                     ("ours DLT+GN (refine_points)", lambda ideal: refine_points(cams, ideal, sigma=a.noise, iterations=4).X)):
+    for name, fn in (
+        ("ours DLT", lambda ideal: triangulate_dlt(cams, ideal)),
+        (
+            "ours DLT+GN (refine_points)",
+            lambda ideal: refine_points(cams, ideal, sigma=a.noise, iterations=4).X,
+        ),
+    ):
         fn(np.stack([c.undistort_points(u[:10]) for c, u in zip(cams, uv)]))  # warm-up
         best = np.inf
         for _ in range(a.repeat):
@@ -133,10 +148,17 @@ def main(argv=None):
 
     with tempfile.TemporaryDirectory(prefix="bench_anipose_") as tmp:
         fin, fout = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
-        np.savez(fin, names=np.array([c.name for c in cams]), size=np.array([[c.width, c.height] for c in cams]),
-                 K=np.stack([c.K for c in cams]), dist=np.stack([c.dist for c in cams]),
-                 rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in cams]),
-                 tvec=np.stack([c.t for c in cams]), uv=uv, repeat=a.repeat)
+        np.savez(
+            fin,
+            names=np.array([c.name for c in cams]),
+            size=np.array([[c.width, c.height] for c in cams]),
+            K=np.stack([c.K for c in cams]),
+            dist=np.stack([c.dist for c in cams]),
+            rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in cams]),
+            tvec=np.stack([c.t for c in cams]),
+            uv=uv,
+            repeat=a.repeat,
+        )
         script = os.path.join(tmp, "child.py")
         with open(script, "w") as fh:
             fh.write(CHILD)
@@ -146,22 +168,33 @@ def main(argv=None):
     theirs = {}
     for fast in (0, 1):
         if f"X_fast{fast}" in res:
-            theirs[f"aniposelib {res['version']} triangulate(fast={bool(fast)})"] = (res[f"X_fast{fast}"], float(res[f"t_fast{fast}"]))
-            print(f"aniposelib triangulate(fast={bool(fast)}) first call (jit compile + run): {1e3 * float(res[f't_first{fast}']):.0f} ms")
+            theirs[f"aniposelib {res['version']} triangulate(fast={bool(fast)})"] = (
+                res[f"X_fast{fast}"],
+                float(res[f"t_fast{fast}"]),
+            )
+            print(
+                f"aniposelib triangulate(fast={bool(fast)}) first call (jit compile + run): {1e3 * float(res[f't_first{fast}']):.0f} ms"
+            )
 
     rows = {**ours, **theirs}
     ref_name = "ours DLT+GN (refine_points)"
     ref_rms, _ = rms3(*(rows[ref_name][0], Xt))
     ref_t = rows[ref_name][1]
-    print(f"\n{'method':44s} {'3D RMS mm':>10s} {'max mm':>8s} {'time ms':>9s} {'us/point':>9s} {'RMS / ours':>10s} {'time / ours':>11s}")
+    print(
+        f"\n{'method':44s} {'3D RMS mm':>10s} {'max mm':>8s} {'time ms':>9s} {'us/point':>9s} {'RMS / ours':>10s} {'time / ours':>11s}"
+    )
     for name, (Xm, t) in rows.items():
         r, mx = rms3(Xm, Xt)
-        print(f"{name:44s} {r:10.4f} {mx:8.4f} {1e3 * t:9.2f} {1e6 * t / N:9.2f} {r / ref_rms:10.3f} {t / ref_t:11.1f}")
+        print(
+            f"{name:44s} {r:10.4f} {mx:8.4f} {1e3 * t:9.2f} {1e6 * t / N:9.2f} {r / ref_rms:10.3f} {t / ref_t:11.1f}"
+        )
     a_names = [k for k in theirs]
     if a_names:
         Xa = theirs[a_names[0]][0]
         d = np.nanmax(np.linalg.norm(Xa - rows["ours DLT"][0], axis=1))
-        print(f"\nmax |ours DLT - {a_names[0]}|: {d:.2e} mm (both linear DLT; GN moves to the ML point)")
+        print(
+            f"\nmax |ours DLT - {a_names[0]}|: {d:.2e} mm (both linear DLT; GN moves to the ML point)"
+        )
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ Paths timed per image: detect_blobs on the sensor's simulated pixels
 
 Run: .venv/bin/python benchmarks/bench_blobs_run.py RUN [--captures a,b,..] [--frames N] [--baseline REV]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,9 +27,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from bench_reconstruction import BASELINE_REV, load_baseline  # noqa: E402
-from reconstruction.blobs import BlobConfig, detect_blobs, detect_blobs_many  # noqa: E402
-from reconstruction.exr import read_render  # noqa: E402
-from reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
+from prs_mocap.reconstruction.blobs import BlobConfig, detect_blobs, detect_blobs_many  # noqa: E402
+from prs_mocap.reconstruction.exr import read_render  # noqa: E402
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
 
 FIELDS = ("x", "y", "area", "circularity", "peak", "flags", "valid", "flux")
 
@@ -56,32 +57,44 @@ def main(argv=None):
         fr = {}
         for c in cams:
             img = read_render(a.run, cap, c)
-            fr[c] = (sensor.simulate(img, frame_rng(0, cap, c), a.frames, floor=floor), sensor.simulated_pixels(img, floor))
+            fr[c] = (
+                sensor.simulate(img, frame_rng(0, cap, c), a.frames, floor=floor),
+                sensor.simulated_pixels(img, floor),
+            )
         for f in range(a.frames):
             for c in cams:
                 im, pix = fr[c][0][f], fr[c][1]
-                for key, fn in (("old candidates", lambda: old.detect_blobs(im, ocfg, candidates=pix)),
-                                ("new candidates", lambda: detect_blobs(im, cfg, candidates=pix)),
-                                ("old full", lambda: old.detect_blobs(im, ocfg)), ("new full", lambda: detect_blobs(im, cfg))):
+                for key, fn in (
+                    ("old candidates", lambda: old.detect_blobs(im, ocfg, candidates=pix)),
+                    ("new candidates", lambda: detect_blobs(im, cfg, candidates=pix)),
+                    ("old full", lambda: old.detect_blobs(im, ocfg)),
+                    ("new full", lambda: detect_blobs(im, cfg)),
+                ):
                     c0 = time.process_time()
                     r = fn()
                     t[key] += time.process_time() - c0
                     if key == "old candidates":
                         ref = r
                     elif key == "new candidates":
-                        bad += not (all(np.array_equal(getattr(ref, k), getattr(r, k)) for k in FIELDS)
-                                    and ref.rejected == r.rejected)
+                        bad += not (
+                            all(np.array_equal(getattr(ref, k), getattr(r, k)) for k in FIELDS)
+                            and ref.rejected == r.rejected
+                        )
                 n += 1
                 nb += len(ref)
             c0 = time.process_time()
             detect_blobs_many([fr[c][0][f] for c in cams], cfg)
             t["new many"] += time.process_time() - c0
-    print(f"{n} images of {a.run} ({a.captures}; {a.frames} sensor frames each), {nb / n:.1f} blobs per image; "
-          f"images whose blobs differ from {a.baseline}'s: {bad}; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"{n} images of {a.run} ({a.captures}; {a.frames} sensor frames each), {nb / n:.1f} blobs per image; "
+        f"images whose blobs differ from {a.baseline}'s: {bad}; load average {os.getloadavg()[0]:.1f}"
+    )
     for k, v in t.items():
         print(f"  {k:15s} {1e3 * v / n:.3f} ms CPU per image")
-    print(f"  new / old: candidates {t['new candidates'] / t['old candidates']:.2f}, full frame "
-          f"{t['new full'] / t['old full']:.2f}, detect_blobs_many / old full {t['new many'] / t['old full']:.2f}")
+    print(
+        f"  new / old: candidates {t['new candidates'] / t['old candidates']:.2f}, full frame "
+        f"{t['new full'] / t['old full']:.2f}, detect_blobs_many / old full {t['new many'] / t['old full']:.2f}"
+    )
 
 
 if __name__ == "__main__":

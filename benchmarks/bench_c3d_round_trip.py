@@ -25,6 +25,7 @@ RUN must have been made by `prs-mocap run` (results/trials/*.c3d, or
 reconstruction/frames/*.npz to export them from, and results/parameters_ml.json).
 NEW is emptied first.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,13 +37,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from calibration.ml import flatten_params, key_names  # noqa: E402
-from pipeline.evaluate import normalised_errors  # noqa: E402
-from pipeline.c3d_import import import_c3d  # noqa: E402
-from pipeline.exports import export_trials  # noqa: E402
-from common.io import read_json  # noqa: E402
-from pipeline.stage_kinematic_calibration import calibrate_run  # noqa: E402
-from reconstruction.trials import COMMON_SHAPES, TrialConfig  # noqa: E402
+from prs_mocap.calibration.ml import flatten_params, key_names  # noqa: E402
+from prs_mocap.reports.evaluation import normalised_errors  # noqa: E402
+from prs_mocap.formats.c3d_import import import_c3d  # noqa: E402
+from prs_mocap.formats.exports import export_trials  # noqa: E402
+from prs_mocap.common.io import read_json  # noqa: E402
+from prs_mocap.stages.calibrate import calibrate_run  # noqa: E402
+from prs_mocap.reconstruction.trials import COMMON_SHAPES, TrialConfig  # noqa: E402
 
 
 def markers_se(params: dict) -> dict:
@@ -59,14 +60,20 @@ def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
     d = flatten_params(new) - flatten_params(orig)
     se0 = flatten_params(markers_se(orig))
     se1 = flatten_params(markers_se(new))
-    return [(n, float(d[k]), float(se0[k]), float(se1[k] / se0[k])) for k, n in enumerate(names) if se0[k] > 0]
+    return [
+        (n, float(d[k]), float(se0[k]), float(se1[k] / se0[k]))
+        for k, n in enumerate(names)
+        if se0[k] > 0
+    ]
 
 
-def wishart_floor(run: Path, new: Path, k: int, frames: int, seed: int = 0) -> list[tuple[float, float]]:
+def wishart_floor(
+    run: Path, new: Path, k: int, frames: int, seed: int = 0
+) -> list[tuple[float, float]]:
     """[(max, RMS) of |diff|/SE over the first-order parameters] of k re-weightings (see the docstring)."""
     import json
 
-    from common.io import write_json
+    from prs_mocap.common.io import write_json
 
     rng = np.random.default_rng(seed)
     orig = read_json(run / "results" / "parameters_ml.json")
@@ -85,8 +92,13 @@ def wishart_floor(run: Path, new: Path, k: int, frames: int, seed: int = 0) -> l
                 m["cov"] = np.cov(Z.T).tolist()
             write_json(w / "reconstruction" / f"{cid}.json", rec)
         calibrate_run(w, "ml")
-        e = normalised_errors({**read_json(w / "results" / "parameters_ml.json"),
-                               "standard_errors": markers_se(orig)}, orig)
+        e = normalised_errors(
+            {
+                **read_json(w / "results" / "parameters_ml.json"),
+                "standard_errors": markers_se(orig),
+            },
+            orig,
+        )
         out.append((e["max_abs"], e["rms"]))
         shutil.rmtree(w)
     return out
@@ -99,8 +111,15 @@ def main() -> int:
     ap.add_argument("--cov-floor-mm", type=float, default=TrialConfig().cov_floor_mm)
     ap.add_argument("--common-ratio", type=float, default=TrialConfig().common_ratio)
     ap.add_argument("--common-shape", choices=COMMON_SHAPES, default=TrialConfig().common_shape)
-    ap.add_argument("--wishart", type=int, default=0, help="re-weightings of the image route's means (see above)")
-    ap.add_argument("--wishart-frames", type=int, help="frames of those scatters (default: the trials')")
+    ap.add_argument(
+        "--wishart",
+        type=int,
+        default=0,
+        help="re-weightings of the image route's means (see above)",
+    )
+    ap.add_argument(
+        "--wishart-frames", type=int, help="frames of those scatters (default: the trials')"
+    )
     a = ap.parse_args()
     run, new = a.run, a.out
     plan = read_json(run / "plan.json", "plan")
@@ -114,43 +133,66 @@ def main() -> int:
     # the new folder starts with only what a user has: the design and the plan
     shutil.copy(run / "design.toml", new / "design.toml")
     shutil.copy(run / "plan.json", new / "plan.json")
-    cfg = TrialConfig(cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, common_shape=a.common_shape)
+    cfg = TrialConfig(
+        cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, common_shape=a.common_shape
+    )
     import_c3d(new / "design.toml", new / "plan.json", [trials], new, cfg, log=lambda *_: None)
     calibrate_run(new, "ml")
-    orig, back = read_json(run / "results" / "parameters_ml.json"), read_json(new / "results" / "parameters_ml.json")
+    orig, back = (
+        read_json(run / "results" / "parameters_ml.json"),
+        read_json(new / "results" / "parameters_ml.json"),
+    )
     rows = compare(orig, back)
-    print(f"ML parameters, C3D round trip ({len(ids)} captures, common ratio {a.common_ratio}, "
-          f"common shape {a.common_shape}, "
-          f"cov floor {a.cov_floor_mm} mm) vs the image route:")
+    print(
+        f"ML parameters, C3D round trip ({len(ids)} captures, common ratio {a.common_ratio}, "
+        f"common shape {a.common_shape}, "
+        f"cov floor {a.cov_floor_mm} mm) vs the image route:"
+    )
     print(f"{'parameter':<12}{'diff':>12}{'SE':>12}{'|diff|/SE':>11}{'SE_c3d/SE':>11}")
     for n, dv, se, ratio in rows:
         print(f"{n:<12}{dv:12.2e}{se:12.2e}{abs(dv) / se:11.3f}{ratio:11.2f}")
     z = np.array([abs(dv) / se for _, dv, se, _ in rows])
     worst = rows[int(np.argmax(z))][0]
-    print(f"max |diff|/SE = {z.max():.3f} ({worst}), RMS {np.sqrt(np.mean(z ** 2)):.3f}, over {len(z)} parameters;"
-          f" target < 0.25")
+    print(
+        f"max |diff|/SE = {z.max():.3f} ({worst}), RMS {np.sqrt(np.mean(z**2)):.3f}, over {len(z)} parameters;"
+        f" target < 0.25"
+    )
     # the same over the first-order parameters of `evaluate`'s normalised errors (the Table-1 set)
     ne = normalised_errors(back, orig)
     ne_se = normalised_errors({**back, "standard_errors": markers_se(orig)}, orig)
-    print(f"first-order parameters ({ne_se['n']}): max |diff|/SE {ne_se['max_abs']:.3f} ({ne_se['worst']}), "
-          f"RMS {ne_se['rms']:.3f}  [with the C3D route's own SEs: max {ne['max_abs']:.3f}]")
+    print(
+        f"first-order parameters ({ne_se['n']}): max |diff|/SE {ne_se['max_abs']:.3f} ({ne_se['worst']}), "
+        f"RMS {ne_se['rms']:.3f}  [with the C3D route's own SEs: max {ne['max_abs']:.3f}]"
+    )
     if orig.get("standard_errors_markers"):
         hon = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
-        print(f"  over the image route's SEs with the cameras' uncertainty: max {hon['max_abs']:.3f} "
-              f"({hon['worst']}), RMS {hon['rms']:.3f}")
+        print(
+            f"  over the image route's SEs with the cameras' uncertainty: max {hon['max_abs']:.3f} "
+            f"({hon['worst']}), RMS {hon['rms']:.3f}"
+        )
     truth = run / "truth" / "parameters.json"
-    if truth.exists():       # evaluation only: how far each route is from the truth
+    if truth.exists():  # evaluation only: how far each route is from the truth
         t = read_json(truth)
         for name, p in (("image route", orig), ("C3D route", back)):
             e = normalised_errors(p, t)
-            print(f"{name}: (estimate - truth)/SE over {e['n']} first-order parameters: RMS {e['rms']:.2f}, "
-                  f"max {e['max_abs']:.2f} ({e['worst']})")
+            print(
+                f"{name}: (estimate - truth)/SE over {e['n']} first-order parameters: RMS {e['rms']:.2f}, "
+                f"max {e['max_abs']:.2f} ({e['worst']})"
+            )
     if a.wishart:
-        frames = a.wishart_frames or int(np.median([s["frames"] for s in
-                                                   read_json(new / "reconstruction" / "source.json")["captures"].values()]))
+        frames = a.wishart_frames or int(
+            np.median(
+                [
+                    s["frames"]
+                    for s in read_json(new / "reconstruction" / "source.json")["captures"].values()
+                ]
+            )
+        )
         for j, (mx, rms) in enumerate(wishart_floor(run, new, a.wishart, frames)):
-            print(f"image route's means, weights from {frames}-frame scatters of its own covariances #{j}: "
-                  f"first-order max |diff|/SE {mx:.3f}, RMS {rms:.3f}")
+            print(
+                f"image route's means, weights from {frames}-frame scatters of its own covariances #{j}: "
+                f"first-order max |diff|/SE {mx:.3f}, RMS {rms:.3f}"
+            )
     return 0 if z.max() < 0.25 else 1
 
 

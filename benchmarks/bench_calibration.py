@@ -14,6 +14,7 @@ fit starts from its own geometric estimates.  Usage:
 
     .venv/bin/python benchmarks/bench_calibration.py [--runs N] [--sigma MM] [--jobs J] [--json OUT]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,17 +31,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from calibration.api import gauge_q_offset  # noqa: E402
-from calibration.ml import calibrate_ml, cramer_rao, flatten_params, key_names  # noqa: E402
-from calibration.paper import calibrate_paper  # noqa: E402
-from calibration.plan import check_plan  # noqa: E402
-from calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
-from rig.as_built import as_built_geometry  # noqa: E402
-from rig.geometry import design_geometry  # noqa: E402
-from rig.markers import marker_set  # noqa: E402
-from rig.scene import load_scene  # noqa: E402
-from rig.schedules import manipulator_captures  # noqa: E402
-from rig.truth import truth_parameters  # noqa: E402
+from prs_mocap.calibration.api import gauge_q_offset  # noqa: E402
+from prs_mocap.calibration.ml import calibrate_ml, cramer_rao, flatten_params, key_names  # noqa: E402
+from prs_mocap.calibration.paper import calibrate_paper  # noqa: E402
+from prs_mocap.calibration.plan_checks import check_plan  # noqa: E402
+from prs_mocap.calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
+from prs_mocap.rig.as_built import as_built_geometry  # noqa: E402
+from prs_mocap.rig.geometry import design_geometry  # noqa: E402
+from prs_mocap.rig.markers import marker_set  # noqa: E402
+from prs_mocap.rig.scene import load_scene  # noqa: E402
+from prs_mocap.rig.schedules import manipulator_captures  # noqa: E402
+from prs_mocap.rig.truth import truth_parameters  # noqa: E402
 
 _STATE: dict = {}
 
@@ -50,19 +51,32 @@ def _init(scene_path: str, sigma: float) -> None:
     design = design_geometry(scene)
     geom = as_built_geometry(scene)
     caps = [c for c in manipulator_captures(scene, design) if c.kind != "validation"]
-    _STATE.update(scene=scene, design=design, geom=geom, caps=caps, sigma=sigma,
-                  exact=exact_marker_array(scene, geom, caps))
+    _STATE.update(
+        scene=scene,
+        design=design,
+        geom=geom,
+        caps=caps,
+        sigma=sigma,
+        exact=exact_marker_array(scene, geom, caps),
+    )
 
 
 def _run(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     s = _STATE
-    obs = simulate_observations(s["scene"], s["geom"], s["caps"], sigma=s["sigma"], rng=seed, exact=s["exact"])
+    obs = simulate_observations(
+        s["scene"], s["geom"], s["caps"], sigma=s["sigma"], rng=seed, exact=s["exact"]
+    )
     t0 = time.perf_counter()
     res = calibrate_ml(obs, s["caps"], s["design"])
     dt = time.perf_counter() - t0
     paper = calibrate_paper(obs, s["caps"])
     paper["q_offset"] = [np.nan] * 3
-    return flatten_params(res.params), flatten_params(res.params["standard_errors"]), flatten_params(paper), dt
+    return (
+        flatten_params(res.params),
+        flatten_params(res.params["standard_errors"]),
+        flatten_params(paper),
+        dt,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     design_origin = [l.rail_origin.tolist() for l in s["design"].legs]
     t = flatten_params(truth)
     t[-3:] = gauge_q_offset(truth, design_origin)
-    plan = check_plan(s["caps"], simulate_observations(s["scene"], s["geom"], s["caps"], exact=s["exact"]))
+    plan = check_plan(
+        s["caps"], simulate_observations(s["scene"], s["geom"], s["caps"], exact=s["exact"])
+    )
     ms = marker_set(s["scene"], s["geom"])
     crb = cramer_rao(s["design"], s["geom"], dict(zip(ms.labels, ms.local)), plan, a.sigma)
     # paper's method without noise: its bias on the as-built geometry
@@ -104,24 +120,32 @@ def main(argv: list[str] | None = None) -> int:
     fit_s = np.array([o[3] for o in out])
 
     err = est - t
-    bias, rms = err.mean(axis=0), np.sqrt((err ** 2).mean(axis=0))
-    mse = np.sqrt((se ** 2).mean(axis=0))
+    bias, rms = err.mean(axis=0), np.sqrt((err**2).mean(axis=0))
+    mse = np.sqrt((se**2).mean(axis=0))
     perr = pap - t
-    prms = np.sqrt((perr ** 2).mean(axis=0))
-    pmed = np.median(np.abs(perr), axis=0)         # the paper's errors have heavy tails
+    prms = np.sqrt((perr**2).mean(axis=0))
+    pmed = np.median(np.abs(perr), axis=0)  # the paper's errors have heavy tails
     names = key_names()
     rows = []
-    print(f"Monte Carlo: {a.runs} runs, sigma {a.sigma} mm, scene {a.scene}; {wall:.1f} s wall "
-          f"({a.jobs} jobs), ML fit {fit_s.mean():.2f} s mean")
-    print("units: mm for points/lengths/q_offset, deg for alpha/beta, unitless for unit-vector components")
-    hdr = (f"{'parameter':14s} {'truth':>12s} | {'ML bias':>10s} {'ML RMS':>10s} {'mean SE':>10s} {'CRB':>10s}"
-           f" {'RMS/SE':>7s} {'RMS/CRB':>7s} | {'paper bias0':>11s} {'paper RMS':>10s} {'RMS/CRB':>8s}")
+    print(
+        f"Monte Carlo: {a.runs} runs, sigma {a.sigma} mm, scene {a.scene}; {wall:.1f} s wall "
+        f"({a.jobs} jobs), ML fit {fit_s.mean():.2f} s mean"
+    )
+    print(
+        "units: mm for points/lengths/q_offset, deg for alpha/beta, unitless for unit-vector components"
+    )
+    hdr = (
+        f"{'parameter':14s} {'truth':>12s} | {'ML bias':>10s} {'ML RMS':>10s} {'mean SE':>10s} {'CRB':>10s}"
+        f" {'RMS/SE':>7s} {'RMS/CRB':>7s} | {'paper bias0':>11s} {'paper RMS':>10s} {'RMS/CRB':>8s}"
+    )
     print(hdr)
     print("-" * len(hdr))
     ratios_se, ratios_crb = [], []
     for k, nm in enumerate(names):
         unit = nm.startswith(("s_p", "s_r"))
-        first_order = crb[k] > 1e-9 and not (unit and abs(t[k]) > 0.999)   # |component| ~ 1: 2nd order
+        first_order = crb[k] > 1e-9 and not (
+            unit and abs(t[k]) > 0.999
+        )  # |component| ~ 1: 2nd order
         r_se = rms[k] / mse[k] if mse[k] > 1e-12 else np.nan
         r_crb = rms[k] / crb[k] if crb[k] > 1e-12 else np.nan
         p_crb = prms[k] / crb[k] if crb[k] > 1e-12 else np.nan
@@ -129,25 +153,49 @@ def main(argv: list[str] | None = None) -> int:
             ratios_se.append(r_se)
             ratios_crb.append(r_crb)
         flag = "" if first_order else "  (2nd order / exact)"
-        print(f"{nm:14s} {t[k]:12.5f} | {bias[k]:10.2e} {rms[k]:10.2e} {mse[k]:10.2e} {crb[k]:10.2e}"
-              f" {r_se:7.3f} {r_crb:7.3f} | {paper_bias0[k]:11.2e} {prms[k]:10.2e} {p_crb:8.2f} {pmed[k]:10.2e}{flag}")
-        rows.append(dict(parameter=nm, truth=t[k], ml_bias=bias[k], ml_rms=rms[k], ml_mean_se=mse[k], crb=crb[k],
-                         ml_rms_over_se=r_se, ml_rms_over_crb=r_crb, paper_bias_noise_free=paper_bias0[k],
-                         paper_rms=prms[k], paper_rms_over_crb=p_crb, paper_median_abs=pmed[k], first_order=bool(first_order)))
+        print(
+            f"{nm:14s} {t[k]:12.5f} | {bias[k]:10.2e} {rms[k]:10.2e} {mse[k]:10.2e} {crb[k]:10.2e}"
+            f" {r_se:7.3f} {r_crb:7.3f} | {paper_bias0[k]:11.2e} {prms[k]:10.2e} {p_crb:8.2f} {pmed[k]:10.2e}{flag}"
+        )
+        rows.append(
+            dict(
+                parameter=nm,
+                truth=t[k],
+                ml_bias=bias[k],
+                ml_rms=rms[k],
+                ml_mean_se=mse[k],
+                crb=crb[k],
+                ml_rms_over_se=r_se,
+                ml_rms_over_crb=r_crb,
+                paper_bias_noise_free=paper_bias0[k],
+                paper_rms=prms[k],
+                paper_rms_over_crb=p_crb,
+                paper_median_abs=pmed[k],
+                first_order=bool(first_order),
+            )
+        )
     rs, rc = np.array(ratios_se), np.array(ratios_crb)
     # a finite Monte Carlo RMS has relative standard error ~ 1/sqrt(2N)
-    print(f"\nML RMS/SE : median {np.median(rs):.3f}, range [{rs.min():.3f}, {rs.max():.3f}], "
-          f"{np.mean((rs > 1 / 1.2) & (rs < 1.2)) * 100:.0f}% within 1.2x")
-    print(f"ML RMS/CRB: median {np.median(rc):.3f}, range [{rc.min():.3f}, {rc.max():.3f}], "
-          f"{np.mean((rc > 1 / 1.2) & (rc < 1.2)) * 100:.0f}% within 1.2x "
-          f"(MC sampling spread of an RMS ~ +-{100 / np.sqrt(2 * a.runs):.0f}%)")
+    print(
+        f"\nML RMS/SE : median {np.median(rs):.3f}, range [{rs.min():.3f}, {rs.max():.3f}], "
+        f"{np.mean((rs > 1 / 1.2) & (rs < 1.2)) * 100:.0f}% within 1.2x"
+    )
+    print(
+        f"ML RMS/CRB: median {np.median(rc):.3f}, range [{rc.min():.3f}, {rc.max():.3f}], "
+        f"{np.mean((rc > 1 / 1.2) & (rc < 1.2)) * 100:.0f}% within 1.2x "
+        f"(MC sampling spread of an RMS ~ +-{100 / np.sqrt(2 * a.runs):.0f}%)"
+    )
     ok = [r for r in rows if r["first_order"]]
     p = np.array([r["paper_rms_over_crb"] for r in ok])
-    print(f"paper RMS/CRB: median {np.nanmedian(p):.2f}, max {np.nanmax(p):.2f}; "
-          f"paper noise-free bias: max |S| {np.abs(paper_bias0[27:36]).max():.3f} mm, "
-          f"max |l| {np.abs(paper_bias0[36:39]).max():.3f} mm, r_p {paper_bias0[39]:.4f} mm")
+    print(
+        f"paper RMS/CRB: median {np.nanmedian(p):.2f}, max {np.nanmax(p):.2f}; "
+        f"paper noise-free bias: max |S| {np.abs(paper_bias0[27:36]).max():.3f} mm, "
+        f"max |l| {np.abs(paper_bias0[36:39]).max():.3f} mm, r_p {paper_bias0[39]:.4f} mm"
+    )
     if a.json:
-        Path(a.json).write_text(json.dumps({"runs": a.runs, "sigma_mm": a.sigma, "rows": rows}, indent=1, default=float))
+        Path(a.json).write_text(
+            json.dumps({"runs": a.runs, "sigma_mm": a.sigma, "rows": rows}, indent=1, default=float)
+        )
     return 0
 
 

@@ -8,7 +8,7 @@ the image corners, depth 1.7-2.4 m) through one pinhole camera and cameras whose
 lens polynomials reproduce Brown lenses of the given corner distortions (px; + is
 pincushion, - barrel; principal point shifted 2.6, -2.0 px), all in one job, and
 prints per camera the isolated markers' centroid error against the exact lens
-projection (rig/lens.py): RMS and max over all, RMS beyond 80 % of the image
+projection (cameras/lens.py): RMS and max over all, RMS beyond 80 % of the image
 half-diagonal, and what a pinhole model would be off there (the lens' bend).
 Also the residual of the best OpenCV (k1, k2, k3) fit of each lens over the image.
 Target (issue 12): 0.015 px RMS, the corners included, in both runtimes.
@@ -23,12 +23,12 @@ import tempfile
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)            # a script: the repository root, for tests.helpers
+sys.path.insert(0, ROOT)  # a script: the repository root, for tests.helpers
 from tests import helpers as bh  # noqa: E402
 from tests.helpers import grid_job, run_job  # noqa: E402
 from tests.test_lens_render import F_PX, HALF_DIAG, PIXEL_MM, SHIFT, W, H  # noqa: E402
 
-from rig.lens import PolynomialLens, odd_polynomial, opencv_fit  # noqa: E402
+from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit  # noqa: E402
 
 
 def job_for(run_dir, corners, samples):
@@ -44,7 +44,9 @@ def job_for(run_dir, corners, samples):
         cam = copy.deepcopy(base)
         name = "corner%+g" % c
         poly = odd_polynomial(F_PX, c, HALF_DIAG, PIXEL_MM)
-        cam.update(name=name, shift_x=SHIFT[0], shift_y=SHIFT[1], lens={"polynomial": poly.tolist()})
+        cam.update(
+            name=name, shift_x=SHIFT[0], shift_y=SHIFT[1], lens={"polynomial": poly.tolist()}
+        )
         job["cameras"].append(cam)
         names.append(name)
     job["captures"][0]["cameras"] = names
@@ -73,8 +75,18 @@ def measure(run_dir, job, names):
             L = PolynomialLens(np.asarray(cam["lens"]["polynomial"]), cam["lens"]["pixel_mm"], *c)
             _, _, f = opencv_fit(L, W, H)
             fit = "%.4f / %.4f" % (f["rms_px"], f["max_px"])
-        rows.append((name, len(r), np.sqrt(np.mean(r ** 2)), r.max(), int(outer.sum()),
-                     np.sqrt(np.mean(r[outer] ** 2)), bend[outer].max(), fit))
+        rows.append(
+            (
+                name,
+                len(r),
+                np.sqrt(np.mean(r**2)),
+                r.max(),
+                int(outer.sum()),
+                np.sqrt(np.mean(r[outer] ** 2)),
+                bend[outer].max(),
+                fit,
+            )
+        )
     return rows
 
 
@@ -85,16 +97,29 @@ def main():
     ap.add_argument("--corner-px", default="4,-4,8,-8")
     a = ap.parse_args()
     corners = [float(x) for x in a.corner_px.split(",")]
-    for runtime in (["bpy", "blender"] if a.runtime == "both" else [a.runtime]):
+    for runtime in ["bpy", "blender"] if a.runtime == "both" else [a.runtime]:
         with tempfile.TemporaryDirectory() as d:
             job, names = job_for(os.path.join(d, "RUN"), corners, a.samples)
             run_job(runtime, job, d)
             rows = measure(os.path.join(d, "RUN"), job, names)
         print("\n%s, %d samples: centroid error vs exact projection (px)" % (runtime, a.samples))
-        print("%-12s %7s %8s %8s %7s %10s %10s  %s" % ("camera", "markers", "RMS", "max", ">80%", "RMS >80%",
-                                                      "bend >80%", "OpenCV fit RMS / max"))
+        print(
+            "%-12s %7s %8s %8s %7s %10s %10s  %s"
+            % (
+                "camera",
+                "markers",
+                "RMS",
+                "max",
+                ">80%",
+                "RMS >80%",
+                "bend >80%",
+                "OpenCV fit RMS / max",
+            )
+        )
         for n, k, rms, mx, no, rmso, bend, fit in rows:
-            print("%-12s %7d %8.4f %8.4f %7d %10.4f %10.2f  %s" % (n, k, rms, mx, no, rmso, bend, fit))
+            print(
+                "%-12s %7d %8.4f %8.4f %7d %10.4f %10.2f  %s" % (n, k, rms, mx, no, rmso, bend, fit)
+            )
 
 
 if __name__ == "__main__":

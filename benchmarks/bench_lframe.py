@@ -10,6 +10,7 @@ of permutations (P! / (P - 5)!) and the measured cost per permutation.
 
     PYTHONPATH=. python benchmarks/bench_lframe.py
 """
+
 from __future__ import annotations
 
 import math
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from cameracal.lframe import identify_markers  # noqa: E402
+from prs_mocap.cameras.calibration.lframe import identify_markers  # noqa: E402
 from tests.test_lframe_identification import KNOWN, by_permutations, scene  # noqa: E402
 
 STRAYS = [0, 2, 4, 6, 8, 10, 20, 40, 80, 120]
@@ -37,7 +38,9 @@ def best_of(fn, repeat: int) -> float:
 
 
 def main() -> None:
-    print(f"{'strays':>6} {'points':>6} {'permutations':>14} {'search ms':>10} {'permutations ms':>16} {'ratio':>9}  right")
+    print(
+        f"{'strays':>6} {'points':>6} {'permutations':>14} {'search ms':>10} {'permutations ms':>16} {'ratio':>9}  right"
+    )
     per_perm = None
     for ns in STRAYS:
         rng = np.random.default_rng(ns)
@@ -55,7 +58,9 @@ def main() -> None:
         else:
             t_old = n_perm * per_perm
             old_s = f"{1e3 * t_old:15.3g}~"
-        print(f"{ns:6d} {P:6d} {n_perm:14d} {1e3 * t_new:10.2f} {old_s} {t_old / t_new:9.3g}  {right}")
+        print(
+            f"{ns:6d} {P:6d} {n_perm:14d} {1e3 * t_new:10.2f} {old_s} {t_old / t_new:9.3g}  {right}"
+        )
     print("~: extrapolated from the measured cost per permutation")
 
 

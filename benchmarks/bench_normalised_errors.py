@@ -4,7 +4,7 @@ Each draw is a whole `prs-mocap run` of the scene with its seed replaced by
 seed + k (`prs-mocap study`, dask.distributed), so it renders another build,
 another camera system, another gluing and another sensor noise.  For every
 draw the ML fit's error / standard error of each first-order parameter
-(pipeline/evaluate.py normalised_errors) is collected; printed per parameter
+(reports/evaluation.py normalised_errors) is collected; printed per parameter
 group: the RMS of z over draws and parameters (1 for honest SEs; the issue's
 band is 0.7-1.4), the largest |z|, and the true-pose validation after
 calibration.
@@ -15,6 +15,7 @@ Default: tests/data/as_built_mini.toml (all of as_built's tolerances, a small
 plan), 3 draws, into runs/bench_normalised_errors (resumable: a rerun only
 does what is missing).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline.study import run_study  # noqa: E402
+from prs_mocap.studies.study import run_study  # noqa: E402
 
 GROUPS = ("s_p", "s_r", "A", "S", "l", "r_p")
 
@@ -59,21 +60,32 @@ def main() -> int:
         for name, v in ne["per_parameter"].items():
             z[group_of(name)].append(v)
         vt = ml.get("validation_truth", {}).get("calibrated", {})
-        per_draw.append((k, ne["rms"], ne["max_abs"], ne["worst"], vt.get("position_rms_mm"), vt.get("orientation_rms_deg")))
+        per_draw.append(
+            (
+                k,
+                ne["rms"],
+                ne["max_abs"],
+                ne["worst"],
+                vt.get("position_rms_mm"),
+                vt.get("orientation_rms_deg"),
+            )
+        )
     print(f"{a.scene}: {len(per_draw)} draws")
     print(f"{'draw':>4} {'z RMS':>7} {'max |z|':>8} {'worst':>10} {'pose mm':>8} {'pose deg':>9}")
     for k, r, m, w, p, o in per_draw:
-        print(f"{k:>4} {r:7.3f} {m:8.3f} {w:>10} {p if p is None else f'{p:8.4f}'} {o if o is None else f'{o:9.5f}'}")
+        print(
+            f"{k:>4} {r:7.3f} {m:8.3f} {w:>10} {p if p is None else f'{p:8.4f}'} {o if o is None else f'{o:9.5f}'}"
+        )
     print(f"{'group':>6} {'n':>4} {'z RMS':>7} {'max |z|':>8}")
     allz = []
     for g in GROUPS:
         v = np.asarray(z[g])
         allz += v.tolist()
         if v.size:
-            print(f"{g:>6} {v.size:4d} {np.sqrt(np.mean(v ** 2)):7.3f} {np.abs(v).max():8.3f}")
+            print(f"{g:>6} {v.size:4d} {np.sqrt(np.mean(v**2)):7.3f} {np.abs(v).max():8.3f}")
     v = np.asarray(allz)
     if v.size:
-        print(f"{'all':>6} {v.size:4d} {np.sqrt(np.mean(v ** 2)):7.3f} {np.abs(v).max():8.3f}")
+        print(f"{'all':>6} {v.size:4d} {np.sqrt(np.mean(v**2)):7.3f} {np.abs(v).max():8.3f}")
     return 0
 
 

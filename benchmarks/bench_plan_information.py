@@ -15,6 +15,7 @@ The default sigmas are the marker errors per coordinate measured through the
 rendered default scene: 0.0133 mm / sqrt(3) RMS 3D with the truth cameras
 (0.0077 per coordinate) and 0.0169 / sqrt(3) (0.0098) with the estimated ones.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,14 +28,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from calibration.ml import cramer_rao, key_names  # noqa: E402
-from calibration.plan import check_plan  # noqa: E402
-from calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
-from rig.as_built import as_built_geometry  # noqa: E402
-from rig.geometry import design_geometry  # noqa: E402
-from rig.markers import marker_set  # noqa: E402
-from rig.scene import Scene, load_scene  # noqa: E402
-from rig.schedules import manipulator_captures  # noqa: E402
+from prs_mocap.calibration.ml import cramer_rao, key_names  # noqa: E402
+from prs_mocap.calibration.plan_checks import check_plan  # noqa: E402
+from prs_mocap.calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
+from prs_mocap.rig.as_built import as_built_geometry  # noqa: E402
+from prs_mocap.rig.geometry import design_geometry  # noqa: E402
+from prs_mocap.rig.markers import marker_set  # noqa: E402
+from prs_mocap.rig.scene import Scene, load_scene  # noqa: E402
+from prs_mocap.rig.schedules import manipulator_captures  # noqa: E402
 
 TARGETS = {"A2,A3": 0.2, "l": 0.03, "s_p": 0.005, "s_r": 0.005, "S": 0.05, "A1": 0.05}
 
@@ -44,9 +45,13 @@ def bounds(scene: Scene, sigma: float) -> dict[str, float]:
     design = design_geometry(scene)
     geom = as_built_geometry(scene)
     caps = [c for c in manipulator_captures(scene, design) if c.kind != "validation"]
-    plan = check_plan(caps, simulate_observations(scene, geom, caps, exact=exact_marker_array(scene, geom, caps)))
+    plan = check_plan(
+        caps, simulate_observations(scene, geom, caps, exact=exact_marker_array(scene, geom, caps))
+    )
     ms = marker_set(scene, geom)
-    c = dict(zip(key_names(), cramer_rao(design, geom, dict(zip(ms.labels, ms.local)), plan, sigma)))
+    c = dict(
+        zip(key_names(), cramer_rao(design, geom, dict(zip(ms.labels, ms.local)), plan, sigma))
+    )
     rss = lambda key: float(np.sqrt(sum(c[f"{key}.{a}"] ** 2 for a in "xyz")))  # noqa: E731
     return {
         "A1": rss("A[0]"),
@@ -61,18 +66,38 @@ def bounds(scene: Scene, sigma: float) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scene", default="scenes/vandriel2009.toml")
-    ap.add_argument("--sigma", type=float, nargs="+", default=[0.0077, 0.0098],
-                    help="marker noise per coordinate, mm")
+    ap.add_argument(
+        "--sigma",
+        type=float,
+        nargs="+",
+        default=[0.0077, 0.0098],
+        help="marker noise per coordinate, mm",
+    )
     a = ap.parse_args(argv)
     base = load_scene(a.scene)
     sch, mk = base.schedule, base.markers
     variants = [
-        (f"scene plan ({sch.phase1_captures} + 3 x {sch.phase2_captures}), {mk.leg} leg markers", base),
-        ("10 + 3 x 10 captures", dc.replace(base, schedule=dc.replace(sch, phase1_captures=10, phase2_captures=10))),
-        ("20 + 3 x 20 captures", dc.replace(base, schedule=dc.replace(sch, phase1_captures=20, phase2_captures=20))),
+        (
+            f"scene plan ({sch.phase1_captures} + 3 x {sch.phase2_captures}), {mk.leg} leg markers",
+            base,
+        ),
+        (
+            "10 + 3 x 10 captures",
+            dc.replace(base, schedule=dc.replace(sch, phase1_captures=10, phase2_captures=10)),
+        ),
+        (
+            "20 + 3 x 20 captures",
+            dc.replace(base, schedule=dc.replace(sch, phase1_captures=20, phase2_captures=20)),
+        ),
         ("scene plan, 4 leg markers", dc.replace(base, markers=dc.replace(mk, leg=4))),
-        ("20 + 3 x 20 captures, 4 leg markers",
-         dc.replace(base, schedule=dc.replace(sch, phase1_captures=20, phase2_captures=20), markers=dc.replace(mk, leg=4))),
+        (
+            "20 + 3 x 20 captures, 4 leg markers",
+            dc.replace(
+                base,
+                schedule=dc.replace(sch, phase1_captures=20, phase2_captures=20),
+                markers=dc.replace(mk, leg=4),
+            ),
+        ),
     ]
     keys = list(TARGETS)
     print(f"Cramer-Rao bounds, scene {a.scene}; worst leg; mm for A, S, l; deg for s_p, s_r")

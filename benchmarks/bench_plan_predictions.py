@@ -2,7 +2,7 @@
 
 For each scene and plan (the scene's own plan and the planned scene written
 by `prs-mocap plan --targets default`), the predicted standard errors
-(calibration/experiment.py, from the camera and sensor model at the design)
+(planning/prediction.py, from the camera and sensor model at the design)
 are set against the errors the ML fit achieves:
 
 - marker level: the true (as-built) marker centres plus Gaussian noise drawn
@@ -16,7 +16,7 @@ are set against the errors the ML fit achieves:
 Per row: normalised RMS = sqrt(mean over the quantities (A_i, S_i, l_i, r_p,
 s_p,i, s_r,i, pose position and orientation) of (achieved / predicted)^2);
 an honest prediction gives 0.7-1.4.  The pose error is against the TRUE
-poses, in the spherical-joint frame (calibration.validation.joint_pose_errors),
+poses, in the spherical-joint frame (prs_mocap.calibration.validation.joint_pose_errors),
 over the prediction's grid of reachable poses.  Also the table of plans:
 captures, images, predicted SE per parameter group (worst of the group),
 achieved error.
@@ -36,6 +36,7 @@ Session 10 (view-bias term and hidden views in the planner), default scene seeds
 2009, 11, 12, 13 and the two planned scenes: planner 0.59-1.15 per run, 0.89 pooled
 over 108 errors; the ML's own 0.68-1.01.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,27 +51,43 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from calibration.api import calibrate, evaluate  # noqa: E402
-from calibration.experiment import DEFAULT_LIMITS, SE_FRACTION, Setup, expand_targets, predict  # noqa: E402
-from calibration.observations import from_arrays  # noqa: E402
-from calibration.precision import design_clearances, marker_covariances  # noqa: E402
-from calibration.validation import geometry_from_parameters, joint_pose_errors  # noqa: E402
-from rig.bodies import body_transforms  # noqa: E402
-from rig.as_built import as_built_geometry  # noqa: E402
-from rig.geometry import Geometry  # noqa: E402
-from pipeline.report_plan import quantity_errors  # noqa: E402
-from rig.kinematics import UnreachablePose, forward  # noqa: E402
-from rig.markers import marker_set  # noqa: E402
-from rig.scene import load_scene  # noqa: E402
-from rig.schedules import manipulator_captures  # noqa: E402
-from rig.truth import truth_parameters  # noqa: E402
+from prs_mocap.calibration.api import calibrate, evaluate  # noqa: E402
+from prs_mocap.planning.prediction import (
+    DEFAULT_LIMITS,
+    SE_FRACTION,
+    Setup,
+    expand_targets,
+    predict,
+)  # noqa: E402
+from prs_mocap.calibration.observations import from_arrays  # noqa: E402
+from prs_mocap.planning.marker_precision import design_clearances, marker_covariances  # noqa: E402
+from prs_mocap.calibration.validation import geometry_from_parameters, joint_pose_errors  # noqa: E402
+from prs_mocap.rig.bodies import body_transforms  # noqa: E402
+from prs_mocap.rig.as_built import as_built_geometry  # noqa: E402
+from prs_mocap.rig.geometry import Geometry  # noqa: E402
+from prs_mocap.reports.plan_section import quantity_errors  # noqa: E402
+from prs_mocap.rig.kinematics import UnreachablePose, forward  # noqa: E402
+from prs_mocap.rig.markers import marker_set  # noqa: E402
+from prs_mocap.rig.scene import load_scene  # noqa: E402
+from prs_mocap.rig.schedules import manipulator_captures  # noqa: E402
+from prs_mocap.rig.truth import truth_parameters  # noqa: E402
 
-GROUPS = {"A_1": ["A_1"], "A_2,3": ["A_2", "A_3"], "S": ["S_1", "S_2", "S_3"], "l": ["l_1", "l_2", "l_3"],
-          "r_p": ["r_p"], "s_p": ["s_p_1", "s_p_2", "s_p_3"], "s_r": ["s_r_1", "s_r_2", "s_r_3"],
-          "pose_pos": ["pose_position"], "pose_ori": ["pose_orientation"]}
+GROUPS = {
+    "A_1": ["A_1"],
+    "A_2,3": ["A_2", "A_3"],
+    "S": ["S_1", "S_2", "S_3"],
+    "l": ["l_1", "l_2", "l_3"],
+    "r_p": ["r_p"],
+    "s_p": ["s_p_1", "s_p_2", "s_p_3"],
+    "s_r": ["s_r_1", "s_r_2", "s_r_3"],
+    "pose_pos": ["pose_position"],
+    "pose_ori": ["pose_orientation"],
+}
 
 
-def achieved(params: dict, truth: dict, model_geom: Geometry, truth_geom: Geometry, grid: np.ndarray) -> dict:
+def achieved(
+    params: dict, truth: dict, model_geom: Geometry, truth_geom: Geometry, grid: np.ndarray
+) -> dict:
     """Achieved error per quantity (mm, deg): distances, |l|, |r_p|, angles, pose RMS over the grid."""
     out = quantity_errors(evaluate(params, truth))
     # the prediction's grid is reachable by the design; a build (and so its model) may
@@ -78,7 +95,7 @@ def achieved(params: dict, truth: dict, model_geom: Geometry, truth_geom: Geomet
     reach = []
     for q in np.asarray(grid, float):
         try:
-            forward(model_geom, q)             # inside the workspace and singularity limits
+            forward(model_geom, q)  # inside the workspace and singularity limits
             forward(truth_geom, q)
             reach.append(q)
         except UnreachablePose:
@@ -93,18 +110,26 @@ def achieved(params: dict, truth: dict, model_geom: Geometry, truth_geom: Geomet
 def ml_geometry(params: dict, design: Geometry) -> Geometry:
     """The calibrated model's geometry from a parameters_ml dict (its own gauge; kinematics are gauge-free)."""
     from dataclasses import replace
-    from rig.geometry import LegGeometry
+    from prs_mocap.rig.geometry import LegGeometry
+
     m = params["model"]
-    legs = tuple(LegGeometry(rail_origin=np.asarray(m["rail_origin"][i]), rail_dir=np.asarray(m["rail_dir"][i]),
-                             axis_dir=np.asarray(m["axis_dir"][i]), leg_length=float(m["leg_length"][i]),
-                             joint_platform=np.asarray(m["joint_platform"][i]),
-                             q_offset=float(params["q_offset"][i])) for i in range(3))
+    legs = tuple(
+        LegGeometry(
+            rail_origin=np.asarray(m["rail_origin"][i]),
+            rail_dir=np.asarray(m["rail_dir"][i]),
+            axis_dir=np.asarray(m["axis_dir"][i]),
+            leg_length=float(m["leg_length"][i]),
+            joint_platform=np.asarray(m["joint_platform"][i]),
+            q_offset=float(params["q_offset"][i]),
+        )
+        for i in range(3)
+    )
     return replace(design, legs=legs)
 
 
 def simulated_observations(scene, setup: Setup, geom: Geometry, caps, rng: np.random.Generator):
     """True marker centres of geom plus noise from the modelled covariance, with that covariance attached."""
-    ms = marker_set(scene, setup.design)            # glued where the design puts them (as rendered)
+    ms = marker_set(scene, setup.design)  # glued where the design puts them (as rendered)
     X = np.empty((len(caps), len(ms.labels), 3))
     N = np.empty_like(X)
     for k, c in enumerate(caps):
@@ -120,7 +145,7 @@ def simulated_observations(scene, setup: Setup, geom: Geometry, caps, rng: np.ra
     L = np.linalg.cholesky(cov)
     Xn = X + np.einsum("cmab,cmb->cma", L, rng.standard_normal(X.shape))
     obs = from_arrays([c.id for c in caps], list(ms.labels), Xn, cov)
-    for k, c in enumerate(caps):                     # markers fewer than two cameras see are not reconstructed
+    for k, c in enumerate(caps):  # markers fewer than two cameras see are not reconstructed
         for n in np.flatnonzero(~seen[k]):
             obs.markers[c.id].pop(ms.labels[n])
             obs.cov[c.id].pop(ms.labels[n])
@@ -143,8 +168,12 @@ def render_seeds(scene: Path, seeds: list[int], work: Path) -> list[Path]:
         sc = work / f"seed{k}.toml"
         sc.write_text(re.sub(r"^seed\s*=.*$", f"seed = {k}", text, count=1, flags=re.M))
         print(f"seed {k}: prs-mocap run {sc} --out {run}", flush=True)
-        subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(sc), "--out", str(run)], check=True,
-                       stdout=subprocess.DEVNULL, cwd=Path(__file__).resolve().parents[1])
+        subprocess.run(
+            [sys.executable, "-m", "prs_mocap.cli", "run", str(sc), "--out", str(run)],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            cwd=Path(__file__).resolve().parents[1],
+        )
     return runs
 
 
@@ -154,19 +183,33 @@ def _row(name, n_caps, n_img, pred, ach):
     for g, qs in GROUPS.items():
         p = max(pred[q] for q in qs)
         a = "-" if ach is None else f"{max(ach[q] for q in qs):.4f}"
-        cells.append(f"{p:.4f}{'*' if any(pred[q] > lim[q] * SE_FRACTION for q in qs) else ' '}/{a}")
+        cells.append(
+            f"{p:.4f}{'*' if any(pred[q] > lim[q] * SE_FRACTION for q in qs) else ' '}/{a}"
+        )
     return f"{name:34s} {n_caps:5d} {n_img:6d} " + " ".join(f"{c:>16s}" for c in cells)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenes", nargs="*", default=["scenes/vandriel2009.toml", "scenes/planned/vandriel2009_planned.toml",
-                                                    "scenes/as_built.toml", "scenes/planned/as_built_planned.toml"])
+    ap.add_argument(
+        "--scenes",
+        nargs="*",
+        default=[
+            "scenes/vandriel2009.toml",
+            "scenes/planned/vandriel2009_planned.toml",
+            "scenes/as_built.toml",
+            "scenes/planned/as_built_planned.toml",
+        ],
+    )
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--runs", nargs="*", default=[], help="finished image runs (RUN directories)")
     ap.add_argument("--json", help="write the figures here")
-    ap.add_argument("--render-seeds", nargs="+", metavar="SCENE SEED",
-                    help="run the chain on SCENE with each SEED into --work, and add those runs")
+    ap.add_argument(
+        "--render-seeds",
+        nargs="+",
+        metavar="SCENE SEED",
+        help="run the chain on SCENE with each SEED into --work, and add those runs",
+    )
     ap.add_argument("--work", type=Path, help="folder of the --render-seeds runs")
     a = ap.parse_args(argv)
     t0 = time.time()
@@ -174,7 +217,9 @@ def main(argv: list[str] | None = None) -> int:
         if a.work is None or len(a.render_seeds) < 2:
             ap.error("--render-seeds needs a scene, at least one seed, and --work")
         seeds = [int(v) for v in a.render_seeds[1:]]
-        a.runs = list(a.runs) + [str(p) for p in render_seeds(Path(a.render_seeds[0]), seeds, a.work)]
+        a.runs = list(a.runs) + [
+            str(p) for p in render_seeds(Path(a.render_seeds[0]), seeds, a.work)
+        ]
     table, norm_rows, dump = [], [], {}
     for path in a.scenes:
         sc = load_scene(path)
@@ -199,9 +244,17 @@ def main(argv: list[str] | None = None) -> int:
             ratios += [ach[q] / pred[q] for q in pred]
         nrms = float(np.sqrt(np.mean(np.square(ratios))))
         mean_ach = {q: float(np.sqrt(np.mean([x[q] ** 2 for x in ach_all]))) for q in pred}
-        table.append(_row(f"{Path(path).stem} (markers, {a.seeds} seeds)", len(cal), n_img, pred, mean_ach))
-        norm_rows.append((f"{Path(path).stem}: marker level, {a.seeds} noise seeds", nrms, len(ratios)))
-        dump[path] = {"predicted": pred, "achieved_rms_over_seeds": mean_ach, "normalised_rms": nrms}
+        table.append(
+            _row(f"{Path(path).stem} (markers, {a.seeds} seeds)", len(cal), n_img, pred, mean_ach)
+        )
+        norm_rows.append(
+            (f"{Path(path).stem}: marker level, {a.seeds} noise seeds", nrms, len(ratios))
+        )
+        dump[path] = {
+            "predicted": pred,
+            "achieved_rms_over_seeds": mean_ach,
+            "normalised_rms": nrms,
+        }
     pooled: list[float] = []
     own: list[tuple[str, float, int]] = []
     own_pooled: list[float] = []
@@ -220,37 +273,67 @@ def main(argv: list[str] | None = None) -> int:
         ratios = [ach[q] / pred[q] for q in pred]
         nrms = float(np.sqrt(np.mean(np.square(ratios))))
         n_img = (len(caps) + 1) * len(sc.cameras.camera)
-        table.append(_row(f"{run.name} (images)", sum(c.kind != "validation" for c in caps), n_img, pred, ach))
+        table.append(
+            _row(
+                f"{run.name} (images)", sum(c.kind != "validation" for c in caps), n_img, pred, ach
+            )
+        )
         norm_rows.append((f"{run.name}: through the images", nrms, len(ratios)))
         lim = expand_targets(DEFAULT_LIMITS)
-        dump[str(run)] = {"predicted": pred, "achieved": ach, "normalised_rms": nrms,
-                          "within_limit": {q: ach[q] <= lim[q] for q in pred}}
+        dump[str(run)] = {
+            "predicted": pred,
+            "achieved": ach,
+            "normalised_rms": nrms,
+            "within_limit": {q: ach[q] <= lim[q] for q in pred},
+        }
         pooled += ratios
         ev = json.loads((run / "results" / "evaluation.json").read_text())["calibration"]["ml"]
         ne = ev.get("normalised_error")
         if ne:
-            own.append((f"{run.name}: the ML's own SEs (worst {ne['worst']} {ne['max_abs']:.2f})", ne["rms"], ne["n"]))
+            own.append(
+                (
+                    f"{run.name}: the ML's own SEs (worst {ne['worst']} {ne['max_abs']:.2f})",
+                    ne["rms"],
+                    ne["n"],
+                )
+            )
             own_pooled += [float(v) for v in ne["per_parameter"].values()]
             dump[str(run)]["ml_normalised_rms"] = ne["rms"]
-    print("Plans: predicted SE / achieved error, worst of each group (mm; deg for s_p, s_r, pose_ori); "
-          "* predicted SE above a third of the limit")
+    print(
+        "Plans: predicted SE / achieved error, worst of each group (mm; deg for s_p, s_r, pose_ori); "
+        "* predicted SE above a third of the limit"
+    )
     hdr = f"{'plan':34s} {'caps':>5s} {'images':>6s} " + " ".join(f"{g:>16s}" for g in GROUPS)
     print(hdr)
     print("-" * len(hdr))
     lim = expand_targets(DEFAULT_LIMITS)
-    print(f"{'limit (issue 14)':34s} {'':5s} {'':6s} " + " ".join(f"{max(lim[q] for q in qs):>16.4f}" for qs in GROUPS.values()))
+    print(
+        f"{'limit (issue 14)':34s} {'':5s} {'':6s} "
+        + " ".join(f"{max(lim[q] for q in qs):>16.4f}" for qs in GROUPS.values())
+    )
     for r in table:
         print(r)
     print("\nNormalised RMS of achieved / predicted (honest: 0.7-1.4)")
     if len(a.runs) > 1:
-        norm_rows.append((f"{len(a.runs)} image runs pooled", float(np.sqrt(np.mean(np.square(pooled)))), len(pooled)))
+        norm_rows.append(
+            (
+                f"{len(a.runs)} image runs pooled",
+                float(np.sqrt(np.mean(np.square(pooled)))),
+                len(pooled),
+            )
+        )
     for name, v, n in norm_rows:
         print(f"  {name:60s} {v:.3f}  ({n} errors)")
     if own:
         print("\nThe ML's own standard errors against the truth (honest: 0.7-1.4)")
         if len(own) > 1:
-            own.append((f"{len(own)} image runs pooled", float(np.sqrt(np.mean(np.square(own_pooled)))),
-                        len(own_pooled)))
+            own.append(
+                (
+                    f"{len(own)} image runs pooled",
+                    float(np.sqrt(np.mean(np.square(own_pooled)))),
+                    len(own_pooled),
+                )
+            )
         for name, v, n in own:
             print(f"  {name:60s} {v:.3f}  ({n} errors)")
     print(f"({time.time() - t0:.0f} s)")

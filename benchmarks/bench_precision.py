@@ -18,6 +18,7 @@ mm); the paper quotes +-0.2 mm (a half-range) for its eight-camera Vicon.
 
 Run: .venv/bin/python benchmarks/bench_precision.py [--run RUN ...] [--capture phase1.3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,21 +32,23 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from pipeline.jobs import Lab, nominal_camera  # noqa: E402
-from pipeline.stage_reconstruct import camera_file, make_masks, sensor_and_blobs  # noqa: E402
-from reconstruction.camera import load_cameras  # noqa: E402
-from reconstruction.capture import reconstruct_capture  # noqa: E402
-from reconstruction.synthetic import render_markers  # noqa: E402
-from rig.bodies import body_transforms  # noqa: E402
-from rig.kinematics import forward  # noqa: E402
-from rig.scene import load_scene  # noqa: E402
+from prs_mocap.lab.jobs import Lab, nominal_camera  # noqa: E402
+from prs_mocap.stages.reconstruct import camera_file, make_masks, sensor_and_blobs  # noqa: E402
+from prs_mocap.cameras.model import load_cameras  # noqa: E402
+from prs_mocap.reconstruction.capture import reconstruct_capture  # noqa: E402
+from prs_mocap.reconstruction.synthetic import render_markers  # noqa: E402
+from prs_mocap.rig.bodies import body_transforms  # noqa: E402
+from prs_mocap.rig.kinematics import forward  # noqa: E402
+from prs_mocap.rig.scene import load_scene  # noqa: E402
 
 SCENES = ("scenes/vandriel2009.toml", "scenes/cartesian3.toml")
 
 
 def _inputs(scene, lab, cap):
     d = lab.design
-    nominal = d.markers.world(body_transforms(d.geometry, cap.q, forward(d.geometry, cap.q, check=False)))
+    nominal = d.markers.world(
+        body_transforms(d.geometry, cap.q, forward(d.geometry, cap.q, check=False))
+    )
     return d.templates(), dict(zip(d.markers.labels, nominal))
 
 
@@ -59,13 +62,22 @@ def synthetic(scene_path: str, capture: str):
     images = {c.name: render_markers(c, X, radius_mm=radius) for c in cams}
     sensor, blob_cfg = sensor_and_blobs(scene)
     templates, priors = _inputs(scene, lab, cap)
-    res = reconstruct_capture(images, cams, sensor, blob_cfg, None, templates, priors, seed=scene.seed, capture=cap.id)
+    res = reconstruct_capture(
+        images, cams, sensor, blob_cfg, None, templates, priors, seed=scene.seed, capture=cap.id
+    )
     truth = dict(zip(lab.markers.labels, X))
-    return scene.name if hasattr(scene, "name") else Path(scene_path).stem, len(cams), res, truth, len(X)
+    return (
+        scene.name if hasattr(scene, "name") else Path(scene_path).stem,
+        len(cams),
+        res,
+        truth,
+        len(X),
+    )
 
 
 def rendered(run: str, capture: str):
-    from reconstruction.exr import ExrError, read_render
+    from prs_mocap.reconstruction.exr import ExrError, read_render
+
     run = Path(run)
     scene = load_scene(run / "scene.toml")
     lab = Lab.from_scene(scene)
@@ -80,7 +92,9 @@ def rendered(run: str, capture: str):
         except ExrError as e:
             print(f"  warning: {e}")
     templates, priors = _inputs(scene, lab, cap)
-    res = reconstruct_capture(images, cams, sensor, blob_cfg, masks, templates, priors, seed=scene.seed, capture=cap.id)
+    res = reconstruct_capture(
+        images, cams, sensor, blob_cfg, masks, templates, priors, seed=scene.seed, capture=cap.id
+    )
     X = lab.markers.world(lab.transforms(cap))
     return f"{run} (renders)", len(cams), res, dict(zip(lab.markers.labels, X)), len(X)
 
@@ -101,26 +115,39 @@ def table(name, n_cams, res, truth, n_markers, per_marker=False):
     half = np.array([np.nanmax(np.abs(v - np.nanmean(v, axis=0)), axis=0) for v in rows.values()])
     err = np.array([np.linalg.norm(np.nanmean(v, axis=0) - truth[lb]) for lb, v in rows.items()])
     nv = np.array([idx[lb]["n_views"] for lb in rows])
-    print(f"\n{name}: {n_cams} cameras, {len(rows)}/{n_markers} markers labelled, {res.frames} frames, "
-          f"views per marker {nv.min()}-{nv.max()} (median {np.median(nv):.0f})")
+    print(
+        f"\n{name}: {n_cams} cameras, {len(rows)}/{n_markers} markers labelled, {res.frames} frames, "
+        f"views per marker {nv.min()}-{nv.max()} (median {np.median(nv):.0f})"
+    )
     print(f"  {'':22s} {'x':>7s} {'y':>7s} {'z':>7s}   (mm)")
     print(f"  {'std, mean of markers':22s} " + " ".join(f"{v:7.3f}" for v in std.mean(0)))
     print(f"  {'std, worst marker':22s} " + " ".join(f"{v:7.3f}" for v in std.max(0)))
     print(f"  {'range, mean (max-min)':22s} " + " ".join(f"{v:7.3f}" for v in ptp.mean(0)))
     print(f"  {'range, worst (max-min)':22s} " + " ".join(f"{v:7.3f}" for v in ptp.max(0)))
     print(f"  {'max |dev| from mean':22s} " + " ".join(f"{v:7.3f}" for v in half.max(0)))
-    print(f"  120-frame mean vs truth: RMS {np.sqrt(np.mean(err**2)):.3f} mm, max {err.max():.3f} mm; "
-          f"markers with max |dev| <= 0.2 mm on every axis: {(half.max(1) <= 0.2).sum()}/{len(rows)}")
+    print(
+        f"  120-frame mean vs truth: RMS {np.sqrt(np.mean(err**2)):.3f} mm, max {err.max():.3f} mm; "
+        f"markers with max |dev| <= 0.2 mm on every axis: {(half.max(1) <= 0.2).sum()}/{len(rows)}"
+    )
     if per_marker:
-        print(f"  {'marker':14s} {'views':>5s} {'std x':>7s} {'std y':>7s} {'std z':>7s} {'rng x':>7s} {'rng y':>7s} {'rng z':>7s}")
+        print(
+            f"  {'marker':14s} {'views':>5s} {'std x':>7s} {'std y':>7s} {'std z':>7s} {'rng x':>7s} {'rng y':>7s} {'rng z':>7s}"
+        )
         for (lb, _), s, r, v in zip(rows.items(), std, ptp, nv):
-            print(f"  {lb:14s} {v:5d} " + " ".join(f"{x:7.3f}" for x in s) + " " + " ".join(f"{x:7.3f}" for x in r))
+            print(
+                f"  {lb:14s} {v:5d} "
+                + " ".join(f"{x:7.3f}" for x in s)
+                + " "
+                + " ".join(f"{x:7.3f}" for x in r)
+            )
     return std, ptp, half
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--run", action="append", default=[], help="a rendered run directory (repeatable)")
+    ap.add_argument(
+        "--run", action="append", default=[], help="a rendered run directory (repeatable)"
+    )
     ap.add_argument("--capture", default="phase1.3")
     ap.add_argument("--per-marker", action="store_true", help="print every marker")
     ap.add_argument("--no-synthetic", action="store_true")

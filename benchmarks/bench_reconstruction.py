@@ -26,7 +26,7 @@ In the same run:
   per worker excluded) and over the workers' CPU time (the rate on free cores);
 - a moving stream (--stream N frames of 10 compact 3-marker bodies swaying at
   200 Hz, rendered and sensed frame by frame): the unlabelled path on every
-  frame against reconstruction.tracking.MarkerTracker, the same blobs for both,
+  frame against prs_mocap.reconstruction.tracking.MarkerTracker, the same blobs for both,
   their labels compared frame by frame and both against the true centres; then
   the tracker in --workers processes, each on a contiguous part of the stream.
 
@@ -36,6 +36,7 @@ thread per process, as `prs-mocap` runs (common/blas.py).
 
 Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline] [--workers K] [--stream N]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,16 +52,16 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from common.blas import pin_blas_threads  # noqa: E402
+from prs_mocap.common.blas import pin_blas_threads  # noqa: E402
 
-pin_blas_threads()      # as `prs-mocap` does: one BLAS thread per process, before numpy loads
+pin_blas_threads()  # as `prs-mocap` does: one BLAS thread per process, before numpy loads
 
 import numpy as np  # noqa: E402
 
-from reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
-from reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
+from prs_mocap.reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
 
-BASELINE_REV = "d6550b7"   # main before issue 17's second pass (0ad6812: before the first, 0a07ac8: before the vectorisation)
+BASELINE_REV = "d6550b7"  # main before issue 17's second pass (0ad6812: before the first, 0a07ac8: before the vectorisation)
 STAGES = ("blobs", "undistort", "correspondence", "triangulation", "labelling", "loop")
 MODULES = ("__init__", "camera", "blobs", "masks", "triangulation", "correspondence", "labelling")
 
@@ -69,15 +70,28 @@ def load_baseline(rev: str, tmp: str):
     """Import reconstruction/ at git revision `rev` as package `reconstruction_baseline`."""
     pkg = os.path.join(tmp, "reconstruction_baseline")
     os.makedirs(pkg, exist_ok=True)
-    names = subprocess.run(["git", "-C", ROOT, "ls-tree", "--name-only", rev, "reconstruction/"],
-                           check=True, capture_output=True, text=True).stdout.split()
-    for m in [os.path.basename(n)[:-3] for n in names if n.endswith(".py")]:     # the whole package at rev
-        src = subprocess.run(["git", "-C", ROOT, "show", f"{rev}:reconstruction/{m}.py"],
-                             check=True, capture_output=True, text=True).stdout
+    names = subprocess.run(
+        ["git", "-C", ROOT, "ls-tree", "--name-only", rev, "reconstruction/"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    for m in [
+        os.path.basename(n)[:-3] for n in names if n.endswith(".py")
+    ]:  # the whole package at rev
+        src = subprocess.run(
+            ["git", "-C", ROOT, "show", f"{rev}:reconstruction/{m}.py"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
         with open(os.path.join(pkg, f"{m}.py"), "w") as fh:
             fh.write(src)
-    spec = importlib.util.spec_from_file_location("reconstruction_baseline", os.path.join(pkg, "__init__.py"),
-                                                  submodule_search_locations=[pkg])
+    spec = importlib.util.spec_from_file_location(
+        "reconstruction_baseline",
+        os.path.join(pkg, "__init__.py"),
+        submodule_search_locations=[pkg],
+    )
     mod = importlib.util.module_from_spec(spec)
     sys.modules["reconstruction_baseline"] = mod
     spec.loader.exec_module(mod)
@@ -112,7 +126,7 @@ def run_frame(mods, cams, images, templates, priors, wall, cpu):
     t, c = tick("blobs", t, c)
     pts = [cam.undistort_points(b.xy) for cam, b in zip(cams, bl)]
     t, c = tick("undistort", t, c)
-    if match_points is not None:      # the match's own refined points start the weighted refinement
+    if match_points is not None:  # the match's own refined points start the weighted refinement
         T, X0, _ = match_points(cams, pts)
     else:
         (T, _), X0 = match(cams, pts), None
@@ -148,7 +162,8 @@ def floor_ratio(cams, frames, n, pix):
     """Per image ms of the OpenCV floor and of detect_blobs (full frame, and on
     the simulated pixels), single-threaded, interleaved on the same frames."""
     import cv2
-    from reconstruction.blobs import BlobConfig, detect_blobs
+    from prs_mocap.reconstruction.blobs import BlobConfig, detect_blobs
+
     thr = BlobConfig().threshold
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -157,7 +172,8 @@ def floor_ratio(cams, frames, n, pix):
         _, b = cv2.threshold(im, thr, 255, cv2.THRESH_BINARY)
         return cv2.connectedComponentsWithStats(b.astype(np.uint8), connectivity=8)
 
-    from reconstruction.blobs import detect_blobs_many
+    from prs_mocap.reconstruction.blobs import detect_blobs_many
+
     fns = {"floor": floor, "detect": detect_blobs}
     t = dict.fromkeys(list(fns) + ["detect (candidates)", "many"], 0.0)
     for f in range(n):
@@ -176,27 +192,41 @@ def floor_ratio(cams, frames, n, pix):
     cv2.setNumThreads(threads)
     m = n * len(cams)
     r = {k: t[k] / t["floor"] for k in t}
-    print(f"blob detection per 659x493 image, single-threaded CPU: OpenCV floor (threshold + "
-          f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms; detect_blobs {1e3 * t['detect'] / m:.3f} ms "
-          f"({r['detect']:.2f}x the floor); detect_blobs_many on the 8 images of a frame {1e3 * t['many'] / m:.3f} ms "
-          f"per image ({r['many']:.2f}x); detect_blobs on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
-          f"({r['detect (candidates)']:.2f}x)")
+    print(
+        f"blob detection per 659x493 image, single-threaded CPU: OpenCV floor (threshold + "
+        f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms; detect_blobs {1e3 * t['detect'] / m:.3f} ms "
+        f"({r['detect']:.2f}x the floor); detect_blobs_many on the 8 images of a frame {1e3 * t['many'] / m:.3f} ms "
+        f"per image ({r['many']:.2f}x); detect_blobs on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
+        f"({r['detect (candidates)']:.2f}x)"
+    )
 
 
-_SHARED: dict = {}    # the frames etc. of the parallel run, inherited by the forked workers
+_SHARED: dict = {}  # the frames etc. of the parallel run, inherited by the forked workers
 
 
 def _worker_frames(idx):
     import cv2
-    cv2.setNumThreads(1)          # one core per worker: no cv2 thread pool competing with the other worker
+
+    cv2.setNumThreads(1)  # one core per worker: no cv2 thread pool competing with the other worker
     x = _SHARED
     c0 = time.process_time()
     out = []
     wall = dict.fromkeys(STAGES, 0.0)
     cpu = dict.fromkeys(STAGES, 0.0)
     for f in idx:
-        out.append(len(run_frame(x["mods"], x["cams"], [x["frames"][c.name][f] for c in x["cams"]],
-                                 x["templates"], x["priors"], wall, cpu)))
+        out.append(
+            len(
+                run_frame(
+                    x["mods"],
+                    x["cams"],
+                    [x["frames"][c.name][f] for c in x["cams"]],
+                    x["templates"],
+                    x["priors"],
+                    wall,
+                    cpu,
+                )
+            )
+        )
     return out, time.process_time() - c0
 
 
@@ -205,14 +235,18 @@ def parallel(workers, cams, frames, n, templates, priors):
     _SHARED.update(mods=current(), cams=cams, frames=frames, templates=templates, priors=priors)
     ctx = multiprocessing.get_context("fork")
     with ctx.Pool(workers) as pool:
-        pool.map(_worker_frames, [[0]] * workers, chunksize=1)          # warm-up: imports, caches
+        pool.map(_worker_frames, [[0]] * workers, chunksize=1)  # warm-up: imports, caches
         t0 = time.perf_counter()
-        res = pool.map(_worker_frames, [list(range(w, n, workers)) for w in range(workers)], chunksize=1)
+        res = pool.map(
+            _worker_frames, [list(range(w, n, workers)) for w in range(workers)], chunksize=1
+        )
         wall = time.perf_counter() - t0
     cpu = sum(c for _o, c in res)
-    print(f"{workers} worker processes (each every {workers}th 8-camera frame, cv2 single-threaded): "
-          f"{n / wall:.1f} frames/s wall, {workers * n / cpu:.1f} frames/s on {workers} free cores "
-          f"(CPU {1e3 * cpu / n:.2f} ms per frame); load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"{workers} worker processes (each every {workers}th 8-camera frame, cv2 single-threaded): "
+        f"{n / wall:.1f} frames/s wall, {workers * n / cpu:.1f} frames/s on {workers} free cores "
+        f"(CPU {1e3 * cpu / n:.2f} ms per frame); load average {os.getloadavg()[0]:.1f}"
+    )
 
 
 def stream_bodies(rng, n_bodies=10):
@@ -220,8 +254,15 @@ def stream_bodies(rng, n_bodies=10):
     within 50 mm of their centre, markers >= 35 mm apart, centres >= 160 mm
     apart) and their templates / priors."""
     centres = random_markers(rng, n_bodies, min_sep_mm=160.0)
-    X = np.concatenate([c + random_markers(rng, 3, half_extent=(50.0, 50.0, 50.0), center=(0.0, 0.0, 0.0),
-                                           min_sep_mm=35.0) for c in centres])
+    X = np.concatenate(
+        [
+            c
+            + random_markers(
+                rng, 3, half_extent=(50.0, 50.0, 50.0), center=(0.0, 0.0, 0.0), min_sep_mm=35.0
+            )
+            for c in centres
+        ]
+    )
     templates = {f"b{i}": {f"b{i}.{j}": X[3 * i + j] for j in range(3)} for i in range(n_bodies)}
     return X, templates
 
@@ -232,19 +273,29 @@ def stream(n, workers):
     by frame, both from the same blobs; the labels and points compared; then the
     tracker over `workers` forked processes, each on a contiguous part of the
     stream (a tracker needs consecutive frames; each part starts unlabelled)."""
-    from reconstruction.blobs import detect_blobs_many
-    from reconstruction.synthetic import moving_bodies
-    from reconstruction.tracking import MarkerTracker, unlabelled_frame
+    from prs_mocap.reconstruction.blobs import detect_blobs_many
+    from prs_mocap.reconstruction.synthetic import moving_bodies
+    from prs_mocap.reconstruction.tracking import MarkerTracker, unlabelled_frame
     import cv2
+
     threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)     # both paths single-threaded; and a pool forked while cv2's threads run can deadlock
+    cv2.setNumThreads(
+        1
+    )  # both paths single-threaded; and a pool forked while cv2's threads run can deadlock
     cams = camera_ring()
     rng = np.random.default_rng(1)
     X0, templates = stream_bodies(rng)
     path = moving_bodies(rng, X0, [np.arange(3 * i, 3 * i + 3) for i in range(10)], n)
     sensor = SensorModel()
-    frames = [[sensor.simulate(render_markers(c, path[f]), frame_rng(f, "stream", c.name), 1, floor=0.05)[0]
-               for c in cams] for f in range(n)]
+    frames = [
+        [
+            sensor.simulate(
+                render_markers(c, path[f]), frame_rng(f, "stream", c.name), 1, floor=0.05
+            )[0]
+            for c in cams
+        ]
+        for f in range(n)
+    ]
     # the first frame's priors: where the bodies start (label_points' 50 mm gate)
     priors = {f"b{i}.{j}": path[0][3 * i + j] for i in range(10) for j in range(3)}
 
@@ -265,47 +316,64 @@ def stream(n, workers):
         c0 = time.process_time()
         full, _ = unlabelled_frame(cams, blobs(frames[f]), templates, last)
         t_full += time.process_time() - c0
-        last.update(full)                       # the unlabelled path's priors: the last frame
+        last.update(full)  # the unlabelled path's priors: the last frame
         c0 = time.process_time()
         out = tracker.frame(blobs(frames[f]))
         t_track += time.process_time() - c0
         same &= out.labels.keys() == full.keys()
-        dmax = max([dmax] + [float(np.abs(out.labels[lb] - full[lb]).max()) for lb in full if lb in out.labels])
+        dmax = max(
+            [dmax]
+            + [float(np.abs(out.labels[lb] - full[lb]).max()) for lb in full if lb in out.labels]
+        )
         n_lab.append(len(out.labels))
         e_full += [np.linalg.norm(x - truth(f, lb)) for lb, x in full.items()]
         e_track += [np.linalg.norm(x - truth(f, lb)) for lb, x in out.labels.items()]
-    print(f"moving stream: {n} frames at 200 Hz, 10 bodies of 3 markers (up to "
-          f"{np.linalg.norm(np.diff(path, axis=0), axis=2).max():.1f} mm per frame), {np.mean(n_lab):.1f} / 30 labelled")
-    print(f"  unlabelled path every frame: {1e3 * t_full / n:.2f} ms CPU per 8-camera frame ({1000 * workers * n / (1e3 * t_full):.0f} frames/s on {workers} free cores)")
-    print(f"  MarkerTracker: {1e3 * t_track / n:.2f} ms CPU per frame ({1000 * workers * n / (1e3 * t_track):.0f} frames/s on {workers} free cores), "
-          f"{tracker.booted} of {n} frames through the unlabelled path")
-    print(f"  same labels as the unlabelled path in every frame: {same}; max |dX| {dmax:.2e} mm (other views "
-          f"where blobs merge); against the true marker centres, RMS: unlabelled path {np.sqrt(np.mean(np.square(e_full))):.4f} mm "
-          f"({len(e_full)} points), tracker {np.sqrt(np.mean(np.square(e_track))):.4f} mm ({len(e_track)})")
+    print(
+        f"moving stream: {n} frames at 200 Hz, 10 bodies of 3 markers (up to "
+        f"{np.linalg.norm(np.diff(path, axis=0), axis=2).max():.1f} mm per frame), {np.mean(n_lab):.1f} / 30 labelled"
+    )
+    print(
+        f"  unlabelled path every frame: {1e3 * t_full / n:.2f} ms CPU per 8-camera frame ({1000 * workers * n / (1e3 * t_full):.0f} frames/s on {workers} free cores)"
+    )
+    print(
+        f"  MarkerTracker: {1e3 * t_track / n:.2f} ms CPU per frame ({1000 * workers * n / (1e3 * t_track):.0f} frames/s on {workers} free cores), "
+        f"{tracker.booted} of {n} frames through the unlabelled path"
+    )
+    print(
+        f"  same labels as the unlabelled path in every frame: {same}; max |dX| {dmax:.2e} mm (other views "
+        f"where blobs merge); against the true marker centres, RMS: unlabelled path {np.sqrt(np.mean(np.square(e_full))):.4f} mm "
+        f"({len(e_full)} points), tracker {np.sqrt(np.mean(np.square(e_track))):.4f} mm ({len(e_track)})"
+    )
     if workers > 1:
         _SHARED.update(stream=(cams, templates, path, frames))
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(workers) as pool:
-            pool.map(_stream_worker, [range(0, 2)] * workers, chunksize=1)          # warm-up
+            pool.map(_stream_worker, [range(0, 2)] * workers, chunksize=1)  # warm-up
             parts = [range(w * n // workers, (w + 1) * n // workers) for w in range(workers)]
             t0 = time.perf_counter()
             res = pool.map(_stream_worker, parts, chunksize=1)
             wall = time.perf_counter() - t0
         cpu = sum(c for c, _b in res)
-        print(f"  MarkerTracker in {workers} worker processes (cv2 single-threaded): {n / wall:.1f} frames/s wall, "
-              f"{workers * n / cpu:.1f} frames/s on {workers} free cores (CPU {1e3 * cpu / n:.2f} ms per frame), "
-              f"{sum(b for _c, b in res)} unlabelled frames; load average {os.getloadavg()[0]:.1f}")
+        print(
+            f"  MarkerTracker in {workers} worker processes (cv2 single-threaded): {n / wall:.1f} frames/s wall, "
+            f"{workers * n / cpu:.1f} frames/s on {workers} free cores (CPU {1e3 * cpu / n:.2f} ms per frame), "
+            f"{sum(b for _c, b in res)} unlabelled frames; load average {os.getloadavg()[0]:.1f}"
+        )
     cv2.setNumThreads(threads)
 
 
 def _stream_worker(frames_idx):
     import cv2
+
     cv2.setNumThreads(1)
-    from reconstruction.blobs import detect_blobs_many
-    from reconstruction.tracking import MarkerTracker
+    from prs_mocap.reconstruction.blobs import detect_blobs_many
+    from prs_mocap.reconstruction.tracking import MarkerTracker
+
     cams, templates, path, frames = _SHARED["stream"]
-    f0 = frames_idx[0]      # each part's priors: where the bodies are at its start
-    tr = MarkerTracker(cams, templates, {f"b{i}.{j}": path[f0][3 * i + j] for i in range(10) for j in range(3)})
+    f0 = frames_idx[0]  # each part's priors: where the bodies are at its start
+    tr = MarkerTracker(
+        cams, templates, {f"b{i}.{j}": path[f0][3 * i + j] for i in range(10) for j in range(3)}
+    )
     c0 = time.process_time()
     for f in frames_idx:
         tr.frame([c.undistort_points(b.xy) for c, b in zip(cams, detect_blobs_many(frames[f]))])
@@ -314,21 +382,36 @@ def _stream_worker(frames_idx):
 
 def report(name, n, wall, cpu):
     tw, tc = sum(wall.values()), sum(cpu.values())
-    print(f"{name}: {n / tw:7.1f} frames/s wall, {n / tc:7.1f} frames/s CPU "
-          f"({1e3 * tw / n:.2f} ms / {1e3 * tc / n:.2f} ms per 8-camera frame)")
+    print(
+        f"{name}: {n / tw:7.1f} frames/s wall, {n / tc:7.1f} frames/s CPU "
+        f"({1e3 * tw / n:.2f} ms / {1e3 * tc / n:.2f} ms per 8-camera frame)"
+    )
     for k in STAGES:
-        print(f"  {k:15s} {1e3 * wall[k] / n:8.2f} ms wall {1e3 * cpu[k] / n:8.2f} ms CPU  ({100 * wall[k] / tw:4.1f} %)")
+        print(
+            f"  {k:15s} {1e3 * wall[k] / n:8.2f} ms wall {1e3 * cpu[k] / n:8.2f} ms CPU  ({100 * wall[k] / tw:4.1f} %)"
+        )
     return tw, tc
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("n", nargs="?", type=int, default=20, help="multi-camera frames (default 20)")
-    ap.add_argument("--baseline", default=BASELINE_REV, help=f"git revision to compare with (default {BASELINE_REV})")
+    ap.add_argument(
+        "--baseline",
+        default=BASELINE_REV,
+        help=f"git revision to compare with (default {BASELINE_REV})",
+    )
     ap.add_argument("--no-baseline", action="store_true", help="time the current package only")
-    ap.add_argument("--workers", type=int, default=2, help="processes of the parallel run (default 2; 0: none)")
-    ap.add_argument("--stream", type=int, default=200, metavar="N",
-                    help="frames of the moving stream for MarkerTracker (default 200; 0: none)")
+    ap.add_argument(
+        "--workers", type=int, default=2, help="processes of the parallel run (default 2; 0: none)"
+    )
+    ap.add_argument(
+        "--stream",
+        type=int,
+        default=200,
+        metavar="N",
+        help="frames of the moving stream for MarkerTracker (default 200; 0: none)",
+    )
     a = ap.parse_args(argv)
     n = a.n
     cams = camera_ring()
@@ -340,7 +423,10 @@ def main(argv=None):
     t0 = time.perf_counter()
     rad = {c.name: render_markers(c, X) for c in cams}
     c0 = time.process_time()
-    frames = {c.name: sensor.simulate(rad[c.name], frame_rng(0, "bench", c.name), n, floor=0.05) for c in cams}
+    frames = {
+        c.name: sensor.simulate(rad[c.name], frame_rng(0, "bench", c.name), n, floor=0.05)
+        for c in cams
+    }
     t_sim = (time.perf_counter() - t0) / n
     c_sim = (time.process_time() - c0) / n
     pix = {c.name: sensor.simulated_pixels(rad[c.name], 0.05) for c in cams}
@@ -355,36 +441,58 @@ def main(argv=None):
     cpu = {k: dict.fromkeys(STAGES, 0.0) for k in runs}
     out = {k: [] for k in runs}
     for k, mods in runs.items():  # warm-up (imports, caches)
-        run_frame(mods, cams, [frames[c.name][0] for c in cams], templates, priors,
-                  dict.fromkeys(STAGES, 0.0), dict.fromkeys(STAGES, 0.0))
+        run_frame(
+            mods,
+            cams,
+            [frames[c.name][0] for c in cams],
+            templates,
+            priors,
+            dict.fromkeys(STAGES, 0.0),
+            dict.fromkeys(STAGES, 0.0),
+        )
     for f in range(n):
         images = [frames[c.name][f] for c in cams]
         for k, mods in runs.items():
             out[k].append(run_frame(mods, cams, images, templates, priors, wall[k], cpu[k]))
-    print(f"frames: {n}, markers: 30, cameras: 8 (659x493), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(
+        f"frames: {n}, markers: 30, cameras: 8 (659x493), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
     tot = {k: report(k, n, wall[k], cpu[k]) for k in runs}
     cur = out["current"]
     print(f"labelled points per frame: {np.mean([len(o) for o in cur]):.1f} / 30")
     if len(runs) == 2:
         base = next(k for k in runs if k != "current")
         same = all(o1.keys() == o2.keys() for o1, o2 in zip(out[base], cur))
-        dmax = max((np.abs(o1[lb] - o2[lb]).max() for o1, o2 in zip(out[base], cur) for lb in o1 if lb in o2),
-                   default=0.0)
+        dmax = max(
+            (
+                np.abs(o1[lb] - o2[lb]).max()
+                for o1, o2 in zip(out[base], cur)
+                for lb in o1
+                if lb in o2
+            ),
+            default=0.0,
+        )
         print(f"same labels as the baseline in every frame: {same}; max |dX| {dmax:.2e} mm")
         tw0, tc0 = tot[base]
         tw1, tc1 = tot["current"]
-        print(f"speed-up: {tw0 / tw1:.1f}x wall, {tc0 / tc1:.1f}x CPU; per stage (CPU): "
-              + ", ".join(f"{k} {cpu[base][k] / max(cpu['current'][k], 1e-12):.1f}x" for k in STAGES))
+        print(
+            f"speed-up: {tw0 / tw1:.1f}x wall, {tc0 / tc1:.1f}x CPU; per stage (CPU): "
+            + ", ".join(f"{k} {cpu[base][k] / max(cpu['current'][k], 1e-12):.1f}x" for k in STAGES)
+        )
     for k, mods in runs.items():
         e, m = centroid_error(mods, cams, X, [frames[c.name][0] for c in cams])
-        print(f"{k}: centroid error vs the projected true centres {e:.4f} px RMS over {m} isolated blobs (frame 0)")
+        print(
+            f"{k}: centroid error vs the projected true centres {e:.4f} px RMS over {m} isolated blobs (frame 0)"
+        )
     floor_ratio(cams, frames, min(n, 10), pix)
     if a.workers > 1:
         parallel(a.workers, cams, frames, n, templates, priors)
     if a.stream:
         stream(a.stream, max(a.workers, 1))
-    print(f"(sensor simulation, not part of the camera pipeline: {1e3 * t_sim:.1f} ms wall, "
-          f"{1e3 * c_sim:.1f} ms CPU per 8-camera frame)")
+    print(
+        f"(sensor simulation, not part of the camera pipeline: {1e3 * t_sim:.1f} ms wall, "
+        f"{1e3 * c_sim:.1f} ms CPU per 8-camera frame)"
+    )
 
 
 if __name__ == "__main__":

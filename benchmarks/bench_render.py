@@ -30,7 +30,7 @@ import tempfile
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)            # a script: the repository root, for tests.helpers
+sys.path.insert(0, ROOT)  # a script: the repository root, for tests.helpers
 from tests import helpers as bh  # noqa: E402
 from tests.helpers import command, grid_job  # noqa: E402
 
@@ -70,32 +70,100 @@ def L(m):
 def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
     """3-PRS-like scene: rail i along radial direction at 0/240/120 deg."""
     leg_len, r_p, q_home = 306.555, 82.8996, 60.0
-    bodies = [{"name": "base", "parent": None,
-               "shapes": [{"kind": "cylinder", "radius_mm": 420.0, "length_mm": 20.0, "matrix": L(T(p=(0, 0, -50.0)))}]},
-              {"name": "platform", "parent": None,
-               "shapes": [{"kind": "cylinder", "radius_mm": 100.0, "length_mm": 15.0, "matrix": L(T())}]}]
+    bodies = [
+        {
+            "name": "base",
+            "parent": None,
+            "shapes": [
+                {
+                    "kind": "cylinder",
+                    "radius_mm": 420.0,
+                    "length_mm": 20.0,
+                    "matrix": L(T(p=(0, 0, -50.0))),
+                }
+            ],
+        },
+        {
+            "name": "platform",
+            "parent": None,
+            "shapes": [
+                {"kind": "cylinder", "radius_mm": 100.0, "length_mm": 15.0, "matrix": L(T())}
+            ],
+        },
+    ]
     up = [0.0, 0.0, 1.0]
-    markers = [{"label": "platform.%d" % (j + 1), "body": "platform",
-                "position_mm": [60.0 * math.cos(a), 60.0 * math.sin(a), 22.5], "normal": up}
-               for j, a in enumerate((math.pi / 3, math.pi, -math.pi / 3))]
+    markers = [
+        {
+            "label": "platform.%d" % (j + 1),
+            "body": "platform",
+            "position_mm": [60.0 * math.cos(a), 60.0 * math.sin(a), 22.5],
+            "normal": up,
+        }
+        for j, a in enumerate((math.pi / 3, math.pi, -math.pi / 3))
+    ]
     angles = [0.0, math.radians(240), math.radians(120)]
     for i in range(3):
         n = i + 1
-        bodies.append({"name": "rail%d" % n, "parent": None,
-                       "shapes": [{"kind": "box", "size_mm": [420.0, 50.0, 30.0], "matrix": L(T(p=(0, 0, -15.0)))}]})
-        bodies.append({"name": "carriage%d" % n, "parent": "rail%d" % n,
-                       "shapes": [{"kind": "box", "size_mm": [70.0, 70.0, 30.0], "matrix": L(T(p=(0, 0, 15.0)))}]})
-        bodies.append({"name": "leg%d" % n, "parent": "carriage%d" % n,
-                       "shapes": [{"kind": "cylinder", "radius_mm": 12.0, "length_mm": leg_len,
-                                   "matrix": L(T(p=(0, 0, leg_len / 2)))}]})
-        markers += [{"label": "rail%d.%d" % (n, j + 1), "body": "rail%d" % n,
-                     "position_mm": [x, 0.0, 15.0], "normal": up} for j, x in enumerate((-180.0, 180.0))]
-        markers += [{"label": "carriage%d.%d" % (n, j + 1), "body": "carriage%d" % n,
-                     "position_mm": [0.0, y, 45.0], "normal": up} for j, y in enumerate((-22.0, 22.0))]
+        bodies.append(
+            {
+                "name": "rail%d" % n,
+                "parent": None,
+                "shapes": [
+                    {"kind": "box", "size_mm": [420.0, 50.0, 30.0], "matrix": L(T(p=(0, 0, -15.0)))}
+                ],
+            }
+        )
+        bodies.append(
+            {
+                "name": "carriage%d" % n,
+                "parent": "rail%d" % n,
+                "shapes": [
+                    {"kind": "box", "size_mm": [70.0, 70.0, 30.0], "matrix": L(T(p=(0, 0, 15.0)))}
+                ],
+            }
+        )
+        bodies.append(
+            {
+                "name": "leg%d" % n,
+                "parent": "carriage%d" % n,
+                "shapes": [
+                    {
+                        "kind": "cylinder",
+                        "radius_mm": 12.0,
+                        "length_mm": leg_len,
+                        "matrix": L(T(p=(0, 0, leg_len / 2))),
+                    }
+                ],
+            }
+        )
+        markers += [
+            {
+                "label": "rail%d.%d" % (n, j + 1),
+                "body": "rail%d" % n,
+                "position_mm": [x, 0.0, 15.0],
+                "normal": up,
+            }
+            for j, x in enumerate((-180.0, 180.0))
+        ]
+        markers += [
+            {
+                "label": "carriage%d.%d" % (n, j + 1),
+                "body": "carriage%d" % n,
+                "position_mm": [0.0, y, 45.0],
+                "normal": up,
+            }
+            for j, y in enumerate((-22.0, 22.0))
+        ]
         # leg frame: z along the leg, x perpendicular (outward/up side)
-        markers += [{"label": "leg%d.%d" % (n, j + 1), "body": "leg%d" % n,
-                     "position_mm": [12.0 + 15.0, 0.0, u * leg_len], "normal": [1.0, 0.0, 0.0]}
-                    for j, u in enumerate((0.25, 0.5, 0.75))]
+        markers += [
+            {
+                "label": "leg%d.%d" % (n, j + 1),
+                "body": "leg%d" % n,
+                "position_mm": [12.0 + 15.0, 0.0, u * leg_len],
+                "normal": [1.0, 0.0, 0.0],
+            }
+            for j, u in enumerate((0.25, 0.5, 0.75))
+        ]
     caps = []
     for k in range(n_captures):
         q = [q_home + 30.0 * math.sin(k + i) for i in range(3)]
@@ -114,21 +182,46 @@ def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
             poses["leg%d" % n] = T(Rz @ rot_y(-tilt), Rz @ [carriage_r, 0, 0])
             S.append(leg_len * math.cos(tilt))
         poses["platform"] = T(p=(0, 0, float(np.mean(S))))
-        caps.append({"id": "bench.%d" % (k + 1), "frame": k + 1, "cameras": [],
-                     "bodies": {b: L(m) for b, m in poses.items()}})
+        caps.append(
+            {
+                "id": "bench.%d" % (k + 1),
+                "frame": k + 1,
+                "cameras": [],
+                "bodies": {b: L(m) for b, m in poses.items()},
+            }
+        )
     cams = []
     for c in range(8):
         a = 2 * math.pi * c / 8 + 0.2
         C = [2200.0 * math.cos(a), 2200.0 * math.sin(a), 1200.0 if c % 2 else 1700.0]
-        cams.append({"name": "cam%d" % (c + 1), "lens_mm": 12.0, "sensor_width_mm": 6.5241,
-                     "position_mm": C, "rotation": L(look_at(C, [0.0, 0.0, 120.0])),
-                     "strobe": {"radius_mm": 40.0, "strength": 1.0}})
+        cams.append(
+            {
+                "name": "cam%d" % (c + 1),
+                "lens_mm": 12.0,
+                "sensor_width_mm": 6.5241,
+                "position_mm": C,
+                "rotation": L(look_at(C, [0.0, 0.0, 120.0])),
+                "strobe": {"radius_mm": 40.0, "strength": 1.0},
+            }
+        )
     for cap in caps:
         cap["cameras"] = [c["name"] for c in cams]
-    return {"version": 1, "run_dir": run_dir, "samples": samples, "seed": 2009, "resolution": [659, 493],
-            "blend_file": None, "write_truth": True, "markers_only": markers_only, "glints": True,
-            "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
-            "bodies": bodies, "markers": markers, "cameras": cams, "captures": caps}
+    return {
+        "version": 1,
+        "run_dir": run_dir,
+        "samples": samples,
+        "seed": 2009,
+        "resolution": [659, 493],
+        "blend_file": None,
+        "write_truth": True,
+        "markers_only": markers_only,
+        "glints": True,
+        "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
+        "bodies": bodies,
+        "markers": markers,
+        "cameras": cams,
+        "captures": caps,
+    }
 
 
 def run(runtime, job, workdir):
@@ -152,18 +245,37 @@ def centroid_stats(run_dir):
             mk = json.load(f)["markers"]
         for fn in sorted(os.listdir(os.path.join(renders, cap))):
             # isolated, not partly occluded (blob area >= 90 % of the expected disc)
-            e, _ = bh.match_markers(bh.read_exr(os.path.join(renders, cap, fn)), cams[fn[:-4]], mk,
-                                    marker_diameter_mm=14.0, min_area_frac=0.9)
+            e, _ = bh.match_markers(
+                bh.read_exr(os.path.join(renders, cap, fn)),
+                cams[fn[:-4]],
+                mk,
+                marker_diameter_mm=14.0,
+                min_area_frac=0.9,
+            )
             r += [math.hypot(*v) for v in e.values()]
     r = np.array(r)
-    return len(r), float(np.sqrt(np.mean(r ** 2))) if len(r) else float("nan"), float(r.max()) if len(r) else float("nan")
+    return (
+        len(r),
+        float(np.sqrt(np.mean(r**2))) if len(r) else float("nan"),
+        float(r.max()) if len(r) else float("nan"),
+    )
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runtime", choices=["bpy", "blender"], default="bpy")
-    ap.add_argument("--samples", type=int, default=32, help="samples for the cost runs (default: the scenes' [render] samples)")
-    ap.add_argument("--part-samples", type=int, default=4, help="samples of the parts' regions (default: [render] part_samples)")
+    ap.add_argument(
+        "--samples",
+        type=int,
+        default=32,
+        help="samples for the cost runs (default: the scenes' [render] samples)",
+    )
+    ap.add_argument(
+        "--part-samples",
+        type=int,
+        default=4,
+        help="samples of the parts' regions (default: [render] part_samples)",
+    )
     ap.add_argument("--curve", default="4,8,16,32,64,128")
     ap.add_argument("--captures", type=int, default=2)
     ap.add_argument("--skip-cost", action="store_true")
@@ -174,8 +286,11 @@ def main():
     tmp = tempfile.mkdtemp(prefix="bench_render_")
     print("runtime %s, %d cores, work dir %s" % (a.runtime, os.cpu_count(), tmp))
     if not a.skip_cost:
-        modes = (("full frame", {"regions": False}), ("regions", {}),
-                 ("regions, parts %d" % a.part_samples, {"part_samples": min(a.part_samples, samples)}))
+        modes = (
+            ("full frame", {"regions": False}),
+            ("regions", {}),
+            ("regions, parts %d" % a.part_samples, {"part_samples": min(a.part_samples, samples)}),
+        )
         for label, mo, target in (("manipulator", False, 0.6), ("markers-only", True, 0.2)):
             ref = None
             for mode, over in modes:
@@ -186,9 +301,24 @@ def main():
                 med = statistics.median(times[1:] if len(times) > 2 else times)
                 ref = ref or med
                 n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
-                print("cost %-12s samples %3d, %-17s: %.3f s / camera-frame (median of %d; min %.3f, max %.3f; "
-                      "target %.1f s; x%.1f faster than full frame)  centroids: %d isolated, RMS %.4f px, max %.4f px"
-                      % (label, samples, mode, med, len(times), min(times), max(times), target, ref / med, n, rms, mx))
+                print(
+                    "cost %-12s samples %3d, %-17s: %.3f s / camera-frame (median of %d; min %.3f, max %.3f; "
+                    "target %.1f s; x%.1f faster than full frame)  centroids: %d isolated, RMS %.4f px, max %.4f px"
+                    % (
+                        label,
+                        samples,
+                        mode,
+                        med,
+                        len(times),
+                        min(times),
+                        max(times),
+                        target,
+                        ref / med,
+                        n,
+                        rms,
+                        mx,
+                    )
+                )
     if not a.skip_curve:
         print("centroid error vs samples (markers-only grid, 98 markers over the whole image):")
         for s in [int(x) for x in a.curve.split(",") if x]:
@@ -198,7 +328,10 @@ def main():
             job["captures"][0]["cameras"] = ["cam1"]
             times = run(a.runtime, job, d)
             n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
-            print("  samples %4d: RMS %.4f px  max %.4f px  (n=%d)  %.2f s/frame" % (s, rms, mx, n, times[0]))
+            print(
+                "  samples %4d: RMS %.4f px  max %.4f px  (n=%d)  %.2f s/frame"
+                % (s, rms, mx, n, times[0])
+            )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Render stage: one Blender child against several (pipeline/render.py run_jobs).
+"""Render stage: one Blender child against several (lab/render.py run_jobs).
 
 Renders the same captures of a scene twice into fresh run folders, once with one
 child (Cycles' own threads on every core) and once with ``render_processes()``
@@ -11,6 +11,7 @@ Default: scenes/vandriel2009.toml, its Phase I captures and the mask, and 80
 wand frames plus the L-frame (the two kinds of job `make run` renders: few large
 manipulator regions, many tiny wand regions).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,14 +25,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import pipeline.render as render  # noqa: E402
-from pipeline.calib_jobs import render_calibration  # noqa: E402
-from pipeline.stage_render import render as render_manipulator  # noqa: E402
+import prs_mocap.lab.render as render  # noqa: E402
+from prs_mocap.lab.calibration_jobs import render_calibration  # noqa: E402
+from prs_mocap.stages.render import render as render_manipulator  # noqa: E402
 
 
 def _hashes(run: Path) -> dict[str, str]:
-    return {str(p.relative_to(run)): hashlib.sha1(p.read_bytes()).hexdigest()
-            for p in sorted((run / "renders").rglob("*.exr"))}
+    return {
+        str(p.relative_to(run)): hashlib.sha1(p.read_bytes()).hexdigest()
+        for p in sorted((run / "renders").rglob("*.exr"))
+    }
 
 
 def main() -> int:
@@ -58,8 +61,10 @@ def main() -> int:
     finally:
         render.render_processes = auto
     one, par = legs[1], legs[n_par]
-    print(f"\nscene {a.scene}: captures {a.captures} ({sum(1 for k in one[2] if not k.startswith('renders/wand'))} "
-          f"images), {a.wand_frames} wand frames + L-frame; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"\nscene {a.scene}: captures {a.captures} ({sum(1 for k in one[2] if not k.startswith('renders/wand'))} "
+        f"images), {a.wand_frames} wand frames + L-frame; load average {os.getloadavg()[0]:.1f}"
+    )
     print(f"{'':<22}{'1 child':>10}{f'{n_par} children':>14}{'ratio':>8}")
     for i, what in enumerate(("manipulator (s)", "wand + L-frame (s)")):
         print(f"{what:<22}{one[i]:10.1f}{par[i]:14.1f}{one[i] / par[i]:8.2f}")

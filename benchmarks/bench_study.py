@@ -21,6 +21,7 @@ estimate: draws per hour on a cluster of --workers one-core workers, from the
 Times on a machine shared with other work are inflated alike for both sides of
 a comparison made in one run; ratios are what to read.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,15 +38,16 @@ sys.path.insert(0, str(ROOT))
 
 
 def bench_warm(scene: str, repeat: int) -> None:
-    from pipeline.study import plan_batches, write_draw_scenes
-    from pipeline.study_tasks import Batch, WarmRenderer, _cold_render, _IMAGE_LINE, prepare_draw
+    from prs_mocap.studies.study import plan_batches, write_draw_scenes
+    from prs_mocap.studies.tasks import Batch, WarmRenderer, _cold_render, _IMAGE_LINE, prepare_draw
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_study_"))
     try:
-        (k, seed, run), = write_draw_scenes(scene, tmp / "study", 1)
+        ((k, seed, run),) = write_draw_scenes(scene, tmp / "study", 1)
         b = next(x for x in plan_batches(scene, None, 1e9) if x.kind == "manipulator")
         small = Batch("bench", "manipulator", b.captures[:3])
         from dataclasses import asdict
+
         prep = prepare_draw(str(run), [asdict(small)], None)
         assert prep["ok"], prep
         job = run / "jobs" / "study_bench.json"
@@ -64,16 +66,22 @@ def bench_warm(scene: str, repeat: int) -> None:
                 n = sum(1 for ln in lines if _IMAGE_LINE.match(ln))
                 rows[mode].append((dt, img, n))
         warm.close()
-        print(f"render task: {len(small.captures)} captures x cameras = {rows['warm'][0][2]} images, "
-              f"{repeat} repeats, alternating")
+        print(
+            f"render task: {len(small.captures)} captures x cameras = {rows['warm'][0][2]} images, "
+            f"{repeat} repeats, alternating"
+        )
         for mode, r in rows.items():
             tot = statistics.median(x[0] for x in r)
             img = statistics.median(x[1] for x in r)
-            print(f"  {mode}: {tot:.2f} s per task, images {img:.2f} s, outside the images {tot - img:.2f} s "
-                  f"({100 * (tot - img) / tot:.0f} %)")
+            print(
+                f"  {mode}: {tot:.2f} s per task, images {img:.2f} s, outside the images {tot - img:.2f} s "
+                f"({100 * (tot - img) / tot:.0f} %)"
+            )
         c, w = (statistics.median(x[0] for x in rows[m]) for m in ("cold", "warm"))
-        print(f"  warm renderer start-up (process + bpy import, paid once per worker): {start:.2f} s "
-              f"(bpy import {warm.import_s:.2f} s)")
+        print(
+            f"  warm renderer start-up (process + bpy import, paid once per worker): {start:.2f} s "
+            f"(bpy import {warm.import_s:.2f} s)"
+        )
         print(f"  a warm task saves {c - w:.2f} s = {100 * (c - w) / c:.0f} % of a cold one")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -86,9 +94,10 @@ def _noop(x):
 def bench_dask(n: int) -> None:
     from distributed import Client
 
-    from pipeline.study import local_cluster
+    from prs_mocap.studies.study import local_cluster
+
     with local_cluster(2) as cluster, Client(cluster) as client:
-        client.submit(_noop, -1, pure=False).result()          # warm the workers
+        client.submit(_noop, -1, pure=False).result()  # warm the workers
         t = time.perf_counter()
         for i in range(20):
             client.submit(_noop, i, pure=False).result()
@@ -97,13 +106,16 @@ def bench_dask(n: int) -> None:
         futs = [client.submit(_noop, i, pure=False) for i in range(n)]
         client.gather(futs)
         per = (time.perf_counter() - t) / n
-    print(f"dask LocalCluster(2): {1000 * per:.1f} ms per task in a batch of {n}, "
-          f"{1000 * rt:.1f} ms per round trip of one task")
+    print(
+        f"dask LocalCluster(2): {1000 * per:.1f} ms per task in a batch of {n}, "
+        f"{1000 * rt:.1f} ms per round trip of one task"
+    )
 
 
 def _cpu_s() -> float:
     """User + system CPU seconds of this process and its reaped children."""
     import resource
+
     a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
@@ -113,9 +125,10 @@ def bench_scaling(scene: str, draws: int, out: Path, samples: int | None, seed: 
     after each leg says how much of the machine other work took meanwhile."""
     import os
 
-    from pipeline.study import draw_scene_text, run_study
+    from prs_mocap.studies.study import draw_scene_text, run_study
+
     out.mkdir(parents=True, exist_ok=True)
-    if seed is not None:            # the scene with another base seed (draws that all reach their poses)
+    if seed is not None:  # the scene with another base seed (draws that all reach their poses)
         src = out / f"{Path(scene).stem}_seed{seed}.toml"
         src.write_text(draw_scene_text(Path(scene).read_text(), seed, scene))
         scene = str(src)
@@ -128,12 +141,18 @@ def bench_scaling(scene: str, draws: int, out: Path, samples: int | None, seed: 
         t = time.perf_counter()
         s = run_study(scene, d, draws, workers=workers, samples=samples, show_progress=False)
         walls[workers] = time.perf_counter() - t
-        cpu = _cpu_s() - cpu0         # the workers and their renderers are reaped when the cluster closes
-        print(f"{draws} draws, {workers} worker(s), samples {samples or 'of the scene'}: "
-              f"{walls[workers]:.1f} s wall, {cpu:.1f} CPU-s (= {cpu / walls[workers]:.2f} cores on average), "
-              f"{s['counts']}, load average (1 min) {load0:.2f} before, {os.getloadavg()[0]:.2f} after", flush=True)
+        cpu = _cpu_s() - cpu0  # the workers and their renderers are reaped when the cluster closes
+        print(
+            f"{draws} draws, {workers} worker(s), samples {samples or 'of the scene'}: "
+            f"{walls[workers]:.1f} s wall, {cpu:.1f} CPU-s (= {cpu / walls[workers]:.2f} cores on average), "
+            f"{s['counts']}, load average (1 min) {load0:.2f} before, {os.getloadavg()[0]:.2f} after",
+            flush=True,
+        )
         if s["counts"]["ok"] != draws:
-            print(f"  warning: not every draw finished ({s['failures']}): the legs are not comparable", flush=True)
+            print(
+                f"  warning: not every draw finished ({s['failures']}): the legs are not comparable",
+                flush=True,
+            )
         estimate(d / "study.json", 100)
     print(f"wall time 1 worker / 2 workers: {walls[1] / walls[2]:.2f}")
 
@@ -155,25 +174,33 @@ def estimate(study_json: Path, workers: int) -> None:
         rend = [sum(t[key] for t in d["tasks"]) for d in ok]
         per_draw = [r + d[ana] + p for r, d, p in zip(rend, ok, prep)]
         m = statistics.median(per_draw)
-        print(f"{study_json}: {len(ok)} draws, {what} seconds per draw (median) {m:.1f} = prepare "
-              f"{statistics.median(prep):.1f} + renders {statistics.median(rend):.1f} + analysis "
-              f"{statistics.median(d[ana] for d in ok):.1f}; {statistics.median(len(d['tasks']) + 2 for d in ok):.0f} "
-              f"tasks per draw")
-        print(f"  {workers} one-core workers: {workers * 3600 / m:.0f} draws per hour from {what} time "
-              f"(Dask overhead ~0.003 s per task: negligible; the analysis, one task, sets each draw's latency)")
+        print(
+            f"{study_json}: {len(ok)} draws, {what} seconds per draw (median) {m:.1f} = prepare "
+            f"{statistics.median(prep):.1f} + renders {statistics.median(rend):.1f} + analysis "
+            f"{statistics.median(d[ana] for d in ok):.1f}; {statistics.median(len(d['tasks']) + 2 for d in ok):.0f} "
+            f"tasks per draw"
+        )
+        print(
+            f"  {workers} one-core workers: {workers * 3600 / m:.0f} draws per hour from {what} time "
+            f"(Dask overhead ~0.003 s per task: negligible; the analysis, one task, sets each draw's latency)"
+        )
     starts = sum(t["start_s"] for d in ok for t in d["tasks"])
     wall = sum(sum(t["seconds"] for t in d["tasks"]) + d["analysis_s"] for d in ok)
     outside = sum(t["seconds"] - t["images_s"] for d in ok for t in d["tasks"])
     n_tasks = sum(len(d["tasks"]) for d in ok)
     n_starts = sum(1 for d in ok for t in d["tasks"] if t["start_s"] > 0)
-    print(f"  wall time starting renderers (process + bpy import): {starts:.1f} s in {n_starts} starts = "
-          f"{100 * starts / wall:.2f} % of all task time; render-task time outside the images (job load, "
-          f"scene build, start): {outside / n_tasks:.2f} s per task on average = "
-          f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} % of {n_tasks} render tasks")
+    print(
+        f"  wall time starting renderers (process + bpy import): {starts:.1f} s in {n_starts} starts = "
+        f"{100 * starts / wall:.2f} % of all task time; render-task time outside the images (job load, "
+        f"scene build, start): {outside / n_tasks:.2f} s per task on average = "
+        f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} % of {n_tasks} render tasks"
+    )
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = ap.add_subparsers(dest="what", required=True)
     w = sub.add_parser("warm")
     w.add_argument("--scene", default="tests/data/study_tiny.toml")
@@ -184,8 +211,14 @@ def main() -> None:
     s.add_argument("--scene", default="tests/data/study_tiny.toml")
     s.add_argument("--draws", type=int, default=4)
     s.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "bench_study_scaling")
-    s.add_argument("--samples", type=int, help="Cycles samples of every render (default: the scene's)")
-    s.add_argument("--seed", type=int, help="base seed in place of the scene's (e.g. one whose draws all reach their poses)")
+    s.add_argument(
+        "--samples", type=int, help="Cycles samples of every render (default: the scene's)"
+    )
+    s.add_argument(
+        "--seed",
+        type=int,
+        help="base seed in place of the scene's (e.g. one whose draws all reach their poses)",
+    )
     e = sub.add_parser("estimate")
     e.add_argument("study", type=Path)
     e.add_argument("--workers", type=int, default=100)

@@ -11,6 +11,7 @@ counting every import that can run (also those inside functions: a cycle
 through a late import is still a cycle), not those under ``if TYPE_CHECKING:``
 (annotations only, never executed).  Run from the repository root; stdlib only.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,9 +49,14 @@ def import_graph(root: Path) -> dict[str, set[str]]:
     for mod, p in mods.items():
         pkg = mod if p.name == "__init__.py" else mod.rpartition(".")[0]
         tree = ast.parse(p.read_text(encoding="utf-8"))
-        typing_only = {id(n) for t in ast.walk(tree) if isinstance(t, ast.If)
-                       and getattr(t.test, "id", getattr(t.test, "attr", None)) == "TYPE_CHECKING"
-                       for b in t.body for n in ast.walk(b)}
+        typing_only = {
+            id(n)
+            for t in ast.walk(tree)
+            if isinstance(t, ast.If)
+            and getattr(t.test, "id", getattr(t.test, "attr", None)) == "TYPE_CHECKING"
+            for b in t.body
+            for n in ast.walk(b)
+        }
         for node in ast.walk(tree):
             if id(node) in typing_only:
                 continue
@@ -120,7 +126,10 @@ def main() -> None:
     graph = import_graph(root)
     print("project packages each package imports (the import table):")
     for pkg in PACKAGES:
-        deps = sorted({d.split(".")[0] for m, ds in graph.items() if m.split(".")[0] == pkg for d in ds} - {pkg})
+        deps = sorted(
+            {d.split(".")[0] for m, ds in graph.items() if m.split(".")[0] == pkg for d in ds}
+            - {pkg}
+        )
         print(f"  {pkg:<15} {', '.join(deps) or '-'}")
     cyc = cycles(graph)
     print(f"import cycles between project modules: {len(cyc)}")

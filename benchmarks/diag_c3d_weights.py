@@ -30,6 +30,7 @@ P a unit-determinant shape, s = tr(P^-1 S) / 3 the marker's scale in it):
 - image shape / image scale: oracle, one of the two from the image covariance
 - image cov:      oracle, the image route's covariances on the C3D means (the means' share)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,14 +45,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from common.io import read_json, write_json  # noqa: E402
-from pipeline.evaluate import normalised_errors  # noqa: E402
-from pipeline.stage_kinematic_calibration import calibrate_run  # noqa: E402
-from reconstruction.trials import pooled_shape, unit_shape  # noqa: E402
-from pipeline.c3d_trials import read_trial  # noqa: E402
+from prs_mocap.common.io import read_json, write_json  # noqa: E402
+from prs_mocap.reports.evaluation import normalised_errors  # noqa: E402
+from prs_mocap.stages.calibrate import calibrate_run  # noqa: E402
+from prs_mocap.reconstruction.trials import pooled_shape, unit_shape  # noqa: E402
+from prs_mocap.formats.c3d_trials import read_trial  # noqa: E402
 
 C = 0.05
-SIG_MEAN_PX = 0.0081      # sqrt(0.035^2 / 120 + 0.0075^2): a mean centroid's sigma on the default scene
+SIG_MEAN_PX = 0.0081  # sqrt(0.035^2 / 120 + 0.0075^2): a mean centroid's sigma on the default scene
 
 
 def _scale(P: np.ndarray, S: np.ndarray) -> float:
@@ -96,7 +97,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("new", type=Path, help="the folder bench_c3d_round_trip.py imported into")
-    ap.add_argument("--bootstrap", type=int, default=0, help="frame resamplings of the own and trial weights")
+    ap.add_argument(
+        "--bootstrap", type=int, default=0, help="frame resamplings of the own and trial weights"
+    )
     a = ap.parse_args()
     run, new = a.run, a.new
     ids = [c["id"] for c in read_json(run / "plan.json")["captures"]]
@@ -127,14 +130,22 @@ def main() -> int:
     trial_P = {i: pooled_shape(np.array([S[i][k] for k in labs[i]])) for i in ids}
     if a.bootstrap:
         rng = np.random.default_rng(0)
-        print(f"bootstrap of the frames (means kept), {a.bootstrap} resamplings: max |diff|/SE (RMS)")
+        print(
+            f"bootstrap of the frames (means kept), {a.bootstrap} resamplings: max |diff|/SE (RMS)"
+        )
         for k in range(a.bootstrap):
-            Sb, _ = scatters({i: {lab: X[rng.integers(0, len(X), len(X))] for lab, X in d.items()}
-                              for i, d in frames.items()})
+            Sb, _ = scatters(
+                {
+                    i: {lab: X[rng.integers(0, len(X), len(X))] for lab, X in d.items()}
+                    for i, d in frames.items()
+                }
+            )
             Pb = {i: pooled_shape(np.array([Sb[i][lab] for lab in labs[i]])) for i in ids}
             eo = calibrate_with(run, new, model(lambda i, lab: unit_shape(Sb[i][lab])[0], S=Sb))
             et = calibrate_with(run, new, model(lambda i, lab: Pb[i], S=Sb))
-            print(f"  #{k}: own {eo['max_abs']:.3f} ({eo['rms']:.3f})   trial {et['max_abs']:.3f} ({et['rms']:.3f})")
+            print(
+                f"  #{k}: own {eo['max_abs']:.3f} ({eo['rms']:.3f})   trial {et['max_abs']:.3f} ({et['rms']:.3f})"
+            )
         return 0
 
     def pooled_by(key):
@@ -145,17 +156,20 @@ def main() -> int:
             if g not in cache:
                 cache[g] = pooled_shape(np.array([S[i][k] for k in labs[i] if key(i, k) == g[1]]))
             return cache[g]
+
         return P
 
     def birge(i, lab):
         m = img[i][lab]
         v = m["n_views"]
-        return max(1.0, v * m["rms_px"] ** 2 / SIG_MEAN_PX ** 2 / max(2 * v - 3, 1))
+        return max(1.0, v * m["rms_px"] ** 2 / SIG_MEAN_PX**2 / max(2 * v - 3, 1))
 
-    def image_scale(i, lab):       # the marker's own scatter shape at the image covariance's scale
-        return np.cbrt(np.linalg.det(img[i][lab]["cov"]) / np.linalg.det(S[i][lab] * (1 / n[i][lab] + C)))
+    def image_scale(i, lab):  # the marker's own scatter shape at the image covariance's scale
+        return np.cbrt(
+            np.linalg.det(img[i][lab]["cov"]) / np.linalg.det(S[i][lab] * (1 / n[i][lab] + C))
+        )
 
-    own = lambda i, lab: unit_shape(S[i][lab])[0]   # noqa: E731
+    own = lambda i, lab: unit_shape(S[i][lab])[0]  # noqa: E731
     variants = [
         ("own", model(own)),
         ("trial", model(lambda i, lab: trial_P[i])),
@@ -165,13 +179,26 @@ def main() -> int:
         ("views (oracle)", model(pooled_by(lambda i, lab: img[i][lab]["n_views"]))),
         ("birge (oracle)", model(lambda i, lab: trial_P[i], factor=birge)),
         ("own, birge (oracle)", model(own, factor=birge)),
-        ("image shape (oracle)", {i: {lab: np.asarray(img[i][lab]["cov"]) * np.cbrt(
-            np.linalg.det(S[i][lab] * (1 / n[i][lab] + C)) / np.linalg.det(img[i][lab]["cov"])) for lab in labs[i]}
-            for i in ids}),
+        (
+            "image shape (oracle)",
+            {
+                i: {
+                    lab: np.asarray(img[i][lab]["cov"])
+                    * np.cbrt(
+                        np.linalg.det(S[i][lab] * (1 / n[i][lab] + C))
+                        / np.linalg.det(img[i][lab]["cov"])
+                    )
+                    for lab in labs[i]
+                }
+                for i in ids
+            },
+        ),
         ("image scale (oracle)", model(own, factor=image_scale)),
         ("image cov (oracle)", {i: {lab: img[i][lab]["cov"] for lab in labs[i]} for i in ids}),
     ]
-    print(f"C3D means of {new}, re-weighted; ML against {run}'s, SE the original's (first-order parameters)")
+    print(
+        f"C3D means of {new}, re-weighted; ML against {run}'s, SE the original's (first-order parameters)"
+    )
     print(f"{'weights':<24}{'max |diff|/SE':>14}{'worst':>12}{'RMS':>8}")
     for name, covs in variants:
         e = calibrate_with(run, new, covs)

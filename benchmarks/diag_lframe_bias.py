@@ -4,7 +4,7 @@ Per camera and marker of a static capture (default ``lframe``), the image residu
 (centroid - exact rendered projection of the truth marker centre, px) of
 
 - ``ideal``: a perfect sphere ray-traced here through the exact lens
-  (rig.lens.PolynomialLens), radiance |cos| / d^2 as blender/materials.py, on a
+  (prs_mocap.cameras.lens.PolynomialLens), radiance |cos| / d^2 as blender/materials.py, on a
   fine subpixel grid: the physics, the sphere's perspective eccentricity included;
 - ``raw``: the render's radiance-weighted centroid (pixels > 0.01: the IR-dark
   parts' ~0.001 left out), isolated markers only;
@@ -24,6 +24,7 @@ marker upside down +0.00129, a 192x96 sphere mesh +0.00173, seed 77 +0.00133.
 
 Run: .venv/bin/python benchmarks/diag_lframe_bias.py RUN [--capture lframe] [--per-view]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,14 +37,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reconstruction.blobs import detect_blobs  # noqa: E402
-from reconstruction.camera import load_cameras  # noqa: E402
-from reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs  # noqa: E402
-from reconstruction.exr import read_render  # noqa: E402
-from reconstruction.sensor import frame_rng  # noqa: E402
-from rig.design import load_run_design  # noqa: E402
-from rig.lens import PolynomialLens  # noqa: E402
-
+from prs_mocap.reconstruction.blobs import detect_blobs  # noqa: E402
+from prs_mocap.cameras.model import load_cameras  # noqa: E402
+from prs_mocap.reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs  # noqa: E402
+from prs_mocap.reconstruction.exr import read_render  # noqa: E402
+from prs_mocap.reconstruction.sensor import frame_rng  # noqa: E402
+from prs_mocap.rig.design import load_run_design  # noqa: E402
+from prs_mocap.cameras.lens import PolynomialLens  # noqa: E402
 
 
 class TruthCam:
@@ -53,8 +53,9 @@ class TruthCam:
         self.name, self.W, self.H = d["name"], d["width"], d["height"]
         self.R, self.t = np.array(d["R"], float), np.array(d["t"], float)
         lens = d["lens"]
-        self.lens = PolynomialLens(np.array(lens["polynomial"], float), lens["pixel_mm"],
-                                   *lens["principal_point_px"])
+        self.lens = PolynomialLens(
+            np.array(lens["polynomial"], float), lens["pixel_mm"], *lens["principal_point_px"]
+        )
         self.C = -self.R.T @ self.t
 
     def project(self, X: np.ndarray) -> np.ndarray:
@@ -63,7 +64,7 @@ class TruthCam:
     def rays(self, uv: np.ndarray) -> np.ndarray:
         """Unit world directions (N, 3) of pixels (N, 2)."""
         xn = self.lens.normalized(uv)
-        d = np.hstack([xn, np.ones((len(xn), 1))]) @ self.R       # R^T d_cam
+        d = np.hstack([xn, np.ones((len(xn), 1))]) @ self.R  # R^T d_cam
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
@@ -74,14 +75,14 @@ def ideal_centroid(cam: TruthCam, centre: np.ndarray, radius_mm: float, ss: int 
     sphere's perspective eccentricity included)."""
     uv0 = cam.project(centre)[0]
     D = np.linalg.norm(centre - cam.C)
-    r_px = 1.2 * radius_mm / D / (abs(cam.lens.coeffs[1]) * cam.lens.pixel_mm) + 2     # theta ~ -k1 r
+    r_px = 1.2 * radius_mm / D / (abs(cam.lens.coeffs[1]) * cam.lens.pixel_mm) + 2  # theta ~ -k1 r
     g = (np.arange(-int(np.ceil(r_px)) * ss, int(np.ceil(r_px)) * ss) + 0.5) / ss
     U, V = np.meshgrid(uv0[0] + g, uv0[1] + g)
     uv = np.stack([U.ravel(), V.ravel()], 1)
     d = cam.rays(uv)
     oc = cam.C - centre
     b = d @ oc
-    disc = b ** 2 - (oc @ oc - radius_mm ** 2)
+    disc = b**2 - (oc @ oc - radius_mm**2)
     hit = disc > 0
     s = -b - np.sqrt(np.where(hit, disc, 0.0))
     N = (cam.C + s[:, None] * d - centre) / radius_mm
@@ -141,7 +142,9 @@ def triangulate(cams: list[TruthCam], uv: dict[str, np.ndarray]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
-def refine(cams: list[TruthCam], uv: dict[str, np.ndarray], X0: np.ndarray, it: int = 5) -> np.ndarray:
+def refine(
+    cams: list[TruthCam], uv: dict[str, np.ndarray], X0: np.ndarray, it: int = 5
+) -> np.ndarray:
     """Gauss-Newton on the image residuals (px) from X0 (the reprojection-error optimum)."""
     X = X0.copy()
     for _ in range(it):
@@ -163,70 +166,109 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run", type=Path)
     ap.add_argument("--capture", default="lframe")
     ap.add_argument("--per-view", action="store_true")
-    ap.add_argument("--isolated-px", type=int, default=9, help="raw centroid window half-width (px); "
-                    "markers nearer than twice it to another are left out of 'raw'")
-    ap.add_argument("--no-noisy", action="store_true", help="skip the 120-frame noisy measurement (slow)")
+    ap.add_argument(
+        "--isolated-px",
+        type=int,
+        default=9,
+        help="raw centroid window half-width (px); "
+        "markers nearer than twice it to another are left out of 'raw'",
+    )
+    ap.add_argument(
+        "--no-noisy", action="store_true", help="skip the 120-frame noisy measurement (slow)"
+    )
     a = ap.parse_args(argv)
     run = a.run
     scene = load_run_design(run).scene
     sensor, bcfg = sensor_and_blobs(scene)
     floor = bcfg.frame_floor()
     cams = [TruthCam(d) for d in json.loads((run / "truth" / "cameras.json").read_text())]
-    truth = {k: np.array(v, float) for k, v in
-             json.loads((run / "truth" / "markers" / f"{a.capture}.json").read_text())["markers"].items()}
+    truth = {
+        k: np.array(v, float)
+        for k, v in json.loads((run / "truth" / "markers" / f"{a.capture}.json").read_text())[
+            "markers"
+        ].items()
+    }
     vis = json.loads((run / "truth" / "visibility" / f"{a.capture}.json").read_text())["cameras"]
     jobs = [json.loads(p.read_text()) for p in sorted((run / "jobs").glob("*.json"))]
-    diam = next(j["marker"]["diameter_mm"] for j in jobs if any(c["id"] == a.capture for c in j["captures"]))
+    diam = next(
+        j["marker"]["diameter_mm"] for j in jobs if any(c["id"] == a.capture for c in j["captures"])
+    )
     R = diam / 2
     kinds = ["ideal", "raw", "clean"] + ([] if a.no_noisy else ["noisy"])
-    res = {k: {} for k in kinds}          # kind -> (cam, label) -> residual px
+    res = {k: {} for k in kinds}  # kind -> (cam, label) -> residual px
     down = {}
     for c in cams:
         img = read_render(run, a.capture, c.name)
         sets = {"clean": clean_centroids(img, sensor, bcfg)}
         allp = c.project(np.array(list(truth.values())))
         if not a.no_noisy:
-            sets["noisy"] = mean_centroids(img, sensor, bcfg, floor, frame_rng(scene.seed, a.capture, c.name))
+            sets["noisy"] = mean_centroids(
+                img, sensor, bcfg, floor, frame_rng(scene.seed, a.capture, c.name)
+            )
         for lab in vis.get(c.name, []):
             X = truth[lab]
             uv = c.project(X)[0]
             dz = c.project(X - [0, 0, 1.0])[0] - uv
             down[(c.name, lab)] = dz / np.linalg.norm(dz)
             res["ideal"][(c.name, lab)] = ideal_centroid(c, X, R) - uv
-            lone = np.sort(np.linalg.norm(allp - uv, axis=1))[1] > 2 * a.isolated_px if len(allp) > 1 else True
-            res["raw"][(c.name, lab)] = raw_centroid(img, uv, a.isolated_px) - uv if lone else np.full(2, np.nan)
+            lone = (
+                np.sort(np.linalg.norm(allp - uv, axis=1))[1] > 2 * a.isolated_px
+                if len(allp) > 1
+                else True
+            )
+            res["raw"][(c.name, lab)] = (
+                raw_centroid(img, uv, a.isolated_px) - uv if lone else np.full(2, np.nan)
+            )
             for k, pts in sets.items():
                 res[k][(c.name, lab)] = nearest(pts, uv) - uv
     print(f"run {run}, capture {a.capture}: {len(down)} views, marker diameter {diam:g} mm")
-    print(f"{'kind':<6} {'views':>5} {'mean down px':>12} {'sd down':>8} {'mean across':>11} {'rms |r| px':>10}")
+    print(
+        f"{'kind':<6} {'views':>5} {'mean down px':>12} {'sd down':>8} {'mean across':>11} {'rms |r| px':>10}"
+    )
     for k in kinds:
         keys = [q for q in down if np.all(np.isfinite(res[k][q]))]
         r = np.array([res[k][q] for q in keys])
         dn = np.array([res[k][q] @ down[q] for q in keys])
         ac = np.array([res[k][q] @ [-down[q][1], down[q][0]] for q in keys])
-        print(f"{k:<6} {len(keys):>5} {dn.mean():>+12.5f} {dn.std():>8.5f} {ac.mean():>+11.5f} "
-              f"{np.sqrt((r ** 2).sum(1).mean()):>10.5f}")
+        print(
+            f"{k:<6} {len(keys):>5} {dn.mean():>+12.5f} {dn.std():>8.5f} {ac.mean():>+11.5f} "
+            f"{np.sqrt((r**2).sum(1).mean()):>10.5f}"
+        )
     keys = [q for q in down if all(np.all(np.isfinite(res[k][q])) for k in kinds)]
     if keys:
-        for k1, k2 in [p for p in (("raw", "ideal"), ("clean", "raw"), ("noisy", "clean")) if p[0] in kinds]:
+        for k1, k2 in [
+            p for p in (("raw", "ideal"), ("clean", "raw"), ("noisy", "clean")) if p[0] in kinds
+        ]:
             dd = np.array([(res[k1][q] - res[k2][q]) @ down[q] for q in keys])
-            print(f"{k1} - {k2}: down {dd.mean():+.5f} +- {dd.std() / np.sqrt(len(dd)):.5f} px (SE)")
+            print(
+                f"{k1} - {k2}: down {dd.mean():+.5f} +- {dd.std() / np.sqrt(len(dd)):.5f} px (SE)"
+            )
     if a.per_view:
         for q in down:
-            print(f"  {q[0]} {q[1]:<12} " + "  ".join(
-                f"{k} {res[k][q][0]:+.4f},{res[k][q][1]:+.4f} (down {res[k][q] @ down[q]:+.4f})" for k in kinds))
+            print(
+                f"  {q[0]} {q[1]:<12} "
+                + "  ".join(
+                    f"{k} {res[k][q][0]:+.4f},{res[k][q][1]:+.4f} (down {res[k][q] @ down[q]:+.4f})"
+                    for k in kinds
+                )
+            )
     print("triangulated with the truth cameras (exact lenses), error mean over markers (mm):")
     for k in kinds:
         E = []
         for lab, X in truth.items():
             # the exact projection moved by the measured residual (the same for each centroid set)
-            uv = {c.name: c.project(X)[0] + r for c in cams
-                  if np.all(np.isfinite(r := res[k].get((c.name, lab), np.full(2, np.nan))))}
+            uv = {
+                c.name: c.project(X)[0] + r
+                for c in cams
+                if np.all(np.isfinite(r := res[k].get((c.name, lab), np.full(2, np.nan))))
+            }
             if len(uv) < 2:
                 continue
             E.append(refine(cams, uv, triangulate(cams, uv)) - X)
         E = np.array(E)
-        print(f"  {k:<6} mean {np.round(E.mean(0), 5).tolist()}  rms {np.sqrt((E ** 2).sum(1).mean()):.5f}")
+        print(
+            f"  {k:<6} mean {np.round(E.mean(0), 5).tolist()}  rms {np.sqrt((E**2).sum(1).mean()):.5f}"
+        )
     return 0
 
 

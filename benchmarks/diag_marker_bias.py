@@ -12,6 +12,7 @@ as_built scene).
 --by-views splits each label by the set of cameras its point was triangulated from: a
 bias that follows one view set is one camera's blob (session 9: cam5's view of leg3.1).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,10 @@ def label_errors(run: Path) -> dict[str, dict]:
                 errs[lab].append(np.subtract(m["xyz"], truth[lab]))
                 views[lab].append(m["n_views"])
                 sets[lab].append(",".join(m.get("views", [])))
-    return {lab: {"errors": np.array(e), "views": np.array(views[lab]), "sets": np.array(sets[lab])}
-            for lab, e in errs.items()}
+    return {
+        lab: {"errors": np.array(e), "views": np.array(views[lab]), "sets": np.array(sets[lab])}
+        for lab, e in errs.items()
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,8 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         if not lab.startswith(a.prefix):
             continue
         if a.by_views:
-            groups += [(f"{lab} [{vs}]", {"errors": d["errors"][d["sets"] == vs], "views": d["views"][d["sets"] == vs]})
-                       for vs in sorted(set(d["sets"]))]
+            groups += [
+                (
+                    f"{lab} [{vs}]",
+                    {"errors": d["errors"][d["sets"] == vs], "views": d["views"][d["sets"] == vs]},
+                )
+                for vs in sorted(set(d["sets"]))
+            ]
         else:
             groups.append((lab, d))
     rows = []
@@ -66,13 +74,26 @@ def main(argv: list[str] | None = None) -> int:
         e = d["errors"]
         mu = e.mean(0)
         sem = e.std(0, ddof=1) / np.sqrt(len(e)) if len(e) > 1 else np.full(3, np.nan)
-        rows.append((float(np.linalg.norm(mu)), lab, len(e), mu, sem, float(np.sqrt((e ** 2).sum(1).mean())),
-                     float(d["views"].mean())))
+        rows.append(
+            (
+                float(np.linalg.norm(mu)),
+                lab,
+                len(e),
+                mu,
+                sem,
+                float(np.sqrt((e**2).sum(1).mean())),
+                float(d["views"].mean()),
+            )
+        )
     w = max([14] + [len(r[1]) for r in rows])
-    print(f"{'label':<{w}} {'n':>4}  {'mean error (mm)':<30} {'its SE':<26} {'rms mm':>7} {'views':>5}")
-    for norm, lab, n, mu, sem, rms, v in sorted(rows, key=lambda r: -r[0])[:a.top]:
-        print(f"{lab:<{w}} {n:>4}  {np.array2string(mu, precision=4, sign='+'):<30} "
-              f"{np.array2string(sem, precision=4):<26} {rms:>7.4f} {v:>5.1f}")
+    print(
+        f"{'label':<{w}} {'n':>4}  {'mean error (mm)':<30} {'its SE':<26} {'rms mm':>7} {'views':>5}"
+    )
+    for norm, lab, n, mu, sem, rms, v in sorted(rows, key=lambda r: -r[0])[: a.top]:
+        print(
+            f"{lab:<{w}} {n:>4}  {np.array2string(mu, precision=4, sign='+'):<30} "
+            f"{np.array2string(sem, precision=4):<26} {rms:>7.4f} {v:>5.1f}"
+        )
     return 0
 
 

@@ -16,6 +16,7 @@ and without the term.
 Session 9: 0.005 px took the planned as_built run from normalised RMS 1.72 to 1.01
 (max 4.00 -> 2.12), and the default scene's paper plan from 0.74 to 0.68.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-import calibration.ml as ml
-from calibration.camera_term import _jacobians, camera_parameter_covariance
-from pipeline.evaluate import evaluate_all
-from pipeline.stage_kinematic_calibration import calibrate_run
+import prs_mocap.calibration.ml as ml
+from prs_mocap.calibration.camera_term import _jacobians, camera_parameter_covariance
+from prs_mocap.reports.evaluation import evaluate_all
+from prs_mocap.stages.calibrate import calibrate_run
 
 
 def bias_sensitivities(term, obs, captures, labels, mask) -> np.ndarray:
@@ -47,11 +48,11 @@ def bias_sensitivities(term, obs, captures, labels, mask) -> np.ndarray:
             vn, sig = rec[lab]
             X = np.asarray(obs.markers[c][lab], float)[None]
             A = [_jacobians(cams[v], X)[0][0] for v in vn]
-            w = [1.0 / s ** 2 for s in sig]
+            w = [1.0 / s**2 for s in sig]
             Hi = np.linalg.inv(sum(wi * Ai.T @ Ai for Ai, wi in zip(A, w)))
             for v, Ai, wi in zip(vn, A, w):
                 q = 2 * (n * K + names.index(v))
-                S[k, n, :, q:q + 2] = Hi @ Ai.T * wi
+                S[k, n, :, q : q + 2] = Hi @ Ai.T * wi
     return S
 
 
@@ -67,7 +68,7 @@ def fit_with_bias(run: Path, bias_px: float) -> None:
     def cpc(J, W, mask, S, cov_cam):
         out = orig_cpc(J, W, mask, S, cov_cam)
         Sb = bias_sensitivities(seen["term"], seen["obs"], seen["captures"], seen["labels"], mask)
-        return out + camera_parameter_covariance(J, W, mask, Sb, bias_px ** 2 * np.eye(Sb.shape[-1]))
+        return out + camera_parameter_covariance(J, W, mask, Sb, bias_px**2 * np.eye(Sb.shape[-1]))
 
     ml.sensitivity_array, ml.camera_parameter_covariance = sa, cpc
     try:
@@ -99,7 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     evaluate_all(a.out)
     before, after = _normalised(a.run), _normalised(a.out)
     for what, ne in (("as run", before), (f"with a {a.bias_px:g} px view bias", after)):
-        print(f"{what:<28} normalised RMS {ne['rms']:.3f}, max {ne['max_abs']:.2f} ({ne['worst']}), n {ne['n']}")
+        print(
+            f"{what:<28} normalised RMS {ne['rms']:.3f}, max {ne['max_abs']:.2f} ({ne['worst']}), n {ne['n']}"
+        )
     return 0
 
 

@@ -33,6 +33,7 @@ nobundle 1.78; perfect 1.51 (a pure rigid motion: rotation 0.0031 deg, offset
 
 Run: .venv/bin/python benchmarks/diag_world_field.py RUN TRUTHREC [--variants exact,ideal] [--cache FILE]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,12 +51,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.diag_lframe_bias import TruthCam, ideal_centroid  # noqa: E402
-from cameracal.wand import WandCalConfig, calibrate_cameras, nominal_intrinsics  # noqa: E402
-from common.geometry import umeyama  # noqa: E402
-from reconstruction.camera import load_cameras  # noqa: E402
-from reconstruction.triangulation import refine_points  # noqa: E402
-from rig.calibration_objects import lframe  # noqa: E402
-from rig.design import load_run_design  # noqa: E402
+from prs_mocap.cameras.calibration.wand import WandCalConfig, calibrate_cameras, nominal_intrinsics  # noqa: E402
+from prs_mocap.common.geometry import umeyama  # noqa: E402
+from prs_mocap.cameras.model import load_cameras  # noqa: E402
+from prs_mocap.reconstruction.triangulation import refine_points  # noqa: E402
+from prs_mocap.rig.calibration_objects import lframe  # noqa: E402
+from prs_mocap.rig.design import load_run_design  # noqa: E402
 
 
 class Markers:
@@ -92,30 +93,37 @@ class Markers:
         _, R, t = umeyama(self.xt + e, self.truth, with_scale=False)
         rig = np.sqrt((np.linalg.norm((self.xt + e) @ R.T + t - self.truth, axis=1) ** 2).mean())
         ang = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
-        print(f"{name:<22} proxy {r:.4f} mm / truth cameras {rt:.4f} mm = ratio {r / rt:.2f}; after the rigid fit "
-              f"{rig:.4f} mm; e_cam mean {np.round(e.mean(0), 4).tolist()} mm, rotation {ang:.4f} deg")
+        print(
+            f"{name:<22} proxy {r:.4f} mm / truth cameras {rt:.4f} mm = ratio {r / rt:.2f}; after the rigid fit "
+            f"{rig:.4f} mm; e_cam mean {np.round(e.mean(0), 4).tolist()} mm, rotation {ang:.4f} deg"
+        )
         return e
 
     def affine(self, e: np.ndarray) -> None:
         X = self.truth
         A = np.hstack([np.ones((len(X), 1)), X - X.mean(0)])
         coef, *_ = np.linalg.lstsq(A, e, rcond=None)
-        G = coef[1:].T                        # G[i, j] = d e_i / d x_j
+        G = coef[1:].T  # G[i, j] = d e_i / d x_j
         r = e - A @ coef
         rot = 0.5 * np.array([G[2, 1] - G[1, 2], G[0, 2] - G[2, 0], G[1, 0] - G[0, 1]])
-        print(f"  e_cam affine fit over {len(X)} markers (centroid {np.round(X.mean(0), 1).tolist()} mm): offset "
-              f"{np.round(coef[0], 4).tolist()} mm; RMS {np.sqrt((e ** 2).sum(1).mean()):.4f} -> "
-              f"{np.sqrt((r ** 2).sum(1).mean()):.4f} mm after it")
-        print("  gradient d e_i / d x_j (um/m), rows x, y, z: "
-              + "; ".join(" ".join(f"{v:+6.1f}" for v in row) for row in G * 1e6)
-              + f"; rotation vector {np.round(rot * 1e6, 1).tolist()} urad")
+        print(
+            f"  e_cam affine fit over {len(X)} markers (centroid {np.round(X.mean(0), 1).tolist()} mm): offset "
+            f"{np.round(coef[0], 4).tolist()} mm; RMS {np.sqrt((e**2).sum(1).mean()):.4f} -> "
+            f"{np.sqrt((r**2).sum(1).mean()):.4f} mm after it"
+        )
+        print(
+            "  gradient d e_i / d x_j (um/m), rows x, y, z: "
+            + "; ".join(" ".join(f"{v:+6.1f}" for v in row) for row in G * 1e6)
+            + f"; rotation vector {np.round(rot * 1e6, 1).tolist()} urad"
+        )
 
 
 def wand_and_lframe_observations(run: Path, cache: Path | None) -> dict:
     """The stage's wand uv and L-frame mean centroids of RUN (as calibrate_run computes them)."""
     if cache is not None and cache.exists():
         return pickle.loads(cache.read_bytes())
-    import pipeline.stage_camera_calibration as S
+    import prs_mocap.stages.calibrate_cameras as S
+
     got = {}
     orig = S.calibrate_cameras
 
@@ -157,8 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("truthrec", type=Path, help="RUN's clone reconstructed with the truth cameras")
-    ap.add_argument("--variants", default="", help="comma list of pipeline, exact, ideal, nobundle, perfect")
-    ap.add_argument("--cache", type=Path, help="pickle of the wand/L-frame observations (made if missing)")
+    ap.add_argument(
+        "--variants", default="", help="comma list of pipeline, exact, ideal, nobundle, perfect"
+    )
+    ap.add_argument(
+        "--cache", type=Path, help="pickle of the wand/L-frame observations (made if missing)"
+    )
     a = ap.parse_args(argv)
     run = a.run
     tcams = [TruthCam(d) for d in json.loads((run / "truth" / "cameras.json").read_text())]
@@ -170,11 +182,18 @@ def main(argv: list[str] | None = None) -> int:
     scene = load_run_design(run).scene
     sc = scene.cameras
     obs = wand_and_lframe_observations(run, a.cache)
-    LX = np.array(list(json.loads((run / "truth" / "markers" / "lframe.json").read_text())["markers"].values()))
+    LX = np.array(
+        list(
+            json.loads((run / "truth" / "markers" / "lframe.json").read_text())["markers"].values()
+        )
+    )
     radius = scene.lframe.marker_diameter_mm / 2
-    nominal = [nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm) for c in sc.camera]
+    nominal = [
+        nominal_intrinsics(c.name, sc.width, sc.height, c.lens_mm, sc.sensor_width_mm)
+        for c in sc.camera
+    ]
     for v in variants:
-        cfg = WandCalConfig.for_scene(scene)         # as the stage configures it
+        cfg = WandCalConfig.for_scene(scene)  # as the stage configures it
         lf, uv = obs["lf"], obs["uv"]
         if v == "perfect":
             lf, uv = [c.project(LX) for c in tcams], exact_wand(run, tcams, uv)
@@ -186,7 +205,9 @@ def main(argv: list[str] | None = None) -> int:
             cfg = WandCalConfig.for_scene(scene, lframe_in_bundle=False)
         elif v != "pipeline":
             raise SystemExit(f"unknown variant {v!r}")
-        cams = calibrate_cameras(nominal, uv, scene.wand.length_mm, lf, lframe(scene).local, cfg).cameras
+        cams = calibrate_cameras(
+            nominal, uv, scene.wand.length_mm, lf, lframe(scene).local, cfg
+        ).cameras
         mk.affine(mk.proxy(v, cams))
     return 0
 

@@ -13,6 +13,7 @@ per differing or missing file (for JSON: the largest absolute and relative
 difference of its numbers, and whether keys, lengths and strings agree) and a
 count; exit status 1 when any differs.
 """
+
 from __future__ import annotations
 
 import json
@@ -40,8 +41,11 @@ def _numbers_diff(a, b, path="") -> tuple[float, float, list[str]]:
         parts = [_numbers_diff(x, y, f"{path}[{i}]") for i, (x, y) in enumerate(zip(a, b))]
     else:
         return 0.0, 0.0, [f"{path}: type {type(a).__name__} != {type(b).__name__}"]
-    return (max((p[0] for p in parts), default=0.0), max((p[1] for p in parts), default=0.0),
-            [s for p in parts for s in p[2]])
+    return (
+        max((p[0] for p in parts), default=0.0),
+        max((p[1] for p in parts), default=0.0),
+        [s for p in parts for s in p[2]],
+    )
 
 
 def compare(ref: Path, new: Path, rewrite_run_dir: bool = False) -> int:
@@ -70,7 +74,9 @@ def compare(ref: Path, new: Path, rewrite_run_dir: bool = False) -> int:
             except ValueError:
                 print(f"differs: {rel}")
                 continue
-            what = f"; {len(struct)} structural, first {struct[0]}" if struct else "; same structure"
+            what = (
+                f"; {len(struct)} structural, first {struct[0]}" if struct else "; same structure"
+            )
             print(f"differs: {rel} (numbers: max abs {da:.3g}, max rel {dr:.3g}{what})")
         else:
             print(f"differs: {rel}")
@@ -80,8 +86,9 @@ def compare(ref: Path, new: Path, rewrite_run_dir: bool = False) -> int:
 
 def main() -> int:
     if len(sys.argv) == 5 and sys.argv[1] == "jobs":
-        from pipeline.calib_jobs import render_calibration
-        from pipeline.stage_render import render
+        from prs_mocap.lab.calibration_jobs import render_calibration
+        from prs_mocap.stages.render import render
+
         ref, scene, out = Path(sys.argv[2]), sys.argv[3], Path(sys.argv[4])
         render(scene, out, truth_only=True)
         render_calibration(scene, out, truth_only=True)

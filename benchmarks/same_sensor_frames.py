@@ -10,6 +10,7 @@ seed) and its blobs. A render change that only moves pixels under the sensor's s
 (blender/job.py dark_radiance) gives 0 in the last two counts. Exit status 1 when any
 image has another simulated set, other frames or other blobs.
 """
+
 from __future__ import annotations
 
 import os
@@ -17,9 +18,9 @@ import sys
 
 import numpy as np
 
-from reconstruction.blobs import BlobConfig, detect_blobs
-from reconstruction.exr import read_exr
-from reconstruction.sensor import SensorModel, frame_rng
+from prs_mocap.reconstruction.blobs import BlobConfig, detect_blobs
+from prs_mocap.reconstruction.exr import read_exr
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,7 +43,9 @@ def main(argv: list[str] | None = None) -> int:
             changed = x != y
             if changed.any():
                 n_pix += 1
-                largest = max(largest, float(np.abs(x[changed]).max()), float(np.abs(y[changed]).max()))
+                largest = max(
+                    largest, float(np.abs(x[changed]).max()), float(np.abs(y[changed]).max())
+                )
             px, py = s.simulated_pixels(x, floor), s.simulated_pixels(y, floor)
             if not np.array_equal(px, py):
                 n_sim += 1
@@ -52,8 +55,10 @@ def main(argv: list[str] | None = None) -> int:
             bx, by = detect_blobs(fx, bc, candidates=px), detect_blobs(fy, bc, candidates=py)
             if not (np.array_equal(fx, fy) and np.array_equal(bx.xy, by.xy)):
                 n_frames += 1
-    print(f"{n} images: {n_pix} with changed pixels (largest value of a changed pixel {largest:.5f}), "
-          f"{n_sim} with another simulated pixel set, {n_frames} with other sensor frames or blobs")
+    print(
+        f"{n} images: {n_pix} with changed pixels (largest value of a changed pixel {largest:.5f}), "
+        f"{n_sim} with another simulated pixel set, {n_frames} with other sensor frames or blobs"
+    )
     return 1 if n_sim or n_frames else 0
 
 

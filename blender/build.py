@@ -46,7 +46,7 @@ def _link(scene, obj):
 def build_bodies(scene, job, part_mat):
     """Create body empties (+ shape meshes unless markers_only). Returns {name: empty}."""
     objs = {}
-    for b in job["bodies"]:                      # parents first (job.py orders them)
+    for b in job["bodies"]:  # parents first (job.py orders them)
         emp = _link(scene, bpy.data.objects.new("body:" + b["name"], None))
         emp.empty_display_size = 0.05
         emp.rotation_mode = "QUATERNION"
@@ -112,8 +112,13 @@ def build_markers(scene, job, bodies, me):
         ob.matrix_basis = to_blender(a)
         # retroreflective emission is seen by camera rays only: no mirror images in
         # the metal, no shadows
-        for attr in ("visible_diffuse", "visible_glossy", "visible_transmission",
-                     "visible_volume_scatter", "visible_shadow"):
+        for attr in (
+            "visible_diffuse",
+            "visible_glossy",
+            "visible_transmission",
+            "visible_volume_scatter",
+            "visible_shadow",
+        ):
             if hasattr(ob, attr):
                 setattr(ob, attr, False)
         objs[m["label"]] = ob
@@ -160,7 +165,7 @@ def constant_interpolation(bodies):
         if ad is None or ad.action is None:
             continue
         fcurves = getattr(ad.action, "fcurves", None)
-        if fcurves is None:          # Blender >= 5.0 layered actions
+        if fcurves is None:  # Blender >= 5.0 layered actions
             fcurves = []
             for layer in getattr(ad.action, "layers", []):
                 for strip in layer.strips:

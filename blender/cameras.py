@@ -63,14 +63,21 @@ def build_cameras(scene, job):
         R = c["strobe"]["radius_mm"] * MM
         v, f = meshes.annulus(RING_INNER_FRACTION * R, R, 48)
         me = meshes.make_mesh("ring:" + c["name"], [(v, f, False, 0)])
-        me.materials.append(materials.ring_material("IR_ring:" + c["name"], c["strobe"]["strength"]))
+        me.materials.append(
+            materials.ring_material("IR_ring:" + c["name"], c["strobe"]["strength"])
+        )
         ring = bpy.data.objects.new("ring:" + c["name"], me)
         scene.collection.objects.link(ring)
         ring.parent = ob
         ring.matrix_parent_inverse = Matrix.Identity(4)
         ring.matrix_basis = Matrix.Translation((0.0, 0.0, RING_BEHIND_M))
-        for attr in ("visible_diffuse", "visible_glossy", "visible_transmission",
-                     "visible_volume_scatter", "visible_shadow"):
+        for attr in (
+            "visible_diffuse",
+            "visible_glossy",
+            "visible_transmission",
+            "visible_volume_scatter",
+            "visible_shadow",
+        ):
             if hasattr(ring, attr):
                 setattr(ring, attr, False)
     scene.camera = objs[job["cameras"][0]["name"]]
@@ -93,7 +100,7 @@ def set_lens_polynomial(data, poly, W, H):
     data.shift_y = data.shift_y * W / H
     own = _lens_owner(data)
     own.panorama_type = "FISHEYE_LENS_POLYNOMIAL"
-    own.fisheye_fov = math.pi          # no field-of-view cut inside the image
+    own.fisheye_fov = math.pi  # no field-of-view cut inside the image
     for i, k in enumerate(poly):
         setattr(own, "fisheye_polynomial_k%d" % i, float(k))
 
@@ -104,7 +111,9 @@ def lens_polynomial(data):
         return None
     own = _lens_owner(data)
     if own.panorama_type != "FISHEYE_LENS_POLYNOMIAL":
-        raise ValueError("camera %s: panorama type %s is not supported" % (data.name, own.panorama_type))
+        raise ValueError(
+            "camera %s: panorama type %s is not supported" % (data.name, own.panorama_type)
+        )
     return [float(getattr(own, "fisheye_polynomial_k%d" % i)) for i in range(5)]
 
 
@@ -114,8 +123,11 @@ def _turning_point(k):
     d = np.polynomial.polynomial.polyroots([-k[1], -2 * k[2], -3 * k[3], -4 * k[4]])
     d = np.real(d[(np.abs(np.imag(d)) < 1e-12) & (np.real(d) > 0)])
     r_turn = float(d.min()) if d.size else np.inf
-    th_max = -(k[0] + r_turn * (k[1] + r_turn * (k[2] + r_turn * (k[3] + r_turn * k[4])))) \
-        if np.isfinite(r_turn) else np.inf
+    th_max = (
+        -(k[0] + r_turn * (k[1] + r_turn * (k[2] + r_turn * (k[3] + r_turn * k[4]))))
+        if np.isfinite(r_turn)
+        else np.inf
+    )
     return r_turn, th_max
 
 
@@ -163,22 +175,34 @@ def truth_camera(name, cam_obj, W, H):
     t = -R @ C
     f = d.lens * W / d.sensor_width
     cx = (W - 1) / 2.0 - d.shift_x * W
-    cy = (H - 1) / 2.0 + d.shift_y * (H if d.type == "PANO" else W)     # see set_lens_polynomial
+    cy = (H - 1) / 2.0 + d.shift_y * (H if d.type == "PANO" else W)  # see set_lens_polynomial
     K = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]
-    out = {"name": name, "width": W, "height": H, "K": K,
-           "dist": [0.0, 0.0, 0.0, 0.0, 0.0], "R": R.tolist(), "t": t.tolist()}
+    out = {
+        "name": name,
+        "width": W,
+        "height": H,
+        "K": K,
+        "dist": [0.0, 0.0, 0.0, 0.0, 0.0],
+        "R": R.tolist(),
+        "t": t.tolist(),
+    }
     poly = lens_polynomial(d)
-    if poly is not None:       # K is then the lens' paraxial pinhole, the projection the polynomial's
-        out["lens"] = {"model": "fisheye_lens_polynomial", "polynomial": poly, "pixel_mm": d.sensor_width / W,
-                       "principal_point_px": [cx, cy]}
+    if poly is not None:  # K is then the lens' paraxial pinhole, the projection the polynomial's
+        out["lens"] = {
+            "model": "fisheye_lens_polynomial",
+            "polynomial": poly,
+            "pixel_mm": d.sensor_width / W,
+            "principal_point_px": [cx, cy],
+        }
     return out
 
 
 BORDER_PAD_PX = 4
 # the 12 edges of a Blender bound_box (corner indices) and the points sampled on each
 # under a lens polynomial: a 5 px bend over a 100 px edge deviates < 0.01 px from its chords
-EDGES = np.array([(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
-                  (0, 4), (1, 5), (2, 6), (3, 7)])
+EDGES = np.array(
+    [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+)
 EDGE_T = np.linspace(0.0, 1.0, 9)
 # Cost of one extra region render (Cycles call, EXR write and read-back, ~10 ms in the
 # manipulator scene) in pixel-samples of black background (~0.12 us each): below this
@@ -212,7 +236,7 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H, strength=None, dark=0.0):
         mw = np.array(ev.matrix_world, dtype=np.float64)
         # a body that has not moved since this camera last saw it keeps its rectangle
         # (the camera ring, the base, the rails: most meshes of a wand or a Phase II pose)
-        key = (cam_name, ob.name, ob.data.name)     # cameras do not move within a job
+        key = (cam_name, ob.name, ob.data.name)  # cameras do not move within a job
         hit = _RECTS.get(key)
         if hit is not None and np.array_equal(hit[0], mw):
             if hit[1] == "straddles":
@@ -221,9 +245,14 @@ def _pixel_rects(scene, cam_name, cam_obj, W, H, strength=None, dark=0.0):
                 rects.append(hit[1])
             continue
         r = _object_rect(ev, ob.name, mw, R, t, cam, lensed, near, W, H)
-        if (strength is not None and r not in (None, "straddles") and not r[1]
-                and materials.radiance_bound(ob, strength, _distance_lower_bound_m(ev, mw, centre)) < dark):
-            r = None                  # dark in this camera: nothing of it reaches the sensor
+        if (
+            strength is not None
+            and r not in (None, "straddles")
+            and not r[1]
+            and materials.radiance_bound(ob, strength, _distance_lower_bound_m(ev, mw, centre))
+            < dark
+        ):
+            r = None  # dark in this camera: nothing of it reaches the sensor
         _RECTS[key] = (mw, r)
         if r == "straddles":
             return None
@@ -257,22 +286,26 @@ def _distance_lower_bound_m(ev, mw, centre_mm):
     evaluated mesh ev: to the sphere around its world bounding-box corners."""
     bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64) @ mw[:3, :3].T + mw[:3, 3]
     mid = bb.mean(axis=0)
-    return max(0.0, float(np.linalg.norm(centre_mm * MM - mid) - np.linalg.norm(bb - mid, axis=1).max()))
+    return max(
+        0.0, float(np.linalg.norm(centre_mm * MM - mid) - np.linalg.norm(bb - mid, axis=1).max())
+    )
 
 
 def _object_rect(ev, name, mw, R, t, cam, lensed, near, W, H):
     """(rect, is_marker) of one evaluated mesh, None when it is behind the camera or
     out of the image, "straddles" when it crosses the camera plane."""
     bb = np.array([list(c) for c in ev.bound_box], dtype=np.float64)
-    if lensed:    # a bent image of a box is bounded by the images of its edges: sample them
-        bb = (bb[EDGES[:, 0], None] * (1 - EDGE_T[None, :, None])
-              + bb[EDGES[:, 1], None] * EDGE_T[None, :, None]).reshape(-1, 3)
+    if lensed:  # a bent image of a box is bounded by the images of its edges: sample them
+        bb = (
+            bb[EDGES[:, 0], None] * (1 - EDGE_T[None, :, None])
+            + bb[EDGES[:, 1], None] * EDGE_T[None, :, None]
+        ).reshape(-1, 3)
     pc = ((bb @ mw[:3, :3].T + mw[:3, 3]) / MM) @ R.T + t
     z = pc[:, 2]
     if np.all(z <= near):
-        return None                   # entirely behind the camera (e.g. its own ring)
+        return None  # entirely behind the camera (e.g. its own ring)
     if np.any(z <= near):
-        return "straddles"            # straddles the camera plane: be conservative
+        return "straddles"  # straddles the camera plane: be conservative
     uv = project_camera_points(cam, pc)
     # OpenCV pixel centres are integers: pixel i spans [i-0.5, i+0.5] -> Blender raster i..i+1
     x0 = max(0, int(np.floor(uv[:, 0].min() + 0.5)) - BORDER_PAD_PX)
@@ -305,8 +338,18 @@ def merge_rects(rects, overhead_px):
     return [tuple(int(v) for v in row) for row in r]
 
 
-def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, strength=None, dark=0.0,
-                   overhead=REGION_OVERHEAD_PIXEL_SAMPLES):
+def render_regions(
+    scene,
+    cam_name,
+    cam_obj,
+    W,
+    H,
+    samples,
+    part_samples,
+    strength=None,
+    dark=0.0,
+    overhead=REGION_OVERHEAD_PIXEL_SAMPLES,
+):
     """Pixel regions that can be non-black for this camera, with their Cycles samples.
 
     The world is black, so only pixels covered by some renderable mesh (plus the
@@ -338,8 +381,10 @@ def render_regions(scene, cam_name, cam_obj, W, H, samples, part_samples, streng
         return sum((r[1] - r[0]) * (r[3] - r[2]) * n + overhead for r, n in p)
 
     out = plan([([r for r, _ in rects], samples)])
-    if part_samples != samples:     # parts at fewer samples, unless one render is cheaper (a wand)
-        split = plan([([r for r, m in rects if not m], part_samples), ([r for r, m in rects if m], samples)])
+    if part_samples != samples:  # parts at fewer samples, unless one render is cheaper (a wand)
+        split = plan(
+            [([r for r, m in rects if not m], part_samples), ([r for r, m in rects if m], samples)]
+        )
         if cost(split) < cost(out):
             out = split
     if out == [((0, W, 0, H), samples)]:

@@ -38,24 +38,28 @@ def strip_volatile(path, drop=volatile):
         start = p
         name, p = _cstr(buf, p)
         _typ, p = _cstr(buf, p)
-        n = struct.unpack("<i", buf[p:p + 4])[0]
+        n = struct.unpack("<i", buf[p : p + 4])[0]
         p += 4 + n
         if drop(name):
             removed.append(name)
         else:
             kept.append(buf[start:p])
-    p += 1                                   # header terminator
+    p += 1  # header terminator
     if not removed:
         return removed
     table = p
-    first = struct.unpack("<Q", buf[table:table + 8])[0]
+    first = struct.unpack("<Q", buf[table : table + 8])[0]
     count = (first - table) // 8
     if count <= 0 or (first - table) % 8:
         raise ValueError("%s: unexpected chunk offset table" % path)
-    offsets = struct.unpack("<%dQ" % count, buf[table:table + 8 * count])
+    offsets = struct.unpack("<%dQ" % count, buf[table : table + 8 * count])
     header = b"".join(kept) + b"\0"
     delta = table - len(header)
-    out = header + struct.pack("<%dQ" % count, *(o - delta for o in offsets)) + buf[table + 8 * count:]
+    out = (
+        header
+        + struct.pack("<%dQ" % count, *(o - delta for o in offsets))
+        + buf[table + 8 * count :]
+    )
     with open(path, "wb") as f:
         f.write(out)
     return removed
@@ -67,6 +71,7 @@ def read_uncompressed(path):
     For the cropped region renders of render.py: cheaper than loading them as
     Blender images."""
     import numpy as np
+
     with open(path, "rb") as f:
         buf = f.read()
     if buf[:4] != MAGIC or struct.unpack("<I", buf[4:8])[0] & (MULTIPART | DEEP | 0x200):
@@ -75,8 +80,8 @@ def read_uncompressed(path):
     while buf[p] != 0:
         name, p = _cstr(buf, p)
         _typ, p = _cstr(buf, p)
-        n = struct.unpack("<i", buf[p:p + 4])[0]
-        attrs[name] = buf[p + 4:p + 4 + n]
+        n = struct.unpack("<i", buf[p : p + 4])[0]
+        attrs[name] = buf[p + 4 : p + 4 + n]
         p += 4 + n
     p += 1
     if attrs.get("compression") != b"\0":
@@ -86,15 +91,15 @@ def read_uncompressed(path):
     chans, q, cl = [], 0, attrs["channels"]
     while cl[q] != 0:
         cname, q = _cstr(cl, q)
-        ptype = struct.unpack("<i", cl[q:q + 4])[0]
+        ptype = struct.unpack("<i", cl[q : q + 4])[0]
         if ptype != 2:
             raise ValueError("%s: channel %s is not FLOAT" % (path, cname))
         q += 16
         chans.append(cname)
-    offsets = struct.unpack("<%dQ" % h, buf[p:p + 8 * h])
+    offsets = struct.unpack("<%dQ" % h, buf[p : p + 8 * h])
     out = np.empty((h, len(chans), w), np.float32)
-    for k, o in enumerate(offsets):       # one scanline per chunk: y, size, then channel by channel
-        y = struct.unpack("<i", buf[o:o + 4])[0] - y0
+    for k, o in enumerate(offsets):  # one scanline per chunk: y, size, then channel by channel
+        y = struct.unpack("<i", buf[o : o + 4])[0] - y0
         out[y] = np.frombuffer(buf, np.float32, len(chans) * w, o + 8).reshape(len(chans), w)
     return {c: out[:, i] for i, c in enumerate(chans)}
 
@@ -113,12 +118,13 @@ def _zip_chunk(raw, zero=None):
     whether raw is all zero, when the caller knows (None: look)."""
     import zlib
     import numpy as np
+
     zero = (not raw.any()) if zero is None else zero
     if zero and raw.size in _ZERO_CHUNKS:
         return _ZERO_CHUNKS[raw.size]
     t = np.concatenate([raw[0::2], raw[1::2]])
     d = t.copy()
-    d[1:] = t[1:] - t[:-1] + np.uint8(128)     # uint8 arithmetic wraps mod 256, as ImfZip's & 0xff
+    d[1:] = t[1:] - t[:-1] + np.uint8(128)  # uint8 arithmetic wraps mod 256, as ImfZip's & 0xff
     # level 1: ~3.5x faster than 4 on a lit band (0.24 against 0.83 ms), ~2x the bytes of
     # a mostly black chunk (1 kB); the pixels are the same, the analysis reads pixels
     z = zlib.compress(d.tobytes(), 1)
@@ -134,29 +140,47 @@ def write_rgb(path, rgb, rows=None):
     stdlib + numpy. Deterministic bytes for equal pixels. ``rows``: optional (H,)
     bools, False on lines known to be all zero (saves looking at every pixel)."""
     import numpy as np
+
     rgb = np.asarray(rgb)
     if rgb.dtype != np.dtype("<f4"):
         rgb = rgb.astype("<f4")
     H, W, _ = rgb.shape
-    ch = b"".join(c + b"\0" + struct.pack("<iB3xii", 2, 0, 1, 1) for c in (b"B", b"G", b"R")) + b"\0"
+    ch = (
+        b"".join(c + b"\0" + struct.pack("<iB3xii", 2, 0, 1, 1) for c in (b"B", b"G", b"R")) + b"\0"
+    )
     win = struct.pack("<4i", 0, 0, W - 1, H - 1)
-    header = (MAGIC + struct.pack("<I", 2)
-              + _attr("channels", "chlist", ch) + _attr("compression", "compression", b"\x03")
-              + _attr("dataWindow", "box2i", win) + _attr("displayWindow", "box2i", win)
-              + _attr("lineOrder", "lineOrder", b"\0") + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
-              + _attr("screenWindowCenter", "v2f", struct.pack("<2f", 0.0, 0.0))
-              + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0)) + b"\0")
+    header = (
+        MAGIC
+        + struct.pack("<I", 2)
+        + _attr("channels", "chlist", ch)
+        + _attr("compression", "compression", b"\x03")
+        + _attr("dataWindow", "box2i", win)
+        + _attr("displayWindow", "box2i", win)
+        + _attr("lineOrder", "lineOrder", b"\0")
+        + _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0))
+        + _attr("screenWindowCenter", "v2f", struct.pack("<2f", 0.0, 0.0))
+        + _attr("screenWindowWidth", "float", struct.pack("<f", 1.0))
+        + b"\0"
+    )
     # lines with a non-zero bit (-0.0 included): an IR image is black but for a few
     # bands, so only their chunks are laid out per line as B, G, R and compressed
     if rows is None:
-        bits = rgb.view(np.uint32) if rgb.strides[-1] == 4 else np.ascontiguousarray(rgb).view(np.uint32)
+        bits = (
+            rgb.view(np.uint32)
+            if rgb.strides[-1] == 4
+            else np.ascontiguousarray(rgb).view(np.uint32)
+        )
         lit = (bits != 0).any(axis=(1, 2))
     else:
         lit = np.asarray(rows, bool)
     chunks = []
     for y in range(0, H, 16):
-        if lit[y:y + 16].any():
-            raw = np.ascontiguousarray(rgb[y:y + 16, :, ::-1].transpose(0, 2, 1)).view(np.uint8).reshape(-1)
+        if lit[y : y + 16].any():
+            raw = (
+                np.ascontiguousarray(rgb[y : y + 16, :, ::-1].transpose(0, 2, 1))
+                .view(np.uint8)
+                .reshape(-1)
+            )
             data = _zip_chunk(raw, zero=False)
         else:
             n = min(16, H - y) * 3 * W * 4

@@ -166,8 +166,11 @@ class _Checker:
         return [float(x) for x in v]
 
     def matrix(self, v, full, n):
-        if (not isinstance(v, list) or len(v) != n
-                or not all(isinstance(r, list) and len(r) == n and all(_num(x) for x in r) for r in v)):
+        if (
+            not isinstance(v, list)
+            or len(v) != n
+            or not all(isinstance(r, list) and len(r) == n and all(_num(x) for x in r) for r in v)
+        ):
             self.fail(full, "expected a %dx%d row-major list of numbers" % (n, n))
         m = [[float(x) for x in r] for r in v]
         rot = [r[:3] for r in m[:3]]
@@ -176,9 +179,11 @@ class _Checker:
                 dot = sum(rot[k][i] * rot[k][j] for k in range(3))
                 if abs(dot - (1.0 if i == j else 0.0)) > 1e-6:
                     self.fail(full, "rotation part is not orthonormal (R^T R != I to 1e-6)")
-        det = (rot[0][0] * (rot[1][1] * rot[2][2] - rot[1][2] * rot[2][1])
-               - rot[0][1] * (rot[1][0] * rot[2][2] - rot[1][2] * rot[2][0])
-               + rot[0][2] * (rot[1][0] * rot[2][1] - rot[1][1] * rot[2][0]))
+        det = (
+            rot[0][0] * (rot[1][1] * rot[2][2] - rot[1][2] * rot[2][1])
+            - rot[0][1] * (rot[1][0] * rot[2][2] - rot[1][2] * rot[2][0])
+            + rot[0][2] * (rot[1][0] * rot[2][1] - rot[1][1] * rot[2][0])
+        )
         if det < 0:
             self.fail(full, "rotation has det -1 (reflection)")
         if n == 4 and any(abs(a - b) > 1e-9 for a, b in zip(m[3], (0.0, 0.0, 0.0, 1.0))):
@@ -212,16 +217,22 @@ def _settings(c, raw, path, job):
     job["samples"] = c.integer(raw, "samples", "", DEFAULT_SAMPLES, minimum=1)
     job["part_samples"] = c.integer(raw, "part_samples", "", job["samples"], minimum=1)
     if job["part_samples"] > job["samples"]:
-        c.fail("part_samples", "%d is more than samples (%d)" % (job["part_samples"], job["samples"]))
+        c.fail(
+            "part_samples", "%d is more than samples (%d)" % (job["part_samples"], job["samples"])
+        )
     job["regions"] = c.boolean(raw, "regions", "", True)
     job["probe"] = c.boolean(raw, "probe", "", True)
     job["dark_radiance"] = c.number(raw, "dark_radiance", "", DEFAULT_DARK_RADIANCE, nonneg=True)
-    job["region_overhead_pixel_samples"] = c.number(raw, "region_overhead_pixel_samples", "",
-                                                    DEFAULT_REGION_OVERHEAD, nonneg=True)
+    job["region_overhead_pixel_samples"] = c.number(
+        raw, "region_overhead_pixel_samples", "", DEFAULT_REGION_OVERHEAD, nonneg=True
+    )
     job["seed"] = c.integer(raw, "seed", "", minimum=0)
     res, full = c.get(raw, "resolution", "")
-    if (not isinstance(res, list) or len(res) != 2
-            or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in res)):
+    if (
+        not isinstance(res, list)
+        or len(res) != 2
+        or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in res)
+    ):
         c.fail(full, "expected [width, height] positive integers")
     job["resolution"] = [int(res[0]), int(res[1])]
     bf, full = c.get(raw, "blend_file", "", None)
@@ -321,8 +332,9 @@ def _markers(c, raw, names):
         ln = math.sqrt(sum(x * x for x in nrm))
         if ln < 1e-9:
             c.fail(w + ".normal", "zero vector")
-        markers.append({"label": label, "body": body, "position_mm": pos,
-                        "normal": [x / ln for x in nrm]})
+        markers.append(
+            {"label": label, "body": body, "position_mm": pos, "normal": [x / ln for x in nrm]}
+        )
     return markers
 
 
@@ -343,27 +355,36 @@ def _cameras(c, raw):
         rot, rfull = c.get(cm, "rotation", w)
         strobe_raw, sfull = c.get(cm, "strobe", w, dict(DEFAULT_STROBE))
         strobe = {
-            "radius_mm": c.number(strobe_raw, "radius_mm", sfull, DEFAULT_STROBE["radius_mm"], positive=True),
-            "strength": c.number(strobe_raw, "strength", sfull, DEFAULT_STROBE["strength"], nonneg=True),
+            "radius_mm": c.number(
+                strobe_raw, "radius_mm", sfull, DEFAULT_STROBE["radius_mm"], positive=True
+            ),
+            "strength": c.number(
+                strobe_raw, "strength", sfull, DEFAULT_STROBE["strength"], nonneg=True
+            ),
         }
         lens_raw, lfull = c.get(cm, "lens", w, None)
         lens = None
         if lens_raw is not None:
             poly = c.vector(lens_raw, "polynomial", lfull, n=5)
             if not poly[1] < 0:
-                c.fail(lfull + ".polynomial", "expected k1 < 0 (theta = -(k0 + k1 r + ...)), got %r" % poly[1])
+                c.fail(
+                    lfull + ".polynomial",
+                    "expected k1 < 0 (theta = -(k0 + k1 r + ...)), got %r" % poly[1],
+                )
             lens = {"polynomial": poly}
-        cams.append({
-            "lens": lens,
-            "name": name,
-            "lens_mm": c.number(cm, "lens_mm", w, positive=True),
-            "sensor_width_mm": c.number(cm, "sensor_width_mm", w, positive=True),
-            "shift_x": c.number(cm, "shift_x", w, 0.0),
-            "shift_y": c.number(cm, "shift_y", w, 0.0),
-            "position_mm": c.vector(cm, "position_mm", w),
-            "rotation": c.matrix(rot, rfull, 3),
-            "strobe": strobe,
-        })
+        cams.append(
+            {
+                "lens": lens,
+                "name": name,
+                "lens_mm": c.number(cm, "lens_mm", w, positive=True),
+                "sensor_width_mm": c.number(cm, "sensor_width_mm", w, positive=True),
+                "shift_x": c.number(cm, "shift_x", w, 0.0),
+                "shift_y": c.number(cm, "shift_y", w, 0.0),
+                "position_mm": c.vector(cm, "position_mm", w),
+                "rotation": c.matrix(rot, rfull, 3),
+                "strobe": strobe,
+            }
+        )
     return cams, cam_names
 
 
@@ -399,13 +420,17 @@ def _captures(c, raw, names, cam_names):
         poses = {}
         for n in names:
             if n not in bm:
-                c.fail("%s.%s" % (bfull, n), "missing key '%s' (every body needs a world matrix)" % n)
+                c.fail(
+                    "%s.%s" % (bfull, n), "missing key '%s' (every body needs a world matrix)" % n
+                )
             poses[n] = c.matrix(bm[n], "%s.%s" % (bfull, n), 4)
         for n in bm:
             if n not in names:
                 c.fail("%s.%s" % (bfull, n), "unknown body %r" % n)
         hide = c.boolean(cp, "hide_markers", w, False)
-        caps.append({"id": cid, "frame": frame, "cameras": list(cl), "bodies": poses, "hide_markers": hide})
+        caps.append(
+            {"id": cid, "frame": frame, "cameras": list(cl), "bodies": poses, "hide_markers": hide}
+        )
     return caps
 
 

@@ -22,11 +22,11 @@ import warnings
 import bpy
 
 MARKER_GAIN_NODE = "strobe_gain"
-RING_RADIANCE = 2.0          # radiance of a strobe ring seen from the front, per unit strength
-PART_DIFFUSE = 0.002         # IR-dark parts: radiance at 2 m, facing, relative to a marker (1.0)
-GLINT_PEAK = 0.6             # machined-aluminium glint: radiance of a facet facing the camera at 2 m
-GLINT_ALPHA = 0.15           # GGX alpha of the glint lobe (half-width ~5 deg: thin lines on rods)
-PEAK_PROPERTY = "strobe_peak"   # material property: radiance at 2 m, facing, per unit strength
+RING_RADIANCE = 2.0  # radiance of a strobe ring seen from the front, per unit strength
+PART_DIFFUSE = 0.002  # IR-dark parts: radiance at 2 m, facing, relative to a marker (1.0)
+GLINT_PEAK = 0.6  # machined-aluminium glint: radiance of a facet facing the camera at 2 m
+GLINT_ALPHA = 0.15  # GGX alpha of the glint lobe (half-width ~5 deg: thin lines on rods)
+PEAK_PROPERTY = "strobe_peak"  # material property: radiance at 2 m, facing, per unit strength
 
 
 def _new_material(name):
@@ -49,9 +49,9 @@ def _no_light_sampling(mat):
     cy = getattr(mat, "cycles", None)
     if cy is None:
         return
-    if hasattr(cy, "emission_sampling"):        # Blender >= 3.5
+    if hasattr(cy, "emission_sampling"):  # Blender >= 3.5
         cy.emission_sampling = "NONE"
-    elif hasattr(cy, "sample_as_light"):        # Blender <= 3.4
+    elif hasattr(cy, "sample_as_light"):  # Blender <= 3.4
         cy.sample_as_light = False
 
 
@@ -124,10 +124,11 @@ def part_material(glints):
     Fresnel and shadowing-masking factors, ~constant near the highlight), at the
     cost of an emission shader. gain = 4 * strobe strength as for the markers.
     """
+
     def radiance(nt, c):
         rad = _math(nt, "MULTIPLY", c, PART_DIFFUSE)
         if glints:
-            a2 = GLINT_ALPHA ** 2
+            a2 = GLINT_ALPHA**2
             c2 = _math(nt, "MULTIPLY", c, c)
             t = _math(nt, "ADD", _math(nt, "MULTIPLY", c2, a2 - 1.0), 1.0)
             q = _math(nt, "DIVIDE", a2, t)
@@ -135,8 +136,11 @@ def part_material(glints):
             rad = _math(nt, "ADD", rad, _math(nt, "MULTIPLY", dn, GLINT_PEAK))
         return rad
 
-    return _strobe_lit("IR_dark_metal" if glints else "IR_dark", radiance,
-                       PART_DIFFUSE + (GLINT_PEAK if glints else 0.0))
+    return _strobe_lit(
+        "IR_dark_metal" if glints else "IR_dark",
+        radiance,
+        PART_DIFFUSE + (GLINT_PEAK if glints else 0.0),
+    )
 
 
 def radiance_bound(obj, strength, distance_m):
@@ -149,7 +153,7 @@ def radiance_bound(obj, strength, distance_m):
         return math.inf
     if distance_m <= 0.0:
         return math.inf
-    return 4.0 * float(strength) * max(peaks) / distance_m ** 2
+    return 4.0 * float(strength) * max(peaks) / distance_m**2
 
 
 def ring_material(name, strength):

@@ -45,8 +45,8 @@ def cylinder(radius, z0, z1, segments=32):
     for j in range(segments):
         a, b = j, (j + 1) % segments
         faces.append((a, b, b + segments, a + segments))
-    faces.append(tuple(reversed(range(segments))))            # bottom, normal -z
-    faces.append(tuple(range(segments, 2 * segments)))         # top, normal +z
+    faces.append(tuple(reversed(range(segments))))  # bottom, normal -z
+    faces.append(tuple(range(segments, 2 * segments)))  # top, normal +z
     return verts, faces
 
 
@@ -54,9 +54,14 @@ def box(sx, sy, sz):
     hx, hy, hz = sx / 2.0, sy / 2.0, sz / 2.0
     verts = [(x, y, z) for x in (-hx, hx) for y in (-hy, hy) for z in (-hz, hz)]
     # index = 4*ix + 2*iy + iz
-    faces = [(0, 1, 3, 2), (4, 6, 7, 5),      # -x, +x
-             (0, 4, 5, 1), (2, 3, 7, 6),      # -y, +y
-             (0, 2, 6, 4), (1, 5, 7, 3)]      # -z, +z
+    faces = [
+        (0, 1, 3, 2),
+        (4, 6, 7, 5),  # -x, +x
+        (0, 4, 5, 1),
+        (2, 3, 7, 6),  # -y, +y
+        (0, 2, 6, 4),
+        (1, 5, 7, 3),
+    ]  # -z, +z
     return verts, faces
 
 

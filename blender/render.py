@@ -23,7 +23,7 @@ from job import DEFAULT_DARK_RADIANCE
 
 
 def image_seed(job_seed, capture_id, camera):
-    return (int(job_seed) + zlib.crc32(("%s/%s" % (capture_id, camera)).encode("utf-8"))) % (2 ** 31)
+    return (int(job_seed) + zlib.crc32(("%s/%s" % (capture_id, camera)).encode("utf-8"))) % (2**31)
 
 
 def _set(obj, attr, value):
@@ -130,8 +130,8 @@ def _tmp_path(out_path, tag=""):
 # their region's samples, in tight rectangles (bit for bit the pixels of the
 # plain region render: Cycles seeds each pixel from its coordinates and sample
 # index), and every other pixel keeps its 1-sample value (< PROBE_LEVEL).
-PROBE_LEVEL = DEFAULT_DARK_RADIANCE    # the job's dark_radiance
-PROBE_PAD_PX = 3          # 1-sample pixels can miss the rim that the filter (1.5 px) and more samples reach
+PROBE_LEVEL = DEFAULT_DARK_RADIANCE  # the job's dark_radiance
+PROBE_PAD_PX = 3  # 1-sample pixels can miss the rim that the filter (1.5 px) and more samples reach
 # Cost of one extra Cycles call (render and crop read-back, ~6 ms CPU) in
 # pixel-samples of the manipulator scene (~0.37 us CPU each: its parts region
 # at 1 and 4 samples, small regions at 1 and 32 samples, in one process).
@@ -159,8 +159,12 @@ def _render_crop(scene, rect, n, out_path, tag, parts):
     os.remove(part)
     x0, x1, y0, y1 = rect
     if ch["R"].shape != (y1 - y0, x1 - x0):
-        raise RuntimeError("region %r of %s rendered as %r pixels" % (rect, out_path, ch["R"].shape[::-1]))
-    rgba = np.stack([ch["R"], ch["G"], ch["B"], ch["A"] if "A" in ch else np.ones_like(ch["R"])], axis=-1)
+        raise RuntimeError(
+            "region %r of %s rendered as %r pixels" % (rect, out_path, ch["R"].shape[::-1])
+        )
+    rgba = np.stack(
+        [ch["R"], ch["G"], ch["B"], ch["A"] if "A" in ch else np.ones_like(ch["R"])], axis=-1
+    )
     return rgba[::-1]
 
 
@@ -207,13 +211,17 @@ def cover_rects(mask):
 def _edge_rects(m):
     """cover_rects of a mask that is True only on the frame's edge, strip by strip."""
     H, W = m.shape
-    return ([(x0, x1, 0, 1) for x0, x1, _a, _b in cover_rects(m[:1])]
-            + [(x0, x1, H - 1, H) for x0, x1, _a, _b in cover_rects(m[-1:])]
-            + [(0, 1, y0, y1) for _a, _b, y0, y1 in cover_rects(m[:, :1])]
-            + [(W - 1, W, y0, y1) for _a, _b, y0, y1 in cover_rects(m[:, -1:])])
+    return (
+        [(x0, x1, 0, 1) for x0, x1, _a, _b in cover_rects(m[:1])]
+        + [(x0, x1, H - 1, H) for x0, x1, _a, _b in cover_rects(m[-1:])]
+        + [(0, 1, y0, y1) for _a, _b, y0, y1 in cover_rects(m[:, :1])]
+        + [(W - 1, W, y0, y1) for _a, _b, y0, y1 in cover_rects(m[:, -1:])]
+    )
 
 
-def probe_plan(low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OVERHEAD_PIXEL_SAMPLES):
+def probe_plan(
+    low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OVERHEAD_PIXEL_SAMPLES
+):
     """[(rect, n, mask)] to render after the 1-sample probe: for each sample
     count n > 1 of `need` ((H, W) int, the samples each pixel's region asks for),
     rectangles covering the pixels of that count within `pad` of a probe pixel
@@ -227,12 +235,14 @@ def probe_plan(low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OV
     edge = np.ones_like(hot)
     edge[1:-1, 1:-1] = False
     out = []
-    for n in (int(v) for v in np.flatnonzero(np.bincount(need.ravel())) if v > 1):    # the counts present, ascending
+    for n in (
+        int(v) for v in np.flatnonzero(np.bincount(need.ravel())) if v > 1
+    ):  # the counts present, ascending
         sel = hot & (need == n) & ~edge
         rects = cover_rects(sel) + _edge_rects(edge & (need == n))
         sel |= edge & (need == n)
         rects = cameras.merge_rects(rects, overhead / n) if rects else []
-        out += [(r, n, sel[r[2]:r[3], r[0]:r[1]]) for r in rects]
+        out += [(r, n, sel[r[2] : r[3], r[0] : r[1]]) for r in rects]
     return out
 
 
@@ -258,12 +268,14 @@ def render_regions(scene, regions, out_path, W, H, probe=False, level=PROBE_LEVE
     """
     cy = scene.cycles
     full = cy.samples
-    if regions is None:                  # one full-frame render, written by Cycles
+    if regions is None:  # one full-frame render, written by Cycles
         cameras.set_border(scene, None, W, H)
         render_one(scene, out_path)
         return
     # probing pays when it saves more pixel-samples than the few extra Cycles calls cost
-    probe = bool(probe and sum(_area(r) * (n - 1) for r, n in regions) > 3 * PROBE_OVERHEAD_PIXEL_SAMPLES)
+    probe = bool(
+        probe and sum(_area(r) * (n - 1) for r, n in regions) > 3 * PROBE_OVERHEAD_PIXEL_SAMPLES
+    )
     parts = []
     acc = np.zeros((H, W, 4), dtype=np.float32)
     try:
@@ -272,7 +284,7 @@ def render_regions(scene, regions, out_path, W, H, probe=False, level=PROBE_LEVE
             done = []
             for k, (rect, n) in enumerate(regions):
                 x0, x1, y0, y1 = rect
-                need[y0:y1, x0:x1] = n            # later regions win, as in the plain composite
+                need[y0:y1, x0:x1] = n  # later regions win, as in the plain composite
                 if any(a0 <= x0 and x1 <= a1 and b0 <= y0 and y1 <= b1 for a0, a1, b0, b1 in done):
                     continue
                 acc[y0:y1, x0:x1] = _render_crop(scene, rect, 1, out_path, ".p%d" % k, parts)
@@ -287,7 +299,7 @@ def render_regions(scene, regions, out_path, W, H, probe=False, level=PROBE_LEVE
         # written here rather than through a Blender image (~16 ms less per image)
         tmp = _tmp_path(out_path)
         parts.append(tmp)
-        rows = np.zeros(H, bool)           # raster rows a region rendered; all others are 0
+        rows = np.zeros(H, bool)  # raster rows a region rendered; all others are 0
         for (x0, x1, y0, y1), *_ in regions:
             rows[y0:y1] = True
         exrmeta.write_rgb(tmp, acc[::-1, :, :3], rows=rows[::-1])

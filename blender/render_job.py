@@ -19,7 +19,7 @@ if HERE not in sys.path:
 
 
 def parse_args(argv):
-    args = argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
+    args = argv[argv.index("--") + 1 :] if "--" in argv else argv[1:]
     if len(args) != 1:
         raise UsageError("usage: render_job.py [--] JOB.json (got %r)" % (args,))
     return args[0]
@@ -79,6 +79,7 @@ def _region(regions):
 
 def run(job_path):
     from job import load_job
+
     job = load_job(job_path)
 
     import bpy
@@ -106,16 +107,18 @@ def run(job_path):
         _check_writable(os.path.join(run_dir, "truth", "visibility"))
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    cameras.clear_rect_cache()          # a warm renderer (blender/render_server.py) runs many jobs
+    cameras.clear_rect_cache()  # a warm renderer (blender/render_server.py) runs many jobs
     scene = bpy.context.scene
     render.configure(scene, job)
     materials.black_world(scene)
     part_mat = materials.part_material(job["glints"])
     marker_mat = materials.marker_material()
-    stem_mat = materials.part_material(False)       # black plastic marker base: no glints
+    stem_mat = materials.part_material(False)  # black plastic marker base: no glints
     strobe_mats = [part_mat, marker_mat, stem_mat]
     bodies = build.build_bodies(scene, job, part_mat)
-    marker_objs = build.build_markers(scene, job, bodies, build.marker_mesh(job, marker_mat, stem_mat))
+    marker_objs = build.build_markers(
+        scene, job, bodies, build.marker_mesh(job, marker_mat, stem_mat)
+    )
     cam_objs = cameras.build_cameras(scene, job)
     bpy.context.view_layer.update()
 
@@ -124,15 +127,20 @@ def run(job_path):
     for cap in job["captures"]:
         build.pose(scene, job, bodies, cap, keyframe=keyframe, markers=marker_objs)
         if job["write_truth"]:
-            truth.write_json_atomic(os.path.join(run_dir, "truth", "markers", cap["id"] + ".json"),
-                                    truth.markers_truth(job, marker_objs, cap["id"], cap["hide_markers"]))
+            truth.write_json_atomic(
+                os.path.join(run_dir, "truth", "markers", cap["id"] + ".json"),
+                truth.markers_truth(job, marker_objs, cap["id"], cap["hide_markers"]),
+            )
             poses[cap["id"]] = truth.poses_truth(job, bodies)
         if job["write_visibility"]:
-            truth.write_json_atomic(os.path.join(run_dir, "truth", "visibility", cap["id"] + ".json"),
-                                    truth.visibility_truth(job, cam_objs, marker_objs, cap))
+            truth.write_json_atomic(
+                os.path.join(run_dir, "truth", "visibility", cap["id"] + ".json"),
+                truth.visibility_truth(job, cam_objs, marker_objs, cap),
+            )
     if job["write_truth"]:
-        truth.write_json_atomic(os.path.join(run_dir, "truth", "cameras.json"),
-                                truth.cameras_truth(job, cam_objs))
+        truth.write_json_atomic(
+            os.path.join(run_dir, "truth", "cameras.json"), truth.cameras_truth(job, cam_objs)
+        )
         truth.merge_poses(os.path.join(run_dir, "truth", "poses.json"), poses)
     if keyframe:
         build.constant_interpolation(bodies)
@@ -141,7 +149,9 @@ def run(job_path):
             scene.frame_start, scene.frame_end = min(frames), max(frames)
         blend = os.path.join(run_dir, job["blend_file"])
         os.makedirs(os.path.dirname(blend), exist_ok=True)
-        tmp = os.path.join(os.path.dirname(blend), ".tmp%d.%s" % (os.getpid(), os.path.basename(blend)))
+        tmp = os.path.join(
+            os.path.dirname(blend), ".tmp%d.%s" % (os.getpid(), os.path.basename(blend))
+        )
         bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
         os.replace(tmp, blend)
         render.log("saved %s" % blend)
@@ -149,7 +159,10 @@ def run(job_path):
     cams_by_name = {c["name"]: c for c in job["cameras"]}
     n_total = len(todo)
     n_todo = sum(1 for t in todo if not t[3])
-    render.log("render_job: %d images, %d to render, %d already present" % (n_total, n_todo, n_total - n_todo))
+    render.log(
+        "render_job: %d images, %d to render, %d already present"
+        % (n_total, n_todo, n_total - n_todo)
+    )
     posed = None
     for k, (cap, cam, out, existed) in enumerate(todo):
         tag = "[%d/%d] %s/%s" % (k + 1, n_total, cap["id"], cam)
@@ -164,18 +177,35 @@ def run(job_path):
         materials.set_strobe_gain(strobe_mats, c["strobe"]["strength"])
         scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
         W, H = job["resolution"]
-        regions = (cameras.render_regions(scene, cam, cam_objs[cam], W, H, job["samples"], job["part_samples"],
-                                          c["strobe"]["strength"], job["dark_radiance"],
-                                          job["region_overhead_pixel_samples"])
-                   if job["regions"] else None)
-        dt = render.timed(render.render_regions, scene, regions, out, W, H, job["probe"], job["dark_radiance"])
-        render.log("%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions)))
+        regions = (
+            cameras.render_regions(
+                scene,
+                cam,
+                cam_objs[cam],
+                W,
+                H,
+                job["samples"],
+                job["part_samples"],
+                c["strobe"]["strength"],
+                job["dark_radiance"],
+                job["region_overhead_pixel_samples"],
+            )
+            if job["regions"]
+            else None
+        )
+        dt = render.timed(
+            render.render_regions, scene, regions, out, W, H, job["probe"], job["dark_radiance"]
+        )
+        render.log(
+            "%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions))
+        )
     return 0
 
 
 def main(argv=None):
     argv = sys.argv if argv is None else argv
     from job import JobError
+
     try:
         return run(parse_args(argv))
     except UsageError as e:

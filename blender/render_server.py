@@ -55,6 +55,7 @@ def serve(inp, out, threads=None):
     import bpy  # noqa: F401  (the start-up cost this server exists to pay once)
     import render
     import render_job
+
     if threads:
         _fixed_threads(render, threads)
     out.write("render_server: ready %.3f\n" % (time.perf_counter() - t0))
@@ -66,9 +67,11 @@ def serve(inp, out, threads=None):
         t1 = time.perf_counter()
         try:
             code = render_job.main(["render_server", path])
-        except Exception:            # a failing job must not take the warm process down
+        except Exception:  # a failing job must not take the warm process down
             sys.stderr.write(traceback.format_exc())
-            sys.stderr.write("render_job: error: %s\n" % traceback.format_exc().strip().splitlines()[-1])
+            sys.stderr.write(
+                "render_job: error: %s\n" % traceback.format_exc().strip().splitlines()[-1]
+            )
             code = 1
         sys.stderr.flush()
         out.write("render_server: done %d %.3f\n" % (code or 0, time.perf_counter() - t1))
@@ -78,5 +81,5 @@ def serve(inp, out, threads=None):
 
 if __name__ == "__main__":
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
-    args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    args = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
     sys.exit(serve(sys.stdin, sys.stdout, int(args[0]) if args else None))

@@ -27,14 +27,19 @@ def _evaluated(obj):
 
 def cameras_truth(job, cam_objs):
     W, H = job["resolution"]
-    return [cameras.truth_camera(c["name"], _evaluated(cam_objs[c["name"]]), W, H)
-            for c in job["cameras"]]
+    return [
+        cameras.truth_camera(c["name"], _evaluated(cam_objs[c["name"]]), W, H)
+        for c in job["cameras"]
+    ]
 
 
 def markers_truth(job, marker_objs, capture_id, hidden=False):
     out = {}
-    for m in ([] if hidden else job["markers"]):
-        p = np.array(_evaluated(marker_objs[m["label"]]).matrix_world.translation, dtype=np.float64) / MM
+    for m in [] if hidden else job["markers"]:
+        p = (
+            np.array(_evaluated(marker_objs[m["label"]]).matrix_world.translation, dtype=np.float64)
+            / MM
+        )
         out[m["label"]] = [float(x) for x in p]
     return {"capture": capture_id, "markers": out}
 
@@ -95,7 +100,9 @@ def visibility_truth(job, cam_objs, marker_objs, capture):
                 continue
             d = X - C
             dist = float(np.linalg.norm(d))
-            hit, _, _, _, obj, _ = scene.ray_cast(dg, Vector(C.tolist()), Vector((d / dist).tolist()), distance=dist)
+            hit, _, _, _, obj, _ = scene.ray_cast(
+                dg, Vector(C.tolist()), Vector((d / dist).tolist()), distance=dist
+            )
             if hit and obj is not None and by_obj.get(obj.name) == lab:
                 seen.append(lab)
         out[name] = seen

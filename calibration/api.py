@@ -3,26 +3,27 @@
 calibrate(method, observations, schedule, design) -> JSON-ready dict with
 the DESIGN.md parameter keys (s_p, s_r, A, S, l, r_p, alpha_deg, beta_deg)
 plus method extras.  It sees only the observations, the schedule (commanded
-q) and the design (rig.design.Design: geometry as drawn, markers as designed).  evaluate(params, truth) compares with truth
+q) and the design (prs_mocap.rig.design.Design: geometry as drawn, markers as designed).  evaluate(params, truth) compares with truth
 (used by `prs-mocap evaluate`, tests and benchmarks only).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from common.errors import UsageError
-from rig.design import Design
-from rig.scene import Scene
-from rig.schedules import Capture
+from prs_mocap.common.errors import UsageError
+from prs_mocap.rig.design import Design
+from prs_mocap.rig.scene import Scene
+from prs_mocap.rig.schedules import Capture
 
-from .camera_term import CameraTerm
-from .geometric import geometric_estimates, geometric_parameters
-from .ml import calibrate_ml
-from .model import tangent_basis
-from .observations import Observations
-from .paper import calibrate_paper
-from .plan import check_plan
-from .validation import validate
+from prs_mocap.calibration.camera_term import CameraTerm
+from prs_mocap.calibration.geometric import geometric_estimates, geometric_parameters
+from prs_mocap.calibration.ml import calibrate_ml
+from prs_mocap.calibration.model import tangent_basis
+from prs_mocap.calibration.observations import Observations
+from prs_mocap.calibration.paper import calibrate_paper
+from prs_mocap.calibration.plan_checks import check_plan
+from prs_mocap.calibration.validation import validate
 
 METHODS = ("paper", "ml", "geometric")
 
@@ -39,8 +40,13 @@ def _jsonable(x):
     return x
 
 
-def calibrate(method: str, observations: Observations, schedule: list[Capture] | None,
-              design: Design | Scene, camera_term: CameraTerm | None = None) -> dict:
+def calibrate(
+    method: str,
+    observations: Observations,
+    schedule: list[Capture] | None,
+    design: Design | Scene,
+    camera_term: CameraTerm | None = None,
+) -> dict:
     """Identify the parameters by ``method`` ('paper' | 'ml' | 'geometric').
 
     design: what the user knows (a Scene stands for its design part, for
@@ -51,7 +57,9 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
     errors then carry the cameras' uncertainty too (calibration/camera_term.py).
     """
     if method not in METHODS:
-        raise UsageError(f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})")
+        raise UsageError(
+            f"unknown calibration method {method!r} (expected one of {', '.join(METHODS)})"
+        )
     if isinstance(design, Scene):
         design = Design.from_scene(design)
     if schedule is None:
@@ -70,7 +78,9 @@ def calibrate(method: str, observations: Observations, schedule: list[Capture] |
     val_caps = [c for c in schedule if c.kind == "validation" and c.id in observations.markers]
     if val_caps:
         nominal_t = design.templates()["platform"]
-        v = validate(observations, val_caps, (geom, nominal_t), (res.geometry, res.templates["platform"]))
+        v = validate(
+            observations, val_caps, (geom, nominal_t), (res.geometry, res.templates["platform"])
+        )
         out["validation"] = v
     out["details"] = {"method": "ml"}
     return _jsonable(out)
@@ -116,6 +126,8 @@ def evaluate(params: dict, truth: dict) -> dict:
         ref = params.get("model", {}).get("design_rail_origin")
         tq = gauge_q_offset(truth, ref) if ref is not None else truth["as_built"]["q_offset"]
         out["q_offset_mm"] = (np.asarray(params["q_offset"], float) - np.asarray(tq)).tolist()
-    out["max_point_mm"] = float(max(max(out["A_mm"]), max(out["S_mm"]), max(np.abs(out["l_mm"])), abs(out["r_p_mm"])))
+    out["max_point_mm"] = float(
+        max(max(out["A_mm"]), max(out["S_mm"]), max(np.abs(out["l_mm"])), abs(out["r_p_mm"]))
+    )
     out["max_axis_deg"] = float(max(max(out["s_p_deg"]), max(out["s_r_deg"])))
     return out

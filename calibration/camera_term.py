@@ -15,7 +15,7 @@ adds the missing term to first order:
 - the ML solution moves by dz = -J^+ W dX (J its whitened Jacobian, W the
   whitening of each marker's covariance);
 - so the parameters gain the covariance B_z C_cam B_z^T, C_cam the bundle's
-  world-frame camera covariance (cameracal/covariance.py), and the DESIGN
+  world-frame camera covariance (cameras/calibration/covariance.py), and the DESIGN
   keys G B_z C_cam B_z^T G^T.
 
 The camera covariance is in the world frame the L-frame defines, so it holds
@@ -30,30 +30,37 @@ sensitivities with covariance view_bias_px^2 I.  Without it a large plan's
 standard errors read ~1.7x too small (session 9, benchmarks/diag_view_bias_term.py).
 Units: mm, rad, px.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruction.camera_covariance import N_CAM, CameraCovariance
-from reconstruction.camera import Camera
+from prs_mocap.cameras.covariance_file import N_CAM, CameraCovariance
+from prs_mocap.cameras.model import Camera
 
-from .observations import Observations
+from prs_mocap.calibration.observations import Observations
 
-__all__ = ["CameraTerm", "marker_sensitivities", "camera_parameter_covariance", "common_covariance",
-           "scatter_sensitivities"]
+__all__ = [
+    "CameraTerm",
+    "marker_sensitivities",
+    "camera_parameter_covariance",
+    "common_covariance",
+    "scatter_sensitivities",
+]
 
-_STEP_PARAM = np.array([1e-7] * 3 + [1e-4] * 3 + [1e-3] * 4 + [1e-6] * 2)   # rad, mm, px, 1
-_STEP_X = 1e-3                                                                 # mm
+_STEP_PARAM = np.array([1e-7] * 3 + [1e-4] * 3 + [1e-3] * 4 + [1e-6] * 2)  # rad, mm, px, 1
+_STEP_X = 1e-3  # mm
 
 
 @dataclass
 class CameraTerm:
     """The calibrated cameras the markers were triangulated with, and their covariance."""
+
     cameras: list[Camera]
     covariance: CameraCovariance
-    view_bias_px: float = 0.0      # per-axis centroid bias per (label, camera), common to all captures
+    view_bias_px: float = 0.0  # per-axis centroid bias per (label, camera), common to all captures
 
     def __post_init__(self) -> None:
         missing = [c.name for c in self.cameras if c.name not in self.covariance.names]
@@ -65,10 +72,14 @@ class CameraTerm:
     def parameter_covariance(self, n_labels: int) -> np.ndarray:
         """(P, P) covariance of the common parameters :func:`sensitivity_array` has columns
         for: the cameras' (12 K), then, when view_bias_px > 0, a bias per (label, camera, axis)."""
-        return common_covariance(self.covariance.matrix, self.view_bias_px, n_labels, len(self.covariance.names))
+        return common_covariance(
+            self.covariance.matrix, self.view_bias_px, n_labels, len(self.covariance.names)
+        )
 
 
-def common_covariance(cov_cam: np.ndarray, view_bias_px: float, n_labels: int, n_cameras: int) -> np.ndarray:
+def common_covariance(
+    cov_cam: np.ndarray, view_bias_px: float, n_labels: int, n_cameras: int
+) -> np.ndarray:
     """block-diag(cov_cam, view_bias_px^2 I (2 n_labels n_cameras)); cov_cam alone when the bias is 0."""
     if view_bias_px <= 0:
         return cov_cam
@@ -76,7 +87,7 @@ def common_covariance(cov_cam: np.ndarray, view_bias_px: float, n_labels: int, n
     P = len(cov_cam)
     out = np.zeros((P + nb, P + nb))
     out[:P, :P] = cov_cam
-    out[P:, P:] = np.eye(nb) * view_bias_px ** 2
+    out[P:, P:] = np.eye(nb) * view_bias_px**2
     return out
 
 
@@ -101,8 +112,13 @@ def _jacobians(cam: Camera, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
-def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple[tuple[str, ...], np.ndarray]],
-                         order: list[str], with_views: bool = False):
+def marker_sensitivities(
+    cameras: list[Camera],
+    X: np.ndarray,
+    views: list[tuple[tuple[str, ...], np.ndarray]],
+    order: list[str],
+    with_views: bool = False,
+):
     """dX / d camera parameters (N, 3, 12 K) of N markers X (N, 3) mm, each triangulated
     from ``views[n]`` = (camera names, centroid sigmas px); columns: the cameras of
     ``order`` (camera-major, PARAMS order per camera).  ``with_views``: also dX / d
@@ -112,12 +128,12 @@ def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple
     N, K = len(X), len(order)
     col = {n: k for k, n in enumerate(order)}
     by_name = {c.name: c for c in cameras}
-    W = np.zeros((N, K))                                          # 1 / sigma^2 of each view, 0 unseen
+    W = np.zeros((N, K))  # 1 / sigma^2 of each view, 0 unseen
     for n, (names, sig) in enumerate(views):
         for name, s in zip(names, sig):
             if name not in col or name not in by_name:
                 raise ValueError(f"marker {n}: view of unknown camera {name!r}")
-            W[n, col[name]] = 1.0 / s ** 2
+            W[n, col[name]] = 1.0 / s**2
     H = np.zeros((N, 3, 3))
     G = np.zeros((N, 3, K, N_CAM))
     V = np.zeros((N, 3, K, 2))
@@ -136,8 +152,9 @@ def marker_sensitivities(cameras: list[Camera], X: np.ndarray, views: list[tuple
     return S, np.linalg.solve(H, V.reshape(N, 3, 2 * K))
 
 
-def camera_parameter_covariance(J: np.ndarray, W: np.ndarray, mask: np.ndarray, S: np.ndarray,
-                                cov_cam: np.ndarray) -> np.ndarray:
+def camera_parameter_covariance(
+    J: np.ndarray, W: np.ndarray, mask: np.ndarray, S: np.ndarray, cov_cam: np.ndarray
+) -> np.ndarray:
     """Covariance the cameras add to the ML's free parameters.
 
     J (rows, m): whitened Jacobian at the solution (rows: the observed (capture,
@@ -146,12 +163,13 @@ def camera_parameter_covariance(J: np.ndarray, W: np.ndarray, mask: np.ndarray, 
     cov_cam (P, P).  Returns (m, m)."""
     WS = np.einsum("cmab,cmbp->cmap", W, S)[mask].reshape(-1, S.shape[-1])
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    Bz = -(Vt.T / sv) @ (U.T @ WS)                                # dz / dc
+    Bz = -(Vt.T / sv) @ (U.T @ WS)  # dz / dc
     return Bz @ cov_cam @ Bz.T
 
 
-def sensitivity_array(term: CameraTerm, obs: Observations, captures: list[str],
-                      labels: list[str], mask: np.ndarray) -> np.ndarray:
+def sensitivity_array(
+    term: CameraTerm, obs: Observations, captures: list[str], labels: list[str], mask: np.ndarray
+) -> np.ndarray:
     """(C, M, 3, P) sensitivities of the ML problem's observed markers (zero elsewhere) to the
     common parameters of ``term.parameter_covariance(len(labels))``: the cameras', then the
     view biases (label-major, then camera, then axis) when term.view_bias_px > 0;
@@ -168,11 +186,20 @@ def sensitivity_array(term: CameraTerm, obs: Observations, captures: list[str],
             idx.append((k, n))
             X.append(obs.markers[c][lab])
             views.append(rec[lab])
-    return scatter_sensitivities(term.cameras, mask.shape, idx, X, views, order, term.view_bias_px > 0)
+    return scatter_sensitivities(
+        term.cameras, mask.shape, idx, X, views, order, term.view_bias_px > 0
+    )
 
 
-def scatter_sensitivities(cameras: list[Camera], shape: tuple[int, int], idx: list[tuple[int, int]],
-                          X: list, views: list, order: list[str], view_bias: bool) -> np.ndarray:
+def scatter_sensitivities(
+    cameras: list[Camera],
+    shape: tuple[int, int],
+    idx: list[tuple[int, int]],
+    X: list,
+    views: list,
+    order: list[str],
+    view_bias: bool,
+) -> np.ndarray:
     """(C, M, 3, P) sensitivities (see :func:`sensitivity_array`) of the markers (capture k,
     label n) = idx[i] at X[i] seen by views[i]; zero for the markers not in idx."""
     K, M = len(order), shape[1]
@@ -186,7 +213,7 @@ def scatter_sensitivities(cameras: list[Camera], shape: tuple[int, int], idx: li
         return S
     Sc, Sv = marker_sensitivities(cameras, np.array(X), views, order, with_views=True)
     S[k, n, :, :P] = Sc
-    for lab in np.unique(n):                     # label n's bias columns: P + 2 K n ...
+    for lab in np.unique(n):  # label n's bias columns: P + 2 K n ...
         i = n == lab
-        S[k[i], lab, :, P + 2 * K * lab:P + 2 * K * (lab + 1)] = Sv[i]
+        S[k[i], lab, :, P + 2 * K * lab : P + 2 * K * (lab + 1)] = Sv[i]
     return S

@@ -9,20 +9,21 @@ the starting values for the maximum-likelihood fit:
 - :func:`geometric_estimates`: all of it on a calibration plan.
 
 Rigid fits (``kabsch``) and the point nearest to lines (``closest_point_lines``,
-the Phase II triangle vertices) are in :mod:`common.geometry`.
+the Phase II triangle vertices) are in :mod:`prs_mocap.common.geometry`.
 Units: mm, radians; everything in the world (base) frame.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from common.geometry import closest_point_lines, kabsch, rotation_angle
-from rig.truth import axis_point_on_xz, canonical_axis
+from prs_mocap.common.geometry import closest_point_lines, kabsch, rotation_angle
+from prs_mocap.rig.truth import axis_point_on_xz, canonical_axis
 
-from .observations import Observations
-from .plan import Plan
+from prs_mocap.calibration.observations import Observations
+from prs_mocap.calibration.plan_checks import Plan
 
 
 def fit_line(tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -63,6 +64,7 @@ class LegEstimate:
     carriage at the reference capture (phase1.1); carriage_ref / carriage_home:
     carriage marker centroids at phase1.1 and at the Phase II hold position.
     """
+
     s_p: np.ndarray
     s_r: np.ndarray
     axis_point_ref: np.ndarray
@@ -76,8 +78,8 @@ class LegEstimate:
 @dataclass
 class GeometricEstimate:
     legs: list[LegEstimate]
-    S: np.ndarray                       # (3, 3) spherical joint centres at home, mm
-    session_lines: list[tuple[np.ndarray, np.ndarray]]   # Phase II platform axes (point, dir)
+    S: np.ndarray  # (3, 3) spherical joint centres at home, mm
+    session_lines: list[tuple[np.ndarray, np.ndarray]]  # Phase II platform axes (point, dir)
 
 
 def _carriage_centroids(obs: Observations, caps, i: int) -> np.ndarray:
@@ -120,11 +122,18 @@ def geometric_estimates(obs: Observations, plan: Plan) -> GeometricEstimate:
                 motions.append((R, t))
         point, s_r = screw_axis(motions)
         home_caps = [c for l in (1, 2, 3) if l != i + 1 for c in plan.phase2[l]]
-        legs.append(LegEstimate(
-            s_p=s_p, s_r=s_r, axis_point_ref=point, carriage_ref=c_ref,
-            carriage_home=_carriage_centroids(obs, home_caps, i).mean(axis=0),
-            q_ref=float(ref.q[i]), q_home=float(np.mean([c.q[i] for c in home_caps])),
-            travel_per_q=float(slope)))
+        legs.append(
+            LegEstimate(
+                s_p=s_p,
+                s_r=s_r,
+                axis_point_ref=point,
+                carriage_ref=c_ref,
+                carriage_home=_carriage_centroids(obs, home_caps, i).mean(axis=0),
+                q_ref=float(ref.q[i]),
+                q_home=float(np.mean([c.q[i] for c in home_caps])),
+                travel_per_q=float(slope),
+            )
+        )
     lines = []
     for l in (1, 2, 3):
         s = plan.phase2[l]
@@ -134,15 +143,17 @@ def geometric_estimates(obs: Observations, plan: Plan) -> GeometricEstimate:
         lines.append(screw_axis(motions))
     S = np.empty((3, 3))
     for i in range(3):
-        others = [l for l in range(3) if l != i]          # sessions where leg i is stationary
-        S[i] = closest_point_lines(np.array([lines[l][0] for l in others]),
-                                   np.array([lines[l][1] for l in others]))
+        others = [l for l in range(3) if l != i]  # sessions where leg i is stationary
+        S[i] = closest_point_lines(
+            np.array([lines[l][0] for l in others]), np.array([lines[l][1] for l in others])
+        )
     return GeometricEstimate(legs, S, lines)
 
 
 def geometric_parameters(est: GeometricEstimate) -> dict:
     """The DESIGN keys from geometric estimates (same Phase III as the paper, least-squares inputs)."""
-    from .paper import phase3
+    from prs_mocap.calibration.paper import phase3
+
     A, l_axis_home = [], []
     for leg in est.legs:
         A.append(axis_point_on_xz(leg.axis_point_ref, leg.s_r))

@@ -2,12 +2,12 @@
 
 One Levenberg-Marquardt fit (scipy.optimize.least_squares, method 'lm',
 x_scale='jac') over every observed marker coordinate of every Phase I/II
-capture.  The model (calibration.model) is the as-built kinematics - per leg
+capture.  The model (prs_mocap.calibration.model) is the as-built kinematics - per leg
 rail origin and direction, revolute axis direction, leg length, platform
 joint, actuator zero offset - plus each marker's position in its body frame.
 Inputs are the COMMANDED q of each capture; the platform pose comes from
-rig.kinematics.forward (warm-started from the previous evaluation), the
-marker positions from the body frames of rig.bodies.
+prs_mocap.rig.kinematics.forward (warm-started from the previous evaluation), the
+marker positions from the body frames of prs_mocap.rig.bodies.
 
 Residuals are whitened by the Cholesky factor of each marker's covariance
 when given (r = L^-1 (x_obs - x_pred), cov = L L^T), else unweighted.
@@ -19,17 +19,18 @@ explicit partials of predictions and constraints are central differences of
 the vectorised model (no kinematics inside), marker-position columns are
 analytic (the body rotation).
 
-Gauge: the exact redundancies are fixed in calibration.model; then the rank
+Gauge: the exact redundancies are fixed in prs_mocap.calibration.model; then the rank
 of the column-scaled Jacobian at the start is checked by QR with column
 pivoting and any further unidentifiable columns are fixed too (reported in
 "fixed_parameters").
 
 Outputs: DESIGN keys derived from the fitted Geometry by
-rig.truth.truth_parameters (exactly as the truth is derived), standard errors
+prs_mocap.rig.truth.truth_parameters (exactly as the truth is derived), standard errors
 from s^2 (J^T J)^-1 propagated to those keys by the Jacobian of the
 parameter -> key map, observability indices of the plan (condition number of
 the column-scaled J and Borm & Menq's O1 = (sigma_1 ... sigma_m)^(1/m) / sqrt(n)).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -38,20 +39,33 @@ import numpy as np
 import scipy.linalg
 from scipy.optimize import least_squares
 
-from common.geometry import kabsch
-from rig.geometry import Geometry
-from rig.kinematics import Pose, UnreachablePose, forward
-from rig.truth import truth_parameters
+from prs_mocap.common.geometry import kabsch
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.kinematics import Pose, UnreachablePose, forward
+from prs_mocap.rig.truth import truth_parameters
 
-from .camera_term import CameraTerm, camera_parameter_covariance, sensitivity_array
-from .geometric import GeometricEstimate, geometric_estimates
-from .model import KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
-from .observations import Observations, body_of
-from .plan import Plan, check_plan
+from prs_mocap.calibration.camera_term import (
+    CameraTerm,
+    camera_parameter_covariance,
+    sensitivity_array,
+)
+from prs_mocap.calibration.geometric import GeometricEstimate, geometric_estimates
+from prs_mocap.calibration.model import KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
+from prs_mocap.calibration.observations import Observations, body_of
+from prs_mocap.calibration.plan_checks import Plan, check_plan
 
 KEYS = ("s_p", "s_r", "A", "S", "l", "r_p", "alpha_deg", "beta_deg", "q_offset")
-SHAPES = {"s_p": (3, 3), "s_r": (3, 3), "A": (3, 3), "S": (3, 3), "l": (3,), "r_p": (), "alpha_deg": (),
-          "beta_deg": (), "q_offset": (3,)}
+SHAPES = {
+    "s_p": (3, 3),
+    "s_r": (3, 3),
+    "A": (3, 3),
+    "S": (3, 3),
+    "l": (3,),
+    "r_p": (),
+    "alpha_deg": (),
+    "beta_deg": (),
+    "q_offset": (3,),
+}
 MODEL_BODIES = ("platform",) + tuple(f"{b}{i}" for i in (1, 2, 3) for b in ("leg", "carriage"))
 
 
@@ -68,7 +82,7 @@ def unflatten_params(v: np.ndarray) -> dict:
     out, s = {}, 0
     for k in KEYS:
         n = int(np.prod(SHAPES[k])) if SHAPES[k] else 1
-        x = np.asarray(v[s:s + n])
+        x = np.asarray(v[s : s + n])
         out[k] = float(x[0]) if not SHAPES[k] else x.reshape(SHAPES[k]).tolist()
         s += n
     return out
@@ -88,22 +102,24 @@ def key_names() -> list[str]:
 
 
 def geometry_keys(geom: Geometry) -> np.ndarray:
-    """Flat DESIGN keys (+ q_offset) of a geometry, via rig.truth.truth_parameters."""
+    """Flat DESIGN keys (+ q_offset) of a geometry, via prs_mocap.rig.truth.truth_parameters."""
     return flatten_params(truth_parameters(geom))
 
 
 # ---------------------------------------------------------------- the problem
 
+
 @dataclass
 class Problem:
     """Observation arrays and the whitened residual / Jacobian of the model."""
+
     model: Model
-    q: np.ndarray                 # (C, 3) commanded
-    X: np.ndarray                 # (C, M, 3) observed (nan where missing)
-    mask: np.ndarray              # (C, M) observed
-    W: np.ndarray                 # (C, M, 3, 3) whitening (L^-1), identity when unweighted
-    th0: np.ndarray               # full parameter vector (fixed entries live here)
-    free: np.ndarray              # indices of the free parameters
+    q: np.ndarray  # (C, 3) commanded
+    X: np.ndarray  # (C, M, 3) observed (nan where missing)
+    mask: np.ndarray  # (C, M) observed
+    W: np.ndarray  # (C, M, 3, 3) whitening (L^-1), identity when unweighted
+    th0: np.ndarray  # full parameter vector (fixed entries live here)
+    free: np.ndarray  # indices of the free parameters
     capture_ids: list[str] = field(default_factory=list)
     poses: list[Pose] | None = None
 
@@ -123,7 +139,7 @@ class Problem:
             try:
                 pose = forward(geom, q, initial=init, check=False)
             except UnreachablePose:
-                pose = forward(geom, q, check=False)      # level start; raises if truly unreachable
+                pose = forward(geom, q, check=False)  # level start; raises if truly unreachable
             out.append(pose)
         self.poses = out
         self._pose_key = key
@@ -177,7 +193,7 @@ class Problem:
                 Xm, gm, _ = m.predict(th, Rm_, pm_, self.q)
                 dXx[..., a] = (Xp - Xm) / (2 * h)
                 dgx[..., a] = (gp - gm) / (2 * h)
-            dxi = -np.linalg.solve(dgx, dg)                         # (C, 6, K)
+            dxi = -np.linalg.solve(dgx, dg)  # (C, 6, K)
             Jk = dX + np.einsum("cmaj,cjk->cmak", dXx, dxi)
             for j, k in enumerate(kin):
                 J[..., pos[k]] = Jk[..., j]
@@ -196,6 +212,7 @@ class Problem:
 
 
 # ---------------------------------------------------------------- set-up
+
 
 def _layout(obs: Observations, captures: list[str]) -> MarkerLayout:
     labs = set()
@@ -220,7 +237,9 @@ def _arrays(obs: Observations, captures: list[str], layout: MarkerLayout):
                 mask[k, n] = True
                 if weighted:
                     if lab not in cv:
-                        raise ValueError(f"capture {c}: marker {lab} has no covariance while others do")
+                        raise ValueError(
+                            f"capture {c}: marker {lab} has no covariance while others do"
+                        )
                     W[k, n] = np.linalg.inv(np.linalg.cholesky(cv[lab]))
     return X, mask, W, weighted
 
@@ -228,22 +247,31 @@ def _arrays(obs: Observations, captures: list[str], layout: MarkerLayout):
 def start_geometry(est: GeometricEstimate, design: Geometry) -> Geometry:
     """Start geometry (mm) from the geometric estimates (gauge: platform frame by Kabsch to the design)."""
     from dataclasses import replace
-    from .model import tangent_basis
+    from prs_mocap.calibration.model import tangent_basis
+
     S = est.S
     Rp, tp = kabsch(design.joints_platform, S)
-    b = (S - tp) @ Rp                                            # platform-frame joints, consistent with S
+    b = (S - tp) @ Rp  # platform-frame joints, consistent with S
     legs = []
     for i, (g, leg_d) in enumerate(zip(est.legs, design.legs)):
         a_home = g.axis_point_ref + (g.carriage_home - g.carriage_ref)
-        c_home = a_home + ((S[i] - a_home) @ g.s_r) * g.s_r     # foot of the perpendicular from S_i
+        c_home = a_home + ((S[i] - a_home) @ g.s_r) * g.s_r  # foot of the perpendicular from S_i
         sp_d = leg_d.rail_dir / np.linalg.norm(leg_d.rail_dir)
         e = tangent_basis(sp_d)
         # o_design + u e1 + v e2 + (q_home + delta) s_p = c_home   (origin along design s_p: gauge)
         M = np.column_stack([e[0], e[1], g.s_p])
         u, v, t = np.linalg.solve(M, c_home - leg_d.rail_origin)
-        legs.append(replace(leg_d, rail_origin=leg_d.rail_origin + u * e[0] + v * e[1], rail_dir=g.s_p,
-                            axis_dir=g.s_r, leg_length=float(np.linalg.norm(S[i] - c_home)),
-                            joint_platform=b[i], q_offset=float(t - g.q_home)))
+        legs.append(
+            replace(
+                leg_d,
+                rail_origin=leg_d.rail_origin + u * e[0] + v * e[1],
+                rail_dir=g.s_p,
+                axis_dir=g.s_r,
+                leg_length=float(np.linalg.norm(S[i] - c_home)),
+                joint_platform=b[i],
+                q_offset=float(t - g.q_home),
+            )
+        )
     return replace(design, legs=tuple(legs))
 
 
@@ -257,7 +285,7 @@ def _init_markers(prob: Problem, th: np.ndarray) -> np.ndarray:
         Rb, ob = fr[body]
         ok = prob.mask[:, n]
         loc = np.einsum("cba,cb->ca", Rb[ok], prob.X[ok, n] - ob[ok])
-        th[N_KIN + 3 * n:N_KIN + 3 * n + 3] = loc.mean(axis=0)
+        th[N_KIN + 3 * n : N_KIN + 3 * n + 3] = loc.mean(axis=0)
     return th
 
 
@@ -283,9 +311,12 @@ def observability(J: np.ndarray) -> dict:
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
     s = np.linalg.svd(J / nrm, compute_uv=False)
-    return {"condition": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
-            "O1": float(np.exp(np.mean(np.log(np.maximum(s, 1e-300)))) / np.sqrt(J.shape[0])),
-            "sigma_min": float(s[-1]), "sigma_max": float(s[0])}
+    return {
+        "condition": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
+        "O1": float(np.exp(np.mean(np.log(np.maximum(s, 1e-300)))) / np.sqrt(J.shape[0])),
+        "sigma_min": float(s[-1]),
+        "sigma_max": float(s[0]),
+    }
 
 
 def key_jacobian(model: Model, th: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -307,14 +338,15 @@ def key_jacobian(model: Model, th: np.ndarray, cols: np.ndarray) -> np.ndarray:
 class MLResult:
     params: dict
     geometry: Geometry
-    templates: dict[str, dict[str, np.ndarray]]   # body -> label -> local mm
+    templates: dict[str, dict[str, np.ndarray]]  # body -> label -> local mm
     theta: np.ndarray
     key_cov: np.ndarray
     problem: Problem
 
 
-def setup_problem(obs: Observations, plan: Plan, design: Geometry,
-                  start: Geometry | None = None) -> tuple[Problem, list[str]]:
+def setup_problem(
+    obs: Observations, plan: Plan, design: Geometry, start: Geometry | None = None
+) -> tuple[Problem, list[str]]:
     """The ML problem at its start values (geometric estimates unless ``start`` is given)."""
     captures = [c.id for c in plan.calibration_captures]
     layout = _layout(obs, captures)
@@ -324,14 +356,22 @@ def setup_problem(obs: Observations, plan: Plan, design: Geometry,
     X, mask, W, _ = _arrays(obs, captures, layout)
     fixed = set(model.gauge_fixed())
     free = np.array([k for k in range(model.n_params) if k not in fixed])
-    prob = Problem(model, np.array([c.q for c in plan.calibration_captures]), X, mask, W, th, free, captures)
+    prob = Problem(
+        model, np.array([c.q for c in plan.calibration_captures]), X, mask, W, th, free, captures
+    )
     prob.th0 = _init_markers(prob, th)
     return prob, model.names()
 
 
-def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | None = None,
-                 start: Geometry | None = None, max_nfev: int = 200,
-                 camera_term: "CameraTerm | None" = None) -> MLResult:
+def calibrate_ml(
+    obs: Observations,
+    schedule,
+    design: Geometry,
+    plan: Plan | None = None,
+    start: Geometry | None = None,
+    max_nfev: int = 200,
+    camera_term: "CameraTerm | None" = None,
+) -> MLResult:
     """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte Carlo warm start).
 
     ``camera_term``: the calibrated cameras and their covariance; when given, the
@@ -339,14 +379,27 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
     the markers' view biases (term.view_bias_px), common to all captures
     (calibration/camera_term.py); "standard_errors_markers" keeps the markers-only figure."""
     # a plan without Phase I (e.g. planned general poses only) starts from the design geometry
-    phases = any(c.kind == "phase1" for c in schedule) or not any(c.kind == "general" for c in schedule)
-    plan = plan or check_plan(schedule, obs, {"platform": 3, "leg": 3, "carriage": 1}, phases=phases)
+    phases = any(c.kind == "phase1" for c in schedule) or not any(
+        c.kind == "general" for c in schedule
+    )
+    plan = plan or check_plan(
+        schedule, obs, {"platform": 3, "leg": 3, "carriage": 1}, phases=phases
+    )
     if start is None and not plan.phase1:
         start = design
     prob, names = setup_problem(obs, plan, design, start)
     extra_fixed = _rank_fix(prob, names)
-    sol = least_squares(prob.residuals, prob.th0[prob.free], jac=prob.jacobian, method="lm",
-                        x_scale="jac", max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    sol = least_squares(
+        prob.residuals,
+        prob.th0[prob.free],
+        jac=prob.jacobian,
+        method="lm",
+        x_scale="jac",
+        max_nfev=max_nfev,
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+    )
     th = prob.full(sol.x)
     r = prob.residuals_full(th)
     J = prob.jacobian_full(th)
@@ -356,19 +409,25 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
     weighted = obs.cov is not None
     # covariance of the free parameters: s^2 (J^T J)^-1 via the SVD (J is full rank after the rank fix)
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    cov = s2 * (Vt.T / sv ** 2) @ Vt
+    cov = s2 * (Vt.T / sv**2) @ Vt
     G = key_jacobian(prob.model, th, prob.free)
     key_cov = G @ cov @ G.T
     key_cov_markers = key_cov
     cam_info = None
     if camera_term is not None:
-        S = sensitivity_array(camera_term, obs, prob.capture_ids, prob.model.layout.labels, prob.mask)
+        S = sensitivity_array(
+            camera_term, obs, prob.capture_ids, prob.model.layout.labels, prob.mask
+        )
         order = camera_term.covariance.names
         C_common = camera_term.parameter_covariance(len(prob.model.layout.labels))
         cov_cam = camera_parameter_covariance(J, prob.W, prob.mask, S, C_common)
         key_cov = key_cov + G @ cov_cam @ G.T
-        cam_info = {"cameras": list(order), "frame": camera_term.covariance.frame,
-                    "sigma_px": camera_term.covariance.sigma_px, "view_bias_px": camera_term.view_bias_px}
+        cam_info = {
+            "cameras": list(order),
+            "frame": camera_term.covariance.frame,
+            "sigma_px": camera_term.covariance.sigma_px,
+            "view_bias_px": camera_term.view_bias_px,
+        }
     geom = prob.model.geometry(th)
     params = truth_parameters(geom)
     as_built = params.pop("as_built")
@@ -382,36 +441,48 @@ def calibrate_ml(obs: Observations, schedule, design: Geometry, plan: Plan | Non
     for lab, body, loc in zip(prob.model.layout.labels, prob.model.layout.bodies, M):
         templates.setdefault(body, {})[lab] = loc.copy()
     obsv = observability(J)
-    params.update({
-        "q_offset": as_built["q_offset"],
-        "standard_errors": se,
-        "covariance": {"keys": key_names(), "matrix": key_cov.tolist()},
-        "standard_errors_markers": unflatten_params(np.sqrt(np.maximum(np.diag(key_cov_markers), 0.0))),
-        "camera_term": cam_info,
-        "observability": {"condition": obsv["condition"], "O1": obsv["O1"]},
-        "rank": int(mfree),
-        "n_parameters": int(prob.model.n_params),
-        "n_observations": int(n),
-        "fixed_parameters": [names[k] for k in prob.model.gauge_fixed()] + extra_fixed,
-        "rank_deficient_fixed": extra_fixed,
-        "residual_rms_mm": float(np.sqrt(np.mean(np.sum(raw ** 2, axis=1)))),
-        "s2": s2,
-        "weighted": weighted,
-        "nfev": int(sol.nfev),
-        "status": int(sol.status),
-        "model": {
-            "rail_origin": as_built["rail_origin"], "rail_dir": [l.rail_dir.tolist() for l in geom.legs],
-            "axis_dir": [l.axis_dir.tolist() for l in geom.legs],
-            "leg_length": as_built["leg_length"], "joint_platform": as_built["joint_platform"],
-            "q_offset_note": "relative to the design rail origin along s_p (gauge)",
-            "markers": {lab: loc.tolist() for lab, loc in zip(prob.model.layout.labels, M)},
-        },
-    })
+    params.update(
+        {
+            "q_offset": as_built["q_offset"],
+            "standard_errors": se,
+            "covariance": {"keys": key_names(), "matrix": key_cov.tolist()},
+            "standard_errors_markers": unflatten_params(
+                np.sqrt(np.maximum(np.diag(key_cov_markers), 0.0))
+            ),
+            "camera_term": cam_info,
+            "observability": {"condition": obsv["condition"], "O1": obsv["O1"]},
+            "rank": int(mfree),
+            "n_parameters": int(prob.model.n_params),
+            "n_observations": int(n),
+            "fixed_parameters": [names[k] for k in prob.model.gauge_fixed()] + extra_fixed,
+            "rank_deficient_fixed": extra_fixed,
+            "residual_rms_mm": float(np.sqrt(np.mean(np.sum(raw**2, axis=1)))),
+            "s2": s2,
+            "weighted": weighted,
+            "nfev": int(sol.nfev),
+            "status": int(sol.status),
+            "model": {
+                "rail_origin": as_built["rail_origin"],
+                "rail_dir": [l.rail_dir.tolist() for l in geom.legs],
+                "axis_dir": [l.axis_dir.tolist() for l in geom.legs],
+                "leg_length": as_built["leg_length"],
+                "joint_platform": as_built["joint_platform"],
+                "q_offset_note": "relative to the design rail origin along s_p (gauge)",
+                "markers": {lab: loc.tolist() for lab, loc in zip(prob.model.layout.labels, M)},
+            },
+        }
+    )
     return MLResult(params, geom, templates, th, key_cov, prob)
 
 
-def cramer_rao(design: Geometry, truth: Geometry, truth_local: dict[str, np.ndarray], plan: Plan,
-               sigma: float, labels: list[str] | None = None) -> np.ndarray:
+def cramer_rao(
+    design: Geometry,
+    truth: Geometry,
+    truth_local: dict[str, np.ndarray],
+    plan: Plan,
+    sigma: float,
+    labels: list[str] | None = None,
+) -> np.ndarray:
     """Cramer-Rao bound: sqrt diag of G (J^T Sigma^-1 J)^-1 G^T at the truth (flat keys, KEYS order).
 
     truth_local: {label: body-frame position} of the true markers; isotropic sigma (mm).
@@ -421,15 +492,23 @@ def cramer_rao(design: Geometry, truth: Geometry, truth_local: dict[str, np.ndar
     layout = MarkerLayout(labs, [body_of(s) for s in labs])
     model, th = build_model(design, layout, truth)
     for n, lab in enumerate(labs):
-        th[N_KIN + 3 * n:N_KIN + 3 * n + 3] = truth_local[lab]
+        th[N_KIN + 3 * n : N_KIN + 3 * n + 3] = truth_local[lab]
     caps = plan.calibration_captures
     C, M = len(caps), len(labs)
     W = np.broadcast_to(np.eye(3) / sigma, (C, M, 3, 3)).copy()
     fixed = set(model.gauge_fixed())
     free = np.array([k for k in range(model.n_params) if k not in fixed])
-    prob = Problem(model, np.array([c.q for c in caps]), np.zeros((C, M, 3)), np.ones((C, M), bool), W, th, free)
+    prob = Problem(
+        model,
+        np.array([c.q for c in caps]),
+        np.zeros((C, M, 3)),
+        np.ones((C, M), bool),
+        W,
+        th,
+        free,
+    )
     J = prob.jacobian_full(th)
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    cov = (Vt.T / sv ** 2) @ Vt
+    cov = (Vt.T / sv**2) @ Vt
     G = key_jacobian(model, th, free)
     return np.sqrt(np.maximum(np.diag(G @ cov @ G.T), 0.0))

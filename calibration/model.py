@@ -9,7 +9,7 @@ Parameters (full vector theta; mm, rad), per leg i = 1..3, 12 values:
     q offset      1  true displacement = commanded q + offset
     joint b_i     3  spherical joint centre in the platform frame
 
-then 3 local coordinates (body frame of rig.bodies) per model marker
+then 3 local coordinates (body frame of prs_mocap.rig.bodies) per model marker
 (platform, leg<i>, carriage<i>; rail markers carry no kinematic information
 and are not modelled).
 
@@ -23,16 +23,17 @@ Gauge freedoms (exact redundancies; held at their start values, DESIGN of the fi
 
 Any further rank deficiency of a particular plan is found by QR with column
 pivoting of the Jacobian (ml.py).  Predictions are vectorised over captures;
-the platform pose of each capture comes from rig.kinematics.forward.
+the platform pose of each capture comes from prs_mocap.rig.kinematics.forward.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from common.geometry import rotvec_to_matrix
-from rig.geometry import Geometry, LegGeometry
+from prs_mocap.common.geometry import rotvec_to_matrix
+from prs_mocap.rig.geometry import Geometry, LegGeometry
 
 UP = np.array([0.0, 0.0, 1.0])
 KIN_PER_LEG = 12
@@ -52,9 +53,14 @@ def tangent_basis(v: np.ndarray) -> np.ndarray:
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis (faster than np.cross for small arrays)."""
     a, b = np.broadcast_arrays(a, b)
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
 
 
 def _unit(v):
@@ -64,6 +70,7 @@ def _unit(v):
 @dataclass
 class MarkerLayout:
     """Model markers grouped by body. labels[k] on bodies[k]."""
+
     labels: list[str]
     bodies: list[str]
 
@@ -74,14 +81,15 @@ class MarkerLayout:
 @dataclass
 class Model:
     """Base values + parameter vector decoding, and the vectorised marker prediction."""
-    o_base: np.ndarray          # (3, 3) rail origin base points (world, mm)
-    o_basis: np.ndarray         # (3, 3, 3) per leg rows: design s_p, e1, e2
-    sp_base: np.ndarray         # (3, 3)
-    sp_tan: np.ndarray          # (3, 2, 3)
+
+    o_base: np.ndarray  # (3, 3) rail origin base points (world, mm)
+    o_basis: np.ndarray  # (3, 3, 3) per leg rows: design s_p, e1, e2
+    sp_base: np.ndarray  # (3, 3)
+    sp_tan: np.ndarray  # (3, 2, 3)
     sr_base: np.ndarray
     sr_tan: np.ndarray
     layout: MarkerLayout
-    design: Geometry            # limits (q_min, q_max, q_home, ...) only
+    design: Geometry  # limits (q_min, q_max, q_home, ...) only
 
     def __post_init__(self):
         self.idx = {b: self.layout.index(b) for b in set(self.layout.bodies)}
@@ -93,8 +101,14 @@ class Model:
         out = []
         for i in range(1, 4):
             out += [f"leg{i}.rail_origin.{c}" for c in ("along_s_p", "e1", "e2")]
-            out += [f"leg{i}.s_p.t1", f"leg{i}.s_p.t2", f"leg{i}.s_r.t1", f"leg{i}.s_r.t2",
-                    f"leg{i}.leg_length", f"leg{i}.q_offset"]
+            out += [
+                f"leg{i}.s_p.t1",
+                f"leg{i}.s_p.t2",
+                f"leg{i}.s_r.t1",
+                f"leg{i}.s_r.t2",
+                f"leg{i}.leg_length",
+                f"leg{i}.q_offset",
+            ]
             out += [f"leg{i}.joint_platform.{c}" for c in "xyz"]
         for lab in self.layout.labels:
             out += [f"marker.{lab}.{c}" for c in "xyz"]
@@ -110,16 +124,32 @@ class Model:
     # ------------------------------------------------------------ decoding
     def decode(self, th: np.ndarray):
         k = th[:N_KIN].reshape(3, KIN_PER_LEG)
-        O = self.o_base + np.einsum("ic,ica->ia", k[:, O_:O_ + 3], self.o_basis)
-        SP = _unit(self.sp_base + np.einsum("ic,ica->ia", k[:, SP_:SP_ + 2], self.sp_tan))
-        SR = _unit(self.sr_base + np.einsum("ic,ica->ia", k[:, SR_:SR_ + 2], self.sr_tan))
-        return O, SP, SR, k[:, L_].copy(), k[:, D_].copy(), k[:, B_:B_ + 3].copy(), th[N_KIN:].reshape(-1, 3)
+        O = self.o_base + np.einsum("ic,ica->ia", k[:, O_ : O_ + 3], self.o_basis)
+        SP = _unit(self.sp_base + np.einsum("ic,ica->ia", k[:, SP_ : SP_ + 2], self.sp_tan))
+        SR = _unit(self.sr_base + np.einsum("ic,ica->ia", k[:, SR_ : SR_ + 2], self.sr_tan))
+        return (
+            O,
+            SP,
+            SR,
+            k[:, L_].copy(),
+            k[:, D_].copy(),
+            k[:, B_ : B_ + 3].copy(),
+            th[N_KIN:].reshape(-1, 3),
+        )
 
     def geometry(self, th: np.ndarray) -> Geometry:
         O, SP, SR, L, D, B, _ = self.decode(th)
-        legs = tuple(LegGeometry(rail_origin=O[i].copy(), rail_dir=SP[i].copy(), axis_dir=SR[i].copy(),
-                                 leg_length=float(L[i]), joint_platform=B[i].copy(), q_offset=float(D[i]))
-                     for i in range(3))
+        legs = tuple(
+            LegGeometry(
+                rail_origin=O[i].copy(),
+                rail_dir=SP[i].copy(),
+                axis_dir=SR[i].copy(),
+                leg_length=float(L[i]),
+                joint_platform=B[i].copy(),
+                q_offset=float(D[i]),
+            )
+            for i in range(3)
+        )
         return replace(self.design, legs=legs)
 
     def encode_kinematics(self, geom: Geometry) -> np.ndarray:
@@ -128,14 +158,16 @@ class Model:
         for i, leg in enumerate(geom.legs):
             s = i * KIN_PER_LEG
             d = np.asarray(leg.rail_dir) / np.linalg.norm(leg.rail_dir)
-            out[s + SP_:s + SP_ + 2] = self.sp_tan[i] @ d / (self.sp_base[i] @ d)
+            out[s + SP_ : s + SP_ + 2] = self.sp_tan[i] @ d / (self.sp_base[i] @ d)
             r = np.asarray(leg.axis_dir) / np.linalg.norm(leg.axis_dir)
             r = r if r @ self.sr_base[i] > 0 else -r
-            out[s + SR_:s + SR_ + 2] = self.sr_tan[i] @ r / (self.sr_base[i] @ r)
-            out[s + O_:s + O_ + 3] = np.linalg.solve(self.o_basis[i].T, np.asarray(leg.rail_origin) - self.o_base[i])
+            out[s + SR_ : s + SR_ + 2] = self.sr_tan[i] @ r / (self.sr_base[i] @ r)
+            out[s + O_ : s + O_ + 3] = np.linalg.solve(
+                self.o_basis[i].T, np.asarray(leg.rail_origin) - self.o_base[i]
+            )
             out[s + L_] = leg.leg_length
             out[s + D_] = leg.q_offset
-            out[s + B_:s + B_ + 3] = leg.joint_platform
+            out[s + B_ : s + B_ + 3] = leg.joint_platform
         return out
 
     # ------------------------------------------------------------ prediction
@@ -146,8 +178,8 @@ class Model:
         Returns dict body -> (rot (C,3,3), origin (C,3)), and g (C,6).
         """
         O, SP, SR, L, D, B, _ = self.decode(th)
-        c = O[None] + (q + D[None])[:, :, None] * SP[None]            # (C,3,3) circle centres
-        S = p[:, None, :] + np.einsum("cab,ib->cia", R, B)             # (C,3,3)
+        c = O[None] + (q + D[None])[:, :, None] * SP[None]  # (C,3,3) circle centres
+        S = p[:, None, :] + np.einsum("cab,ib->cia", R, B)  # (C,3,3)
         e = S - c
         ne = np.linalg.norm(e, axis=2)
         g = np.concatenate([np.einsum("cia,ia->ci", e, SR), ne - L[None]], axis=1)
@@ -182,7 +214,9 @@ class Model:
         return Rn, p + xi[:, :3]
 
 
-def build_model(design: Geometry, layout: MarkerLayout, start: Geometry) -> tuple[Model, np.ndarray]:
+def build_model(
+    design: Geometry, layout: MarkerLayout, start: Geometry
+) -> tuple[Model, np.ndarray]:
     """Model with bases at the start geometry, and its kinematic start vector (markers zero)."""
     o_basis = np.empty((3, 3, 3))
     for i, leg in enumerate(design.legs):
@@ -190,10 +224,16 @@ def build_model(design: Geometry, layout: MarkerLayout, start: Geometry) -> tupl
         o_basis[i] = np.vstack([sp, tangent_basis(sp)])
     sp = np.array([l.rail_dir / np.linalg.norm(l.rail_dir) for l in start.legs])
     sr = np.array([l.axis_dir / np.linalg.norm(l.axis_dir) for l in start.legs])
-    m = Model(o_base=np.array([l.rail_origin for l in start.legs], dtype=float), o_basis=o_basis,
-              sp_base=sp, sp_tan=np.array([tangent_basis(v) for v in sp]),
-              sr_base=sr, sr_tan=np.array([tangent_basis(v) for v in sr]),
-              layout=layout, design=design)
+    m = Model(
+        o_base=np.array([l.rail_origin for l in start.legs], dtype=float),
+        o_basis=o_basis,
+        sp_base=sp,
+        sp_tan=np.array([tangent_basis(v) for v in sp]),
+        sr_base=sr,
+        sr_tan=np.array([tangent_basis(v) for v in sr]),
+        layout=layout,
+        design=design,
+    )
     th = np.zeros(m.n_params)
     th[:N_KIN] = m.encode_kinematics(start)
     return m, th

@@ -3,7 +3,7 @@
 Per capture, labelled marker centres in the world (= base) frame, mm, and
 optionally each marker's 3x3 covariance (mm^2).  The capture schedule
 (ids, kinds, sessions, *commanded* q) travels separately as a list of
-:class:`rig.schedules.Capture`.
+:class:`prs_mocap.rig.schedules.Capture`.
 
 Two loaders, one per file schema of DESIGN.md:
 
@@ -14,6 +14,7 @@ Two loaders, one per file schema of DESIGN.md:
 The caller (the pipeline) decides which directory to read; these functions
 never look for RUN/truth themselves.
 """
+
 from __future__ import annotations
 
 import json
@@ -23,7 +24,7 @@ from typing import Iterable
 
 import numpy as np
 
-from common.errors import MissingFileError, RunFileError
+from prs_mocap.common.errors import MissingFileError, RunFileError
 
 
 def body_of(label: str) -> str:
@@ -42,6 +43,7 @@ class Observations:
     has no per-view record), for the cameras' own uncertainty
     (calibration/camera_term.py)
     """
+
     markers: dict[str, dict[str, np.ndarray]]
     cov: dict[str, dict[str, np.ndarray]] | None = None
     source: str = ""
@@ -54,10 +56,14 @@ class Observations:
 
     def labels(self, capture: str, body: str | None = None) -> list[str]:
         """Labels observed in ``capture`` (of ``body`` only when given), sorted by marker index."""
-        labs = [lab for lab in self.markers.get(capture, {}) if body is None or body_of(lab) == body]
+        labs = [
+            lab for lab in self.markers.get(capture, {}) if body is None or body_of(lab) == body
+        ]
         return sorted(labs, key=_label_key)
 
-    def body_points(self, capture: str, body: str, labels: Iterable[str] | None = None) -> np.ndarray:
+    def body_points(
+        self, capture: str, body: str, labels: Iterable[str] | None = None
+    ) -> np.ndarray:
         """(n, 3) positions (mm) of ``body``'s markers in ``capture`` (in ``labels`` order if given)."""
         m = self.markers[capture]
         labs = self.labels(capture, body) if labels is None else list(labels)
@@ -67,7 +73,9 @@ class Observations:
         ids = [c for c in captures if c in self.markers]
         cov = None if self.cov is None else {c: self.cov[c] for c in ids if c in self.cov}
         views = None if self.views is None else {c: self.views[c] for c in ids if c in self.views}
-        return Observations({c: self.markers[c] for c in ids}, cov, self.source, dict(self.meta), views)
+        return Observations(
+            {c: self.markers[c] for c in ids}, cov, self.source, dict(self.meta), views
+        )
 
 
 def _label_key(label: str) -> tuple:
@@ -96,8 +104,9 @@ def _read(path: Path) -> dict:
     return data
 
 
-def load_reconstruction(src: str | Path | Iterable[str | Path],
-                        captures: Iterable[str] | None = None) -> Observations:
+def load_reconstruction(
+    src: str | Path | Iterable[str | Path], captures: Iterable[str] | None = None
+) -> Observations:
     """Observations (with covariances) from reconstruction files: a directory or paths.
 
     ``captures``: keep only these capture ids (e.g. the manipulator captures,
@@ -126,10 +135,16 @@ def load_reconstruction(src: str | Path | Iterable[str | Path],
                 cv[lab] = c
             if isinstance(rec, dict) and rec.get("views") is not None:
                 names, sig = rec["views"], np.asarray(rec.get("view_sigma_px", []), dtype=float)
-                if (not isinstance(names, list) or sig.shape != (len(names),) or len(names) < 2
-                        or not np.all(np.isfinite(sig) & (sig > 0))):
-                    raise RunFileError(f"{p}: marker {lab!r}: 'views' must list >= 2 cameras and "
-                                       f"'view_sigma_px' one positive sigma per view")
+                if (
+                    not isinstance(names, list)
+                    or sig.shape != (len(names),)
+                    or len(names) < 2
+                    or not np.all(np.isfinite(sig) & (sig > 0))
+                ):
+                    raise RunFileError(
+                        f"{p}: marker {lab!r}: 'views' must list >= 2 cameras and "
+                        f"'view_sigma_px' one positive sigma per view"
+                    )
                 vw[lab] = (tuple(str(n) for n in names), sig)
         markers[cid] = mk
         if cv:
@@ -140,22 +155,29 @@ def load_reconstruction(src: str | Path | Iterable[str | Path],
     return Observations(markers, covs or None, source=src_name, views=views or None)
 
 
-def load_exact_markers(src: str | Path | Iterable[str | Path],
-                       captures: Iterable[str] | None = None) -> Observations:
+def load_exact_markers(
+    src: str | Path | Iterable[str | Path], captures: Iterable[str] | None = None
+) -> Observations:
     """Observations (unweighted) from exact marker files ``{"capture", "markers": {label: [x,y,z]}}``."""
     obs = load_reconstruction(src, captures)
     obs.cov = None
     return obs
 
 
-def from_arrays(capture_ids: Iterable[str], labels: Iterable[str], xyz: np.ndarray,
-                cov: np.ndarray | None = None) -> Observations:
+def from_arrays(
+    capture_ids: Iterable[str],
+    labels: Iterable[str],
+    xyz: np.ndarray,
+    cov: np.ndarray | None = None,
+) -> Observations:
     """Observations from a (C, N, 3) array (mm) and optional (C, N, 3, 3) covariances."""
     ids, labs = list(capture_ids), list(labels)
     xyz = np.asarray(xyz, dtype=float)
     markers = {c: {lab: xyz[k, n].copy() for n, lab in enumerate(labs)} for k, c in enumerate(ids)}
     covs = None
     if cov is not None:
-        covs = {c: {lab: np.asarray(cov[k, n], dtype=float) for n, lab in enumerate(labs)}
-                for k, c in enumerate(ids)}
+        covs = {
+            c: {lab: np.asarray(cov[k, n], dtype=float) for n, lab in enumerate(labs)}
+            for k, c in enumerate(ids)
+        }
     return Observations(markers, covs)

@@ -51,15 +51,16 @@ Phase III:
 - eq. 17-18  alpha, beta as directed angles about +z from s_p1 to s_p3 and
   from s_p1 to s_p2 in [0, 360) (DESIGN; arccos alone cannot give 240 deg).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from common.geometry import closest_point_lines
-from rig.truth import canonical_axis, directed_angle_deg
+from prs_mocap.common.geometry import closest_point_lines
+from prs_mocap.rig.truth import canonical_axis, directed_angle_deg
 
-from .observations import Observations
-from .plan import Plan, check_plan
+from prs_mocap.calibration.observations import Observations
+from prs_mocap.calibration.plan_checks import Plan, check_plan
 
 E_Y = np.array([0.0, 1.0, 0.0])
 
@@ -70,24 +71,24 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def prismatic_axis(C: np.ndarray, dq: np.ndarray) -> np.ndarray:
     """Eq. 1-2.  C: (J, n, 3) carriage markers over captures; dq: (n-1,) commanded steps."""
-    p = np.diff(C, axis=1) * np.sign(dq)[None, :, None]          # (J, n-1, 3)
+    p = np.diff(C, axis=1) * np.sign(dq)[None, :, None]  # (J, n-1, 3)
     return _unit(_unit(p).reshape(-1, 3).mean(axis=0))
 
 
 def rotation_axis(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 4-7 for markers L (J, n, 3) rotating about one fixed axis: (A on the xz-plane, unit s_r)."""
-    v = np.diff(L, axis=1)                                        # (J, n-1, 3) chords
-    P = 0.5 * (L[:, 1:] + L[:, :-1])                              # eq. 5 chord midpoints
-    cr = np.cross(v[:, :-1], v[:, 1:]).reshape(-1, 3)             # eq. 4, n-2 per marker
+    v = np.diff(L, axis=1)  # (J, n-1, 3) chords
+    P = 0.5 * (L[:, 1:] + L[:, :-1])  # eq. 5 chord midpoints
+    cr = np.cross(v[:, :-1], v[:, 1:]).reshape(-1, 3)  # eq. 4, n-2 per marker
     cr = np.array([canonical_axis(c) for c in cr])
     s_r = _unit(cr.mean(axis=0))
-    last = E_Y if abs(s_r[1]) > 1e-6 else s_r                    # xz-plane, or closest to origin
+    last = E_Y if abs(s_r[1]) > 1e-6 else s_r  # xz-plane, or closest to origin
     A = []
     for j in range(L.shape[0]):
         for k in range(L.shape[1] - 2):
             M = np.vstack([v[j, k], v[j, k + 1], last])
             rhs = np.array([v[j, k] @ P[j, k], v[j, k + 1] @ P[j, k + 1], 0.0])
-            A.append(np.linalg.solve(M, rhs))                    # eq. 7
+            A.append(np.linalg.solve(M, rhs))  # eq. 7
     return np.mean(A, axis=0), canonical_axis(s_r)
 
 
@@ -96,9 +97,11 @@ def phase3(s_p, s_r, A, S, axis_points_home) -> dict:
     S = np.asarray(S, dtype=float)
     s_p = [np.asarray(v, dtype=float) for v in s_p]
     s_r = [np.asarray(v, dtype=float) for v in s_r]
-    P = S.mean(axis=0)                                            # eq. 13
-    r_p = float(np.linalg.norm(S - P, axis=1).mean())            # eq. 14 as a magnitude
-    l = [float(np.linalg.norm(np.cross(S[i] - axis_points_home[i], s_r[i]))) for i in range(3)]  # eq. 15-16
+    P = S.mean(axis=0)  # eq. 13
+    r_p = float(np.linalg.norm(S - P, axis=1).mean())  # eq. 14 as a magnitude
+    l = [
+        float(np.linalg.norm(np.cross(S[i] - axis_points_home[i], s_r[i]))) for i in range(3)
+    ]  # eq. 15-16
     z = lambda v: (np.asarray(v, dtype=float) + 0.0).tolist()
     return {
         "s_p": [z(v) for v in s_p],
@@ -107,15 +110,17 @@ def phase3(s_p, s_r, A, S, axis_points_home) -> dict:
         "S": [z(v) for v in S],
         "l": l,
         "r_p": r_p,
-        "alpha_deg": directed_angle_deg(s_p[0], s_p[2]),         # eq. 17
-        "beta_deg": directed_angle_deg(s_p[0], s_p[1]),          # eq. 18
+        "alpha_deg": directed_angle_deg(s_p[0], s_p[2]),  # eq. 17
+        "beta_deg": directed_angle_deg(s_p[0], s_p[1]),  # eq. 18
     }
 
 
 def _track(obs: Observations, caps, body: str) -> np.ndarray:
     """(J, n, 3) positions of the markers of ``body`` seen in every capture of ``caps``."""
-    labs = sorted(set.intersection(*[set(obs.labels(c.id, body)) for c in caps]),
-                  key=lambda s: int(s.rsplit(".", 1)[1]))
+    labs = sorted(
+        set.intersection(*[set(obs.labels(c.id, body)) for c in caps]),
+        key=lambda s: int(s.rsplit(".", 1)[1]),
+    )
     return np.array([[obs.markers[c.id][lab] for c in caps] for lab in labs])
 
 
@@ -123,14 +128,14 @@ def calibrate_paper(obs: Observations, schedule, plan: Plan | None = None) -> di
     """Phases I-III on the observations; returns the DESIGN dict plus a "details" extra."""
     plan = plan or check_plan(schedule, obs)
     p1 = plan.phase1
-    dq = np.diff(np.array([c.q for c in p1]), axis=0)            # (n-1, 3)
+    dq = np.diff(np.array([c.q for c in p1]), axis=0)  # (n-1, 3)
     s_p, s_r, A, A_home, disp = [], [], [], [], []
     for i in range(3):
         C = _track(obs, p1, f"carriage{i + 1}")
         L = _track(obs, p1, f"leg{i + 1}")
         s_p.append(prismatic_axis(C, dq[:, i]))
-        Cbar = C.mean(axis=0)                                     # (n, 3)
-        Lt = L - (Cbar - Cbar[0])[None]                           # eq. 3 (interpreted)
+        Cbar = C.mean(axis=0)  # (n, 3)
+        Lt = L - (Cbar - Cbar[0])[None]  # eq. 3 (interpreted)
         a, s = rotation_axis(Lt)
         A.append(a)
         s_r.append(s)
@@ -142,17 +147,19 @@ def calibrate_paper(obs: Observations, schedule, plan: Plan | None = None) -> di
     lines = []
     for l in (1, 2, 3):
         E = _track(obs, plan.phase2[l], "platform")
-        lines.append(rotation_axis(E))                           # eq. 9 (eq. 4-7 on the platform)
+        lines.append(rotation_axis(E))  # eq. 9 (eq. 4-7 on the platform)
     S = np.empty((3, 3))
     for i in range(3):
         o = [l for l in range(3) if l != i]
-        S[i] = closest_point_lines(np.array([lines[l][0] for l in o]), np.array([lines[l][1] for l in o]))
+        S[i] = closest_point_lines(
+            np.array([lines[l][0] for l in o]), np.array([lines[l][1] for l in o])
+        )
     out = phase3(s_p, s_r, A, S, A_home)
     out["details"] = {
         "method": "paper",
         "session_lines": [{"point": p.tolist(), "dir": d.tolist()} for p, d in lines],
         "carriage_displacement_ref_to_home": [d.tolist() for d in disp],
         "captures_used": len(plan.phase1) + sum(len(plan.phase2[l]) for l in (1, 2, 3)),
-        "general_captures_ignored": len(plan.general),     # the paper's phases use Phase I / II only
+        "general_captures_ignored": len(plan.general),  # the paper's phases use Phase I / II only
     }
     return out

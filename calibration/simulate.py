@@ -5,33 +5,42 @@ capture's commanded q by forward kinematics and returns its exact marker
 centres, optionally with isotropic Gaussian noise.  Calibration code never
 calls this: it only ever receives the :class:`Observations` it returns.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from rig.bodies import body_transforms
-from rig.geometry import Geometry
-from rig.kinematics import forward
-from rig.markers import marker_set
-from rig.scene import Scene
-from rig.schedules import Capture
+from prs_mocap.rig.bodies import body_transforms
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.kinematics import forward
+from prs_mocap.rig.markers import marker_set
+from prs_mocap.rig.scene import Scene
+from prs_mocap.rig.schedules import Capture
 
-from .observations import Observations, from_arrays
+from prs_mocap.calibration.observations import Observations, from_arrays
 
 
-def exact_marker_array(scene: Scene, geom: Geometry, captures: list[Capture]) -> tuple[list[str], np.ndarray]:
+def exact_marker_array(
+    scene: Scene, geom: Geometry, captures: list[Capture]
+) -> tuple[list[str], np.ndarray]:
     """(labels, (C, N, 3) mm) exact world marker centres of ``geom`` at each capture."""
     ms = marker_set(scene, geom)
     out = np.empty((len(captures), len(ms.labels), 3))
     for k, c in enumerate(captures):
-        pose = forward(geom, c.q, check=False)       # level-platform start: the assembled branch
+        pose = forward(geom, c.q, check=False)  # level-platform start: the assembled branch
         out[k] = ms.world(body_transforms(geom, c.q, pose))
     return list(ms.labels), out
 
 
-def simulate_observations(scene: Scene, geom: Geometry, captures: list[Capture], sigma: float = 0.0,
-                          rng: np.random.Generator | int | None = None, with_cov: bool | None = None,
-                          exact: tuple[list[str], np.ndarray] | None = None) -> Observations:
+def simulate_observations(
+    scene: Scene,
+    geom: Geometry,
+    captures: list[Capture],
+    sigma: float = 0.0,
+    rng: np.random.Generator | int | None = None,
+    with_cov: bool | None = None,
+    exact: tuple[list[str], np.ndarray] | None = None,
+) -> Observations:
     """Observations of ``geom``'s markers with N(0, sigma^2) noise per coordinate (mm).
 
     ``with_cov`` (default: sigma > 0) attaches sigma^2 I covariances.  ``exact``
@@ -45,5 +54,5 @@ def simulate_observations(scene: Scene, geom: Geometry, captures: list[Capture],
         with_cov = sigma > 0
     cov = None
     if with_cov:
-        cov = np.broadcast_to(np.eye(3) * sigma ** 2, xyz.shape[:2] + (3, 3))
+        cov = np.broadcast_to(np.eye(3) * sigma**2, xyz.shape[:2] + (3, 3))
     return from_arrays([c.id for c in captures], labels, xyz, cov)

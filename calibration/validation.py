@@ -7,16 +7,17 @@ the observed platform markers.  Both are in the model's platform frame, so
 the comparison needs no truth.  Errors: position of the platform-frame origin
 (mm) and rotation angle of R_pred^T R_meas (deg); summarised as mean, RMS, max.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from common.geometry import kabsch
-from rig.geometry import Geometry
-from rig.kinematics import Pose, UnreachablePose, forward
-from rig.schedules import Capture
+from prs_mocap.common.geometry import kabsch
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.kinematics import Pose, UnreachablePose, forward
+from prs_mocap.rig.schedules import Capture
 
-from .observations import Observations
+from prs_mocap.calibration.observations import Observations
 
 
 def measured_pose(template: dict[str, np.ndarray], markers: dict[str, np.ndarray]) -> Pose:
@@ -32,11 +33,17 @@ def _summary(v: np.ndarray) -> dict:
     v = np.asarray(v, dtype=float)
     if v.size == 0:
         return {"mean": None, "rms": None, "max": None, "n": 0}
-    return {"mean": float(v.mean()), "rms": float(np.sqrt(np.mean(v ** 2))), "max": float(v.max()), "n": int(v.size)}
+    return {
+        "mean": float(v.mean()),
+        "rms": float(np.sqrt(np.mean(v**2))),
+        "max": float(v.max()),
+        "n": int(v.size),
+    }
 
 
-def pose_errors(geom: Geometry, template: dict[str, np.ndarray], obs: Observations,
-                captures: list[Capture]) -> dict:
+def pose_errors(
+    geom: Geometry, template: dict[str, np.ndarray], obs: Observations, captures: list[Capture]
+) -> dict:
     """Per-capture and summary pose errors of ``geom`` on ``captures`` (mm, deg)."""
     per, dp, da = {}, [], []
     for c in captures:
@@ -57,11 +64,18 @@ def pose_errors(geom: Geometry, template: dict[str, np.ndarray], obs: Observatio
     return {"position_mm": _summary(dp), "orientation_deg": _summary(da), "captures": per}
 
 
-def validate(obs: Observations, captures: list[Capture], nominal: tuple[Geometry, dict],
-             calibrated: tuple[Geometry, dict]) -> dict:
+def validate(
+    obs: Observations,
+    captures: list[Capture],
+    nominal: tuple[Geometry, dict],
+    calibrated: tuple[Geometry, dict],
+) -> dict:
     """{"nominal": ..., "calibrated": ...} pose errors; each model is (geometry, platform template)."""
     val = [c for c in captures if c.kind == "validation"]
-    return {"nominal": pose_errors(*nominal, obs, val), "calibrated": pose_errors(*calibrated, obs, val)}
+    return {
+        "nominal": pose_errors(*nominal, obs, val),
+        "calibrated": pose_errors(*calibrated, obs, val),
+    }
 
 
 def joint_frame(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,8 +95,10 @@ def _triangle_error(Sm: np.ndarray, St: np.ndarray) -> tuple[float, float]:
     centroid distance, and the rotation carrying the true triangle onto the model's (Kabsch),
     its angle from the chord |R - I|_F = 2 sqrt(2) sin(angle / 2) (exact near zero, unlike arccos)."""
     R, _ = kabsch(St - St.mean(axis=0), Sm - Sm.mean(axis=0))
-    return (float(np.linalg.norm(Sm.mean(axis=0) - St.mean(axis=0))),
-            float(np.degrees(2 * np.arcsin(min(np.linalg.norm(R - np.eye(3)) / np.sqrt(8.0), 1.0)))))
+    return (
+        float(np.linalg.norm(Sm.mean(axis=0) - St.mean(axis=0))),
+        float(np.degrees(2 * np.arcsin(min(np.linalg.norm(R - np.eye(3)) / np.sqrt(8.0), 1.0)))),
+    )
 
 
 def joint_pose_errors(model: Geometry, truth: Geometry, q: np.ndarray) -> dict:
@@ -93,9 +109,15 @@ def joint_pose_errors(model: Geometry, truth: Geometry, q: np.ndarray) -> dict:
     convention, so a calibrated model and the truth compare directly in the
     world frame (mm, deg).  Evaluation and benchmarks only.
     """
-    from rig.kinematics import joint_centres
-    errs = [_triangle_error(joint_centres(model, forward(model, qq, check=False)),
-                            joint_centres(truth, forward(truth, qq, check=False))) for qq in np.asarray(q, float)]
+    from prs_mocap.rig.kinematics import joint_centres
+
+    errs = [
+        _triangle_error(
+            joint_centres(model, forward(model, qq, check=False)),
+            joint_centres(truth, forward(truth, qq, check=False)),
+        )
+        for qq in np.asarray(q, float)
+    ]
     dp, da = zip(*errs) if errs else ((), ())
     return {"position_mm": _summary(dp), "orientation_deg": _summary(da)}
 
@@ -110,7 +132,8 @@ def geometry_from_parameters(params: dict, limits: Geometry) -> Geometry:
     """
     from dataclasses import replace
 
-    from rig.geometry import LegGeometry
+    from prs_mocap.rig.geometry import LegGeometry
+
     if "model" in params or "as_built" in params:
         if "model" in params:
             m = params["model"]
@@ -119,10 +142,17 @@ def geometry_from_parameters(params: dict, limits: Geometry) -> Geometry:
             m = params["as_built"]
             dirs, axes = params["s_p"], params["s_r"]
         off = params.get("q_offset", m.get("q_offset", [0.0] * 3))
-        legs = tuple(LegGeometry(rail_origin=np.asarray(m["rail_origin"][i], float), rail_dir=np.asarray(dirs[i], float),
-                                 axis_dir=np.asarray(axes[i], float), leg_length=float(m["leg_length"][i]),
-                                 joint_platform=np.asarray(m["joint_platform"][i], float), q_offset=float(off[i]))
-                     for i in range(3))
+        legs = tuple(
+            LegGeometry(
+                rail_origin=np.asarray(m["rail_origin"][i], float),
+                rail_dir=np.asarray(dirs[i], float),
+                axis_dir=np.asarray(axes[i], float),
+                leg_length=float(m["leg_length"][i]),
+                joint_platform=np.asarray(m["joint_platform"][i], float),
+                q_offset=float(off[i]),
+            )
+            for i in range(3)
+        )
         return replace(limits, legs=legs)
     S = np.asarray(params["S"], float)
     R, P = joint_frame(S)
@@ -131,14 +161,24 @@ def geometry_from_parameters(params: dict, limits: Geometry) -> Geometry:
         sp, sr = np.asarray(params["s_p"][i], float), np.asarray(params["s_r"][i], float)
         sr = sr / np.linalg.norm(sr)
         a_home = np.asarray(params["A"][i], float) + (limits.q_home - limits.q_min) * sp
-        centre = a_home + ((S[i] - a_home) @ sr) * sr           # foot of S on the axis at home
-        legs.append(replace(leg, rail_origin=centre - limits.q_home * sp, rail_dir=sp, axis_dir=sr,
-                            leg_length=float(np.linalg.norm(S[i] - centre)), joint_platform=R.T @ (S[i] - P),
-                            q_offset=0.0))
+        centre = a_home + ((S[i] - a_home) @ sr) * sr  # foot of S on the axis at home
+        legs.append(
+            replace(
+                leg,
+                rail_origin=centre - limits.q_home * sp,
+                rail_dir=sp,
+                axis_dir=sr,
+                leg_length=float(np.linalg.norm(S[i] - centre)),
+                joint_platform=R.T @ (S[i] - P),
+                q_offset=0.0,
+            )
+        )
     return replace(limits, legs=tuple(legs))
 
 
-def truth_pose_errors(geom: Geometry, true_joints: dict[str, np.ndarray], captures: list[Capture]) -> dict:
+def truth_pose_errors(
+    geom: Geometry, true_joints: dict[str, np.ndarray], captures: list[Capture]
+) -> dict:
     """Pose errors of ``geom`` against the TRUE platform poses (evaluation only).
 
     true_joints: {capture id: (3, 3) true spherical joint centres, world mm}.  As
@@ -152,9 +192,16 @@ def truth_pose_errors(geom: Geometry, true_joints: dict[str, np.ndarray], captur
         except UnreachablePose as e:
             per[c.id] = {"error": str(e)}
             continue
-        e_p, e_a = _triangle_error(pred.p + geom.joints_platform @ pred.R.T, np.asarray(true_joints[c.id], float))
+        e_p, e_a = _triangle_error(
+            pred.p + geom.joints_platform @ pred.R.T, np.asarray(true_joints[c.id], float)
+        )
         per[c.id] = {"position_mm": e_p, "orientation_deg": e_a}
         dp.append(e_p)
         da.append(e_a)
-    return {"position_mm": _summary(dp), "orientation_deg": _summary(da),
-            "position_rms_mm": _summary(dp)["rms"], "orientation_rms_deg": _summary(da)["rms"], "captures": per}
+    return {
+        "position_mm": _summary(dp),
+        "orientation_deg": _summary(da),
+        "position_rms_mm": _summary(dp)["rms"],
+        "orientation_rms_deg": _summary(da)["rms"],
+        "captures": per,
+    }

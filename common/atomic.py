@@ -3,6 +3,7 @@ temporary file in the same folder, flush it to disk, then rename it over the
 target.  A reader never sees a half-written file, and a killed writer leaves the
 previous file intact (its temporary file, ``.<name>.tmp<pid><suffix>``, is
 removed on any exception, SystemExit and KeyboardInterrupt included)."""
+
 from __future__ import annotations
 
 import os

@@ -10,6 +10,7 @@ also depend on how many threads share it; with one thread everywhere, a scene
 and seed give the same numbers on any machine's core count, in `prs-mocap run`
 and in a study's workers alike.
 """
+
 from __future__ import annotations
 
 import os

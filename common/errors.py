@@ -6,9 +6,17 @@ that catch ``ValueError`` or ``OSError`` keep working.  Stdlib only: rig/,
 reconstruction/, calibration/ and pipeline/ all import it (blender/ does not:
 the render child reports through its exit code).
 """
+
 from __future__ import annotations
 
-__all__ = ["MocapError", "UsageError", "RunFileError", "MissingFileError", "RenderError", "RenderInterrupted"]
+__all__ = [
+    "MocapError",
+    "UsageError",
+    "RunFileError",
+    "MissingFileError",
+    "RenderError",
+    "RenderInterrupted",
+]
 
 
 class MocapError(Exception):

@@ -7,12 +7,23 @@ One copy of each: rig/, reconstruction/, cameracal/, calibration/ and pipeline/
 import from here (blender/ keeps its own ``rotation_z_to``: it may import only
 bpy, mathutils, numpy and the stdlib, DESIGN).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["skew", "rotvec_to_matrix", "rodrigues", "rot_z", "rot_y", "rot_z_to",
-           "kabsch", "umeyama", "closest_point_lines", "rotation_angle"]
+__all__ = [
+    "skew",
+    "rotvec_to_matrix",
+    "rodrigues",
+    "rot_z",
+    "rot_y",
+    "rot_z_to",
+    "kabsch",
+    "umeyama",
+    "closest_point_lines",
+    "rotation_angle",
+]
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -69,7 +80,9 @@ def rot_z_to(d: np.ndarray) -> np.ndarray:
     return np.stack([x, y, d], axis=2)
 
 
-def kabsch(A: np.ndarray, X: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def kabsch(
+    A: np.ndarray, X: np.ndarray, w: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Rigid fit: R (3, 3), t (3,) minimising sum w |R A_k + t - X_k|^2
     (A, X: (n, 3) corresponding points, n >= 3 non-collinear; w: (n,) weights, default 1)."""
     w = np.ones(len(A)) if w is None else np.asarray(w, dtype=float)
@@ -82,7 +95,9 @@ def kabsch(A: np.ndarray, X: np.ndarray, w: np.ndarray | None = None) -> tuple[n
     return R, cx - R @ ca
 
 
-def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
+def umeyama(
+    src: np.ndarray, dst: np.ndarray, with_scale: bool = True
+) -> tuple[float, np.ndarray, np.ndarray]:
     """Similarity fit (Umeyama 1991): s, R, t minimising sum |dst - (s R src + t)|^2;
     ``with_scale=False`` fixes s = 1 (a rigid fit, in Umeyama's evaluation order)."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
@@ -93,7 +108,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         S[2, 2] = -1
     R = U @ S @ Vt
-    s = float(np.trace(np.diag(D) @ S) / (a ** 2).sum(1).mean()) if with_scale else 1.0
+    s = float(np.trace(np.diag(D) @ S) / (a**2).sum(1).mean()) if with_scale else 1.0
     return s, R, md - s * R @ ms
 
 

@@ -1,15 +1,16 @@
 """JSON files of the run directory: every layer reads and writes them here.
-Writes go through :mod:`common.atomic` (temporary file, fsync, rename), so a
+Writes go through :mod:`prs_mocap.common.atomic` (temporary file, fsync, rename), so a
 reader never sees a half-written file and a killed writer loses nothing;
 reads raise one-line errors that name the file."""
+
 from __future__ import annotations
 
 import json
 from pathlib import Path
 from typing import Any
 
-from .atomic import write_text_atomic
-from .errors import MissingFileError, RunFileError
+from prs_mocap.common.atomic import write_text_atomic
+from prs_mocap.common.errors import MissingFileError, RunFileError
 
 __all__ = ["write_json", "read_json"]
 

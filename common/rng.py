@@ -1,6 +1,7 @@
 """Seeded random streams (numpy only): every random draw of the project comes from
 a Generator keyed by the scene seed and stable names, so a run is reproducible
 and one draw's key never shifts another's."""
+
 from __future__ import annotations
 
 import zlib

@@ -8,6 +8,7 @@ Render side (knows the truth): ``scene_toml``, ``jobs``, ``truth``.  Analysis
 inputs: ``renders``, ``design_toml``, ``plan_json``.  Analysis outputs:
 ``cameras``, ``reconstruction``, ``results``; stage marks in ``stages``.
 """
+
 from __future__ import annotations
 
 import os
@@ -108,7 +109,7 @@ class RunDir:
 
     @property
     def camera_covariance(self) -> Path:
-        """The estimated cameras' covariance (reconstruction/camera_covariance.py)."""
+        """The estimated cameras' covariance (cameras/covariance_file.py)."""
         return self.cameras / "covariance.json"
 
     @property

@@ -14,6 +14,7 @@ they are never averaged into one point. Blobs touching the image border are
 rejected (clipped). Saturated blobs are centroided and flagged; with
 saturation_reject they are marked invalid (kept in the output, valid=False).
 """
+
 from __future__ import annotations
 
 import math
@@ -103,8 +104,15 @@ class Blobs:
 
     def select(self, keep: np.ndarray) -> "Blobs":
         return Blobs(
-            self.x[keep], self.y[keep], self.area[keep], self.circularity[keep],
-            self.peak[keep], self.flags[keep], self.valid[keep], self.flux[keep], dict(self.rejected),
+            self.x[keep],
+            self.y[keep],
+            self.area[keep],
+            self.circularity[keep],
+            self.peak[keep],
+            self.flags[keep],
+            self.valid[keep],
+            self.flux[keep],
+            dict(self.rejected),
         )
 
     @staticmethod
@@ -168,10 +176,14 @@ def _core_pixels(flat: np.ndarray, threshold: float, candidates: np.ndarray | No
     thr = np.float32(threshold)
     if candidates is not None:
         return candidates[flat[candidates] >= thr]
-    return np.nonzero(flat >= thr)[0]      # flatnonzero's result, without its ravel: 0.56 against 0.76 ms per 8 images
+    return np.nonzero(flat >= thr)[
+        0
+    ]  # flatnonzero's result, without its ravel: 0.56 against 0.76 ms per 8 images
 
 
-def _tile_groups(hy: np.ndarray, hx: np.ndarray, im: np.ndarray, B: int, H: int, W: int) -> tuple[int, np.ndarray]:
+def _tile_groups(
+    hy: np.ndarray, hx: np.ndarray, im: np.ndarray, B: int, H: int, W: int
+) -> tuple[int, np.ndarray]:
     """Group the cores by 8-connected 4x4-tile occupancy: (labels incl. 0, label
     per core). The B images' tile images are stacked at even row offsets with a
     blank row between them, so labels run image by image and, within an image,
@@ -187,7 +199,9 @@ def _tile_groups(hy: np.ndarray, hx: np.ndarray, im: np.ndarray, B: int, H: int,
     return n, lab[ty, tx]
 
 
-def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H: int, W: int, size: int):
+def _dilate(
+    hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H: int, W: int, size: int
+):
     """The cores (flat indices hit into the images laid end to end, local
     coordinates hy, hx) dilated by one pixel within their image: (flat index,
     group label) per pixel, each pixel once, in order of first occurrence (core
@@ -208,7 +222,7 @@ def _dilate(hit: np.ndarray, hy: np.ndarray, hx: np.ndarray, clab: np.ndarray, H
     scratch = _scratch("index", HW, np.int32)
     order = np.arange(nidx.size, dtype=np.int32)
     first = np.empty(nidx.size, bool)
-    ends = np.searchsorted(nidx, np.arange(1, size // HW + 1) * HW)   # ascending per image block
+    ends = np.searchsorted(nidx, np.arange(1, size // HW + 1) * HW)  # ascending per image block
     a = 0
     for e in ends:
         if e > a:
@@ -257,7 +271,16 @@ def _group_stats(hv, hy, hx, im, clab, xs, ys, w, nl, n, H, W) -> _Groups:
     np.maximum.at(peak, clab, hv)
     image = np.zeros(n, np.int64)
     image[clab] = im
-    return _Groups(mx, my, sw, cnt.astype(np.int64), _eig_ratio(bxx, byy, bxy), border, peak.astype(np.float64), image)
+    return _Groups(
+        mx,
+        my,
+        sw,
+        cnt.astype(np.int64),
+        _eig_ratio(bxx, byy, bxy),
+        border,
+        peak.astype(np.float64),
+        image,
+    )
 
 
 _REJECTS = ("small", "large", "border", "merged")
@@ -271,14 +294,25 @@ def _gate(g: _Groups, cfg: BlobConfig, B: int) -> tuple[np.ndarray, np.ndarray, 
     nonempty[0] = False
     small = g.area < cfg.min_area_px
     large = g.area > cfg.max_area_px
-    rej = np.stack([np.bincount(g.image, m, B) for m in
-                    (nonempty & small, nonempty & large & ~small, nonempty & g.border & ~small & ~large)], 1)
+    rej = np.stack(
+        [
+            np.bincount(g.image, m, B)
+            for m in (
+                nonempty & small,
+                nonempty & large & ~small,
+                nonempty & g.border & ~small & ~large,
+            )
+        ],
+        1,
+    )
     ok = nonempty & ~small & ~large & ~g.border
     round_ = g.circ >= cfg.min_circularity
     return np.flatnonzero(ok & round_), np.flatnonzero(ok & ~round_), rej.astype(np.int64)
 
 
-def detect_blobs(image: np.ndarray, cfg: BlobConfig | None = None, candidates: np.ndarray | None = None) -> Blobs:
+def detect_blobs(
+    image: np.ndarray, cfg: BlobConfig | None = None, candidates: np.ndarray | None = None
+) -> Blobs:
     """Detect marker blobs in a (H, W) float32 image (fraction of full scale).
 
     Sparse and vectorised: one full-image pass finds the pixels >= threshold
@@ -310,7 +344,9 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
         if img.ndim != 2:
             raise ValueError(f"detect_blobs: expected a (H, W) image, got shape {img.shape}")
         if shape is not None and img.shape != shape:
-            raise ValueError(f"detect_blobs_many: images of different shapes {shape} and {img.shape}")
+            raise ValueError(
+                f"detect_blobs_many: images of different shapes {shape} and {img.shape}"
+            )
         shape = img.shape
         flats.append((img if img.dtype == np.float32 else img.astype(np.float32)).reshape(-1))
     B = len(flats)
@@ -338,7 +374,7 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
     seg = np.searchsorted(pim, np.arange(B + 1))
     val = np.empty(nidx.size, np.float32)
     for i in np.flatnonzero(nh):
-        val[seg[i]:seg[i + 1]] = flats[i][local[seg[i]:seg[i + 1]]]
+        val[seg[i] : seg[i + 1]] = flats[i][local[seg[i] : seg[i + 1]]]
     val = val.astype(np.float64)
     w = np.maximum(val - cfg.weight_floor, 0.0)
     ys = local // W
@@ -348,7 +384,11 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
     g = _group_stats(hv, hy, hx, im, clab, xs, ys, w, nl, n, H, W)
     good, merged, rej = _gate(g, cfg, B)
     sat = g.peak >= cfg.saturation_level
-    parts, mrej = _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg) if merged.size else ([], [])
+    parts, mrej = (
+        _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg)
+        if merged.size
+        else ([], [])
+    )
     nrej = np.bincount(g.image[np.array(mrej, np.int64)], minlength=B)
     # all blobs in output order: image by image, its round groups (label order), then its merged parts
     if parts:
@@ -365,14 +405,21 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
     area, circ = cat((g.area[good], pa))[o].astype(np.int32), cat((g.circ[good], pc))[o]
     flux = cat((g.flux[good], pw))[o]
     peak = g.peak[src[o]]
-    flags = (cat((np.zeros(good.size, np.int64), pf))[o] | np.where(sat[src[o]], SATURATED, 0)).astype(np.uint8)
+    flags = (
+        cat((np.zeros(good.size, np.int64), pf))[o] | np.where(sat[src[o]], SATURATED, 0)
+    ).astype(np.uint8)
     valid = np.ones(flags.size, bool)
     if cfg.saturation_reject:
         valid &= (flags & SATURATED) == 0
     st = np.searchsorted(img[o], np.arange(B + 1)).tolist()
     for i in range(B):
         b = out[i]
-        b.rejected = {"small": int(rej[i, 0]), "large": int(rej[i, 1]), "border": int(rej[i, 2]), "merged": int(nrej[i])}
+        b.rejected = {
+            "small": int(rej[i, 0]),
+            "large": int(rej[i, 1]),
+            "border": int(rej[i, 2]),
+            "merged": int(nrej[i]),
+        }
         s0, s1 = st[i], st[i + 1]
         b.x, b.y, b.area, b.circularity = x[s0:s1], y[s0:s1], area[s0:s1], circ[s0:s1]
         b.peak, b.flags, b.valid, b.flux = peak[s0:s1], flags[s0:s1], valid[s0:s1], flux[s0:s1]
@@ -402,15 +449,17 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
     gidx = np.full(n, -1)
     gidx[merged] = np.arange(G)
     sel = np.flatnonzero(gidx[nl] >= 0)
-    sel = sel[np.argsort(nl[sel], kind="stable")]          # by group, first-occurrence order within
+    sel = sel[np.argsort(nl[sel], kind="stable")]  # by group, first-occurrence order within
     gi = gidx[nl[sel]]
     mx_, my_, mw, mc = xs[sel], ys[sel], w[sel], core[sel]
     lab, owner, ncomp = _components(gi, mx_, my_, mc, G)
-    cl = lab                                              # component label per core pixel (in mc order)
+    cl = lab  # component label per core pixel (in mc order)
     cg = np.zeros(ncomp, np.int64)
     cg[cl] = gi[mc]
     if (cg[2:] < cg[1:-1]).any():  # the canvas numbering contract (see _components)
-        raise RuntimeError("detect_blobs: cv2.connectedComponents numbered the stacked crops out of order")
+        raise RuntimeError(
+            "detect_blobs: cv2.connectedComponents numbered the stacked crops out of order"
+        )
     carea = np.bincount(cl, minlength=ncomp)
     nc = np.bincount(cg[1:], minlength=G)
     base = np.cumsum(nc) - nc + 1
@@ -423,18 +472,18 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
     cdx, cdy = ccx[oc] - mean_x[cl[oc]], ccy[oc] - mean_y[cl[oc]]
     oo = np.argsort(owner, kind="stable")
     os_, oe = _segments(owner[oo], ncomp)
-    plans: list = []   # per group: None (rejected) or [("split", job) | ("round", k, area, circ)]
+    plans: list = []  # per group: None (rejected) or [("split", job) | ("round", k, area, circ)]
     jobs: list[np.ndarray] = []
     for g in range(G):
         ks = range(base[g], base[g] + nc[g])
         plan: list | None = []
-        if nc[g] == 1:   # overlapping markers: always split
+        if nc[g] == 1:  # overlapping markers: always split
             k = ks[0]
             if carea[k] < 2 * cfg.min_area_px:
                 plan = None
             else:
                 plan.append(("split", len(jobs)))
-                jobs.append(oo[os_[k]:oe[k]])
+                jobs.append(oo[os_[k] : oe[k]])
         else:
             for k in ks:
                 a = int(carea[k])
@@ -443,13 +492,13 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
                 if a > cfg.max_area_px:
                     plan = None
                     break
-                c = _round_stats(cdx[cs[k]:ce[k]], cdy[cs[k]:ce[k]])
+                c = _round_stats(cdx[cs[k] : ce[k]], cdy[cs[k] : ce[k]])
                 if c < cfg.min_circularity:
                     if a < 2 * cfg.min_area_px:
                         plan = None
                         break
                     plan.append(("split", len(jobs)))
-                    jobs.append(oo[os_[k]:oe[k]])
+                    jobs.append(oo[os_[k] : oe[k]])
                 else:
                     plan.append(("round", k, a, c))
         plans.append(plan)
@@ -466,10 +515,19 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
                 res += [(merged[g], *hh, SPLIT) for hh in h]
             else:
                 _, k, a, c = p
-                ww = mw[oo[os_[k]:oe[k]]]
+                ww = mw[oo[os_[k] : oe[k]]]
                 s = ww.sum()
-                res.append((merged[g], float(np.dot(mx_[oo[os_[k]:oe[k]]], ww) / s),
-                            float(np.dot(my_[oo[os_[k]:oe[k]]], ww) / s), a, c, float(s), 0))
+                res.append(
+                    (
+                        merged[g],
+                        float(np.dot(mx_[oo[os_[k] : oe[k]]], ww) / s),
+                        float(np.dot(my_[oo[os_[k] : oe[k]]], ww) / s),
+                        a,
+                        c,
+                        float(s),
+                        0,
+                    )
+                )
         if not res:
             rejected.append(merged[g])
             continue
@@ -492,7 +550,7 @@ def _components(gi, xs, ys, core, G):
     y0, y1 = np.minimum.reduceat(cy, st), np.maximum.reduceat(cy, st)
     h = y1 - y0 + 3
     h += h & 1
-    row0 = np.cumsum(h) - h - y0 + 1       # canvas row = y + row0[group]
+    row0 = np.cumsum(h) - h - y0 + 1  # canvas row = y + row0[group]
     col0 = 1 - x0
     canvas = np.zeros((int(h.sum()), int((x1 - x0).max()) + 3), np.uint8)
     canvas[cy + row0[cgi], cx + col0[cgi]] = 1
@@ -533,7 +591,9 @@ def _split_many(jobs, cfg: BlobConfig) -> list:
         covs.append(_cov2(cx - mx, cy - my))
     ev, evec = np.linalg.eigh(np.stack(covs))
     cent = np.empty((len(jobs), 4))
-    for i, ((cx, cy, nc, sx, sy, mx, my), e, v) in enumerate(zip(seeds, ev.tolist(), evec.tolist())):
+    for i, ((cx, cy, nc, sx, sy, mx, my), e, v) in enumerate(
+        zip(seeds, ev.tolist(), evec.tolist())
+    ):
         s = float(np.sqrt(max(e[1] - e[0], 1e-9)))
         e0, e1 = v[0][1], v[1][1]
         cent[i] = (mx - s * e0, my - s * e1, mx + s * e0, my + s * e1)
@@ -562,7 +622,9 @@ def _two_means(seeds, cent: np.ndarray) -> np.ndarray:
         c = cent[active]
         jb = np.repeat(np.arange(active.size), nc[active])
         px, py = cx[pix], cy[pix]
-        a = (px - c[jb, 2]) ** 2 + (py - c[jb, 3]) ** 2 < (px - c[jb, 0]) ** 2 + (py - c[jb, 1]) ** 2
+        a = (px - c[jb, 2]) ** 2 + (py - c[jb, 3]) ** 2 < (px - c[jb, 0]) ** 2 + (
+            py - c[jb, 1]
+        ) ** 2
         n1 = np.bincount(jb, a, active.size).astype(np.int64)
         s1x = np.bincount(jb, np.where(a, px, 0.0), active.size)
         s1y = np.bincount(jb, np.where(a, py, 0.0), active.size)
@@ -604,5 +666,7 @@ def _halves(x, y, w, core, cent, cfg: BlobConfig):
         sw = add(ww)
         if sw <= 0:
             return None
-        out.append((float(np.dot(x[mw], ww) / sw), float(np.dot(y[mw], ww) / sw), area, r, float(sw)))
+        out.append(
+            (float(np.dot(x[mw], ww) / sw), float(np.dot(y[mw], ww) / sw), area, r, float(sw))
+        )
     return out

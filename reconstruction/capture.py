@@ -8,6 +8,7 @@ sigma is measured from the frame-to-frame scatter of that blob in the capture
 n_frames plus a systematic centroid floor sigma_sys_px (centroid bias that
 does not average out over frames), propagated through the same normal matrix.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,19 +18,19 @@ from typing import Mapping
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.special import chdtrc     # chi-square survival function (scipy.stats costs ~1 s to import)
+from scipy.special import chdtrc  # chi-square survival function (scipy.stats costs ~1 s to import)
 
-from common.io import write_json
+from prs_mocap.common.io import write_json
 
-from .blobs import BlobConfig, Blobs, detect_blobs_many
-from .camera import Camera, CameraGroup
-from .correspondence import MatchConfig, match_views
-from .flux import flux_outliers, window_flux
-from .labelling import LabelConfig, label_points
-from .masks import CameraMask, apply_masks
-from .occlusion import Solid, keep_two_views, view_clearance_mm
-from .sensor import SensorModel, frame_rng
-from .triangulation import refine_points
+from prs_mocap.reconstruction.blobs import BlobConfig, Blobs, detect_blobs_many
+from prs_mocap.cameras.model import Camera, CameraGroup
+from prs_mocap.reconstruction.correspondence import MatchConfig, match_views
+from prs_mocap.reconstruction.flux import flux_outliers, window_flux
+from prs_mocap.reconstruction.labelling import LabelConfig, label_points
+from prs_mocap.reconstruction.masks import CameraMask, apply_masks
+from prs_mocap.reconstruction.occlusion import Solid, keep_two_views, view_clearance_mm
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng
+from prs_mocap.reconstruction.triangulation import refine_points
 
 __all__ = ["ReconConfig", "CaptureResult", "reconstruct_capture", "link_blobs", "sensor_and_blobs"]
 
@@ -38,14 +39,17 @@ def sensor_and_blobs(scene) -> tuple[SensorModel, BlobConfig]:
     """The sensor model and blob detector of a scene's [sensor] and [blobs] sections
     (any object with those two dataclass attributes: rig's Scene, as read from
     RUN/design.toml); shared by the reconstruction and camera-calibration stages."""
-    return (SensorModel(**dataclasses.asdict(scene.sensor)), BlobConfig(**dataclasses.asdict(scene.blobs)))
+    return (
+        SensorModel(**dataclasses.asdict(scene.sensor)),
+        BlobConfig(**dataclasses.asdict(scene.blobs)),
+    )
 
 
 @dataclass
 class ReconConfig:
-    link_px: float = 1.0          # max centroid motion between frames of a static capture (px)
-    min_presence: float = 0.5     # a blob must be seen in this fraction of frames
-    sigma_min_px: float = 0.005   # floor of the measured per-blob sigma (px)
+    link_px: float = 1.0  # max centroid motion between frames of a static capture (px)
+    min_presence: float = 0.5  # a blob must be seen in this fraction of frames
+    sigma_min_px: float = 0.005  # floor of the measured per-blob sigma (px)
     # systematic centroid error floor of the mean (px): the render's own centroid
     # bias, 0.0069-0.0074 px RMS on clean views of the 32-sample default renders
     # (reconstruction/blobs.py, weight_floor); 0.011 px before weight_floor 0
@@ -58,12 +62,12 @@ class ReconConfig:
     # and the paper plan's from 0.74 to 0.68 (session 9, benchmarks/diag_view_bias_term.py)
     view_bias_px: float = 0.005
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
-    outlier_sigma: float = 5.0    # per-view normalised residual gate on the mean
-    full_presence: float = 0.95   # a view seen in fewer frames is a partial view (below)
+    outlier_sigma: float = 5.0  # per-view normalised residual gate on the mean
+    full_presence: float = 0.95  # a view seen in fewer frames is a partial view (below)
     # views of one marker agree in normalised flux to 0.44 % RMS on the rendered
     # default scene, so 1.5 % is a 3.4-sigma gate (reconstruction/flux.py); 0: off
     flux_tol: float = 0.015
-    flux_margin_px: float = 2.5   # flux window radius = core radius + this (px)
+    flux_margin_px: float = 2.5  # flux window radius = core radius + this (px)
     # views a known solid may cut into (reconstruction/occlusion.py), from the design
     # bodies at the commanded pose: on the rendered default scene, isolated leg-marker
     # views with a solid within 5 mm of the silhouette cone had 0.02-0.4 px centroid
@@ -91,10 +95,10 @@ class CaptureResult:
     frames: int
     scatter_mm: dict
     warnings: list
-    points: np.ndarray = field(repr=False, default=None)          # (P,3) mean xyz mm
-    per_frame: np.ndarray = field(repr=False, default=None)       # (F,P,3) mm
-    tracks: np.ndarray = field(repr=False, default=None)          # (P,C) blob-track ids
-    blob_sigma: dict = field(repr=False, default_factory=dict)    # camera -> (n,) px
+    points: np.ndarray = field(repr=False, default=None)  # (P,3) mean xyz mm
+    per_frame: np.ndarray = field(repr=False, default=None)  # (F,P,3) mm
+    tracks: np.ndarray = field(repr=False, default=None)  # (P,C) blob-track ids
+    blob_sigma: dict = field(repr=False, default_factory=dict)  # camera -> (n,) px
 
     def to_json(self) -> dict:
         return {
@@ -157,7 +161,9 @@ def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):
     return out[:, keep], np.array(fl, np.uint8)[keep], (np.array(area) / np.maximum(seen, 1))[keep]
 
 
-def _gather(tracks: np.ndarray, per_cam: list[np.ndarray], tail: tuple = (), fill: float = np.nan) -> np.ndarray:
+def _gather(
+    tracks: np.ndarray, per_cam: list[np.ndarray], tail: tuple = (), fill: float = np.nan
+) -> np.ndarray:
     """(C, P, *tail) array: per_cam[c][tracks[p, c]] where camera c sees point p
     (tracks (P, C) >= 0), fill elsewhere."""
     P, C = tracks.shape
@@ -168,9 +174,17 @@ def _gather(tracks: np.ndarray, per_cam: list[np.ndarray], tail: tuple = (), fil
     return out
 
 
-def _camera_tracks(img: np.ndarray | None, cam: Camera, sensor: SensorModel, blob_cfg: BlobConfig,
-                   masks: Mapping[str, CameraMask] | None, seed: int, capture: str, cfg: ReconConfig,
-                   warnings: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _camera_tracks(
+    img: np.ndarray | None,
+    cam: Camera,
+    sensor: SensorModel,
+    blob_cfg: BlobConfig,
+    masks: Mapping[str, CameraMask] | None,
+    seed: int,
+    capture: str,
+    cfg: ReconConfig,
+    warnings: list[str],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One camera's blob tracks over the capture's sensor frames: ideal pixels
     (F, n, 2) (NaN where a frame misses the blob), OR-ed flags (n,) and the window
     flux (n,) of each track on the mean frame.  No image or a wrong size: no tracks."""
@@ -180,7 +194,9 @@ def _camera_tracks(img: np.ndarray | None, cam: Camera, sensor: SensorModel, blo
         warnings.append(f"capture {capture!r} camera {cam.name!r}: no image")
         return empty
     if img.shape != (cam.height, cam.width):
-        warnings.append(f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped")
+        warnings.append(
+            f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped"
+        )
         return empty
     floor = blob_cfg.frame_floor()
     rng = frame_rng(seed, capture, cam.name)
@@ -202,7 +218,9 @@ def _camera_tracks(img: np.ndarray | None, cam: Camera, sensor: SensorModel, blo
             nsat += int((~b.valid).sum())
             fb.append(b.select(b.valid))
     if nsat:
-        warnings.append(f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames")
+        warnings.append(
+            f"camera {cam.name!r}: {nsat} saturated blob detections rejected over {F} frames"
+        )
     xy, fl, area = link_blobs(fb, cfg.link_px, cfg.min_presence)
     if xy.shape[1] == 0:
         warnings.append(f"capture {capture!r} camera {cam.name!r}: no blobs")
@@ -210,15 +228,18 @@ def _camera_tracks(img: np.ndarray | None, cam: Camera, sensor: SensorModel, blo
     # faint fringe: core radius + flux_margin_px
     with np.errstate(invalid="ignore"):
         centre = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
-    flux = window_flux(acc.reshape(img.shape) / max(F, 1), centre, np.sqrt(area / np.pi) + cfg.flux_margin_px)
+    flux = window_flux(
+        acc.reshape(img.shape) / max(F, 1), centre, np.sqrt(area / np.pi) + cfg.flux_margin_px
+    )
     # distorted -> ideal px
     shp = xy.shape
     ideal = cam.undistort_points(xy.reshape(-1, 2)).reshape(shp) if shp[1] else xy
     return ideal, fl, flux
 
 
-def _track_sigmas(per_cam_xy: list[np.ndarray], per_cam_flags: list[np.ndarray], F: int,
-                  cfg: ReconConfig) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _track_sigmas(
+    per_cam_xy: list[np.ndarray], per_cam_flags: list[np.ndarray], F: int, cfg: ReconConfig
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per-blob centroid sigma (px) from the frame-to-frame scatter (pooled x, y;
     floored, inflated for SPLIT blobs) and the mean centroid (n, 2) of every track."""
     sig = []
@@ -226,7 +247,11 @@ def _track_sigmas(per_cam_xy: list[np.ndarray], per_cam_flags: list[np.ndarray],
     for xy, fl in zip(per_cam_xy, per_cam_flags):
         with np.errstate(invalid="ignore"):
             m = np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
-            s = np.sqrt(np.nanmean(np.nanvar(xy, axis=0, ddof=1), axis=-1)) if xy.shape[1] and F > 1 else np.full(xy.shape[1], cfg.sigma_min_px)
+            s = (
+                np.sqrt(np.nanmean(np.nanvar(xy, axis=0, ddof=1), axis=-1))
+                if xy.shape[1] and F > 1
+                else np.full(xy.shape[1], cfg.sigma_min_px)
+            )
         s = np.maximum(np.nan_to_num(s, nan=cfg.sigma_min_px), cfg.sigma_min_px)
         s = np.where((fl & 2) > 0, s * cfg.split_sigma_factor, s)
         sig.append(s)
@@ -261,23 +286,38 @@ def _drop_partial_views(tracks: np.ndarray, nobs: np.ndarray, F: int, cfg: Recon
     return int(drop.sum())
 
 
-def _drop_hidden_views(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],
-                       solids: list[Solid], marker_radius_mm: float, cfg: ReconConfig) -> tuple[int, np.ndarray]:
+def _drop_hidden_views(
+    tracks: np.ndarray,
+    nobs: np.ndarray,
+    X0: np.ndarray,
+    cams: list[Camera],
+    solids: list[Solid],
+    marker_radius_mm: float,
+    cfg: ReconConfig,
+) -> tuple[int, np.ndarray]:
     """Drop (in place) the views a body of the design may cut into or glint into
     (reconstruction/occlusion.py), the riskiest first, while a point keeps two
     views; returns how many, and the (C, P) kept views within cfg.marginal_mm of a
     margin (marginal)."""
     centres = np.array([c.center for c in cams])
-    clear = view_clearance_mm(centres, X0, marker_radius_mm, solids, cfg.hidden_margin_mm, cfg.glint_margin_mm)
-    seen = tracks >= 0                                        # (P, C)
+    clear = view_clearance_mm(
+        centres, X0, marker_radius_mm, solids, cfg.hidden_margin_mm, cfg.glint_margin_mm
+    )
+    seen = tracks >= 0  # (P, C)
     drop = seen & ~keep_two_views(seen, clear.T)
     tracks[drop] = -1
     nobs[drop.T] = 0
     return int(drop.sum()), (clear < cfg.marginal_mm) & (tracks.T >= 0)
 
 
-def _drop_flux_outliers(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, cams: list[Camera],
-                        per_cam_flux: list[np.ndarray], cfg: ReconConfig) -> int:
+def _drop_flux_outliers(
+    tracks: np.ndarray,
+    nobs: np.ndarray,
+    X0: np.ndarray,
+    cams: list[Camera],
+    per_cam_flux: list[np.ndarray],
+    cfg: ReconConfig,
+) -> int:
     """Photometric test (reconstruction/flux.py): drop (in place) the views whose flux,
     normalised for distance and field angle, disagrees with the marker's other
     views (partly hidden, or a neighbour's light in it); returns how many."""
@@ -295,8 +335,13 @@ def _drop_flux_outliers(tracks: np.ndarray, nobs: np.ndarray, X0: np.ndarray, ca
     return int(odd.sum())
 
 
-def _drop_outlier_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[np.ndarray],
-                        sig_mean: np.ndarray, cfg: ReconConfig):
+def _drop_outlier_views(
+    tracks: np.ndarray,
+    cams: list[Camera],
+    mean_pts: list[np.ndarray],
+    sig_mean: np.ndarray,
+    cfg: ReconConfig,
+):
     """Drop (in place) the worst view of each point while its normalised residual on
     the mean centroids exceeds outlier_sigma and the point keeps three views
     (occluded, crescent or split blobs); returns (refined mean points, their
@@ -318,8 +363,15 @@ def _drop_outlier_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[n
     return tm, uvm, n_dropped
 
 
-def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[np.ndarray],
-                         sig_mean: np.ndarray, marginal: np.ndarray, tm, cfg: ReconConfig):
+def _drop_marginal_views(
+    tracks: np.ndarray,
+    cams: list[Camera],
+    mean_pts: list[np.ndarray],
+    sig_mean: np.ndarray,
+    marginal: np.ndarray,
+    tm,
+    cfg: ReconConfig,
+):
     """Drop (in place) a view of each point of three or more views whose mean centroids
     disagree beyond their sigmas (chi-square p-value below cfg.marginal_p): the view
     whose removal leaves the smallest chi-square, when that one is marginal ((C, P)
@@ -331,14 +383,14 @@ def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[
     n_dropped = 0
     uvm = _gather(tracks, mean_pts, (2,))
     for _ in range(C):
-        kept = tracks.T >= 0                                              # (C, P)
+        kept = tracks.T >= 0  # (C, P)
         n = kept.sum(0)
         with np.errstate(invalid="ignore"):
             p = chdtrc(np.maximum(2 * n - 3, 1), np.nan_to_num(tm.chi2, nan=0.0))
         sel = np.flatnonzero((n > 2) & (p < cfg.marginal_p) & (marginal & kept).any(0))
         if sel.size == 0:
             break
-        left = np.full((C, sel.size), np.inf)                             # chi-square without view c
+        left = np.full((C, sel.size), np.inf)  # chi-square without view c
         for c in range(C):
             on = kept[c, sel]
             if not on.any():
@@ -346,8 +398,12 @@ def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[
             pts = sel[on]
             uv2 = uvm[:, pts].copy()
             uv2[c] = np.nan
-            left[c, on] = np.nan_to_num(refine_points(cams, uv2, X0=np.nan_to_num(tm.X[pts]),
-                                                      sigma=sig_mean[:, pts], iterations=4).chi2, nan=np.inf)
+            left[c, on] = np.nan_to_num(
+                refine_points(
+                    cams, uv2, X0=np.nan_to_num(tm.X[pts]), sigma=sig_mean[:, pts], iterations=4
+                ).chi2,
+                nan=np.inf,
+            )
         culprit = np.argmin(left, axis=0)
         bad = marginal[culprit, sel] & np.isfinite(left[culprit, np.arange(sel.size)])
         if not bad.any():
@@ -359,8 +415,16 @@ def _drop_marginal_views(tracks: np.ndarray, cams: list[Camera], mean_pts: list[
     return tm, uvm, n_dropped
 
 
-def _mean_points(cams: list[Camera], tracks: np.ndarray, per_cam_xy: list[np.ndarray], tm, uvm: np.ndarray,
-                 sgF: np.ndarray, F: int, cfg: ReconConfig):
+def _mean_points(
+    cams: list[Camera],
+    tracks: np.ndarray,
+    per_cam_xy: list[np.ndarray],
+    tm,
+    uvm: np.ndarray,
+    sgF: np.ndarray,
+    F: int,
+    cfg: ReconConfig,
+):
     """Every frame triangulated from the kept views, and their mean: returns Xmean
     (P, 3) mm, the per-frame points Xf (F, P, 3), their scatter std (P, 3) mm, the
     frames per point nfr (P,) and the covariance of the mean (P, 3, 3) mm^2."""
@@ -373,14 +437,18 @@ def _mean_points(cams: list[Camera], tracks: np.ndarray, per_cam_xy: list[np.nda
     uvm[~np.isfinite(uvm)] = np.nan
     tm_frame = refine_points(cams, uvm, X0=np.nan_to_num(tm.X), sigma=sgF, iterations=0)
     X0 = np.tile(np.nan_to_num(tm.X), (F, 1))
-    tf = refine_points(cams, uvF.reshape(C, F * P, 2), X0=X0, sigma=np.tile(sgF, (1, F)), iterations=3)
+    tf = refine_points(
+        cams, uvF.reshape(C, F * P, 2), X0=X0, sigma=np.tile(sgF, (1, F)), iterations=3
+    )
     Xf = tf.X.reshape(F, P, 3)
     nfr = np.isfinite(Xf[..., 0]).sum(0)
     with np.errstate(invalid="ignore"):
         Xmean = np.nanmean(Xf, axis=0)
         std = np.nanstd(Xf, axis=0, ddof=1)
     # covariance of the mean: per-frame (at the mean point) / n + systematic floor
-    sys = refine_points(cams, uvm, X0=np.nan_to_num(tm.X), sigma=np.full_like(sgF, cfg.sigma_sys_px), iterations=0)
+    sys = refine_points(
+        cams, uvm, X0=np.nan_to_num(tm.X), sigma=np.full_like(sgF, cfg.sigma_sys_px), iterations=0
+    )
     cov_frame = tm_frame.cov
     cov_mean = cov_frame / np.maximum(nfr, 1)[:, None, None] + sys.cov
     # a mean point whose views disagree more than their sigmas allow (a partly
@@ -422,53 +490,89 @@ def reconstruct_capture(
     F = sensor.frames
     per_cam_xy, per_cam_flags, per_cam_flux = [], [], []
     for cam in cams:
-        xy, fl, flux = _camera_tracks(images.get(cam.name), cam, sensor, blob_cfg, masks, seed, capture, cfg, warnings)
+        xy, fl, flux = _camera_tracks(
+            images.get(cam.name), cam, sensor, blob_cfg, masks, seed, capture, cfg, warnings
+        )
         per_cam_xy.append(xy)
         per_cam_flags.append(fl)
         per_cam_flux.append(flux)
     sig, mean_pts = _track_sigmas(per_cam_xy, per_cam_flags, F, cfg)
     group = CameraGroup(cams)
-    tracks, w2 = match_views(group, mean_pts, cfg.match, sigma_px=float(np.median(np.concatenate(sig))) if any(len(s) for s in sig) else 0.05)
+    tracks, w2 = match_views(
+        group,
+        mean_pts,
+        cfg.match,
+        sigma_px=float(np.median(np.concatenate(sig))) if any(len(s) for s in sig) else 0.05,
+    )
     warnings += [f"capture {capture!r}: {w}" for w in w2 if "no blobs" not in w]
     P = len(tracks)
     if P == 0:
         warnings.append(f"capture {capture!r}: no 3D points reconstructed")
-        return CaptureResult(capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {})
-    sgF = _gather(tracks, sig, fill=1.0)          # per-view centroid sigmas (px), (C, P)
+        return CaptureResult(
+            capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {}
+        )
+    sgF = _gather(tracks, sig, fill=1.0)  # per-view centroid sigmas (px), (C, P)
     nobs = _frame_counts(tracks, per_cam_xy)
     n_partial = _drop_partial_views(tracks, nobs, F, cfg)
     if n_partial:
-        warnings.append(f"capture {capture!r}: {n_partial} partial view(s) dropped "
-                        f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)")
-    X0 = refine_points(cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3).X
-    n_hidden, marginal = (_drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg) if solids
-                          else (0, None))
+        warnings.append(
+            f"capture {capture!r}: {n_partial} partial view(s) dropped "
+            f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)"
+        )
+    X0 = refine_points(
+        cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3
+    ).X
+    n_hidden, marginal = (
+        _drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg)
+        if solids
+        else (0, None)
+    )
     if n_hidden:
-        warnings.append(f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
-                        f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)")
-    n_flux = _drop_flux_outliers(tracks, nobs, X0, cams, per_cam_flux, cfg) if cfg.flux_tol > 0 else 0
+        warnings.append(
+            f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
+            f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)"
+        )
+    n_flux = (
+        _drop_flux_outliers(tracks, nobs, X0, cams, per_cam_flux, cfg) if cfg.flux_tol > 0 else 0
+    )
     if n_flux:
-        warnings.append(f"capture {capture!r}: {n_flux} view(s) dropped whose blob flux disagrees with "
-                        f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)")
+        warnings.append(
+            f"capture {capture!r}: {n_flux} view(s) dropped whose blob flux disagrees with "
+            f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)"
+        )
     # the sigma of a view's mean centroid: frame noise over its frames plus the systematic floor
     sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
     tm, uvm, n_dropped = _drop_outlier_views(tracks, cams, mean_pts, sig_mean, cfg)
     if n_dropped:
-        warnings.append(f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
+        warnings.append(
+            f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)"
+        )
     if marginal is not None and cfg.marginal_p > 0:
-        tm, uvm, n_marginal = _drop_marginal_views(tracks, cams, mean_pts, sig_mean, marginal, tm, cfg)
+        tm, uvm, n_marginal = _drop_marginal_views(
+            tracks, cams, mean_pts, sig_mean, marginal, tm, cfg
+        )
         if n_marginal:
-            warnings.append(f"capture {capture!r}: {n_marginal} view(s) dropped within {cfg.marginal_mm:g} mm of the "
-                            f"hidden-view margins whose point's views disagree (chi-square p < {cfg.marginal_p:g})")
+            warnings.append(
+                f"capture {capture!r}: {n_marginal} view(s) dropped within {cfg.marginal_mm:g} mm of the "
+                f"hidden-view margins whose point's views disagree (chi-square p < {cfg.marginal_p:g})"
+            )
     Xmean, Xf, std, nfr, cov_mean = _mean_points(cams, tracks, per_cam_xy, tm, uvm, sgF, F, cfg)
     # the views each point was triangulated from and their centroid sigmas: what the
     # calibration needs to carry the cameras' own uncertainty (calibration/camera_term.py)
-    used = np.isfinite(uvm[..., 0])                                 # (C, P)
-    pts_out = [{"xyz": Xmean[p].tolist(), "cov": cov_mean[p].tolist(), "n_views": int(tm.n_views[p]),
-                "rms_px": float(tm.rms_px[p]), "scatter_mm": std[p].tolist(), "frames": int(nfr[p]),
-                "views": [cams[c].name for c in np.flatnonzero(used[:, p])],
-                "view_sigma_px": [float(sig_mean[c, p]) for c in np.flatnonzero(used[:, p])]}
-               for p in range(P)]
+    used = np.isfinite(uvm[..., 0])  # (C, P)
+    pts_out = [
+        {
+            "xyz": Xmean[p].tolist(),
+            "cov": cov_mean[p].tolist(),
+            "n_views": int(tm.n_views[p]),
+            "rms_px": float(tm.rms_px[p]),
+            "scatter_mm": std[p].tolist(),
+            "frames": int(nfr[p]),
+            "views": [cams[c].name for c in np.flatnonzero(used[:, p])],
+            "view_sigma_px": [float(sig_mean[c, p]) for c in np.flatnonzero(used[:, p])],
+        }
+        for p in range(P)
+    ]
     labels = {}
     unl = list(range(P))
     if templates:
@@ -488,5 +592,15 @@ def reconstruct_capture(
         "std_max_mm": np.nanmax(std, axis=0).tolist(),
         "range_max_mm": float(np.nanmax(np.abs(Xf - Xmean[None]))) if P else 0.0,
     }
-    return CaptureResult(capture, markers, unlabelled, F, scatter, warnings, Xmean, Xf, tracks,
-                         {c.name: s for c, s in zip(cams, sig)})
+    return CaptureResult(
+        capture,
+        markers,
+        unlabelled,
+        F,
+        scatter,
+        warnings,
+        Xmean,
+        Xf,
+        tracks,
+        {c.name: s for c, s in zip(cams, sig)},
+    )

@@ -11,14 +11,15 @@ views is gathered in one (C, M, n_max) distance pass, and candidates with the
 same support set (the up to C(C-1)/2 pairs of one marker) are refined and
 ranked once.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera, CameraGroup
-from .triangulation import _geom, _solve3, _to_cam, refine_points
+from prs_mocap.cameras.model import Camera, CameraGroup
+from prs_mocap.reconstruction.triangulation import _geom, _solve3, _to_cam, refine_points
 
 __all__ = ["MatchConfig", "match_points", "match_views"]
 
@@ -51,7 +52,11 @@ def _pairs(cl: list[Camera]):
         group = CameraGroup(cl)
         C = len(cl)
         pi, pj = np.triu_indices(C, 1)
-        F = np.stack([group.F(int(i), int(j)) for i, j in zip(pi, pj)]) if pi.size else np.zeros((0, 3, 3))
+        F = (
+            np.stack([group.F(int(i), int(j)) for i, j in zip(pi, pj)])
+            if pi.size
+            else np.zeros((0, 3, 3))
+        )
         if len(_PAIR_CACHE) > 64:
             _PAIR_CACHE.clear()
         v = _PAIR_CACHE[key] = (pi, pj, F)
@@ -93,9 +98,11 @@ def _dlt2(g, pad, ca, ia, cb, ib):
     (ideal px in pad (C, nmax, 2)). The two DLT rows of every blob are formed
     once per blob, not once per pair (the same operations per element)."""
     Kinv, P = g.Kinv, g.P
-    u = Kinv[:, 0, 0, None] * pad[..., 0] + Kinv[:, 0, 1, None] * pad[..., 1] + Kinv[:, 0, 2, None]   # (C,nmax)
+    u = (
+        Kinv[:, 0, 0, None] * pad[..., 0] + Kinv[:, 0, 1, None] * pad[..., 1] + Kinv[:, 0, 2, None]
+    )  # (C,nmax)
     v = Kinv[:, 1, 1, None] * pad[..., 1] + Kinv[:, 1, 2, None]
-    ru = u[..., None] * P[:, None, 2] - P[:, None, 0]   # (C,nmax,4)
+    ru = u[..., None] * P[:, None, 2] - P[:, None, 0]  # (C,nmax,4)
     rv = v[..., None] * P[:, None, 2] - P[:, None, 1]
     A = np.stack([ru[ca, ia], rv[ca, ia], ru[cb, ib], rv[cb, ib]], axis=1)  # (M,4,4)
     B = A[:, :, :3]
@@ -208,7 +215,9 @@ def _select(uniq, first, nv, scores: _Scores, n, ca, ia, cb, ib, cfg: MatchConfi
         u_[-1] = True
     rows = uniq.tolist()
     nvl = nv.tolist()
-    by_pair: dict[int, list[tuple[int, int]]] = {}   # (ia, ib) of the candidates of each camera pair, built when needed
+    by_pair: dict[
+        int, list[tuple[int, int]]
+    ] = {}  # (ia, ib) of the candidates of each camera pair, built when needed
     tracks: list[list[int]] = []
     starts: list[int] = []
     two_view = cfg.two_view
@@ -294,16 +303,24 @@ def _refine_tracks(cl, pts, T, Xs, max_rms_px: float):
     return T, X
 
 
-def match_views(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
-                sigma_px: float = 0.05) -> tuple[np.ndarray, list[str]]:
+def match_views(
+    cams: list[Camera],
+    pts: list[np.ndarray],
+    cfg: MatchConfig | None = None,
+    sigma_px: float = 0.05,
+) -> tuple[np.ndarray, list[str]]:
     """Find multi-view tracks among unlabelled ideal-pixel blobs: match_points
     without the points. Returns (tracks (T, C) int, warnings)."""
     tracks, _X, warnings = match_points(cams, pts, cfg, sigma_px)
     return tracks, warnings
 
 
-def match_points(cams: list[Camera], pts: list[np.ndarray], cfg: MatchConfig | None = None,
-                 sigma_px: float = 0.05) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def match_points(
+    cams: list[Camera],
+    pts: list[np.ndarray],
+    cfg: MatchConfig | None = None,
+    sigma_px: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Find multi-view tracks among unlabelled ideal-pixel blobs.
 
     Returns (tracks (T, C) int, their points (T, 3) world mm, warnings). The

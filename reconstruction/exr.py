@@ -1,4 +1,5 @@
 """Read float32 OpenEXR renders (RUN/renders/<capture>/<camera>.exr)."""
+
 from __future__ import annotations
 
 import os
@@ -9,9 +10,9 @@ import cv2
 import numpy as np
 import OpenEXR
 
-from common.atomic import atomic_path
-from common.rundir import RunDir
-from common.errors import MocapError
+from prs_mocap.common.atomic import atomic_path
+from prs_mocap.common.rundir import RunDir
+from prs_mocap.common.errors import MocapError
 
 __all__ = ["ExrError", "read_exr", "read_render", "write_exr"]
 
@@ -21,7 +22,7 @@ class ExrError(MocapError, IOError):
 
 
 _MAGIC = b"\x76\x2f\x31\x01"
-_LINES = {0: 1, 2: 1, 3: 16}           # NONE, ZIPS, ZIP: scanlines per chunk
+_LINES = {0: 1, 2: 1, 3: 16}  # NONE, ZIPS, ZIP: scanlines per chunk
 
 
 def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
@@ -33,14 +34,14 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
     lit: False on lines known to be all zero (chunks that decode to zero bytes).
     ~10x faster than OpenEXR's Python binding on a mostly black IR image."""
     if len(buf) < 8 or buf[:4] != _MAGIC or struct.unpack_from("<I", buf, 4)[0] != 2:
-        return None               # flags: tiled, long names, deep or multi-part
+        return None  # flags: tiled, long names, deep or multi-part
     p, attrs = 8, {}
     while buf[p] != 0:
         e = buf.index(b"\0", p)
         name = buf[p:e].decode("latin-1")
         t = buf.index(b"\0", e + 1)
         n = struct.unpack_from("<i", buf, t + 1)[0]
-        attrs[name] = buf[t + 5:t + 5 + n]
+        attrs[name] = buf[t + 5 : t + 5 + n]
         p = t + 5 + n
     p += 1
     comp = attrs.get("compression", b"")[:1]
@@ -59,8 +60,8 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
     lines = _LINES[comp[0]]
     n_chunks = -(-H // lines)
     offsets = struct.unpack_from("<%dQ" % n_chunks, buf, p)
-    out = np.zeros((C, H, W), np.float32)      # channel planes, so that each is contiguous
-    lit = np.zeros(H, bool)                    # lines of chunks with a non-zero byte
+    out = np.zeros((C, H, W), np.float32)  # channel planes, so that each is contiguous
+    lit = np.zeros(H, bool)  # lines of chunks with a non-zero byte
     for o in offsets:
         y, size = struct.unpack_from("<ii", buf, o)
         y -= y0
@@ -68,9 +69,9 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
         if not 0 <= y < H or y % lines:
             return None
         want = k * C * W * 4
-        data = buf[o + 8:o + 8 + size]
+        data = buf[o + 8 : o + 8 + size]
         if len(data) != size:
-            return None                       # truncated
+            return None  # truncated
         if comp[0] and size < want:
             raw = _unzip(data, want)
             if raw is None:
@@ -80,25 +81,25 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
         else:
             return None
         if raw is _ZERO.get(want) or (len(data) < 2048 and _is_zero(raw, want)):
-            continue                          # an all-black band: the zeros are there already
-        out[:, y:y + k] = raw.view("<f4").reshape(k, C, W).transpose(1, 0, 2)
-        lit[y:y + k] = True
+            continue  # an all-black band: the zeros are there already
+        out[:, y : y + k] = raw.view("<f4").reshape(k, C, W).transpose(1, 0, 2)
+        lit[y : y + k] = True
     return dict(zip(chans, out)), lit
 
 
-_ZERO: dict[int, np.ndarray] = {}               # the decoded all-zero band of each size, once seen
+_ZERO: dict[int, np.ndarray] = {}  # the decoded all-zero band of each size, once seen
 
 
 def _is_zero(raw: np.ndarray, want: int) -> bool:
     """Whether a small chunk's decoded bytes are all zero (remembered by identity)."""
     if raw.any():
         return False
-    if not raw.flags.writeable:               # a cached chunk (_SMALL_CHUNKS): the same object next time
+    if not raw.flags.writeable:  # a cached chunk (_SMALL_CHUNKS): the same object next time
         _ZERO[want] = raw
     return True
 
 
-_SMALL_CHUNKS: dict[bytes, np.ndarray] = {}     # decoded chunks of a few hundred bytes: black bands
+_SMALL_CHUNKS: dict[bytes, np.ndarray] = {}  # decoded chunks of a few hundred bytes: black bands
 
 
 def _unzip(data: bytes, want: int) -> np.ndarray | None:
@@ -115,7 +116,7 @@ def _unzip(data: bytes, want: int) -> np.ndarray | None:
     # t[i] = sum_{j <= i} d[j] - 128 i (mod 256); OpenCV's integral image is ~3x
     # faster than numpy's uint8 cumsum, and exact (int32 sums < 2^31 for any chunk)
     t = cv2.integral(d.reshape(1, -1))[1, 1:].astype(np.uint8)
-    t[1::2] -= np.uint8(128)              # the sum of i 128s is 128 (i odd) or 0 (i even), mod 256
+    t[1::2] -= np.uint8(128)  # the sum of i 128s is 128 (i odd) or 0 (i even), mod 256
     raw = np.empty(want, np.uint8)
     h = (want + 1) // 2
     raw[0::2], raw[1::2] = t[:h], t[h:]
@@ -184,6 +185,8 @@ def read_render(run_dir: str | os.PathLike, capture: str, camera: str) -> np.nda
 def write_exr(path: str | os.PathLike, image: np.ndarray, channel: str = "Y") -> None:
     """Write a (H, W) float32 image as a single-channel EXR (tests, tools). Atomic."""
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with atomic_path(path, suffix=".exr") as tmp, \
-            OpenEXR.File(header, {channel: np.ascontiguousarray(image, dtype=np.float32)}) as f:
+    with (
+        atomic_path(path, suffix=".exr") as tmp,
+        OpenEXR.File(header, {channel: np.ascontiguousarray(image, dtype=np.float32)}) as f,
+    ):
         f.write(str(tmp))

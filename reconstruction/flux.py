@@ -18,6 +18,7 @@ the unoccluded views of one marker agree to 0.44 % RMS (0.5th to 99.5th
 percentile 0.993 to 1.03); views whose centroid is off by more than 0.04 px
 mostly miss by 2 to 20 %.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -39,14 +40,20 @@ def window_flux(image: np.ndarray, xy: np.ndarray, radius: np.ndarray) -> np.nda
         y0, y1 = int(np.floor(v - r)), int(np.ceil(v + r))
         if x0 < 0 or y0 < 0 or x1 >= W or y1 >= H:
             continue
-        yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+        yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
         inside = (xx - u) ** 2 + (yy - v) ** 2 <= r * r
-        out[k] = float(image[y0:y1 + 1, x0:x1 + 1][inside].sum())
+        out[k] = float(image[y0 : y1 + 1, x0 : x1 + 1][inside].sum())
     return out
 
 
-def flux_outliers(flux: np.ndarray, dist_mm: np.ndarray, cos_theta: np.ndarray,
-                  tol: float, min_views: int = 3, polish: int = 3) -> np.ndarray:
+def flux_outliers(
+    flux: np.ndarray,
+    dist_mm: np.ndarray,
+    cos_theta: np.ndarray,
+    tol: float,
+    min_views: int = 3,
+    polish: int = 3,
+) -> np.ndarray:
     """(C, P) bool: views whose normalised flux disagrees with the marker's other views.
 
     flux, dist_mm, cos_theta: (C, P), NaN where camera c has no view of point p.
@@ -57,7 +64,7 @@ def flux_outliers(flux: np.ndarray, dist_mm: np.ndarray, cos_theta: np.ndarray,
     has at least min_views views (with two, the odd one cannot be told).
     """
     with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.log(flux * dist_mm ** 4 * cos_theta ** 3)
+        n = np.log(flux * dist_mm**4 * cos_theta**3)
     n = np.where(np.isfinite(n), n, np.nan)
     C, P = n.shape
     cam = np.zeros(C)

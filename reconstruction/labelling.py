@@ -10,6 +10,7 @@ refused. Bodies with 3+ markers may be matched with one marker missing only
 when priors support it. Each point gets at most one label; a point that fits
 nothing stays unlabelled.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
-from common.geometry import kabsch
+from prs_mocap.common.geometry import kabsch
 
 __all__ = ["LabelConfig", "LabelResult", "label_points"]
 
@@ -38,7 +39,10 @@ class LabelConfig:
         widens by 5 sigma (3.5 of its sigma); a 3-marker rigid fit's RMS is ~0.6 sigma,
         so the fit gate by 3 sigma.  sigma 0 gives the defaults (render noise only)."""
         base = cls()
-        return cls(dist_tol_mm=base.dist_tol_mm + 5.0 * sigma_mm, fit_tol_mm=base.fit_tol_mm + 3.0 * sigma_mm)
+        return cls(
+            dist_tol_mm=base.dist_tol_mm + 5.0 * sigma_mm,
+            fit_tol_mm=base.fit_tol_mm + 3.0 * sigma_mm,
+        )
 
 
 @dataclass
@@ -67,8 +71,15 @@ def _prior_gates(P: np.ndarray, templates, priors: dict, cfg: LabelConfig):
     return pdist, pnear, near_idx
 
 
-def _signature_tuples(lsub: list[str], Dt: list[list[float]], D: np.ndarray, Dl: list[list[float]],
-                      near_idx: dict, pnear: dict, tol: float) -> list[list[int]]:
+def _signature_tuples(
+    lsub: list[str],
+    Dt: list[list[float]],
+    D: np.ndarray,
+    Dl: list[list[float]],
+    near_idx: dict,
+    pnear: dict,
+    tol: float,
+) -> list[list[int]]:
     """Ordered point tuples whose pairwise distances match the template's (Dt) within
     tol, each point inside its marker's prior gate: the first pair, then extended
     marker by marker."""
@@ -76,8 +87,12 @@ def _signature_tuples(lsub: list[str], Dt: list[list[float]], D: np.ndarray, Dl:
     k = len(lsub)
     if lsub[0] in near_idx and lsub[1] in near_idx:
         d01 = Dt[0][1]
-        tuples = [[a, b] for a in near_idx[lsub[0]] for b in near_idx[lsub[1]]
-                  if a != b and abs(Dl[a][b] - d01) < tol]
+        tuples = [
+            [a, b]
+            for a in near_idx[lsub[0]]
+            for b in near_idx[lsub[1]]
+            if a != b and abs(Dl[a][b] - d01) < tol
+        ]
     else:
         m0 = np.flatnonzero(pnear.get(lsub[0], everyone))
         sig = np.abs(D[m0] - Dt[0][1]) < tol
@@ -90,8 +105,12 @@ def _signature_tuples(lsub: list[str], Dt: list[list[float]], D: np.ndarray, Dl:
         if lsub[j] in near_idx:
             cj = near_idx[lsub[j]]
             for tup in tuples:
-                ext += [tup + [c] for c in cj if c not in tup
-                        and all(abs(Dl[pi][c] - Dt[q][j]) < tol for q, pi in enumerate(tup))]
+                ext += [
+                    tup + [c]
+                    for c in cj
+                    if c not in tup
+                    and all(abs(Dl[pi][c] - Dt[q][j]) < tol for q, pi in enumerate(tup))
+                ]
         else:
             for tup in tuples:
                 okc = pnear.get(lsub[j], everyone).copy()
@@ -103,8 +122,17 @@ def _signature_tuples(lsub: list[str], Dt: list[list[float]], D: np.ndarray, Dl:
     return tuples
 
 
-def _scored(tuples: list[list[int]], Ts: np.ndarray, P: np.ndarray, Dl, d01: float, lsub: list[str], body: str,
-            pdist: dict, cfg: LabelConfig) -> list[tuple]:
+def _scored(
+    tuples: list[list[int]],
+    Ts: np.ndarray,
+    P: np.ndarray,
+    Dl,
+    d01: float,
+    lsub: list[str],
+    body: str,
+    pdist: dict,
+    cfg: LabelConfig,
+) -> list[tuple]:
     """(n_markers, score, body, {label: idx}, rms) of the tuples that pass the rigid-fit
     gate (3+ markers; 2 markers: half the distance mismatch); score = rms / fit_tol
     plus the prior penalty."""
@@ -128,8 +156,15 @@ def _scored(tuples: list[list[int]], Ts: np.ndarray, P: np.ndarray, Dl, d01: flo
     return out
 
 
-def _assign(cands: list[tuple], M: int, templates, priors: dict, cfg: LabelConfig, warnings: list[str],
-            suspect: np.ndarray | None = None):
+def _assign(
+    cands: list[tuple],
+    M: int,
+    templates,
+    priors: dict,
+    cfg: LabelConfig,
+    warnings: list[str],
+    suspect: np.ndarray | None = None,
+):
     """Greedy assignment, most markers, then fewest suspect points, then best score
     first, one assignment per body and point; a body whose best assignment has an
     equally good mirror (and no prior) stays unlabelled.  Returns ({label: point},
@@ -145,10 +180,19 @@ def _assign(cands: list[tuple], M: int, templates, priors: dict, cfg: LabelConfi
             continue
         # ambiguity: another assignment of the same point set to this body scoring as well
         pset = set(asg.values())
-        rivals = [c for c in cands[i + 1:] if c[2] == body and c[0] == k and set(c[3].values()) == pset
-                  and c[3] != asg and c[1] - score < cfg.ambiguity_margin]
+        rivals = [
+            c
+            for c in cands[i + 1 :]
+            if c[2] == body
+            and c[0] == k
+            and set(c[3].values()) == pset
+            and c[3] != asg
+            and c[1] - score < cfg.ambiguity_margin
+        ]
         if rivals and not any(l in priors for l in asg):
-            warnings.append(f"body {body!r}: symmetric template, labels ambiguous without priors; left unlabelled")
+            warnings.append(
+                f"body {body!r}: symmetric template, labels ambiguous without priors; left unlabelled"
+            )
             done_bodies.add(body)
             continue
         done_bodies.add(body)

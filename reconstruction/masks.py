@@ -17,6 +17,7 @@ the volume while it is made, and is applied to the captures of that session only
   frames and the L-frame capture.  So the camera calibration depends only on the
   calibration renders, never on whether ``reconstruct`` ran first.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,13 +28,21 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from common.io import write_json
-from common.errors import RunFileError
+from prs_mocap.common.io import write_json
+from prs_mocap.common.errors import RunFileError
 
-from .blobs import Blobs
+from prs_mocap.reconstruction.blobs import Blobs
 
-__all__ = ["CameraMask", "build_mask", "build_masks", "static_mask", "static_masks", "apply_masks", "save_masks",
-           "load_masks"]
+__all__ = [
+    "CameraMask",
+    "build_mask",
+    "build_masks",
+    "static_mask",
+    "static_masks",
+    "apply_masks",
+    "save_masks",
+    "load_masks",
+]
 
 
 @dataclass
@@ -85,13 +94,19 @@ def build_mask(frames_blobs: Iterable[Blobs], dilate_px: float = 3.0) -> CameraM
     return CameraMask(centers[first], radii[first])
 
 
-def build_masks(blobs_by_camera: Mapping[str, Iterable[Blobs]], dilate_px: float = 3.0) -> dict[str, CameraMask]:
+def build_masks(
+    blobs_by_camera: Mapping[str, Iterable[Blobs]], dilate_px: float = 3.0
+) -> dict[str, CameraMask]:
     """{camera: [Blobs per frame]} -> {camera: CameraMask}."""
     return {name: build_mask(bl, dilate_px) for name, bl in blobs_by_camera.items()}
 
 
-def static_mask(frames_blobs: Sequence[Blobs | None], min_fraction: float = 0.5, radius_px: float = 1.0,
-                dilate_px: float = 3.0) -> CameraMask:
+def static_mask(
+    frames_blobs: Sequence[Blobs | None],
+    min_fraction: float = 0.5,
+    radius_px: float = 1.0,
+    dilate_px: float = 3.0,
+) -> CameraMask:
     """Mask of the blobs that stay put through a moving-object capture (one camera).
 
     frames_blobs: every blob (valid or not) of each frame, None where the camera
@@ -120,7 +135,9 @@ def static_mask(frames_blobs: Sequence[Blobs | None], min_fraction: float = 0.5,
     return CameraMask(np.array(centers).reshape(-1, 2), np.array(radii))
 
 
-def static_masks(blobs_by_camera: Mapping[str, Sequence[Blobs | None]], **kw) -> dict[str, CameraMask]:
+def static_masks(
+    blobs_by_camera: Mapping[str, Sequence[Blobs | None]], **kw
+) -> dict[str, CameraMask]:
     """{camera: [Blobs or None per frame]} -> {camera: static_mask}."""
     return {name: static_mask(bl, **kw) for name, bl in blobs_by_camera.items()}
 
@@ -144,7 +161,10 @@ def load_masks(path: str | os.PathLike) -> dict[str, CameraMask]:
         with open(path) as fh:
             data = json.load(fh)
         return {
-            k: CameraMask(np.asarray(v["centers"], float).reshape(-1, 2), np.asarray(v["radii"], float).ravel())
+            k: CameraMask(
+                np.asarray(v["centers"], float).reshape(-1, 2),
+                np.asarray(v["radii"], float).ravel(),
+            )
             for k, v in data.items()
         }
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:

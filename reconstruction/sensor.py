@@ -9,6 +9,7 @@ fractions of full scale (DN / (2^bits - 1)), the unit of the blob threshold.
 Units: radiance is the render's (unitless, 1.0 = `electrons_per_unit` e);
 electrons (e); output in fractions of full scale.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
@@ -16,11 +17,11 @@ from typing import Iterator
 
 import numpy as np
 
-from common.rng import stable_rng
+from prs_mocap.common.rng import stable_rng
 
 __all__ = ["SensorModel", "frame_rng"]
 
-_BOUNDS: dict[tuple, float | None] = {}     # SensorModel._support_bound, per (model, floor_e, n_sigma)
+_BOUNDS: dict[tuple, float | None] = {}  # SensorModel._support_bound, per (model, floor_e, n_sigma)
 
 
 def frame_rng(seed: int, *ids: str) -> np.random.Generator:
@@ -33,7 +34,7 @@ def frame_rng(seed: int, *ids: str) -> np.random.Generator:
 class SensorModel:
     """The sensor model of the scene's [sensor] section.  rig/scene.py's Sensor owns
     the section (keys, defaults, ranges, one-line errors naming the file); this
-    model is built from it (reconstruction.capture.sensor_and_blobs), its checks
+    model is built from it (prs_mocap.reconstruction.capture.sensor_and_blobs), its checks
     guard direct construction only, and tests/test_scene.py keeps the defaults equal.
 
     frames: frames per static capture; rate_hz: frame rate (Hz);
@@ -92,7 +93,10 @@ class SensorModel:
         return self.frames / self.rate_hz
 
     def mean_electrons(self, radiance: np.ndarray) -> np.ndarray:
-        return np.maximum(np.asarray(radiance, np.float64), 0.0) * self.electrons_per_unit + self.dark_e
+        return (
+            np.maximum(np.asarray(radiance, np.float64), 0.0) * self.electrons_per_unit
+            + self.dark_e
+        )
 
     def expected(self, radiance: np.ndarray) -> np.ndarray:
         """Noise-free output (fraction of full scale, float32): clipped, not quantised."""
@@ -150,11 +154,11 @@ class SensorModel:
             return _BOUNDS[key]
         lo, hi = 0.0, max(floor_e, 1.0) / self.electrons_per_unit + 1.0
         if self._reaches(np.array([0.0]), floor_e, n_sigma)[0]:
-            lo = None                       # even a dark pixel can: (nearly) all
+            lo = None  # even a dark pixel can: (nearly) all
         elif not self._reaches(np.array([hi]), floor_e, n_sigma)[0]:
-            lo = None                       # bound not found (unusual model): full test
+            lo = None  # bound not found (unusual model): full test
         else:
-            for _ in range(60):             # bisection: smallest radiance that passes (float64)
+            for _ in range(60):  # bisection: smallest radiance that passes (float64)
                 mid = 0.5 * (lo + hi)
                 if self._reaches(np.array([mid]), floor_e, n_sigma)[0]:
                     hi = mid
@@ -212,7 +216,7 @@ class SensorModel:
                 yield self._digitise(lam, rng)
             return
         idx = self.support(radiance, floor) if pixels is None else pixels
-        lam = self.mean_electrons(radiance.ravel()[idx])    # elementwise: the simulated pixels only
+        lam = self.mean_electrons(radiance.ravel()[idx])  # elementwise: the simulated pixels only
         out = np.zeros(radiance.shape, np.float32)
         flat = out.reshape(-1)
         done = 0
@@ -249,7 +253,7 @@ class SensorModel:
             return
         n = self.frames if n_frames is None else int(n_frames)
         idx = self.support(radiance, floor) if pixels is None else pixels
-        lam = self.mean_electrons(radiance.ravel()[idx])    # elementwise: the simulated pixels only
+        lam = self.mean_electrons(radiance.ravel()[idx])  # elementwise: the simulated pixels only
         bufs = [np.zeros(radiance.shape, np.float32) for _ in range(min(chunk, n))]
         done = 0
         while done < n:
@@ -275,9 +279,9 @@ class SensorModel:
         if floor is None or not self.noise or radiance.ndim != 2:
             return np.stack([f.copy() for f in self.iter_frames(radiance, rng, n, floor)])
         idx = self.support(radiance, floor)
-        lam = self.mean_electrons(radiance.ravel()[idx])    # elementwise: the simulated pixels only
+        lam = self.mean_electrons(radiance.ravel()[idx])  # elementwise: the simulated pixels only
         out = np.zeros((n, radiance.size), np.float32)
-        for done in range(0, n, 16):             # the chunks of iter_frames: same draws
+        for done in range(0, n, 16):  # the chunks of iter_frames: same draws
             k = min(16, n - done)
-            out[done:done + k, idx] = self._digitise(np.broadcast_to(lam, (k, lam.size)), rng)
+            out[done : done + k, idx] = self._digitise(np.broadcast_to(lam, (k, lam.size)), rng)
         return out.reshape(n, *radiance.shape)

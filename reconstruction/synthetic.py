@@ -4,11 +4,12 @@ Used by tests and benchmarks (real images come from Blender). Markers are
 spheres (radius in mm) drawn as supersampled discs centred on the projection of
 the sphere centre, with a soft radial profile; radiance peak ~ `peak`.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera
+from prs_mocap.cameras.model import Camera
 
 __all__ = ["camera_ring", "render_markers", "random_markers", "moving_bodies"]
 
@@ -36,8 +37,13 @@ def camera_ring(
     return cams
 
 
-def random_markers(rng: np.random.Generator, n: int, half_extent=(300.0, 300.0, 150.0), center=(0, 0, 150.0),
-                   min_sep_mm: float = 40.0) -> np.ndarray:
+def random_markers(
+    rng: np.random.Generator,
+    n: int,
+    half_extent=(300.0, 300.0, 150.0),
+    center=(0, 0, 150.0),
+    min_sep_mm: float = 40.0,
+) -> np.ndarray:
     """n points (mm) uniformly in a box with a minimum separation."""
     pts: list[np.ndarray] = []
     he = np.asarray(half_extent)
@@ -48,16 +54,24 @@ def random_markers(rng: np.random.Generator, n: int, half_extent=(300.0, 300.0, 
     return np.array(pts)
 
 
-def moving_bodies(rng: np.random.Generator, X: np.ndarray, bodies: list[np.ndarray], n_frames: int,
-                  rate_hz: float = 200.0, amplitude_mm: float = 50.0, angle_deg: float = 20.0,
-                  freq_hz: float = 1.0) -> np.ndarray:
+def moving_bodies(
+    rng: np.random.Generator,
+    X: np.ndarray,
+    bodies: list[np.ndarray],
+    n_frames: int,
+    rate_hz: float = 200.0,
+    amplitude_mm: float = 50.0,
+    angle_deg: float = 20.0,
+    freq_hz: float = 1.0,
+) -> np.ndarray:
     """Marker positions (n_frames, N, 3) mm of rigid bodies swaying about their
     rest pose X (N,3): each body (indices into X) translates by amplitude_mm
     along a random direction and turns by angle_deg about a random axis through
     its centroid, both sinusoidally at freq_hz with random phases, sampled at
     rate_hz. The defaults peak at ~0.3 m/s and ~2 m/s^2 for a marker 150 mm
     from its body's centre: a hand-moved object."""
-    from common.geometry import rotvec_to_matrix
+    from prs_mocap.common.geometry import rotvec_to_matrix
+
     X = np.asarray(X, float)
     t = np.arange(n_frames) / rate_hz
     out = np.repeat(X[None], n_frames, axis=0)
@@ -71,7 +85,9 @@ def moving_bodies(rng: np.random.Generator, X: np.ndarray, bodies: list[np.ndarr
         c = X[idx].mean(0)
         for f, tf in enumerate(t):
             R = rotvec_to_matrix(ax * np.radians(angle_deg) * np.sin(2 * np.pi * freq_hz * tf + p1))
-            out[f, idx] = (X[idx] - c) @ R.T + c + d * amplitude_mm * np.sin(2 * np.pi * freq_hz * tf + p2)
+            out[f, idx] = (
+                (X[idx] - c) @ R.T + c + d * amplitude_mm * np.sin(2 * np.pi * freq_hz * tf + p2)
+            )
     return out
 
 
@@ -96,7 +112,11 @@ def render_markers(
     uv = cam.project(X)
     depth = cam.to_camera(X)[:, 2]
     fx = cam.K[0, 0]
-    items = [(depth[i], uv[i, 0], uv[i, 1], fx * radius_mm / depth[i], peak) for i in range(len(X)) if depth[i] > 0]
+    items = [
+        (depth[i], uv[i, 0], uv[i, 1], fx * radius_mm / depth[i], peak)
+        for i in range(len(X))
+        if depth[i] > 0
+    ]
     items += [(np.inf, x, y, r, p) for (x, y, r, p) in extra_discs]
     items.sort(key=lambda t: -t[0])  # far first, near overwrite
     s = supersample

@@ -23,6 +23,7 @@ in a camera (benchmarks/bench_reconstruction.py compares both with the truth).
 Input per frame: ideal (undistorted) blob centroids per camera, (n_c, 2) px.
 Output: {label: (3,) world mm}.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -30,10 +31,10 @@ from typing import Mapping
 
 import numpy as np
 
-from .camera import Camera, CameraGroup
-from .correspondence import MatchConfig, _gather, match_points
-from .labelling import LabelConfig, label_points
-from .triangulation import _geom, _to_cam, refine_points
+from prs_mocap.cameras.model import Camera, CameraGroup
+from prs_mocap.reconstruction.correspondence import MatchConfig, _gather, match_points
+from prs_mocap.reconstruction.labelling import LabelConfig, label_points
+from prs_mocap.reconstruction.triangulation import _geom, _to_cam, refine_points
 
 __all__ = ["TrackConfig", "TrackedFrame", "MarkerTracker", "unlabelled_frame"]
 
@@ -71,9 +72,16 @@ class TrackedFrame:
     warnings: list = field(default_factory=list)
 
 
-def unlabelled_frame(cams: list[Camera], pts: list[np.ndarray], templates, priors: Mapping[str, np.ndarray],
-                     match: MatchConfig | None = None, label: LabelConfig | None = None,
-                     sigma_px: float = 0.03, iterations: int = 4) -> tuple[dict, list[str]]:
+def unlabelled_frame(
+    cams: list[Camera],
+    pts: list[np.ndarray],
+    templates,
+    priors: Mapping[str, np.ndarray],
+    match: MatchConfig | None = None,
+    label: LabelConfig | None = None,
+    sigma_px: float = 0.03,
+    iterations: int = 4,
+) -> tuple[dict, list[str]]:
     """The unlabelled path on one frame: match_points, refine_points (sigma_px, from
     the match's points) and label_points with priors. Returns ({label: (3,) mm}, warnings)."""
     T, X0, warnings = match_points(cams, pts, match)
@@ -91,11 +99,20 @@ class MarkerTracker:
     templates {body: {label: xyz body frame mm}}; priors {label: xyz world mm}
     for the first frame (the nominal model, as label_points takes them)."""
 
-    def __init__(self, cams: list[Camera] | CameraGroup, templates: Mapping[str, Mapping[str, np.ndarray]],
-                 priors: Mapping[str, np.ndarray] | None = None, *, match: MatchConfig | None = None,
-                 label: LabelConfig | None = None, track: TrackConfig | None = None):
+    def __init__(
+        self,
+        cams: list[Camera] | CameraGroup,
+        templates: Mapping[str, Mapping[str, np.ndarray]],
+        priors: Mapping[str, np.ndarray] | None = None,
+        *,
+        match: MatchConfig | None = None,
+        label: LabelConfig | None = None,
+        track: TrackConfig | None = None,
+    ):
         self.cams = cams.cameras if isinstance(cams, CameraGroup) else list(cams)
-        self.templates = {b: {lb: np.asarray(x, float) for lb, x in t.items()} for b, t in templates.items()}
+        self.templates = {
+            b: {lb: np.asarray(x, float) for lb, x in t.items()} for b, t in templates.items()
+        }
         self.priors = {lb: np.asarray(x, float) for lb, x in (priors or {}).items()}
         self.match = match or MatchConfig()
         self.label = label or LabelConfig()
@@ -113,8 +130,10 @@ class MarkerTracker:
                     dt.append(float(np.linalg.norm(t[ls[i]] - t[ls[j]])))
         self._pa, self._pb, self._dt = np.array(pa, int), np.array(pb, int), np.array(dt)
         self._g = _geom(self.cams)
-        self._X = self._V = None      # last positions (L,3) and velocities (L,3) mm / frame, all markers
-        self.booted = 0               # frames that went through the unlabelled path
+        self._X = self._V = (
+            None  # last positions (L,3) and velocities (L,3) mm / frame, all markers
+        )
+        self.booted = 0  # frames that went through the unlabelled path
 
     def reset(self) -> None:
         """Forget the stream: the next frame goes through the unlabelled path."""
@@ -123,7 +142,9 @@ class MarkerTracker:
     def frame(self, pts: list[np.ndarray]) -> TrackedFrame:
         """Labelled points of one frame from its ideal blob centroids per camera."""
         if len(pts) != len(self.cams):
-            raise ValueError(f"MarkerTracker.frame: {len(pts)} blob lists for {len(self.cams)} cameras")
+            raise ValueError(
+                f"MarkerTracker.frame: {len(pts)} blob lists for {len(self.cams)} cameras"
+            )
         pts = [np.asarray(p, float).reshape(-1, 2) for p in pts]
         if self._X is not None:
             X = self._predicted(pts)
@@ -131,7 +152,7 @@ class MarkerTracker:
                 self._V = X - self._X
                 self._X = X
                 return TrackedFrame(dict(zip(self.labels, X)), True)
-            self.priors.update(zip(self.labels, self._X))    # the last frame's markers
+            self.priors.update(zip(self.labels, self._X))  # the last frame's markers
         return self._boot(pts)
 
     # -------------------------------------------------------------- the paths
@@ -141,24 +162,24 @@ class MarkerTracker:
         Xp = self._X + self._V
         g = self._g
         C, L = len(self.cams), len(self.labels)
-        Xc = _to_cam(g, Xp)                                   # (C,L,3)
+        Xc = _to_cam(g, Xp)  # (C,L,3)
         z = Xc[..., 2]
         if not np.all(z > 0):
             return None
         x, y = Xc[..., 0] / z, Xc[..., 1] / z
-        proj = np.stack([g.fx * x + g.sk * y + g.cx, g.fy * y + g.cy], axis=-1)   # (C,L,2)
+        proj = np.stack([g.fx * x + g.sk * y + g.cx, g.fy * y + g.cy], axis=-1)  # (C,L,2)
         nmax = max(len(p) for p in pts)
         if nmax == 0:
             return None
-        pad = np.full((C, nmax, 2), 1e9)                      # padding: never near
+        pad = np.full((C, nmax, 2), 1e9)  # padding: never near
         for c, p in enumerate(pts):
             pad[c, : len(p)] = p
-        d2 = ((proj[:, :, None, :] - pad[:, None]) ** 2).sum(-1)     # (C,L,nmax)
-        k = d2.argmin(2)                                             # (C,L)
+        d2 = ((proj[:, :, None, :] - pad[:, None]) ** 2).sum(-1)  # (C,L,nmax)
+        k = d2.argmin(2)  # (C,L)
         cc, ll = np.indices((C, L))
         # the nearest blob within the gate, when the prediction is that blob's nearest too
         # (the unlabelled path takes the nearest blob to a track's projection)
-        one = (d2[cc, ll, k] < cfg.gate_px ** 2) & (d2.argmin(1)[cc, k] == ll)
+        one = (d2[cc, ll, k] < cfg.gate_px**2) & (d2.argmin(1)[cc, k] == ll)
         uv = np.where(one[..., None], pad[cc, k], np.nan)
         tri = refine_points(self.cams, uv, X0=Xp, sigma=cfg.sigma_px, iterations=cfg.iterations)
         if np.any(tri.n_views < cfg.min_views) or not np.all(tri.rms_px <= cfg.max_rms_px):
@@ -171,8 +192,16 @@ class MarkerTracker:
     def _boot(self, pts: list[np.ndarray]) -> TrackedFrame:
         """The unlabelled path; the stream's state restarts from its labels."""
         self.booted += 1
-        labels, warnings = unlabelled_frame(self.cams, pts, self.templates, self.priors, self.match, self.label,
-                                            self.cfg.sigma_px, self.cfg.iterations)
+        labels, warnings = unlabelled_frame(
+            self.cams,
+            pts,
+            self.templates,
+            self.priors,
+            self.match,
+            self.label,
+            self.cfg.sigma_px,
+            self.cfg.iterations,
+        )
         self.priors.update(labels)
         if all(lb in labels for lb in self.labels):
             X = np.array([labels[lb] for lb in self.labels])

@@ -4,14 +4,15 @@ A :class:`Trial` is what one static capture leaves after triangulation, frame
 by frame: ``X`` (F, n, 3) marker positions in mm in the mocap system's world
 frame, NaN where the marker was not triangulated in that frame (a gap), with
 the frame rate.  This module is format-free: the image route fills a trial
-from :class:`~reconstruction.capture.CaptureResult` (:func:`labelled_frames`)
+from :class:`~prs_mocap.reconstruction.capture.CaptureResult` (:func:`labelled_frames`)
 and keeps it as an .npz beside the capture (:func:`save_npz`, :func:`load_npz`);
-pipeline/c3d_import.py reads and writes trials as C3D.
+formats/c3d_import.py reads and writes trials as C3D.
 
 :func:`summarise` turns a trial into the per-marker records of
 ``RUN/reconstruction/<capture>.json``: the mean over the frames that see the
 marker, and a covariance of that mean from the frame scatter plus a floor.
 """
+
 from __future__ import annotations
 
 import os
@@ -19,11 +20,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.atomic import atomic_path
-from common.errors import RunFileError, UsageError
+from prs_mocap.common.atomic import atomic_path
+from prs_mocap.common.errors import RunFileError, UsageError
 
-__all__ = ["Trial", "TrialConfig", "COMMON_SHAPES", "labelled_frames", "save_npz", "load_npz",
-           "pooled_shape", "summarise", "unit_shape"]
+__all__ = [
+    "Trial",
+    "TrialConfig",
+    "COMMON_SHAPES",
+    "labelled_frames",
+    "save_npz",
+    "load_npz",
+    "pooled_shape",
+    "summarise",
+    "unit_shape",
+]
 
 
 @dataclass
@@ -32,6 +42,7 @@ class Trial:
 
     labels: (n,) marker labels; X: (F, n, 3) mm, NaN = gap; rate_hz: frame rate.
     """
+
     labels: list[str]
     X: np.ndarray
     rate_hz: float
@@ -91,6 +102,7 @@ class TrialConfig:
       frames is dropped (reported): a flickering trajectory is a ghost or a
       marker at the edge of visibility.
     """
+
     cov_floor_mm: float = 0.0
     common_ratio: float = 0.05
     common_shape: str = "trial"
@@ -101,19 +113,25 @@ class TrialConfig:
         if not (self.cov_floor_mm >= 0 and np.isfinite(self.cov_floor_mm)):
             raise UsageError(f"cov floor must be a finite sigma >= 0 mm, got {self.cov_floor_mm}")
         if not (self.common_ratio >= 0 and np.isfinite(self.common_ratio)):
-            raise UsageError(f"common ratio must be a finite variance ratio >= 0, got {self.common_ratio}")
+            raise UsageError(
+                f"common ratio must be a finite variance ratio >= 0, got {self.common_ratio}"
+            )
         if self.min_frames < 2:
-            raise UsageError(f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}")
+            raise UsageError(
+                f"min frames must be >= 2 (a scatter needs two frames), got {self.min_frames}"
+            )
         if not 0.0 <= self.min_presence <= 1.0:
             raise UsageError(f"min presence must be in [0, 1], got {self.min_presence}")
         if self.common_shape not in COMMON_SHAPES:
-            raise UsageError(f"common shape must be one of {', '.join(COMMON_SHAPES)}, got {self.common_shape!r}")
+            raise UsageError(
+                f"common shape must be one of {', '.join(COMMON_SHAPES)}, got {self.common_shape!r}"
+            )
 
 
 def labelled_frames(result, rate_hz: float) -> Trial:
     """The labelled per-frame points of a reconstructed capture, as a trial.
 
-    ``result`` is a :class:`~reconstruction.capture.CaptureResult`: its
+    ``result`` is a :class:`~prs_mocap.reconstruction.capture.CaptureResult`: its
     ``per_frame`` (F, P, 3) holds every triangulated point per frame and
     ``points`` (P, 3) their means; a label's point is the one whose mean is the
     label's ``xyz`` (the same float64 numbers, so the match is exact).
@@ -125,7 +143,9 @@ def labelled_frames(result, rate_hz: float) -> Trial:
     for lab in labels:
         hit = np.flatnonzero((P == np.asarray(result.markers[lab]["xyz"], float)).all(axis=1))
         if len(hit) != 1:
-            raise ValueError(f"capture {result.capture!r}: label {lab!r} matches {len(hit)} reconstructed points")
+            raise ValueError(
+                f"capture {result.capture!r}: label {lab!r} matches {len(hit)} reconstructed points"
+            )
         idx.append(int(hit[0]))
     return Trial(labels, Xf[:, idx] if idx else np.zeros((Xf.shape[0], 0, 3)), float(rate_hz))
 
@@ -144,6 +164,7 @@ def load_npz(path: str | os.PathLike) -> Trial:
 @dataclass
 class Summary:
     """markers: {label: record of the reconstruction schema}; dropped: {label: reason}."""
+
     markers: dict
     dropped: dict = field(default_factory=dict)
 
@@ -156,7 +177,9 @@ def unit_shape(S: np.ndarray) -> np.ndarray:
         det = np.linalg.det(S) if len(S) else np.zeros(0)
         pd = np.isfinite(det) & (det > 0)
         pd[pd] &= np.all(np.linalg.eigvalsh(S[pd]) > 0, axis=1)
-        return np.where(pd[:, None, None], S / np.cbrt(np.where(pd, det, 1.0))[:, None, None], np.nan)
+        return np.where(
+            pd[:, None, None], S / np.cbrt(np.where(pd, det, 1.0))[:, None, None], np.nan
+        )
 
 
 def pooled_shape(S: np.ndarray) -> np.ndarray | None:
@@ -185,9 +208,11 @@ def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
     cfg = cfg or TrialConfig()
     F = trial.frames
     if F < cfg.min_frames:
-        raise RunFileError(f"{F} frames, fewer than the {cfg.min_frames} a static trial needs (--min-frames)")
+        raise RunFileError(
+            f"{F} frames, fewer than the {cfg.min_frames} a static trial needs (--min-frames)"
+        )
     X = trial.X
-    ok = np.isfinite(X).all(axis=2)                     # (F, n)
+    ok = np.isfinite(X).all(axis=2)  # (F, n)
     n = ok.sum(axis=0)
     need = max(cfg.min_frames, int(np.ceil(cfg.min_presence * F)))
     Xz = np.where(ok[..., None], X, 0.0)
@@ -197,17 +222,27 @@ def summarise(trial: Trial, cfg: TrialConfig | None = None) -> Summary:
         S = np.einsum("fni,fnj->nij", D, D) / np.maximum(n - 1, 1)[:, None, None]
     kept = n >= need
     P = pooled_shape(S[kept]) if cfg.common_shape == "trial" and kept.sum() > 1 else None
-    if P is None:                                       # "own": S (1/n + common_ratio)
+    if P is None:  # "own": S (1/n + common_ratio)
         common = S
-    else:                                               # s_m P, s_m = tr(P^-1 S_m) / 3
+    else:  # s_m P, s_m = tr(P^-1 S_m) / 3
         common = np.trace(np.linalg.solve(P, S), axis1=1, axis2=2)[:, None, None] / 3.0 * P
-    cov = S / np.maximum(n, 1)[:, None, None] + cfg.common_ratio * common + cfg.cov_floor_mm ** 2 * np.eye(3)
+    cov = (
+        S / np.maximum(n, 1)[:, None, None]
+        + cfg.common_ratio * common
+        + cfg.cov_floor_mm**2 * np.eye(3)
+    )
     std = np.sqrt(np.maximum(np.einsum("nii->ni", S), 0.0))
     out, dropped = {}, {}
     for j, lab in enumerate(trial.labels):
         if not kept[j]:
             dropped[lab] = f"seen in {int(n[j])} of {F} frames (needs {need})"
             continue
-        out[lab] = {"xyz": mean[j].tolist(), "cov": cov[j].tolist(), "n_views": None, "rms_px": None,
-                    "scatter_mm": std[j].tolist(), "frames": int(n[j])}
+        out[lab] = {
+            "xyz": mean[j].tolist(),
+            "cov": cov[j].tolist(),
+            "n_views": None,
+            "rms_px": None,
+            "scatter_mm": std[j].tolist(),
+            "frames": int(n[j]),
+        }
     return Summary(dict(sorted(out.items())), dropped)

@@ -5,6 +5,7 @@ camera does not see a point; sigma (C, N) is the per-observation centroid
 standard deviation (px, isotropic). Points are world mm. Covariances are
 (J^T W J)^-1 with W = 1/sigma^2: honest when sigma is the true centroid noise.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,8 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:                 # annotations only: camera.py imports this module
-    from .camera import Camera, CameraGroup
+if TYPE_CHECKING:  # annotations only: camera.py imports this module
+    from prs_mocap.cameras.model import Camera, CameraGroup
 
 
 __all__ = ["triangulate_dlt", "refine_points", "Triangulated"]
@@ -62,8 +63,12 @@ def triangulate_dlt(cams: list[Camera] | CameraGroup, uv: np.ndarray) -> np.ndar
     Kinv = g.Kinv
     # normalised coordinates
     uv0 = np.nan_to_num(uv)
-    xn0 = Kinv[:, 0, 0, None] * uv0[..., 0] + Kinv[:, 0, 1, None] * uv0[..., 1] + Kinv[:, 0, 2, None]
-    xn1 = Kinv[:, 1, 0, None] * uv0[..., 0] + Kinv[:, 1, 1, None] * uv0[..., 1] + Kinv[:, 1, 2, None]
+    xn0 = (
+        Kinv[:, 0, 0, None] * uv0[..., 0] + Kinv[:, 0, 1, None] * uv0[..., 1] + Kinv[:, 0, 2, None]
+    )
+    xn1 = (
+        Kinv[:, 1, 0, None] * uv0[..., 0] + Kinv[:, 1, 1, None] * uv0[..., 1] + Kinv[:, 1, 2, None]
+    )
     P = g.P  # (C,3,4)
     sf = seen.astype(np.float64)[..., None]
     A = np.empty((N, 2 * C, 4))
@@ -156,7 +161,7 @@ def refine_points(
         zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
         iz = 1.0 / zs
         x, y = Xc[..., 0] * iz, Xc[..., 1] * iz
-        fxx = fx * x + sk * y            # ideal projection (projection.py) inline with its Jacobian
+        fxx = fx * x + sk * y  # ideal projection (projection.py) inline with its Jacobian
         r[..., 0] = obs[..., 0] - (fxx + cx)
         r[..., 1] = obs[..., 1] - (fy * y + cy)
         # d(u,v)/dX = d(u,v)/dXc R

@@ -4,16 +4,17 @@ and seed.  The analysis side never imports this module (DESIGN.md, "two sides").
 
 Units: mm; world frame of DESIGN.md.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
 
 import numpy as np
 
-from common.rng import stable_rng
-from .geometry import Geometry, design_geometry
-from .markers import MarkerSet
-from .scene import Scene
+from prs_mocap.common.rng import stable_rng
+from prs_mocap.rig.geometry import Geometry, design_geometry
+from prs_mocap.rig.markers import MarkerSet
+from prs_mocap.rig.scene import Scene
 
 
 def _tilt(v: np.ndarray, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
@@ -44,15 +45,17 @@ def as_built_geometry(scene: Scene) -> Geometry:
         e = rng.normal(size=(6, 3))
         rail_dir = _tilt(leg.rail_dir, np.radians(tol.rail_direction_deg), rng)
         axis_dir = _tilt(leg.axis_dir, np.radians(tol.revolute_axis_deg), rng)
-        legs.append(replace(
-            leg,
-            rail_origin=leg.rail_origin + tol.rail_position_mm * e[0],
-            rail_dir=rail_dir,
-            axis_dir=axis_dir,
-            leg_length=leg.leg_length + tol.leg_length_mm * e[1, 0],
-            joint_platform=leg.joint_platform + tol.platform_joint_mm * e[2],
-            q_offset=tol.actuator_offset_mm * e[3, 0],
-        ))
+        legs.append(
+            replace(
+                leg,
+                rail_origin=leg.rail_origin + tol.rail_position_mm * e[0],
+                rail_dir=rail_dir,
+                axis_dir=axis_dir,
+                leg_length=leg.leg_length + tol.leg_length_mm * e[1, 0],
+                joint_platform=leg.joint_platform + tol.platform_joint_mm * e[2],
+                q_offset=tol.actuator_offset_mm * e[3, 0],
+            )
+        )
     return replace(base, legs=tuple(legs))
 
 
@@ -62,5 +65,7 @@ def glued_markers(scene: Scene, designed: MarkerSet) -> MarkerSet:
     sigma = scene.markers.placement_mm
     if sigma == 0.0 or not designed.labels:
         return designed
-    err = np.array([stable_rng(scene.seed, "glue", lab).normal(0.0, sigma, 3) for lab in designed.labels])
+    err = np.array(
+        [stable_rng(scene.seed, "glue", lab).normal(0.0, sigma, 3) for lab in designed.labels]
+    )
     return replace(designed, local=designed.local + err)

@@ -14,15 +14,16 @@ and the fixed ``base`` plate.  Body frames (all right-handed, mm):
 Shapes (boxes and cylinders in the body frame) are what Blender builds and
 where markers are glued; ``shapes`` gives them in the render-job layout.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Geometry
-from .kinematics import Pose, joint_centres
-from .scene import Scene
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.kinematics import Pose, joint_centres
+from prs_mocap.rig.scene import Scene
 
 LEG_BODIES = ("rail", "carriage", "leg")
 
@@ -40,8 +41,12 @@ def parent_of(body: str) -> str | None:
     return None
 
 
-def _frame(origin: np.ndarray, x: np.ndarray, y_hint: np.ndarray | None = None,
-           z_hint: np.ndarray | None = None) -> np.ndarray:
+def _frame(
+    origin: np.ndarray,
+    x: np.ndarray,
+    y_hint: np.ndarray | None = None,
+    z_hint: np.ndarray | None = None,
+) -> np.ndarray:
     """4x4 frame with x exact and y (or z) from a hint made orthogonal."""
     x = x / np.linalg.norm(x)
     if y_hint is not None:
@@ -79,6 +84,7 @@ def body_transforms(geom: Geometry, q, pose: Pose) -> dict[str, np.ndarray]:
 class Shape:
     """A box (size_mm = 3 edges) or a cylinder (radius_mm, length_mm along local z),
     centred at ``matrix`` (4x4, body frame)."""
+
     kind: str
     matrix: np.ndarray
     size_mm: tuple[float, float, float] | None = None
@@ -113,17 +119,40 @@ def shapes(scene: Scene, geom: Geometry) -> dict[str, list[Shape]]:
     rail_w, rail_h = b.rail_size_mm
     out: dict[str, list[Shape]] = {}
     m = scene.manipulator
-    out["base"] = [Shape("cylinder", _at(z=m.axis_height_mm - height - rail_h - 10.0),
-                         radius_mm=m.rail_radius_mm + along / 2 + b.rail_margin_mm + 40.0, length_mm=20.0)]
+    out["base"] = [
+        Shape(
+            "cylinder",
+            _at(z=m.axis_height_mm - height - rail_h - 10.0),
+            radius_mm=m.rail_radius_mm + along / 2 + b.rail_margin_mm + 40.0,
+            length_mm=20.0,
+        )
+    ]
     for i, leg in enumerate(geom.legs, start=1):
         x0 = geom.q_min - along / 2 - b.rail_margin_mm
         x1 = geom.q_max + along / 2 + b.rail_margin_mm
-        out[f"rail{i}"] = [Shape("box", _at(x=(x0 + x1) / 2, z=-height - rail_h / 2),
-                                 size_mm=(x1 - x0, rail_w, rail_h))]
+        out[f"rail{i}"] = [
+            Shape(
+                "box",
+                _at(x=(x0 + x1) / 2, z=-height - rail_h / 2),
+                size_mm=(x1 - x0, rail_w, rail_h),
+            )
+        ]
         out[f"carriage{i}"] = [Shape("box", _at(z=-height / 2), size_mm=(along, across, height))]
-        out[f"leg{i}"] = [Shape("cylinder", _at(x=leg.leg_length / 2, R=_Z_TO_X),
-                                radius_mm=b.leg_radius_mm, length_mm=leg.leg_length)]
+        out[f"leg{i}"] = [
+            Shape(
+                "cylinder",
+                _at(x=leg.leg_length / 2, R=_Z_TO_X),
+                radius_mm=b.leg_radius_mm,
+                length_mm=leg.leg_length,
+            )
+        ]
     rp = float(np.linalg.norm(geom.joints_platform[:, :2], axis=1).max())
-    out["platform"] = [Shape("cylinder", _at(z=b.platform_thickness_mm / 2),
-                             radius_mm=rp + b.platform_margin_mm, length_mm=b.platform_thickness_mm)]
+    out["platform"] = [
+        Shape(
+            "cylinder",
+            _at(z=b.platform_thickness_mm / 2),
+            radius_mm=rp + b.platform_margin_mm,
+            length_mm=b.platform_thickness_mm,
+        )
+    ]
     return out

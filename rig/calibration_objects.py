@@ -16,6 +16,7 @@
 
 Units: mm, world = manipulator base frame.  numpy only.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,16 +24,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.rng import stable_rng
+from prs_mocap.common.rng import stable_rng
 
-from .cameras import opencv_camera
-from .scene import Scene, SceneError
+from prs_mocap.rig.cameras import opencv_camera
+from prs_mocap.rig.scene import Scene, SceneError
 
 WAND_BODY = "wand"
 LFRAME_BODY = "lframe"
-WAND_CAPTURE = "wand"          # wand frame k is capture "wand.<k>"
+WAND_CAPTURE = "wand"  # wand frame k is capture "wand.<k>"
 LFRAME_CAPTURE = "lframe"
-WAND_STEM_MM = 2.0             # stem between the rod end and the wand marker sphere
+WAND_STEM_MM = 2.0  # stem between the rod end and the wand marker sphere
 
 
 def wand_capture_id(k: int) -> str:
@@ -45,11 +46,12 @@ def _rng(scene: Scene, what: str) -> np.random.Generator:
 
 # ------------------------------------------------------------------ L-frame
 
+
 @dataclass(frozen=True, eq=False)
 class LFrameModel:
     labels: tuple[str, ...]
-    local: np.ndarray          # (n, 3) marker centres in the L-frame frame (mm)
-    placement: np.ndarray      # 4x4 L-frame frame -> base frame (mm)
+    local: np.ndarray  # (n, 3) marker centres in the L-frame frame (mm)
+    placement: np.ndarray  # 4x4 L-frame frame -> base frame (mm)
 
     @property
     def world(self) -> np.ndarray:
@@ -76,9 +78,12 @@ def lframe(scene: Scene) -> LFrameModel:
     a = math.radians(lf.yaw_deg + lf.placement_yaw_deg * e[2])
     tilt_axis = np.array([math.cos(e[3]), math.sin(e[3]), 0.0])
     T = np.eye(4)
-    T[:3, :3] = _axis_angle(tilt_axis, math.radians(lf.placement_tilt_deg * e[4])) @ \
-        np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-    T[:3, 3] = np.asarray(lf.offset_mm, float) + lf.placement_offset_mm * np.array([e[0], e[1], 0.0])
+    T[:3, :3] = _axis_angle(tilt_axis, math.radians(lf.placement_tilt_deg * e[4])) @ np.array(
+        [[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]]
+    )
+    T[:3, 3] = np.asarray(lf.offset_mm, float) + lf.placement_offset_mm * np.array(
+        [e[0], e[1], 0.0]
+    )
     return LFrameModel(tuple(f"lframe.{j + 1}" for j in range(len(local))), local, T)
 
 
@@ -111,8 +116,10 @@ def lframe_stem_mm(scene: Scene) -> float:
     lf = scene.lframe
     stem = lf.marker_height_mm - lf.bar_height_mm - lf.marker_diameter_mm / 2
     if stem < 0:
-        raise SceneError(f"[lframe] marker_height_mm ({lf.marker_height_mm:g}) is below the bar top plus the "
-                         f"marker radius ({lf.bar_height_mm + lf.marker_diameter_mm / 2:g})")
+        raise SceneError(
+            f"[lframe] marker_height_mm ({lf.marker_height_mm:g}) is below the bar top plus the "
+            f"marker radius ({lf.bar_height_mm + lf.marker_diameter_mm / 2:g})"
+        )
     return stem
 
 
@@ -120,23 +127,27 @@ def lframe_shapes(scene: Scene) -> list[dict]:
     """Box arms in the L-frame body frame (render-job shape layout)."""
     lf = scene.lframe
     w, h = lf.bar_width_mm, lf.bar_height_mm
-    lx = max(lf.x_arm_markers_mm) + w          # from -w/2 to max + w/2
-    ly = max(lf.y_arm_markers_mm) + w / 2      # from w/2 to max + w/2
+    lx = max(lf.x_arm_markers_mm) + w  # from -w/2 to max + w/2
+    ly = max(lf.y_arm_markers_mm) + w / 2  # from w/2 to max + w/2
     Tx = np.eye(4)
     Tx[:3, 3] = (lx / 2 - w / 2, 0.0, h / 2)
     Ty = np.eye(4)
     Ty[:3, 3] = (0.0, w / 2 + ly / 2, h / 2)
-    return [{"kind": "box", "size_mm": [lx, w, h], "matrix": Tx.tolist()},
-            {"kind": "box", "size_mm": [w, ly, h], "matrix": Ty.tolist()}]
+    return [
+        {"kind": "box", "size_mm": [lx, w, h], "matrix": Tx.tolist()},
+        {"kind": "box", "size_mm": [w, ly, h], "matrix": Ty.tolist()},
+    ]
 
 
 # ------------------------------------------------------------------ wand
 
+
 @dataclass(frozen=True, eq=False)
 class WandWave:
     """poses[k-1] is the 4x4 world matrix (mm) of the wand body in capture wand.<k>."""
+
     length_mm: float
-    poses: np.ndarray          # (N, 4, 4)
+    poses: np.ndarray  # (N, 4, 4)
 
     @property
     def ids(self) -> list[str]:
@@ -150,7 +161,9 @@ class WandWave:
     @property
     def markers(self) -> np.ndarray:
         """(N, 2, 3) world marker centres (mm): [:, 0] is wand.1, [:, 1] wand.2."""
-        return np.einsum("nij,mj->nmi", self.poses[:, :3, :3], self.local) + self.poses[:, None, :3, 3]
+        return (
+            np.einsum("nij,mj->nmi", self.poses[:, :3, :3], self.local) + self.poses[:, None, :3, 3]
+        )
 
     @property
     def centres(self) -> np.ndarray:
@@ -175,8 +188,14 @@ def wand_shapes(scene: Scene) -> list[dict]:
     w = scene.wand
     T = np.eye(4)
     T[0, 3] = -wand_rod_offset_mm(scene)
-    return [{"kind": "cylinder", "radius_mm": w.rod_diameter_mm / 2, "length_mm": w.length_mm + w.marker_diameter_mm,
-             "matrix": T.tolist()}]
+    return [
+        {
+            "kind": "cylinder",
+            "radius_mm": w.rod_diameter_mm / 2,
+            "length_mm": w.length_mm + w.marker_diameter_mm,
+            "matrix": T.tolist(),
+        }
+    ]
 
 
 def _look_at_projector(scene: Scene):
@@ -196,7 +215,9 @@ def _look_at_projector(scene: Scene):
                 continue
             u = fx * Xc[:, 0] / Xc[:, 2] + cx
             v = fx * Xc[:, 1] / Xc[:, 2] + cy
-            if np.all((u >= margin) & (u <= W - 1 - margin) & (v >= margin) & (v <= H - 1 - margin)):
+            if np.all(
+                (u >= margin) & (u <= W - 1 - margin) & (v >= margin) & (v <= H - 1 - margin)
+            ):
                 n += 1
         return n
 
@@ -206,8 +227,13 @@ def _look_at_projector(scene: Scene):
 MAX_WAND_ELEVATION_SIN = 0.7
 
 
-def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margin_px: float = 12.0,
-              planar_z_mm: float | None = None) -> WandWave:
+def wand_wave(
+    scene: Scene,
+    frames: int | None = None,
+    min_views: int = 2,
+    margin_px: float = 12.0,
+    planar_z_mm: float | None = None,
+) -> WandWave:
     """The seeded wand wave of a scene (``frames`` overrides ``[wand] frames``).
 
     ``planar_z_mm`` (tests only): a degenerate wave, every wand horizontal with its
@@ -224,15 +250,17 @@ def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margi
     while len(poses) < n:
         tries += 1
         if tries > 10000 + 200 * n:
-            raise SceneError(f"[wand]: cannot place {n} wand poses inside the volume seen by >= {min_views} "
-                             f"cameras (volume too small for the wand length?)")
+            raise SceneError(
+                f"[wand]: cannot place {n} wand poses inside the volume seen by >= {min_views} "
+                f"cameras (volume too small for the wand length?)"
+            )
         c = rng.uniform(lo, hi)
         d = rng.standard_normal(3)
         if planar_z_mm is not None:
             c[2] = planar_z_mm
             d[2] = 0.0
         d /= np.linalg.norm(d)
-        if abs(d[2]) > MAX_WAND_ELEVATION_SIN:    # held within ~45 deg of level, markers up
+        if abs(d[2]) > MAX_WAND_ELEVATION_SIN:  # held within ~45 deg of level, markers up
             continue
         X = np.array([c + h * d, c - h * d])
         if np.any(X < lo) or np.any(X > hi):
@@ -240,7 +268,7 @@ def wand_wave(scene: Scene, frames: int | None = None, min_views: int = 2, margi
         if n_views(X, margin_px) < min_views:
             continue
         T = np.eye(4)
-        x = np.array([0.0, 0.0, 1.0]) - d[2] * d       # marker side faces up, toward the cameras
+        x = np.array([0.0, 0.0, 1.0]) - d[2] * d  # marker side faces up, toward the cameras
         x /= np.linalg.norm(x)
         T[:3, :3] = np.column_stack([x, np.cross(d, x), d])
         T[:3, 3] = c

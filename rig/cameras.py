@@ -6,11 +6,12 @@ rotation R_bw with columns X right, Y up, Z back.  OpenCV: pixel = K (R X + t),
 fx = fy = lens * W / sensor_width, cx = (W-1)/2 - shift_x W,
 cy = (H-1)/2 + shift_y W, R = diag(1,-1,-1) R_bw^T, t = -R C.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from .scene import CameraSpec, Cameras
+from prs_mocap.rig.scene import CameraSpec, Cameras
 
 
 def blender_rotation(position, target) -> np.ndarray:
@@ -28,6 +29,12 @@ def opencv_camera(spec: CameraSpec, cams: Cameras) -> tuple[np.ndarray, np.ndarr
     """(K, R, t) of a scene camera in the OpenCV convention (t in mm)."""
     W, H = cams.width, cams.height
     f = spec.lens_mm * W / cams.sensor_width_mm
-    K = np.array([[f, 0, (W - 1) / 2 - spec.shift_x * W], [0, f, (H - 1) / 2 + spec.shift_y * W], [0, 0, 1.0]])
+    K = np.array(
+        [
+            [f, 0, (W - 1) / 2 - spec.shift_x * W],
+            [0, f, (H - 1) / 2 + spec.shift_y * W],
+            [0, 0, 1.0],
+        ]
+    )
     R = np.diag([1.0, -1.0, -1.0]) @ blender_rotation(spec.position_mm, spec.target_mm).T
     return K, R, -R @ np.asarray(spec.position_mm, float)

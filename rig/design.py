@@ -19,6 +19,7 @@ The render side writes both (``write_design``); the analysis side reads them
 (``load_design``) and never imports the as-built model (rig/as_built.py).
 Units: mm and degrees as the keys say; world frame = the L-frame's.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -31,31 +32,58 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from common.rundir import RunDir
+from prs_mocap.common.rundir import RunDir
 
-from .geometry import Geometry, design_geometry
-from .markers import MarkerSet, marker_set
-from .scene import Scene, SceneError, parse_scene
-from .schedules import Capture, manipulator_captures
+from prs_mocap.rig.geometry import Geometry, design_geometry
+from prs_mocap.rig.markers import MarkerSet, marker_set
+from prs_mocap.rig.scene import Scene, SceneError, parse_scene
+from prs_mocap.rig.schedules import Capture, manipulator_captures
 
 PLAN_VERSION = 1
-MASK_CAPTURE = "mask"     # the masking capture: manipulator at home, no markers in the volume
+MASK_CAPTURE = "mask"  # the masking capture: manipulator at home, no markers in the volume
 
 # the keys of each section that a user knows; everything else (tolerances,
 # placement draws, seeds, render settings) stays on the render side
 _USER_KEYS: dict[str, tuple[str, ...] | None] = {
-    "manipulator": None,           # None: every key of the section
+    "manipulator": None,  # None: every key of the section
     "bodies": None,
     # placement_mm is the gluing spec (a sigma the user works to), not the draws
-    "markers": ("diameter_mm", "stem_length_mm", "platform", "leg", "carriage", "rail", "placement_mm"),
+    "markers": (
+        "diameter_mm",
+        "stem_length_mm",
+        "platform",
+        "leg",
+        "carriage",
+        "rail",
+        "placement_mm",
+    ),
     "schedule": None,
     "sensor": None,
     "blobs": None,
-    "wand": ("length_mm", "frames", "volume_min_mm", "volume_max_mm", "marker_diameter_mm", "rod_diameter_mm"),
-    "lframe": ("x_arm_markers_mm", "y_arm_markers_mm", "marker_height_mm", "marker_diameter_mm",
-               "bar_width_mm", "bar_height_mm", "frames"),      # frames: how long the user recorded it
+    "wand": (
+        "length_mm",
+        "frames",
+        "volume_min_mm",
+        "volume_max_mm",
+        "marker_diameter_mm",
+        "rod_diameter_mm",
+    ),
+    "lframe": (
+        "x_arm_markers_mm",
+        "y_arm_markers_mm",
+        "marker_height_mm",
+        "marker_diameter_mm",
+        "bar_width_mm",
+        "bar_height_mm",
+        "frames",
+    ),  # frames: how long the user recorded it
 }
-_CAMERA_KEYS = ("width", "height", "pixel_um", "radial_terms")   # radial_terms: the user's lens-model choice
+_CAMERA_KEYS = (
+    "width",
+    "height",
+    "pixel_um",
+    "radial_terms",
+)  # radial_terms: the user's lens-model choice
 _CAMERA_SPEC_KEYS = ("name", "position_mm", "target_mm", "lens_mm", "shift_x", "shift_y")
 
 
@@ -72,6 +100,7 @@ class Design:
     markers: the marker layout as designed (body frames, mm); captures: the
     plan (commanded q, mm).
     """
+
     scene: Scene
     geometry: Geometry
     markers: MarkerSet
@@ -87,11 +116,15 @@ class Design:
         for c in self.captures:
             if c.id == cid:
                 return c
-        raise DesignError(f"unknown capture '{cid}' (the plan has: {', '.join(c.id for c in self.captures)})")
+        raise DesignError(
+            f"unknown capture '{cid}' (the plan has: {', '.join(c.id for c in self.captures)})"
+        )
 
     def templates(self) -> dict[str, dict[str, np.ndarray]]:
         """{body: {label: designed position in the body frame (mm)}}: labelling templates."""
-        return {b: {k: np.asarray(v) for k, v in t.items()} for b, t in self.markers.templates().items()}
+        return {
+            b: {k: np.asarray(v) for k, v in t.items()} for b, t in self.markers.templates().items()
+        }
 
 
 def noise_seed(scene: Scene) -> int:
@@ -100,6 +133,7 @@ def noise_seed(scene: Scene) -> int:
 
 
 # ------------------------------------------------------------------ writing
+
 
 def _section(obj: Any, keys: tuple[str, ...] | None) -> dict:
     d = dataclasses.asdict(obj)
@@ -112,8 +146,14 @@ def design_dict(scene: Scene, markers: MarkerSet) -> dict:
     for sec, keys in _USER_KEYS.items():
         out[sec] = _section(getattr(scene, sec), keys)
     out["markers"]["marker"] = [
-        {"label": lab, "body": body, "position_mm": [float(x) for x in p], "normal": [float(x) for x in n]}
-        for lab, body, p, n in zip(markers.labels, markers.bodies, markers.local, markers.normals)]
+        {
+            "label": lab,
+            "body": body,
+            "position_mm": [float(x) for x in p],
+            "normal": [float(x) for x in n],
+        }
+        for lab, body, p, n in zip(markers.labels, markers.bodies, markers.local, markers.normals)
+    ]
     cams = _section(scene.cameras, _CAMERA_KEYS)
     cams["camera"] = [_section(c, _CAMERA_SPEC_KEYS) for c in scene.cameras.camera]
     out["cameras"] = cams
@@ -130,7 +170,7 @@ def _toml_value(v: Any) -> str:
             raise ValueError(f"cannot write {v!r} to TOML")
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)          # a JSON string is a valid TOML basic string
+        return json.dumps(v)  # a JSON string is a valid TOML basic string
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
@@ -143,7 +183,9 @@ def dump_toml(data: dict, header: str = "") -> str:
     def table(d: dict, prefix: str) -> None:
         subs = []
         for k, v in d.items():
-            if isinstance(v, dict) or (isinstance(v, (list, tuple)) and v and all(isinstance(x, dict) for x in v)):
+            if isinstance(v, dict) or (
+                isinstance(v, (list, tuple)) and v and all(isinstance(x, dict) for x in v)
+            ):
                 subs.append((k, v))
             elif v is not None and not (isinstance(v, (list, tuple)) and not v):
                 # an empty list is left out: an empty array of tables is no tables (the default)
@@ -164,20 +206,33 @@ def dump_toml(data: dict, header: str = "") -> str:
 
 def plan_dict(captures: list[Capture] | tuple[Capture, ...]) -> dict:
     """plan.json content: the captures with their commanded q (mm), in capture order."""
-    return {"version": PLAN_VERSION, "captures": [
-        {"id": c.id, "kind": c.kind, "session": int(c.session), "frame": int(c.frame),
-         "q_mm": [float(x) for x in c.q]} for c in captures]}
+    return {
+        "version": PLAN_VERSION,
+        "captures": [
+            {
+                "id": c.id,
+                "kind": c.kind,
+                "session": int(c.session),
+                "frame": int(c.frame),
+                "q_mm": [float(x) for x in c.q],
+            }
+            for c in captures
+        ],
+    }
 
 
 def design_files(scene: Scene, markers: MarkerSet, captures) -> tuple[str, str]:
     """(design.toml text, plan.json text) of a scene whose markers are designed as ``markers``."""
-    toml = dump_toml(design_dict(scene, markers),
-                     f"# The design of scene '{scene.name}' as its user knows it (written by prs-mocap render):\n"
-                     "# nominal geometry, nominal cameras, markers as designed; no tolerances, no truth seed.")
+    toml = dump_toml(
+        design_dict(scene, markers),
+        f"# The design of scene '{scene.name}' as its user knows it (written by prs-mocap render):\n"
+        "# nominal geometry, nominal cameras, markers as designed; no tolerances, no truth seed.",
+    )
     return toml, json.dumps(plan_dict(captures), indent=1) + "\n"
 
 
 # ------------------------------------------------------------------ reading
+
 
 def _need(d: dict, key: str, where: str) -> Any:
     if key not in d:
@@ -205,8 +260,15 @@ def parse_design(text: str, file: str = "<design>") -> tuple[Scene, MarkerSet]:
     for i, r in enumerate(rows):
         at = f"{file}: [[markers.marker]] {i + 1}"
         lab, b = _need(r, "label", at), _need(r, "body", at)
-        p, n = np.asarray(_need(r, "position_mm", at), float), np.asarray(_need(r, "normal", at), float)
-        if p.shape != (3,) or n.shape != (3,) or not (np.isfinite(p).all() and np.isfinite(n).all()):
+        p, n = (
+            np.asarray(_need(r, "position_mm", at), float),
+            np.asarray(_need(r, "normal", at), float),
+        )
+        if (
+            p.shape != (3,)
+            or n.shape != (3,)
+            or not (np.isfinite(p).all() and np.isfinite(n).all())
+        ):
             raise DesignError(f"{at} ('{lab}'): position_mm and normal must be 3 finite numbers")
         if lab in labels:
             raise DesignError(f"{at}: duplicate marker label '{lab}'")
@@ -214,7 +276,12 @@ def parse_design(text: str, file: str = "<design>") -> tuple[Scene, MarkerSet]:
         bodies.append(str(b))
         local.append(p)
         normals.append(n)
-    ms = MarkerSet(tuple(labels), tuple(bodies), np.array(local).reshape(-1, 3), np.array(normals).reshape(-1, 3))
+    ms = MarkerSet(
+        tuple(labels),
+        tuple(bodies),
+        np.array(local).reshape(-1, 3),
+        np.array(normals).reshape(-1, 3),
+    )
     return scene, ms
 
 
@@ -225,8 +292,10 @@ def parse_plan(text: str, file: str = "<plan>") -> tuple[Capture, ...]:
     except json.JSONDecodeError as e:
         raise DesignError(f"{file}: not valid JSON ({e})") from None
     if not isinstance(data, dict) or data.get("version") != PLAN_VERSION:
-        raise DesignError(f"{file}: expected a plan of version {PLAN_VERSION} "
-                          f"({{\"version\": 1, \"captures\": [...]}})")
+        raise DesignError(
+            f"{file}: expected a plan of version {PLAN_VERSION} "
+            f"({{\"version\": 1, \"captures\": [...]}})"
+        )
     rows = _need(data, "captures", file)
     out, seen = [], set()
     for i, r in enumerate(rows):
@@ -240,7 +309,9 @@ def parse_plan(text: str, file: str = "<plan>") -> tuple[Capture, ...]:
         if cid in seen:
             raise DesignError(f"{at}: duplicate capture id '{cid}'")
         seen.add(cid)
-        out.append(Capture(cid, kind, q, int(r.get("session", 0)), frame=int(r.get("frame", i + 1))))
+        out.append(
+            Capture(cid, kind, q, int(r.get("session", 0)), frame=int(r.get("frame", i + 1)))
+        )
     return tuple(out)
 
 

@@ -5,7 +5,7 @@ Per camera (scene order, seeded by the scene seed and the camera name, every
 error drawn even when its sigma is 0 so that each sigma moves only its own error):
 - focal length: lens_mm (1 + focal_pct/100 N(0,1)) (square pixels: fx = fy);
 - principal point: (cx, cy) + principal_point_px N(0,1)^2, rendered as Blender shift;
-- radial distortion: an odd lens (rig/lens.py odd_polynomial) whose displacement
+- radial distortion: an odd lens (cameras/lens.py odd_polynomial) whose displacement
   at the image corner (the half-diagonal from the principal point) is
   distortion_corner_px (1 + spread U(-1,1)), barrel on even camera indices,
   pincushion on odd ones, rendered by Cycles' FISHEYE_LENS_POLYNOMIAL; the truth
@@ -14,9 +14,10 @@ error drawn even when its sigma is 0 so that each sigma moves only its own error
   a random axis (base frame).
 
 Frames: the drawn pose is in the base frame (where Blender renders); the truth
-files are in the world frame (the L-frame's, rig.calibration_objects.world_from_base).
+files are in the world frame (the L-frame's, prs_mocap.rig.calibration_objects.world_from_base).
 Units: mm, px, Blender camera conventions of DESIGN.md.
 """
+
 from __future__ import annotations
 
 import math
@@ -24,17 +25,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import blender_rotation
-from common.rng import stable_rng
-from .lens import PolynomialLens, odd_polynomial, opencv_fit
-from .scene import Scene
+from prs_mocap.rig.cameras import blender_rotation
+from prs_mocap.common.rng import stable_rng
+from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit
+from prs_mocap.rig.scene import Scene
 
-FLIP = np.diag([1.0, -1.0, -1.0])      # Blender camera axes -> OpenCV camera axes
+FLIP = np.diag([1.0, -1.0, -1.0])  # Blender camera axes -> OpenCV camera axes
 
 
 @dataclass(frozen=True, eq=False)
 class DrawnCamera:
     """One camera as built (render side).  rotation: R_bw (base frame), position_mm: base frame."""
+
     name: str
     width: int
     height: int
@@ -45,8 +47,8 @@ class DrawnCamera:
     position_mm: np.ndarray
     rotation: np.ndarray
     brown_k1: float
-    polynomial: np.ndarray | None         # Blender k0..k4; None: a perspective (pinhole) camera
-    working_distance_mm: float            # depth of the nominal target in this camera
+    polynomial: np.ndarray | None  # Blender k0..k4; None: a perspective (pinhole) camera
+    working_distance_mm: float  # depth of the nominal target in this camera
 
     @property
     def pixel_mm(self) -> float:
@@ -88,9 +90,16 @@ class DrawnCamera:
 
     def job_entry(self, strobe_radius_mm: float) -> dict:
         """The camera of a render job (blender/job.py schema; base frame)."""
-        e = {"name": self.name, "lens_mm": self.lens_mm, "sensor_width_mm": self.sensor_width_mm,
-             "shift_x": self.shift_x, "shift_y": self.shift_y, "position_mm": self.position_mm.tolist(),
-             "rotation": self.rotation.tolist(), "strobe": {"radius_mm": strobe_radius_mm, "strength": 1.0}}
+        e = {
+            "name": self.name,
+            "lens_mm": self.lens_mm,
+            "sensor_width_mm": self.sensor_width_mm,
+            "shift_x": self.shift_x,
+            "shift_y": self.shift_y,
+            "position_mm": self.position_mm.tolist(),
+            "rotation": self.rotation.tolist(),
+            "strobe": {"radius_mm": strobe_radius_mm, "strength": 1.0},
+        }
         if self.polynomial is not None:
             e["lens"] = {"polynomial": self.polynomial.tolist()}
         return e
@@ -101,24 +110,44 @@ class DrawnCamera:
         R, t = self.opencv_pose(world_from_base)
         cx, cy = self.principal_point
         f = self.f_px
-        lens = {"model": "pinhole", "focal_px": f, "principal_point_px": [cx, cy], "lens_mm": self.lens_mm,
-                "pixel_mm": self.pixel_mm, "working_distance_mm": self.working_distance_mm}
+        lens = {
+            "model": "pinhole",
+            "focal_px": f,
+            "principal_point_px": [cx, cy],
+            "lens_mm": self.lens_mm,
+            "pixel_mm": self.pixel_mm,
+            "working_distance_mm": self.working_distance_mm,
+        }
         if self.lens is None:
             K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
             dist, fit = np.zeros(5), {"rms_px": 0.0, "max_px": 0.0, "grid_points": 0}
         else:
             K, dist, fit = opencv_fit(self.lens, self.width, self.height)
-            lens.update(model="fisheye_lens_polynomial", polynomial=self.polynomial.tolist(),
-                        brown_k1=self.brown_k1, corner_distortion_px=corner_distortion_px(self))
-        return {"name": self.name, "width": self.width, "height": self.height, "K": K.tolist(),
-                "dist": dist.tolist(), "R": R.tolist(), "t": t.tolist(), "lens": lens, "opencv_fit": fit}
+            lens.update(
+                model="fisheye_lens_polynomial",
+                polynomial=self.polynomial.tolist(),
+                brown_k1=self.brown_k1,
+                corner_distortion_px=corner_distortion_px(self),
+            )
+        return {
+            "name": self.name,
+            "width": self.width,
+            "height": self.height,
+            "K": K.tolist(),
+            "dist": dist.tolist(),
+            "R": R.tolist(),
+            "t": t.tolist(),
+            "lens": lens,
+            "opencv_fit": fit,
+        }
 
 
 def corner_distortion_px(cam: DrawnCamera) -> float:
     """Radial displacement (px, + outward) of the lens at the image corner's radius."""
     if cam.lens is None:
         return 0.0
-    from .lens import theta_of_r
+    from prs_mocap.cameras.lens import theta_of_r
+
     cx, cy = cam.principal_point
     r = math.hypot(max(cx + 0.5, cam.width - 0.5 - cx), max(cy + 0.5, cam.height - 0.5 - cy))
     return float(r - cam.f_px * math.tan(theta_of_r(cam.polynomial, r * cam.pixel_mm)))
@@ -143,22 +172,41 @@ def drawn_cameras(scene: Scene) -> list[DrawnCamera]:
         shift_x = spec.shift_x - tol.principal_point_px * e[1] / W
         shift_y = spec.shift_y + tol.principal_point_px * e[2] / W
         C = np.asarray(spec.position_mm, float) + tol.position_mm * e[3:6]
-        Rbw = _rotation(e[6:9], math.radians(tol.rotation_deg) * rng.standard_normal()) @ \
-            blender_rotation(spec.position_mm, spec.target_mm)
-        cam = DrawnCamera(spec.name, W, H, cams.sensor_width_mm, lens_mm, shift_x, shift_y, C, Rbw, 0.0, None, 0.0)
+        Rbw = _rotation(
+            e[6:9], math.radians(tol.rotation_deg) * rng.standard_normal()
+        ) @ blender_rotation(spec.position_mm, spec.target_mm)
+        cam = DrawnCamera(
+            spec.name, W, H, cams.sensor_width_mm, lens_mm, shift_x, shift_y, C, Rbw, 0.0, None, 0.0
+        )
         f = cam.f_px
         cx, cy = cam.principal_point
         r_corner = math.hypot(max(cx + 0.5, W - 0.5 - cx), max(cy + 0.5, H - 0.5 - cy))
         k1, poly = 0.0, None
         if tol.distortion_corner_px > 0:
             mag = tol.distortion_corner_px * (1 + tol.distortion_spread * spread)
-            u = r_corner / f                       # undistorted tan(theta) at the corner, to first order
+            u = r_corner / f  # undistorted tan(theta) at the corner, to first order
             sign = -1.0 if i % 2 == 0 else 1.0
-            k1 = sign * mag / (f * u ** 3)        # the Brown k1 of about that displacement (truth file, info)
+            k1 = (
+                sign * mag / (f * u**3)
+            )  # the Brown k1 of about that displacement (truth file, info)
             poly = odd_polynomial(f, sign * mag, r_corner, cam.pixel_mm)
         depth = float((FLIP @ Rbw.T @ (np.asarray(spec.target_mm, float) - C))[2])
-        out.append(DrawnCamera(spec.name, W, H, cams.sensor_width_mm, lens_mm, shift_x, shift_y, C, Rbw, k1, poly,
-                               depth))
+        out.append(
+            DrawnCamera(
+                spec.name,
+                W,
+                H,
+                cams.sensor_width_mm,
+                lens_mm,
+                shift_x,
+                shift_y,
+                C,
+                Rbw,
+                k1,
+                poly,
+                depth,
+            )
+        )
     return out
 
 

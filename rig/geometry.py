@@ -8,11 +8,12 @@ it (so the leg length is that circle's radius): at true actuator displacement
 ``q`` relates to the true one by ``d = q + q_offset`` (actuator zero offset).
 
 The as-built manipulator (seeded tolerances) is built on the render side only,
-by :mod:`rig.as_built`.
+by :mod:`prs_mocap.rig.as_built`.
 
 Units: mm; directions are unit vectors; world frame of DESIGN.md (z up, leg 1
 on +x, leg 2 at 240 deg, leg 3 at 120 deg).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .scene import Scene
+from prs_mocap.rig.scene import Scene
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +36,7 @@ class LegGeometry:
     joint_platform: (3,) mm, spherical joint centre in the platform frame.
     q_offset: mm, true displacement minus commanded displacement.
     """
+
     rail_origin: np.ndarray
     rail_dir: np.ndarray
     axis_dir: np.ndarray
@@ -50,17 +52,19 @@ class LegGeometry:
 
 class LegArrays(NamedTuple):
     """The three legs stacked row-wise, for vectorised kinematics."""
-    c0: np.ndarray    # (3, 3) rail origins
-    sp: np.ndarray    # (3, 3) rail directions
-    sr: np.ndarray    # (3, 3) revolute axis directions
-    L: np.ndarray     # (3,) leg lengths
-    b: np.ndarray     # (3, 3) platform joints
-    off: np.ndarray   # (3,) actuator zero offsets
+
+    c0: np.ndarray  # (3, 3) rail origins
+    sp: np.ndarray  # (3, 3) rail directions
+    sr: np.ndarray  # (3, 3) revolute axis directions
+    L: np.ndarray  # (3,) leg lengths
+    b: np.ndarray  # (3, 3) platform joints
+    off: np.ndarray  # (3,) actuator zero offsets
 
 
 @dataclass(frozen=True, eq=False)
 class Geometry:
     """The whole manipulator plus its travel and workspace limits."""
+
     legs: tuple[LegGeometry, LegGeometry, LegGeometry]
     q_min: float
     q_max: float
@@ -80,8 +84,19 @@ class Geometry:
     @cached_property
     def arrays(self) -> LegArrays:
         L = self.legs
-        return LegArrays(*(np.array([getattr(leg, k) for leg in L], dtype=float) for k in
-                           ("rail_origin", "rail_dir", "axis_dir", "leg_length", "joint_platform", "q_offset")))
+        return LegArrays(
+            *(
+                np.array([getattr(leg, k) for leg in L], dtype=float)
+                for k in (
+                    "rail_origin",
+                    "rail_dir",
+                    "axis_dir",
+                    "leg_length",
+                    "joint_platform",
+                    "q_offset",
+                )
+            )
+        )
 
 
 def design_geometry(scene: Scene) -> Geometry:
@@ -90,13 +105,16 @@ def design_geometry(scene: Scene) -> Geometry:
     legs = []
     for az_deg in m.rail_azimuth_deg:
         a = np.radians(az_deg)
-        u = np.array([np.cos(a), np.sin(a), 0.0])        # outward radial direction
-        legs.append(LegGeometry(
-            rail_origin=m.rail_radius_mm * u + np.array([0.0, 0.0, m.axis_height_mm]),
-            rail_dir=-u,                                    # carriages move inward with q
-            axis_dir=np.array([-np.sin(a), np.cos(a), 0.0]),  # z x u: tangential
-            leg_length=m.leg_length_mm,
-            joint_platform=m.platform_radius_mm * u,
-        ))
-    return Geometry(tuple(legs), m.q_min_mm, m.q_max_mm, m.q_home_mm,
-                    m.max_tilt_deg, m.min_leg_elevation_deg)
+        u = np.array([np.cos(a), np.sin(a), 0.0])  # outward radial direction
+        legs.append(
+            LegGeometry(
+                rail_origin=m.rail_radius_mm * u + np.array([0.0, 0.0, m.axis_height_mm]),
+                rail_dir=-u,  # carriages move inward with q
+                axis_dir=np.array([-np.sin(a), np.cos(a), 0.0]),  # z x u: tangential
+                leg_length=m.leg_length_mm,
+                joint_platform=m.platform_radius_mm * u,
+            )
+        )
+    return Geometry(
+        tuple(legs), m.q_min_mm, m.q_max_mm, m.q_home_mm, m.max_tilt_deg, m.min_leg_elevation_deg
+    )

@@ -16,16 +16,17 @@ Orientation for the inverse problem uses tilt-and-torsion angles:
 R = Rz(phi) Ry(theta) Rz(-phi) Rz(sigma), theta the tilt, phi its azimuth,
 sigma the torsion.  Units: mm, rad.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from common.errors import MocapError
-from common.geometry import rot_y, rot_z, rotation_angle, rotvec_to_matrix, skew
+from prs_mocap.common.errors import MocapError
+from prs_mocap.common.geometry import rot_y, rot_z, rotation_angle, rotvec_to_matrix, skew
 
-from .geometry import Geometry
+from prs_mocap.rig.geometry import Geometry
 
 
 # Scaled forward condition number beyond which a pose counts as singular: over
@@ -45,6 +46,7 @@ class UnreachablePose(MocapError, ValueError):
 @dataclass(frozen=True, eq=False)
 class Pose:
     """Platform pose: world point = R @ x_platform + p (mm)."""
+
     R: np.ndarray
     p: np.ndarray
 
@@ -84,7 +86,9 @@ def residuals(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
     return np.concatenate([np.einsum("ij,ij->i", e, a.sr), np.linalg.norm(e, axis=1) - a.L])
 
 
-def _residuals_and_jacobian(geom: Geometry, pose: Pose, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _residuals_and_jacobian(
+    geom: Geometry, pose: Pose, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Residuals (6,) and d residuals / d(p, w) with R <- exp(w) R, (6, 6).
 
     For a row n . S_i: d/dp = n, d/dw = (R b_i) x n.
@@ -130,8 +134,10 @@ def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) 
             try:
                 nxt = _solve_pose(geom, qt, pose)
                 el_nxt = leg_elevations(geom, nxt, qt)
-                if (np.abs(el_nxt - el).max() > MAX_BRANCH_STEP_RAD
-                        or rotation_angle(nxt.R @ pose.R.T) > MAX_BRANCH_STEP_RAD):
+                if (
+                    np.abs(el_nxt - el).max() > MAX_BRANCH_STEP_RAD
+                    or rotation_angle(nxt.R @ pose.R.T) > MAX_BRANCH_STEP_RAD
+                ):
                     raise UnreachablePose("branch jump")
             except UnreachablePose:
                 ds /= 2
@@ -140,7 +146,8 @@ def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) 
                         f"no pose on the assembled branch at q = {np.round(q, 6).tolist()} mm: the branch "
                         f"from the level pose ends at {100 * s:.0f} % of the way, at platform tilt "
                         f"{np.degrees(pose.tilt):.2f} deg (max_tilt_deg {geom.max_tilt_deg:g}), leg elevations "
-                        f"{np.round(np.degrees(el), 2).tolist()} deg") from None
+                        f"{np.round(np.degrees(el), 2).tolist()} deg"
+                    ) from None
                 continue
             pose, el = nxt, el_nxt
             s, ds = t, min(2 * ds, 0.25)
@@ -159,14 +166,18 @@ def _solve_pose(geom: Geometry, q: np.ndarray, initial: Pose) -> Pose:
         try:
             dx = -np.linalg.solve(J, r)
         except np.linalg.LinAlgError:
-            raise UnreachablePose(f"forward kinematics singular at q = {q.round(6).tolist()} mm") from None
+            raise UnreachablePose(
+                f"forward kinematics singular at q = {q.round(6).tolist()} mm"
+            ) from None
         p = p + dx[:3]
         R = rotvec_to_matrix(dx[3:]) @ R
         if np.abs(dx).max() < 1e-13 or (np.abs(r).max() < 1e-12 and np.abs(dx).max() < 1e-10):
             break
     pose = Pose(R, p)
     if np.abs(residuals(geom, pose, q)).max() > 1e-9:
-        raise UnreachablePose(f"forward kinematics did not converge at q = {q.round(6).tolist()} mm")
+        raise UnreachablePose(
+            f"forward kinematics did not converge at q = {q.round(6).tolist()} mm"
+        )
     return pose
 
 
@@ -177,20 +188,23 @@ def _level_guess(geom: Geometry, q: np.ndarray) -> Pose:
     for leg, qi, bi in zip(geom.legs, q, b):
         c = leg.axis_point(qi)
         h = np.hypot(*(bi[:2] - c[:2]))
-        z.append(c[2] + np.sqrt(max(leg.leg_length ** 2 - h ** 2, 1.0)))
+        z.append(c[2] + np.sqrt(max(leg.leg_length**2 - h**2, 1.0)))
     return Pose(np.eye(3), np.array([0.0, 0.0, float(np.mean(z))]))
 
 
-def inverse(geom: Geometry, z: float, theta: float, phi: float = 0.0,
-            check: bool = True) -> tuple[np.ndarray, Pose]:
+def inverse(
+    geom: Geometry, z: float, theta: float, phi: float = 0.0, check: bool = True
+) -> tuple[np.ndarray, Pose]:
     """Actuator displacements q (3,) and full pose for height z (mm), tilt theta about azimuth phi (rad).
 
     The parasitic x, y and torsion sigma come out of the solution.  Raises
     UnreachablePose if the pose is outside the workspace or singular.
     """
     if check and np.degrees(abs(theta)) > geom.max_tilt_deg + 1e-9:
-        raise UnreachablePose(f"tilt {np.degrees(theta):.3f} deg exceeds max_tilt_deg {geom.max_tilt_deg:g}")
-    x = np.zeros(6)                        # x, y, sigma, q1, q2, q3
+        raise UnreachablePose(
+            f"tilt {np.degrees(theta):.3f} deg exceeds max_tilt_deg {geom.max_tilt_deg:g}"
+        )
+    x = np.zeros(6)  # x, y, sigma, q1, q2, q3
     x[3:] = geom.q_home
     b = geom.joints_platform
     sp = np.array([leg.rail_dir for leg in geom.legs])
@@ -203,7 +217,7 @@ def inverse(geom: Geometry, z: float, theta: float, phi: float = 0.0,
         r = residuals(geom, pose, q)
         u = e / np.linalg.norm(e, axis=1, keepdims=True)
         J = np.zeros((6, 6))
-        dS_dsigma = (R @ skew(np.array([0, 0, 1.0])) @ b.T).T    # (3 legs, 3)
+        dS_dsigma = (R @ skew(np.array([0, 0, 1.0])) @ b.T).T  # (3 legs, 3)
         for i in range(3):
             for row, n in ((i, sr[i]), (3 + i, u[i])):
                 J[row, 0], J[row, 1] = n[0], n[1]
@@ -212,14 +226,18 @@ def inverse(geom: Geometry, z: float, theta: float, phi: float = 0.0,
         try:
             dx = -np.linalg.solve(J, r)
         except np.linalg.LinAlgError:
-            raise UnreachablePose(f"inverse kinematics singular at z = {z:g} mm, tilt {np.degrees(theta):g} deg") from None
+            raise UnreachablePose(
+                f"inverse kinematics singular at z = {z:g} mm, tilt {np.degrees(theta):g} deg"
+            ) from None
         x = x + dx
         if np.abs(dx).max() < 1e-13:
             break
     pose = Pose(tilt_torsion(theta, phi, x[2]), np.array([x[0], x[1], z]))
     q = x[3:].copy()
     if np.abs(residuals(geom, pose, q)).max() > 1e-9:
-        raise UnreachablePose(f"no inverse kinematics solution at z = {z:g} mm, tilt {np.degrees(theta):g} deg")
+        raise UnreachablePose(
+            f"no inverse kinematics solution at z = {z:g} mm, tilt {np.degrees(theta):g} deg"
+        )
     if check:
         _check_travel(geom, q)
         check_pose(geom, pose, q)
@@ -232,8 +250,10 @@ def _check_travel(geom: Geometry, q: np.ndarray) -> None:
     bad = (q < geom.q_min - 1e-9) | (q > geom.q_max + 1e-9)
     if bad.any():
         i = int(np.argmax(bad))
-        raise UnreachablePose(f"actuator {i + 1} at {q[i]:.6g} mm is outside its travel "
-                              f"[{geom.q_min:g}, {geom.q_max:g}] mm")
+        raise UnreachablePose(
+            f"actuator {i + 1} at {q[i]:.6g} mm is outside its travel "
+            f"[{geom.q_min:g}, {geom.q_max:g}] mm"
+        )
 
 
 def leg_elevations(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
@@ -260,19 +280,27 @@ def condition_numbers(geom: Geometry, pose: Pose, q: np.ndarray) -> tuple[float,
 def check_pose(geom: Geometry, pose: Pose, q: np.ndarray) -> None:
     """Raise UnreachablePose if the pose breaks a workspace or singularity limit."""
     if np.degrees(pose.tilt) > geom.max_tilt_deg + 1e-9:
-        raise UnreachablePose(f"platform tilt {np.degrees(pose.tilt):.3f} deg exceeds "
-                              f"max_tilt_deg {geom.max_tilt_deg:g} at q = {np.round(q, 6).tolist()} mm")
+        raise UnreachablePose(
+            f"platform tilt {np.degrees(pose.tilt):.3f} deg exceeds "
+            f"max_tilt_deg {geom.max_tilt_deg:g} at q = {np.round(q, 6).tolist()} mm"
+        )
     el = np.degrees(leg_elevations(geom, pose, q))
     if el.min() < geom.min_leg_elevation_deg:
         i = int(np.argmin(el))
-        raise UnreachablePose(f"leg {i + 1} elevation {el[i]:.3f} deg is below min_leg_elevation_deg "
-                              f"{geom.min_leg_elevation_deg:g} (near singular) at q = {np.round(q, 6).tolist()} mm")
+        raise UnreachablePose(
+            f"leg {i + 1} elevation {el[i]:.3f} deg is below min_leg_elevation_deg "
+            f"{geom.min_leg_elevation_deg:g} (near singular) at q = {np.round(q, 6).tolist()} mm"
+        )
     # the spherical joint must lie inward of its carriage (the assembled branch)
     _, e = _leg_vectors(geom, pose, q)
     for i, leg in enumerate(geom.legs):
         if e[i] @ leg.rail_dir <= 0:
-            raise UnreachablePose(f"leg {i + 1} is past vertical (inverse singularity) at q = {np.round(q, 6).tolist()} mm")
+            raise UnreachablePose(
+                f"leg {i + 1} is past vertical (inverse singularity) at q = {np.round(q, 6).tolist()} mm"
+            )
     cf, _ = condition_numbers(geom, pose, q)
     if cf > MAX_FORWARD_CONDITION:
-        raise UnreachablePose(f"near a forward singularity (condition {cf:.3g} > {MAX_FORWARD_CONDITION:g}) "
-                              f"at q = {np.round(q, 6).tolist()} mm")
+        raise UnreachablePose(
+            f"near a forward singularity (condition {cf:.3g} > {MAX_FORWARD_CONDITION:g}) "
+            f"at q = {np.round(q, 6).tolist()} mm"
+        )

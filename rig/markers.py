@@ -8,8 +8,9 @@ pairwise distances differ by at least 5 mm so that labelling by distances is
 unambiguous.  Counts per body come from the scene (paper's Figure 4 by default).
 
 Labels: ``platform.<j>``, ``leg<i>.<j>``, ``carriage<i>.<j>``, ``rail<i>.<j>``.
-Positions are mm in the body frames of :mod:`rig.bodies`.
+Positions are mm in the body frames of :mod:`prs_mocap.rig.bodies`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,14 +19,15 @@ from typing import Callable
 
 import numpy as np
 
-from common.rng import stable_rng
-from .geometry import Geometry
-from .scene import Scene, SceneError
+from prs_mocap.common.rng import stable_rng
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.scene import Scene, SceneError
 
 
 @dataclass(frozen=True, eq=False)
 class MarkerSet:
     """labels[k] is glued on body bodies[k] at local[k] (mm), stem along normals[k]."""
+
     labels: tuple[str, ...]
     bodies: tuple[str, ...]
     local: np.ndarray
@@ -57,8 +59,14 @@ class MarkerSet:
 Sampler = Callable[[np.random.Generator, int], tuple[np.ndarray, np.ndarray]]
 
 
-def _greedy(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, tries: int,
-            stall: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _greedy(
+    rng: np.random.Generator,
+    n: int,
+    sample: Sampler,
+    min_sep: float,
+    tries: int,
+    stall: int | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """One greedy rejection-sampling pass: up to n (centre, normal) pairs meeting the
     separation rules, within ``tries`` samples (and ``stall`` samples without a new one)."""
     pts: list[np.ndarray] = []
@@ -82,8 +90,16 @@ def _greedy(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, t
     return pts, nrm
 
 
-def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, body: str,
-           tries: int = 20000, restarts: int = 200, stall: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+def _place(
+    rng: np.random.Generator,
+    n: int,
+    sample: Sampler,
+    min_sep: float,
+    body: str,
+    tries: int = 20000,
+    restarts: int = 200,
+    stall: int = 2000,
+) -> tuple[np.ndarray, np.ndarray]:
     """Rejection-sample n (centre, normal) pairs meeting the separation rules.
 
     The greedy pass can paint itself into a corner (the first carriage marker near
@@ -98,8 +114,10 @@ def _place(rng: np.random.Generator, n: int, sample: Sampler, min_sep: float, bo
             break
         pts, nrm = _greedy(rng, n, sample, min_sep, tries, stall)
     if len(pts) < n:
-        raise SceneError(f"cannot place {n} markers on body '{body}' three diameters apart: "
-                         f"lower the marker count or the diameter in [markers]")
+        raise SceneError(
+            f"cannot place {n} markers on body '{body}' three diameters apart: "
+            f"lower the marker count or the diameter in [markers]"
+        )
     return np.array(pts).reshape(n, 3), np.array(nrm).reshape(n, 3)
 
 
@@ -108,7 +126,7 @@ def marker_set(scene: Scene, geom: Geometry) -> MarkerSet:
     drawn from [markers] layout_base_seed (default: the scene seed) and layout_seed."""
     mk, b = scene.markers, scene.bodies
     rad = mk.diameter_mm / 2
-    off = mk.stem_length_mm + rad            # surface to marker centre
+    off = mk.stem_length_mm + rad  # surface to marker centre
     along, across, height = b.carriage_size_mm
     rail_w, _ = b.rail_size_mm
     min_sep = 3 * mk.diameter_mm
@@ -145,7 +163,7 @@ def marker_set(scene: Scene, geom: Geometry) -> MarkerSet:
         def leg_s(rng, _k, L=L):
             x = rng.uniform(0.15, 0.75) * L
             psi = np.radians(rng.uniform(35, 145))
-            n = np.array([0.0, np.cos(psi), -np.sin(psi)])   # faces the -z (upper) side
+            n = np.array([0.0, np.cos(psi), -np.sin(psi)])  # faces the -z (upper) side
             return np.array([x, 0.0, 0.0]) + (b.leg_radius_mm + off) * n, n
 
         def carriage_s(rng, _k):
@@ -157,7 +175,11 @@ def marker_set(scene: Scene, geom: Geometry) -> MarkerSet:
         x1 = geom.q_max + along / 2 + b.rail_margin_mm
 
         def rail_s(rng, k, x0=x0, x1=x1):
-            lo, hi = (x0 + 10, x0 + b.rail_margin_mm - 10) if k % 2 == 0 else (x1 - b.rail_margin_mm + 10, x1 - 10)
+            lo, hi = (
+                (x0 + 10, x0 + b.rail_margin_mm - 10)
+                if k % 2 == 0
+                else (x1 - b.rail_margin_mm + 10, x1 - 10)
+            )
             x = rng.uniform(lo, hi)
             y = rng.uniform(-0.3, 0.3) * rail_w
             return np.array([x, y, -height + off]), up

@@ -14,21 +14,23 @@
 Schedules hold commanded values only; poses come from the forward kinematics
 of whichever geometry (design or as-built) is being simulated.  Units: mm.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from common.rng import stable_rng
-from .geometry import Geometry
-from .kinematics import UnreachablePose, forward
-from .scene import Scene
+from prs_mocap.common.rng import stable_rng
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.kinematics import UnreachablePose, forward
+from prs_mocap.rig.scene import Scene
 
 
 @dataclass(frozen=True, eq=False)
 class Capture:
     """A static capture: id, kind ('phase1'|'phase2'|'general'|'validation'), session (leg for Phase II), q (3,) mm."""
+
     id: str
     kind: str
     q: np.ndarray
@@ -44,7 +46,9 @@ def _reachable(geom: Geometry, q) -> bool:
     return True
 
 
-def phase2_travel(geom: Geometry, leg: int, margin: float = 0.0, step: float = 0.5) -> tuple[float, float]:
+def phase2_travel(
+    geom: Geometry, leg: int, margin: float = 0.0, step: float = 0.5
+) -> tuple[float, float]:
     """Allowed travel [lo, hi] (mm) of leg (0-based) with the others at q_home, by the given model.
 
     Walks out from the home position in both directions, warm-starting each
@@ -69,15 +73,19 @@ def phase2_travel(geom: Geometry, leg: int, margin: float = 0.0, step: float = 0
         ends.append(v)
     a, b = ends[0] + margin, ends[1] - margin
     if not a < b:
-        raise UnreachablePose(f"Phase II session {leg + 1}: no travel left for leg {leg + 1} "
-                              f"(allowed [{ends[0]:g}, {ends[1]:g}] mm, margin {margin:g} mm)")
+        raise UnreachablePose(
+            f"Phase II session {leg + 1}: no travel left for leg {leg + 1} "
+            f"(allowed [{ends[0]:g}, {ends[1]:g}] mm, margin {margin:g} mm)"
+        )
     return float(a), float(b)
 
 
 def phase1(scene: Scene, design: Geometry) -> list[Capture]:
     n = scene.schedule.phase1_captures
-    return [Capture(f"phase1.{k + 1}", "phase1", np.full(3, v))
-            for k, v in enumerate(np.linspace(design.q_min, design.q_max, n))]
+    return [
+        Capture(f"phase1.{k + 1}", "phase1", np.full(3, v))
+        for k, v in enumerate(np.linspace(design.q_min, design.q_max, n))
+    ]
 
 
 def phase2(scene: Scene, design: Geometry) -> list[Capture]:
@@ -122,6 +130,10 @@ def explicit(scene: Scene, design: Geometry) -> list[Capture]:
 def manipulator_captures(scene: Scene, design: Geometry) -> list[Capture]:
     """Phase I, Phase II (or the explicit [[schedule.capture]] list) and validation captures,
     numbered by animation frame (1-based)."""
-    plan = explicit(scene, design) if scene.schedule.capture else phase1(scene, design) + phase2(scene, design)
+    plan = (
+        explicit(scene, design)
+        if scene.schedule.capture
+        else phase1(scene, design) + phase2(scene, design)
+    )
     caps = plan + validation(scene, design)
     return [Capture(c.id, c.kind, c.q, c.session, frame=k + 1) for k, c in enumerate(caps)]

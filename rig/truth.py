@@ -14,12 +14,13 @@ Conventions of DESIGN.md:
 Units: mm, degrees in the *_deg keys; every vector in the world frame (the
 L-frame's), which is the base frame when the L-frame lies exactly on it.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from .geometry import Geometry
-from .kinematics import forward, joint_centres
+from prs_mocap.rig.geometry import Geometry
+from prs_mocap.rig.kinematics import forward, joint_centres
 
 
 def canonical_axis(v: np.ndarray) -> np.ndarray:
@@ -63,11 +64,18 @@ def truth_parameters(geom: Geometry, world_from_base: np.ndarray | None = None) 
     S = joint_centres(geom, home) @ Rw.T + tw
     s_p = [Rw @ leg.rail_dir / np.linalg.norm(leg.rail_dir) for leg in geom.legs]
     s_r = [canonical_axis(Rw @ leg.axis_dir) for leg in geom.legs]
-    A = [axis_point_on_xz(Rw @ leg.axis_point(q_ref[i]) + tw, Rw @ leg.axis_dir) for i, leg in enumerate(geom.legs)]
-    l = [point_line_distance(S[i], Rw @ leg.axis_point(q_home[i]) + tw, Rw @ leg.axis_dir)
-         for i, leg in enumerate(geom.legs)]
+    A = [
+        axis_point_on_xz(Rw @ leg.axis_point(q_ref[i]) + tw, Rw @ leg.axis_dir)
+        for i, leg in enumerate(geom.legs)
+    ]
+    l = [
+        point_line_distance(S[i], Rw @ leg.axis_point(q_home[i]) + tw, Rw @ leg.axis_dir)
+        for i, leg in enumerate(geom.legs)
+    ]
     P = S.mean(axis=0)
-    s_p, s_r, A, S = ([np.asarray(v) + 0.0 for v in x] for x in (s_p, s_r, A, S))  # no -0.0 in files
+    s_p, s_r, A, S = (
+        [np.asarray(v) + 0.0 for v in x] for x in (s_p, s_r, A, S)
+    )  # no -0.0 in files
     return {
         "s_p": [v.tolist() for v in s_p],
         "s_r": [v.tolist() for v in s_r],

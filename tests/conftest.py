@@ -2,7 +2,7 @@
 Helpers the tests share are in tests/helpers.py (imported from there, not from here)."""
 from __future__ import annotations
 
-from common.blas import pin_blas_threads
+from prs_mocap.common.blas import pin_blas_threads
 
 pin_blas_threads()     # as `prs-mocap` does, before numpy loads: in-process results equal the command's
 

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruction.camera import Camera, CameraGroup
-from reconstruction.triangulation import refine_points
+from prs_mocap.cameras.model import Camera, CameraGroup
+from prs_mocap.reconstruction.triangulation import refine_points
 
 
 # the private helpers of reconstruction/triangulation.py it used, as they were

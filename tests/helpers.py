@@ -32,7 +32,7 @@ CHAIN_CAPTURES = "mask,phase1.1,phase1.5,phase2.1.1"
 
 def prs_mocap(*args: str, check: bool = True, **kw) -> subprocess.CompletedProcess:
     """Run the command line as a user would (same interpreter, repo root as cwd)."""
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "prs_mocap.cli", *args], cwd=ROOT, capture_output=True,
                           text=True, check=check, **kw)
 
 
@@ -42,7 +42,7 @@ def clone_run(src: Path, dst: Path, design_edit: dict | None = None) -> Path:
     what the analysis side reads."""
     import tomllib
 
-    from rig.design import dump_toml
+    from prs_mocap.rig.design import dump_toml
     dst.mkdir(parents=True)
     os.symlink((src / "renders").resolve(), dst / "renders")
     for name in ("truth", "jobs", "cameras"):
@@ -142,8 +142,8 @@ def blender_module(name: str):
 
 def disc_image(centres, r=4.2, peak=0.7, W=659, H=493):
     """Radiance image (H, W) of anti-aliased discs of radius r px at pixel centres."""
-    from reconstruction.camera import Camera
-    from reconstruction.synthetic import render_markers
+    from prs_mocap.cameras.model import Camera
+    from prs_mocap.reconstruction.synthetic import render_markers
     cam = Camera("c", W, H, [[1000, 0, 0], [0, 1000, 0], [0, 0, 1]])
     # extra_discs draws in pixels directly
     return render_markers(cam, np.zeros((0, 3)), extra_discs=[(x, y, r, peak) for x, y in centres])
@@ -191,13 +191,13 @@ def load_cameras(path):
 
 def project(cam, X):
     """The exact rendered projection of a truth camera dict: its "lens" polynomial
-    (rig/lens.py) when it has one, else the OpenCV pinhole pixel = K (R X + t)
+    (cameras/lens.py) when it has one, else the OpenCV pinhole pixel = K (R X + t)
     (no distortion). X: (n, 3) mm. Returns (pixels (n, 2), depths (n,))."""
     X = np.atleast_2d(np.asarray(X, dtype=np.float64))
     Xc = X @ np.asarray(cam["R"]).T + np.asarray(cam["t"])
     lens = cam.get("lens") or {}
     if lens.get("model") == "fisheye_lens_polynomial":
-        from rig.lens import PolynomialLens
+        from prs_mocap.cameras.lens import PolynomialLens
         cx, cy = lens["principal_point_px"]
         uv = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"], cx, cy).project_camera(Xc)
         return uv, Xc[:, 2]
@@ -248,18 +248,18 @@ def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0
 
 
 def assert_planner_predicts_the_views_kept(run: Path) -> None:
-    """The planner's visibility model (calibration/precision.py, with the reconstruction's
+    """The planner's visibility model (planning/marker_precision.py, with the reconstruction's
     hidden-view rule on the design's bodies) against the views the reconstruction kept:
-    mean cameras per model marker (calibration.ml.MODEL_BODIES) in the calibration
+    mean cameras per model marker (prs_mocap.calibration.ml.MODEL_BODIES) in the calibration
     captures within 20 %.  On six rendered runs (default scene seeds 2009, 11, 12, 13;
     planned vandriel2009 and as_built) it predicts 6-18 % more than the reconstruction
     keeps (which also drops views by flux and by their disagreement), 9-10 % on the two
     test chains; without the hidden views 7.2-7.5, 43-64 % more.  Prediction:
-    RUN/results/prediction.json (pipeline/report_plan.py); kept: RUN/reconstruction."""
-    from calibration.ml import MODEL_BODIES
-    from calibration.observations import body_of, load_reconstruction
-    from pipeline.report_plan import prediction
-    from rig.design import load_run_design
+    RUN/results/prediction.json (reports/plan_section.py); kept: RUN/reconstruction."""
+    from prs_mocap.calibration.ml import MODEL_BODIES
+    from prs_mocap.calibration.observations import body_of, load_reconstruction
+    from prs_mocap.reports.plan_section import prediction
+    from prs_mocap.rig.design import load_run_design
 
     pred = prediction(run)["marker_precision"]["mean_views"]          # computed and kept when absent
     cal = [c.id for c in load_run_design(run).captures if c.kind != "validation"]

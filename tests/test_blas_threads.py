@@ -6,10 +6,10 @@ import os
 import subprocess
 import sys
 
-from common.blas import BLAS_THREADS
+from prs_mocap.common.blas import BLAS_THREADS
 from tests.helpers import ROOT
 
-PROBE = "import pipeline.cli, os, sys; print(' '.join(os.environ[k] for k in sys.argv[1:]))"
+PROBE = "import prs_mocap.cli, os, sys; print(' '.join(os.environ[k] for k in sys.argv[1:]))"
 
 
 def _probe(env: dict) -> str:
@@ -32,7 +32,7 @@ def test_study_workers_get_the_same_setting(monkeypatch):
     """local_cluster hands the workers this process's value, else prs-mocap's 1."""
     import dask
 
-    from pipeline import study
+    from prs_mocap.studies import study
     seen = {}
 
     class Fake:

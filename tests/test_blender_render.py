@@ -337,7 +337,7 @@ def test_dark_parts_are_not_rendered_where_the_sensor_cannot_see_them(runtime, t
     get no region and stay 0. Every pixel the sensor can see is the full-frame render's
     bit for bit (the markers hide what is behind them as before), only pixels under
     DARK_RADIANCE change, and the sensor's simulated pixels are the same set."""
-    from reconstruction.sensor import SensorModel
+    from prs_mocap.reconstruction.sensor import SensorModel
     full = tiny_job(tmp_path / "full", regions=False, glints=False, write_visibility=False)
     dark = tiny_job(tmp_path / "dark", glints=False, part_samples=32, probe=False, write_visibility=False)
     run_job(runtime, full, str(tmp_path / "full"))
@@ -377,9 +377,9 @@ def test_part_samples_above_samples_rejected(tmp_path):
 def test_blender_route_survives_foreign_python_on_path(tmp_path, monkeypatch):
     """Debian's Blender takes its Python home from the first python3.X on PATH: a
     bare venv (no numpy) first on PATH broke `--blender /usr/bin/blender` with
-    "No module named 'numpy'".  pipeline.render launches Blender with its own
+    "No module named 'numpy'".  prs_mocap.lab.render launches Blender with its own
     environment (blender_env), so the render succeeds and is the same image."""
-    from pipeline.render import blender_env, run_job as pipeline_run_job
+    from prs_mocap.lab.render import blender_env, run_job as pipeline_run_job
 
     venv = tmp_path / "foreign"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)

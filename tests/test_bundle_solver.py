@@ -1,4 +1,4 @@
-"""The bundle adjustment's solver (cameracal/lm.py, analytic Jacobian, Schur steps)
+"""The bundle adjustment's solver (cameras/calibration/lm.py, analytic Jacobian, Schur steps)
 against scipy's least_squares (finite differences, LSMR), the solver it replaced:
 the same minimum of the same robust cost on the same observations."""
 from __future__ import annotations
@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cameracal.bundle import StaticObs, WandObs, bundle_adjust
-from reconstruction.camera import Camera
-from rig.calibration_objects import lframe, wand_wave
+from prs_mocap.cameras.calibration.bundle import StaticObs, WandObs, bundle_adjust
+from prs_mocap.cameras.model import Camera
+from prs_mocap.rig.calibration_objects import lframe, wand_wave
 from tests.test_camera_calibration import SCENE, true_cameras
-from rig.scene import load_scene
+from prs_mocap.rig.scene import load_scene
 
 
 def _problem(seed: int = 4, frames: int = 120, sigma: float = 0.05, static: bool = True):

@@ -9,16 +9,16 @@ import c3d
 import numpy as np
 import pytest
 
-from pipeline.c3d_import import import_c3d
-from pipeline.cli import main
-from common.io import read_json
-from reconstruction.trials import TrialConfig
+from prs_mocap.formats.c3d_import import import_c3d
+from prs_mocap.cli import main
+from prs_mocap.common.io import read_json
+from prs_mocap.reconstruction.trials import TrialConfig
 from tests.test_c3d_trials import reference_cov
-from rig.bodies import body_transforms
-from rig.design import Design, design_files
-from rig.as_built import as_built_geometry, glued_markers
-from rig.kinematics import forward
-from rig.scene import load_scene
+from prs_mocap.rig.bodies import body_transforms
+from prs_mocap.rig.design import Design, design_files
+from prs_mocap.rig.as_built import as_built_geometry, glued_markers
+from prs_mocap.rig.kinematics import forward
+from prs_mocap.rig.scene import load_scene
 
 # the c3d package warns that a trial without analog channels has none
 pytestmark = pytest.mark.filterwarnings("ignore:No analog data found")
@@ -119,9 +119,9 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     truth within its standard errors (the first-order normalised errors of `evaluate`: none beyond
     4.5 over ~30 parameters, a 4.5-sigma excursion has probability ~2e-4 in 30 Gaussian draws, and
     RMS 0.6-1.5; a units, label or frame mix-up moves parameters by tens of SEs)."""
-    from pipeline.evaluate import normalised_errors
-    from pipeline.stage_kinematic_calibration import calibrate_run
-    from rig.truth import truth_parameters
+    from prs_mocap.reports.evaluation import normalised_errors
+    from prs_mocap.stages.calibrate import calibrate_run
+    from prs_mocap.rig.truth import truth_parameters
 
     _, design, built, _ = lab
     d, p = write_inputs(tmp_path / "in", lab, design.captures)
@@ -140,7 +140,7 @@ def test_imported_trials_calibrate_unchanged(tmp_path, lab):
     assert ne["n"] > 25
     assert ne["max_abs"] < 4.5 and 0.6 < ne["rms"] < 1.5, ne
     # the report runs unchanged and says whose world frame the parameters are in
-    from pipeline.report import build_report
+    from prs_mocap.reports.run_report import build_report
     calibrate_run(out, "paper")
     md = build_report(out)[0].read_text()
     assert "## Calibrated parameters" in md and "## Markers from C3D trials" in md

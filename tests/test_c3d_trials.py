@@ -3,8 +3,8 @@ one observation per marker, and C3D files written and read back."""
 import numpy as np
 import pytest
 
-from pipeline.c3d_trials import read_trial, write_trial
-from reconstruction.trials import Trial, TrialConfig, labelled_frames, load_npz, save_npz, pooled_shape, summarise
+from prs_mocap.formats.c3d_trials import read_trial, write_trial
+from prs_mocap.reconstruction.trials import Trial, TrialConfig, labelled_frames, load_npz, save_npz, pooled_shape, summarise
 
 
 def reference_cov(scatters: list[np.ndarray], frames: list[int], ratio: float, floor_mm: float) -> list[np.ndarray]:
@@ -151,9 +151,9 @@ def test_read_trial_errors_name_the_file(tmp_path):
 
 def test_labelled_frames_of_a_reconstructed_capture(tmp_path):
     """The per-frame points kept for the trial export average to the capture's own means, label by label."""
-    from reconstruction.capture import reconstruct_capture
-    from reconstruction.sensor import SensorModel
-    from reconstruction.synthetic import camera_ring, random_markers, render_markers
+    from prs_mocap.reconstruction.capture import reconstruct_capture
+    from prs_mocap.reconstruction.sensor import SensorModel
+    from prs_mocap.reconstruction.synthetic import camera_ring, random_markers, render_markers
 
     cams = camera_ring()
     rng = np.random.default_rng(10)

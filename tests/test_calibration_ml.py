@@ -10,20 +10,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration import calibrate, evaluate
-from calibration.ml import flatten_params, key_names, setup_problem
-from calibration.model import N_KIN
-from calibration.plan import check_plan
-from calibration.simulate import exact_marker_array, simulate_observations
-from rig.bodies import body_transforms
-from rig.as_built import as_built_geometry
-from rig.geometry import design_geometry
-from rig.kinematics import forward
-from rig.markers import marker_set
-from rig.scene import load_scene
-from rig.schedules import manipulator_captures
-from rig.truth import truth_parameters
-from calibration.api import gauge_q_offset
+from prs_mocap.calibration import calibrate, evaluate
+from prs_mocap.calibration.ml import flatten_params, key_names, setup_problem
+from prs_mocap.calibration.model import N_KIN
+from prs_mocap.calibration.plan_checks import check_plan
+from prs_mocap.calibration.simulate import exact_marker_array, simulate_observations
+from prs_mocap.rig.bodies import body_transforms
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.kinematics import forward
+from prs_mocap.rig.markers import marker_set
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import manipulator_captures
+from prs_mocap.rig.truth import truth_parameters
+from prs_mocap.calibration.api import gauge_q_offset
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,7 @@ def _noisy(built, sigma, seed):
 
 
 def test_model_matches_rig_bodies(built):
-    """The vectorised prediction equals rig.bodies + rig.markers at the truth (1e-9 mm: numerics)."""
+    """The vectorised prediction equals prs_mocap.rig.bodies + prs_mocap.rig.markers at the truth (1e-9 mm: numerics)."""
     scene, design, geom, caps, exact = built
     obs = simulate_observations(scene, geom, caps, exact=exact)
     plan = check_plan(caps, obs)

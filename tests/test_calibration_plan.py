@@ -9,11 +9,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from calibration import PlanError, calibrate, load_exact_markers, load_reconstruction
-from calibration.simulate import simulate_observations
-from rig.geometry import design_geometry
-from rig.scene import load_scene
-from rig.schedules import manipulator_captures
+from prs_mocap.calibration import PlanError, calibrate, load_exact_markers, load_reconstruction
+from prs_mocap.calibration.simulate import simulate_observations
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import manipulator_captures
 
 
 @pytest.fixture(scope="module")

@@ -13,12 +13,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration import calibrate
-from calibration.simulate import simulate_observations
-from rig.as_built import as_built_geometry
-from rig.geometry import design_geometry
-from rig.scene import load_scene
-from rig.schedules import manipulator_captures
+from prs_mocap.calibration import calibrate
+from prs_mocap.calibration.simulate import simulate_observations
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import manipulator_captures
 
 # Table 1, "Calibration results" column, as printed, with the number of printed decimals
 TABLE1 = {

@@ -1,4 +1,4 @@
-"""Camera calibration from a wand wave and an L-frame (cameracal/wand.py).
+"""Camera calibration from a wand wave and an L-frame (cameras/calibration/wand.py).
 
 Synthetic tests project the scene's wand wave and L-frame through "true" cameras
 whose intrinsics differ from the nominal lens (focal ~1 %, principal point ~4 px,
@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.jobs import nominal_camera
-from reconstruction.camera import Camera, load_cameras
-from cameracal.wand import (CalibrationError, calibrate_cameras, nominal_intrinsics,
+from prs_mocap.lab.jobs import nominal_camera
+from prs_mocap.cameras.model import Camera, load_cameras
+from prs_mocap.cameras.calibration.wand import (CalibrationError, calibrate_cameras, nominal_intrinsics,
                                              wand_lengths)
-from rig.calibration_objects import lframe, wand_wave
-from rig.scene import load_scene
+from prs_mocap.rig.calibration_objects import lframe, wand_wave
+from prs_mocap.rig.scene import load_scene
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "vandriel2009.toml"
@@ -192,7 +192,7 @@ STRAYS = 6                 # [lframe] stray_markers of the rendered test: loose 
 def rendered_calibration(tmp_path_factory):
     """The real scene with STRAYS stray markers in the L-frame capture: wand wave
     (RENDER_FRAMES frames), L-frame and the manipulator's masking capture, through bpy."""
-    from pipeline.calib_jobs import render_calibration
+    from prs_mocap.lab.calibration_jobs import render_calibration
     from tests.helpers import prs_mocap
 
     base = tmp_path_factory.mktemp("calib")
@@ -234,7 +234,7 @@ def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     and percent.  The mean 3D wand length (scale) must hold to 0.03 mm (~4 standard
     errors of ~130 frames of 0.08 mm single-frame scatter).
     """
-    from pipeline.cli import main
+    from prs_mocap.cli import main
 
     src, render_s = rendered_calibration
     truth = load_cameras(src / "truth" / "cameras.json")
@@ -244,7 +244,7 @@ def test_rendered_wand_calibration(rendered_calibration, tmp_path):
     assert [c.name for c in est] == [c.name for c in truth]
     dC, dA, dF = errors(est, truth)
     print(f"render {render_s:.0f} s; centre {dC.max():.3f} mm, angle {dA.max():.4f} deg, focal {dF.max():.4f} %")
-    from common.io import read_json
+    from prs_mocap.common.io import read_json
     rep = read_json(run / "cameras" / "report.json")
     assert rep["bundle"]["rms_px"] < 0.1
     assert dC.max() < 1.5, dC
@@ -264,12 +264,12 @@ def test_rendered_lframe_strays_identified(rendered_calibration):
     cameras: the strays are reconstructed as points, and identification picks the
     five L-frame markers, each within 0.5 mm of its truth (mean centroids of 0.01 px
     give ~0.02 mm; a wrong assignment is >= 100 mm off)."""
-    from pipeline.stage_reconstruct import sensor_and_blobs
-    from reconstruction.blobs import detect_blobs
-    from reconstruction.capture import link_blobs
-    from reconstruction.exr import read_render
-    from cameracal.lframe import identify_markers, triangulate_lframe
-    from reconstruction.sensor import frame_rng
+    from prs_mocap.stages.reconstruct import sensor_and_blobs
+    from prs_mocap.reconstruction.blobs import detect_blobs
+    from prs_mocap.reconstruction.capture import link_blobs
+    from prs_mocap.reconstruction.exr import read_render
+    from prs_mocap.cameras.calibration.lframe import identify_markers, triangulate_lframe
+    from prs_mocap.reconstruction.sensor import frame_rng
 
     run, _ = rendered_calibration
     scene = load_scene(run / "scene.toml")
@@ -322,7 +322,7 @@ def test_camera_calibration_does_not_depend_on_stage_order(rendered_calibration,
     # a manipulator mask with many glints, some where wand blobs are (the default
     # scene's has 2 discs, which a 160-frame wave happens to miss): still no effect
     c = _analysis_copy(src, tmp_path / "c")
-    from reconstruction.masks import CameraMask, save_masks
+    from prs_mocap.reconstruction.masks import CameraMask, save_masks
     truth = {cam.name: cam for cam in load_cameras(src / "truth" / "cameras.json")}
     wand = np.array([list(json_load(src / "truth" / "markers" / f"wand.{k}.json")["markers"].values())
                      for k in range(1, 21)]).reshape(-1, 3)
@@ -343,7 +343,7 @@ def test_damaged_calibration_images_drop_views_with_warnings(rendered_calibratio
     L-frame capture with one camera missing: calibrate-cameras warns, naming each
     file, drops those views and still calibrates (the cameras within the rendered
     test's bounds)."""
-    from common.io import read_json
+    from prs_mocap.common.io import read_json
     from tests.helpers import prs_mocap
 
     src, _ = rendered_calibration

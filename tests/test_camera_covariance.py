@@ -1,4 +1,4 @@
-"""The calibrated cameras' covariance (cameracal/covariance.py) against Monte Carlo truth.
+"""The calibrated cameras' covariance (cameras/calibration/covariance.py) against Monte Carlo truth.
 
 Synthetic wand waves and L-frames of the default scene, seen through true
 cameras whose intrinsics differ from the nominal lens, with Gaussian centroid
@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cameracal.covariance import bundle_camera_covariance
-from cameracal.wand import WandCalConfig, calibrate_cameras
-from reconstruction.camera_covariance import CameraCovariance, N_CAM
-from rig.calibration_objects import lframe, wand_wave
+from prs_mocap.cameras.calibration.covariance import bundle_camera_covariance
+from prs_mocap.cameras.calibration.wand import WandCalConfig, calibrate_cameras
+from prs_mocap.cameras.covariance_file import CameraCovariance, N_CAM
+from prs_mocap.rig.calibration_objects import lframe, wand_wave
 
 from tests.test_camera_calibration import nominal, observe, scene, true_cameras  # noqa: F401  (fixture)
 

@@ -13,19 +13,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration.camera_term import CameraTerm, marker_sensitivities
-from calibration.ml import calibrate_ml
-from calibration.observations import Observations
-from calibration.simulate import exact_marker_array
-from pipeline.evaluate import normalised_errors
-from pipeline.jobs import nominal_camera
-from reconstruction.camera import Camera, CameraGroup
-from reconstruction.camera_covariance import N_CAM, CameraCovariance
-from reconstruction.triangulation import refine_points
-from rig.geometry import design_geometry
-from rig.scene import load_scene
-from rig.schedules import manipulator_captures
-from rig.truth import truth_parameters
+from prs_mocap.calibration.camera_term import CameraTerm, marker_sensitivities
+from prs_mocap.calibration.ml import calibrate_ml
+from prs_mocap.calibration.observations import Observations
+from prs_mocap.calibration.simulate import exact_marker_array
+from prs_mocap.reports.evaluation import normalised_errors
+from prs_mocap.lab.jobs import nominal_camera
+from prs_mocap.cameras.model import Camera, CameraGroup
+from prs_mocap.cameras.covariance_file import N_CAM, CameraCovariance
+from prs_mocap.reconstruction.triangulation import refine_points
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import manipulator_captures
+from prs_mocap.rig.truth import truth_parameters
 
 SIGMA_PX = 0.01      # a view's mean-centroid sigma (120 frames of 0.03 px plus the floor)
 # camera SEs (rad, mm, px, 1): a camera error that moves the markers by ~0.01-0.02 mm,

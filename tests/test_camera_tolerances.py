@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.evaluate import camera_pose_frame_error, model_error, working_volume_grid, world_frame_error
-from pipeline.jobs import nominal_camera
-from reconstruction.camera import Camera
-from cameracal.wand import CalibrationError, WandCalConfig, check_converged, nominal_intrinsics
-from rig.calibration_objects import lframe, world_from_base
-from rig.drawn_cameras import corner_distortion_px, drawn_cameras
-from rig.as_built import as_built_geometry
-from rig.lens import image_grid
-from rig.scene import load_scene, parse_scene
-from rig.truth import truth_parameters
+from prs_mocap.reports.evaluation import camera_pose_frame_error, model_error, working_volume_grid, world_frame_error
+from prs_mocap.lab.jobs import nominal_camera
+from prs_mocap.cameras.model import Camera
+from prs_mocap.cameras.calibration.wand import CalibrationError, WandCalConfig, check_converged, nominal_intrinsics
+from prs_mocap.rig.calibration_objects import lframe, world_from_base
+from prs_mocap.rig.drawn_cameras import corner_distortion_px, drawn_cameras
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.cameras.lens import image_grid
+from prs_mocap.rig.scene import load_scene, parse_scene
+from prs_mocap.rig.truth import truth_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 IDEAL = load_scene(ROOT / "tests" / "data" / "mini.toml")
@@ -89,8 +89,8 @@ def test_lframe_laid_by_hand_defines_the_world_frame(tmp_path):
     """as_built: the L-frame is off the base by a few mm and a fraction of a degree;
     every truth file is in its frame: its markers at their L-frame coordinates, the
     cameras and parameters moved with it (distances unchanged)."""
-    from pipeline.calib_jobs import write_calibration_truth
-    from rig.calibration_objects import wand_wave
+    from prs_mocap.lab.calibration_jobs import write_calibration_truth
+    from prs_mocap.rig.calibration_objects import wand_wave
 
     lf = lframe(BUILT)
     off = np.linalg.norm(lf.placement[:2, 3])

@@ -119,7 +119,7 @@ def test_c3d_round_trip_calibrates_as_the_image_route_does(chain, tmp_path):
     normalised error 2.91 against 2.92 measured, so within 0.3 (a tenth of it); and the
     round-trip figure stays below 1.6 (1.37 measured; a units, label or frame mix-up moves
     the parameters by tens of SEs)."""
-    from pipeline.evaluate import normalised_errors
+    from prs_mocap.reports.evaluation import normalised_errors
 
     new = tmp_path / "c3d"
     new.mkdir()

@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from rig.as_built import as_built_geometry, glued_markers
-from rig.design import Design, DesignError, design_files, load_design, parse_plan
-from rig.kinematics import forward
-from rig.scene import SceneError, load_scene
+from prs_mocap.rig.as_built import as_built_geometry, glued_markers
+from prs_mocap.rig.design import Design, DesignError, design_files, load_design, parse_plan
+from prs_mocap.rig.kinematics import forward
+from prs_mocap.rig.scene import SceneError, load_scene
 
 BUILT = load_scene("scenes/as_built.toml")
 
@@ -37,7 +37,7 @@ def test_design_round_trip_is_exact(tmp_path):
 
 def test_design_carries_the_lframe_capture_length_not_its_render(tmp_path):
     """How long the L-frame was recorded is the user's (it weights the L-frame in the bundle:
-    cameracal.wand.lframe_centroid_sigma_px); how it was rendered, and where it was laid, is not."""
+    prs_mocap.cameras.calibration.wand.lframe_centroid_sigma_px); how it was rendered, and where it was laid, is not."""
     import dataclasses as dc
     scene = dc.replace(BUILT, lframe=dc.replace(BUILT.lframe, frames=600, samples=64))
     _, loaded = _write(tmp_path, scene)
@@ -71,9 +71,9 @@ def test_markers_are_glued_off_their_design():
 
 
 def test_analysis_side_never_imports_the_as_built_model():
-    code = ("import sys, pipeline.stage_reconstruct, pipeline.stage_kinematic_calibration, pipeline.stage_camera_calibration, "
-            "pipeline.report, pipeline.evaluate, pipeline.exports, calibration.api, reconstruction.capture; "
-            "print(sorted(m for m in sys.modules if m in ('rig.as_built', 'pipeline.jobs', 'pipeline.truth_export')))")
+    code = ("import sys, prs_mocap.stages.reconstruct, prs_mocap.stages.calibrate, prs_mocap.stages.calibrate_cameras, "
+            "prs_mocap.reports.run_report, prs_mocap.reports.evaluation, prs_mocap.formats.exports, prs_mocap.calibration.api, prs_mocap.reconstruction.capture; "
+            "print(sorted(m for m in sys.modules if m in ('prs_mocap.rig.as_built', 'prs_mocap.lab.jobs', 'prs_mocap.lab.truth_export')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
@@ -109,9 +109,9 @@ def test_markers_glued_by_hand_are_labelled_from_the_design(seed):
     every marker right), given the gluing spec in design.toml; seeds beyond the scene's."""
     import dataclasses
 
-    from pipeline.jobs import Lab
-    from reconstruction.labelling import LabelConfig, label_points
-    from rig.bodies import body_transforms
+    from prs_mocap.lab.jobs import Lab
+    from prs_mocap.reconstruction.labelling import LabelConfig, label_points
+    from prs_mocap.rig.bodies import body_transforms
     sc = dataclasses.replace(BUILT, seed=seed)
     lab = Lab.from_scene(sc)
     d = lab.design

@@ -9,20 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibration.api import calibrate, evaluate
-from calibration.design_plan import design
-from calibration.experiment import DEFAULT_LIMITS, Setup, expand_targets, joint_frame_sensitivity, predict
-from calibration.precision import frame_centroid_sigma_px
-from calibration.validation import geometry_from_parameters, joint_pose_errors
-from reconstruction.blobs import BlobConfig, detect_blobs
-from reconstruction.camera import Camera
-from reconstruction.sensor import SensorModel
-from reconstruction.synthetic import render_markers
-from rig.as_built import as_built_geometry
-from rig.geometry import design_geometry
-from rig.scene import SceneError, load_scene, parse_scene
-from rig.schedules import manipulator_captures
-from rig.truth import truth_parameters
+from prs_mocap.calibration.api import calibrate, evaluate
+from prs_mocap.planning.design import design
+from prs_mocap.planning.prediction import DEFAULT_LIMITS, Setup, expand_targets, joint_frame_sensitivity, predict
+from prs_mocap.planning.marker_precision import frame_centroid_sigma_px
+from prs_mocap.calibration.validation import geometry_from_parameters, joint_pose_errors
+from prs_mocap.reconstruction.blobs import BlobConfig, detect_blobs
+from prs_mocap.cameras.model import Camera
+from prs_mocap.reconstruction.sensor import SensorModel
+from prs_mocap.reconstruction.synthetic import render_markers
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.scene import SceneError, load_scene, parse_scene
+from prs_mocap.rig.schedules import manipulator_captures
+from prs_mocap.rig.truth import truth_parameters
 
 from tests.helpers import prs_mocap
 
@@ -185,7 +185,7 @@ def test_explicit_schedule_loads_and_is_checked():
         parse_scene(bad_q, "bad.toml")
     # inside the travel but outside the workspace (tilt / singularity): named by capture
     far = good.replace("q_mm = [40.0, 70.0, 100.0]", "q_mm = [0.0, 0.0, 120.0]")
-    from rig.kinematics import UnreachablePose
+    from prs_mocap.rig.kinematics import UnreachablePose
     with pytest.raises(UnreachablePose, match="general.1"):
         manipulator_captures(parse_scene(far, "far.toml"), design_geometry(sc))
 
@@ -207,12 +207,12 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     assert summary["met"] and planned.markers.leg == summary["leg_markers"]
     # the same rig (seed and tolerances kept), and every planned pose reachable on it
     assert as_built_geometry(planned).legs[0].rail_origin.tolist() == as_built_geometry(load_scene(built)).legs[0].rail_origin.tolist()
-    from rig.kinematics import forward
+    from prs_mocap.rig.kinematics import forward
     for c in caps:
         forward(as_built_geometry(planned), c.q)
     # general poses only (12 of the planner's candidates; loose targets may need none of them):
     # truth markers, then calibrate both ways
-    from calibration.design_plan import candidates
+    from prs_mocap.planning.design import candidates
     gen = candidates(planned, design_geometry(planned), 12)[:12]
     sched = "[schedule]\nvalidation_captures = 0\n" + "".join(
         f'[[schedule.capture]]\nid = "general.{k + 1}"\nkind = "general"\nq_mm = [{", ".join(map(str, q))}]\n'

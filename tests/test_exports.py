@@ -6,9 +6,9 @@ import cv2
 import ezc3d
 import numpy as np
 
-from pipeline.exports import anipose_toml, reconstructed_trajectories, write_c3d
-from pipeline.jobs import nominal_camera
-from rig.scene import load_scene
+from prs_mocap.formats.exports import anipose_toml, reconstructed_trajectories, write_c3d
+from prs_mocap.lab.jobs import nominal_camera
+from prs_mocap.rig.scene import load_scene
 
 
 def test_c3d_round_trip(tmp_path):
@@ -52,9 +52,9 @@ def test_anipose_toml_reprojects_like_our_cameras():
 def test_per_trial_c3d_export(tmp_path):
     """RUN/results/trials/<capture>.c3d from the kept per-frame points: every frame, subject-prefixed
     labels, gaps as invalid points; captures without per-frame points are skipped."""
-    from pipeline.c3d_trials import read_trial
-    from pipeline.exports import export_trials
-    from reconstruction.trials import Trial, save_npz
+    from prs_mocap.formats.c3d_trials import read_trial
+    from prs_mocap.formats.exports import export_trials
+    from prs_mocap.reconstruction.trials import Trial, save_npz
 
     rng = np.random.default_rng(3)
     X = rng.normal(0, 300, (1, 2, 3)) + rng.normal(0, 0.02, (30, 2, 3))

@@ -7,7 +7,7 @@ import OpenEXR
 import pytest
 
 from blender import exrmeta
-from reconstruction import exr
+from prs_mocap.reconstruction import exr
 
 
 def _ir_image(rng: np.random.Generator, H: int = 70, W: int = 53) -> np.ndarray:

@@ -4,12 +4,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.as_built import as_built_geometry
-from common.rng import stable_rng
-from rig.geometry import design_geometry
-from rig.kinematics import UnreachablePose, forward, inverse, joint_centres, leg_elevations, residuals
-from rig.scene import load_scene
-from rig.schedules import phase2
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.common.rng import stable_rng
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.kinematics import UnreachablePose, forward, inverse, joint_centres, leg_elevations, residuals
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import phase2
 
 IDEAL = load_scene("scenes/vandriel2009.toml")
 BUILT = load_scene("scenes/as_built.toml")
@@ -114,7 +114,7 @@ def test_forward_stays_on_the_assembled_branch(tmp_path):
     rounding: tilt 37.9 deg on one machine, a leg 44.9 deg below the base plane on
     another).  The rig is study_tiny's seed 2009 build, whose branch towards this
     q (a validation pose of the design) ends 97 % of the way, at tilt 29 deg."""
-    from pipeline.study import pin_layout_text
+    from prs_mocap.studies.study import pin_layout_text
     text = Path("tests/data/study_tiny.toml").read_text().replace("seed = 2010", "seed = 2009", 1)
     p = tmp_path / "s.toml"
     p.write_text(pin_layout_text(text, 2010, "s"))

@@ -5,7 +5,7 @@ image up to its corners, depth 1.7-2.4 m) seen by two cameras at the same place
 with odd lenses of 4 px radial displacement at the image corner, one barrel
 (principal point shifted) and one pincushion: the isolated
 markers' intensity-weighted centroids must lie on the exact lens projection
-(rig/lens.py) as closely as today's pinhole figures, near the corners as well as
+(cameras/lens.py) as closely as today's pinhole figures, near the corners as well as
 in the centre, and 4 px away from the pinhole projection there (so the test
 fails if the lens is ignored or its sign convention flipped).
 """
@@ -19,7 +19,7 @@ import pytest
 from tests import helpers as bh
 from tests.helpers import RUNTIMES, grid_job, run_job, tiny_job
 
-from rig.lens import PolynomialLens, odd_polynomial, opencv_fit, theta_of_r
+from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit, theta_of_r
 
 W, H = 659, 493
 PIXEL_MM = 6.5241 / W
@@ -62,12 +62,12 @@ def lens_run(request, tmp_path_factory):
 
 
 def test_lens_polynomial_is_an_odd_lens_opencv_follows():
-    """rig/lens.py odd_polynomial: odd (k0 = k2 = k4 = 0), the focal length on the axis,
+    """cameras/lens.py odd_polynomial: odd (k0 = k2 = k4 = 0), the focal length on the axis,
     CORNER_PX of displacement at the corner (inward for barrel; float32 rounding of the
     coefficients moves it by < 1e-3 px), monotonic out to 1.3 half-diagonals, and the
     OpenCV radial model follows it: k1, k2, k3 to < 0.002 px anywhere in the image
     (measured 0.0001-0.0005 px at 3-4.8 px corners), which a quartic with even terms
-    fitted to a Brown lens missed by 0.004-0.009 px (rig/lens.py)."""
+    fitted to a Brown lens missed by 0.004-0.009 px (cameras/lens.py)."""
     for sign in (-1, 1):
         poly = odd_polynomial(F_PX, sign * CORNER_PX, HALF_DIAG, PIXEL_MM)
         assert poly[0] == poly[2] == poly[4] == 0.0

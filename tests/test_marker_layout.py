@@ -15,10 +15,10 @@ from itertools import combinations
 import numpy as np
 import pytest
 
-from rig.as_built import as_built_geometry
-from rig.geometry import design_geometry
-from rig.markers import marker_set
-from rig.scene import SceneError, load_scene, parse_scene
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.markers import marker_set
+from prs_mocap.rig.scene import SceneError, load_scene, parse_scene
 
 # sha256 (16 hex) of local + normals + labels of the designed layout, made by main
 # at d6550b7 (greedy placement without restarts) for seeds whose placement succeeded

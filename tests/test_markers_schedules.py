@@ -3,13 +3,13 @@ from itertools import combinations
 
 import numpy as np
 
-from rig.bodies import body_names, body_transforms, parent_of
-from rig.as_built import as_built_geometry
-from rig.geometry import design_geometry
-from rig.kinematics import forward, joint_centres
-from rig.markers import marker_set
-from rig.scene import load_scene
-from rig.schedules import manipulator_captures
+from prs_mocap.rig.bodies import body_names, body_transforms, parent_of
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.kinematics import forward, joint_centres
+from prs_mocap.rig.markers import marker_set
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import manipulator_captures
 
 SCENE = load_scene("scenes/vandriel2009.toml")
 BUILT = load_scene("scenes/as_built.toml")

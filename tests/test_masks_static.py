@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruction.blobs import Blobs
-from reconstruction.masks import static_mask
+from prs_mocap.reconstruction.blobs import Blobs
+from prs_mocap.reconstruction.masks import static_mask
 
 
 def blobs(xy, area=20):

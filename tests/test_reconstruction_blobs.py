@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from reconstruction.blobs import SATURATED, SPLIT, BlobConfig, detect_blobs
-from reconstruction.camera import Camera
-from reconstruction.masks import build_mask
-from reconstruction.sensor import SensorModel, frame_rng
-from reconstruction.synthetic import render_markers
+from prs_mocap.reconstruction.blobs import SATURATED, SPLIT, BlobConfig, detect_blobs
+from prs_mocap.cameras.model import Camera
+from prs_mocap.reconstruction.masks import build_mask
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng
+from prs_mocap.reconstruction.synthetic import render_markers
 from tests.helpers import disc_image
 
 CAM = Camera("c", 659, 493, [[1212, 0, 329], [0, 1212, 246], [0, 0, 1]])
@@ -204,7 +204,7 @@ def test_detect_blobs_many_equals_one_by_one():
     images, images laid end to end) gives, bit for bit, detect_blobs of each
     image, also for empty images and images with border, small and merged
     groups."""
-    from reconstruction.blobs import detect_blobs_many
+    from prs_mocap.reconstruction.blobs import detect_blobs_many
 
     rng = np.random.default_rng(9)
     frames = list(_random_disc_frames(rng, 8))
@@ -226,11 +226,11 @@ def test_detect_blobs_many_equals_one_by_one():
 def test_dark_radiance_is_where_the_sensor_support_starts():
     """SensorModel.dark_radiance: no pixel below it is ever simulated at that floor, and
     one a little above it is (0.0081 for the default sensor at the 0.05 support floor).
-    The render jobs get half of it, capped at the renderer's 0.004 (pipeline/jobs.py);
+    The render jobs get half of it, capped at the renderer's 0.004 (lab/jobs.py);
     a noise-free sensor simulates every pixel, so nothing is dark."""
     import os
-    from pipeline.jobs import dark_radiance
-    from rig.scene import load_scene
+    from prs_mocap.lab.jobs import dark_radiance
+    from prs_mocap.rig.scene import load_scene
     from tests.helpers import ROOT
     s = SensorModel()
     floor = BlobConfig().frame_floor()

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from reconstruction.camera import CameraFileError, load_cameras, save_cameras, fundamental_matrix
-from reconstruction.exr import ExrError, read_render, write_exr
-from reconstruction.synthetic import camera_ring
+from prs_mocap.cameras.model import CameraFileError, load_cameras, save_cameras, fundamental_matrix
+from prs_mocap.reconstruction.exr import ExrError, read_render, write_exr
+from prs_mocap.reconstruction.synthetic import camera_ring
 
 
 def test_project_matches_opencv():

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.evaluate import reconstruction_errors
+from prs_mocap.reports.evaluation import reconstruction_errors
 from tests.helpers import clone_run, prs_mocap
 
 pytestmark = pytest.mark.render          # every test here renders (or runs Blender)

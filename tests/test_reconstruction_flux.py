@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from reconstruction.blobs import BlobConfig, detect_blobs
-from reconstruction.capture import ReconConfig, reconstruct_capture
-from reconstruction.flux import flux_outliers, window_flux
-from reconstruction.sensor import SensorModel
-from reconstruction.synthetic import camera_ring, random_markers, render_markers
+from prs_mocap.reconstruction.blobs import BlobConfig, detect_blobs
+from prs_mocap.reconstruction.capture import ReconConfig, reconstruct_capture
+from prs_mocap.reconstruction.flux import flux_outliers, window_flux
+from prs_mocap.reconstruction.sensor import SensorModel
+from prs_mocap.reconstruction.synthetic import camera_ring, random_markers, render_markers
 from tests.helpers import disc_image
 
 

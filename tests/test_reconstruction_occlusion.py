@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruction.occlusion import Solid, clearance_mm, glint_clearance_mm
+from prs_mocap.reconstruction.occlusion import Solid, clearance_mm, glint_clearance_mm
 
 CAM = np.array([[0.0, 0.0, 2000.0]])          # looking down at the origin from 2 m
 R = 7.0
@@ -50,7 +50,7 @@ def test_box_distance_is_exact():
 def test_keep_two_views_drops_riskiest_first_and_keeps_two():
     """The rule the reconstruction drops hidden views by and the planner predicts them by:
     against a plain loop (riskiest first, stop at two views) on random patterns."""
-    from reconstruction.occlusion import keep_two_views
+    from prs_mocap.reconstruction.occlusion import keep_two_views
     rng = np.random.default_rng(5)
     seen = rng.random((400, 8)) < 0.7
     clear = rng.normal(0, 3, (400, 8))

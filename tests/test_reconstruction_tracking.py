@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reconstruction.blobs import detect_blobs_many
-from reconstruction.sensor import SensorModel, frame_rng
-from reconstruction.synthetic import camera_ring, moving_bodies, random_markers, render_markers
-from reconstruction.tracking import MarkerTracker, TrackConfig, unlabelled_frame
+from prs_mocap.reconstruction.blobs import detect_blobs_many
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng
+from prs_mocap.reconstruction.synthetic import camera_ring, moving_bodies, random_markers, render_markers
+from prs_mocap.reconstruction.tracking import MarkerTracker, TrackConfig, unlabelled_frame
 
 CAMS = camera_ring()
 NOISE_PX = 0.03

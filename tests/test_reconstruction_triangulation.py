@@ -3,11 +3,11 @@ labelling and the capture entry point."""
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from reconstruction.camera import CameraGroup
-from reconstruction.correspondence import match_views
-from reconstruction.labelling import label_points
-from reconstruction.synthetic import camera_ring, random_markers, render_markers
-from reconstruction.triangulation import refine_points, triangulate_dlt
+from prs_mocap.cameras.model import CameraGroup
+from prs_mocap.reconstruction.correspondence import match_views
+from prs_mocap.reconstruction.labelling import label_points
+from prs_mocap.reconstruction.synthetic import camera_ring, random_markers, render_markers
+from prs_mocap.reconstruction.triangulation import refine_points, triangulate_dlt
 
 CAMS = camera_ring()  # 8 cams, r = 2 m, h 1.2/1.8 m, fx = 1212 px, aimed at (0,0,150)
 
@@ -160,8 +160,8 @@ def test_labelling_prefers_points_whose_views_agree():
 
 
 def test_reconstruct_capture_end_to_end():
-    from reconstruction.capture import reconstruct_capture
-    from reconstruction.sensor import SensorModel
+    from prs_mocap.reconstruction.capture import reconstruct_capture
+    from prs_mocap.reconstruction.sensor import SensorModel
     rng = np.random.default_rng(10)
     X = random_markers(rng, 12, min_sep_mm=60)
     imgs = {c.name: render_markers(c, X) for c in CAMS}
@@ -185,8 +185,8 @@ def test_match_views_equals_the_reference():
     views, centroid noise 0 / 0.03 / 0.3 px, stray blobs, close markers, and
     configurations without 2-view points or with min_views 3."""
     from tests import correspondence_reference as ref
-    from reconstruction.correspondence import MatchConfig
-    from reconstruction.synthetic import camera_ring, random_markers
+    from prs_mocap.reconstruction.correspondence import MatchConfig
+    from prs_mocap.reconstruction.synthetic import camera_ring, random_markers
 
     rng = np.random.default_rng(3)
     tracks = 0
@@ -230,7 +230,7 @@ def test_a_marginal_view_that_disagrees_is_dropped_and_a_good_one_kept():
     kept. Over noise-only points with one marginal view of three, the rule drops at
     most marginal_p (1 %) of them (when the test fails and the marginal view is the
     culprit): 20 of 2000 at most on average, 1-40 allowed (this draw is seeded)."""
-    from reconstruction.capture import ReconConfig, _drop_marginal_views, _drop_outlier_views
+    from prs_mocap.reconstruction.capture import ReconConfig, _drop_marginal_views, _drop_outlier_views
     rng = np.random.default_rng(3)
     cfg = ReconConfig()
     cams, X, tracks, mean_pts, sig = _three_view_points(2003, rng)

@@ -112,7 +112,7 @@ def _interrupt_after_first_image(argv: list[str], run: Path, sig: int, group: bo
     """Start prs-mocap argv, wait for the first final image in run, send sig to the
     command (group: to its whole process group, as the old test's SIGKILL did);
     returns (exit code, pids that were below the command, its stderr)."""
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *argv], cwd=ROOT, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen([sys.executable, "-m", "prs_mocap.cli", *argv], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     t0 = time.monotonic()
     while not ((run / "renders").is_dir() and _hashes(run)) and time.monotonic() - t0 < 600:
@@ -167,7 +167,7 @@ def test_sigterm_on_run_stops_blender_and_rerun_resumes(tmp_path):
     assert done
     for name in done:
         assert bh.read_exr(run / name).shape == (493, 659)      # whole files
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *argv], cwd=ROOT, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "prs_mocap.cli", *argv], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     seen = []
     assert proc.stdout is not None

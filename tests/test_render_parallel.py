@@ -1,4 +1,4 @@
-"""Several Blender children at once (pipeline/render.py split_job, run_jobs): the
+"""Several Blender children at once (lab/render.py split_job, run_jobs): the
 same images as one child, every image rendered once, a failing child stops the rest."""
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-import pipeline.render as render
-from common.errors import RenderError
-from pipeline.stage_render import render as render_captures
+import prs_mocap.lab.render as render
+from prs_mocap.common.errors import RenderError
+from prs_mocap.stages.render import render as render_captures
 
 pytestmark = pytest.mark.render      # starts Blender children
 

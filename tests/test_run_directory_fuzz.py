@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.atomic import atomic_path, write_text_atomic
+from prs_mocap.common.atomic import atomic_path, write_text_atomic
 from tests.helpers import prs_mocap
 
 CAPTURE = "phase1.1"
@@ -29,7 +29,7 @@ def _run_copy(src: Path, dst: Path) -> Path:
         shutil.copytree(src / "renders" / cap, dst / "renders" / cap)
     import tomllib
 
-    from rig.design import dump_toml
+    from prs_mocap.rig.design import dump_toml
     shutil.copy(src / "scene.toml", dst / "scene.toml")
     shutil.copy(src / "plan.json", dst / "plan.json")
     design = tomllib.loads((src / "design.toml").read_text())

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rig.scene import SceneError, load_scene, parse_scene
+from prs_mocap.rig.scene import SceneError, load_scene, parse_scene
 
 DEFAULT = Path("scenes/vandriel2009.toml")
 BASE = tomllib.loads(DEFAULT.read_text())
@@ -146,21 +146,21 @@ def test_job_default_samples_is_the_scenes():
     import dataclasses
 
     from blender.job import DEFAULT_SAMPLES
-    from rig.scene import Render
+    from prs_mocap.rig.scene import Render
     assert DEFAULT_SAMPLES == {f.name: f.default for f in dataclasses.fields(Render)}["samples"] == 32
 
 
 def test_sensor_and_blobs_sections_match_the_models_they_build():
     """[sensor] and [blobs] are owned by rig/scene.py (keys, defaults, ranges, one-line
     errors); reconstruction's SensorModel and BlobConfig are built from them
-    (reconstruction.capture.sensor_and_blobs) and may add non-scene parameters
+    (prs_mocap.reconstruction.capture.sensor_and_blobs) and may add non-scene parameters
     (BlobConfig's saturation_level, weight_floor, support_floor) but not disagree:
     every scene key is a model field with the same default."""
     import dataclasses
 
-    from reconstruction.blobs import BlobConfig
-    from reconstruction.sensor import SensorModel
-    from rig.scene import Blobs, Sensor
+    from prs_mocap.reconstruction.blobs import BlobConfig
+    from prs_mocap.reconstruction.sensor import SensorModel
+    from prs_mocap.rig.scene import Blobs, Sensor
 
     def defaults(cls):
         return {f.name: f.default for f in dataclasses.fields(cls)}

@@ -44,14 +44,14 @@ def assert_same_results(a: Path, b: Path) -> int:
 def client():
     from distributed import Client
 
-    from pipeline.study import local_cluster
+    from prs_mocap.studies.study import local_cluster
     with local_cluster(2) as cluster, Client(cluster) as c:
         yield c
 
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory, client) -> tuple[Path, dict]:
-    from pipeline.study import run_study
+    from prs_mocap.studies.study import run_study
     out = tmp_path_factory.mktemp("study") / "study"
     return out, run_study(SCENE, out, 2, client=client, show_progress=False)
 
@@ -106,7 +106,7 @@ def test_rerun_does_only_what_is_missing(study):
 
 @pytest.mark.render
 def test_killed_worker_changes_nothing(study, client, tmp_path):
-    from pipeline.study import run_study
+    from prs_mocap.studies.study import run_study
     ref, _ = study
     out = tmp_path / "killed"
     box: dict = {}
@@ -136,7 +136,7 @@ def test_killed_worker_changes_nothing(study, client, tmp_path):
 
 @pytest.mark.render
 def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
-    from pipeline.study import run_study
+    from prs_mocap.studies.study import run_study
     ref, _ = study
     # seed 2009 builds a manipulator that cannot reach validation.2 (its assembled
     # branch ends at tilt 29.0 deg, near max_tilt_deg 30, 97 % of the way there); its draw 1 is seed 2010 with the layout of 2010
@@ -161,8 +161,8 @@ def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
 
 
 def test_batches_cover_every_capture_once():
-    from pipeline.study import plan_batches
-    from rig.scene import load_scene
+    from prs_mocap.studies.study import plan_batches
+    from prs_mocap.rig.scene import load_scene
     sc = load_scene("tests/data/mini.toml")
     for secs in (1.0, 30.0, 1e6):
         b = plan_batches("tests/data/mini.toml", None, secs)
@@ -174,7 +174,7 @@ def test_batches_cover_every_capture_once():
 
 
 def test_spec_and_seed_parsing():
-    from pipeline.study import draw_scene_text, parse_spec
+    from prs_mocap.studies.study import draw_scene_text, parse_spec
     assert parse_spec("0.03mm,0.01deg") == {"position_mm": 0.03, "orientation_deg": 0.01}
     assert parse_spec("0.1mm") == {"position_mm": 0.1, "orientation_deg": None}
     with pytest.raises(ValueError, match="--spec"):
@@ -183,7 +183,7 @@ def test_spec_and_seed_parsing():
         'name = "x"\nseed = 20\n\n[a]\nseed = 3\n'
     with pytest.raises(ValueError, match="no top-level 'seed"):
         draw_scene_text('name = "x"\n', 1, "s.toml")
-    from pipeline.study import pin_layout_text
+    from prs_mocap.studies.study import pin_layout_text
     pinned = pin_layout_text('seed = 5\n[markers]  # m\nleg = 3\n', 5, "s")
     assert tomllib.loads(pinned)["markers"] == {"layout_base_seed": 5, "leg": 3}
     assert tomllib.loads(pin_layout_text('seed = 5\n[a]\nb = 1\n', 5, "s"))["markers"] == {"layout_base_seed": 5}
@@ -194,14 +194,14 @@ def test_spec_and_seed_parsing():
 def test_draws_share_the_design_and_draw_their_builds(tmp_path):
     """Every draw's scene keeps the base scene's marker layout (a design quantity);
     the build (tolerances, cameras, L-frame placement) and the noise follow seed + k."""
-    from pipeline.study import write_draw_scenes
-    from rig.as_built import as_built_geometry
-    from rig.calibration_objects import lframe
-    from rig.design import design_dict, noise_seed
-    from rig.drawn_cameras import drawn_cameras
-    from rig.geometry import design_geometry
-    from rig.markers import marker_set
-    from rig.scene import load_scene
+    from prs_mocap.studies.study import write_draw_scenes
+    from prs_mocap.rig.as_built import as_built_geometry
+    from prs_mocap.rig.calibration_objects import lframe
+    from prs_mocap.rig.design import design_dict, noise_seed
+    from prs_mocap.rig.drawn_cameras import drawn_cameras
+    from prs_mocap.rig.geometry import design_geometry
+    from prs_mocap.rig.markers import marker_set
+    from prs_mocap.rig.scene import load_scene
     rows = write_draw_scenes("tests/data/as_built_mini.toml", tmp_path / "s", 3)
     scenes = [load_scene(run / "scene.toml") for _, _, run in rows]
     assert [s.seed for s in scenes] == [4242, 4243, 4244]

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline.paper_table import TABLE1
+from prs_mocap.reports.paper_table import TABLE1
 
 
 def printed_digits(x: float) -> int:
@@ -16,7 +16,7 @@ def printed_digits(x: float) -> int:
 
 @pytest.fixture(scope="module")
 def truth():
-    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "truth", "scenes/vandriel2009.toml", "--json"],
+    out = subprocess.run([sys.executable, "-m", "prs_mocap.cli", "truth", "scenes/vandriel2009.toml", "--json"],
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
 
@@ -39,7 +39,7 @@ def test_table1_value_to_printed_digits(truth, key):
 
 
 def test_truth_of_as_built_differs_and_is_deterministic():
-    run = lambda: subprocess.run([sys.executable, "-m", "pipeline.cli", "truth", "scenes/as_built.toml", "--json"],
+    run = lambda: subprocess.run([sys.executable, "-m", "prs_mocap.cli", "truth", "scenes/as_built.toml", "--json"],
                                  capture_output=True, text=True, check=True).stdout
     a, b = run(), run()
     assert a == b                                   # same scene and seed, same numbers
@@ -49,6 +49,6 @@ def test_truth_of_as_built_differs_and_is_deterministic():
 
 
 def test_truth_text_table(truth):
-    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "truth", "scenes/vandriel2009.toml"],
+    out = subprocess.run([sys.executable, "-m", "prs_mocap.cli", "truth", "scenes/vandriel2009.toml"],
                          capture_output=True, text=True, check=True).stdout
     assert "A2     [-689.0900 0.0000 0.0000]" in out and "-0.0000" not in out

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from calibration.validation import geometry_from_parameters, joint_frame, truth_pose_errors
-from rig.as_built import as_built_geometry
-from rig.design import Design
-from rig.kinematics import forward, joint_centres
-from rig.scene import load_scene
-from rig.truth import truth_parameters
+from prs_mocap.calibration.validation import geometry_from_parameters, joint_frame, truth_pose_errors
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.design import Design
+from prs_mocap.rig.kinematics import forward, joint_centres
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.truth import truth_parameters
 
 BUILT = load_scene("scenes/as_built.toml")
 
@@ -68,8 +68,8 @@ def test_joint_frame_is_gauge_free():
 
 
 def test_axis_errors_keep_their_sign():
-    """A flipped s_p is a 180 deg error, not 0 deg (calibration.api.evaluate)."""
-    from calibration.api import evaluate
+    """A flipped s_p is a 180 deg error, not 0 deg (prs_mocap.calibration.api.evaluate)."""
+    from prs_mocap.calibration.api import evaluate
     tp = truth_parameters(as_built_geometry(BUILT))
     flipped = dict(tp, s_p=[[-x for x in tp["s_p"][0]], *tp["s_p"][1:]])
     ev = evaluate(flipped, tp)

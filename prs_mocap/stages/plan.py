@@ -1,0 +1,261 @@
+"""`prs-mocap plan SCENE`: predict a capture plan's accuracy, or design one that meets targets.
+
+Without --out: the predicted standard error (Cramer-Rao bound) of every ML
+kinematic parameter and of the pose over the workspace for the scene's plan,
+at the marker precision the scene's cameras and sensor give
+(planning/marker_precision.py), the observability indices and the weakest
+directions.  With --targets and --out: a plan meeting every target with the
+fewest captures (planning/design.py), written as a normal scene TOML
+(an explicit [[schedule.capture]] list and the chosen leg marker count) that
+`prs-mocap run` takes unchanged.  It reads only the scene's design (no
+tolerance draws).  Units: mm, deg.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import tomllib
+from pathlib import Path
+
+from prs_mocap.common.errors import MissingFileError, UsageError
+from prs_mocap.planning.design import DesignResult, design
+from prs_mocap.planning.prediction import (
+    DEFAULT_LIMITS,
+    SE_FRACTION,
+    UNITS,
+    Prediction,
+    Setup,
+    expand_targets,
+    predict,
+)
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.schedules import manipulator_captures
+
+PLANNED_VALIDATION = 10  # validation poses of a planned scene (pose error over the workspace)
+
+
+def load_targets(spec: str) -> dict[str, float]:
+    """'default' or a TOML / JSON file of {quantity or group: achieved-error limit} (mm, deg)."""
+    if spec == "default":
+        return dict(DEFAULT_LIMITS)
+    p = Path(spec)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise MissingFileError(f"{p}: cannot read targets file: {e.strerror}") from None
+    try:
+        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+        raise UsageError(
+            f"{p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {e}"
+        ) from None
+    data = data.get("targets", data)
+    try:
+        expand_targets(data)
+    except ValueError as e:
+        raise UsageError(f"{p}: {e}") from None
+    return data
+
+
+def format_prediction(pred: Prediction, limits: dict[str, float] | None = None) -> str:
+    lim = expand_targets(limits or DEFAULT_LIMITS)
+    lines = [
+        f"plan: {pred.n_captures} calibration captures; modelled marker noise "
+        f"{pred.marker_sigma_mm:.4f} mm per coordinate (RMS), {pred.marker_views:.1f} cameras per marker, "
+        f"{100 * pred.unseen_fraction:.1f} % of markers in fewer than 2 views",
+        f"{'parameter':18s} {'predicted SE':>13s} {'SE target':>10s} {'limit':>8s}  met",
+        "-" * 58,
+    ]
+    for q, se in pred.se.items():
+        t = lim.get(q)
+        tt = (
+            f"{t * SE_FRACTION:10.4f} {t:8.3f}  {'yes' if se <= t * SE_FRACTION else 'NO'}"
+            if t
+            else ""
+        )
+        lines.append(f"{q:18s} {se:9.4f} {UNITS[q]:3s} {tt}")
+    o = pred.observability
+    lines += [
+        "",
+        f"observability (column-scaled Jacobian, {o['n_parameters']} free parameters, "
+        f"{o['n_observations']} observations): condition {o['condition']:.4g}, "
+        f"O1 {o['O1']:.4g}, O3 {o['O3']:.4g}",
+        "weakest directions (right singular vectors of the smallest singular values):",
+    ]
+    for w in pred.weak:
+        comp = ", ".join(f"{p['component']:+.2f} {p['name']}" for p in w["parameters"])
+        lines.append(f"  sigma/sigma_max {w['relative_singular_value']:.3g}: {comp}")
+    weak = [q for q, se in pred.se.items() if q in lim and se > lim[q] * SE_FRACTION]
+    if weak:
+        lines.append(
+            "weakly identified (predicted SE above a third of the limit): " + ", ".join(weak)
+        )
+    return "\n".join(lines)
+
+
+def planned_scene_text(scene_path: str, res: DesignResult, validation: int) -> str:
+    """The scene file with its [schedule] replaced by the planned capture list, [markers] leg
+    and [wand] frames set."""
+    text = Path(scene_path).read_text()
+    out, table, in_markers_done, wand_done = [], None, False, False
+    for line in text.splitlines():
+        m = re.match(r"\s*\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?", line)
+        if m:
+            table = m.group(1)
+        if table is not None and (table == "schedule" or table.startswith("schedule.")):
+            continue
+        if table is None and re.match(r"\s*name\s*=", line):
+            name = tomllib.loads(line)["name"]
+            line = f'name = "{name}_planned"'
+        if table == "markers" and re.match(r"\s*leg\s*=", line):
+            line = f"leg = {res.leg_markers}                         # planned (prs-mocap plan)"
+            in_markers_done = True
+        if table == "wand" and re.match(r"\s*frames\s*=", line) and res.wand_frames:
+            line = f"frames = {res.wand_frames}                     # planned (prs-mocap plan)"
+            wand_done = True
+        out.append(line)
+    if not in_markers_done:
+        out += ["", "[markers]", f"leg = {res.leg_markers}"]
+    if res.wand_frames and not wand_done:
+        out += [
+            "",
+            "[wand]",
+            f"frames = {res.wand_frames}                     # planned (prs-mocap plan)",
+        ]
+    n_gen = sum(c.kind == "general" for c in res.captures)
+    out += [
+        "",
+        f"# planned by `prs-mocap plan`: {len(res.captures)} calibration captures "
+        f"({len(res.captures) - n_gen} paper-style core, {n_gen} general poses), {res.leg_markers} leg markers, "
+        f"{res.wand_frames} wand frames;",
+        "# predicted SE / target: "
+        + ", ".join(f"{q} {res.se[q] / res.targets[q]:.2f}" for q in res.se),
+        "[schedule]",
+        f"validation_captures = {validation}",
+        "",
+    ]
+    for c in res.captures:
+        out += [
+            "[[schedule.capture]]",
+            f'id = "{c.id}"',
+            f'kind = "{c.kind}"',
+            "q_mm = [" + ", ".join(f"{v:.4f}" for v in c.q) + "]",
+            "",
+        ]
+    return "\n".join(out)
+
+
+def _design(a: argparse.Namespace) -> int:
+    scene = load_scene(a.scene)
+    limits = load_targets(a.targets)
+    if a.max_captures < 12:
+        raise UsageError(
+            f"--max-captures must be >= 12 (the paper-style core), got {a.max_captures}"
+        )
+    res = design(scene, limits, a.max_captures)
+    text = planned_scene_text(
+        a.scene, res, max(PLANNED_VALIDATION, scene.schedule.validation_captures)
+    )
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(text)
+    planned = load_scene(tmp)  # the written scene must load and plan the same captures
+    pred = predict(
+        Setup.from_scene(planned), manipulator_captures(planned, design_geometry(planned))
+    )
+    tmp.replace(out)
+    summary = {
+        "scene": a.scene,
+        "out": str(out),
+        "met": res.met,
+        "unmet": res.unmet,
+        "captures": len(res.captures),
+        "leg_markers": res.leg_markers,
+        "needed_captures": res.needed_captures,
+        "max_captures": a.max_captures,
+        "wand_frames": res.wand_frames,
+        "camera_share_of_target_variance": res.camera_share,
+        "view_bias_fraction_of_shared_variance": res.bias_fraction,
+        "targets_se": res.targets,
+        "leg_marker_options": res.options,
+        "prediction": pred.to_json(),
+    }
+    if a.json:
+        print(json.dumps(summary, indent=1))
+        return 0
+    print(format_prediction(pred, limits))
+    print()
+    opts = "; ".join(
+        f"{k} leg markers: {v.get('captures', '-')} captures"
+        f"{'' if v.get('met') else ' (targets not met)'}"
+        for k, v in res.options.items()
+    )
+    print(f"leg marker options: {opts}")
+    if res.met:
+        print(
+            f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; "
+            f"every target met (predicted SE <= {SE_FRACTION:.3g} x limit)"
+        )
+    else:
+        cam = sorted(q for q in res.unmet if res.camera_share.get(q, 0.0) > 1.0)
+        rest = [q for q in res.unmet if q not in cam]
+        if rest:
+            print(
+                f"targets NOT met within {a.max_captures} captures: {', '.join(rest)}; wrote the best plan "
+                f"within the budget to {out}; about {res.needed_captures} captures would be needed "
+                f"(1/sqrt(N) scaling of the worst ratio)"
+            )
+        else:
+            print(
+                f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; every "
+                f"target the captures can meet is met"
+            )
+        if cam:
+            parts = ", ".join(
+                f"{q} (cameras {100 * (1 - res.bias_fraction.get(q, 0.0)):.0f} %, view biases "
+                f"{100 * res.bias_fraction.get(q, 0.0):.0f} %)"
+                for q in cam
+            )
+            print(
+                f"limited by what every capture shares (that part alone is above the target, or leaves the "
+                f"captures too little room, with {res.wand_frames} wand frames): {parts}; more captures cannot "
+                f"meet these; a longer wand wave lowers the cameras' part, more markers on the bodies or "
+                f"more cameras on them the view biases' part (ReconConfig.view_bias_px)"
+            )
+    print(f"wand wave: {res.wand_frames} frames (the scene had {scene.wand.frames})")
+    return 0
+
+
+def _cmd(a: argparse.Namespace) -> int:
+    if a.out or a.targets:
+        if not (a.out and a.targets):
+            raise UsageError("plan: --targets and --out go together (design a plan and write it)")
+        return _design(a)
+    scene = load_scene(a.scene)
+    pred = predict(Setup.from_scene(scene), manipulator_captures(scene, design_geometry(scene)))
+    if a.json:
+        out = pred.to_json()
+        out["limits"] = expand_targets(DEFAULT_LIMITS)
+        out["se_fraction"] = SE_FRACTION
+        print(json.dumps(out, indent=1))
+    else:
+        print(format_prediction(pred))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan", help="predict the accuracy of SCENE's capture plan, or design one (--targets --out)"
+    )
+    p.add_argument("scene")
+    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--targets", help="'default' or a TOML/JSON file of achieved-error limits (mm, deg)"
+    )
+    p.add_argument("--out", help="planned scene TOML to write")
+    p.add_argument("--max-captures", type=int, default=200, help="capture budget (default 200)")
+    p.set_defaults(func=_cmd)
