@@ -1,33 +1,50 @@
-"""Structure figures of the code (issue 16): the longest functions outside tests/
-and blender/, which project packages each package imports, and the import
-cycles between the project's modules.
+"""Structure figures of the code: the longest functions outside tests/ and blender/,
+which project subpackages each subpackage imports, and the import cycles between the
+project's modules.
 
-    python benchmarks/code_figures.py [--top 15]
+    .venv/bin/python tools/code_figures.py [--top 15] [--root .]
 
 Function length = lines from the ``def`` to the function's last line (docstring and
-comments included), as ``ast`` reports them.  Import cycles: strongly connected
-components of the graph "module A imports module B" over the project packages,
-counting every import that can run (also those inside functions: a cycle
+comments included), as ``ast`` reports them.  The subpackages are the folders of
+pyproject.toml ``[tool.setuptools.package-dir]`` (``rig/`` is ``prs_mocap.rig``, ...),
+blender/ left out (it runs inside Blender and imports its siblings top-level).
+Import cycles: strongly connected components of the graph "module A imports module
+B", counting every import that can run (also those inside functions: a cycle
 through a late import is still a cycle), not those under ``if TYPE_CHECKING:``
-(annotations only, never executed).  Run from the repository root; stdlib only.
+(annotations only, never executed).  Stdlib only.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import tomllib
 from pathlib import Path
 
-PACKAGES = ("common", "rig", "cameracal", "reconstruction", "calibration", "pipeline")
+SKIP = ("prs_mocap.blender",)  # runs inside Blender: not part of the import table
+
+
+def subpackages(root: Path) -> dict[str, str]:
+    """{import name: folder} of the project's subpackages, from pyproject.toml."""
+    cfg = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
+    dirs = cfg["tool"]["setuptools"]["package-dir"]
+    return {name: folder for name, folder in dirs.items() if name not in SKIP}
 
 
 def _modules(root: Path) -> dict[str, Path]:
+    """{module import name: file} of every module of the subpackages."""
     out = {}
-    for pkg in PACKAGES:
-        for p in sorted((root / pkg).rglob("*.py")) if (root / pkg).is_dir() else ():
-            mod = ".".join(p.relative_to(root).with_suffix("").parts)
-            out[mod.removesuffix(".__init__")] = p
+    for name, folder in subpackages(root).items():
+        base = root / folder
+        for p in sorted(base.rglob("*.py")) if base.is_dir() else ():
+            mod = ".".join([name, *p.relative_to(base).with_suffix("").parts])
+            out.setdefault(mod.removesuffix(".__init__"), p)
     return out
+
+
+def owner(mod: str, names: list[str]) -> str:
+    """The subpackage (longest import-name prefix) a module belongs to."""
+    return max((n for n in names if mod == n or mod.startswith(n + ".")), key=len)
 
 
 def longest_functions(root: Path, top: int) -> list[tuple[int, str]]:
@@ -114,6 +131,17 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def import_table(graph: dict[str, set[str]], names: list[str]) -> dict[str, list[str]]:
+    """{subpackage: the other subpackages its modules import}."""
+    return {
+        pkg: sorted(
+            {owner(d, names) for m, ds in graph.items() if owner(m, names) == pkg for d in ds}
+            - {pkg}
+        )
+        for pkg in names
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--top", type=int, default=15)
@@ -124,13 +152,10 @@ def main() -> None:
     for n, where in longest_functions(root, a.top):
         print(f"  {n:4d}  {where}")
     graph = import_graph(root)
-    print("project packages each package imports (the import table):")
-    for pkg in PACKAGES:
-        deps = sorted(
-            {d.split(".")[0] for m, ds in graph.items() if m.split(".")[0] == pkg for d in ds}
-            - {pkg}
-        )
-        print(f"  {pkg:<15} {', '.join(deps) or '-'}")
+    folders = subpackages(root)
+    print("project subpackages (by folder) each subpackage imports (the import table):")
+    for pkg, deps in import_table(graph, list(folders)).items():
+        print(f"  {folders[pkg]:<15} {', '.join(folders[d] for d in deps) or '-'}")
     cyc = cycles(graph)
     print(f"import cycles between project modules: {len(cyc)}")
     for c in cyc:

@@ -1,8 +1,8 @@
-"""Behaviour check for refactors (issue 16): are this checkout's outputs byte for
-byte those of a reference run?
+"""Behaviour check for refactors: are this checkout's outputs byte for byte those of a
+reference run?
 
-    python benchmarks/same_outputs.py jobs REF_RUN SCENE OUT     # render side, no Blender
-    python benchmarks/same_outputs.py files REF_RUN NEW_RUN      # any two run folders
+    .venv/bin/python tools/same_outputs.py jobs REF_RUN SCENE OUT     # render side, no Blender
+    .venv/bin/python tools/same_outputs.py files REF_RUN NEW_RUN      # any two run folders
 
 ``jobs`` writes the render jobs, design.toml, plan.json and RUN/truth of SCENE
 into OUT with ``--truth-only`` (nothing is rendered), then compares every file

@@ -1,7 +1,7 @@
 """Behaviour check for render changes that should not change what the sensor sees: do
 two run folders' renders give the same sensor frames and blobs?
 
-    PYTHONPATH=. .venv/bin/python benchmarks/same_sensor_frames.py REF_RUN NEW_RUN
+    .venv/bin/python tools/same_sensor_frames.py REF_RUN NEW_RUN
 
 For every image below REF_RUN/renders that NEW_RUN also has: the pixels that differ
 (and the largest value any of them has in either image), the simulated pixel sets at
@@ -56,8 +56,9 @@ def main(argv: list[str] | None = None) -> int:
             if not (np.array_equal(fx, fy) and np.array_equal(bx.xy, by.xy)):
                 n_frames += 1
     print(
-        f"{n} images: {n_pix} with changed pixels (largest value of a changed pixel {largest:.5f}), "
-        f"{n_sim} with another simulated pixel set, {n_frames} with other sensor frames or blobs"
+        f"{n} images: {n_pix} with changed pixels (largest value of a changed pixel "
+        f"{largest:.5f}), {n_sim} with another simulated pixel set, "
+        f"{n_frames} with other sensor frames or blobs"
     )
     return 1 if n_sim or n_frames else 0
 
