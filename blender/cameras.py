@@ -163,7 +163,7 @@ def project_camera_points(cam, pc):
 
 
 def truth_camera(name, cam_obj, W, H):
-    """OpenCV camera dict from the evaluated Blender camera (DESIGN.md conventions)."""
+    """OpenCV camera dict from the evaluated Blender camera (docs/architecture.md)."""
     d = cam_obj.data
     mw = np.array(cam_obj.matrix_world, dtype=np.float64)
     Rbw = mw[:3, :3]

@@ -1,7 +1,7 @@
 """Render job: parse and validate (stdlib only, no bpy).
 
-A render job is a JSON file written by pipeline/. Units are millimetres and the
-world frame is the manipulator base frame of DESIGN.md; blender/ converts to
+A render job is a JSON file written by lab/jobs.py. Units are millimetres and the
+world frame is the manipulator base frame (docs/architecture.md); blender/ converts to
 metres at this boundary (``MM = 0.001``).
 
 Schema (version 1)::

@@ -1,7 +1,7 @@
 """Entry points for the pipeline: calibrate() and evaluate().
 
 calibrate(method, observations, schedule, design) -> JSON-ready dict with
-the DESIGN.md parameter keys (s_p, s_r, A, S, l, r_p, alpha_deg, beta_deg)
+the parameter keys (s_p, s_r, A, S, l, r_p, alpha_deg, beta_deg)
 plus method extras.  It sees only the observations, the schedule (commanded
 q) and the design (prs_mocap.rig.design.Design: geometry as drawn, markers as designed).  evaluate(params, truth) compares with truth
 (used by `prs-mocap evaluate`, tests and benchmarks only).

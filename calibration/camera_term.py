@@ -15,7 +15,7 @@ adds the missing term to first order:
 - the ML solution moves by dz = -J^+ W dX (J its whitened Jacobian, W the
   whitening of each marker's covariance);
 - so the parameters gain the covariance B_z C_cam B_z^T, C_cam the bundle's
-  world-frame camera covariance (cameras/calibration/covariance.py), and the DESIGN
+  world-frame camera covariance (cameras/calibration/covariance.py), and the parameter
   keys G B_z C_cam B_z^T G^T.
 
 The camera covariance is in the world frame the L-frame defines, so it holds
@@ -27,7 +27,8 @@ lab, the marker's shape and glue): ``view_bias_px`` per axis and per (marker
 label, camera), shared by every capture.  It enters as the cameras do, with
 dX = H^-1 A_i^T du_i / sigma_i^2 for view i, as more columns of the same
 sensitivities with covariance view_bias_px^2 I.  Without it a large plan's
-standard errors read ~1.7x too small (session 9, benchmarks/diag_view_bias_term.py).
+standard errors read too small against its achieved errors
+(benchmarks/bench_plan_predictions.py --runs RUN sets the two side by side).
 Units: mm, rad, px.
 """
 

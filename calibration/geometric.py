@@ -42,7 +42,7 @@ def screw_axis(motions: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray
     """Fixed axis (point, unit direction) of rigid motions x -> R_k x + t_k about one axis.
 
     Direction: the unit s minimising sum |(R_k - I) s|^2 (smallest right
-    singular vector of the stacked R_k - I), sign by the DESIGN convention.
+    singular vector of the stacked R_k - I), sign by the convention of rig/truth.py (y >= 0).
     Point: least squares of (I - R_k) x = t_k, the component along s removed
     by adding the row s^T x = 0 (the point of the axis nearest the origin).
     """
@@ -60,7 +60,7 @@ class LegEstimate:
     """Geometric estimates for one leg (world frame, mm).
 
     s_p: unit prismatic direction (increasing q); s_r: unit revolute axis
-    (DESIGN sign); axis_point_ref: a point of the revolute axis with the
+    (sign as rig/truth.py); axis_point_ref: a point of the revolute axis with the
     carriage at the reference capture (phase1.1); carriage_ref / carriage_home:
     carriage marker centroids at phase1.1 and at the Phase II hold position.
     """
@@ -151,7 +151,7 @@ def geometric_estimates(obs: Observations, plan: Plan) -> GeometricEstimate:
 
 
 def geometric_parameters(est: GeometricEstimate) -> dict:
-    """The DESIGN keys from geometric estimates (same Phase III as the paper, least-squares inputs)."""
+    """The parameter keys from geometric estimates (the paper's Phase III, least-squares inputs)."""
     from prs_mocap.calibration.paper import phase3
 
     A, l_axis_home = [], []

@@ -24,7 +24,7 @@ of the column-scaled Jacobian at the start is checked by QR with column
 pivoting and any further unidentifiable columns are fixed too (reported in
 "fixed_parameters").
 
-Outputs: DESIGN keys derived from the fitted Geometry by
+Outputs: the parameter keys derived from the fitted Geometry by
 prs_mocap.rig.truth.truth_parameters (exactly as the truth is derived), standard errors
 from s^2 (J^T J)^-1 propagated to those keys by the Jacobian of the
 parameter -> key map, observability indices of the plan (condition number of
@@ -102,7 +102,7 @@ def key_names() -> list[str]:
 
 
 def geometry_keys(geom: Geometry) -> np.ndarray:
-    """Flat DESIGN keys (+ q_offset) of a geometry, via prs_mocap.rig.truth.truth_parameters."""
+    """Flat parameter keys (+ q_offset) of a geometry, via prs_mocap.rig.truth.truth_parameters."""
     return flatten_params(truth_parameters(geom))
 
 
@@ -320,7 +320,7 @@ def observability(J: np.ndarray) -> dict:
 
 
 def key_jacobian(model: Model, th: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """d flat DESIGN keys / d theta[cols] by central differences (only kinematic columns are non-zero)."""
+    """d flat parameter keys / d theta[cols] by central differences (kinematic columns only)."""
     G = np.zeros((len(key_names()), len(cols)))
     for j, k in enumerate(cols):
         k = int(k)

@@ -13,7 +13,7 @@ then 3 local coordinates (body frame of prs_mocap.rig.bodies) per model marker
 (platform, leg<i>, carriage<i>; rail markers carry no kinematic information
 and are not modelled).
 
-Gauge freedoms (exact redundancies; held at their start values, DESIGN of the fit):
+Gauge freedoms (exact redundancies; held at their start values by the fit's choice):
 
 - rail origin along s_p vs actuator offset (c = o + (q + offset) s_p): the
   origin's coefficient on the design s_p is fixed, so the reported q_offset

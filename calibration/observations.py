@@ -5,7 +5,7 @@ optionally each marker's 3x3 covariance (mm^2).  The capture schedule
 (ids, kinds, sessions, *commanded* q) travels separately as a list of
 :class:`prs_mocap.rig.schedules.Capture`.
 
-Two loaders, one per file schema of DESIGN.md:
+Two loaders, one per file schema (docs/user-guide.md):
 
 - :func:`load_reconstruction`: ``RUN/reconstruction/<capture>.json`` =
   ``{"capture", "markers": {label: {"xyz", "cov", "n_views", "rms_px"}}, "unlabelled"}``

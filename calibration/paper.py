@@ -3,14 +3,14 @@
 Every marker of a body is used (the paper's marker index j): each equation is
 evaluated per marker and the results averaged over markers j (and over
 captures k where the paper averages or leaves k free).  Where the printed
-text is ambiguous or inconsistent with the DESIGN.md conventions the
+text is ambiguous or inconsistent with the conventions (docs/architecture.md) the
 interpretation is stated at the equation.  Units: mm, world (base) frame.
 
 Phase I (captures phase1.1..n, all carriages together, q increasing with k):
 
 - eq. 1-2  p_{j,k} = C_{j,k+1} - C_{j,k};  s_p = mean_{j,k} p/|p|, then
   normalised (the mean of noisy unit vectors is not unit).  Each p is signed
-  by the commanded q step so that s_p points toward increasing q (DESIGN).
+  by the commanded q step so that s_p points toward increasing q.
 - eq. 3 (printed garbled: "L_k - (C_k - C_{k+2}) - L_{k+1}(C_{k+1} - C_{k+2})").
   Interpreted as the text around it says: leg markers translated by the
   carriage displacement relative to a reference capture, here k = 1,
@@ -20,14 +20,14 @@ Phase I (captures phase1.1..n, all carriages together, q increasing with k):
       v_{j,k} = L'_{j,k+1} - L'_{j,k},  k = 1..n-1.
 - eq. 4  s_r = mean_{j,k} (v_k x v_{k+1}) / |v_k x v_{k+1}| over the n-2
   consecutive chord pairs (printed "1/(n-1) sum_{k=1}^{n-1}" would need a chord
-  v_n that does not exist).  Each cross product is given the DESIGN sign
+  v_n that does not exist).  Each cross product is given the convention's sign
   (y >= 0) before averaging, so no terms cancel; the mean is normalised.
 - eq. 5-7  perpendicular-bisector planes of consecutive chords intersected
   with the xz-plane give A_{j,k}; averaged over j and k.  Because the leg
   markers were translated to the k = 1 carriage position, A is the axis point
-  at the Phase I reference capture k = 1 (DESIGN).  If an axis is (nearly)
+  at the Phase I reference capture k = 1.  If an axis is (nearly)
   parallel to the xz-plane the xz row is replaced by s_r^T x = 0 (the point
-  closest to the origin), as DESIGN defines A then.
+  closest to the origin), as the convention defines A then.
 
 Phase II (sessions l = 1..3, leg l moves, the other two hold at q_home):
 
@@ -49,7 +49,7 @@ Phase III:
   position minus Phase I k = 1): A is at the k = 1 carriage position while S
   is at home, and Table 1's A and l are only consistent that way.
 - eq. 17-18  alpha, beta as directed angles about +z from s_p1 to s_p3 and
-  from s_p1 to s_p2 in [0, 360) (DESIGN; arccos alone cannot give 240 deg).
+  from s_p1 to s_p2 in [0, 360) (the convention; arccos alone cannot give 240 deg).
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def rotation_axis(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def phase3(s_p, s_r, A, S, axis_points_home) -> dict:
-    """Eq. 13-18 -> the DESIGN parameter dict.  axis_points_home[i]: a point of axis i at home."""
+    """Eq. 13-18 -> the parameter dict.  axis_points_home[i]: a point of axis i at home."""
     S = np.asarray(S, dtype=float)
     s_p = [np.asarray(v, dtype=float) for v in s_p]
     s_r = [np.asarray(v, dtype=float) for v in s_r]
@@ -125,7 +125,7 @@ def _track(obs: Observations, caps, body: str) -> np.ndarray:
 
 
 def calibrate_paper(obs: Observations, schedule, plan: Plan | None = None) -> dict:
-    """Phases I-III on the observations; returns the DESIGN dict plus a "details" extra."""
+    """Phases I-III on the observations; returns the parameter dict plus a "details" extra."""
     plan = plan or check_plan(schedule, obs)
     p1 = plan.phase1
     dq = np.diff(np.array([c.q for c in p1]), axis=0)  # (n-1, 3)

@@ -5,7 +5,7 @@ reconstruct stage's sensor and blob workers, Dask workers). A BLAS thread pool
 in each of them only competes with the others: OpenBLAS's idle threads spin,
 which cost the reconstruction throughput benchmark's two workers about half
 their CPU time (11.7 against 23.1 ms per 8-camera frame), and `prs-mocap run`
-0.89x its CPU time (paired runs, session 11). A matrix product's last bits
+0.89x its CPU time (paired runs). A matrix product's last bits
 also depend on how many threads share it; with one thread everywhere, a scene
 and seed give the same numbers on any machine's core count, in `prs-mocap run`
 and in a study's workers alike.

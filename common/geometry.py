@@ -3,9 +3,9 @@ vectors, the rotation taking +z to a direction, rigid and similarity fits of
 point sets, the point nearest to lines.  Units are whatever the caller's
 points are in (mm everywhere in this project); angles in radians.
 
-One copy of each: rig/, reconstruction/, cameracal/, calibration/ and pipeline/
+One copy of each: rig/, reconstruction/, cameras/, calibration/ and the stages
 import from here (blender/ keeps its own ``rotation_z_to``: it may import only
-bpy, mathutils, numpy and the stdlib, DESIGN).
+bpy, mathutils, numpy and the stdlib, docs/architecture.md, "Layout").
 """
 
 from __future__ import annotations

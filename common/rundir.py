@@ -1,4 +1,4 @@
-"""The run directory (DESIGN, "Run directory"): every path of RUN is named here
+"""The run directory (docs/architecture.md, "The run directory"): every path of RUN is named here
 once, so stages ask ``RunDir(run).estimated_cameras`` instead of joining
 strings by hand (kubric keeps its file I/O in one module the same way).
 Stdlib only; the render child (blender/) builds its few output paths from
@@ -100,7 +100,7 @@ class RunDir:
 
     @property
     def estimated_cameras(self) -> Path:
-        """From the wand wave and the L-frame (DESIGN camera file)."""
+        """From the wand wave and the L-frame (a camera file, docs/user-guide.md)."""
         return self.cameras / "estimated.json"
 
     @property

@@ -1,4 +1,4 @@
-"""`prs-mocap import-c3d DESIGN.toml PLAN.json TRIALS... --out RUN`: real captures in.
+"""`prs-mocap import-c3d design.toml plan.json TRIALS... --out RUN`: real captures in.
 
 A real lab captures the plan on its own rig; its mocap system (Vicon,
 OptiTrack, Qualisys) exports one C3D trial per static capture.  This command
@@ -6,7 +6,7 @@ turns those trials into the run folder the analysis side reads:
 
 - RUN/design.toml, RUN/plan.json: copies of the inputs;
 - RUN/reconstruction/<capture>.json, in the schema of `prs-mocap reconstruct`
-  (DESIGN.md): per marker the mean over the static frames that see it, the
+  (docs/user-guide.md): per marker the mean over the static frames that see it, the
   covariance of that mean (frame scatter / n, plus an error common to the
   frames whose shape is pooled over the trial's markers, plus a settable
   floor; reconstruction/trials.py), ``n_views`` and ``rms_px`` None (a trial

@@ -2,7 +2,7 @@
 
 Two jobs in the schema of blender/job.py, each with only its calibration object
 (no manipulator): ``wand`` (a thin rod with two markers; captures ``wand.<k>``,
-k = 1..N; a deliberate extension of DESIGN's single ``wand`` capture id: a wand
+k = 1..N, one capture per wand position: a wand
 wave is a dynamic capture, one rendered image per frame and camera) and
 ``lframe`` (box arms and their markers, one static capture ``lframe``).
 Cameras as drawn (rig/drawn_cameras.py), exactly as lab/jobs.py gives them.  Truth

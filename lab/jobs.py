@@ -1,4 +1,4 @@
-"""Render jobs: everything Blender needs, solved beforehand by rig/ (DESIGN.md).
+"""Render jobs: everything Blender needs, solved beforehand by rig/ (docs/architecture.md).
 
 A job is data: body world matrices per capture from the as-built forward
 kinematics at the commanded q, marker layout in the body frames, body shapes,
@@ -30,7 +30,7 @@ from prs_mocap.rig.schedules import Capture
 
 
 def nominal_camera(spec: CameraSpec, scene: Scene) -> Camera:
-    """The camera a scene specifies, in the OpenCV convention of DESIGN.md (prs_mocap.rig.cameras)."""
+    """The camera a scene specifies, in the OpenCV convention (prs_mocap.rig.cameras)."""
     K, R, t = opencv_camera(spec, scene.cameras)
     return Camera(spec.name, scene.cameras.width, scene.cameras.height, K, np.zeros(5), R, t)
 

@@ -10,7 +10,7 @@ success (render_job.py: 0 ok, 2 bad job, 3 output not writable, 1 other); a
 failure is a RenderError naming the job file, the exit code and the child's
 last error line.
 
-Reliability (issue 17):
+Reliability:
 
 - Environment: a Blender built against the system Python (Debian's 3.4) takes
   its Python home from the first ``python3.X`` on PATH, so a venv, pyenv or

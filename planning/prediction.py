@@ -1,7 +1,7 @@
 """What a capture plan will tell before it is run: predicted standard errors of the ML fit.
 
 The Fisher information of the ML calibration (calibration/ml.py) for a set of
-captures (commanded q) and a marker layout, evaluated at the DESIGN geometry
+captures (commanded q) and a marker layout, evaluated at the design geometry
 (what a user knows before the lab), with each marker's capture-mean
 covariance from the camera and sensor model of planning/marker_precision.py.
 The predicted standard error (Cramer-Rao bound) of every reported parameter
@@ -70,7 +70,7 @@ UNITS = {
     "pose_orientation": "deg",
 }
 
-# issue 14's defaults: the achieved error limits; the planner asks SE <= SE_FRACTION * limit
+# default targets: the achieved error limits; the planner asks SE <= SE_FRACTION * limit
 DEFAULT_LIMITS = {
     "pose_position": 0.01,
     "pose_orientation": 0.005,

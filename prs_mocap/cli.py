@@ -1,4 +1,4 @@
-"""The ``prs-mocap`` command: one sub-command per stage (DESIGN.md, "The command")."""
+"""The ``prs-mocap`` command: one sub-command per stage (docs/architecture.md, "The command")."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Camera masks: discs (x, y, r in px) per camera around stray light, like Vicon's
 auto-mask.  Blobs whose centroid falls inside a disc are dropped.
 
-What a mask means (issue 17): a mask belongs to a session, the light sources in
+What a mask means: a mask belongs to a session, the light sources in
 the volume while it is made, and is applied to the captures of that session only.
 
 - Manipulator session: the masking capture (``mask``: the manipulator in the

@@ -1,8 +1,8 @@
 """The as-built laboratory (render side only): manufacturing and assembly errors
 of the manipulator and markers glued by hand, drawn from the scene's tolerances
-and seed.  The analysis side never imports this module (DESIGN.md, "two sides").
+and seed.  The analysis side never imports this module (docs/architecture.md, "Two sides").
 
-Units: mm; world frame of DESIGN.md.
+Units: mm; world frame of docs/architecture.md, "Conventions".
 """
 
 from __future__ import annotations

@@ -5,8 +5,9 @@
   the arms on the floor, x along the long arm, y along the short arm, z up; the
   marker centres are at z = ``marker_height_mm``.  It is placed on the base frame by
   ``[lframe] offset_mm`` and ``yaw_deg`` plus seeded hand-placement errors; its
-  frame IS the world frame of DESIGN.md (identity placement: the base frame).  Labels ``lframe.<j>``: the x-arm markers in
-  the order given, then the y-arm markers.
+  frame IS the world frame (docs/architecture.md; identity placement: the base
+  frame).  Labels ``lframe.<j>``: the x-arm markers in the order given, then the
+  y-arm markers.
 - The wand (dynamic capture, ``[wand] frames`` captures ``wand.<k>``, k = 1..N):
   two markers ``wand.1``, ``wand.2`` at +-length/2 on the body z axis, joined by a
   thin rod.  Poses are seeded and random: centre and direction uniform (direction
@@ -108,7 +109,7 @@ def lframe_strays(scene: Scene, clearance_mm: float = 60.0) -> np.ndarray:
 
 
 def world_from_base(scene: Scene) -> np.ndarray:
-    """4x4 base frame -> world frame (the L-frame's, DESIGN.md): every truth file is in it."""
+    """4x4 base frame -> world frame (the L-frame's): every truth file is in it."""
     return np.linalg.inv(lframe(scene).placement)
 
 

@@ -1,4 +1,4 @@
-"""The scene's cameras in both conventions of DESIGN.md (numpy only).
+"""The scene's cameras in Blender's and OpenCV's conventions (docs/architecture.md; numpy only).
 
 A scene camera looks from ``position_mm`` to ``target_mm`` with world +z up
 (+y for a camera looking straight down or up).  Blender: camera-to-world

@@ -1,4 +1,4 @@
-"""The design as its user knows it: RUN/design.toml and RUN/plan.json (DESIGN.md, "two sides").
+"""The design as its user knows it: RUN/design.toml and RUN/plan.json (docs/architecture.md).
 
 A user of a real lab has a drawing of the manipulator, the marker layout they
 meant to glue, the nominal cameras (lens, image size, roughly where they

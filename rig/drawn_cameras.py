@@ -15,7 +15,7 @@ error drawn even when its sigma is 0 so that each sigma moves only its own error
 
 Frames: the drawn pose is in the base frame (where Blender renders); the truth
 files are in the world frame (the L-frame's, prs_mocap.rig.calibration_objects.world_from_base).
-Units: mm, px, Blender camera conventions of DESIGN.md.
+Units: mm, px, Blender camera conventions (docs/architecture.md, "Conventions").
 """
 
 from __future__ import annotations

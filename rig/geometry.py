@@ -10,7 +10,7 @@ it (so the leg length is that circle's radius): at true actuator displacement
 The as-built manipulator (seeded tolerances) is built on the render side only,
 by :mod:`prs_mocap.rig.as_built`.
 
-Units: mm; directions are unit vectors; world frame of DESIGN.md (z up, leg 1
+Units: mm; directions are unit vectors; world frame of docs/architecture.md (z up, leg 1
 on +x, leg 2 at 240 deg, leg 3 at 120 deg).
 """
 

@@ -7,7 +7,8 @@ out-of-range value or an unknown key raises :class:`SceneError` with a one-line
 message that names the file, the key and what was expected.
 
 Units: millimetres and degrees as the key names say (``*_mm``, ``*_deg``);
-the world frame is the manipulator base frame of DESIGN.md (z up, leg 1 on +x).
+the world frame is the manipulator base frame (z up, leg 1 on +x; docs/architecture.md).
+Every key, its unit and default: docs/user-guide.md, "Scene files".
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def _f(
 
 @dataclass(frozen=True, kw_only=True)
 class Manipulator:
-    """Design (nominal) geometry of the 3-PRS, reproduction geometry of DESIGN.md."""
+    """Design (nominal) geometry of the 3-PRS (the reproduction geometry: docs/architecture.md)."""
 
     rail_radius_mm: float = _f(gt=0, doc="radial distance of revolute axis i at q = 0")
     rail_azimuth_deg: tuple[float, ...] = _f(n=3, doc="azimuth of leg i about +z")

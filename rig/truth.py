@@ -1,6 +1,6 @@
 """Truth parameters in the paper's terms (Table 1), from any geometry.
 
-Conventions of DESIGN.md:
+Conventions (docs/architecture.md, "Conventions"):
 - s_p[i]: direction of carriage i for increasing q_i.
 - s_r[i]: revolute axis direction with y >= 0 (x > 0 when y = 0).
 - A[i]: point of revolute axis i on the base xz-plane (y = 0) at the Phase I

@@ -1,6 +1,6 @@
 """Worker-side tasks of `prs-mocap study` (they run inside Dask workers).
 
-One draw is one run directory STUDY/draw-<k>/ (the contract of DESIGN.md), made
+One draw is one run directory STUDY/draw-<k>/ (the contract of docs/architecture.md), made
 by three kinds of task:
 
 - ``prepare_draw``: solve the draw's as-built poses (rig/), write RUN/truth and

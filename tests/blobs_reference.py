@@ -1,4 +1,4 @@
-"""Reference for the tests: detect_blobs as it was before issue 17's second pass (main d6550b7),
+"""Reference for the tests: detect_blobs in its first, unoptimised form (main d6550b7),
 kept verbatim so that the restructured one can be checked bit for bit against it.
 
 Blob detection: threshold, connected components, subpixel centroids, gates.

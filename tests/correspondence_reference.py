@@ -1,4 +1,4 @@
-"""Reference for the tests: match_views as it was before issue 17's second pass (main d6550b7),
+"""Reference for the tests: match_views in its first, unoptimised form (main d6550b7),
 kept verbatim so that the restructured one can be checked bit for bit against it.
 
 Unlabelled multi-view correspondence: epipolar gating, candidate

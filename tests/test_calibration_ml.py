@@ -137,7 +137,7 @@ def test_validation_sigma_0p1(noisy_fit):
 
 
 def test_validation_120_frame_average(built):
-    """sigma = 0.1 mm per frame averaged over a 120-frame static capture (DESIGN): 0.1/sqrt(120) mm.
+    """sigma = 0.1 mm per frame averaged over a 120-frame static capture: 0.1/sqrt(120) mm.
 
     Then the brief's targets hold: at most 0.05 mm and 0.005 deg (max over captures)."""
     scene, design, geom, caps, exact = built

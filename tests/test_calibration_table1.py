@@ -4,7 +4,7 @@ The exact markers are generated here from rig (design = as-built for scene
 vandriel2009): forward kinematics per capture, body transforms, marker set.
 Each value must match the printed one to the printed digits, i.e. within half
 a unit of the last printed digit (a value that rounds to the printed text).
-One exception, explained in DESIGN.md: S_2,y and S_3,y are printed as
+One exception, explained in docs/architecture.md ("Conventions"): S_2,y and S_3,y are printed as
 -+71.7953 (= 82.8996 x 0.86605, sin 60 deg rounded) while the exact geometry
 gives -+71.7931; those two are checked to 0.003 mm.
 """
@@ -60,7 +60,7 @@ def test_table1_value(result, key):
         # printed with 3 (344.545) and 2 (-689.09) decimals: that many digits
         tol = np.array([[5e-4, 5e-4, 5e-4], [5e-3, 5e-4, 5e-4], [5e-3, 5e-4, 5e-4]])
     if key == "S":
-        tol[1, 1] = tol[2, 1] = 0.003     # the printed S_y of legs 2 and 3 is inconsistent (DESIGN.md)
+        tol[1, 1] = tol[2, 1] = 0.003     # the printed S_y of legs 2 and 3 is inconsistent (docs/architecture.md)
     err = np.abs(got - want)
     assert np.all(err <= tol), f"{method}: {key} = {got.round(6).tolist()} vs Table 1 {printed}; err {err.max():.3g}"
 

@@ -24,7 +24,7 @@ from prs_mocap.rig.scene import load_scene
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "vandriel2009.toml"
-NOISE_PX = 0.03          # per-frame centroid noise of the sensor model (DESIGN, [sensor])
+NOISE_PX = 0.03          # per-frame centroid noise of the sensor model (the scene's [sensor])
 HELD_OUT = 40
 
 

@@ -1,4 +1,4 @@
-"""A real camera system (issue 12), without rendering: drawn cameras, their truth
+"""A real camera system, without rendering: drawn cameras, their truth
 files (exact lens + best OpenCV fit), the L-frame laid by hand and the world frame,
 the camera-model error of the evaluation and the bundle's convergence check.
 (Rendering through the lens: tests/test_lens_render.py.)"""

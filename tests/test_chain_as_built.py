@@ -41,7 +41,7 @@ def test_glued_markers_are_all_labelled(ev):
 def test_calibrated_model_predicts_the_true_poses(ev):
     """The true platform poses (world frame): the calibrated model is ten times closer than
     the nominal one and closer than the paper's.  (0.043 mm, 0.0071 deg measured against
-    5.3 mm, 2.5 deg nominal.  Issue 13's 0.03 mm is missed on this small plan: all three
+    5.3 mm, 2.5 deg nominal.  The 0.03 mm target is missed on this small plan: all three
     l and S_z carry a common +0.04 mm bias whose cause is still open; the markers' own rigid
     offset from truth is only 0.014 mm in z.)"""
     vt = ev["calibration"]["ml"]["validation_truth"]
@@ -106,10 +106,10 @@ def test_blind_analysis_gives_identical_results(chain, tmp_path):
 
 
 def test_c3d_round_trip_calibrates_as_the_image_route_does(chain, tmp_path):
-    """Issue 18's round trip on this scene: the run's per-trial C3D exports, imported into a
+    """The C3D round trip on this scene: the run's per-trial C3D exports, imported into a
     folder that holds only design.toml and plan.json, calibrated (ML) from the command line.
     The importer never sees the image route's covariances: the means are the same to
-    float32, the weights are not.  Issue 18's target, every first-order parameter within a
+    float32, the weights are not.  The target, every first-order parameter within a
     quarter of the image route's SE of its value, is met on the default scene (0.209,
     benchmarks/bench_c3d_round_trip.py) but NOT on this one: 1.37 measured (l_3; 1.17 with
     --common-shape own).  This as-built camera system's views disagree more (the image

@@ -105,7 +105,7 @@ def test_bad_design_names_the_file_and_key(tmp_path):
 
 @pytest.mark.parametrize("seed", [4242, 7, 99])
 def test_markers_glued_by_hand_are_labelled_from_the_design(seed):
-    """Labelling by the DESIGNED templates copes with 1 mm gluing errors (every capture,
+    """Labelling by the designed templates copes with 1 mm gluing errors (every capture,
     every marker right), given the gluing spec in design.toml; seeds beyond the scene's."""
     import dataclasses
 

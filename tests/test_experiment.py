@@ -63,13 +63,13 @@ def paper_setup():
 
 def test_prediction_of_the_paper_plan(paper_setup):
     """Every quantity is predicted, with observability indices and named weak directions; the
-    paper plan's known weakness (A_2, A_3 along s_r, issue 7) shows."""
+    paper plan's known weakness (A_2, A_3 along s_r) shows."""
     _, st, caps = paper_setup
     p = predict(st, caps)
     assert set(p.se) == set(expand_targets(DEFAULT_LIMITS))
     assert p.n_captures == 20
     # the modelled marker noise is of the order measured through the renders (0.0077 mm per
-    # coordinate with the truth cameras, issue 7): within 30 %
+    # coordinate with the truth cameras, benchmarks/bench_plan_information.py): within 30 %
     assert 0.0077 * 0.7 < p.marker_sigma_mm < 0.0077 * 1.3
     assert p.se["A_2"] > 5 * p.se["A_1"] and p.se["A_2"] > DEFAULT_LIMITS["A_2"] / 3
     o = p.observability

@@ -26,7 +26,7 @@ PIXEL_MM = 6.5241 / W
 F_PX = 12.0 / PIXEL_MM
 HALF_DIAG = np.hypot(W / 2, H / 2)
 CORNER_PX = 4.0
-# the acceptance figure of issue 12: today's pinhole figure at 32 samples is ~0.007 px
+# the acceptance figure: today's pinhole figure at 32 samples is ~0.007 px
 RMS_PX = 0.015
 SAMPLES = 32
 SHIFT = (0.004, -0.003)          # principal point 2.6 px left, 2.0 px up of the centre

@@ -13,7 +13,7 @@ import pytest
 
 from prs_mocap.cameras.calibration.lframe import LFrameError, _candidates, _pd, identify_markers
 
-# the L-frame of sessions 1-7 (x arm 0, 160, 400; y arm 110, 260; z 26), mm: five markers, the harder case
+# a five-marker L-frame (x arm 0, 160, 400; y arm 110, 260; z 26), mm: the harder case
 KNOWN = np.array([[0, 0, 26], [160, 0, 26], [400, 0, 26], [0, 110, 26], [0, 260, 26.0]])
 
 

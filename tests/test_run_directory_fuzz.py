@@ -1,4 +1,4 @@
-"""A damaged run directory (issue 17): truncated or corrupt EXR and JSON files, a
+"""A damaged run directory: truncated or corrupt EXR and JSON files, a
 missing camera file, a capture folder with one camera missing.
 
 Each gets a clear one-line message naming the file: an error (exit 2, no

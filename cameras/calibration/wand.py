@@ -22,7 +22,7 @@ distortion) and know nothing of their poses.
 6. L-frame: its markers are triangulated with the calibrated cameras, identified
    by their distance pattern, and the rigid transform to their known world
    coordinates (Umeyama) is applied to all cameras: the world frame is the
-   L-frame's (DESIGN.md base frame).  The similarity scale is reported; a scale
+   L-frame's (docs/architecture.md, "Conventions").  The similarity scale is reported; a scale
    off by more than the tolerance means the wand length or the L-frame is wrong.
 
 Degenerate input raises CalibrationError naming the problem: a camera that sees

@@ -8,9 +8,10 @@ RUN/renders/lframe/<camera>.exr (static: mean centroids over the [lframe]
 frames).  Stray light is masked with the calibration session's own masks
 (blobs static through the wave: reconstruction/masks.py says why), never with
 the manipulator's masking capture, so the result does not depend on whether
-`reconstruct` ran first.  Writes RUN/cameras/estimated.json (DESIGN camera files, dist =
-[k1, k2, 0, 0, 0]), RUN/cameras/covariance.json (their world-frame covariance,
-cameras/calibration/covariance.py) and RUN/cameras/report.json, and prints the report table.
+`reconstruct` ran first.  Writes RUN/cameras/estimated.json (a camera file,
+docs/user-guide.md; dist = [k1, k2, 0, 0, 0]), RUN/cameras/covariance.json (their
+world-frame covariance, cameras/calibration/covariance.py) and RUN/cameras/report.json,
+and prints the report table.
 
 `prs-mocap render-calibration SCENE --out RUN` writes and renders the wand and
 L-frame jobs (resumable: existing renders are skipped).
