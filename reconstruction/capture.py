@@ -58,8 +58,8 @@ class ReconConfig:
     # per (label, camera) (px): it does not average over captures, so the ML and the
     # planner carry it as a term common to all captures (calibration/camera_term.py).
     # 0.005 px: the render's centroid floor that more samples do not lower (0.0046 px,
-    # session 8); it took the planned as_built run's normalised errors from 1.72 to 1.01
-    # and the paper plan's from 0.74 to 0.68 (session 9, benchmarks/diag_view_bias_term.py)
+    # benchmarks/bench_render.py --skip-cost --curve 32,256,1024,4096); with it the ML's
+    # and the planner's SEs meet the achieved errors (benchmarks/bench_plan_predictions.py)
     view_bias_px: float = 0.005
     split_sigma_factor: float = 10.0  # sigma inflation for SPLIT blobs
     outlier_sigma: float = 5.0  # per-view normalised residual gate on the mean
@@ -195,7 +195,8 @@ def _camera_tracks(
         return empty
     if img.shape != (cam.height, cam.width):
         warnings.append(
-            f"capture {capture!r} camera {cam.name!r}: image {img.shape} != camera {(cam.height, cam.width)}; skipped"
+            f"capture {capture!r} camera {cam.name!r}: image {img.shape} "
+            f"!= camera {(cam.height, cam.width)}; skipped"
         )
         return empty
     floor = blob_cfg.frame_floor()
@@ -461,6 +462,188 @@ def _mean_points(
     return Xmean, Xf, std, nfr, cov_mean
 
 
+@dataclass
+class _Capture:
+    """One capture being reconstructed: its id, settings, frame count and the warnings
+    it has collected so far (in order)."""
+
+    capture: str
+    cfg: ReconConfig
+    frames: int
+    warnings: list[str]
+
+    def warn(self, message: str) -> None:
+        self.warnings.append(f"capture {self.capture!r}: {message}")
+
+
+@dataclass
+class _Views:
+    """Every camera's blob tracks: ideal px (F, n, 2), OR-ed flags (n,), window flux
+    (n,), centroid sigma (n,) px and mean centroid (n, 2) ideal px, one entry a camera."""
+
+    xy: list[np.ndarray]
+    flags: list[np.ndarray]
+    flux: list[np.ndarray]
+    sig: list[np.ndarray]
+    mean_pts: list[np.ndarray]
+
+
+def _views(
+    images: Mapping[str, np.ndarray],
+    cams: list[Camera],
+    sensor: SensorModel,
+    blob_cfg: BlobConfig,
+    masks: Mapping[str, CameraMask] | None,
+    seed: int,
+    cap: _Capture,
+) -> _Views:
+    """The blob tracks of every camera (_camera_tracks) and their sigmas."""
+    xys, flags, fluxes = [], [], []
+    for cam in cams:
+        xy, fl, flux = _camera_tracks(
+            images.get(cam.name),
+            cam,
+            sensor,
+            blob_cfg,
+            masks,
+            seed,
+            cap.capture,
+            cap.cfg,
+            cap.warnings,
+        )
+        xys.append(xy)
+        flags.append(fl)
+        fluxes.append(flux)
+    sig, mean_pts = _track_sigmas(xys, flags, cap.frames, cap.cfg)
+    return _Views(xys, flags, fluxes, sig, mean_pts)
+
+
+def _drop_unreliable_views(
+    tracks: np.ndarray,
+    views: _Views,
+    cams: list[Camera],
+    solids: list[Solid] | None,
+    marker_radius_mm: float,
+    cap: _Capture,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Drop (in place) the partial, hidden and flux-outlier views, warning of each;
+    returns the frames per view (C, P) and the marginal views (C, P) (None without
+    solids)."""
+    cfg, F = cap.cfg, cap.frames
+    nobs = _frame_counts(tracks, views.xy)
+    n_partial = _drop_partial_views(tracks, nobs, F, cfg)
+    if n_partial:
+        cap.warn(
+            f"{n_partial} partial view(s) dropped "
+            f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)"
+        )
+    X0 = refine_points(
+        cams, _gather(tracks, views.mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3
+    ).X
+    n_hidden, marginal = (
+        _drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg)
+        if solids
+        else (0, None)
+    )
+    if n_hidden:
+        cap.warn(
+            f"{n_hidden} view(s) dropped that a body of the design may hide "
+            f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)"
+        )
+    n_flux = _drop_flux_outliers(tracks, nobs, X0, cams, views.flux, cfg) if cfg.flux_tol > 0 else 0
+    if n_flux:
+        cap.warn(
+            f"{n_flux} view(s) dropped whose blob flux disagrees with "
+            f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)"
+        )
+    return nobs, marginal
+
+
+def _drop_disagreeing_views(
+    tracks: np.ndarray,
+    views: _Views,
+    cams: list[Camera],
+    sig_mean: np.ndarray,
+    marginal: np.ndarray | None,
+    cap: _Capture,
+):
+    """Drop (in place) the reprojection-outlier views, then the marginal views of points
+    whose views disagree, warning of each; returns the mean points and their
+    observations (C, P, 2) ideal px."""
+    cfg = cap.cfg
+    tm, uvm, n_dropped = _drop_outlier_views(tracks, cams, views.mean_pts, sig_mean, cfg)
+    if n_dropped:
+        cap.warn(f"{n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)")
+    if marginal is not None and cfg.marginal_p > 0:
+        tm, uvm, n_marginal = _drop_marginal_views(
+            tracks, cams, views.mean_pts, sig_mean, marginal, tm, cfg
+        )
+        if n_marginal:
+            cap.warn(
+                f"{n_marginal} view(s) dropped within {cfg.marginal_mm:g} mm of the "
+                f"hidden-view margins whose point's views disagree "
+                f"(chi-square p < {cfg.marginal_p:g})"
+            )
+    return tm, uvm
+
+
+def _point_records(
+    cams: list[Camera], tm, uvm: np.ndarray, sig_mean: np.ndarray, mean: tuple
+) -> list[dict]:
+    """The JSON record of every point; mean: (Xmean, Xf, std, nfr, cov_mean) of
+    _mean_points.  Each carries the views it was triangulated from and their centroid
+    sigmas: what the calibration needs to carry the cameras' own uncertainty
+    (calibration/camera_term.py)."""
+    Xmean, _, std, nfr, cov_mean = mean
+    used = np.isfinite(uvm[..., 0])  # (C, P)
+    return [
+        {
+            "xyz": Xmean[p].tolist(),
+            "cov": cov_mean[p].tolist(),
+            "n_views": int(tm.n_views[p]),
+            "rms_px": float(tm.rms_px[p]),
+            "scatter_mm": std[p].tolist(),
+            "frames": int(nfr[p]),
+            "views": [cams[c].name for c in np.flatnonzero(used[:, p])],
+            "view_sigma_px": [float(sig_mean[c, p]) for c in np.flatnonzero(used[:, p])],
+        }
+        for p in range(len(Xmean))
+    ]
+
+
+def _labels(
+    Xmean: np.ndarray,
+    templates: Mapping[str, Mapping[str, np.ndarray]] | None,
+    priors: Mapping[str, np.ndarray] | None,
+    tm,
+    sig_mean: np.ndarray,
+    cap: _Capture,
+) -> tuple[dict[str, int], list[int]]:
+    """Labels {label: point} of the mean points by the templates, and the unlabelled
+    points (all of them without templates)."""
+    if not templates:
+        return {}, list(range(len(Xmean)))
+    # points whose views disagree beyond the outlier gate (two views: no view can be
+    # dropped) lose a label to any candidate made of points whose views agree
+    with np.errstate(invalid="ignore"):
+        rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean
+    suspect = np.nanmax(np.where(np.isfinite(rn), rn, -1.0), axis=0) > cap.cfg.outlier_sigma
+    lr = label_points(Xmean, templates, priors, cap.cfg.label, suspect=suspect)
+    for w in lr.warnings:
+        cap.warn(w)
+    return {lb: i for lb, i in lr.labels.items()}, lr.unlabelled
+
+
+def _scatter(Xmean: np.ndarray, Xf: np.ndarray, std: np.ndarray) -> dict:
+    """The capture's scatter summary (mm): mean and largest std per axis, largest
+    deviation of a frame from the mean."""
+    return {
+        "std_mean_mm": np.nanmean(std, axis=0).tolist(),
+        "std_max_mm": np.nanmax(std, axis=0).tolist(),
+        "range_max_mm": float(np.nanmax(np.abs(Xf - Xmean[None]))) if len(Xmean) else 0.0,
+    }
+
+
 def reconstruct_capture(
     images: Mapping[str, np.ndarray],
     cameras: list[Camera],
@@ -484,121 +667,41 @@ def reconstruct_capture(
     views they may partly hide or glint into are dropped (ReconConfig.hidden_margin_mm)."""
     blob_cfg = blob_cfg or BlobConfig()
     cfg = cfg or ReconConfig()
-    warnings: list[str] = []
     cams = [c for c in cameras]
-    C = len(cams)
     F = sensor.frames
-    per_cam_xy, per_cam_flags, per_cam_flux = [], [], []
-    for cam in cams:
-        xy, fl, flux = _camera_tracks(
-            images.get(cam.name), cam, sensor, blob_cfg, masks, seed, capture, cfg, warnings
-        )
-        per_cam_xy.append(xy)
-        per_cam_flags.append(fl)
-        per_cam_flux.append(flux)
-    sig, mean_pts = _track_sigmas(per_cam_xy, per_cam_flags, F, cfg)
-    group = CameraGroup(cams)
+    cap = _Capture(capture, cfg, F, [])
+    views = _views(images, cams, sensor, blob_cfg, masks, seed, cap)
+    sig = views.sig
     tracks, w2 = match_views(
-        group,
-        mean_pts,
+        CameraGroup(cams),
+        views.mean_pts,
         cfg.match,
         sigma_px=float(np.median(np.concatenate(sig))) if any(len(s) for s in sig) else 0.05,
     )
-    warnings += [f"capture {capture!r}: {w}" for w in w2 if "no blobs" not in w]
-    P = len(tracks)
-    if P == 0:
-        warnings.append(f"capture {capture!r}: no 3D points reconstructed")
+    for w in w2:
+        if "no blobs" not in w:
+            cap.warn(w)
+    if len(tracks) == 0:
+        cap.warn("no 3D points reconstructed")
         return CaptureResult(
-            capture, {}, [], F, {}, warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {}
+            capture, {}, [], F, {}, cap.warnings, np.zeros((0, 3)), np.zeros((F, 0, 3)), tracks, {}
         )
     sgF = _gather(tracks, sig, fill=1.0)  # per-view centroid sigmas (px), (C, P)
-    nobs = _frame_counts(tracks, per_cam_xy)
-    n_partial = _drop_partial_views(tracks, nobs, F, cfg)
-    if n_partial:
-        warnings.append(
-            f"capture {capture!r}: {n_partial} partial view(s) dropped "
-            f"(blob seen in < {100 * cfg.full_presence:g} % of the frames)"
-        )
-    X0 = refine_points(
-        cams, _gather(tracks, mean_pts, (2,)), sigma=cfg.sigma_sys_px, iterations=3
-    ).X
-    n_hidden, marginal = (
-        _drop_hidden_views(tracks, nobs, X0, cams, solids, marker_radius_mm, cfg)
-        if solids
-        else (0, None)
-    )
-    if n_hidden:
-        warnings.append(
-            f"capture {capture!r}: {n_hidden} view(s) dropped that a body of the design may hide "
-            f"or glint into (within {cfg.hidden_margin_mm:g} / {cfg.glint_margin_mm:g} mm)"
-        )
-    n_flux = (
-        _drop_flux_outliers(tracks, nobs, X0, cams, per_cam_flux, cfg) if cfg.flux_tol > 0 else 0
-    )
-    if n_flux:
-        warnings.append(
-            f"capture {capture!r}: {n_flux} view(s) dropped whose blob flux disagrees with "
-            f"the marker's other views by more than {100 * cfg.flux_tol:g} % (partly hidden)"
-        )
+    nobs, marginal = _drop_unreliable_views(tracks, views, cams, solids, marker_radius_mm, cap)
     # the sigma of a view's mean centroid: frame noise over its frames plus the systematic floor
     sig_mean = np.sqrt(sgF**2 / np.maximum(nobs, 1) + cfg.sigma_sys_px**2)
-    tm, uvm, n_dropped = _drop_outlier_views(tracks, cams, mean_pts, sig_mean, cfg)
-    if n_dropped:
-        warnings.append(
-            f"capture {capture!r}: {n_dropped} outlier view(s) dropped (reprojection > {cfg.outlier_sigma} sigma)"
-        )
-    if marginal is not None and cfg.marginal_p > 0:
-        tm, uvm, n_marginal = _drop_marginal_views(
-            tracks, cams, mean_pts, sig_mean, marginal, tm, cfg
-        )
-        if n_marginal:
-            warnings.append(
-                f"capture {capture!r}: {n_marginal} view(s) dropped within {cfg.marginal_mm:g} mm of the "
-                f"hidden-view margins whose point's views disagree (chi-square p < {cfg.marginal_p:g})"
-            )
-    Xmean, Xf, std, nfr, cov_mean = _mean_points(cams, tracks, per_cam_xy, tm, uvm, sgF, F, cfg)
-    # the views each point was triangulated from and their centroid sigmas: what the
-    # calibration needs to carry the cameras' own uncertainty (calibration/camera_term.py)
-    used = np.isfinite(uvm[..., 0])  # (C, P)
-    pts_out = [
-        {
-            "xyz": Xmean[p].tolist(),
-            "cov": cov_mean[p].tolist(),
-            "n_views": int(tm.n_views[p]),
-            "rms_px": float(tm.rms_px[p]),
-            "scatter_mm": std[p].tolist(),
-            "frames": int(nfr[p]),
-            "views": [cams[c].name for c in np.flatnonzero(used[:, p])],
-            "view_sigma_px": [float(sig_mean[c, p]) for c in np.flatnonzero(used[:, p])],
-        }
-        for p in range(P)
-    ]
-    labels = {}
-    unl = list(range(P))
-    if templates:
-        # points whose views disagree beyond the outlier gate (two views: no view can be
-        # dropped) lose a label to any candidate made of points whose views agree
-        with np.errstate(invalid="ignore"):
-            rn = np.linalg.norm(tm.residuals, axis=-1) / sig_mean
-        suspect = np.nanmax(np.where(np.isfinite(rn), rn, -1.0), axis=0) > cfg.outlier_sigma
-        lr = label_points(Xmean, templates, priors, cfg.label, suspect=suspect)
-        labels = {lb: i for lb, i in lr.labels.items()}
-        unl = lr.unlabelled
-        warnings += [f"capture {capture!r}: {w}" for w in lr.warnings]
-    markers = {lb: pts_out[i] for lb, i in sorted(labels.items())}
-    unlabelled = [pts_out[i] for i in unl]
-    scatter = {
-        "std_mean_mm": np.nanmean(std, axis=0).tolist(),
-        "std_max_mm": np.nanmax(std, axis=0).tolist(),
-        "range_max_mm": float(np.nanmax(np.abs(Xf - Xmean[None]))) if P else 0.0,
-    }
+    tm, uvm = _drop_disagreeing_views(tracks, views, cams, sig_mean, marginal, cap)
+    mean = _mean_points(cams, tracks, views.xy, tm, uvm, sgF, F, cfg)
+    Xmean, Xf, std = mean[:3]
+    pts_out = _point_records(cams, tm, uvm, sig_mean, mean)
+    labels, unl = _labels(Xmean, templates, priors, tm, sig_mean, cap)
     return CaptureResult(
         capture,
-        markers,
-        unlabelled,
+        {lb: pts_out[i] for lb, i in sorted(labels.items())},
+        [pts_out[i] for i in unl],
         F,
-        scatter,
-        warnings,
+        _scatter(Xmean, Xf, std),
+        cap.warnings,
         Xmean,
         Xf,
         tracks,
