@@ -14,7 +14,11 @@ Timings are measured inside each process (best of --repeat runs after a
 warm-up call on the same data), so subprocess start-up and jax compilation are
 not counted (the first call, with compilation, is printed separately).
 
-Run: .venv/bin/python benchmarks/bench_aniposelib.py [--frames 200] [--noise 0.03] [--repeat 3]
+Prints per method the 3D RMS and max error against the true marker centres (mm), the
+time (ms, us per point) and both relative to ours (DLT + Gauss-Newton).
+
+    .venv/bin/python benchmarks/bench_aniposelib.py [--frames 200] [--noise 0.03] [--repeat 3]
+        [--no-setup]
 """
 
 from __future__ import annotations
@@ -29,9 +33,11 @@ import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+from prs_mocap.lab.jobs import Lab, nominal_camera
+from prs_mocap.reconstruction.triangulation import refine_points, triangulate_dlt
+from prs_mocap.rig.scene import load_scene
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCH_VENV = os.path.join(ROOT, ".venv-bench")
 BENCH_PY = os.path.join(BENCH_VENV, "bin", "python")
 REQUIREMENTS = ["aniposelib==0.8.0", "numpy==1.26.4", "scipy"]
@@ -41,8 +47,9 @@ CHILD = textwrap.dedent(r'''
     import numpy as np
     from aniposelib.cameras import Camera, CameraGroup
     d = np.load(sys.argv[1])
-    cams = [Camera(name=str(n), size=tuple(int(v) for v in s), matrix=K, dist=dist, rvec=rv, tvec=tv)
-            for n, s, K, dist, rv, tv in zip(d["names"], d["size"], d["K"], d["dist"], d["rvec"], d["tvec"])]
+    fields = zip(d["names"], d["size"], d["K"], d["dist"], d["rvec"], d["tvec"])
+    cams = [Camera(name=str(n), size=tuple(int(v) for v in s), matrix=K, dist=dist, rvec=rv,
+                   tvec=tv) for n, s, K, dist, rv, tv in fields]
     cg = CameraGroup(cams)
     pts = d["uv"]  # (C, N, 2) distorted px
     repeat = int(d["repeat"])
@@ -50,7 +57,8 @@ CHILD = textwrap.dedent(r'''
     for fast in (False, True):
         t = time.perf_counter()
         try:
-            cg.triangulate(pts, undistort=True, progress=False, fast=fast)  # first call: includes jax jit
+            # the first call includes jax's compilation
+            cg.triangulate(pts, undistort=True, progress=False, fast=fast)
         except TypeError:
             continue  # no `fast` option in this version
         out[f"t_first{int(fast)}"] = time.perf_counter() - t
@@ -71,7 +79,7 @@ def ensure_bench_venv(setup: bool) -> None:
     if os.path.exists(BENCH_PY):
         return
     if not setup:
-        sys.exit(f"{BENCH_PY} missing: run without --no-setup, or make bench-venv")
+        sys.exit(f"{BENCH_PY} missing: run without --no-setup to create it")
     print(
         f"creating {BENCH_VENV} (python3.11 -m venv; pip install {' '.join(REQUIREMENTS)}) ...",
         flush=True,
@@ -82,9 +90,6 @@ def ensure_bench_venv(setup: bool) -> None:
 
 def observations(n_frames: int, noise_px: float, seed: int = 0):
     """Cameras, truth points (F*N, 3) and noisy distorted pixels (C, F*N, 2)."""
-    from prs_mocap.lab.jobs import Lab, nominal_camera
-    from prs_mocap.rig.scene import load_scene
-
     scene = load_scene(os.path.join(ROOT, "scenes", "vandriel2009.toml"))
     cams = [nominal_camera(spec, scene) for spec in scene.cameras.camera]
     lab = Lab.from_scene(scene)
@@ -104,47 +109,32 @@ def rms3(X, Xt):
     return float(np.sqrt(np.nanmean(e**2))), float(np.nanmax(e))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument(
-        "--frames", type=int, default=200, help="noise draws of the marker set (default 200)"
-    )
-    ap.add_argument(
-        "--noise", type=float, default=0.03, help="centroid noise sigma, px (default 0.03)"
-    )
-    ap.add_argument("--repeat", type=int, default=3, help="timing repeats, best kept (default 3)")
-    ap.add_argument("--no-setup", action="store_true", help="do not create .venv-bench")
-    a = ap.parse_args(argv)
-    ensure_bench_venv(not a.no_setup)
-
-    from scipy.spatial.transform import Rotation
-
-    from prs_mocap.reconstruction.triangulation import refine_points, triangulate_dlt
-
-    cams, X, Xt, uv = observations(a.frames, a.noise)
-    C, N = uv.shape[:2]
-    print(
-        f"{C} cameras (vandriel2009 nominal), {len(X)} markers x {a.frames} noise draws = {N} points, "
-        f"noise {a.noise} px; seen in {np.isfinite(uv[..., 0]).sum(0).mean():.2f} views on average"
-    )
-
-    # ours: distorted -> ideal px, then DLT and Gauss-Newton (what reconstruction/ does)
+def time_ours(cams, uv, noise, repeat):
+    """{method: (points (N, 3) mm, best seconds)} of our triangulation: distorted ->
+    ideal px, then DLT and Gauss-Newton (what reconstruction/ does)."""
     ours = {}
     for name, fn in (
         ("ours DLT", lambda ideal: triangulate_dlt(cams, ideal)),
         (
             "ours DLT+GN (refine_points)",
-            lambda ideal: refine_points(cams, ideal, sigma=a.noise, iterations=4).X,
+            lambda ideal: refine_points(cams, ideal, sigma=noise, iterations=4).X,
         ),
     ):
         fn(np.stack([c.undistort_points(u[:10]) for c, u in zip(cams, uv)]))  # warm-up
         best = np.inf
-        for _ in range(a.repeat):
+        for _ in range(repeat):
             t = time.perf_counter()
             ideal = np.stack([c.undistort_points(u) for c, u in zip(cams, uv)])
             Xo = fn(ideal)
             best = min(best, time.perf_counter() - t)
         ours[name] = (Xo, best)
+    return ours
+
+
+def time_aniposelib(cams, uv, repeat):
+    """{method: (points, best seconds)} of aniposelib in the .venv-bench child; prints the
+    first call's time (jax compilation included)."""
+    from scipy.spatial.transform import Rotation
 
     with tempfile.TemporaryDirectory(prefix="bench_anipose_") as tmp:
         fin, fout = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
@@ -157,7 +147,7 @@ def main(argv=None):
             rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in cams]),
             tvec=np.stack([c.t for c in cams]),
             uv=uv,
-            repeat=a.repeat,
+            repeat=repeat,
         )
         script = os.path.join(tmp, "child.py")
         with open(script, "w") as fh:
@@ -173,28 +163,59 @@ def main(argv=None):
                 float(res[f"t_fast{fast}"]),
             )
             print(
-                f"aniposelib triangulate(fast={bool(fast)}) first call (jit compile + run): {1e3 * float(res[f't_first{fast}']):.0f} ms"
+                f"aniposelib triangulate(fast={bool(fast)}) first call (jit compile + run): "
+                f"{1e3 * float(res[f't_first{fast}']):.0f} ms"
             )
+    return theirs
 
+
+def print_table(ours, theirs, Xt, N):
     rows = {**ours, **theirs}
     ref_name = "ours DLT+GN (refine_points)"
-    ref_rms, _ = rms3(*(rows[ref_name][0], Xt))
+    ref_rms, _ = rms3(rows[ref_name][0], Xt)
     ref_t = rows[ref_name][1]
     print(
-        f"\n{'method':44s} {'3D RMS mm':>10s} {'max mm':>8s} {'time ms':>9s} {'us/point':>9s} {'RMS / ours':>10s} {'time / ours':>11s}"
+        f"\n{'method':44s} {'3D RMS mm':>10s} {'max mm':>8s} {'time ms':>9s} {'us/point':>9s} "
+        f"{'RMS / ours':>10s} {'time / ours':>11s}"
     )
     for name, (Xm, t) in rows.items():
         r, mx = rms3(Xm, Xt)
         print(
-            f"{name:44s} {r:10.4f} {mx:8.4f} {1e3 * t:9.2f} {1e6 * t / N:9.2f} {r / ref_rms:10.3f} {t / ref_t:11.1f}"
+            f"{name:44s} {r:10.4f} {mx:8.4f} {1e3 * t:9.2f} {1e6 * t / N:9.2f} "
+            f"{r / ref_rms:10.3f} {t / ref_t:11.1f}"
         )
     a_names = [k for k in theirs]
     if a_names:
         Xa = theirs[a_names[0]][0]
         d = np.nanmax(np.linalg.norm(Xa - rows["ours DLT"][0], axis=1))
         print(
-            f"\nmax |ours DLT - {a_names[0]}|: {d:.2e} mm (both linear DLT; GN moves to the ML point)"
+            f"\nmax |ours DLT - {a_names[0]}|: {d:.2e} mm (both linear DLT; GN moves to the ML "
+            "point)"
         )
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--frames", type=int, default=200, help="noise draws of the marker set (default 200)"
+    )
+    ap.add_argument(
+        "--noise", type=float, default=0.03, help="centroid noise sigma, px (default 0.03)"
+    )
+    ap.add_argument("--repeat", type=int, default=3, help="timing repeats, best kept (default 3)")
+    ap.add_argument("--no-setup", action="store_true", help="do not create .venv-bench")
+    a = ap.parse_args(argv)
+    ensure_bench_venv(not a.no_setup)
+    cams, X, Xt, uv = observations(a.frames, a.noise)
+    C, N = uv.shape[:2]
+    print(
+        f"{C} cameras (vandriel2009 nominal), {len(X)} markers x {a.frames} noise draws = "
+        f"{N} points, noise {a.noise} px; seen in {np.isfinite(uv[..., 0]).sum(0).mean():.2f} "
+        "views on average"
+    )
+    ours = time_ours(cams, uv, a.noise, a.repeat)
+    theirs = time_aniposelib(cams, uv, a.repeat)
+    print_table(ours, theirs, Xt, N)
 
 
 if __name__ == "__main__":

@@ -7,11 +7,12 @@ from the frame scatter (S / n, plus the error common to the frames: ``--common-r
 times the marker's scale in the ``--common-shape``, pooled over the trial's
 markers by default, plus ``--cov-floor-mm``) instead of the image route's
 per-view propagation: the means are the same numbers (to C3D's float32),
-the weights are not.  Issue 18's target: every ML parameter within a quarter of
-its standard error of the original's.  Prints, per parameter, |diff| / SE (the
-original run's SE) and the ratio of the two runs' SEs, then the maximum.
+the weights are not.  Target: every ML parameter within a quarter of its standard
+error of the original's.  Prints, per parameter, |diff| / SE (the original run's SE)
+and the ratio of the two runs' SEs, then the maximum; exit status 1 above the target.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW [--common-shape trial|own] [--cov-floor-mm S] [--wishart K]
+    .venv/bin/python benchmarks/bench_c3d_round_trip.py RUN --out NEW
+        [--common-shape trial|own] [--cov-floor-mm S] [--common-ratio R] [--wishart K]
 
 ``--wishart K``: the floor that a marker's own frame scatter meets as its weight
 (``--common-shape own``).  K times, the image route's own means are re-weighted
@@ -19,7 +20,7 @@ with the sample covariance of ``frames`` Gaussian draws from the image route's
 own covariance of each marker (what a scatter over that many frames would give
 if it were exactly right in expectation), calibrated, and compared in the same
 way.  The default trial-pooled shape is not bound by it: its shape is the mean
-of a trial's ~24 markers' scatters (benchmarks/diag_c3d_weights.py).
+of a trial's ~24 markers' scatters.
 
 RUN must have been made by `prs-mocap run` (results/trials/*.c3d, or
 reconstruction/frames/*.npz to export them from, and results/parameters_ml.json).
@@ -29,33 +30,34 @@ NEW is emptied first.
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from prs_mocap.calibration.ml import flatten_params, key_names  # noqa: E402
-from prs_mocap.reports.evaluation import normalised_errors  # noqa: E402
-from prs_mocap.formats.c3d_import import import_c3d  # noqa: E402
-from prs_mocap.formats.exports import export_trials  # noqa: E402
-from prs_mocap.common.io import read_json  # noqa: E402
-from prs_mocap.stages.calibrate import calibrate_run  # noqa: E402
-from prs_mocap.reconstruction.trials import COMMON_SHAPES, TrialConfig  # noqa: E402
+from prs_mocap.calibration.ml import flatten_params, key_names
+from prs_mocap.common.io import read_json, write_json
+from prs_mocap.formats.c3d_import import import_c3d
+from prs_mocap.formats.exports import export_trials
+from prs_mocap.reconstruction.trials import COMMON_SHAPES, TrialConfig
+from prs_mocap.reports.evaluation import normalised_errors
+from prs_mocap.stages.calibrate import calibrate_run
 
 
 def markers_se(params: dict) -> dict:
     """The ML standard errors from the markers alone: "standard_errors_markers" when the fit
     also carries the cameras' own uncertainty (calibration/camera_term.py), which a C3D route
-    cannot know and both routes share, else "standard_errors".  Issue 18's figure divides by
-    the ORIGINAL run's markers-only SE (like with like); the honest-SE figure is printed too."""
+    cannot know and both routes share, else "standard_errors".  The target figure divides
+    by the ORIGINAL run's markers-only SE (like with like); the honest-SE figure is printed
+    too."""
     return params.get("standard_errors_markers") or params["standard_errors"]
 
 
 def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
-    """[(key, diff, markers-only SE of the original, SE new / SE original)] over the parameters with SE > 0."""
+    """[(key, diff, markers-only SE of the original, SE new / SE original)] over the
+    parameters with SE > 0."""
     names = key_names()
     d = flatten_params(new) - flatten_params(orig)
     se0 = flatten_params(markers_se(orig))
@@ -70,11 +72,8 @@ def compare(orig: dict, new: dict) -> list[tuple[str, float, float, float]]:
 def wishart_floor(
     run: Path, new: Path, k: int, frames: int, seed: int = 0
 ) -> list[tuple[float, float]]:
-    """[(max, RMS) of |diff|/SE over the first-order parameters] of k re-weightings (see the docstring)."""
-    import json
-
-    from prs_mocap.common.io import write_json
-
+    """[(max, RMS) of |diff|/SE over the first-order parameters] of k re-weightings (see
+    the module's docstring)."""
     rng = np.random.default_rng(seed)
     orig = read_json(run / "results" / "parameters_ml.json")
     out = []
@@ -104,7 +103,7 @@ def wishart_floor(
     return out
 
 
-def main() -> int:
+def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("--out", type=Path, required=True)
@@ -120,8 +119,12 @@ def main() -> int:
     ap.add_argument(
         "--wishart-frames", type=int, help="frames of those scatters (default: the trials')"
     )
-    a = ap.parse_args()
-    run, new = a.run, a.out
+    return ap.parse_args(argv)
+
+
+def round_trip(run: Path, new: Path, cfg: TrialConfig) -> list[str]:
+    """Export RUN's trials (when missing), import them into an emptied NEW that holds only
+    RUN's design and plan, and calibrate there (ML).  Returns the capture ids."""
     plan = read_json(run / "plan.json", "plan")
     ids = [c["id"] for c in plan["captures"]]
     trials = run / "results" / "trials"
@@ -133,18 +136,15 @@ def main() -> int:
     # the new folder starts with only what a user has: the design and the plan
     shutil.copy(run / "design.toml", new / "design.toml")
     shutil.copy(run / "plan.json", new / "plan.json")
-    cfg = TrialConfig(
-        cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, common_shape=a.common_shape
-    )
     import_c3d(new / "design.toml", new / "plan.json", [trials], new, cfg, log=lambda *_: None)
     calibrate_run(new, "ml")
-    orig, back = (
-        read_json(run / "results" / "parameters_ml.json"),
-        read_json(new / "results" / "parameters_ml.json"),
-    )
-    rows = compare(orig, back)
+    return ids
+
+
+def print_parameters(rows, a, n_captures: int) -> float:
+    """The per-parameter table and its maximum |diff|/SE (returned)."""
     print(
-        f"ML parameters, C3D round trip ({len(ids)} captures, common ratio {a.common_ratio}, "
+        f"ML parameters, C3D round trip ({n_captures} captures, common ratio {a.common_ratio}, "
         f"common shape {a.common_shape}, "
         f"cov floor {a.cov_floor_mm} mm) vs the image route:"
     )
@@ -154,15 +154,21 @@ def main() -> int:
     z = np.array([abs(dv) / se for _, dv, se, _ in rows])
     worst = rows[int(np.argmax(z))][0]
     print(
-        f"max |diff|/SE = {z.max():.3f} ({worst}), RMS {np.sqrt(np.mean(z**2)):.3f}, over {len(z)} parameters;"
-        f" target < 0.25"
+        f"max |diff|/SE = {z.max():.3f} ({worst}), RMS {np.sqrt(np.mean(z**2)):.3f}, "
+        f"over {len(z)} parameters; target < 0.25"
     )
-    # the same over the first-order parameters of `evaluate`'s normalised errors (the Table-1 set)
+    return float(z.max())
+
+
+def print_first_order(run: Path, orig: dict, back: dict) -> None:
+    """The same over the first-order parameters of `evaluate`'s normalised errors (the
+    Table-1 set), and each route against the truth when RUN has it."""
     ne = normalised_errors(back, orig)
     ne_se = normalised_errors({**back, "standard_errors": markers_se(orig)}, orig)
     print(
-        f"first-order parameters ({ne_se['n']}): max |diff|/SE {ne_se['max_abs']:.3f} ({ne_se['worst']}), "
-        f"RMS {ne_se['rms']:.3f}  [with the C3D route's own SEs: max {ne['max_abs']:.3f}]"
+        f"first-order parameters ({ne_se['n']}): max |diff|/SE {ne_se['max_abs']:.3f} "
+        f"({ne_se['worst']}), RMS {ne_se['rms']:.3f}  [with the C3D route's own SEs: max "
+        f"{ne['max_abs']:.3f}]"
     )
     if orig.get("standard_errors_markers"):
         hon = normalised_errors({**back, "standard_errors": orig["standard_errors"]}, orig)
@@ -176,24 +182,38 @@ def main() -> int:
         for name, p in (("image route", orig), ("C3D route", back)):
             e = normalised_errors(p, t)
             print(
-                f"{name}: (estimate - truth)/SE over {e['n']} first-order parameters: RMS {e['rms']:.2f}, "
-                f"max {e['max_abs']:.2f} ({e['worst']})"
+                f"{name}: (estimate - truth)/SE over {e['n']} first-order parameters: RMS "
+                f"{e['rms']:.2f}, max {e['max_abs']:.2f} ({e['worst']})"
             )
-    if a.wishart:
-        frames = a.wishart_frames or int(
-            np.median(
-                [
-                    s["frames"]
-                    for s in read_json(new / "reconstruction" / "source.json")["captures"].values()
-                ]
-            )
+
+
+def print_wishart(run: Path, new: Path, k: int, frames: int | None) -> None:
+    if not frames:  # the trials' median frame count
+        sources = read_json(new / "reconstruction" / "source.json")["captures"].values()
+        frames = int(np.median([s["frames"] for s in sources]))
+    for j, (mx, rms) in enumerate(wishart_floor(run, new, k, frames)):
+        print(
+            f"image route's means, weights from {frames}-frame scatters of its own covariances "
+            f"#{j}: first-order max |diff|/SE {mx:.3f}, RMS {rms:.3f}"
         )
-        for j, (mx, rms) in enumerate(wishart_floor(run, new, a.wishart, frames)):
-            print(
-                f"image route's means, weights from {frames}-frame scatters of its own covariances #{j}: "
-                f"first-order max |diff|/SE {mx:.3f}, RMS {rms:.3f}"
-            )
-    return 0 if z.max() < 0.25 else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    run, new = a.run, a.out
+    cfg = TrialConfig(
+        cov_floor_mm=a.cov_floor_mm, common_ratio=a.common_ratio, common_shape=a.common_shape
+    )
+    ids = round_trip(run, new, cfg)
+    orig, back = (
+        read_json(run / "results" / "parameters_ml.json"),
+        read_json(new / "results" / "parameters_ml.json"),
+    )
+    z_max = print_parameters(compare(orig, back), a, len(ids))
+    print_first_order(run, orig, back)
+    if a.wishart:
+        print_wishart(run, new, a.wishart, a.wishart_frames)
+    return 0 if z_max < 0.25 else 1
 
 
 if __name__ == "__main__":

@@ -1,34 +1,35 @@
 """Lens distortion rendered by Cycles (FISHEYE_LENS_POLYNOMIAL): centroid accuracy.
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_lens.py [--runtime bpy|blender|both] [--samples 32]
-                                                             [--corner-px 4,-4,8,-8]
+    .venv/bin/python benchmarks/bench_lens.py [--runtime bpy|blender|both] [--samples 32]
+                                              [--corner-px 4,-4,8,-8]
 
-Renders the markers-only grid of tests/helpers.py (98 markers up to
-the image corners, depth 1.7-2.4 m) through one pinhole camera and cameras whose
-lens polynomials reproduce Brown lenses of the given corner distortions (px; + is
+Renders the markers-only grid of benchmarks/_common.py (98 markers up to the image
+corners, depth 1.7-2.4 m) through one pinhole camera and cameras whose lens
+polynomials reproduce Brown lenses of the given corner distortions (px; + is
 pincushion, - barrel; principal point shifted 2.6, -2.0 px), all in one job, and
 prints per camera the isolated markers' centroid error against the exact lens
 projection (cameras/lens.py): RMS and max over all, RMS beyond 80 % of the image
 half-diagonal, and what a pinhole model would be off there (the lens' bend).
 Also the residual of the best OpenCV (k1, k2, k3) fit of each lens over the image.
-Target (issue 12): 0.015 px RMS, the corners included, in both runtimes.
+Target: 0.015 px RMS, the corners included, in both runtimes.
 """
 
 import argparse
 import copy
 import os
-import sys
 import tempfile
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)  # a script: the repository root, for tests.helpers
-from tests import helpers as bh  # noqa: E402
-from tests.helpers import grid_job, run_job  # noqa: E402
-from tests.test_lens_render import F_PX, HALF_DIAG, PIXEL_MM, SHIFT, W, H  # noqa: E402
+from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit
 
-from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit  # noqa: E402
+from _common import grid_job, load_truth_cameras, match_markers, project, read_exr, run_render_job
+
+W, H = 659, 493  # the grid job's image (px) and camera: 12 mm lens, 6.5241 mm sensor width
+PIXEL_MM = 6.5241 / W
+F_PX = 12.0 / PIXEL_MM
+HALF_DIAG = np.hypot(W / 2, H / 2)
+SHIFT = (0.004, -0.003)  # principal point 2.6 px left, 2.0 px up of the centre
 
 
 def job_for(run_dir, corners, samples):
@@ -54,21 +55,21 @@ def job_for(run_dir, corners, samples):
 
 
 def measure(run_dir, job, names):
-    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    cams = load_truth_cameras(os.path.join(run_dir, "truth", "cameras.json"))
     mk = {m["label"]: np.array(m["position_mm"]) for m in job["markers"]}
     rows = []
     for name in names:
         cam = cams[name]
-        img = bh.read_exr(os.path.join(run_dir, "renders", "grid", name + ".exr"))
-        errs, _ = bh.match_markers(img, cam, mk)
+        img = read_exr(os.path.join(run_dir, "renders", "grid", name + ".exr"))
+        errs, _ = match_markers(img, cam, mk)
         labels = sorted(errs)
         e = np.array([errs[k] for k in labels])
         r = np.hypot(e[:, 0], e[:, 1])
         X = [mk[k] for k in labels]
-        uv, _ = bh.project(cam, X)
+        uv, _ = project(cam, X)
         c = cam["lens"]["principal_point_px"] if "lens" in cam else [cam["K"][0][2], cam["K"][1][2]]
         outer = np.hypot(uv[:, 0] - c[0], uv[:, 1] - c[1]) > 0.8 * HALF_DIAG
-        pin, _ = bh.project({k: v for k, v in cam.items() if k != "lens"}, X)
+        pin, _ = project({k: v for k, v in cam.items() if k != "lens"}, X)
         bend = np.hypot(*(uv - pin).T)
         fit = "-"
         if "lens" in cam:
@@ -100,7 +101,7 @@ def main():
     for runtime in ["bpy", "blender"] if a.runtime == "both" else [a.runtime]:
         with tempfile.TemporaryDirectory() as d:
             job, names = job_for(os.path.join(d, "RUN"), corners, a.samples)
-            run_job(runtime, job, d)
+            run_render_job(runtime, job, d)
             rows = measure(os.path.join(d, "RUN"), job, names)
         print("\n%s, %d samples: centroid error vs exact projection (px)" % (runtime, a.samples))
         print(

@@ -2,15 +2,15 @@
 in multi-camera frames per second, with the time per stage.
 
 The same frames go through the current reconstruction package and, for a
-before/after comparison in one run, through the package as it was at a git
-revision (default: BASELINE_REV, main before the second pass of issue 17),
-materialised from `git show` into a temporary package. The whole path is timed:
-sensor frame -> blobs (detect_blobs_many on the 8 images of a frame where the
-package has it, else detect_blobs per image; full frames, no candidates) ->
-undistort -> correspondence -> triangulation -> labelled points. Frames are interleaved
-(baseline, current, baseline, ...) so that load drift on a shared machine hits
-both alike; wall and process-CPU times are both reported (CPU time is the
-fairer figure when other processes compete for the cores). The two outputs are
+before/after comparison in one run, through reconstruction/ as it was at a git
+revision (default: BASELINE_REV, before detect_blobs_many and the vectorised
+correspondence), materialised from `git show` into a temporary package. The whole
+path is timed: sensor frame -> blobs (detect_blobs_many on the 8 images of a frame
+where the package has it, else detect_blobs per image; full frames, no candidates)
+-> undistort -> correspondence -> triangulation -> labelled points. Frames are
+interleaved (baseline, current, baseline, ...) so that load drift on a shared
+machine hits both alike; wall and process-CPU times are both reported (CPU time is
+the fairer figure when other processes compete for the cores). The two outputs are
 compared frame by frame (labels and 3D points), and each one's centroids
 against the projections of the true marker centres (isolated blobs).
 
@@ -34,72 +34,46 @@ The matched tracks' own refined points start the weighted refinement
 (match_points); the baseline triangulates from the DLT, as it did. One BLAS
 thread per process, as `prs-mocap` runs (common/blas.py).
 
-Run: .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline] [--workers K] [--stream N]
+    .venv/bin/python benchmarks/bench_reconstruction.py [n_frames] [--baseline REV | --no-baseline]
+        [--workers K] [--stream N]
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import importlib
-import importlib.util
+import multiprocessing
 import os
 import subprocess
-import sys
 import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-
-from prs_mocap.common.blas import pin_blas_threads  # noqa: E402
+from prs_mocap.common.blas import pin_blas_threads
 
 pin_blas_threads()  # as `prs-mocap` does: one BLAS thread per process, before numpy loads
 
 import numpy as np  # noqa: E402
 
 from prs_mocap.reconstruction.sensor import SensorModel, frame_rng  # noqa: E402
-from prs_mocap.reconstruction.synthetic import camera_ring, random_markers, render_markers  # noqa: E402
+from prs_mocap.reconstruction.synthetic import (  # noqa: E402
+    camera_ring,
+    random_markers,
+    render_markers,
+)
 
-BASELINE_REV = "d6550b7"  # main before issue 17's second pass (0ad6812: before the first, 0a07ac8: before the vectorisation)
+from _common import BASELINE_REV, load_baseline  # noqa: E402
+
 STAGES = ("blobs", "undistort", "correspondence", "triangulation", "labelling", "loop")
-MODULES = ("__init__", "camera", "blobs", "masks", "triangulation", "correspondence", "labelling")
-
-
-def load_baseline(rev: str, tmp: str):
-    """Import reconstruction/ at git revision `rev` as package `reconstruction_baseline`."""
-    pkg = os.path.join(tmp, "reconstruction_baseline")
-    os.makedirs(pkg, exist_ok=True)
-    names = subprocess.run(
-        ["git", "-C", ROOT, "ls-tree", "--name-only", rev, "reconstruction/"],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.split()
-    for m in [
-        os.path.basename(n)[:-3] for n in names if n.endswith(".py")
-    ]:  # the whole package at rev
-        src = subprocess.run(
-            ["git", "-C", ROOT, "show", f"{rev}:reconstruction/{m}.py"],
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout
-        with open(os.path.join(pkg, f"{m}.py"), "w") as fh:
-            fh.write(src)
-    spec = importlib.util.spec_from_file_location(
-        "reconstruction_baseline",
-        os.path.join(pkg, "__init__.py"),
-        submodule_search_locations=[pkg],
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["reconstruction_baseline"] = mod
-    spec.loader.exec_module(mod)
-    return {m: importlib.import_module(f"reconstruction_baseline.{m}") for m in MODULES[1:]}
+MODULES = ("camera", "blobs", "masks", "triangulation", "correspondence", "labelling")
+# where each of the baseline's modules lives in the package today
+CURRENT = {
+    "camera": "prs_mocap.cameras.model",
+    **{m: f"prs_mocap.reconstruction.{m}" for m in MODULES[1:]},
+}
 
 
 def current():
-    return {m: importlib.import_module(f"reconstruction.{m}") for m in MODULES[1:]}
+    return {m: importlib.import_module(CURRENT[m]) for m in MODULES}
 
 
 def run_frame(mods, cams, images, templates, priors, wall, cpu):
@@ -194,9 +168,10 @@ def floor_ratio(cams, frames, n, pix):
     r = {k: t[k] / t["floor"] for k in t}
     print(
         f"blob detection per 659x493 image, single-threaded CPU: OpenCV floor (threshold + "
-        f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms; detect_blobs {1e3 * t['detect'] / m:.3f} ms "
-        f"({r['detect']:.2f}x the floor); detect_blobs_many on the 8 images of a frame {1e3 * t['many'] / m:.3f} ms "
-        f"per image ({r['many']:.2f}x); detect_blobs on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
+        f"connectedComponentsWithStats) {1e3 * t['floor'] / m:.3f} ms; detect_blobs "
+        f"{1e3 * t['detect'] / m:.3f} ms ({r['detect']:.2f}x the floor); detect_blobs_many on "
+        f"the 8 images of a frame {1e3 * t['many'] / m:.3f} ms per image ({r['many']:.2f}x); "
+        f"detect_blobs on the simulated pixels {1e3 * t['detect (candidates)'] / m:.3f} ms "
         f"({r['detect (candidates)']:.2f}x)"
     )
 
@@ -267,21 +242,11 @@ def stream_bodies(rng, n_bodies=10):
     return X, templates
 
 
-def stream(n, workers):
-    """A moving stream (rigid bodies swaying at 200 Hz, synthetic/moving_bodies):
-    the unlabelled path on every frame against MarkerTracker, interleaved frame
-    by frame, both from the same blobs; the labels and points compared; then the
-    tracker over `workers` forked processes, each on a contiguous part of the
-    stream (a tracker needs consecutive frames; each part starts unlabelled)."""
-    from prs_mocap.reconstruction.blobs import detect_blobs_many
+def stream_frames(n):
+    """The moving stream's cameras, templates, true path (n, 30, 3) mm, sensor frames
+    and first-frame priors (where the bodies start: label_points' 50 mm gate)."""
     from prs_mocap.reconstruction.synthetic import moving_bodies
-    from prs_mocap.reconstruction.tracking import MarkerTracker, unlabelled_frame
-    import cv2
 
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(
-        1
-    )  # both paths single-threaded; and a pool forked while cv2's threads run can deadlock
     cams = camera_ring()
     rng = np.random.default_rng(1)
     X0, templates = stream_bodies(rng)
@@ -296,69 +261,107 @@ def stream(n, workers):
         ]
         for f in range(n)
     ]
-    # the first frame's priors: where the bodies start (label_points' 50 mm gate)
     priors = {f"b{i}.{j}": path[0][3 * i + j] for i in range(10) for j in range(3)}
+    return cams, templates, path, frames, priors
+
+
+def stream_compare(cams, templates, path, frames, priors):
+    """The unlabelled path and MarkerTracker on every frame, interleaved, from the same
+    blobs: CPU seconds of each, whether the labels agree, the largest point difference
+    (mm), labels per frame and the errors against the true centres (mm)."""
+    from prs_mocap.reconstruction.blobs import detect_blobs_many
+    from prs_mocap.reconstruction.tracking import MarkerTracker, unlabelled_frame
 
     def blobs(images):
         return [c.undistort_points(b.xy) for c, b in zip(cams, detect_blobs_many(images))]
-
-    tracker = MarkerTracker(cams, templates, priors)
-    last = dict(priors)
-    t_full = t_track = 0.0
-    same, dmax, n_lab = True, 0.0, []
-    e_full, e_track = [], []
 
     def truth(f, lb):
         b, j = lb[1:].split(".")
         return path[f][3 * int(b) + int(j)]
 
-    for f in range(n):
+    tracker = MarkerTracker(cams, templates, priors)
+    last = dict(priors)
+    r = {"t_full": 0.0, "t_track": 0.0, "same": True, "dmax": 0.0, "n_lab": []}
+    r.update(e_full=[], e_track=[], tracker=tracker)
+    for f in range(len(frames)):
         c0 = time.process_time()
         full, _ = unlabelled_frame(cams, blobs(frames[f]), templates, last)
-        t_full += time.process_time() - c0
+        r["t_full"] += time.process_time() - c0
         last.update(full)  # the unlabelled path's priors: the last frame
         c0 = time.process_time()
         out = tracker.frame(blobs(frames[f]))
-        t_track += time.process_time() - c0
-        same &= out.labels.keys() == full.keys()
-        dmax = max(
-            [dmax]
+        r["t_track"] += time.process_time() - c0
+        r["same"] &= out.labels.keys() == full.keys()
+        r["dmax"] = max(
+            [r["dmax"]]
             + [float(np.abs(out.labels[lb] - full[lb]).max()) for lb in full if lb in out.labels]
         )
-        n_lab.append(len(out.labels))
-        e_full += [np.linalg.norm(x - truth(f, lb)) for lb, x in full.items()]
-        e_track += [np.linalg.norm(x - truth(f, lb)) for lb, x in out.labels.items()]
+        r["n_lab"].append(len(out.labels))
+        r["e_full"] += [np.linalg.norm(x - truth(f, lb)) for lb, x in full.items()]
+        r["e_track"] += [np.linalg.norm(x - truth(f, lb)) for lb, x in out.labels.items()]
+    return r
+
+
+def print_stream(n, workers, path, r):
+    t_full, t_track = r["t_full"], r["t_track"]
+    step = np.linalg.norm(np.diff(path, axis=0), axis=2).max()
     print(
         f"moving stream: {n} frames at 200 Hz, 10 bodies of 3 markers (up to "
-        f"{np.linalg.norm(np.diff(path, axis=0), axis=2).max():.1f} mm per frame), {np.mean(n_lab):.1f} / 30 labelled"
+        f"{step:.1f} mm per frame), {np.mean(r['n_lab']):.1f} / 30 labelled"
     )
     print(
-        f"  unlabelled path every frame: {1e3 * t_full / n:.2f} ms CPU per 8-camera frame ({1000 * workers * n / (1e3 * t_full):.0f} frames/s on {workers} free cores)"
+        f"  unlabelled path every frame: {1e3 * t_full / n:.2f} ms CPU per 8-camera frame "
+        f"({1000 * workers * n / (1e3 * t_full):.0f} frames/s on {workers} free cores)"
     )
     print(
-        f"  MarkerTracker: {1e3 * t_track / n:.2f} ms CPU per frame ({1000 * workers * n / (1e3 * t_track):.0f} frames/s on {workers} free cores), "
-        f"{tracker.booted} of {n} frames through the unlabelled path"
+        f"  MarkerTracker: {1e3 * t_track / n:.2f} ms CPU per frame "
+        f"({1000 * workers * n / (1e3 * t_track):.0f} frames/s on {workers} free cores), "
+        f"{r['tracker'].booted} of {n} frames through the unlabelled path"
     )
+    e_full, e_track = r["e_full"], r["e_track"]
     print(
-        f"  same labels as the unlabelled path in every frame: {same}; max |dX| {dmax:.2e} mm (other views "
-        f"where blobs merge); against the true marker centres, RMS: unlabelled path {np.sqrt(np.mean(np.square(e_full))):.4f} mm "
-        f"({len(e_full)} points), tracker {np.sqrt(np.mean(np.square(e_track))):.4f} mm ({len(e_track)})"
+        f"  same labels as the unlabelled path in every frame: {r['same']}; max |dX| "
+        f"{r['dmax']:.2e} mm (other views where blobs merge); against the true marker "
+        f"centres, RMS: unlabelled path {np.sqrt(np.mean(np.square(e_full))):.4f} mm "
+        f"({len(e_full)} points), tracker {np.sqrt(np.mean(np.square(e_track))):.4f} mm "
+        f"({len(e_track)})"
     )
+
+
+def stream_parallel(n, workers, cams, templates, path, frames):
+    """The tracker over `workers` forked processes, each on a contiguous part."""
+    _SHARED.update(stream=(cams, templates, path, frames))
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(workers) as pool:
+        pool.map(_stream_worker, [range(0, 2)] * workers, chunksize=1)  # warm-up
+        parts = [range(w * n // workers, (w + 1) * n // workers) for w in range(workers)]
+        t0 = time.perf_counter()
+        res = pool.map(_stream_worker, parts, chunksize=1)
+        wall = time.perf_counter() - t0
+    cpu = sum(c for c, _b in res)
+    print(
+        f"  MarkerTracker in {workers} worker processes (cv2 single-threaded): "
+        f"{n / wall:.1f} frames/s wall, {workers * n / cpu:.1f} frames/s on {workers} free "
+        f"cores (CPU {1e3 * cpu / n:.2f} ms per frame), {sum(b for _c, b in res)} unlabelled "
+        f"frames; load average {os.getloadavg()[0]:.1f}"
+    )
+
+
+def stream(n, workers):
+    """A moving stream (rigid bodies swaying at 200 Hz, synthetic/moving_bodies):
+    the unlabelled path on every frame against MarkerTracker, interleaved frame
+    by frame, both from the same blobs; the labels and points compared; then the
+    tracker over `workers` forked processes, each on a contiguous part of the
+    stream (a tracker needs consecutive frames; each part starts unlabelled)."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    # both paths single-threaded; and a pool forked while cv2's threads run can deadlock
+    cv2.setNumThreads(1)
+    cams, templates, path, frames, priors = stream_frames(n)
+    print_stream(n, workers, path, stream_compare(cams, templates, path, frames, priors))
     if workers > 1:
-        _SHARED.update(stream=(cams, templates, path, frames))
-        ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            pool.map(_stream_worker, [range(0, 2)] * workers, chunksize=1)  # warm-up
-            parts = [range(w * n // workers, (w + 1) * n // workers) for w in range(workers)]
-            t0 = time.perf_counter()
-            res = pool.map(_stream_worker, parts, chunksize=1)
-            wall = time.perf_counter() - t0
-        cpu = sum(c for c, _b in res)
-        print(
-            f"  MarkerTracker in {workers} worker processes (cv2 single-threaded): {n / wall:.1f} frames/s wall, "
-            f"{workers * n / cpu:.1f} frames/s on {workers} free cores (CPU {1e3 * cpu / n:.2f} ms per frame), "
-            f"{sum(b for _c, b in res)} unlabelled frames; load average {os.getloadavg()[0]:.1f}"
-        )
+        stream_parallel(n, workers, cams, templates, path, frames)
     cv2.setNumThreads(threads)
 
 
@@ -388,12 +391,13 @@ def report(name, n, wall, cpu):
     )
     for k in STAGES:
         print(
-            f"  {k:15s} {1e3 * wall[k] / n:8.2f} ms wall {1e3 * cpu[k] / n:8.2f} ms CPU  ({100 * wall[k] / tw:4.1f} %)"
+            f"  {k:15s} {1e3 * wall[k] / n:8.2f} ms wall {1e3 * cpu[k] / n:8.2f} ms CPU  "
+            f"({100 * wall[k] / tw:4.1f} %)"
         )
     return tw, tc
 
 
-def main(argv=None):
+def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("n", nargs="?", type=int, default=20, help="multi-camera frames (default 20)")
     ap.add_argument(
@@ -412,8 +416,13 @@ def main(argv=None):
         metavar="N",
         help="frames of the moving stream for MarkerTracker (default 200; 0: none)",
     )
-    a = ap.parse_args(argv)
-    n = a.n
+    return ap.parse_args(argv)
+
+
+def synthetic_frames(n):
+    """The ring's cameras, 30 markers (10 bodies of 3), their templates and priors, n
+    sensor frames per camera, the simulated pixels, and the simulation's wall and CPU
+    seconds per 8-camera frame."""
     cams = camera_ring()
     rng = np.random.default_rng(0)
     X = random_markers(rng, 30)
@@ -430,13 +439,24 @@ def main(argv=None):
     t_sim = (time.perf_counter() - t0) / n
     c_sim = (time.process_time() - c0) / n
     pix = {c.name: sensor.simulated_pixels(rad[c.name], 0.05) for c in cams}
+    return cams, X, templates, priors, frames, pix, (t_sim, c_sim)
+
+
+def packages(a):
+    """{name: modules}: the baseline (unless --no-baseline or git fails) and the current."""
     runs = {"current": current()}
     if not a.no_baseline:
         tmp = tempfile.mkdtemp(prefix="bench_recon_")
         try:
-            runs = {f"baseline {a.baseline}": load_baseline(a.baseline, tmp), **runs}
+            base = load_baseline(a.baseline, tmp, "reconstruction", MODULES)
+            runs = {f"baseline {a.baseline}": base, **runs}
         except (subprocess.CalledProcessError, FileNotFoundError) as exc:
             print(f"(no baseline: git show {a.baseline} failed: {exc})")
+    return runs
+
+
+def time_packages(runs, cams, frames, n, templates, priors):
+    """Every frame through each package, interleaved; (wall, cpu, labelled points)."""
     wall = {k: dict.fromkeys(STAGES, 0.0) for k in runs}
     cpu = {k: dict.fromkeys(STAGES, 0.0) for k in runs}
     out = {k: [] for k in runs}
@@ -454,35 +474,46 @@ def main(argv=None):
         images = [frames[c.name][f] for c in cams]
         for k, mods in runs.items():
             out[k].append(run_frame(mods, cams, images, templates, priors, wall[k], cpu[k]))
+    return wall, cpu, out
+
+
+def compare_baseline(runs, out, tot, cpu):
+    """The baseline's labels and points against the current's, and the speed-ups."""
+    cur = out["current"]
+    base = next(k for k in runs if k != "current")
+    same = all(o1.keys() == o2.keys() for o1, o2 in zip(out[base], cur))
+    dmax = max(
+        (np.abs(o1[lb] - o2[lb]).max() for o1, o2 in zip(out[base], cur) for lb in o1 if lb in o2),
+        default=0.0,
+    )
+    print(f"same labels as the baseline in every frame: {same}; max |dX| {dmax:.2e} mm")
+    tw0, tc0 = tot[base]
+    tw1, tc1 = tot["current"]
     print(
-        f"frames: {n}, markers: 30, cameras: 8 (659x493), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+        f"speed-up: {tw0 / tw1:.1f}x wall, {tc0 / tc1:.1f}x CPU; per stage (CPU): "
+        + ", ".join(f"{k} {cpu[base][k] / max(cpu['current'][k], 1e-12):.1f}x" for k in STAGES)
+    )
+
+
+def main(argv=None):
+    a = parse_args(argv)
+    n = a.n
+    cams, X, templates, priors, frames, pix, (t_sim, c_sim) = synthetic_frames(n)
+    runs = packages(a)
+    wall, cpu, out = time_packages(runs, cams, frames, n, templates, priors)
+    print(
+        f"frames: {n}, markers: 30, cameras: 8 (659x493), load average "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     tot = {k: report(k, n, wall[k], cpu[k]) for k in runs}
-    cur = out["current"]
-    print(f"labelled points per frame: {np.mean([len(o) for o in cur]):.1f} / 30")
+    print(f"labelled points per frame: {np.mean([len(o) for o in out['current']]):.1f} / 30")
     if len(runs) == 2:
-        base = next(k for k in runs if k != "current")
-        same = all(o1.keys() == o2.keys() for o1, o2 in zip(out[base], cur))
-        dmax = max(
-            (
-                np.abs(o1[lb] - o2[lb]).max()
-                for o1, o2 in zip(out[base], cur)
-                for lb in o1
-                if lb in o2
-            ),
-            default=0.0,
-        )
-        print(f"same labels as the baseline in every frame: {same}; max |dX| {dmax:.2e} mm")
-        tw0, tc0 = tot[base]
-        tw1, tc1 = tot["current"]
-        print(
-            f"speed-up: {tw0 / tw1:.1f}x wall, {tc0 / tc1:.1f}x CPU; per stage (CPU): "
-            + ", ".join(f"{k} {cpu[base][k] / max(cpu['current'][k], 1e-12):.1f}x" for k in STAGES)
-        )
+        compare_baseline(runs, out, tot, cpu)
     for k, mods in runs.items():
         e, m = centroid_error(mods, cams, X, [frames[c.name][0] for c in cams])
         print(
-            f"{k}: centroid error vs the projected true centres {e:.4f} px RMS over {m} isolated blobs (frame 0)"
+            f"{k}: centroid error vs the projected true centres {e:.4f} px RMS over {m} "
+            "isolated blobs (frame 0)"
         )
     floor_ratio(cams, frames, min(n, 10), pix)
     if a.workers > 1:

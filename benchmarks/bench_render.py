@@ -1,7 +1,7 @@
 """Render cost and centroid accuracy of blender/render_job.py.
 
     .venv/bin/python benchmarks/bench_render.py [--runtime bpy|blender] [--samples 32]
-                                                [--part-samples 4] [--curve 4,8,16,32,64,128]
+        [--part-samples 4] [--curve 4,8,16,32,64,128] [--captures 2] [--skip-cost] [--skip-curve]
 
 1. Seconds per camera-frame at 659 x 493 (median over the images of a job, the
    first image of each job excluded as warm-up), in one run for each of three
@@ -23,16 +23,11 @@ import math
 import os
 import re
 import statistics
-import subprocess
-import sys
 import tempfile
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)  # a script: the repository root, for tests.helpers
-from tests import helpers as bh  # noqa: E402
-from tests.helpers import command, grid_job  # noqa: E402
+from _common import grid_job, load_truth_cameras, match_markers, read_exr, run_render_job
 
 TIME_RE = re.compile(r"^\[(\d+)/(\d+)\] (\S+)/(\S+) ([0-9.]+) s")
 
@@ -67,129 +62,83 @@ def L(m):
     return [[float(v) for v in r] for r in np.asarray(m)]
 
 
-def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
-    """3-PRS-like scene: rail i along radial direction at 0/240/120 deg."""
-    leg_len, r_p, q_home = 306.555, 82.8996, 60.0
-    bodies = [
-        {
-            "name": "base",
-            "parent": None,
-            "shapes": [
-                {
-                    "kind": "cylinder",
-                    "radius_mm": 420.0,
-                    "length_mm": 20.0,
-                    "matrix": L(T(p=(0, 0, -50.0))),
-                }
-            ],
-        },
-        {
-            "name": "platform",
-            "parent": None,
-            "shapes": [
-                {"kind": "cylinder", "radius_mm": 100.0, "length_mm": 15.0, "matrix": L(T())}
-            ],
-        },
+LEG_MM, R_P_MM, Q_HOME_MM = 306.555, 82.8996, 60.0  # leg length, platform joint radius, home q
+RAIL_ANGLES = (0.0, math.radians(240), math.radians(120))  # rail i's radial direction
+UP = [0.0, 0.0, 1.0]
+
+
+def _cylinder(radius_mm, length_mm, matrix):
+    return {"kind": "cylinder", "radius_mm": radius_mm, "length_mm": length_mm, "matrix": L(matrix)}
+
+
+def _body(name, parent, shape):
+    return {"name": name, "parent": parent, "shapes": [shape]}
+
+
+def _marker(label, body, position_mm, normal):
+    return {"label": label, "body": body, "position_mm": position_mm, "normal": normal}
+
+
+def _leg_bodies(n):
+    """Rail n, its carriage and its leg (leg frame: z along the leg)."""
+    return [
+        _body(
+            "rail%d" % n,
+            None,
+            {"kind": "box", "size_mm": [420.0, 50.0, 30.0], "matrix": L(T(p=(0, 0, -15.0)))},
+        ),
+        _body(
+            "carriage%d" % n,
+            "rail%d" % n,
+            {"kind": "box", "size_mm": [70.0, 70.0, 30.0], "matrix": L(T(p=(0, 0, 15.0)))},
+        ),
+        _body("leg%d" % n, "carriage%d" % n, _cylinder(12.0, LEG_MM, T(p=(0, 0, LEG_MM / 2)))),
     ]
-    up = [0.0, 0.0, 1.0]
-    markers = [
-        {
-            "label": "platform.%d" % (j + 1),
-            "body": "platform",
-            "position_mm": [60.0 * math.cos(a), 60.0 * math.sin(a), 22.5],
-            "normal": up,
-        }
-        for j, a in enumerate((math.pi / 3, math.pi, -math.pi / 3))
+
+
+def _leg_markers(n):
+    """2 markers on rail n, 2 on its carriage, 3 along its leg (leg frame: x
+    perpendicular to the leg, on its outward/up side)."""
+    rail = [
+        _marker("rail%d.%d" % (n, j + 1), "rail%d" % n, [x, 0.0, 15.0], UP)
+        for j, x in enumerate((-180.0, 180.0))
     ]
-    angles = [0.0, math.radians(240), math.radians(120)]
+    carriage = [
+        _marker("carriage%d.%d" % (n, j + 1), "carriage%d" % n, [0.0, y, 45.0], UP)
+        for j, y in enumerate((-22.0, 22.0))
+    ]
+    leg = [
+        _marker(
+            "leg%d.%d" % (n, j + 1), "leg%d" % n, [12.0 + 15.0, 0.0, u * LEG_MM], [1.0, 0.0, 0.0]
+        )
+        for j, u in enumerate((0.25, 0.5, 0.75))
+    ]
+    return rail + carriage + leg
+
+
+def _pose(k):
+    """Body poses {name: 4x4} of capture k: q_i = home + 30 sin(k + i) mm."""
+    q = [Q_HOME_MM + 30.0 * math.sin(k + i) for i in range(3)]
+    poses = {"base": T(), "platform": None}
+    S = []
     for i in range(3):
         n = i + 1
-        bodies.append(
-            {
-                "name": "rail%d" % n,
-                "parent": None,
-                "shapes": [
-                    {"kind": "box", "size_mm": [420.0, 50.0, 30.0], "matrix": L(T(p=(0, 0, -15.0)))}
-                ],
-            }
-        )
-        bodies.append(
-            {
-                "name": "carriage%d" % n,
-                "parent": "rail%d" % n,
-                "shapes": [
-                    {"kind": "box", "size_mm": [70.0, 70.0, 30.0], "matrix": L(T(p=(0, 0, 15.0)))}
-                ],
-            }
-        )
-        bodies.append(
-            {
-                "name": "leg%d" % n,
-                "parent": "carriage%d" % n,
-                "shapes": [
-                    {
-                        "kind": "cylinder",
-                        "radius_mm": 12.0,
-                        "length_mm": leg_len,
-                        "matrix": L(T(p=(0, 0, leg_len / 2))),
-                    }
-                ],
-            }
-        )
-        markers += [
-            {
-                "label": "rail%d.%d" % (n, j + 1),
-                "body": "rail%d" % n,
-                "position_mm": [x, 0.0, 15.0],
-                "normal": up,
-            }
-            for j, x in enumerate((-180.0, 180.0))
-        ]
-        markers += [
-            {
-                "label": "carriage%d.%d" % (n, j + 1),
-                "body": "carriage%d" % n,
-                "position_mm": [0.0, y, 45.0],
-                "normal": up,
-            }
-            for j, y in enumerate((-22.0, 22.0))
-        ]
-        # leg frame: z along the leg, x perpendicular (outward/up side)
-        markers += [
-            {
-                "label": "leg%d.%d" % (n, j + 1),
-                "body": "leg%d" % n,
-                "position_mm": [12.0 + 15.0, 0.0, u * leg_len],
-                "normal": [1.0, 0.0, 0.0],
-            }
-            for j, u in enumerate((0.25, 0.5, 0.75))
-        ]
-    caps = []
-    for k in range(n_captures):
-        q = [q_home + 30.0 * math.sin(k + i) for i in range(3)]
-        poses = {"base": T(), "platform": None}
-        S = []
-        for i in range(3):
-            n = i + 1
-            Rz = rot_z(angles[i])
-            rail_c = 344.545 - 60.0
-            carriage_r = 344.545 - q[i]
-            poses["rail%d" % n] = T(Rz, Rz @ [rail_c, 0, 0])
-            poses["carriage%d" % n] = T(Rz, Rz @ [carriage_r, 0, 0])
-            dx = carriage_r - r_p
-            tilt = math.asin(max(-1.0, min(1.0, dx / leg_len)))
-            # leg local z tilted toward the centre; local x points outward/up
-            poses["leg%d" % n] = T(Rz @ rot_y(-tilt), Rz @ [carriage_r, 0, 0])
-            S.append(leg_len * math.cos(tilt))
-        poses["platform"] = T(p=(0, 0, float(np.mean(S))))
-        caps.append(
-            {
-                "id": "bench.%d" % (k + 1),
-                "frame": k + 1,
-                "cameras": [],
-                "bodies": {b: L(m) for b, m in poses.items()},
-            }
-        )
+        Rz = rot_z(RAIL_ANGLES[i])
+        rail_c = 344.545 - 60.0
+        carriage_r = 344.545 - q[i]
+        poses["rail%d" % n] = T(Rz, Rz @ [rail_c, 0, 0])
+        poses["carriage%d" % n] = T(Rz, Rz @ [carriage_r, 0, 0])
+        dx = carriage_r - R_P_MM
+        tilt = math.asin(max(-1.0, min(1.0, dx / LEG_MM)))
+        # leg local z tilted toward the centre; local x points outward/up
+        poses["leg%d" % n] = T(Rz @ rot_y(-tilt), Rz @ [carriage_r, 0, 0])
+        S.append(LEG_MM * math.cos(tilt))
+    poses["platform"] = T(p=(0, 0, float(np.mean(S))))
+    return poses
+
+
+def _ring_cameras():
+    """8 cameras on a 2.2 m ring at 1.2 / 1.7 m height, aimed at (0, 0, 120) mm."""
     cams = []
     for c in range(8):
         a = 2 * math.pi * c / 8 + 0.2
@@ -204,8 +153,38 @@ def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
                 "strobe": {"radius_mm": 40.0, "strength": 1.0},
             }
         )
-    for cap in caps:
-        cap["cameras"] = [c["name"] for c in cams]
+    return cams
+
+
+def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
+    """3-PRS-like scene: rail i along radial direction at 0/240/120 deg; 24 markers
+    (the paper's Figure 4 layout), n_captures poses, 8 ring cameras."""
+    bodies = [
+        _body("base", None, _cylinder(420.0, 20.0, T(p=(0, 0, -50.0)))),
+        _body("platform", None, _cylinder(100.0, 15.0, T())),
+    ]
+    markers = [
+        _marker(
+            "platform.%d" % (j + 1),
+            "platform",
+            [60.0 * math.cos(a), 60.0 * math.sin(a), 22.5],
+            UP,
+        )
+        for j, a in enumerate((math.pi / 3, math.pi, -math.pi / 3))
+    ]
+    for n in (1, 2, 3):
+        bodies += _leg_bodies(n)
+        markers += _leg_markers(n)
+    cams = _ring_cameras()
+    caps = [
+        {
+            "id": "bench.%d" % (k + 1),
+            "frame": k + 1,
+            "cameras": [c["name"] for c in cams],
+            "bodies": {b: L(m) for b, m in _pose(k).items()},
+        }
+        for k in range(n_captures)
+    ]
     return {
         "version": 1,
         "run_dir": run_dir,
@@ -225,19 +204,14 @@ def manipulator_job(run_dir, samples, markers_only=False, n_captures=2):
 
 
 def run(runtime, job, workdir):
-    os.makedirs(workdir, exist_ok=True)
-    path = os.path.join(workdir, "job.json")
-    with open(path, "w") as f:
-        json.dump(job, f)
-    p = subprocess.run(command(runtime, path), capture_output=True, text=True)
-    if p.returncode:
-        raise SystemExit("render failed:\n" + p.stdout[-2000:] + p.stderr[-2000:])
-    times = [float(m.group(5)) for m in (TIME_RE.match(ln) for ln in p.stdout.splitlines()) if m]
-    return times
+    """Render job; the seconds of each image, as the render job prints them."""
+    p = run_render_job(runtime, job, workdir)
+    return [float(m.group(5)) for m in (TIME_RE.match(ln) for ln in p.stdout.splitlines()) if m]
 
 
 def centroid_stats(run_dir):
-    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    """(isolated markers, RMS px, max px) of the centroid errors over a run's renders."""
+    cams = load_truth_cameras(os.path.join(run_dir, "truth", "cameras.json"))
     r = []
     renders = os.path.join(run_dir, "renders")
     for cap in sorted(os.listdir(renders)):
@@ -245,8 +219,8 @@ def centroid_stats(run_dir):
             mk = json.load(f)["markers"]
         for fn in sorted(os.listdir(os.path.join(renders, cap))):
             # isolated, not partly occluded (blob area >= 90 % of the expected disc)
-            e, _ = bh.match_markers(
-                bh.read_exr(os.path.join(renders, cap, fn)),
+            e, _ = match_markers(
+                read_exr(os.path.join(renders, cap, fn)),
                 cams[fn[:-4]],
                 mk,
                 marker_diameter_mm=14.0,
@@ -259,6 +233,61 @@ def centroid_stats(run_dir):
         float(np.sqrt(np.mean(r**2))) if len(r) else float("nan"),
         float(r.max()) if len(r) else float("nan"),
     )
+
+
+def cost(a, tmp):
+    """Part 1: seconds per camera-frame of the three ways of rendering, both scenes."""
+    samples = a.samples
+    modes = (
+        ("full frame", {"regions": False}),
+        ("regions", {}),
+        ("regions, parts %d" % a.part_samples, {"part_samples": min(a.part_samples, samples)}),
+    )
+    for label, mo, target in (("manipulator", False, 0.6), ("markers-only", True, 0.2)):
+        ref = None
+        for mode, over in modes:
+            d = os.path.join(tmp, label + "_" + str(len(mode)))
+            job = manipulator_job(os.path.join(d, "RUN"), samples, mo, a.captures)
+            job.update(over)
+            times = run(a.runtime, job, d)
+            med = statistics.median(times[1:] if len(times) > 2 else times)
+            ref = ref or med
+            n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
+            print(
+                "cost %-12s samples %3d, %-17s: %.3f s / camera-frame (median of %d; "
+                "min %.3f, max %.3f; target %.1f s; x%.1f faster than full frame)  "
+                "centroids: %d isolated, RMS %.4f px, max %.4f px"
+                % (
+                    label,
+                    samples,
+                    mode,
+                    med,
+                    len(times),
+                    min(times),
+                    max(times),
+                    target,
+                    ref / med,
+                    n,
+                    rms,
+                    mx,
+                )
+            )
+
+
+def curve(a, tmp):
+    """Part 2: centroid error against Cycles samples on the markers-only grid."""
+    print("centroid error vs samples (markers-only grid, 98 markers over the whole image):")
+    for s in [int(x) for x in a.curve.split(",") if x]:
+        d = os.path.join(tmp, "curve%d" % s)
+        job = grid_job(os.path.join(d, "RUN"))
+        job["samples"] = s
+        job["captures"][0]["cameras"] = ["cam1"]
+        times = run(a.runtime, job, d)
+        n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
+        print(
+            "  samples %4d: RMS %.4f px  max %.4f px  (n=%d)  %.2f s/frame"
+            % (s, rms, mx, n, times[0])
+        )
 
 
 def main():
@@ -281,57 +310,12 @@ def main():
     ap.add_argument("--skip-cost", action="store_true")
     ap.add_argument("--skip-curve", action="store_true")
     a = ap.parse_args()
-    sys.path.insert(0, os.path.join(ROOT, "blender"))
-    samples = a.samples
     tmp = tempfile.mkdtemp(prefix="bench_render_")
     print("runtime %s, %d cores, work dir %s" % (a.runtime, os.cpu_count(), tmp))
     if not a.skip_cost:
-        modes = (
-            ("full frame", {"regions": False}),
-            ("regions", {}),
-            ("regions, parts %d" % a.part_samples, {"part_samples": min(a.part_samples, samples)}),
-        )
-        for label, mo, target in (("manipulator", False, 0.6), ("markers-only", True, 0.2)):
-            ref = None
-            for mode, over in modes:
-                d = os.path.join(tmp, label + "_" + str(len(mode)))
-                job = manipulator_job(os.path.join(d, "RUN"), samples, mo, a.captures)
-                job.update(over)
-                times = run(a.runtime, job, d)
-                med = statistics.median(times[1:] if len(times) > 2 else times)
-                ref = ref or med
-                n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
-                print(
-                    "cost %-12s samples %3d, %-17s: %.3f s / camera-frame (median of %d; min %.3f, max %.3f; "
-                    "target %.1f s; x%.1f faster than full frame)  centroids: %d isolated, RMS %.4f px, max %.4f px"
-                    % (
-                        label,
-                        samples,
-                        mode,
-                        med,
-                        len(times),
-                        min(times),
-                        max(times),
-                        target,
-                        ref / med,
-                        n,
-                        rms,
-                        mx,
-                    )
-                )
+        cost(a, tmp)
     if not a.skip_curve:
-        print("centroid error vs samples (markers-only grid, 98 markers over the whole image):")
-        for s in [int(x) for x in a.curve.split(",") if x]:
-            d = os.path.join(tmp, "curve%d" % s)
-            job = grid_job(os.path.join(d, "RUN"))
-            job["samples"] = s
-            job["captures"][0]["cameras"] = ["cam1"]
-            times = run(a.runtime, job, d)
-            n, rms, mx = centroid_stats(os.path.join(d, "RUN"))
-            print(
-                "  samples %4d: RMS %.4f px  max %.4f px  (n=%d)  %.2f s/frame"
-                % (s, rms, mx, n, times[0])
-            )
+        curve(a, tmp)
 
 
 if __name__ == "__main__":
