@@ -2,7 +2,7 @@
 
 N runs (default 200) of Gaussian marker noise (sigma per coordinate, default
 0.1 mm, covariances sigma^2 I given to the ML fit) on the Phase I + II
-captures of scenes/as_built.toml.  Per parameter (DESIGN keys + q_offset):
+captures of scenes/as_built.toml.  Per parameter (the design's keys + q_offset):
 
 - ML: bias, RMS error, mean predicted standard error, the Cramer-Rao bound
   (sqrt diag of G (J^T Sigma^-1 J)^-1 G^T at the truth), RMS/SE and RMS/CRB
@@ -10,9 +10,10 @@ captures of scenes/as_built.toml.  Per parameter (DESIGN keys + q_offset):
 - the paper's method: bias without noise, RMS error with noise, RMS/CRB.
 
 Runs are independent and spread over processes (--jobs, default 2); each ML
-fit starts from its own geometric estimates.  Usage:
+fit starts from its own geometric estimates.
 
-    .venv/bin/python benchmarks/bench_calibration.py [--runs N] [--sigma MM] [--jobs J] [--json OUT]
+    .venv/bin/python benchmarks/bench_calibration.py [--runs N] [--sigma MM] [--jobs J]
+        [--scene S] [--seed N] [--json OUT]
 """
 
 from __future__ import annotations
@@ -25,14 +26,19 @@ import time
 from multiprocessing import Pool
 from pathlib import Path
 
+# one BLAS thread per process (the runs are spread over processes), before numpy loads
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
 from prs_mocap.calibration.api import gauge_q_offset  # noqa: E402
-from prs_mocap.calibration.ml import calibrate_ml, cramer_rao, flatten_params, key_names  # noqa: E402
+from prs_mocap.calibration.ml import (  # noqa: E402
+    calibrate_ml,
+    cramer_rao,
+    flatten_params,
+    key_names,
+)
 from prs_mocap.calibration.paper import calibrate_paper  # noqa: E402
 from prs_mocap.calibration.plan_checks import check_plan  # noqa: E402
 from prs_mocap.calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
@@ -79,7 +85,7 @@ def _run(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=200)
     ap.add_argument("--sigma", type=float, default=0.1, help="marker noise per coordinate, mm")
@@ -87,9 +93,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", default="scenes/as_built.toml")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--json", help="write the tables as JSON here")
-    a = ap.parse_args(argv)
+    return ap.parse_args(argv)
 
-    _init(a.scene, a.sigma)
+
+def references(sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(true parameters in the fit's gauge, Cramer-Rao bounds, the paper's method's error
+    without noise) of the loaded scene (_STATE)."""
     s = _STATE
     truth = truth_parameters(s["geom"])
     design_origin = [l.rail_origin.tolist() for l in s["design"].legs]
@@ -99,13 +108,16 @@ def main(argv: list[str] | None = None) -> int:
         s["caps"], simulate_observations(s["scene"], s["geom"], s["caps"], exact=s["exact"])
     )
     ms = marker_set(s["scene"], s["geom"])
-    crb = cramer_rao(s["design"], s["geom"], dict(zip(ms.labels, ms.local)), plan, a.sigma)
+    crb = cramer_rao(s["design"], s["geom"], dict(zip(ms.labels, ms.local)), plan, sigma)
     # paper's method without noise: its bias on the as-built geometry
     exact_obs = simulate_observations(s["scene"], s["geom"], s["caps"], exact=s["exact"])
     paper0 = calibrate_paper(exact_obs, s["caps"])
     paper0["q_offset"] = [np.nan] * 3
-    paper_bias0 = flatten_params(paper0) - t
+    return t, crb, flatten_params(paper0) - t
 
+
+def monte_carlo(a) -> tuple[list, float]:
+    """The runs' (ML estimate, ML SE, paper estimate, fit seconds), and the wall seconds."""
     t0 = time.time()
     seeds = list(range(a.seed, a.seed + a.runs))
     if a.jobs > 1:
@@ -113,49 +125,40 @@ def main(argv: list[str] | None = None) -> int:
             out = pool.map(_run, seeds, chunksize=max(1, a.runs // (4 * a.jobs)))
     else:
         out = [_run(k) for k in seeds]
-    wall = time.time() - t0
+    return out, time.time() - t0
+
+
+def table(out, t, crb, paper_bias0) -> list[dict]:
+    """Prints the per-parameter table; returns its rows."""
     est = np.array([o[0] for o in out])
     se = np.array([o[1] for o in out])
     pap = np.array([o[2] for o in out])
-    fit_s = np.array([o[3] for o in out])
-
     err = est - t
     bias, rms = err.mean(axis=0), np.sqrt((err**2).mean(axis=0))
     mse = np.sqrt((se**2).mean(axis=0))
     perr = pap - t
     prms = np.sqrt((perr**2).mean(axis=0))
     pmed = np.median(np.abs(perr), axis=0)  # the paper's errors have heavy tails
-    names = key_names()
-    rows = []
-    print(
-        f"Monte Carlo: {a.runs} runs, sigma {a.sigma} mm, scene {a.scene}; {wall:.1f} s wall "
-        f"({a.jobs} jobs), ML fit {fit_s.mean():.2f} s mean"
-    )
-    print(
-        "units: mm for points/lengths/q_offset, deg for alpha/beta, unitless for unit-vector components"
-    )
     hdr = (
-        f"{'parameter':14s} {'truth':>12s} | {'ML bias':>10s} {'ML RMS':>10s} {'mean SE':>10s} {'CRB':>10s}"
-        f" {'RMS/SE':>7s} {'RMS/CRB':>7s} | {'paper bias0':>11s} {'paper RMS':>10s} {'RMS/CRB':>8s}"
+        f"{'parameter':14s} {'truth':>12s} | {'ML bias':>10s} {'ML RMS':>10s} {'mean SE':>10s} "
+        f"{'CRB':>10s} {'RMS/SE':>7s} {'RMS/CRB':>7s} | {'paper bias0':>11s} {'paper RMS':>10s} "
+        f"{'RMS/CRB':>8s}"
     )
     print(hdr)
     print("-" * len(hdr))
-    ratios_se, ratios_crb = [], []
-    for k, nm in enumerate(names):
+    rows = []
+    for k, nm in enumerate(key_names()):
         unit = nm.startswith(("s_p", "s_r"))
-        first_order = crb[k] > 1e-9 and not (
-            unit and abs(t[k]) > 0.999
-        )  # |component| ~ 1: 2nd order
+        # |component| ~ 1: 2nd order
+        first_order = crb[k] > 1e-9 and not (unit and abs(t[k]) > 0.999)
         r_se = rms[k] / mse[k] if mse[k] > 1e-12 else np.nan
         r_crb = rms[k] / crb[k] if crb[k] > 1e-12 else np.nan
         p_crb = prms[k] / crb[k] if crb[k] > 1e-12 else np.nan
-        if first_order:
-            ratios_se.append(r_se)
-            ratios_crb.append(r_crb)
         flag = "" if first_order else "  (2nd order / exact)"
         print(
-            f"{nm:14s} {t[k]:12.5f} | {bias[k]:10.2e} {rms[k]:10.2e} {mse[k]:10.2e} {crb[k]:10.2e}"
-            f" {r_se:7.3f} {r_crb:7.3f} | {paper_bias0[k]:11.2e} {prms[k]:10.2e} {p_crb:8.2f} {pmed[k]:10.2e}{flag}"
+            f"{nm:14s} {t[k]:12.5f} | {bias[k]:10.2e} {rms[k]:10.2e} {mse[k]:10.2e} "
+            f"{crb[k]:10.2e} {r_se:7.3f} {r_crb:7.3f} | {paper_bias0[k]:11.2e} {prms[k]:10.2e} "
+            f"{p_crb:8.2f} {pmed[k]:10.2e}{flag}"
         )
         rows.append(
             dict(
@@ -174,7 +177,14 @@ def main(argv: list[str] | None = None) -> int:
                 first_order=bool(first_order),
             )
         )
-    rs, rc = np.array(ratios_se), np.array(ratios_crb)
+    return rows
+
+
+def summary(rows: list[dict], paper_bias0: np.ndarray, runs: int) -> None:
+    """The ratios over the first-order parameters."""
+    ok = [r for r in rows if r["first_order"]]
+    rs = np.array([r["ml_rms_over_se"] for r in ok])
+    rc = np.array([r["ml_rms_over_crb"] for r in ok])
     # a finite Monte Carlo RMS has relative standard error ~ 1/sqrt(2N)
     print(
         f"\nML RMS/SE : median {np.median(rs):.3f}, range [{rs.min():.3f}, {rs.max():.3f}], "
@@ -183,15 +193,32 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"ML RMS/CRB: median {np.median(rc):.3f}, range [{rc.min():.3f}, {rc.max():.3f}], "
         f"{np.mean((rc > 1 / 1.2) & (rc < 1.2)) * 100:.0f}% within 1.2x "
-        f"(MC sampling spread of an RMS ~ +-{100 / np.sqrt(2 * a.runs):.0f}%)"
+        f"(MC sampling spread of an RMS ~ +-{100 / np.sqrt(2 * runs):.0f}%)"
     )
-    ok = [r for r in rows if r["first_order"]]
     p = np.array([r["paper_rms_over_crb"] for r in ok])
     print(
         f"paper RMS/CRB: median {np.nanmedian(p):.2f}, max {np.nanmax(p):.2f}; "
         f"paper noise-free bias: max |S| {np.abs(paper_bias0[27:36]).max():.3f} mm, "
         f"max |l| {np.abs(paper_bias0[36:39]).max():.3f} mm, r_p {paper_bias0[39]:.4f} mm"
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    _init(a.scene, a.sigma)
+    t, crb, paper_bias0 = references(a.sigma)
+    out, wall = monte_carlo(a)
+    fit_s = np.array([o[3] for o in out])
+    print(
+        f"Monte Carlo: {a.runs} runs, sigma {a.sigma} mm, scene {a.scene}; {wall:.1f} s wall "
+        f"({a.jobs} jobs), ML fit {fit_s.mean():.2f} s mean"
+    )
+    print(
+        "units: mm for points/lengths/q_offset, deg for alpha/beta, unitless for unit-vector "
+        "components"
+    )
+    rows = table(out, t, crb, paper_bias0)
+    summary(rows, paper_bias0, a.runs)
     if a.json:
         Path(a.json).write_text(
             json.dumps({"runs": a.runs, "sigma_mm": a.sigma, "rows": rows}, indent=1, default=float)

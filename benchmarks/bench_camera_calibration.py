@@ -1,4 +1,4 @@
-"""Camera calibration of a run against truth: the figures of the camera-calibration issue.
+"""Camera calibration of a run against truth: cameras, wand length, marker error.
 
 From a finished run (default runs/default, made by `make run`; made here with
 `prs-mocap run scenes/vandriel2009.toml --out RUN` if it does not exist):
@@ -13,13 +13,14 @@ From a finished run (default runs/default, made by `make run`; made here with
    (reconstructed here in a clone of the run that shares its renders), their
    ratio (target <= 1.3), and how much of the estimated-camera error is the
    world frame the L-frame sets (RMS left after the best rigid fit to truth);
-4. issue 12: per camera the model error (estimated vs exact rendered projection
-   over the image, at the working distance), principal point and distortion
-   errors, and the world frame's error; with --robust-start the same after
-   calibrating the same renders from nominal intrinsics 1 % off in focal length
-   and 5 px off in principal point.
+4. per camera the model error (estimated vs exact rendered projection over the
+   image, at the working distance), principal point and distortion errors, and the
+   world frame's error; with --robust-start the same after calibrating the same
+   renders from nominal intrinsics 1 % off in focal length and 5 px off in principal
+   point.
 
-Run: .venv/bin/python benchmarks/bench_camera_calibration.py [--run RUN] [--robust-start]
+    .venv/bin/python benchmarks/bench_camera_calibration.py [--run RUN] [--scene S]
+        [--robust-start] [--focal-off-pct 1] [--principal-off-px 5]
 """
 
 from __future__ import annotations
@@ -36,19 +37,18 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
+from prs_mocap.cameras.model import load_cameras
+from prs_mocap.common.geometry import umeyama
 from prs_mocap.reports.evaluation import (
     camera_errors,
     camera_pose_frame_error,
-    manipulator_truth_points,  # noqa: E402
+    manipulator_truth_points,
     working_volume_grid,
     world_frame_error,
 )
-from prs_mocap.stages.reconstruct import reconstruct_run  # noqa: E402
-from prs_mocap.cameras.model import load_cameras  # noqa: E402
-from prs_mocap.common.geometry import umeyama  # noqa: E402
+from prs_mocap.stages.reconstruct import reconstruct_run
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def marker_pairs(run: Path, prefix: str = "phase") -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +67,7 @@ def rms(e: np.ndarray) -> float:
     return float(np.sqrt((np.linalg.norm(e, axis=1) ** 2).mean()))
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--run", type=Path, default=ROOT / "runs" / "default")
     ap.add_argument(
@@ -82,27 +82,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--focal-off-pct", type=float, default=1.0)
     ap.add_argument("--principal-off-px", type=float, default=5.0)
-    a = ap.parse_args(argv)
-    run = a.run.resolve()
-    if not (run / "results" / "evaluation.json").exists():
-        print(f"{run}: no finished run; making it (prs-mocap run {a.scene})", flush=True)
-        subprocess.run(
-            [sys.executable, "-m", "prs_mocap.cli", "run", a.scene, "--out", str(run)],
-            cwd=ROOT,
-            check=True,
-        )
+    return ap.parse_args(argv)
 
-    est, truth = (
-        load_cameras(run / "cameras" / "estimated.json"),
-        load_cameras(run / "truth" / "cameras.json"),
-    )
-    rep = json.loads((run / "cameras" / "report.json").read_text())
-    truth_dicts = json.loads((run / "truth" / "cameras.json").read_text())
+
+def print_cameras(est: list, truth: list, rep: dict) -> None:
+    """Part 1: each camera's pose and intrinsics errors and reprojection RMS; the maxima."""
     ce = camera_errors(est, truth)
-    print(f"run {run}")
-    print_model_errors("cameras from the nominal start (the run's)", est, truth, truth_dicts, run)
     print(
-        f"{'camera':<8} {'frames':>6} {'image px':>9} {'centre mm':>10} {'rot deg':>8} {'focal %':>8} {'pp px':>6}"
+        f"{'camera':<8} {'frames':>6} {'image px':>9} {'centre mm':>10} {'rot deg':>8} "
+        f"{'focal %':>8} {'pp px':>6}"
     )
     for p in rep["cameras"]:
         e = ce[p["camera"]]
@@ -116,15 +104,23 @@ def main(argv: list[str] | None = None) -> int:
         f"focal {max(v['focal_pct'] for v in ce.values()):.4f} % (0.1); "
         f"bundle RMS {rep['bundle']['rms_px']:.4f} px (0.1)"
     )
+
+
+def print_wand(rep: dict) -> None:
+    """Part 2: the wand length on the held-out wand frames."""
     h = rep["wand"].get("held_out")
     if h and h["frames_measured"]:
         print(
             f"held-out wand frames {h['frames_measured']}/{h['frames']}: length error mean "
-            f"{h['length_error_mean_mm']:+.4f} +- {h['length_error_sem_mm']:.4f} mm, RMS {h['length_error_rms_mm']:.4f} mm; "
-            f"{h['frames_min_views']} frames seen by >= {h['min_views']} cameras: RMS "
-            f"{h['length_error_rms_min_views_mm']:.4f} mm (one noisy frame per wand frame)"
+            f"{h['length_error_mean_mm']:+.4f} +- {h['length_error_sem_mm']:.4f} mm, RMS "
+            f"{h['length_error_rms_mm']:.4f} mm; {h['frames_min_views']} frames seen by >= "
+            f"{h['min_views']} cameras: RMS {h['length_error_rms_min_views_mm']:.4f} mm "
+            "(one noisy frame per wand frame)"
         )
 
+
+def print_marker_errors(run: Path) -> None:
+    """Part 3: labelled-marker 3D error with the estimated and with the truth cameras."""
     with tempfile.TemporaryDirectory(prefix="bench_camcal_") as tmp:
         clone = Path(tmp) / "run"
         clone.mkdir()
@@ -144,22 +140,46 @@ def main(argv: list[str] | None = None) -> int:
     r_rigid = rms(Xe @ R.T + t - Te)
     ang = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
     print(
-        f"labelled-marker 3D error, Phase I and II ({len(Xe)} markers): estimated cameras {r_est:.4f} mm, "
-        f"truth cameras {r_tru:.4f} mm, ratio {r_est / r_tru:.2f} (target 1.3; truth-camera reconstruction {dt:.0f} s)"
+        f"labelled-marker 3D error, Phase I and II ({len(Xe)} markers): estimated cameras "
+        f"{r_est:.4f} mm, truth cameras {r_tru:.4f} mm, ratio {r_est / r_tru:.2f} (target 1.3; "
+        f"truth-camera reconstruction {dt:.0f} s)"
     )
     print(
         f"  after the best rigid fit to truth: {r_rigid:.4f} mm; the rest is the world frame "
         f"(offset {np.round((Xe - Te).mean(0), 4).tolist()} mm, rotation {ang:.4f} deg)"
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    run = a.run.resolve()
+    if not (run / "results" / "evaluation.json").exists():
+        print(f"{run}: no finished run; making it (prs-mocap run {a.scene})", flush=True)
+        subprocess.run(
+            [sys.executable, "-m", "prs_mocap.cli", "run", a.scene, "--out", str(run)],
+            cwd=ROOT,
+            check=True,
+        )
+    est, truth = (
+        load_cameras(run / "cameras" / "estimated.json"),
+        load_cameras(run / "truth" / "cameras.json"),
+    )
+    rep = json.loads((run / "cameras" / "report.json").read_text())
+    truth_dicts = json.loads((run / "truth" / "cameras.json").read_text())
+    print(f"run {run}")
+    print_model_errors("cameras from the nominal start (the run's)", est, truth, truth_dicts, run)
+    print_cameras(est, truth, rep)
+    print_wand(rep)
+    print_marker_errors(run)
     if a.robust_start:
         robust_start(run, truth, truth_dicts, a.focal_off_pct, a.principal_off_px)
     return 0
 
 
 def wand_coverage(run: Path, truth_dicts: list) -> dict:
-    """Per camera, the grid pixels (prs_mocap.cameras.lens.image_grid) inside the convex hull of where the
-    wand markers were imaged (truth projections of every wand frame): the image area the
-    wand wave calibrates.  {name: (grid (N, 2), inside (N,) bool)}."""
+    """Per camera, the grid pixels (prs_mocap.cameras.lens.image_grid) inside the convex hull
+    of where the wand markers were imaged (truth projections of every wand frame): the image
+    area the wand wave calibrates.  {name: (grid (N, 2), inside (N,) bool)}."""
     import cv2
 
     from prs_mocap.reports.evaluation import true_projection
@@ -195,8 +215,8 @@ def wand_coverage(run: Path, truth_dicts: list) -> dict:
 def print_model_errors(
     title: str, est: list, truth: list, truth_dicts: list, run: Path | None = None
 ) -> None:
-    """Issue 12's camera figures: model error over the image (px), centres, orientations, world frame;
-    with ``run`` also the model error over the part of the image the wand wave covered."""
+    """Part 4's camera figures: model error over the image (px), centres, orientations, world
+    frame; with ``run`` also the model error over the part of the image the wand wave covered."""
     ce = camera_errors(est, truth, truth_dicts)
     wf = (
         world_frame_error(est, truth_dicts, working_volume_grid(manipulator_truth_points(run)))
@@ -217,8 +237,8 @@ def print_model_errors(
             )
     print(f"{title}:")
     print(
-        f"{'camera':<8} {'model rms':>9} {'model max':>9} {'pp px':>6} {'dist max px':>11} {'corner true/est px':>19} "
-        f"{'centre mm':>9} {'rot deg':>8}"
+        f"{'camera':<8} {'model rms':>9} {'model max':>9} {'pp px':>6} {'dist max px':>11} "
+        f"{'corner true/est px':>19} {'centre mm':>9} {'rot deg':>8}"
         + ("   wand-covered: area, model rms / max" if run is not None else "")
     )
     for n, e in ce.items():
@@ -229,31 +249,36 @@ def print_model_errors(
             cov = f"   {100 * frac:4.0f} %, {m['rms']:.4f} / {m['max']:.4f}"
         print(
             f"{n:<8} {e['model_error_px']['rms']:>9.4f} {e['model_error_px']['max']:>9.4f} "
-            f"{e['principal_point_error_px']:>6.3f} {d['max']:>11.4f} {d['corner_true_px']:>9.3f}/{d['corner_estimated_px']:<9.3f} "
+            f"{e['principal_point_error_px']:>6.3f} {d['max']:>11.4f} "
+            f"{d['corner_true_px']:>9.3f}/{d['corner_estimated_px']:<9.3f} "
             f"{e['centre_mm']:>9.3f} {e['rotation_deg']:>8.4f}" + cov
         )
     print(
-        f"  max: model error RMS {max(e['model_error_px']['rms'] for e in ce.values()):.4f} px (target 0.05), "
+        f"  max: model error RMS {max(e['model_error_px']['rms'] for e in ce.values()):.4f} px "
+        "(target 0.05), "
         f"max {max(e['model_error_px']['max'] for e in ce.values()):.4f} px (0.1); centre "
         f"{max(e['centre_mm'] for e in ce.values()):.3f} mm (1); orientation "
         f"{max(e['rotation_deg'] for e in ce.values()):.4f} deg (0.02)"
     )
     if wf is not None:
         print(
-            f"  world frame (the working volume triangulated by these cameras, {wf['points']} points): origin "
-            f"{wf['origin_mm']:.4f} mm (0.1), rotation {wf['rotation_deg']:.4f} deg (0.01), at the volume's "
-            f"centre {wf['offset_at_centre_mm']:.4f} mm; RMS {wf['rms_mm']:.4f} mm, "
+            f"  world frame (the working volume triangulated by these cameras, {wf['points']} "
+            f"points): origin {wf['origin_mm']:.4f} mm (0.1), rotation {wf['rotation_deg']:.4f} "
+            f"deg (0.01), at the volume's centre {wf['offset_at_centre_mm']:.4f} mm; RMS "
+            f"{wf['rms_mm']:.4f} mm, "
             f"{wf['rms_after_rigid_fit_mm']:.4f} mm after the rigid fit"
         )
     print(
-        f"  (the cameras' poses move together by {pf['origin_mm']:.4f} mm, {pf['rotation_deg']:.4f} deg: "
-        f"centre errors along the axes trade off with focal lengths, not a frame of the measurements)"
+        f"  (the cameras' poses move together by {pf['origin_mm']:.4f} mm, "
+        f"{pf['rotation_deg']:.4f} deg: centre errors along the axes trade off with focal "
+        "lengths, not a frame of the measurements)"
     )
 
 
 def robust_start(run: Path, truth: list, truth_dicts: list, focal_pct: float, pp_px: float) -> None:
-    """Calibrate the run's renders again from nominal intrinsics further off: focal x (1 + focal_pct/100)
-    and the principal point pp_px away from the image centre (alternating directions over the cameras)."""
+    """Calibrate the run's renders again from nominal intrinsics further off: focal x
+    (1 + focal_pct/100) and the principal point pp_px away from the image centre
+    (alternating directions over the cameras)."""
     from prs_mocap.stages.calibrate_cameras import calibrate_run
     from prs_mocap.cameras.model import Camera
     from prs_mocap.cameras.calibration.wand import nominal_intrinsics
