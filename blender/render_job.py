@@ -12,6 +12,7 @@ Existing outputs are skipped, so a killed job can be re-run to finish it.
 import os
 import re
 import sys
+from dataclasses import dataclass
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 if HERE not in sys.path:
@@ -77,25 +78,33 @@ def _region(regions):
     return "%d region%s, %d px" % (len(regions), "" if len(regions) == 1 else "s", area)
 
 
-def run(job_path):
-    from job import load_job
+@dataclass
+class _Built:
+    """What a job builds in the scene: the Blender scene, the bodies, marker and camera
+    objects (by name), and the materials whose strobe gain each image sets."""
 
-    job = load_job(job_path)
+    scene: object
+    bodies: dict
+    marker_objs: dict
+    cam_objs: dict
+    strobe_mats: list
 
-    import bpy
-    import build
-    import cameras
-    import materials
-    import render
-    import truth
 
-    run_dir = job["run_dir"]
-    renders = os.path.join(run_dir, "renders")
+def _todo(job):
+    """(capture, camera, output EXR, it exists already) of every image of the job."""
+    renders = os.path.join(job["run_dir"], "renders")
     todo = []
     for cap in job["captures"]:
         for cam in cap["cameras"]:
             out = os.path.join(renders, cap["id"], cam + ".exr")
             todo.append((cap, cam, out, os.path.exists(out)))
+    return todo
+
+
+def _prepare_outputs(job):
+    """Check every output folder is writable (OutputError) and clear stale temp files."""
+    run_dir = job["run_dir"]
+    renders = os.path.join(run_dir, "renders")
     _check_writable(run_dir)
     for cap in job["captures"]:
         if cap["cameras"]:
@@ -106,6 +115,16 @@ def run(job_path):
     if job["write_visibility"]:
         _check_writable(os.path.join(run_dir, "truth", "visibility"))
 
+
+def _build(job):
+    """A factory-fresh scene with the job's render settings, materials, bodies,
+    markers and cameras."""
+    import bpy
+    import build
+    import cameras
+    import materials
+    import render
+
     bpy.ops.wm.read_factory_settings(use_empty=True)
     cameras.clear_rect_cache()  # a warm renderer (blender/render_server.py) runs many jobs
     scene = bpy.context.scene
@@ -114,47 +133,102 @@ def run(job_path):
     part_mat = materials.part_material(job["glints"])
     marker_mat = materials.marker_material()
     stem_mat = materials.part_material(False)  # black plastic marker base: no glints
-    strobe_mats = [part_mat, marker_mat, stem_mat]
     bodies = build.build_bodies(scene, job, part_mat)
     marker_objs = build.build_markers(
         scene, job, bodies, build.marker_mesh(job, marker_mat, stem_mat)
     )
     cam_objs = cameras.build_cameras(scene, job)
     bpy.context.view_layer.update()
+    return _Built(scene, bodies, marker_objs, cam_objs, [part_mat, marker_mat, stem_mat])
 
-    keyframe = job["blend_file"] is not None
+
+def _write_truth(job, built, keyframe):
+    """Pose every capture (keyframed when the job saves a .blend) and write its marker
+    and visibility truth, then the cameras' and the poses' truth."""
+    import build
+    import truth
+
+    run_dir = job["run_dir"]
     poses = {}
     for cap in job["captures"]:
-        build.pose(scene, job, bodies, cap, keyframe=keyframe, markers=marker_objs)
+        build.pose(
+            built.scene, job, built.bodies, cap, keyframe=keyframe, markers=built.marker_objs
+        )
         if job["write_truth"]:
             truth.write_json_atomic(
                 os.path.join(run_dir, "truth", "markers", cap["id"] + ".json"),
-                truth.markers_truth(job, marker_objs, cap["id"], cap["hide_markers"]),
+                truth.markers_truth(job, built.marker_objs, cap["id"], cap["hide_markers"]),
             )
-            poses[cap["id"]] = truth.poses_truth(job, bodies)
+            poses[cap["id"]] = truth.poses_truth(job, built.bodies)
         if job["write_visibility"]:
             truth.write_json_atomic(
                 os.path.join(run_dir, "truth", "visibility", cap["id"] + ".json"),
-                truth.visibility_truth(job, cam_objs, marker_objs, cap),
+                truth.visibility_truth(job, built.cam_objs, built.marker_objs, cap),
             )
     if job["write_truth"]:
         truth.write_json_atomic(
-            os.path.join(run_dir, "truth", "cameras.json"), truth.cameras_truth(job, cam_objs)
+            os.path.join(run_dir, "truth", "cameras.json"),
+            truth.cameras_truth(job, built.cam_objs),
         )
         truth.merge_poses(os.path.join(run_dir, "truth", "poses.json"), poses)
-    if keyframe:
-        build.constant_interpolation(bodies)
-        if job["captures"]:
-            frames = [c["frame"] for c in job["captures"]]
-            scene.frame_start, scene.frame_end = min(frames), max(frames)
-        blend = os.path.join(run_dir, job["blend_file"])
-        os.makedirs(os.path.dirname(blend), exist_ok=True)
-        tmp = os.path.join(
-            os.path.dirname(blend), ".tmp%d.%s" % (os.getpid(), os.path.basename(blend))
+
+
+def _save_blend(job, built):
+    """Save the keyframed scene as the job's .blend file (atomic)."""
+    import bpy
+    import build
+    import render
+
+    build.constant_interpolation(built.bodies)
+    if job["captures"]:
+        frames = [c["frame"] for c in job["captures"]]
+        built.scene.frame_start, built.scene.frame_end = min(frames), max(frames)
+    blend = os.path.join(job["run_dir"], job["blend_file"])
+    os.makedirs(os.path.dirname(blend), exist_ok=True)
+    tmp = os.path.join(os.path.dirname(blend), ".tmp%d.%s" % (os.getpid(), os.path.basename(blend)))
+    bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
+    os.replace(tmp, blend)
+    render.log("saved %s" % blend)
+
+
+def _render_image(job, built, cap_id, c, out):
+    """Render one image of the posed scene of capture ``cap_id`` by the job's camera
+    ``c`` into ``out``; returns (seconds, its regions or None)."""
+    import cameras
+    import materials
+    import render
+
+    scene, cam = built.scene, c["name"]
+    scene.camera = built.cam_objs[cam]
+    materials.set_strobe_gain(built.strobe_mats, c["strobe"]["strength"])
+    scene.cycles.seed = render.image_seed(job["seed"], cap_id, cam)
+    W, H = job["resolution"]
+    regions = (
+        cameras.render_regions(
+            scene,
+            cam,
+            built.cam_objs[cam],
+            W,
+            H,
+            job["samples"],
+            job["part_samples"],
+            c["strobe"]["strength"],
+            job["dark_radiance"],
+            job["region_overhead_pixel_samples"],
         )
-        bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
-        os.replace(tmp, blend)
-        render.log("saved %s" % blend)
+        if job["regions"]
+        else None
+    )
+    dt = render.timed(
+        render.render_regions, scene, regions, out, W, H, job["probe"], job["dark_radiance"]
+    )
+    return dt, regions
+
+
+def _render_images(job, built, todo):
+    """Render the images not yet present, posing each capture once."""
+    import build
+    import render
 
     cams_by_name = {c["name"]: c for c in job["cameras"]}
     n_total = len(todo)
@@ -170,35 +244,28 @@ def run(job_path):
             render.log("%s skipped (exists)" % tag)
             continue
         if posed is not cap:
-            build.pose(scene, job, bodies, cap, markers=marker_objs)
+            build.pose(built.scene, job, built.bodies, cap, markers=built.marker_objs)
             posed = cap
-        c = cams_by_name[cam]
-        scene.camera = cam_objs[cam]
-        materials.set_strobe_gain(strobe_mats, c["strobe"]["strength"])
-        scene.cycles.seed = render.image_seed(job["seed"], cap["id"], cam)
-        W, H = job["resolution"]
-        regions = (
-            cameras.render_regions(
-                scene,
-                cam,
-                cam_objs[cam],
-                W,
-                H,
-                job["samples"],
-                job["part_samples"],
-                c["strobe"]["strength"],
-                job["dark_radiance"],
-                job["region_overhead_pixel_samples"],
-            )
-            if job["regions"]
-            else None
-        )
-        dt = render.timed(
-            render.render_regions, scene, regions, out, W, H, job["probe"], job["dark_radiance"]
-        )
+        dt, regions = _render_image(job, built, cap["id"], cams_by_name[cam], out)
         render.log(
             "%s %.2f s" % (tag, dt) + ("" if regions is None else " (%s)" % _region(regions))
         )
+
+
+def run(job_path):
+    """Render the job at ``job_path``: check its outputs, build the scene, write the
+    truth (and the .blend), then render the missing images; returns 0."""
+    from job import load_job
+
+    job = load_job(job_path)
+    todo = _todo(job)
+    _prepare_outputs(job)
+    built = _build(job)
+    keyframe = job["blend_file"] is not None
+    _write_truth(job, built, keyframe)
+    if keyframe:
+        _save_blend(job, built)
+    _render_images(job, built, todo)
     return 0
 
 
