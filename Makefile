@@ -1,7 +1,8 @@
 # PRS-Mocap: `make run` and `make test` set up everything they need on a fresh
-# Debian machine (Python 3.11 venv with pinned bpy, Debian's Blender for the
-# `blender -b` route), then do their job. Both are idempotent and quick when
-# nothing changed: the venv is rebuilt only when pyproject.toml changes.
+# Debian machine (Python 3.11 venv with the render extra's bpy, every package at
+# the version of constraints.txt, Debian's Blender for the `blender -b` route),
+# then do their job. Both are idempotent and quick when nothing changed: the venv
+# is rebuilt only when pyproject.toml or constraints.txt changes.
 
 PYTHON ?= python3.11
 VENV   := .venv
@@ -14,11 +15,11 @@ RUN    ?= runs/default
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (bpy 5.0.1 has cp311 wheels only)"; exit 1; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[render,test]'
 	@touch $(STAMP)
 
 # Debian packages the tests use: blender (3.4 on Debian 12) with its numpy for

@@ -1,18 +1,25 @@
 """JSON files of the run directory: every layer reads and writes them here.
 Writes go through :mod:`prs_mocap.common.atomic` (temporary file, fsync, rename), so a
 reader never sees a half-written file and a killed writer loses nothing;
-reads raise one-line errors that name the file."""
+reads raise one-line errors that name the file.  ``tomllib`` is the TOML reader of every
+layer (the standard library's, or its tomli package before Python 3.11)."""
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
 from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.errors import MissingFileError, RunFileError
 
-__all__ = ["write_json", "read_json"]
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, packaged
+    import tomli as tomllib
+
+__all__ = ["write_json", "read_json", "tomllib"]
 
 
 def write_json(path: str | Path, data: Any, indent: int | None = 1, newline: bool = True) -> None:

@@ -66,9 +66,20 @@ _FOREIGN_PYTHON_VARS = (
 _SYSTEM_BIN = ("/usr/local/bin", "/usr/bin", "/bin")
 
 
+def require_bpy() -> None:
+    """The bpy route needs the bpy module in this Python (the package's render extra); a
+    RenderError says how to get it or to render with a Blender binary instead."""
+    if importlib.util.find_spec("bpy") is None:
+        raise RenderError(
+            f"no bpy module in {sys.executable}: install the render extra "
+            "(pip install 'prs-mocap[render]', CPython 3.11) or render with --blender PATH"
+        )
+
+
 def render_command(job_path: Path, blender: str | None = None) -> list[str]:
     """The argv that renders ``job_path`` with bpy (blender None) or a Blender binary."""
     if blender is None:
+        require_bpy()
         return [sys.executable, str(RENDER_JOB), str(job_path)]
     exe = shutil.which(blender) if os.sep not in blender else blender
     if exe is None or not os.access(exe, os.X_OK):

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, fields
 import cv2
 import numpy as np
 
+from prs_mocap.rig.scene import check_keys
+
 __all__ = ["BlobConfig", "Blobs", "detect_blobs", "detect_blobs_many", "SATURATED", "SPLIT"]
 
 SATURATED = 1
@@ -71,12 +73,11 @@ class BlobConfig:
         return min(self.threshold, self.support_floor) if self.support_floor > 0 else None
 
     @classmethod
-    def from_dict(cls, d: dict | None) -> "BlobConfig":
+    def from_dict(cls, d: dict | None, file: str = "<scene>") -> "BlobConfig":
+        """From the [blobs] table of scene ``file``; an unknown key raises SceneError
+        naming the file and the key (the scene loader's own check)."""
         d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise ValueError(f"[blobs]: unknown key(s) {bad}; expected {sorted(names)}")
+        check_keys(d, [f.name for f in fields(cls)], "blobs", file)
         return cls(**d)
 
 

@@ -29,40 +29,23 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
     """({channel: (H, W) float32}, lit (H,) bool) of a single-part scanline OpenEXR file with FLOAT
     channels, NONE/ZIPS/ZIP compression and increasing line order (what every
     render of this project is: render.py's composites and Cycles' full frames),
-    decoded with zlib + numpy; None for anything else or anything unexpected, so
-    that the caller falls back to the OpenEXR library (and its error messages).
+    decoded with zlib + numpy; None for any other layout and for a file cut short
+    or corrupt, so that the caller falls back to the OpenEXR library (and its error
+    messages).  Only the byte parsing may fail on a bad file (_header, _unzip);
+    an error of the decoding itself is a bug and propagates.
     lit: False on lines known to be all zero (chunks that decode to zero bytes).
     ~10x faster than OpenEXR's Python binding on a mostly black IR image."""
-    if len(buf) < 8 or buf[:4] != _MAGIC or struct.unpack_from("<I", buf, 4)[0] != 2:
-        return None  # flags: tiled, long names, deep or multi-part
-    p, attrs = 8, {}
-    while buf[p] != 0:
-        e = buf.index(b"\0", p)
-        name = buf[p:e].decode("latin-1")
-        t = buf.index(b"\0", e + 1)
-        n = struct.unpack_from("<i", buf, t + 1)[0]
-        attrs[name] = buf[t + 5 : t + 5 + n]
-        p = t + 5 + n
-    p += 1
-    comp = attrs.get("compression", b"")[:1]
-    if len(comp) != 1 or comp[0] not in _LINES or attrs.get("lineOrder", b"\0")[:1] != b"\0":
+    head = _header(buf)
+    if head is None:
         return None
-    chans, q, cl = [], 0, attrs.get("channels", b"\0")
-    while cl[q] != 0:
-        e = cl.index(b"\0", q)
-        ptype, _lin, xs, ys = struct.unpack_from("<iB3xii", cl, e + 1)
-        if ptype != 2 or xs != 1 or ys != 1:
-            return None
-        chans.append(cl[q:e].decode("latin-1"))
-        q = e + 17
-    x0, y0, x1, y1 = struct.unpack("<4i", attrs["dataWindow"])
+    chans, comp, (x0, y0, x1, y1), offsets = head
     W, H, C = x1 - x0 + 1, y1 - y0 + 1, len(chans)
-    lines = _LINES[comp[0]]
-    n_chunks = -(-H // lines)
-    offsets = struct.unpack_from("<%dQ" % n_chunks, buf, p)
+    lines = _LINES[comp]
     out = np.zeros((C, H, W), np.float32)  # channel planes, so that each is contiguous
     lit = np.zeros(H, bool)  # lines of chunks with a non-zero byte
     for o in offsets:
+        if not 0 <= o <= len(buf) - 8:
+            return None  # an offset past the end: a truncated file
         y, size = struct.unpack_from("<ii", buf, o)
         y -= y0
         k = min(lines, H - y)
@@ -72,7 +55,7 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
         data = buf[o + 8 : o + 8 + size]
         if len(data) != size:
             return None  # truncated
-        if comp[0] and size < want:
+        if comp and size < want:
             raw = _unzip(data, want)
             if raw is None:
                 return None
@@ -85,6 +68,45 @@ def _read_scanline_float(buf: bytes) -> tuple[dict[str, np.ndarray], np.ndarray]
         out[:, y : y + k] = raw.view("<f4").reshape(k, C, W).transpose(1, 0, 2)
         lit[y : y + k] = True
     return dict(zip(chans, out)), lit
+
+
+def _header(buf: bytes) -> tuple[list[str], int, tuple[int, ...], tuple[int, ...]] | None:
+    """(channel names, compression, data window, chunk offsets) of a file _read_scanline_float
+    takes; None for another layout, and where the bytes end or a field is missing before the
+    header does (a file cut short or not an EXR: reading past the end raises IndexError,
+    struct.error or ValueError, bytes.index's "not found")."""
+    if len(buf) < 8 or buf[:4] != _MAGIC or struct.unpack_from("<I", buf, 4)[0] != 2:
+        return None  # flags: tiled, long names, deep or multi-part
+    try:
+        p, attrs = 8, {}
+        while buf[p] != 0:
+            e = buf.index(b"\0", p)
+            name = buf[p:e].decode("latin-1")
+            t = buf.index(b"\0", e + 1)
+            n = struct.unpack_from("<i", buf, t + 1)[0]
+            attrs[name] = buf[t + 5 : t + 5 + n]
+            p = t + 5 + n
+        p += 1
+        comp = attrs.get("compression", b"")[:1]
+        if len(comp) != 1 or comp[0] not in _LINES or attrs.get("lineOrder", b"\0")[:1] != b"\0":
+            return None
+        chans, q, cl = [], 0, attrs.get("channels", b"\0")
+        while cl[q] != 0:
+            e = cl.index(b"\0", q)
+            ptype, _lin, xs, ys = struct.unpack_from("<iB3xii", cl, e + 1)
+            if ptype != 2 or xs != 1 or ys != 1:
+                return None
+            chans.append(cl[q:e].decode("latin-1"))
+            q = e + 17
+        window = x0, y0, x1, y1 = struct.unpack("<4i", attrs.get("dataWindow", b""))
+        # no more pixels than the file's bytes can hold (zlib inflates at most 1032-fold)
+        if not 0 < (x1 - x0 + 1) * (y1 - y0 + 1) * 4 * len(chans) <= 1032 * len(buf):
+            return None
+        n_chunks = -(-(y1 - y0 + 1) // _LINES[comp[0]])
+        offsets = struct.unpack_from("<%dQ" % n_chunks, buf, p)
+    except (IndexError, ValueError, struct.error):
+        return None
+    return chans, comp[0], window, offsets
 
 
 _ZERO: dict[int, np.ndarray] = {}  # the decoded all-zero band of each size, once seen
@@ -105,12 +127,16 @@ _SMALL_CHUNKS: dict[bytes, np.ndarray] = {}  # decoded chunks of a few hundred b
 def _unzip(data: bytes, want: int) -> np.ndarray | None:
     """OpenEXR ZIP chunk -> raw bytes (ImfZip: zlib, then the delta predictor
     d[i] = t[i] - t[i-1] + 128 (mod 256) undone, then the even/odd byte halves
-    interleaved back); None if it does not decode to ``want`` bytes.  An all-black
-    band compresses to the same few hundred bytes every time: decoded once."""
+    interleaved back); None if it is not zlib data or does not decode to ``want``
+    bytes.  An all-black band compresses to the same few hundred bytes every time:
+    decoded once."""
     small = len(data) < 2048
     if small and data in _SMALL_CHUNKS:
         return _SMALL_CHUNKS[data]
-    d = np.frombuffer(zlib.decompress(data), np.uint8)
+    try:
+        d = np.frombuffer(zlib.decompress(data), np.uint8)
+    except zlib.error:  # a corrupt chunk
+        return None
     if d.size != want:
         return None
     # t[i] = sum_{j <= i} d[j] - 128 i (mod 256); OpenCV's integral image is ~3x
@@ -127,17 +153,21 @@ def _unzip(data: bytes, want: int) -> np.ndarray | None:
     return raw
 
 
-def _channels(path: str) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
-    """The channels and the lines known to hold a non-zero pixel (None: not known)."""
+def _channels(path: str, label: str) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """The channels and the lines known to hold a non-zero pixel (None: not known); a file
+    that cannot be read or decoded is an ExrError naming it (``label``)."""
     try:
         with open(path, "rb") as f:
             fast = _read_scanline_float(f.read())
-    except (OSError, ValueError, IndexError, KeyError, TypeError, struct.error, zlib.error):
-        fast = None
+    except OSError as exc:
+        raise ExrError(f"{label}: cannot read EXR ({exc.strerror})") from None
     if fast is not None:
         return fast
-    with OpenEXR.File(path, separate_channels=True) as f:
-        return {k: np.asarray(v.pixels) for k, v in f.channels().items()}, None
+    try:
+        with OpenEXR.File(path, separate_channels=True) as f:
+            return {k: np.asarray(v.pixels) for k, v in f.channels().items()}, None
+    except (RuntimeError, ValueError, OSError) as exc:  # the library's errors on a bad file
+        raise ExrError(f"{label}: cannot read EXR ({exc})") from None
 
 
 def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
@@ -150,10 +180,7 @@ def read_exr(path: str | os.PathLike, what: str | None = None) -> np.ndarray:
     label = f"{what} ({path})" if what else path
     if not os.path.isfile(path):
         raise ExrError(f"{label}: render file not found")
-    try:
-        ch, lit = _channels(path)
-    except Exception as exc:  # OpenEXR raises RuntimeError on bad data
-        raise ExrError(f"{label}: cannot read EXR ({exc})") from None
+    ch, lit = _channels(path, label)
     if "Y" in ch:
         img = ch["Y"].astype(np.float32)
     elif all(k in ch for k in ("R", "G", "B")) and lit is not None and ch["R"].ndim == 2:

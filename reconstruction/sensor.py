@@ -18,6 +18,7 @@ from typing import Iterator
 import numpy as np
 
 from prs_mocap.common.rng import stable_rng
+from prs_mocap.rig.scene import check_keys
 
 __all__ = ["SensorModel", "frame_rng"]
 
@@ -70,13 +71,11 @@ class SensorModel:
         self.adc_bits = int(self.adc_bits)
 
     @classmethod
-    def from_dict(cls, d: dict | None) -> "SensorModel":
-        """From a [sensor] table; unknown keys raise a ValueError naming them."""
+    def from_dict(cls, d: dict | None, file: str = "<scene>") -> "SensorModel":
+        """From the [sensor] table of scene ``file``; an unknown key raises SceneError
+        naming the file and the key (the scene loader's own check)."""
         d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise ValueError(f"[sensor]: unknown key(s) {bad}; expected {sorted(names)}")
+        check_keys(d, [f.name for f in fields(cls)], "sensor", file)
         return cls(**d)
 
     # ------------------------------------------------------------------ helpers

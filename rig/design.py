@@ -25,13 +25,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from prs_mocap.common.io import tomllib
 from prs_mocap.common.rundir import RunDir
 
 from prs_mocap.rig.geometry import Geometry, design_geometry

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from prs_mocap.common.errors import MocapError
+from prs_mocap.common.io import tomllib
 
 _REQUIRED = dataclasses.MISSING
 
@@ -370,6 +371,19 @@ def _scalar(where: str, v: Any, tp: type, meta: dict) -> Any:
     raise TypeError(tp)
 
 
+def check_keys(data: dict, known: Iterable[str], where: str, file: str) -> None:
+    """Refuse a key of table ``where`` ("" the top level, "sensor", "markers") that is not
+    in ``known``: SceneError naming ``file`` and the key.  Every table of a scene file is
+    checked here, the scene's own and the [sensor] / [blobs] tables the models take."""
+    known = list(known)
+    for k in data:
+        if k not in known:
+            raise SceneError(
+                f"{file}: unknown key '{where + '.' if where else ''}{k}' "
+                f"(expected one of: {', '.join(known)})"
+            )
+
+
 def _build(cls: type, data: Any, where: str, file: str) -> Any:
     """Validate ``data`` (a TOML table) against dataclass ``cls``."""
     label = f"{file}: [{where}]" if where else file
@@ -377,12 +391,7 @@ def _build(cls: type, data: Any, where: str, file: str) -> Any:
         raise SceneError(f"{label}: expected a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     known = {f.name: f for f in dataclasses.fields(cls) if f.name != "path"}
-    for k in data:
-        if k not in known:
-            raise SceneError(
-                f"{file}: unknown key '{where + '.' if where else ''}{k}' "
-                f"(expected one of: {', '.join(known)})"
-            )
+    check_keys(data, known, where, file)
     out = {}
     for name, f in known.items():
         key = f"{where}.{name}" if where else name
@@ -422,7 +431,8 @@ def _build(cls: type, data: Any, where: str, file: str) -> Any:
 
 
 def _check_captures(s: Scene, file: str) -> None:
-    """Explicit [[schedule.capture]] tables: known kind, id pattern of the kind, unique ids, q in travel."""
+    """Explicit [[schedule.capture]] tables: known kind, id pattern of the kind, unique ids,
+    q in travel."""
     m, seen = s.manipulator, set()
     for i, c in enumerate(s.schedule.capture):
         at = f"{file}: key 'schedule.capture[{i}]"
@@ -454,11 +464,13 @@ def _cross_checks(s: Scene, file: str) -> None:
     m = s.manipulator
     if not m.q_min_mm < m.q_max_mm:
         raise SceneError(
-            f"{file}: key 'manipulator.q_max_mm': expected > q_min_mm ({m.q_min_mm:g}), got {m.q_max_mm:g}"
+            f"{file}: key 'manipulator.q_max_mm': expected > q_min_mm ({m.q_min_mm:g}), "
+            f"got {m.q_max_mm:g}"
         )
     if not m.q_min_mm <= m.q_home_mm <= m.q_max_mm:
         raise SceneError(
-            f"{file}: key 'manipulator.q_home_mm': expected within [q_min_mm, q_max_mm], got {m.q_home_mm:g}"
+            f"{file}: key 'manipulator.q_home_mm': expected within [q_min_mm, q_max_mm], "
+            f"got {m.q_home_mm:g}"
         )
     reach = m.rail_radius_mm - m.q_max_mm - m.platform_radius_mm
     if (
@@ -478,12 +490,14 @@ def _cross_checks(s: Scene, file: str) -> None:
     for i, c in enumerate(s.cameras.camera):
         if math.dist(c.position_mm, c.target_mm) < 1.0:
             raise SceneError(
-                f"{file}: key 'cameras.camera[{i}].target_mm': expected a point away from position_mm"
+                f"{file}: key 'cameras.camera[{i}].target_mm': "
+                "expected a point away from position_mm"
             )
     for i, (lo, hi) in enumerate(zip(s.wand.volume_min_mm, s.wand.volume_max_mm)):
         if not lo < hi:
             raise SceneError(
-                f"{file}: key 'wand.volume_max_mm[{i}]': expected > volume_min_mm[{i}] ({lo:g}), got {hi:g}"
+                f"{file}: key 'wand.volume_max_mm[{i}]': expected > volume_min_mm[{i}] "
+                f"({lo:g}), got {hi:g}"
             )
     lf = s.lframe
     if len(lf.x_arm_markers_mm) + len(lf.y_arm_markers_mm) < 4 or len(lf.y_arm_markers_mm) < 1:

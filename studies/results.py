@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.io import read_json, write_json
 
 POINT_KEYS = ("A", "S")  # 3x3: per joint, x y z (mm)
@@ -605,7 +606,5 @@ def build_report(out: Path, study: dict) -> Path:
         )
     h.append("<h2>Draws</h2><table>" + "".join(rows) + "</table>")
     path = out / "report.html"
-    tmp = path.with_name(".report.html.tmp")
-    tmp.write_text("\n".join(h))
-    tmp.replace(path)
+    write_text_atomic(path, "\n".join(h))
     return path

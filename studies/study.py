@@ -26,16 +26,17 @@ import os
 import re
 import sys
 import time
-import tomllib
 import zlib
 from dataclasses import asdict
 from pathlib import Path
 
+from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.blas import BLAS_THREADS
 from prs_mocap.common.errors import UsageError
 from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.scene_edit import edit_scene_text
 
-from prs_mocap.common.io import read_json
+from prs_mocap.common.io import read_json, tomllib
 from prs_mocap.studies.tasks import (
     Batch,
     analyse_draw,
@@ -47,42 +48,23 @@ from prs_mocap.studies.tasks import (
 # seconds per image at the reference samples, measured on this machine (mini scene):
 # only used to cut the renders into tasks of similar length
 IMAGE_SECONDS = {"manipulator": (0.8, 32), "wand": (0.05, 8), "lframe": (0.5, 256)}
-_SEED_LINE = re.compile(r"^seed[ \t]*=[ \t]*\d+[ \t]*(#.*)?$", re.M)
 
 
 def draw_scene_text(text: str, seed: int, path: str) -> str:
-    """The scene text with its top-level ``seed = ...`` line replaced (TOML keeps the
-    top-level keys before the first table, so only that part is searched)."""
-    m = re.search(r"^\[", text, re.M)
-    head, tail = (text[: m.start()], text[m.start() :]) if m else (text, "")
-    new, n = _SEED_LINE.subn(f"seed = {seed}", head, count=1)
-    if n != 1:
+    """The scene text with its top-level ``seed`` replaced (comments and layout kept)."""
+    if type(tomllib.loads(text).get("seed")) is not int:
         raise UsageError(f"{path}: no top-level 'seed = <integer>' line to replace for the draws")
-    return new + tail
+    return edit_scene_text(text, path, {"seed": seed})
 
 
 def pin_layout_text(text: str, seed: int, path: str) -> str:
     """The scene text with ``[markers] layout_base_seed = seed`` (the marker layout is a
     design quantity: every draw keeps the base scene's), unless the scene sets it."""
-    data = tomllib.loads(text)
-    if "layout_base_seed" in data.get("markers", {}):
+    if "layout_base_seed" in tomllib.loads(text).get("markers", {}):
         return text
-    line = f"layout_base_seed = {seed}          # pinned by prs-mocap study: the draws share one layout\n"
-    m = re.search(r"^\[markers\][ \t]*(#.*)?\n", text, re.M)
-    new = (
-        (text[: m.end()] + line + text[m.end() :])
-        if m
-        else text.rstrip("\n") + "\n\n[markers]\n" + line
-    )
-    try:
-        ok = tomllib.loads(new).get("markers", {}).get("layout_base_seed") == seed
-    except tomllib.TOMLDecodeError:
-        ok = False
-    if not ok:
-        raise UsageError(
-            f"{path}: cannot pin [markers] layout_base_seed for the draws; set it in the scene"
-        )
-    return new
+    key = "markers.layout_base_seed"
+    note = "pinned by prs-mocap study: the draws share one layout"
+    return edit_scene_text(text, path, {key: seed}, notes={key: note})
 
 
 def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int, int, Path]]:
@@ -95,7 +77,7 @@ def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int,
     if src.exists() and src.read_text() != text:
         raise UsageError(f"{out} holds a study of another scene ({src}); use a new --out directory")
     if not src.exists():
-        _write_text(src, text)
+        write_text_atomic(src, text)
     rows = []
     for k in range(draws):
         run = out / f"draw-{k}"
@@ -108,15 +90,9 @@ def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int,
             )
         if not dest.exists():
             run.mkdir(parents=True, exist_ok=True)
-            _write_text(dest, t)
+            write_text_atomic(dest, t)
         rows.append((k, seed, run))
     return rows
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def plan_batches(scene_path: str, samples: int | None, task_seconds: float) -> list[Batch]:

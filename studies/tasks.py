@@ -41,8 +41,9 @@ from prs_mocap.lab.render import BLENDER_DIR
 from prs_mocap.rig.kinematics import UnreachablePose
 from prs_mocap.rig.scene import SceneError
 
+from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.io import read_json, write_json
-from prs_mocap.lab.render import render_command
+from prs_mocap.lab.render import render_command, require_bpy
 
 RENDER_SERVER = BLENDER_DIR / "render_server.py"
 # what makes one draw fail on its own (its build, its poses, its data), not the study
@@ -130,6 +131,7 @@ class WarmRenderer:
     def __init__(self, blender: str | None = None, threads: int | None = None):
         extra = [str(threads)] if threads else []
         if blender is None:
+            require_bpy()
             cmd = [sys.executable, str(RENDER_SERVER), *extra]
         else:
             exe = render_command(RENDER_SERVER, blender)[0]  # checks that the binary exists
@@ -363,8 +365,7 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
         spent = sum(r["seconds"] for r in renders if r["kind"] in kinds)
         if spent or name not in timings:
             timings[name] = round(timings.get(name, 0.0) + spent, 2)
-        stage_mark(run_p, name).parent.mkdir(parents=True, exist_ok=True)
-        stage_mark(run_p, name).write_text("done\n")
+        write_text_atomic(stage_mark(run_p, name), "done\n")  # as `prs-mocap run` marks a stage
     write_json(timings_path, timings)
     log = run_p / "analysis.log"
     with (

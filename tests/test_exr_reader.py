@@ -77,3 +77,28 @@ def test_truncated_file_is_a_clear_error(tmp_path):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(exr.ExrError, match="cut.exr"):
         exr.read_exr(path, what="capture 'x' camera 'cam1'")
+
+
+def test_bad_files_are_errors_naming_them_and_decoder_bugs_propagate(tmp_path, monkeypatch):
+    """A corrupt chunk and a file that is no EXR are ExrErrors naming the file; an exception
+    of the decoder itself (here a TypeError planted in it) is not caught."""
+    path = tmp_path / "bad.exr"
+    exrmeta.write_rgb(str(path), _ir_image(np.random.default_rng(11), 64, 48))
+    data = bytearray(path.read_bytes())
+    data[-40:] = bytes(40)                    # the last chunk's zlib stream zeroed
+    path.write_bytes(bytes(data))
+    assert exr._read_scanline_float(bytes(data)) is None
+    with pytest.raises(exr.ExrError, match=r"capture 'x' camera 'cam1' \(.*bad.exr\): cannot read EXR"):
+        exr.read_exr(path, what="capture 'x' camera 'cam1'")
+    junk = tmp_path / "junk.exr"
+    junk.write_bytes(b"not an image" * 10)
+    with pytest.raises(exr.ExrError, match="junk.exr: cannot read EXR"):
+        exr.read_exr(junk)
+    good = tmp_path / "good.exr"
+    exrmeta.write_rgb(str(good), _ir_image(np.random.default_rng(12), 64, 48))
+
+    def planted(*_a):
+        raise TypeError("a decoder bug")
+    monkeypatch.setattr(exr, "_unzip", planted)
+    with pytest.raises(TypeError, match="a decoder bug"):
+        exr.read_exr(good)

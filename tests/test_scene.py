@@ -167,3 +167,18 @@ def test_sensor_and_blobs_sections_match_the_models_they_build():
     for section, model in ((Sensor, SensorModel), (Blobs, BlobConfig)):
         scene, built = defaults(section), defaults(model)
         assert {k: built.get(k) for k in scene} == scene, (section.__name__, model.__name__)
+
+
+def test_models_refuse_unknown_keys_as_the_scene_loader_does():
+    """SensorModel.from_dict and BlobConfig.from_dict check their table with the scene loader's
+    own check_keys: the same one-line SceneError naming the file and the key."""
+    from prs_mocap.reconstruction.blobs import BlobConfig
+    from prs_mocap.reconstruction.sensor import SensorModel
+
+    for table, model in (("sensor", SensorModel), ("blobs", BlobConfig)):
+        with pytest.raises(SceneError, match=rf"^s.toml: unknown key '{table}.gian' \(expected one of: "):
+            model.from_dict({"gian": 1.0}, "s.toml")
+        d = copy(); d[table] = {"gian": 1.0}
+        assert err(d).startswith(f"bad.toml: unknown key '{table}.gian' (expected one of: ")
+    assert SensorModel.from_dict({"frames": 7}).frames == 7
+    assert BlobConfig.from_dict(None) == BlobConfig()

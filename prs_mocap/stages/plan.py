@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
-import tomllib
 from pathlib import Path
 
+from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.errors import MissingFileError, UsageError
+from prs_mocap.common.io import tomllib
 from prs_mocap.planning.design import DesignResult, design
 from prs_mocap.planning.prediction import (
     DEFAULT_LIMITS,
@@ -31,7 +31,8 @@ from prs_mocap.planning.prediction import (
     predict,
 )
 from prs_mocap.rig.geometry import design_geometry
-from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.scene import load_scene, parse_scene
+from prs_mocap.rig.scene_edit import edit_scene_text
 from prs_mocap.rig.schedules import manipulator_captures
 
 PLANNED_VALIDATION = 10  # validation poses of a planned scene (pose error over the workspace)
@@ -98,54 +99,31 @@ def format_prediction(pred: Prediction, limits: dict[str, float] | None = None) 
 
 def planned_scene_text(scene_path: str, res: DesignResult, validation: int) -> str:
     """The scene file with its [schedule] replaced by the planned capture list, [markers] leg
-    and [wand] frames set."""
+    and [wand] frames set (comments and layout kept)."""
     text = Path(scene_path).read_text()
-    out, table, in_markers_done, wand_done = [], None, False, False
-    for line in text.splitlines():
-        m = re.match(r"\s*\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?", line)
-        if m:
-            table = m.group(1)
-        if table is not None and (table == "schedule" or table.startswith("schedule.")):
-            continue
-        if table is None and re.match(r"\s*name\s*=", line):
-            name = tomllib.loads(line)["name"]
-            line = f'name = "{name}_planned"'
-        if table == "markers" and re.match(r"\s*leg\s*=", line):
-            line = f"leg = {res.leg_markers}                         # planned (prs-mocap plan)"
-            in_markers_done = True
-        if table == "wand" and re.match(r"\s*frames\s*=", line) and res.wand_frames:
-            line = f"frames = {res.wand_frames}                     # planned (prs-mocap plan)"
-            wand_done = True
-        out.append(line)
-    if not in_markers_done:
-        out += ["", "[markers]", f"leg = {res.leg_markers}"]
-    if res.wand_frames and not wand_done:
-        out += [
-            "",
-            "[wand]",
-            f"frames = {res.wand_frames}                     # planned (prs-mocap plan)",
-        ]
+    planned = "planned (prs-mocap plan)"
+    values: dict = {"markers.leg": res.leg_markers}
+    notes = {"markers.leg": planned, "wand.frames": planned}
+    name = tomllib.loads(text).get("name")
+    if name is not None:
+        values["name"] = f"{name}_planned"
+    if res.wand_frames:
+        values["wand.frames"] = res.wand_frames
     n_gen = sum(c.kind == "general" for c in res.captures)
-    out += [
-        "",
-        f"# planned by `prs-mocap plan`: {len(res.captures)} calibration captures "
-        f"({len(res.captures) - n_gen} paper-style core, {n_gen} general poses), {res.leg_markers} leg markers, "
-        f"{res.wand_frames} wand frames;",
-        "# predicted SE / target: "
-        + ", ".join(f"{q} {res.se[q] / res.targets[q]:.2f}" for q in res.se),
-        "[schedule]",
-        f"validation_captures = {validation}",
-        "",
+    notes["schedule"] = (
+        f"planned by `prs-mocap plan`: {len(res.captures)} calibration captures "
+        f"({len(res.captures) - n_gen} paper-style core, {n_gen} general poses), "
+        f"{res.leg_markers} leg markers, {res.wand_frames} wand frames;\n"
+        "predicted SE / target: "
+        + ", ".join(f"{q} {res.se[q] / res.targets[q]:.2f}" for q in res.se)
+    )
+    # q to 0.1 um, as printed before: the planned poses are these decimals
+    capture = [
+        {"id": c.id, "kind": c.kind, "q_mm": [float(f"{v:.4f}") for v in c.q]}
+        for c in res.captures
     ]
-    for c in res.captures:
-        out += [
-            "[[schedule.capture]]",
-            f'id = "{c.id}"',
-            f'kind = "{c.kind}"',
-            "q_mm = [" + ", ".join(f"{v:.4f}" for v in c.q) + "]",
-            "",
-        ]
-    return "\n".join(out)
+    values["schedule"] = {"validation_captures": validation, "capture": capture}
+    return edit_scene_text(text, scene_path, values, notes=notes, drop=("schedule",))
 
 
 def _design(a: argparse.Namespace) -> int:
@@ -160,14 +138,11 @@ def _design(a: argparse.Namespace) -> int:
         a.scene, res, max(PLANNED_VALIDATION, scene.schedule.validation_captures)
     )
     out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(text)
-    planned = load_scene(tmp)  # the written scene must load and plan the same captures
+    planned = parse_scene(text, str(out))  # the scene to write must load and plan the captures
     pred = predict(
         Setup.from_scene(planned), manipulator_captures(planned, design_geometry(planned))
     )
-    tmp.replace(out)
+    write_text_atomic(out, text)
     summary = {
         "scene": a.scene,
         "out": str(out),
