@@ -5,11 +5,12 @@ seed + k (`prs-mocap study`, dask.distributed), so it renders another build,
 another camera system, another gluing and another sensor noise.  For every
 draw the ML fit's error / standard error of each first-order parameter
 (reports/evaluation.py normalised_errors) is collected; printed per parameter
-group: the RMS of z over draws and parameters (1 for honest SEs; the issue's
+group: the RMS of z over draws and parameters (1 for honest SEs; the target
 band is 0.7-1.4), the largest |z|, and the true-pose validation after
 calibration.
 
-    python benchmarks/bench_normalised_errors.py [SCENE] [--draws 3] [--out DIR] [--workers 2]
+    .venv/bin/python benchmarks/bench_normalised_errors.py [SCENE] [--draws 3] [--out DIR]
+        [--workers 2]
 
 Default: tests/data/as_built_mini.toml (all of as_built's tolerances, a small
 plan), 3 draws, into runs/bench_normalised_errors (resumable: a rerun only
@@ -27,10 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from prs_mocap.studies.study import run_study
 
-from prs_mocap.studies.study import run_study  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 GROUPS = ("s_p", "s_r", "A", "S", "l", "r_p")
 
@@ -73,9 +73,8 @@ def main() -> int:
     print(f"{a.scene}: {len(per_draw)} draws")
     print(f"{'draw':>4} {'z RMS':>7} {'max |z|':>8} {'worst':>10} {'pose mm':>8} {'pose deg':>9}")
     for k, r, m, w, p, o in per_draw:
-        print(
-            f"{k:>4} {r:7.3f} {m:8.3f} {w:>10} {p if p is None else f'{p:8.4f}'} {o if o is None else f'{o:9.5f}'}"
-        )
+        pose = f"{p if p is None else f'{p:8.4f}'} {o if o is None else f'{o:9.5f}'}"
+        print(f"{k:>4} {r:7.3f} {m:8.3f} {w:>10} {pose}")
     print(f"{'group':>6} {'n':>4} {'z RMS':>7} {'max |z|':>8}")
     allz = []
     for g in GROUPS:

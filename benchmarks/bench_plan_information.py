@@ -1,9 +1,9 @@
-"""What a capture plan can tell: Cramer-Rao bounds of the ML calibration against issue 7's targets.
+"""What a capture plan can tell: Cramer-Rao bounds of the ML calibration against targets.
 
 For the scene's plan and variants (more Phase I / Phase II captures, a fourth
 marker per leg), prints the CRB (sqrt diag of the inverse Fisher information at
 the truth, isotropic marker noise sigma mm per coordinate) of the parameters
-issue 7 sets targets for, summed over components the way the errors are
+with accuracy targets (TARGETS), summed over components the way the errors are
 reported: |A_i| (mm), l_i (mm), the angle of s_p,i and s_r,i (deg; the root sum
 of squares of the unit-vector components' bounds). An unbiased estimator's RMS
 error cannot be below these (benchmarks/bench_calibration.py shows the ML fit
@@ -13,30 +13,28 @@ reaching them: RMS/CRB ~1).
 
 The default sigmas are the marker errors per coordinate measured through the
 rendered default scene: 0.0133 mm / sqrt(3) RMS 3D with the truth cameras
-(0.0077 per coordinate) and 0.0169 / sqrt(3) (0.0098) with the estimated ones.
+(0.0077 per coordinate) and 0.0169 / sqrt(3) (0.0098) with the estimated ones
+(benchmarks/bench_camera_calibration.py prints both 3D errors of a run).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses as dc
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from prs_mocap.calibration.ml import cramer_rao, key_names
+from prs_mocap.calibration.plan_checks import check_plan
+from prs_mocap.calibration.simulate import exact_marker_array, simulate_observations
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.geometry import design_geometry
+from prs_mocap.rig.markers import marker_set
+from prs_mocap.rig.scene import Scene, load_scene
+from prs_mocap.rig.schedules import manipulator_captures
 
-from prs_mocap.calibration.ml import cramer_rao, key_names  # noqa: E402
-from prs_mocap.calibration.plan_checks import check_plan  # noqa: E402
-from prs_mocap.calibration.simulate import exact_marker_array, simulate_observations  # noqa: E402
-from prs_mocap.rig.as_built import as_built_geometry  # noqa: E402
-from prs_mocap.rig.geometry import design_geometry  # noqa: E402
-from prs_mocap.rig.markers import marker_set  # noqa: E402
-from prs_mocap.rig.scene import Scene, load_scene  # noqa: E402
-from prs_mocap.rig.schedules import manipulator_captures  # noqa: E402
-
+# accuracy targets (mm for A, S, l; deg for the s_p, s_r directions)
 TARGETS = {"A2,A3": 0.2, "l": 0.03, "s_p": 0.005, "s_r": 0.005, "S": 0.05, "A1": 0.05}
 
 
@@ -52,7 +50,10 @@ def bounds(scene: Scene, sigma: float) -> dict[str, float]:
     c = dict(
         zip(key_names(), cramer_rao(design, geom, dict(zip(ms.labels, ms.local)), plan, sigma))
     )
-    rss = lambda key: float(np.sqrt(sum(c[f"{key}.{a}"] ** 2 for a in "xyz")))  # noqa: E731
+
+    def rss(key):
+        return float(np.sqrt(sum(c[f"{key}.{a}"] ** 2 for a in "xyz")))
+
     return {
         "A1": rss("A[0]"),
         "A2,A3": max(rss("A[1]"), rss("A[2]")),
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     hdr = f"{'plan':44s} {'sigma':>7s} " + " ".join(f"{k:>8s}" for k in keys)
     print(hdr)
     print("-" * len(hdr))
-    print(f"{'target (issue 7)':44s} {'':>7s} " + " ".join(f"{TARGETS[k]:8.3f}" for k in keys))
+    print(f"{'target':44s} {'':>7s} " + " ".join(f"{TARGETS[k]:8.3f}" for k in keys))
     t0 = time.time()
     for name, sc in variants:
         for s in a.sigma:

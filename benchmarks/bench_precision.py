@@ -16,30 +16,29 @@ Renders (--run RUN ...): the same numbers from Blender renders of a run made wit
 Per marker and axis: std over the frames (mm) and peak-to-peak range (max - min,
 mm); the paper quotes +-0.2 mm (a half-range) for its eight-camera Vicon.
 
-Run: .venv/bin/python benchmarks/bench_precision.py [--run RUN ...] [--capture phase1.3]
+    .venv/bin/python benchmarks/bench_precision.py [--run RUN ...] [--capture phase1.3]
+        [--per-marker] [--no-synthetic]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
+from prs_mocap.cameras.model import load_cameras
+from prs_mocap.lab.jobs import Lab, nominal_camera
+from prs_mocap.reconstruction.capture import reconstruct_capture
+from prs_mocap.reconstruction.synthetic import render_markers
+from prs_mocap.rig.bodies import body_transforms
+from prs_mocap.rig.kinematics import forward
+from prs_mocap.rig.scene import load_scene
+from prs_mocap.stages.reconstruct import camera_file, make_masks, sensor_and_blobs
 
-from prs_mocap.lab.jobs import Lab, nominal_camera  # noqa: E402
-from prs_mocap.stages.reconstruct import camera_file, make_masks, sensor_and_blobs  # noqa: E402
-from prs_mocap.cameras.model import load_cameras  # noqa: E402
-from prs_mocap.reconstruction.capture import reconstruct_capture  # noqa: E402
-from prs_mocap.reconstruction.synthetic import render_markers  # noqa: E402
-from prs_mocap.rig.bodies import body_transforms  # noqa: E402
-from prs_mocap.rig.kinematics import forward  # noqa: E402
-from prs_mocap.rig.scene import load_scene  # noqa: E402
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SCENES = ("scenes/vandriel2009.toml", "scenes/cartesian3.toml")
 
@@ -100,6 +99,8 @@ def rendered(run: str, capture: str):
 
 
 def table(name, n_cams, res, truth, n_markers, per_marker=False):
+    """Prints the labelled markers' per-axis std and range over the frames (mm) and their
+    mean's error against truth; returns (std, range, max |dev|), each (markers, 3) mm."""
     idx = {lb: res.markers[lb] for lb in res.markers}
     # labelled markers -> their rows in per_frame
     pts = res.points
@@ -116,8 +117,8 @@ def table(name, n_cams, res, truth, n_markers, per_marker=False):
     err = np.array([np.linalg.norm(np.nanmean(v, axis=0) - truth[lb]) for lb, v in rows.items()])
     nv = np.array([idx[lb]["n_views"] for lb in rows])
     print(
-        f"\n{name}: {n_cams} cameras, {len(rows)}/{n_markers} markers labelled, {res.frames} frames, "
-        f"views per marker {nv.min()}-{nv.max()} (median {np.median(nv):.0f})"
+        f"\n{name}: {n_cams} cameras, {len(rows)}/{n_markers} markers labelled, {res.frames} "
+        f"frames, views per marker {nv.min()}-{nv.max()} (median {np.median(nv):.0f})"
     )
     print(f"  {'':22s} {'x':>7s} {'y':>7s} {'z':>7s}   (mm)")
     print(f"  {'std, mean of markers':22s} " + " ".join(f"{v:7.3f}" for v in std.mean(0)))
@@ -126,13 +127,13 @@ def table(name, n_cams, res, truth, n_markers, per_marker=False):
     print(f"  {'range, worst (max-min)':22s} " + " ".join(f"{v:7.3f}" for v in ptp.max(0)))
     print(f"  {'max |dev| from mean':22s} " + " ".join(f"{v:7.3f}" for v in half.max(0)))
     print(
-        f"  120-frame mean vs truth: RMS {np.sqrt(np.mean(err**2)):.3f} mm, max {err.max():.3f} mm; "
-        f"markers with max |dev| <= 0.2 mm on every axis: {(half.max(1) <= 0.2).sum()}/{len(rows)}"
+        f"  120-frame mean vs truth: RMS {np.sqrt(np.mean(err**2)):.3f} mm, max {err.max():.3f} "
+        f"mm; markers with max |dev| <= 0.2 mm on every axis: {(half.max(1) <= 0.2).sum()}/"
+        f"{len(rows)}"
     )
     if per_marker:
-        print(
-            f"  {'marker':14s} {'views':>5s} {'std x':>7s} {'std y':>7s} {'std z':>7s} {'rng x':>7s} {'rng y':>7s} {'rng z':>7s}"
-        )
+        cols = ("std x", "std y", "std z", "rng x", "rng y", "rng z")
+        print(f"  {'marker':14s} {'views':>5s} " + " ".join(f"{c:>7s}" for c in cols))
         for (lb, _), s, r, v in zip(rows.items(), std, ptp, nv):
             print(
                 f"  {lb:14s} {v:5d} "

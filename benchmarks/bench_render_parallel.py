@@ -5,7 +5,8 @@ child (Cycles' own threads on every core) and once with ``render_processes()``
 children (the captures split by split_job), in one process, and prints the wall
 times, their ratio and whether every image is byte-identical.
 
-    python benchmarks/bench_render_parallel.py [SCENE] [--captures GLOBS] [--wand-frames N] [--out DIR]
+    .venv/bin/python benchmarks/bench_render_parallel.py [SCENE] [--captures GLOBS]
+        [--wand-frames N] [--out DIR]
 
 Default: scenes/vandriel2009.toml, its Phase I captures and the mask, and 80
 wand frames plus the L-frame (the two kinds of job `make run` renders: few large
@@ -18,16 +19,14 @@ import argparse
 import hashlib
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+import prs_mocap.lab.render as render
+from prs_mocap.lab.calibration_jobs import render_calibration
+from prs_mocap.stages.render import render as render_manipulator
 
-import prs_mocap.lab.render as render  # noqa: E402
-from prs_mocap.lab.calibration_jobs import render_calibration  # noqa: E402
-from prs_mocap.stages.render import render as render_manipulator  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _hashes(run: Path) -> dict[str, str]:
@@ -61,9 +60,10 @@ def main() -> int:
     finally:
         render.render_processes = auto
     one, par = legs[1], legs[n_par]
+    n_manipulator = sum(1 for k in one[2] if not k.startswith("renders/wand"))
     print(
-        f"\nscene {a.scene}: captures {a.captures} ({sum(1 for k in one[2] if not k.startswith('renders/wand'))} "
-        f"images), {a.wand_frames} wand frames + L-frame; load average {os.getloadavg()[0]:.1f}"
+        f"\nscene {a.scene}: captures {a.captures} ({n_manipulator} images), {a.wand_frames} "
+        f"wand frames + L-frame; load average {os.getloadavg()[0]:.1f}"
     )
     print(f"{'':<22}{'1 child':>10}{f'{n_par} children':>14}{'ratio':>8}")
     for i, what in enumerate(("manipulator (s)", "wand + L-frame (s)")):

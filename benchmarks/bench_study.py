@@ -1,9 +1,10 @@
 """Costs of `prs-mocap study` on this machine, and what they mean for a cluster.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py warm  [--scene S] [--repeat 3]
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py dask  [--tasks 200]
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py scaling [--scene S] [--draws 4] [--samples N] [--seed N] [--out DIR]
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_study.py estimate STUDY [--workers 100]
+    .venv/bin/python benchmarks/bench_study.py warm  [--scene S] [--repeat 3]
+    .venv/bin/python benchmarks/bench_study.py dask  [--tasks 200]
+    .venv/bin/python benchmarks/bench_study.py scaling [--scene S] [--draws 4] [--samples N]
+        [--seed N] [--out DIR]
+    .venv/bin/python benchmarks/bench_study.py estimate STUDY [--workers 100]
 
 warm: one render task (the mask capture and two Phase I captures, every camera)
   rendered --repeat times by a fresh renderer process per task (what `prs-mocap
@@ -28,13 +29,9 @@ import argparse
 import json
 import shutil
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 
 def bench_warm(scene: str, repeat: int) -> None:
@@ -74,8 +71,8 @@ def bench_warm(scene: str, repeat: int) -> None:
             tot = statistics.median(x[0] for x in r)
             img = statistics.median(x[1] for x in r)
             print(
-                f"  {mode}: {tot:.2f} s per task, images {img:.2f} s, outside the images {tot - img:.2f} s "
-                f"({100 * (tot - img) / tot:.0f} %)"
+                f"  {mode}: {tot:.2f} s per task, images {img:.2f} s, outside the images "
+                f"{tot - img:.2f} s ({100 * (tot - img) / tot:.0f} %)"
             )
         c, w = (statistics.median(x[0] for x in rows[m]) for m in ("cold", "warm"))
         print(
@@ -144,13 +141,15 @@ def bench_scaling(scene: str, draws: int, out: Path, samples: int | None, seed: 
         cpu = _cpu_s() - cpu0  # the workers and their renderers are reaped when the cluster closes
         print(
             f"{draws} draws, {workers} worker(s), samples {samples or 'of the scene'}: "
-            f"{walls[workers]:.1f} s wall, {cpu:.1f} CPU-s (= {cpu / walls[workers]:.2f} cores on average), "
-            f"{s['counts']}, load average (1 min) {load0:.2f} before, {os.getloadavg()[0]:.2f} after",
+            f"{walls[workers]:.1f} s wall, {cpu:.1f} CPU-s (= {cpu / walls[workers]:.2f} cores "
+            f"on average), {s['counts']}, load average (1 min) {load0:.2f} before, "
+            f"{os.getloadavg()[0]:.2f} after",
             flush=True,
         )
         if s["counts"]["ok"] != draws:
             print(
-                f"  warning: not every draw finished ({s['failures']}): the legs are not comparable",
+                f"  warning: not every draw finished ({s['failures']}): the legs are not "
+                "comparable",
                 flush=True,
             )
         estimate(d / "study.json", 100)
@@ -177,12 +176,13 @@ def estimate(study_json: Path, workers: int) -> None:
         print(
             f"{study_json}: {len(ok)} draws, {what} seconds per draw (median) {m:.1f} = prepare "
             f"{statistics.median(prep):.1f} + renders {statistics.median(rend):.1f} + analysis "
-            f"{statistics.median(d[ana] for d in ok):.1f}; {statistics.median(len(d['tasks']) + 2 for d in ok):.0f} "
-            f"tasks per draw"
+            f"{statistics.median(d[ana] for d in ok):.1f}; "
+            f"{statistics.median(len(d['tasks']) + 2 for d in ok):.0f} tasks per draw"
         )
         print(
-            f"  {workers} one-core workers: {workers * 3600 / m:.0f} draws per hour from {what} time "
-            f"(Dask overhead ~0.003 s per task: negligible; the analysis, one task, sets each draw's latency)"
+            f"  {workers} one-core workers: {workers * 3600 / m:.0f} draws per hour from {what} "
+            "time (Dask overhead ~0.003 s per task: negligible; the analysis, one task, sets each "
+            "draw's latency)"
         )
     starts = sum(t["start_s"] for d in ok for t in d["tasks"])
     wall = sum(sum(t["seconds"] for t in d["tasks"]) + d["analysis_s"] for d in ok)
@@ -190,10 +190,11 @@ def estimate(study_json: Path, workers: int) -> None:
     n_tasks = sum(len(d["tasks"]) for d in ok)
     n_starts = sum(1 for d in ok for t in d["tasks"] if t["start_s"] > 0)
     print(
-        f"  wall time starting renderers (process + bpy import): {starts:.1f} s in {n_starts} starts = "
-        f"{100 * starts / wall:.2f} % of all task time; render-task time outside the images (job load, "
-        f"scene build, start): {outside / n_tasks:.2f} s per task on average = "
-        f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} % of {n_tasks} render tasks"
+        f"  wall time starting renderers (process + bpy import): {starts:.1f} s in {n_starts} "
+        f"starts = {100 * starts / wall:.2f} % of all task time; render-task time outside the "
+        f"images (job load, scene build, start): {outside / n_tasks:.2f} s per task on average = "
+        f"{100 * outside / sum(t['seconds'] for d in ok for t in d['tasks']):.1f} % of {n_tasks} "
+        "render tasks"
     )
 
 
