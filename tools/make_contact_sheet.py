@@ -2,6 +2,8 @@
 
     .venv/bin/prs-mocap render scenes/vandriel2009.toml --out runs/sheet --captures phase2.1.1
     .venv/bin/python tools/make_contact_sheet.py runs/sheet phase2.1.1
+
+The renders' values on a square-root scale, one panel per camera of RUN/truth/cameras.json.
 """
 
 import sys
