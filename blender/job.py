@@ -16,7 +16,7 @@ Schema (version 1)::
       "part_samples": 4,                  # optional (default: samples): Cycles samples of the
                                           # other pixels (IR-dark parts, glints, strobe rings)
       "regions": true,                    # optional (default true): render only the pixels
-                                          # meshes can cover (cameras.render_regions); false
+                                          # meshes can cover (ir_cameras.render_regions); false
                                           # renders every image as one full frame at samples
       "probe": true,                      # optional (default true): a parts region is rendered
                                           # at 1 sample first and at part_samples only near its
@@ -100,7 +100,7 @@ DEFAULT_SAMPLES = 32
 # radiance below which a pixel never reaches the sensor's simulation: half the
 # 0.0083 of the default sensor (reconstruction/sensor.py SensorModel.dark_radiance)
 DEFAULT_DARK_RADIANCE = 0.004
-# cost of one more render region in pixel-samples (blender/cameras.py REGION_OVERHEAD_PIXEL_SAMPLES)
+# cost of one more render region in pixel-samples (blender/ir_cameras.py REGION_OVERHEAD_PIXEL_SAMPLES)
 DEFAULT_REGION_OVERHEAD = 80000
 
 

@@ -17,7 +17,7 @@ import zlib
 import bpy
 import numpy as np
 
-import cameras
+import ir_cameras
 import exrmeta
 from job import DEFAULT_DARK_RADIANCE
 
@@ -146,7 +146,7 @@ def _render_crop(scene, rect, n, out_path, tag, parts):
     part = _tmp_path(out_path, tag)
     parts.append(part)
     scene.cycles.samples = n
-    cameras.set_border(scene, rect, scene.render.resolution_x, scene.render.resolution_y, crop=True)
+    ir_cameras.set_border(scene, rect, scene.render.resolution_x, scene.render.resolution_y, crop=True)
     im = scene.render.image_settings
     codec = im.exr_codec
     im.exr_codec = "NONE"
@@ -241,7 +241,7 @@ def probe_plan(
         sel = hot & (need == n) & ~edge
         rects = cover_rects(sel) + _edge_rects(edge & (need == n))
         sel |= edge & (need == n)
-        rects = cameras.merge_rects(rects, overhead / n) if rects else []
+        rects = ir_cameras.merge_rects(rects, overhead / n) if rects else []
         out += [(r, n, sel[r[2] : r[3], r[0] : r[1]]) for r in rects]
     return out
 
@@ -251,7 +251,7 @@ def _area(rect):
 
 
 def render_regions(scene, regions, out_path, W, H, probe=False, level=PROBE_LEVEL):
-    """Render the regions of cameras.render_regions (None: full frame, []: nothing
+    """Render the regions of ir_cameras.render_regions (None: full frame, []: nothing
     in view: a black image) into one full-size EXR at out_path, atomically.
 
     Each region is rendered on its own, with its samples, and copied into the
@@ -269,7 +269,7 @@ def render_regions(scene, regions, out_path, W, H, probe=False, level=PROBE_LEVE
     cy = scene.cycles
     full = cy.samples
     if regions is None:  # one full-frame render, written by Cycles
-        cameras.set_border(scene, None, W, H)
+        ir_cameras.set_border(scene, None, W, H)
         render_one(scene, out_path)
         return
     # probing pays when it saves more pixel-samples than the few extra Cycles calls cost

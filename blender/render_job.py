@@ -121,12 +121,12 @@ def _build(job):
     markers and cameras."""
     import bpy
     import build
-    import cameras
+    import ir_cameras
     import materials
     import render
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    cameras.clear_rect_cache()  # a warm renderer (blender/render_server.py) runs many jobs
+    ir_cameras.clear_rect_cache()  # a warm renderer (blender/render_server.py) runs many jobs
     scene = bpy.context.scene
     render.configure(scene, job)
     materials.black_world(scene)
@@ -137,7 +137,7 @@ def _build(job):
     marker_objs = build.build_markers(
         scene, job, bodies, build.marker_mesh(job, marker_mat, stem_mat)
     )
-    cam_objs = cameras.build_cameras(scene, job)
+    cam_objs = ir_cameras.build_cameras(scene, job)
     bpy.context.view_layer.update()
     return _Built(scene, bodies, marker_objs, cam_objs, [part_mat, marker_mat, stem_mat])
 
@@ -194,7 +194,7 @@ def _save_blend(job, built):
 def _render_image(job, built, cap_id, c, out):
     """Render one image of the posed scene of capture ``cap_id`` by the job's camera
     ``c`` into ``out``; returns (seconds, its regions or None)."""
-    import cameras
+    import ir_cameras
     import materials
     import render
 
@@ -204,7 +204,7 @@ def _render_image(job, built, cap_id, c, out):
     scene.cycles.seed = render.image_seed(job["seed"], cap_id, cam)
     W, H = job["resolution"]
     regions = (
-        cameras.render_regions(
+        ir_cameras.render_regions(
             scene,
             cam,
             built.cam_objs[cam],

@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 
 from job import MM
-import cameras
+import ir_cameras
 
 
 def write_json_atomic(path, obj):
@@ -28,7 +28,7 @@ def _evaluated(obj):
 def cameras_truth(job, cam_objs):
     W, H = job["resolution"]
     return [
-        cameras.truth_camera(c["name"], _evaluated(cam_objs[c["name"]]), W, H)
+        ir_cameras.truth_camera(c["name"], _evaluated(cam_objs[c["name"]]), W, H)
         for c in job["cameras"]
     ]
 
@@ -86,7 +86,7 @@ def visibility_truth(job, cam_objs, marker_objs, capture):
     by_obj = {ob.name: lab for lab, ob in marker_objs.items()}
     out = {}
     for name in capture["cameras"]:
-        cam = cameras.truth_camera(name, _evaluated(cam_objs[name]), W, H)
+        cam = ir_cameras.truth_camera(name, _evaluated(cam_objs[name]), W, H)
         R, t = (np.array(cam[k]) for k in ("R", "t"))
         C = np.array(_evaluated(cam_objs[name]).matrix_world.translation, dtype=np.float64)
         seen = []
@@ -95,7 +95,7 @@ def visibility_truth(job, cam_objs, marker_objs, capture):
             pc = R @ (X / MM) + t
             if pc[2] <= 0:
                 continue
-            u, v = cameras.project_camera_points(cam, pc[None])[0]
+            u, v = ir_cameras.project_camera_points(cam, pc[None])[0]
             if not (-0.5 <= u <= W - 0.5 and -0.5 <= v <= H - 0.5):
                 continue
             d = X - C

@@ -64,7 +64,7 @@ def _base(scene: Scene, run: Path, samples: int, names: list[str]) -> dict:
         "dark_radiance": dark_radiance(scene),
         # a wand frame is two small markers on a black field (its IR-dark rod gets no
         # region where it stays dark): one more Cycles call costs ~3 ms, ~25000 of its
-        # pixel-samples, not the manipulator scene's 80000 (blender/cameras.py); the
+        # pixel-samples, not the manipulator scene's 80000 (blender/ir_cameras.py); the
         # wand and L-frame render then takes 0.81x the wall time, same sensor frames
         "region_overhead_pixel_samples": 25000,
         "resolution": [scene.cameras.width, scene.cameras.height],
