@@ -225,24 +225,42 @@ def _crowded(b: np.ndarray, i: int, isolation: float) -> bool:
 # ------------------------------------------------------------------ a package at a git revision
 
 
-def load_baseline(rev: str, tmp: str, folder: str, modules: tuple[str, ...]) -> dict:
+def load_baseline(
+    rev: str, tmp: str, folder: str, modules: tuple[str, ...], deps: tuple[str, ...] = ("common",)
+) -> dict:
     """Import the package folder ``folder`` (e.g. "reconstruction") as it was at git
     revision ``rev``, as the package ``<folder>_baseline`` materialised below tmp (its
-    modules import each other relatively); returns {module: the imported module}."""
+    modules import each other relatively); returns {module: the imported module}.
+
+    The folders ``deps`` it imports by their top-level names (``from common.errors
+    import ...``, the layout of that revision) are materialised from the same revision
+    and imported under those names (no top-level package of today's layout has them)."""
+    for dep in deps:
+        if dep not in sys.modules:
+            _import_package(dep, _materialise(rev, dep, os.path.join(tmp, dep)))
     name = f"{folder}_baseline"
-    pkg = os.path.join(tmp, name)
-    os.makedirs(pkg, exist_ok=True)
+    _import_package(name, _materialise(rev, folder, os.path.join(tmp, name)))
+    return {m: importlib.import_module(f"{name}.{m}") for m in modules}
+
+
+def _materialise(rev: str, folder: str, dest: str) -> str:
+    """Write every module of ``folder`` at ``rev`` into dest; returns dest."""
+    os.makedirs(dest, exist_ok=True)
     names = _git("ls-tree", "--name-only", rev, f"{folder}/").split()
-    for m in [os.path.basename(n)[:-3] for n in names if n.endswith(".py")]:  # all of it
-        with open(os.path.join(pkg, f"{m}.py"), "w") as fh:
+    for m in [os.path.basename(n)[:-3] for n in names if n.endswith(".py")]:
+        with open(os.path.join(dest, f"{m}.py"), "w") as fh:
             fh.write(_git("show", f"{rev}:{folder}/{m}.py"))
+    return dest
+
+
+def _import_package(name: str, path: str):
     spec = importlib.util.spec_from_file_location(
-        name, os.path.join(pkg, "__init__.py"), submodule_search_locations=[pkg]
+        name, os.path.join(path, "__init__.py"), submodule_search_locations=[path]
     )
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
-    return {m: importlib.import_module(f"{name}.{m}") for m in modules}
+    return mod
 
 
 def _git(*args: str) -> str:
