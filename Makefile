@@ -37,8 +37,18 @@ run: venv
 test: venv system-deps
 	$(PY) -m pytest -q
 
+# Every benchmark of benchmarks/ with its defaults, each printing its figures (its
+# docstring gives the command and options): the self-contained ones, then those that
+# measure the finished run RUN (bench_camera_calibration makes it with `prs-mocap run
+# $(SCENE)` when it is missing). BENCH="lens lframe" runs only those.
+BENCH ?= lframe plan_information lens calibration plan_predictions precision \
+         reconstruction aniposelib render render_parallel normalised_errors \
+         "study warm" "study dask" "camera_calibration --run $(RUN) --scene $(SCENE)" \
+         "blobs_run $(RUN)" "c3d_round_trip $(RUN) --out $(RUN)-c3d"
+
 bench: venv system-deps
-	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@for b in $(BENCH); do set -- $$b; n=$$1; shift; \
+	  echo "== benchmarks/bench_$$n.py $$*"; $(PY) benchmarks/bench_$$n.py "$$@" || exit 1; done
 
 clean:
 	rm -rf $(VENV) runs
