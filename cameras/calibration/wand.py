@@ -555,19 +555,12 @@ def _per_camera(
     return rep
 
 
-def calibrate_wand(
-    nominal: list[Camera], uv: np.ndarray, length_mm: float, cfg: WandCalConfig | None = None
-) -> WandCalibration:
-    """Calibrate cameras from a wand wave (no L-frame: the gauge is the root camera's frame).
-
-    nominal: cameras with the nominal intrinsics (their poses are ignored); uv (C, F, 2, 2).
-    """
-    cfg = cfg or WandCalConfig()
-    uv = np.asarray(uv, float)
-    C, F = uv.shape[:2]
+def _check_views(nominal: list[Camera], uv: np.ndarray, cfg: WandCalConfig) -> np.ndarray:
+    """The (C, F) frames each camera sees the wand in; a camera with none or too few
+    is a CalibrationError naming it."""
+    C = uv.shape[0]
     if C != len(nominal):
         raise ValueError(f"wand observations for {C} cameras, {len(nominal)} cameras given")
-    warnings: list[str] = []
     seen = np.all(np.isfinite(uv), axis=(2, 3))
     for c, cam in enumerate(nominal):
         n = int(seen[c].sum())
@@ -581,101 +574,166 @@ def calibrate_wand(
                 f"camera {cam.name!r} sees only {n} wand frames (< {cfg.min_camera_frames}): "
                 f"cannot be calibrated"
             )
-    cams, order, root, edges = _initialise(
-        [Camera(n.name, n.width, n.height, n.K) for n in nominal], uv, length_mm, cfg
+    return seen
+
+
+@dataclass
+class _WandState:
+    """The wand calibration between bundle rounds: cameras, labelled observations uvl
+    (C, F, 2, 2) px, the (camera, frame) observations in use (C, F) bool, the wand's
+    markers X (F, 2, 3) mm (NaN where a frame is not reconstructed)."""
+
+    cams: list[Camera]
+    uvl: np.ndarray
+    use: np.ndarray
+    X: np.ndarray
+
+
+@dataclass
+class _Round:
+    """One bundle round: its result, its observations, the wave frames they index
+    (fidx), and its summary (BundleReport fields)."""
+
+    res: BundleResult
+    obs: WandObs
+    fidx: np.ndarray
+    stats: dict
+
+
+def _bundle_round(
+    st: _WandState, it: int, root: int, length_mm: float, cfg: WandCalConfig
+) -> tuple[_Round, bool]:
+    """Round ``it``: bundle adjustment over the frames two cameras see, then labels
+    re-checked by projection and the observations beyond the outlier gate dropped
+    from st.use (st is updated); returns the round and whether nothing changed."""
+    F = st.uvl.shape[1]
+    valid_f = st.use.sum(0) >= 2
+    st.use &= valid_f[None, :]
+    fidx = np.flatnonzero(valid_f)
+    remap = -np.ones(F, int)
+    remap[fidx] = np.arange(fidx.size)
+    obs = _obs(st.uvl, st.use)
+    obs.frame = remap[obs.frame]
+    cen = st.X[fidx].mean(1)
+    d = st.X[fidx, 0] - st.X[fidx, 1]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    # the first bundle starts far off (chained essential matrices) and stops at max_nfev
+    # unconverged; the outlier gate of the next iteration is taken from it, so it keeps
+    # scipy's trust-region solver, whose path the gate was tuned on; the later bundles
+    # start at a minimum's neighbour, where cameras/calibration/lm.py reaches the same
+    # minimum (tests/test_bundle_solver.py) 5-10x faster
+    res = bundle_adjust(
+        st.cams,
+        obs,
+        cen,
+        d,
+        length_mm,
+        fixed=root,
+        f_scale_px=cfg.f_scale_px,
+        max_nfev=cfg.max_nfev,
+        fix_k2=cfg.radial_terms < 2,
+        solver="trf" if it == 0 else "lm",
     )
-    uvl = label_frames(cams, uv, order)
-    X = _triangulate_wand(cams, uvl, refine=True)
-    _planarity(X, cfg, "initial reconstruction")
-    use = seen & np.all(np.isfinite(X), axis=(1, 2))[None, :]
-    stats = {}
-    res: BundleResult | None = None
-    for it in range(3):
-        valid_f = use.sum(0) >= 2
-        use &= valid_f[None, :]
-        fidx = np.flatnonzero(valid_f)
-        remap = -np.ones(F, int)
-        remap[fidx] = np.arange(fidx.size)
-        obs = _obs(uvl, use)
-        obs.frame = remap[obs.frame]
-        cen = X[fidx].mean(1)
-        d = X[fidx, 0] - X[fidx, 1]
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        # the first bundle starts far off (chained essential matrices) and stops at max_nfev
-        # unconverged; the outlier gate of the next iteration is taken from it, so it keeps
-        # scipy's trust-region solver, whose path the gate was tuned on; the later bundles
-        # start at a minimum's neighbour, where cameras/calibration/lm.py reaches the same minimum
-        # (tests/test_bundle_solver.py) 5-10x faster
-        res = bundle_adjust(
-            cams,
-            obs,
-            cen,
-            d,
-            length_mm,
-            fixed=root,
-            f_scale_px=cfg.f_scale_px,
-            max_nfev=cfg.max_nfev,
-            fix_k2=cfg.radial_terms < 2,
-            solver="trf" if it == 0 else "lm",
-        )
-        cams = res.cameras
-        Xf = np.full((F, 2, 3), np.nan)
-        Xf[fidx] = _wand_markers(res, length_mm)
-        X = Xf
-        e = np.linalg.norm(res.residuals, axis=1)
-        sig = 1.4826 * np.median(e) / 1.1774 if e.size else 0.0  # Rayleigh median -> per-axis sigma
-        gate = max(cfg.outlier_px, cfg.outlier_sigma * sig)
-        # per observation (camera, frame): worst of its two markers
-        ob_c, ob_f = obs.cam[::2], fidx[obs.frame[::2]]
-        worst = np.maximum(e[::2], e[1::2])
-        uvl, nsw = _swap_by_projection(cams, uvl, use, X)
-        bad = worst > gate
-        stats = {
-            "iteration": it + 1,
-            "gate_px": gate,
-            "dropped": int(bad.sum()),
-            "swapped": nsw,
-            "rms_px": float(np.sqrt((res.residuals**2).sum(1).mean())),
-            "nfev": res.nfev,
-        }  # of res: the last bundle
-        if not np.any(bad) and nsw == 0:
-            break
-        use[ob_c[bad], ob_f[bad]] = False
-    assert res is not None
-    spread = _planarity(X, cfg, "after bundle adjustment")
-    # final report on the last bundle (observations used in it)
-    keep = np.ones(len(obs), bool)
-    Xb = X[fidx]
-    per = _per_camera(cams, obs, res.residuals, Xb, keep, C)
-    for p in per:
-        if p["frames"] < cfg.min_frames_warn:
-            warnings.append(
-                f"camera {p['camera']!r} sees only {p['frames']} wand frames (< {cfg.min_frames_warn}): "
-                f"its calibration is weak"
-            )
-    used = np.zeros_like(uvl)
+    st.cams = res.cameras
+    st.X = np.full((F, 2, 3), np.nan)
+    st.X[fidx] = _wand_markers(res, length_mm)
+    e = np.linalg.norm(res.residuals, axis=1)
+    sig = 1.4826 * np.median(e) / 1.1774 if e.size else 0.0  # Rayleigh median -> per-axis sigma
+    gate = max(cfg.outlier_px, cfg.outlier_sigma * sig)
+    # per observation (camera, frame): worst of its two markers
+    ob_c, ob_f = obs.cam[::2], fidx[obs.frame[::2]]
+    worst = np.maximum(e[::2], e[1::2])
+    st.uvl, nsw = _swap_by_projection(st.cams, st.uvl, st.use, st.X)
+    bad = worst > gate
+    stats = {
+        "iteration": it + 1,
+        "gate_px": gate,
+        "dropped": int(bad.sum()),
+        "swapped": nsw,
+        "rms_px": float(np.sqrt((res.residuals**2).sum(1).mean())),
+        "nfev": res.nfev,
+    }  # of res: the last bundle
+    if not np.any(bad) and nsw == 0:
+        return _Round(res, obs, fidx, stats), True
+    st.use[ob_c[bad], ob_f[bad]] = False
+    return _Round(res, obs, fidx, stats), False
+
+
+def _wand_report(
+    nominal: list[Camera],
+    st: _WandState,
+    rnd: _Round,
+    spread: float,
+    tree: tuple[int, list[int]],
+    length_mm: float,
+    cfg: WandCalConfig,
+) -> tuple[CameraCalibrationReport, np.ndarray]:
+    """The report of the last bundle round (observations used in it) and the
+    observations in use (C, F, 2, 2) px (NaN elsewhere); tree: (root camera, the
+    spanning tree's order)."""
+    root, order = tree
+    C, F = st.uvl.shape[:2]
+    per = _per_camera(
+        st.cams, rnd.obs, rnd.res.residuals, st.X[rnd.fidx], np.ones(len(rnd.obs), bool), C
+    )
+    warnings = [
+        f"camera {p['camera']!r} sees only {p['frames']} wand frames "
+        f"(< {cfg.min_frames_warn}): its calibration is weak"
+        for p in per
+        if p["frames"] < cfg.min_frames_warn
+    ]
+    used = np.zeros_like(st.uvl)
     used[:] = np.nan
-    used[use] = uvl[use]
-    lengths = wand_lengths(cams, used, labelled=True)
+    used[st.use] = st.uvl[st.use]
+    lengths = wand_lengths(st.cams, used, labelled=True)
     dl = lengths[np.isfinite(lengths)] - length_mm
     report = CameraCalibrationReport(
         cameras=per,
         wand=WandReport(
             length_mm=length_mm,
             frames=int(F),
-            frames_used=int((use.sum(0) >= 2).sum()),
+            frames_used=int((st.use.sum(0) >= 2).sum()),
             length_error_mean_mm=float(dl.mean()) if dl.size else None,
             length_error_rms_mm=float(np.sqrt((dl**2).mean())) if dl.size else None,
             smallest_principal_spread_mm=spread,
         ),
-        bundle=BundleReport(observations=int(len(obs)), root_camera=nominal[root].name, **stats),
+        bundle=BundleReport(
+            observations=int(len(rnd.obs)), root_camera=nominal[root].name, **rnd.stats
+        ),
         spanning_tree=[nominal[c].name for c in order],
         warnings=warnings,
     )
+    return report, used
+
+
+def calibrate_wand(
+    nominal: list[Camera], uv: np.ndarray, length_mm: float, cfg: WandCalConfig | None = None
+) -> WandCalibration:
+    """Calibrate cameras from a wand wave (no L-frame: the gauge is the root camera's frame).
+
+    nominal: cameras with the nominal intrinsics (their poses are ignored); uv (C, F, 2, 2).
+    """
+    cfg = cfg or WandCalConfig()
+    uv = np.asarray(uv, float)
+    seen = _check_views(nominal, uv, cfg)
+    cams, order, root, edges = _initialise(
+        [Camera(n.name, n.width, n.height, n.K) for n in nominal], uv, length_mm, cfg
+    )
+    uvl = label_frames(cams, uv, order)
+    X = _triangulate_wand(cams, uvl, refine=True)
+    _planarity(X, cfg, "initial reconstruction")
+    st = _WandState(cams, uvl, seen & np.all(np.isfinite(X), axis=(1, 2))[None, :], X)
+    for it in range(3):
+        rnd, done = _bundle_round(st, it, root, length_mm, cfg)
+        if done:
+            break
+    spread = _planarity(st.X, cfg, "after bundle adjustment")
+    report, used = _wand_report(nominal, st, rnd, spread, (root, order), length_mm, cfg)
+    F = uv.shape[1]
     centres = np.full((F, 3), np.nan)
     dirs = np.full((F, 3), np.nan)
-    centres[fidx], dirs[fidx] = res.centres, res.directions
-    return WandCalibration(cams, report, used, centres, dirs, warnings, bundle=res)
+    centres[rnd.fidx], dirs[rnd.fidx] = rnd.res.centres, rnd.res.directions
+    return WandCalibration(st.cams, report, used, centres, dirs, report.warnings, bundle=rnd.res)
 
 
 def calibrate_cameras(
