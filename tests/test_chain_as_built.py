@@ -114,7 +114,7 @@ def test_c3d_round_trip_calibrates_as_the_image_route_does(chain, tmp_path):
     benchmarks/bench_c3d_round_trip.py) but NOT on this one: 1.37 measured (l_3; 1.17 with
     --common-shape own).  This as-built camera system's views disagree more (the image
     route's Birge inflation, up to ~10x, which a C3D does not carry; with the image route's
-    own covariance scale the figure would be 0.42-0.67, benchmarks/diag_c3d_weights.py).
+    own covariance scale the figure would be 0.42-0.67).
     Checked here: against the truth the C3D route is as good as the image route, RMS
     normalised error 2.91 against 2.92 measured, so within 0.3 (a tenth of it); and the
     round-trip figure stays below 1.6 (1.37 measured; a units, label or frame mix-up moves
