@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 
@@ -93,6 +94,11 @@ def main(argv: list[str] | None = None) -> int:
             f"prs-mocap {args.cmd}: interrupted; rerun the same command to resume", file=sys.stderr
         )
         return 128 + signal.SIGINT
+    except BrokenPipeError:
+        # the reader of stdout went away (`prs-mocap truth SCENE | head`): stop quietly, as
+        # a shell tool does; stdout goes to /dev/null so that the exit flush cannot fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
 
 
 if __name__ == "__main__":
