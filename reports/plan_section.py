@@ -42,7 +42,8 @@ def prediction(run: Path) -> dict:
 
 
 def _fit_se(params: dict) -> dict[str, float]:
-    """The ML fit's own SE per quantity, from its key covariance (same aggregation as the prediction)."""
+    """The ML fit's own SE per quantity, from its key covariance (same aggregation as the
+    prediction)."""
     cov = params.get("covariance")
     if not cov:
         return {}
@@ -86,34 +87,39 @@ def _achieved(run: Path, ev: dict, params: dict, grid: np.ndarray) -> dict[str, 
     return out
 
 
-def predicted_rows(run: Path, ev: dict) -> tuple[list[list[str]] | None, str]:
-    """(rows, note) of the section; rows None when the ML fit has not run."""
+PREDICTION_HEAD = [
+    "parameter",
+    "unit",
+    "predicted SE (plan)",
+    "ML fit SE",
+    "achieved error",
+    "achieved / predicted",
+    "limit",
+    "within limit",
+]
+
+
+def prediction_table(run: Path, ev: dict) -> tuple[list[list[str]] | None, list[list[str]], str]:
+    """(rows, cell classes, note) of the section; rows None when the ML fit has not run.
+    The ratio cell is coloured by achieved / predicted (reports/page.py ``z_class``: an
+    achieved error of more than 3 predicted SEs is red), the limit cell by yes / NO."""
+    from prs_mocap.reports.page import z_class
+
     ml = RunDir(run).parameters("ml")
     if not ml.exists():
-        return None, "The ML fit has not run."
+        return None, [], "The ML fit has not run."
     params = read_json(ml, "ML parameters")
     pred = prediction(run)
     se = pred["predicted_se"]
     fit = _fit_se(params)
     ach = _achieved(run, ev, params, np.asarray(pred["pose_grid_q_mm"], float))
     lim = expand_targets(DEFAULT_LIMITS)
-    rows = [
-        [
-            "parameter",
-            "unit",
-            "predicted SE (plan)",
-            "ML fit SE",
-            "achieved error",
-            "achieved / predicted",
-            "limit",
-            "within limit",
-        ]
-    ]
-    ratios = []
+    rows, classes, ratios = [list(PREDICTION_HEAD)], [], []
     for q, s in se.items():
         a = ach.get(q)
         if a is not None:
             ratios.append(a / s)
+        ok = None if a is None else a <= lim[q]
         rows.append(
             [
                 q,
@@ -123,19 +129,34 @@ def predicted_rows(run: Path, ev: dict) -> tuple[list[list[str]] | None, str]:
                 f"{a:.4f}" if a is not None else "-",
                 f"{a / s:.2f}" if a is not None else "-",
                 f"{lim[q]:.3f}",
-                ("yes" if a <= lim[q] else "NO") if a is not None else "-",
+                ("yes" if ok else "NO") if a is not None else "-",
             ]
         )
+        ratio_cls = z_class(a / s) if a is not None else ""
+        limit_cls = "" if ok is None else ("z0" if ok else "z3")
+        classes.append(["", "", "", "", "", ratio_cls, "", limit_cls])
+    return rows, classes, _note(pred, ratios)
+
+
+def _note(pred: dict, ratios: list[float]) -> str:
     mp = pred["marker_precision"]
     note = (
-        f"Predicted before any render by `prs-mocap plan` from the design scene ({pred['n_captures']} "
-        f"calibration captures, modelled marker noise {mp['sigma_per_coordinate_rms_mm']:.4f} mm per "
-        f"coordinate); the plan is designed for predicted SE <= {SE_FRACTION:.2g} x limit. Achieved: "
-        f"|estimate - truth| (distances for A, S; angles for s_p, s_r); pose: RMS over "
-        f"{len(pred['pose_grid_q_mm'])} reachable poses against the true poses, spherical-joint frame."
+        "Predicted before any render by `prs-mocap plan` from the design scene "
+        f"({pred['n_captures']} calibration captures, modelled marker noise "
+        f"{mp['sigma_per_coordinate_rms_mm']:.4f} mm per coordinate); the plan is designed for "
+        f"predicted SE <= {SE_FRACTION:.2g} x limit. Achieved: |estimate - truth| (distances "
+        f"for A, S; angles for s_p, s_r); pose: RMS over {len(pred['pose_grid_q_mm'])} "
+        "reachable poses against the true poses, spherical-joint frame."
     )
     if ratios:
-        note += f" Normalised RMS of achieved / predicted: {float(np.sqrt(np.mean(np.square(ratios)))):.2f}."
+        rms = float(np.sqrt(np.mean(np.square(ratios))))
+        note += f" Normalised RMS of achieved / predicted: {rms:.2f}."
+    return note
+
+
+def predicted_rows(run: Path, ev: dict) -> tuple[list[list[str]] | None, str]:
+    """(rows, note) of the section; rows None when the ML fit has not run."""
+    rows, _, note = prediction_table(run, ev)
     return rows, note
 
 

@@ -10,8 +10,7 @@ RUN/truth where present and says so where it is not.
 from __future__ import annotations
 
 import argparse
-import base64
-import html
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -156,7 +155,8 @@ def _validation_rows(ev: dict) -> list[list[str]] | None:
 
 
 def _c3d_rows(run: Path) -> list[list[str]] | None:
-    """Where the markers of an imported run came from (RUN/reconstruction/source.json of import-c3d)."""
+    """Where the markers of an imported run came from (RUN/reconstruction/source.json of
+    import-c3d)."""
     src = _maybe(RunDir(run).import_source, "C3D import record")
     if not src:
         return None
@@ -246,139 +246,180 @@ def make_figures(run: Path, ev: dict) -> dict[str, Path]:
     return out
 
 
-def build_report(run: Path) -> tuple[Path, Path]:
-    """Write report.md and report.html from evaluation.json and the run's files."""
-    rd = RunDir(run)
-    ev = _maybe(rd.evaluation, "evaluation") or {}
-    truth = _maybe(rd.truth_parameters, "truth parameters")
-    methods = {m: read_json(rd.parameters(m)) for m in METHODS if rd.parameters(m).exists()}
-    sections: list[tuple[str, list[list[str]] | None, str]] = []
+@dataclass
+class Section:
+    """One section of the report: its markdown table (rows, header first) and note, and
+    where the HTML page shows another table (one row per component, coloured cells)."""
+
+    name: str
+    rows: list[list[str]] | None
+    note: str
+    html_rows: list[list[str]] | None = None
+    classes: list[list[str]] | None = None
+    row_classes: list[str] | None = None
+    anchor: str | None = None
+    key: str = ""  # the colour key of the coloured cells
+
+
+def _table1_sections(run: Path, truth: dict | None, methods: dict[str, dict]) -> list[Section]:
+    from prs_mocap.reports.components import parameters_rows, table1_rows
+
     if truth and methods:
-        sections.append(
-            (
+        rows, classes, row_classes = table1_rows(TABLE1, truth, methods)
+        note = (
+            "Unit vectors, points in mm, angles in deg. Error columns: estimate - truth, "
+            "with +- one standard error where the method reports it."
+        )
+        return [
+            Section(
                 "Table 1: paper, truth and calibration",
                 table1_comparison(TABLE1, truth, methods),
-                "Unit vectors, points in mm, angles in deg. Error columns: estimate - truth, "
-                "with +- one standard error where the method reports it.",
+                note,
+                rows,
+                classes,
+                row_classes,
+                "table-1",
+                "|error| / ML SE",
             )
-        )
-    elif not truth:
-        sections.append(("Table 1", None, "RUN/truth is absent: no comparison with truth."))
-        if methods:
-            from prs_mocap.rig.truth import truth_parameters
+        ]
+    if truth:
+        return []
+    out = [Section("Table 1", None, "RUN/truth is absent: no comparison with truth.")]
+    if methods:
+        from prs_mocap.rig.truth import truth_parameters
 
-            nominal = truth_parameters(load_run_design(run).geometry)
-            sections.append(
-                (
-                    "Calibrated parameters",
-                    parameters_table(nominal, methods),
-                    "Unit vectors, points in mm, angles in deg, in the world frame of the markers; "
-                    "+- one standard error where the method reports it.",
-                )
+        nominal = truth_parameters(load_run_design(run).geometry)
+        note = (
+            "Unit vectors, points in mm, angles in deg, in the world frame of the markers; "
+            "+- one standard error where the method reports it."
+        )
+        out.append(
+            Section(
+                "Calibrated parameters",
+                parameters_table(nominal, methods),
+                note,
+                parameters_rows(nominal, methods),
+                anchor="table-1",
             )
+        )
+    return out
+
+
+def _c3d_section(run: Path) -> Section | None:
     c3d = _c3d_rows(run)
-    if c3d:
-        src = read_json(rd.import_source)
-        cfg = src.get("config", {})
-        # an import from before common_shape existed used each marker's own shape
-        shape = (
-            "mean scatter shape of the trial"
-            if cfg.get("common_shape", "own") == "trial"
-            else "marker's own scatter shape"
-        )
-        sections.append(
-            (
-                "Markers from C3D trials",
-                c3d,
-                "Imported by prs-mocap import-c3d: each marker is the mean over the static frames that "
-                "see it, its covariance S / n + "
-                f"{cfg.get('common_ratio', 0):g} s P + ({cfg.get('cov_floor_mm', 0):g} mm)^2 I: S the "
-                "marker's frame scatter over its n frames, P the "
-                f"{shape}"
-                " (determinant 1), s = tr(P^-1 S) / 3. World frame: "
-                "the mocap system's (its L-frame / wand origin), not the manipulator base frame; every "
-                "parameter above is in that frame.",
-            )
-        )
-    sections.append(
-        (
-            "Camera calibration",
-            _camera_rows(run, ev),
-            "From RUN/cameras/report.json and evaluation.json.",
-        )
+    if not c3d:
+        return None
+    cfg = read_json(RunDir(run).import_source).get("config", {})
+    # an import from before common_shape existed used each marker's own shape
+    shape = (
+        "mean scatter shape of the trial"
+        if cfg.get("common_shape", "own") == "trial"
+        else "marker's own scatter shape"
     )
-    sections.append(
-        ("Reconstruction", _recon_rows(ev), "Labelled markers against truth marker centres.")
+    note = (
+        "Imported by prs-mocap import-c3d: each marker is the mean over the static frames that "
+        "see it, its covariance S / n + "
+        f"{cfg.get('common_ratio', 0):g} s P + ({cfg.get('cov_floor_mm', 0):g} mm)^2 I: S the "
+        "marker's frame scatter over its n frames, P the "
+        f"{shape}"
+        " (determinant 1), s = tr(P^-1 S) / 3. World frame: "
+        "the mocap system's (its L-frame / wand origin), not the manipulator base frame; every "
+        "parameter above is in that frame."
     )
-    sections.append(
-        (
-            "Validation",
-            _validation_rows(ev),
-            "Platform pose predicted from commanded q by the nominal (design) and the calibrated model. "
-            "Against measured poses: the rigid fit of the model's own platform markers (no truth needed; "
-            "an error common to model and measurement cancels). Against TRUE poses: the frame of the "
-            "spherical joints from RUN/truth, in the world (L-frame) frame (evaluation only).",
-        )
-    )
-    from prs_mocap.reports.plan_section import predicted_rows, skipped_note
+    return Section("Markers from C3D trials", c3d, note)
+
+
+VALIDATION_NOTE = (
+    "Platform pose predicted from commanded q by the nominal (design) and the calibrated model. "
+    "Against measured poses: the rigid fit of the model's own platform markers (no truth needed; "
+    "an error common to model and measurement cancels). Against TRUE poses: the frame of the "
+    "spherical joints from RUN/truth, in the world (L-frame) frame (evaluation only)."
+)
+
+
+def _plan_section(run: Path, ev: dict) -> Section:
+    from prs_mocap.reports.plan_section import prediction_table
 
     try:
-        rows, note = predicted_rows(run, ev)
+        rows, classes, note = prediction_table(run, ev)
     except UnreachablePose as e:
         # the plan's prediction is a CRB at the design; a pose of its grid the design
         # cannot reach leaves this one section out, not the report
-        rows, note = None, f"No prediction: {e}."
-    sections.append(("Predicted against achieved (ML)", rows, note))
+        rows, classes, note = None, [], f"No prediction: {e}."
+    key = "achieved error / predicted SE"
+    return Section("Predicted against achieved (ML)", rows, note, rows, classes, None, None, key)
+
+
+def report_sections(run: Path, ev: dict) -> list[Section]:
+    """Every section of the report, in its order."""
+    from prs_mocap.reports.plan_section import skipped_note
+
+    rd = RunDir(run)
+    truth = _maybe(rd.truth_parameters, "truth parameters")
+    methods = {m: read_json(rd.parameters(m)) for m in METHODS if rd.parameters(m).exists()}
+    sections = _table1_sections(run, truth, methods)
+    c3d = _c3d_section(run)
+    if c3d:
+        sections.append(c3d)
+    cam_note = "From RUN/cameras/report.json and evaluation.json."
+    sections.append(Section("Camera calibration", _camera_rows(run, ev), cam_note))
+    rec_note = "Labelled markers against truth marker centres."
+    sections.append(Section("Reconstruction", _recon_rows(ev), rec_note))
+    sections.append(Section("Validation", _validation_rows(ev), VALIDATION_NOTE))
+    sections.append(_plan_section(run, ev))
     if skipped_note(run):
-        sections.append(("Paper's method: skipped", None, skipped_note(run)))
+        sections.append(Section("Paper's method: skipped", None, skipped_note(run)))
+    return sections
+
+
+def _write_md(path: Path, title: str, sections: list[Section], figs: dict[str, Path]) -> Path:
+    md = [f"# {title}", ""]
+    for s in sections:
+        md += [f"## {s.name}", "", s.note, ""]
+        md += [markdown_grid(s.rows), ""] if s.rows else ["(not available)", ""]
+    md += ["## Figures", ""] + [f"![{t}](figures/{p.name})" for t, p in figs.items()]
+    write_text_atomic(path, "\n".join(md) + "\n")
+    return path
+
+
+def build_report(run: Path, pdf: bool = False) -> tuple[Path, Path]:
+    """Write report.md and report.html (and with ``pdf`` report.pdf, printed by headless
+    Chromium) from evaluation.json and the run's files."""
+    from prs_mocap.reports.run_page import run_page
+
+    rd = RunDir(run)
+    ev = _maybe(rd.evaluation, "evaluation") or {}
+    sections = report_sections(run, ev)
     figs = make_figures(run, ev)
     title = f"PRS-Mocap report: {run.name}"
-    md = [f"# {title}", ""]
-    for name, rows, note in sections:
-        md += [f"## {name}", "", note, ""]
-        md += [markdown_grid(rows), ""] if rows else ["(not available)", ""]
-    md += ["## Figures", ""] + [f"![{t}](figures/{p.name})" for t, p in figs.items()]
-    md_path = rd.report_md
-    write_text_atomic(md_path, "\n".join(md) + "\n")
-    h = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-        "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
-        "font-size:12px}td,th{border:1px solid #bbb;padding:2px 6px;font-family:monospace}"
-        "th{background:#eee}img{max-width:100%}</style></head><body>",
-        f"<h1>{html.escape(title)}</h1>",
-    ]
-    for name, rows, note in sections:
-        h.append(f"<h2>{html.escape(name)}</h2><p>{html.escape(note)}</p>")
-        if rows:
-            h.append(
-                "<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in rows[0]) + "</tr>"
-            )
-            h += [
-                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
-                for r in rows[1:]
-            ]
-            h.append("</table>")
-        else:
-            h.append("<p>(not available)</p>")
-    h.append("<h2>Figures</h2>")
-    for t, p in figs.items():
-        data = base64.b64encode(p.read_bytes()).decode()
-        h.append(
-            f"<h3>{html.escape(t)}</h3><img alt='{html.escape(t)}' src='data:image/png;base64,{data}'>"
-        )
-    h.append("</body></html>")
-    html_path = rd.report_html
-    write_text_atomic(html_path, "\n".join(h))
+    md_path = _write_md(rd.report_md, title, sections, figs)
+    html_path = run_page(run, title, ev, sections, figs).write(rd.report_html)
+    if pdf:
+        from prs_mocap.reports.page import print_pdf
+
+        print_pdf(html_path, html_path.with_suffix(".pdf"))
     return md_path, html_path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="report.md and report.html of RUN")
+    p = sub.add_parser(
+        "report",
+        help="report.md and report.html of RUN (of a study: STUDY/report.html from study.json)",
+    )
     p.add_argument("run", type=Path)
+    p.add_argument(
+        "--pdf", action="store_true", help="also print the page to report.pdf (headless Chromium)"
+    )
 
     def _run(a):
-        md, h = build_report(a.run)
-        print(f"wrote {md} and {h}")
+        if (a.run / "study.json").exists() and not RunDir(a.run).design_toml.exists():
+            from prs_mocap.studies.results import rebuild_report
+
+            h = rebuild_report(a.run, pdf=a.pdf)
+            print(f"wrote {h}" + (f" and {h.with_suffix('.pdf')}" if a.pdf else ""))
+            return 0
+        md, h = build_report(a.run, pdf=a.pdf)
+        print(f"wrote {md} and {h}" + (f" and {h.with_suffix('.pdf')}" if a.pdf else ""))
         return 0
 
     p.set_defaults(func=_run)

@@ -40,7 +40,8 @@ def format_evaluation(ev: dict) -> str:
     if "cameras" in ev:
         c = ev["cameras"]
         lines.append(
-            f"cameras: centre <= {c['max_centre_mm']:.3f} mm, rotation <= {c['max_rotation_deg']:.4f} deg, "
+            f"cameras: centre <= {c['max_centre_mm']:.3f} mm, "
+            f"rotation <= {c['max_rotation_deg']:.4f} deg, "
             f"focal <= {c['max_focal_pct']:.3f} %"
         )
         if "max_model_error_px" in c:
@@ -48,7 +49,8 @@ def format_evaluation(ev: dict) -> str:
             lines.append(
                 f"camera model error <= {c['max_model_error_px']:.4f} px RMS "
                 f"({c['max_model_error_max_px']:.4f} px max) over the image; world frame "
-                f"{wf.get('origin_mm', float('nan')):.4f} mm, {wf.get('rotation_deg', float('nan')):.4f} deg"
+                f"{wf.get('origin_mm', float('nan')):.4f} mm, "
+                f"{wf.get('rotation_deg', float('nan')):.4f} deg"
             )
     if "reconstruction" in ev and ev["reconstruction"].get("rms_mm") is not None:
         r = ev["reconstruction"]
@@ -67,7 +69,8 @@ def format_evaluation(ev: dict) -> str:
             n, c = v["nominal"], v["calibrated"]
             lines.append(
                 f"  validation pose error (RMS): nominal model {n['position_mm']['rms']:.4f} mm "
-                f"{n['orientation_deg']['rms']:.5f} deg -> calibrated {c['position_mm']['rms']:.4f} mm "
+                f"{n['orientation_deg']['rms']:.5f} deg -> calibrated "
+                f"{c['position_mm']['rms']:.4f} mm "
                 f"{c['orientation_deg']['rms']:.5f} deg"
             )
     return "\n".join(lines) or "nothing to evaluate yet"

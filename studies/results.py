@@ -18,14 +18,11 @@ Wilson 95 % interval), the task costs, and the failed draws with their reasons.
 
 from __future__ import annotations
 
-import base64
-import html
 import math
 from pathlib import Path
 
 import numpy as np
 
-from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.io import read_json, write_json
 
 POINT_KEYS = ("A", "S")  # 3x3: per joint, x y z (mm)
@@ -180,7 +177,8 @@ def _group(name: str) -> str:
 
 
 def _z_stats(z: list[float]) -> dict:
-    """RMS, max |z|, count and share within 2 of normalised errors (N(0, 1) if the SEs are right)."""
+    """RMS, max |z|, count and share within 2 of normalised errors (N(0, 1) if the SEs are
+    right)."""
     za = np.abs(np.asarray(z, float))
     return {
         "rms": float(np.sqrt(np.mean(za**2))),
@@ -255,7 +253,8 @@ def aggregate(draws: list[dict], spec: dict | None) -> dict:
 
 
 def task_costs(draws: list[dict]) -> dict:
-    """Render and analysis task times (s) over the draws that ran in this or an earlier invocation."""
+    """Render and analysis task times (s) over the draws that ran in this or an earlier
+    invocation."""
     tasks = [t for d in draws for t in d.get("tasks", []) if t.get("images")]
     out: dict = {"render_tasks": len(tasks)}
     if tasks:
@@ -355,7 +354,8 @@ def format_headline(study: dict) -> str:
         if "normalised_point_errors" in a:
             z = a["normalised_point_errors"]
             lines.append(
-                f"    normalised errors (A, S, l, r_p): RMS {z['rms']:.2f}, max |z| {z['max_abs']:.2f}, "
+                f"    normalised errors (A, S, l, r_p): RMS {z['rms']:.2f}, "
+                f"max |z| {z['max_abs']:.2f}, "
                 f"{100 * z['share_within_2']:.0f} % within 2 (n {z['n']})"
             )
             if "by_group" in z:
@@ -401,210 +401,25 @@ def format_headline(study: dict) -> str:
             )
     for f in study["failures"]:
         lines.append(
-            f"draw {f['draw']} (seed {f['seed']}) {f['status']}: {f.get('stage') or ''} {f['reason']}"
+            f"draw {f['draw']} (seed {f['seed']}) {f['status']}: "
+            f"{f.get('stage') or ''} {f['reason']}"
         )
     return "\n".join(lines)
 
 
-def _figures(out: Path, study: dict) -> list[tuple[str, Path]]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from prs_mocap.reports.figures import _save
-
-    figs = []
-    ok = [d for d in study["draws"] if d.get("status") == "ok"]
-    if not ok:
-        return figs
-    names = list(next(iter(ok[0]["methods"].values()))["point_errors_mm"])
-    x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(11, 4))
-    for off, (m, colour) in zip((-0.15, 0.15), (("ml", "tab:blue"), ("paper", "tab:orange"))):
-        e = np.array(
-            [
-                [d["methods"][m]["point_errors_mm"][k] for k in names]
-                for d in ok
-                if m in d["methods"]
-            ]
-        )
-        if e.size:
-            ax.plot(
-                (x + off)[None, :].repeat(len(e), 0).ravel(),
-                e.ravel(),
-                ".",
-                color=colour,
-                ms=4,
-                alpha=0.6,
-                label=f"{m} error (one dot per draw)",
-            )
-    se = [
-        [d["methods"]["ml"]["point_se_mm"][k] for k in names]
-        for d in ok
-        if "point_se_mm" in d["methods"].get("ml", {})
-    ]
-    if se:
-        s = np.sqrt(np.mean(np.square(se), axis=0))
-        ax.fill_between(
-            x,
-            -2 * s,
-            2 * s,
-            step="mid",
-            color="tab:blue",
-            alpha=0.12,
-            label="ML +-2 SE (RMS over draws)",
-        )
-    ax.axhline(0, color="k", lw=0.5)
-    ax.set_yscale("symlog", linthresh=0.05)  # ML (0.01-0.5 mm) and paper (to mm) on one axis
-    ax.set_xticks(x, names, rotation=90, fontsize=7)
-    ax.set_ylabel("estimate - truth (mm, linear within +-0.05)")
-    ax.legend(fontsize=7)
-    figs.append(
-        (
-            "Parameter errors of every draw against the predicted standard errors",
-            _save(fig, out / "figures" / "parameter_errors.png"),
-        )
-    )
-
-    z = [
-        v
-        for d in ok
-        for v in d["methods"].get("ml", {}).get("normalised_point_errors", {}).values()
-    ]
-    if z:
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        ax.hist(
-            z,
-            bins=max(8, int(np.sqrt(len(z)))),
-            density=True,
-            color="tab:blue",
-            alpha=0.6,
-            label="ML error / SE",
-        )
-        t = np.linspace(-4, 4, 200)
-        ax.plot(t, np.exp(-t * t / 2) / np.sqrt(2 * np.pi), "k", lw=1, label="N(0, 1)")
-        ax.set_xlabel("normalised error (A, S, l, r_p)")
-        ax.legend(fontsize=7)
-        figs.append(
-            (
-                "Normalised ML errors (calibrated error bars follow N(0, 1))",
-                _save(fig, out / "figures" / "normalised_errors.png"),
-            )
-        )
-
-    fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
-    for ax, q, unit, lim in zip(
-        axs,
-        ("position_rms_mm", "orientation_rms_deg"),
-        ("mm", "deg"),
-        ("position_mm", "orientation_deg"),
-    ):
-        for m, colour in (("ml", "tab:blue"), ("paper", "tab:orange")):
-            v = [
-                d["methods"][m]["validation"]
-                for d in ok
-                if d["methods"].get(m, {}).get("validation")
-            ]
-            for vi in v:
-                ax.plot(
-                    [0, 1],
-                    [vi["nominal"][q], vi["calibrated"][q]],
-                    "-o",
-                    color=colour,
-                    ms=3,
-                    alpha=0.5,
-                )
-            if v:
-                ax.plot([], [], "-o", color=colour, label=m)
-        spec = study["config"].get("spec") or {}
-        if spec.get(lim) is not None:
-            ax.axhline(spec[lim], color="r", ls="--", lw=1, label="spec")
-        ax.set_yscale("log")
-        ax.set_xticks([0, 1], ["nominal model", "calibrated"])
-        ax.set_ylabel(f"validation {q.split('_')[0]} RMS ({unit})")
-        ax.legend(fontsize=7)
-    figs.append(
-        (
-            "Validation error before and after calibration, one line per build",
-            _save(fig, out / "figures" / "validation.png"),
-        )
-    )
-
-    cams = [d["cameras"] for d in ok if d.get("cameras")]
-    if cams:
-        names_c = sorted({c for d in cams for c in d})
-        fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
-        for ax, q, unit in zip(axs, ("centre_mm", "rotation_deg"), ("mm", "deg")):
-            ax.boxplot([[d[c][q] for d in cams if c in d] for c in names_c], tick_labels=names_c)
-            ax.set_ylabel(f"camera {q.split('_')[0]} error ({unit})")
-            ax.tick_params(axis="x", labelsize=7)
-        figs.append(
-            (
-                "Spread of the camera calibration over the draws",
-                _save(fig, out / "figures" / "cameras.png"),
-            )
-        )
-    return figs
-
-
 def build_report(out: Path, study: dict) -> Path:
-    h = [
-        "<!doctype html><meta charset='utf-8'><title>PRS-Mocap study</title>",
-        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}pre{background:#f4f4f4;padding:8px}"
-        "td,th{padding:2px 8px;text-align:right}</style>",
-        f"<h1>Study of {html.escape(str(study['config']['scene']))}: {study['config']['draws']} draws</h1>",
-        f"<pre>{html.escape(format_headline(study))}</pre>",
-    ]
-    tc = study["task_costs"]
-    if tc.get("render_tasks"):
-        h.append(
-            "<h2>Task costs</h2><pre>"
-            + html.escape(
-                f"render tasks: {tc['render_tasks']}, median {tc['render_task_s']['median']:.1f} s, "
-                f"{tc['images_per_task']['median']:.0f} images; time outside the images "
-                f"{100 * tc['share_outside_images']:.1f} %, starting the renderer {100 * tc['share_starting_renderer']:.1f} %"
-                + (
-                    f"\nanalysis per draw: median {tc['analysis_task_s']['median']:.1f} s"
-                    if "analysis_task_s" in tc
-                    else ""
-                )
-            )
-            + "</pre>"
-        )
-    for title, p in _figures(out, study):
-        data = base64.b64encode(p.read_bytes()).decode()
-        h.append(
-            f"<h3>{html.escape(title)}</h3><img alt='{html.escape(title)}' src='data:image/png;base64,{data}'>"
-        )
-    rows = [
-        "<tr><th>draw</th><th>seed</th><th>status</th><th>ML max point mm</th><th>paper max point mm</th>"
-        "<th>ML validation mm (nominal -> calibrated)</th><th>within spec</th></tr>"
-    ]
-    for d in study["draws"]:
-        ms = d.get("methods", {})
-        v = (ms.get("ml") or {}).get("validation")
-        rows.append(
-            "<tr>"
-            + "".join(
-                f"<td>{html.escape(str(c))}</td>"
-                for c in (
-                    d["draw"],
-                    d["seed"],
-                    d["status"]
-                    if d["status"] == "ok"
-                    else f"{d['status']}: {d.get('stage') or ''} {d.get('reason')}",
-                    _f((ms.get("ml") or {}).get("max_point_mm")),
-                    _f((ms.get("paper") or {}).get("max_point_mm")),
-                    f"{_f(v['nominal']['position_rms_mm'])} -> {_f(v['calibrated']['position_rms_mm'])}"
-                    if v
-                    else "-",
-                    within_spec(v, study["config"].get("spec")),
-                )
-            )
-            + "</tr>"
-        )
-    h.append("<h2>Draws</h2><table>" + "".join(rows) + "</table>")
-    path = out / "report.html"
-    write_text_atomic(path, "\n".join(h))
+    """STUDY/report.html (reports/study_page.py) of a study.json's contents."""
+    from prs_mocap.reports.study_page import study_page
+
+    return study_page(out, study).write(out / "report.html")
+
+
+def rebuild_report(out: Path, pdf: bool = False) -> Path:
+    """STUDY/report.html again from STUDY/study.json (``prs-mocap report STUDY``); with
+    ``pdf`` also STUDY/report.pdf, printed by headless Chromium."""
+    path = build_report(out, read_json(out / "study.json", "study"))
+    if pdf:
+        from prs_mocap.reports.page import print_pdf
+
+        print_pdf(path, path.with_suffix(".pdf"))
     return path

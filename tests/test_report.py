@@ -50,3 +50,69 @@ def test_report_opens_in_headless_chromium(reported_run, tmp_path):
     img = mpimg.imread(shot)[..., :3]
     # not blank: a page of tables and figures has dark text on white and grey figure pixels
     assert img.std() > 0.05 and (img.mean(axis=2) < 0.5).mean() > 0.005
+
+
+# Observers added to a copy of the page: the first records uncaught errors and
+# console.error calls from the start; the second waits until the 3D view has drawn the
+# state its URL hash asks for (the view then sets data-capture) and writes what the
+# plotly figure holds (gd.data) into <pre id="probe"> for --dump-dom to print.
+ERROR_HOOK = """<script>window.__errors=[];
+window.addEventListener('error',function(e){__errors.push('error: '+e.message);});
+window.addEventListener('unhandledrejection',function(e){__errors.push('rejection: '+e.reason);});
+var __ce=console.error;console.error=function(){
+__errors.push('console.error: '+Array.prototype.join.call(arguments,' '));__ce.apply(console,arguments);};
+</script>"""
+PROBE = """<script>(function wait(){var gd=document.getElementById('lab-3d');
+if(!gd||!gd.data||!gd.getAttribute('data-capture')){return setTimeout(wait,100);}
+var out={capture:gd.getAttribute('data-capture'),marker:gd.getAttribute('data-marker'),
+errors:window.__errors,traces:gd.data.map(function(t){return {meta:t.meta||null,name:t.name,
+points:(t.x||[]).filter(function(v){return v!==null;}).length,text:t.text||null,
+labels:t.customdata||null};})};
+var pre=document.createElement('pre');pre.id='probe';pre.textContent=JSON.stringify(out);
+document.body.appendChild(pre);})();</script>"""
+
+
+def test_report_3d_view_in_headless_chromium(reported_run, tmp_path):
+    """The run report's 3D view drawn by headless Chromium for a capture and marker the URL
+    hash picks: no error on the console, every camera of the run, every labelled marker of
+    that capture, and one ray per camera that saw the chosen marker."""
+    import html as html_lib
+    import json
+    import re
+    from prs_mocap.cameras.model import load_cameras
+    from prs_mocap.rig.design import load_run_design
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is missing: `make test` installs it"
+    page = (reported_run / "results" / "report.html").read_text()
+    assert page.count("id='lab-3d'") == 1 and "<script src=" not in page    # plotly.js is inline
+    copy = tmp_path / "report.html"
+    copy.write_text(page.replace("<head>", "<head>" + ERROR_HOOK, 1).replace("</body>", PROBE + "</body>", 1))
+    design = load_run_design(reported_run)
+    shown = [c.id for c in design.captures if (reported_run / "reconstruction" / f"{c.id}.json").exists()]
+    assert len(shown) >= 2
+    capture = shown[-1]                                   # not the view's first: the hash switches it
+    rec = json.loads((reported_run / "reconstruction" / f"{capture}.json").read_text())["markers"]
+    marker = sorted(rec)[-1]
+    p = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+                        "--disable-quic", "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
+                        "--enable-logging=stderr", "--v=0", "--window-size=1300,1000",
+                        "--virtual-time-budget=60000", "--dump-dom",
+                        f"{copy.as_uri()}#capture={capture}&marker={marker}&eye=-1.4,0.8,0.9"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "Uncaught" not in p.stderr and "Failed to load resource" not in p.stderr
+    found = re.search(r'<pre id="probe">(.*?)</pre>', p.stdout, re.S)
+    assert found, "the 3D view never drew its capture: " + p.stderr[-2000:]
+    probe = json.loads(html_lib.unescape(found.group(1)))
+    assert probe["errors"] == [], probe["errors"]
+    assert probe["capture"] == capture and probe["marker"] == marker
+    traces = {t["meta"]: t for t in probe["traces"] if t["meta"]}
+    # no estimated cameras in this run (reconstructed with the truth's): the view shows those
+    cams = load_cameras(reported_run / "truth" / "cameras.json")
+    assert traces["cameras"]["text"] == [c.name for c in cams] and len(cams) == 8
+    assert traces["cameras"]["points"] == len(cams)
+    assert sorted(traces["markers"]["labels"]) == sorted(rec) and traces["markers"]["points"] == len(rec)
+    # a ray is two points (camera centre, marker): one per camera the reconstruction names
+    assert traces["rays"]["points"] == 2 * len(rec[marker]["views"]) and len(rec[marker]["views"]) >= 2
+    assert traces["bodies"]["points"] > 3 * 6                   # rails, axes, legs and the platform
