@@ -333,12 +333,8 @@ def detect_blobs(
     return detect_blobs_many([image], cfg, None if candidates is None else [candidates])[0]
 
 
-def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) -> list[Blobs]:
-    """detect_blobs on several (H, W) images of one shape (e.g. the cameras of
-    one frame) at once: the same result per image, bit for bit, with the
-    per-call costs paid once. candidates: None or one entry (array or None) per
-    image."""
-    cfg = cfg or BlobConfig()
+def _flat_images(images) -> tuple[list[np.ndarray], tuple[int, int] | None]:
+    """The images as flat float32 arrays, and their common shape (None: no images)."""
     flats, shape = [], None
     for img in images:
         img = np.asarray(img)
@@ -350,19 +346,28 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
             )
         shape = img.shape
         flats.append((img if img.dtype == np.float32 else img.astype(np.float32)).reshape(-1))
-    B = len(flats)
-    if B == 0:
-        return []
-    H, W = shape
-    HW = H * W
-    cand = candidates if candidates is not None else [None] * B
-    hits = [_core_pixels(f, cfg.threshold, c) for f, c in zip(flats, cand)]
+    return flats, shape
+
+
+@dataclass
+class _Pixels:
+    """The B images' dilated core pixels (flat index into the images laid end to end,
+    its tile group nl, local x, y px, value, centroid weight) and its groups' stats."""
+
+    nl: np.ndarray
+    xs: np.ndarray
+    ys: np.ndarray
+    val: np.ndarray
+    w: np.ndarray
+    n: int
+    groups: _Groups
+
+
+def _pixels(flats: list[np.ndarray], hits: list[np.ndarray], H: int, W: int, cfg) -> _Pixels:
+    """Tile groups of the cores ``hits`` (per image), their dilated pixels with their
+    values and weights, and the groups' statistics."""
+    B, HW = len(flats), H * W
     nh = np.array([h.size for h in hits])
-    out = [Blobs.empty() for _ in range(B)]
-    for b in out:
-        b.rejected = dict.fromkeys(_REJECTS, 0)
-    if nh.sum() == 0:
-        return out
     im = np.repeat(np.arange(B), nh)
     hit = np.concatenate(hits)
     hy = hit // W
@@ -383,15 +388,14 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
     ys = ys.astype(np.float64)
     hv = np.concatenate([f[h] for f, h in zip(flats, hits)])
     g = _group_stats(hv, hy, hx, im, clab, xs, ys, w, nl, n, H, W)
-    good, merged, rej = _gate(g, cfg, B)
+    return _Pixels(nl, xs, ys, val, w, n, g)
+
+
+def _fill_blobs(out: list[Blobs], g: _Groups, good: np.ndarray, parts: list, cfg) -> None:
+    """Every image's blobs into ``out``, in output order: image by image, its round
+    groups (label order), then its merged parts (_resolve_merged's tuples)."""
+    B = len(out)
     sat = g.peak >= cfg.saturation_level
-    parts, mrej = (
-        _resolve_merged(merged, xs, ys, w, val >= cfg.threshold, nl, n, cfg)
-        if merged.size
-        else ([], [])
-    )
-    nrej = np.bincount(g.image[np.array(mrej, np.int64)], minlength=B)
-    # all blobs in output order: image by image, its round groups (label order), then its merged parts
     if parts:
         k, px, py, pa, pc, pw, pf = (np.array(v) for v in zip(*parts))
     else:
@@ -415,37 +419,80 @@ def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) ->
     st = np.searchsorted(img[o], np.arange(B + 1)).tolist()
     for i in range(B):
         b = out[i]
+        s0, s1 = st[i], st[i + 1]
+        b.x, b.y, b.area, b.circularity = x[s0:s1], y[s0:s1], area[s0:s1], circ[s0:s1]
+        b.peak, b.flags, b.valid, b.flux = peak[s0:s1], flags[s0:s1], valid[s0:s1], flux[s0:s1]
+
+
+def detect_blobs_many(images, cfg: BlobConfig | None = None, candidates=None) -> list[Blobs]:
+    """detect_blobs on several (H, W) images of one shape (e.g. the cameras of
+    one frame) at once: the same result per image, bit for bit, with the
+    per-call costs paid once. candidates: None or one entry (array or None) per
+    image."""
+    cfg = cfg or BlobConfig()
+    flats, shape = _flat_images(images)
+    B = len(flats)
+    if B == 0:
+        return []
+    H, W = shape
+    cand = candidates if candidates is not None else [None] * B
+    hits = [_core_pixels(f, cfg.threshold, c) for f, c in zip(flats, cand)]
+    out = [Blobs.empty() for _ in range(B)]
+    for b in out:
+        b.rejected = dict.fromkeys(_REJECTS, 0)
+    if sum(h.size for h in hits) == 0:
+        return out
+    px = _pixels(flats, hits, H, W, cfg)
+    g = px.groups
+    good, merged, rej = _gate(g, cfg, B)
+    parts, mrej = (
+        _resolve_merged(merged, px.xs, px.ys, px.w, px.val >= cfg.threshold, px.nl, px.n, cfg)
+        if merged.size
+        else ([], [])
+    )
+    nrej = np.bincount(g.image[np.array(mrej, np.int64)], minlength=B)
+    for i, b in enumerate(out):
         b.rejected = {
             "small": int(rej[i, 0]),
             "large": int(rej[i, 1]),
             "border": int(rej[i, 2]),
             "merged": int(nrej[i]),
         }
-        s0, s1 = st[i], st[i + 1]
-        b.x, b.y, b.area, b.circularity = x[s0:s1], y[s0:s1], area[s0:s1], circ[s0:s1]
-        b.peak, b.flags, b.valid, b.flux = peak[s0:s1], flags[s0:s1], valid[s0:s1], flux[s0:s1]
+    _fill_blobs(out, g, good, parts, cfg)
     return out
 
 
 # ---------------------------------------------------------- merged-blob path
-def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
-    """Resolve the non-round tile groups `merged` (ascending labels), all at once.
+@dataclass
+class _Merged:
+    """The pixels of the merged groups, grouped (group gi by pixel; x, y px, weight,
+    core flag), and their exact components: label per core pixel (cl), owner per
+    pixel, core area per component, components per group (nc) and the first of each
+    (base); core pixels by component (segments cs..ce of the offsets cdx, cdy from
+    the component's mean) and all pixels by owner (oo, segments os_..oe)."""
 
-    Per group: exact 8-connected components of its cores (markers that are merely
-    close); each must pass the gates on its own, and a non-round one goes to the
-    2-means split (flag SPLIT); a single component (overlapping markers) is
-    always split. A group with a component that fails is rejected whole.
-    Returns ([(group, x, y, area, circularity, flux, flags)], rejected groups),
-    in group order, then component order, then half order.
+    mx: np.ndarray
+    my: np.ndarray
+    mw: np.ndarray
+    mc: np.ndarray
+    carea: np.ndarray
+    nc: np.ndarray
+    base: np.ndarray
+    cdx: np.ndarray
+    cdy: np.ndarray
+    cs: np.ndarray
+    ce: np.ndarray
+    oo: np.ndarray
+    os_: np.ndarray
+    oe: np.ndarray
 
-    Equal, bit for bit, to resolving each group on its own crop (the former
-    per-group path, kept in tests/blobs_reference.py): components come from one
-    cv2.connectedComponents on the groups' crops stacked at even row offsets
-    (OpenCV numbers components by their first 2x2 block in raster order, so each
-    crop's numbering is kept), sums of integer coordinates are exact in any
-    order, and the float sums that are not (circularity, weighted centroid,
-    covariance) stay per-set numpy calls on the same arrays in the same order.
-    """
+    def pixels(self, k: int) -> np.ndarray:
+        """Indices (into mx, my, mw, mc) of the pixels component k owns."""
+        return self.oo[self.os_[k] : self.oe[k]]
+
+
+def _merged_pixels(merged, xs, ys, w, core, nl, n) -> _Merged:
+    """The merged groups' pixels and their exact components (see _Merged)."""
     G = merged.size
     gidx = np.full(n, -1)
     gidx[merged] = np.arange(G)
@@ -473,62 +520,84 @@ def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
     cdx, cdy = ccx[oc] - mean_x[cl[oc]], ccy[oc] - mean_y[cl[oc]]
     oo = np.argsort(owner, kind="stable")
     os_, oe = _segments(owner[oo], ncomp)
-    plans: list = []  # per group: None (rejected) or [("split", job) | ("round", k, area, circ)]
-    jobs: list[np.ndarray] = []
-    for g in range(G):
-        ks = range(base[g], base[g] + nc[g])
-        plan: list | None = []
-        if nc[g] == 1:  # overlapping markers: always split
-            k = ks[0]
-            if carea[k] < 2 * cfg.min_area_px:
-                plan = None
-            else:
-                plan.append(("split", len(jobs)))
-                jobs.append(oo[os_[k] : oe[k]])
+    return _Merged(mx_, my_, mw, mc, carea, nc, base, cdx, cdy, cs, ce, oo, os_, oe)
+
+
+def _group_plan(m: _Merged, g: int, cfg: BlobConfig, jobs: list) -> list | None:
+    """What to do with group g: None (rejected) or [("split", job) | ("round", k, area,
+    circ)] per component; the components to split are appended to ``jobs``."""
+    ks = range(m.base[g], m.base[g] + m.nc[g])
+    plan: list = []
+    if m.nc[g] == 1:  # overlapping markers: always split
+        k = ks[0]
+        if m.carea[k] < 2 * cfg.min_area_px:
+            return None
+        plan.append(("split", len(jobs)))
+        jobs.append(m.pixels(k))
+        return plan
+    for k in ks:
+        a = int(m.carea[k])
+        if a < cfg.min_area_px:
+            continue  # a stray noise pixel next to a blob: ignore it
+        if a > cfg.max_area_px:
+            return None
+        c = _round_stats(m.cdx[m.cs[k] : m.ce[k]], m.cdy[m.cs[k] : m.ce[k]])
+        if c < cfg.min_circularity:
+            if a < 2 * cfg.min_area_px:
+                return None
+            plan.append(("split", len(jobs)))
+            jobs.append(m.pixels(k))
         else:
-            for k in ks:
-                a = int(carea[k])
-                if a < cfg.min_area_px:
-                    continue  # a stray noise pixel next to a blob: ignore it
-                if a > cfg.max_area_px:
-                    plan = None
-                    break
-                c = _round_stats(cdx[cs[k] : ce[k]], cdy[cs[k] : ce[k]])
-                if c < cfg.min_circularity:
-                    if a < 2 * cfg.min_area_px:
-                        plan = None
-                        break
-                    plan.append(("split", len(jobs)))
-                    jobs.append(oo[os_[k] : oe[k]])
-                else:
-                    plan.append(("round", k, a, c))
-        plans.append(plan)
-    halves = _split_many([(mx_[j], my_[j], mw[j], mc[j]) for j in jobs], cfg) if jobs else []
+            plan.append(("round", k, a, c))
+    return plan
+
+
+def _group_parts(m: _Merged, label: int, plan: list | None, halves: list) -> list | None:
+    """The blobs of one group (tile label ``label``) by its plan: [(label, x, y, area,
+    circularity, flux, flags)], None or empty when it is rejected."""
+    res: list | None = []
+    for p in plan or ():
+        if p[0] == "split":
+            h = halves[p[1]]
+            if h is None:
+                return None
+            res += [(label, *hh, SPLIT) for hh in h]
+        else:
+            _, k, a, c = p
+            pix = m.pixels(k)
+            ww = m.mw[pix]
+            s = ww.sum()
+            x = float(np.dot(m.mx[pix], ww) / s)
+            y = float(np.dot(m.my[pix], ww) / s)
+            res.append((label, x, y, a, c, float(s), 0))
+    return res
+
+
+def _resolve_merged(merged, xs, ys, w, core, nl, n, cfg: BlobConfig):
+    """Resolve the non-round tile groups `merged` (ascending labels), all at once.
+
+    Per group: exact 8-connected components of its cores (markers that are merely
+    close); each must pass the gates on its own, and a non-round one goes to the
+    2-means split (flag SPLIT); a single component (overlapping markers) is
+    always split. A group with a component that fails is rejected whole.
+    Returns ([(group, x, y, area, circularity, flux, flags)], rejected groups),
+    in group order, then component order, then half order.
+
+    Equal, bit for bit, to resolving each group on its own crop (the former
+    per-group path, kept in tests/blobs_reference.py): components come from one
+    cv2.connectedComponents on the groups' crops stacked at even row offsets
+    (OpenCV numbers components by their first 2x2 block in raster order, so each
+    crop's numbering is kept), sums of integer coordinates are exact in any
+    order, and the float sums that are not (circularity, weighted centroid,
+    covariance) stay per-set numpy calls on the same arrays in the same order.
+    """
+    m = _merged_pixels(merged, xs, ys, w, core, nl, n)
+    jobs: list[np.ndarray] = []
+    plans = [_group_plan(m, g, cfg, jobs) for g in range(merged.size)]
+    halves = _split_many([(m.mx[j], m.my[j], m.mw[j], m.mc[j]) for j in jobs], cfg) if jobs else []
     out, rejected = [], []
     for g, plan in enumerate(plans):
-        res = []
-        for p in plan or ():
-            if p[0] == "split":
-                h = halves[p[1]]
-                if h is None:
-                    res = None
-                    break
-                res += [(merged[g], *hh, SPLIT) for hh in h]
-            else:
-                _, k, a, c = p
-                ww = mw[oo[os_[k] : oe[k]]]
-                s = ww.sum()
-                res.append(
-                    (
-                        merged[g],
-                        float(np.dot(mx_[oo[os_[k] : oe[k]]], ww) / s),
-                        float(np.dot(my_[oo[os_[k] : oe[k]]], ww) / s),
-                        a,
-                        c,
-                        float(s),
-                        0,
-                    )
-                )
+        res = _group_parts(m, merged[g], plan, halves)
         if not res:
             rejected.append(merged[g])
             continue
