@@ -78,8 +78,8 @@ def _run(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     paper = calibrate_paper(obs, s["caps"])
     paper["q_offset"] = [np.nan] * 3
     return (
-        flatten_params(res.params),
-        flatten_params(res.params["standard_errors"]),
+        flatten_params(res.params.to_dict()),
+        flatten_params(res.params.standard_errors),
         flatten_params(paper),
         dt,
     )

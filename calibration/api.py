@@ -73,8 +73,8 @@ def calibrate(
         return _jsonable(out)
     geom = design.geometry
     res = calibrate_ml(observations, schedule, geom, camera_term=camera_term)
-    out = res.params
-    out["model"]["design_rail_origin"] = [l.rail_origin.tolist() for l in geom.legs]
+    res.params.model.design_rail_origin = [l.rail_origin.tolist() for l in geom.legs]
+    out = res.params.to_dict()
     val_caps = [c for c in schedule if c.kind == "validation" and c.id in observations.markers]
     if val_caps:
         nominal_t = design.templates()["platform"]

@@ -50,6 +50,13 @@ from prs_mocap.calibration.camera_term import (
     sensitivity_array,
 )
 from prs_mocap.calibration.geometric import GeometricEstimate, geometric_estimates
+from prs_mocap.calibration.ml_result import (
+    KeyCovariance,
+    MLCameraTerm,
+    MLModel,
+    MLParameters,
+    Observability,
+)
 from prs_mocap.calibration.model import KIN_PER_LEG, N_KIN, MarkerLayout, Model, build_model
 from prs_mocap.calibration.observations import Observations, body_of
 from prs_mocap.calibration.plan_checks import Plan, check_plan
@@ -336,7 +343,12 @@ def key_jacobian(model: Model, th: np.ndarray, cols: np.ndarray) -> np.ndarray:
 
 @dataclass
 class MLResult:
-    params: dict
+    """The ML identification: its parameters (MLParameters, the parameters_ml.json
+    content), the fitted geometry, the marker templates {body: {label: body-frame
+    position (3,) mm}}, the full parameter vector, the key covariance (K, K) and the
+    problem it was solved on."""
+
+    params: MLParameters
     geometry: Geometry
     templates: dict[str, dict[str, np.ndarray]]  # body -> label -> local mm
     theta: np.ndarray
@@ -363,22 +375,27 @@ def setup_problem(
     return prob, model.names()
 
 
-def calibrate_ml(
-    obs: Observations,
-    schedule,
-    design: Geometry,
-    plan: Plan | None = None,
-    start: Geometry | None = None,
-    max_nfev: int = 200,
-    camera_term: "CameraTerm | None" = None,
-) -> MLResult:
-    """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte Carlo warm start).
+@dataclass
+class _Fit:
+    """The solved problem: the full parameter vector at the minimum, the whitened
+    residuals' Jacobian J (n, m free) there, s^2 = r^T r / (n - m), the parameter
+    names and those the rank check fixed, and the solver's counts."""
 
-    ``camera_term``: the calibrated cameras and their covariance; when given, the
-    covariance (and the standard errors) also carry the cameras' own uncertainty and
-    the markers' view biases (term.view_bias_px), common to all captures
-    (calibration/camera_term.py); "standard_errors_markers" keeps the markers-only figure."""
-    # a plan without Phase I (e.g. planned general poses only) starts from the design geometry
+    prob: Problem
+    names: list[str]
+    extra_fixed: list[str]
+    th: np.ndarray
+    J: np.ndarray
+    s2: float
+    nfev: int
+    status: int
+
+
+def _plan_and_start(
+    obs: Observations, schedule, design: Geometry, plan: Plan | None, start: Geometry | None
+) -> tuple[Plan, Geometry | None]:
+    """The plan (checked from the schedule when not given) and the start geometry: a plan
+    without Phase I (e.g. planned general poses only) starts from the design geometry."""
     phases = any(c.kind == "phase1" for c in schedule) or not any(
         c.kind == "general" for c in schedule
     )
@@ -387,6 +404,13 @@ def calibrate_ml(
     )
     if start is None and not plan.phase1:
         start = design
+    return plan, start
+
+
+def _solve(
+    obs: Observations, plan: Plan, design: Geometry, start: Geometry | None, max_nfev: int
+) -> _Fit:
+    """Levenberg-Marquardt from the start values, after the rank check."""
     prob, names = setup_problem(obs, plan, design, start)
     extra_fixed = _rank_fix(prob, names)
     sol = least_squares(
@@ -406,73 +430,118 @@ def calibrate_ml(
     n, mfree = J.shape
     dof = max(n - mfree, 1)
     s2 = float(r @ r / dof)
-    weighted = obs.cov is not None
+    return _Fit(prob, names, extra_fixed, th, J, s2, int(sol.nfev), int(sol.status))
+
+
+def _key_covariances(
+    fit: _Fit, obs: Observations, camera_term: "CameraTerm | None"
+) -> tuple[np.ndarray, np.ndarray, MLCameraTerm | None]:
+    """Covariance (K, K) of the flat keys: the markers' term s^2 G (J^T J)^-1 G^T, plus
+    the cameras' (and the view biases') when ``camera_term`` is given; the markers'
+    term alone; and what the camera term was."""
+    prob, J = fit.prob, fit.J
     # covariance of the free parameters: s^2 (J^T J)^-1 via the SVD (J is full rank after the rank fix)
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    cov = s2 * (Vt.T / sv**2) @ Vt
-    G = key_jacobian(prob.model, th, prob.free)
+    cov = fit.s2 * (Vt.T / sv**2) @ Vt
+    G = key_jacobian(prob.model, fit.th, prob.free)
     key_cov = G @ cov @ G.T
-    key_cov_markers = key_cov
-    cam_info = None
-    if camera_term is not None:
-        S = sensitivity_array(
-            camera_term, obs, prob.capture_ids, prob.model.layout.labels, prob.mask
-        )
-        order = camera_term.covariance.names
-        C_common = camera_term.parameter_covariance(len(prob.model.layout.labels))
-        cov_cam = camera_parameter_covariance(J, prob.W, prob.mask, S, C_common)
-        key_cov = key_cov + G @ cov_cam @ G.T
-        cam_info = {
-            "cameras": list(order),
-            "frame": camera_term.covariance.frame,
-            "sigma_px": camera_term.covariance.sigma_px,
-            "view_bias_px": camera_term.view_bias_px,
-        }
-    geom = prob.model.geometry(th)
-    params = truth_parameters(geom)
-    as_built = params.pop("as_built")
-    se = unflatten_params(np.sqrt(np.maximum(np.diag(key_cov), 0.0)))
-    # raw marker residuals (mm, unwhitened) for the RMS
+    if camera_term is None:
+        return key_cov, key_cov, None
+    S = sensitivity_array(camera_term, obs, prob.capture_ids, prob.model.layout.labels, prob.mask)
+    C_common = camera_term.parameter_covariance(len(prob.model.layout.labels))
+    cov_cam = camera_parameter_covariance(J, prob.W, prob.mask, S, C_common)
+    info = MLCameraTerm(
+        list(camera_term.covariance.names),
+        camera_term.covariance.frame,
+        camera_term.covariance.sigma_px,
+        camera_term.view_bias_px,
+    )
+    return key_cov + G @ cov_cam @ G.T, key_cov, info
+
+
+def _marker_fit(fit: _Fit) -> tuple[np.ndarray, float]:
+    """The markers' body-frame positions (M, 3) mm and the RMS (mm) of the raw
+    (unwhitened) marker residuals."""
+    prob, th = fit.prob, fit.th
     R, p = prob.solve_poses(th)
     Xp, _, _ = prob.model.predict(th, R, p, prob.q)
     raw = (prob.X - Xp)[prob.mask]
     M = th[N_KIN:].reshape(-1, 3)
-    templates: dict[str, dict[str, np.ndarray]] = {}
-    for lab, body, loc in zip(prob.model.layout.labels, prob.model.layout.bodies, M):
-        templates.setdefault(body, {})[lab] = loc.copy()
-    obsv = observability(J)
-    params.update(
-        {
-            "q_offset": as_built["q_offset"],
-            "standard_errors": se,
-            "covariance": {"keys": key_names(), "matrix": key_cov.tolist()},
-            "standard_errors_markers": unflatten_params(
-                np.sqrt(np.maximum(np.diag(key_cov_markers), 0.0))
-            ),
-            "camera_term": cam_info,
-            "observability": {"condition": obsv["condition"], "O1": obsv["O1"]},
-            "rank": int(mfree),
-            "n_parameters": int(prob.model.n_params),
-            "n_observations": int(n),
-            "fixed_parameters": [names[k] for k in prob.model.gauge_fixed()] + extra_fixed,
-            "rank_deficient_fixed": extra_fixed,
-            "residual_rms_mm": float(np.sqrt(np.mean(np.sum(raw**2, axis=1)))),
-            "s2": s2,
-            "weighted": weighted,
-            "nfev": int(sol.nfev),
-            "status": int(sol.status),
-            "model": {
-                "rail_origin": as_built["rail_origin"],
-                "rail_dir": [l.rail_dir.tolist() for l in geom.legs],
-                "axis_dir": [l.axis_dir.tolist() for l in geom.legs],
-                "leg_length": as_built["leg_length"],
-                "joint_platform": as_built["joint_platform"],
-                "q_offset_note": "relative to the design rail origin along s_p (gauge)",
-                "markers": {lab: loc.tolist() for lab, loc in zip(prob.model.layout.labels, M)},
-            },
-        }
+    return M, float(np.sqrt(np.mean(np.sum(raw**2, axis=1))))
+
+
+def _standard_errors(key_cov: np.ndarray) -> dict:
+    return unflatten_params(np.sqrt(np.maximum(np.diag(key_cov), 0.0)))
+
+
+def _parameters(
+    fit: _Fit, geom: Geometry, M: np.ndarray, rms_mm: float, covs: tuple, weighted: bool
+) -> MLParameters:
+    """The MLParameters of a fit: covs = _key_covariances(...)."""
+    key_cov, key_cov_markers, cam_info = covs
+    prob = fit.prob
+    params = truth_parameters(geom)
+    as_built = params.pop("as_built")
+    obsv = observability(fit.J)
+    labels = prob.model.layout.labels
+    model = MLModel(
+        rail_origin=as_built["rail_origin"],
+        rail_dir=[l.rail_dir.tolist() for l in geom.legs],
+        axis_dir=[l.axis_dir.tolist() for l in geom.legs],
+        leg_length=as_built["leg_length"],
+        joint_platform=as_built["joint_platform"],
+        markers={lab: loc.tolist() for lab, loc in zip(labels, M)},
     )
-    return MLResult(params, geom, templates, th, key_cov, prob)
+    n, mfree = fit.J.shape
+    return MLParameters(
+        **params,
+        q_offset=as_built["q_offset"],
+        standard_errors=_standard_errors(key_cov),
+        covariance=KeyCovariance(key_names(), key_cov),
+        standard_errors_markers=_standard_errors(key_cov_markers),
+        camera_term=cam_info,
+        observability=Observability(obsv["condition"], obsv["O1"]),
+        rank=int(mfree),
+        n_parameters=int(prob.model.n_params),
+        n_observations=int(n),
+        fixed_parameters=[fit.names[k] for k in prob.model.gauge_fixed()] + fit.extra_fixed,
+        rank_deficient_fixed=fit.extra_fixed,
+        residual_rms_mm=rms_mm,
+        s2=fit.s2,
+        weighted=weighted,
+        nfev=fit.nfev,
+        status=fit.status,
+        model=model,
+    )
+
+
+def calibrate_ml(
+    obs: Observations,
+    schedule,
+    design: Geometry,
+    plan: Plan | None = None,
+    start: Geometry | None = None,
+    max_nfev: int = 200,
+    camera_term: "CameraTerm | None" = None,
+) -> MLResult:
+    """Maximum-likelihood fit; ``start`` overrides the geometric start geometry (Monte
+    Carlo warm start).
+
+    ``camera_term``: the calibrated cameras and their covariance; when given, the
+    covariance (and the standard errors) also carry the cameras' own uncertainty and
+    the markers' view biases (term.view_bias_px), common to all captures
+    (calibration/camera_term.py); MLParameters.standard_errors_markers keeps the
+    markers-only figure."""
+    plan, start = _plan_and_start(obs, schedule, design, plan, start)
+    fit = _solve(obs, plan, design, start, max_nfev)
+    covs = _key_covariances(fit, obs, camera_term)
+    geom = fit.prob.model.geometry(fit.th)
+    M, rms_mm = _marker_fit(fit)
+    templates: dict[str, dict[str, np.ndarray]] = {}
+    for lab, body, loc in zip(fit.prob.model.layout.labels, fit.prob.model.layout.bodies, M):
+        templates.setdefault(body, {})[lab] = loc.copy()
+    params = _parameters(fit, geom, M, rms_mm, covs, obs.cov is not None)
+    return MLResult(params, geom, templates, fit.th, covs[0], fit.prob)
 
 
 def cramer_rao(

@@ -109,7 +109,7 @@ def test_camera_term_makes_standard_errors_honest(setup):
     for k in range(DRAWS):
         obs, est = _observe(setup, 1000 + k)
         res = calibrate_ml(obs, caps, design, camera_term=CameraTerm(est, cov))
-        p = res.params
+        p = res.params.to_dict()
         assert p["camera_term"]["frame"] == "world"
         z += list(normalised_errors(p, truth)["per_parameter"].values())
         zm = normalised_errors({**p, "standard_errors": p["standard_errors_markers"]}, truth)
@@ -177,7 +177,8 @@ def test_view_bias_term_makes_standard_errors_honest(setup):
                 views[cap.id][lab] = (vn, np.full(len(vn), sig))
         obs = Observations(markers, covs, views=views)
         for b, out in ((BIAS_PX, z), (0.0, z_plain)):
-            p = calibrate_ml(obs, caps, design, camera_term=CameraTerm(cams, zero, view_bias_px=b)).params
+            term = CameraTerm(cams, zero, view_bias_px=b)
+            p = calibrate_ml(obs, caps, design, camera_term=term).params.to_dict()
             assert p["camera_term"]["view_bias_px"] == b
             out += list(normalised_errors(p, truth)["per_parameter"].values())
     rms, rms_p = (float(np.sqrt(np.mean(np.square(v)))) for v in (z, z_plain))
