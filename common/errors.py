@@ -16,6 +16,7 @@ __all__ = [
     "MissingFileError",
     "RenderError",
     "RenderInterrupted",
+    "ClusterError",
 ]
 
 
@@ -46,3 +47,8 @@ class RenderInterrupted(MocapError):
     def __init__(self, message: str, signum: int):
         super().__init__(message)
         self.signum = signum
+
+
+class ClusterError(MocapError):
+    """The Dask cluster cannot run a study: the scheduler is unreachable or went away,
+    or a worker is unfit (the message names the scheduler or the workers, one line each)."""

@@ -5,17 +5,19 @@ so it draws its own as-built manipulator, cameras, marker gluing, L-frame and
 noise, while the designed marker layout stays the base scene's ([markers]
 layout_base_seed pinned to the base seed: the draws share one design), and
 it is a whole `prs-mocap run` in STUDY/draw-<k>/ (render, `prs-mocap analyse`,
-evaluate): a later `prs-mocap run` there finds every stage done.  The work is a dask.distributed graph (study_tasks.py):
+evaluate): a later `prs-mocap run` there finds every stage done.  The work is a
+dask.distributed graph (studies/tasks.py):
 
     prepare-<k> ──> render-<k>-<batch> (one per batch of captures) ──> analyse-<k>
 
 on an embedded LocalCluster (``--workers K`` processes, one thread each) or on
-the scheduler at ``--scheduler ADDRESS`` (workers there must import this
-package and share STUDY's filesystem).  A worker killed mid-task loses nothing
+the scheduler at ``--scheduler ADDRESS``, whose workers are checked before a
+draw is submitted (studies/cluster.py: this package, STUDY's filesystem, one
+thread each, a renderer).  A worker killed mid-task loses nothing
 that was written: Dask reruns the task elsewhere, and every file is written
 atomically by the task that made it.  A rerun submits only what is missing
 (draws without result.json, batches with missing images).  At the end,
-STUDY/study.json and STUDY/report.html (study_report.py).
+STUDY/study.json and STUDY/report.html (studies/results.py).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from prs_mocap.rig.scene import load_scene
 from prs_mocap.rig.scene_edit import edit_scene_text
 
 from prs_mocap.common.io import read_json, tomllib
+from prs_mocap.studies.cluster import check_workers, connect, scheduler_guard, wait_for_workers
 from prs_mocap.studies.tasks import (
     Batch,
     analyse_draw,
@@ -148,7 +151,7 @@ def _client(scheduler: str | None, workers: int):
     from distributed import Client
 
     if scheduler:
-        return Client(scheduler), None
+        return connect(scheduler), None
     cluster = local_cluster(workers)
     return Client(cluster), cluster
 
@@ -163,6 +166,65 @@ def _follow(futures: list) -> None:
         return
     for i, f in enumerate(as_completed(futures), start=1):
         print(f"[{i}/{len(futures)}] {f.key.rsplit('-', 1)[0]}: {f.status}", flush=True)
+
+
+def _submit_draws(
+    client,
+    out: Path,
+    todo: list[tuple[int, int, Path]],
+    n_rows: int,
+    batches: list[Batch],
+    cams: list[str],
+    samples: int | None,
+    blender: str | None,
+    warm: bool,
+) -> tuple[dict, list]:
+    """The tasks of every draw in ``todo``: ({draw: its analyse future}, every future).
+    Workers get absolute paths: their working directory is not the command's."""
+    token = f"{zlib.crc32(str(out.resolve()).encode()):08x}"
+    finals, futures = {}, []
+    for k, seed, run in todo:
+        prio = n_rows - k  # earlier draws first: results arrive draw by draw
+        path = str(run.resolve())
+        prep = client.submit(
+            prepare_draw,
+            path,
+            [asdict(b) for b in batches],
+            samples,
+            key=f"prepare-{k}-{token}",
+            pure=False,
+            priority=prio + 2,
+        )
+        rend = [
+            client.submit(
+                render_batch,
+                prep,
+                path,
+                asdict(b),
+                cams,
+                blender,
+                warm,
+                1,
+                key=f"render-{k}-{b.name}-{token}",
+                pure=False,
+                priority=prio,
+            )
+            for b in batches
+            if not all(p.exists() for p in b.outputs(run, cams))
+        ]
+        finals[k] = client.submit(
+            analyse_draw,
+            prep,
+            rend,
+            path,
+            k,
+            seed,
+            key=f"analyse-{k}-{token}",
+            pure=False,
+            priority=prio + 1,
+        )
+        futures += [prep, *rend, finals[k]]
+    return finals, futures
 
 
 def run_study(
@@ -225,54 +287,19 @@ def run_study(
         cluster = None
         if own:
             client, cluster = _client(scheduler, workers)
+        address = scheduler or client.scheduler.address
         try:
-            print(f"dask dashboard: {client.dashboard_link}", flush=True)
-            client.register_plugin(renderer_cleanup())
-            token = f"{zlib.crc32(str(out.resolve()).encode()):08x}"
-            finals, futures = {}, []
-            for k, seed, run in todo:
-                prio = len(rows) - k  # earlier draws first: results arrive draw by draw
-                prep = client.submit(
-                    prepare_draw,
-                    str(run),
-                    [asdict(b) for b in batches],
-                    samples,
-                    key=f"prepare-{k}-{token}",
-                    pure=False,
-                    priority=prio + 2,
-                )
-                rend = [
-                    client.submit(
-                        render_batch,
-                        prep,
-                        str(run),
-                        asdict(b),
-                        cams,
-                        blender,
-                        warm,
-                        1,
-                        key=f"render-{k}-{b.name}-{token}",
-                        pure=False,
-                        priority=prio,
-                    )
-                    for b in batches
-                    if not all(p.exists() for p in b.outputs(run, cams))
-                ]
-                finals[k] = client.submit(
-                    analyse_draw,
-                    prep,
-                    rend,
-                    str(run),
-                    k,
-                    seed,
-                    key=f"analyse-{k}-{token}",
-                    pure=False,
-                    priority=prio + 1,
-                )
-                futures += [prep, *rend, finals[k]]
-            if show_progress:
-                _follow(futures)
-            wait(futures)
+            with scheduler_guard(client, address, out, rows):
+                print(f"dask dashboard: {client.dashboard_link}", flush=True)
+                wait_for_workers(client, address)
+                n = check_workers(client, out, blender, address)
+                print(f"study: {n} worker{'s' * (n != 1)} at {address} checked", flush=True)
+                client.register_plugin(renderer_cleanup())
+                job = (len(rows), batches, cams, samples, blender, warm)
+                finals, futures = _submit_draws(client, out, todo, *job)
+                if show_progress:
+                    _follow(futures)
+                wait(futures)
             for k, f in finals.items():
                 if f.status == "error":
                     e = f.exception()

@@ -231,7 +231,8 @@ def renderer_cleanup():
 
 
 def warm_renderer(blender: str | None, threads: int | None) -> tuple[WarmRenderer, bool]:
-    """This process's renderer for (blender, threads), started if needed; (renderer, started now)."""
+    """This process's renderer for (blender, threads), started if needed;
+    (renderer, started now)."""
     key = (blender, threads)
     r = _RENDERERS.get(key)
     if r is not None and r.alive():

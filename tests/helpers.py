@@ -268,3 +268,99 @@ def assert_planner_predicts_the_views_kept(run: Path) -> None:
                           if body_of(lab) in MODEL_BODIES]))
     print(f"views per model marker: predicted {pred:.2f}, kept {kept:.2f}")
     assert abs(pred - kept) < 0.2 * kept, (pred, kept)
+
+
+# ------------------------------------------------------------------ Dask processes
+
+DASK = Path(sys.executable).parent / "dask"  # this environment's `dask` command
+
+
+def free_port() -> int:
+    """A TCP port of 127.0.0.1 that nothing listens on now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class DaskProcesses:
+    """`dask scheduler` and `dask worker` processes on 127.0.0.1 as a user starts them,
+    each in its own process group (a worker's nanny, its worker process and the
+    renderers the worker starts share one), logs in ``logs``.  :meth:`stop` ends every
+    group that is left, SIGTERM first and SIGKILL after ``grace`` seconds; use it as a
+    context manager so that a failing test stops them too."""
+
+    def __init__(self, logs: Path, grace: float = 10.0):
+        self.logs, self.grace = Path(logs), grace
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def __enter__(self) -> DaskProcesses:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _start(self, name: str, argv: list[str], cwd: Path | None = None,
+               env: dict | None = None) -> subprocess.Popen:
+        log = open(self.logs / f"{name}.log", "w")
+        p = subprocess.Popen(argv, cwd=cwd or self.logs, env=env, stdout=log,
+                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             start_new_session=True)
+        log.close()
+        self.procs[name] = p
+        return p
+
+    def scheduler(self, name: str = "scheduler", timeout: float = 120.0) -> str:
+        """Start a scheduler on free ports; its address once it accepts connections."""
+        import socket
+        import time
+
+        port, dash = free_port(), free_port()
+        p = self._start(name, [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--dashboard-address", f"127.0.0.1:{dash}"])
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            assert p.poll() is None, (self.logs / f"{name}.log").read_text()[-2000:]
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                return f"tcp://127.0.0.1:{port}"
+            except OSError:
+                time.sleep(0.2)
+        raise TimeoutError(f"dask scheduler {name} not up after {timeout} s")
+
+    def worker(self, address: str, name: str, nthreads: int = 1, python: str | None = None,
+               prefix: tuple[str, ...] = (), env: dict | None = None) -> subprocess.Popen:
+        """Start `dask worker ADDRESS --nthreads N --name NAME` (with ``python -m dask`` of
+        another interpreter if given, behind ``prefix``, e.g. an unshare command)."""
+        cmd = [python, "-m", "dask"] if python else [str(DASK)]
+        local = self.logs / f"{name}-space"
+        return self._start(name, [*prefix, *cmd, "worker", address, "--nthreads", str(nthreads),
+                                  "--name", name, "--host", "127.0.0.1", "--no-dashboard",
+                                  "--local-directory", str(local)], env=env)
+
+    def kill(self, name: str, sig: int = 9) -> None:
+        """Signal the whole process group of ``name`` (SIGKILL: a machine gone) and reap it."""
+        import signal
+
+        p = self.procs.pop(name)
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(timeout=self.grace)
+        except subprocess.TimeoutExpired:
+            pass
+        try:  # what is left of the group (a renderer the leader did not stop)
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait()
+
+    def stop(self) -> None:
+        import signal
+
+        for name in reversed(list(self.procs)):
+            self.kill(name, signal.SIGTERM)
