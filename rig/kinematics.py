@@ -40,7 +40,17 @@ MAX_BRANCH_STEP_RAD = np.radians(20.0)
 
 
 class UnreachablePose(MocapError, ValueError):
-    """A pose or actuator vector outside the workspace, or a singular one."""
+    """A pose or actuator vector outside the workspace, or a singular one.
+
+    ``reason`` names the limit that was hit, one of REASONS, so that callers
+    can count failures by kind (the message says it in words)."""
+
+    REASONS = ("travel", "tilt", "leg elevation", "inverse singularity",
+               "forward singularity", "no convergence")
+
+    def __init__(self, message: str, reason: str = "no convergence"):
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,7 +177,8 @@ def _solve_pose(geom: Geometry, q: np.ndarray, initial: Pose) -> Pose:
             dx = -np.linalg.solve(J, r)
         except np.linalg.LinAlgError:
             raise UnreachablePose(
-                f"forward kinematics singular at q = {q.round(6).tolist()} mm"
+                f"forward kinematics singular at q = {q.round(6).tolist()} mm",
+                "forward singularity",
             ) from None
         p = p + dx[:3]
         R = rotvec_to_matrix(dx[3:]) @ R
@@ -202,7 +213,7 @@ def inverse(
     """
     if check and np.degrees(abs(theta)) > geom.max_tilt_deg + 1e-9:
         raise UnreachablePose(
-            f"tilt {np.degrees(theta):.3f} deg exceeds max_tilt_deg {geom.max_tilt_deg:g}"
+            f"tilt {np.degrees(theta):.3f} deg exceeds max_tilt_deg {geom.max_tilt_deg:g}", "tilt"
         )
     x = np.zeros(6)  # x, y, sigma, q1, q2, q3
     x[3:] = geom.q_home
@@ -246,13 +257,14 @@ def inverse(
 
 def _check_travel(geom: Geometry, q: np.ndarray) -> None:
     if q.shape != (3,) or not np.all(np.isfinite(q)):
-        raise UnreachablePose(f"q must be 3 finite displacements in mm, got {q.tolist()}")
+        raise UnreachablePose(f"q must be 3 finite displacements in mm, got {q.tolist()}", "travel")
     bad = (q < geom.q_min - 1e-9) | (q > geom.q_max + 1e-9)
     if bad.any():
         i = int(np.argmax(bad))
         raise UnreachablePose(
             f"actuator {i + 1} at {q[i]:.6g} mm is outside its travel "
-            f"[{geom.q_min:g}, {geom.q_max:g}] mm"
+            f"[{geom.q_min:g}, {geom.q_max:g}] mm",
+            "travel",
         )
 
 
@@ -282,25 +294,30 @@ def check_pose(geom: Geometry, pose: Pose, q: np.ndarray) -> None:
     if np.degrees(pose.tilt) > geom.max_tilt_deg + 1e-9:
         raise UnreachablePose(
             f"platform tilt {np.degrees(pose.tilt):.3f} deg exceeds "
-            f"max_tilt_deg {geom.max_tilt_deg:g} at q = {np.round(q, 6).tolist()} mm"
+            f"max_tilt_deg {geom.max_tilt_deg:g} at q = {np.round(q, 6).tolist()} mm",
+            "tilt",
         )
     el = np.degrees(leg_elevations(geom, pose, q))
     if el.min() < geom.min_leg_elevation_deg:
         i = int(np.argmin(el))
         raise UnreachablePose(
             f"leg {i + 1} elevation {el[i]:.3f} deg is below min_leg_elevation_deg "
-            f"{geom.min_leg_elevation_deg:g} (near singular) at q = {np.round(q, 6).tolist()} mm"
+            f"{geom.min_leg_elevation_deg:g} (near singular) at q = {np.round(q, 6).tolist()} mm",
+            "leg elevation",
         )
     # the spherical joint must lie inward of its carriage (the assembled branch)
     _, e = _leg_vectors(geom, pose, q)
     for i, leg in enumerate(geom.legs):
         if e[i] @ leg.rail_dir <= 0:
             raise UnreachablePose(
-                f"leg {i + 1} is past vertical (inverse singularity) at q = {np.round(q, 6).tolist()} mm"
+                f"leg {i + 1} is past vertical (inverse singularity) "
+                f"at q = {np.round(q, 6).tolist()} mm",
+                "inverse singularity",
             )
     cf, _ = condition_numbers(geom, pose, q)
     if cf > MAX_FORWARD_CONDITION:
         raise UnreachablePose(
             f"near a forward singularity (condition {cf:.3g} > {MAX_FORWARD_CONDITION:g}) "
-            f"at q = {np.round(q, 6).tolist()} mm"
+            f"at q = {np.round(q, 6).tolist()} mm",
+            "forward singularity",
         )

@@ -30,6 +30,7 @@ from prs_mocap.planning.prediction import (
     expand_targets,
     predict,
 )
+from prs_mocap.planning.reach import DEFAULT_BUILDS, format_reach, reach_over_spec
 from prs_mocap.rig.geometry import design_geometry
 from prs_mocap.rig.scene import load_scene, parse_scene
 from prs_mocap.rig.scene_edit import edit_scene_text
@@ -212,14 +213,30 @@ def _cmd(a: argparse.Namespace) -> int:
         return _design(a)
     scene = load_scene(a.scene)
     pred = predict(Setup.from_scene(scene), manipulator_captures(scene, design_geometry(scene)))
+    reach = reach_over_spec(scene, a.builds) if a.builds else None
     if a.json:
         out = pred.to_json()
         out["limits"] = expand_targets(DEFAULT_LIMITS)
         out["se_fraction"] = SE_FRACTION
+        if reach is not None:
+            out["reach"] = reach.to_dict()
         print(json.dumps(out, indent=1))
     else:
         print(format_prediction(pred))
+        if reach is not None:
+            print()
+            print(format_reach(reach))
     return 0
+
+
+def _builds(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"--builds must be a whole number >= 0, got {text!r}")
+    return n
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -233,4 +250,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", help="planned scene TOML to write")
     p.add_argument("--max-captures", type=int, default=200, help="capture budget (default 200)")
+    p.add_argument(
+        "--builds",
+        type=_builds,
+        default=DEFAULT_BUILDS,
+        help=f"builds drawn from the scene's tolerances for the plan's reach "
+        f"(default {DEFAULT_BUILDS}; 0 skips it)",
+    )
     p.set_defaults(func=_cmd)

@@ -1,0 +1,84 @@
+"""Reach over the spec (planning/reach.py): the builds a scene's tolerances allow, and
+which poses of its plan they miss, counted by the render side's own kinematics."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from prs_mocap.cli import main
+from prs_mocap.lab.jobs import Lab
+from prs_mocap.planning.reach import build_scene, plan_captures, reach_over_spec
+from prs_mocap.rig.as_built import as_built_geometry
+from prs_mocap.rig.kinematics import UnreachablePose
+from prs_mocap.rig.scene import load_scene, parse_scene
+from prs_mocap.studies.study import draw_scene_text
+
+MINI = "tests/data/as_built_mini.toml"
+BUILDS = 40  # as_built_mini misses phase2.3.1 in 1 of its first 40 builds (enough to test, seconds)
+
+
+@pytest.fixture(scope="module")
+def mini_reach():
+    return load_scene(MINI), reach_over_spec(load_scene(MINI), BUILDS)
+
+
+def test_an_ideal_manipulator_reaches_its_whole_plan():
+    """Zero tolerances: every build is the design, which reaches its plan by construction."""
+    r = reach_over_spec(load_scene("scenes/vandriel2009.toml"), 3)
+    assert (r.reached, r.builds, r.failing) == (3, 3, ())
+
+
+def test_build_k_is_study_draw_k():
+    """The builds counted are the manipulators a study's draws render."""
+    scene = load_scene(MINI)
+    text = open(MINI).read()
+    for k in (0, 7):
+        drawn = parse_scene(draw_scene_text(text, scene.seed + k, MINI), MINI)
+        a, b = as_built_geometry(drawn), as_built_geometry(build_scene(scene, k))
+        for la, lb in zip(a.legs, b.legs):
+            assert np.array_equal(la.rail_origin, lb.rail_origin)
+            assert np.array_equal(la.joint_platform, lb.joint_platform)
+            assert la.leg_length == lb.leg_length and la.q_offset == lb.q_offset
+
+
+def test_every_missed_pose_is_one_the_render_side_cannot_pose(mini_reach):
+    """Each failing (capture, build) raises in the render side's Lab.transforms, and every
+    other build of the count poses the whole plan there."""
+    scene, r = mini_reach
+    assert 0 < r.reached < r.builds  # this spec loses builds: the count must see them
+    failed = {k for f in r.failing for k in f.build_ids}
+    assert len(failed) == r.builds - r.reached
+    for f in r.failing:
+        assert sum(f.reasons.values()) == f.builds
+        assert set(f.reasons) <= set(UnreachablePose.REASONS)
+        for k in f.build_ids:
+            lab = Lab.from_scene(build_scene(scene, k))
+            with pytest.raises(UnreachablePose):
+                lab.transforms(lab.capture(f.capture))
+    ok = next(k for k in range(r.builds) if k not in failed)
+    lab = Lab.from_scene(build_scene(scene, ok))
+    for c in plan_captures(build_scene(scene, ok)):
+        lab.transforms(c)  # raises if unreachable
+
+
+def test_interval_brackets_the_share(mini_reach):
+    _, r = mini_reach
+    assert r.lower95 < r.share < r.upper95
+    assert 0.0 <= r.lower95 and r.upper95 <= 1.0
+
+
+def test_plan_json_carries_the_reach(capsys):
+    assert main(["plan", MINI, "--json", "--builds", "5"]) == 0
+    reach = json.loads(capsys.readouterr().out)["reach"]
+    assert set(reach) >= {"builds", "share", "lower95", "failing"}
+    assert reach["builds"] == 5 and 0.0 <= reach["lower95"] <= reach["share"] <= 1.0
+
+
+def test_bad_builds_is_a_one_line_usage_error(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["plan", MINI, "--builds", "-3"])
+    assert e.value.code == 2
+    assert "--builds must be a whole number >= 0, got '-3'" in capsys.readouterr().err
