@@ -140,7 +140,8 @@ def reach_over_spec(
 ) -> Reach:
     """Count, over builds 0..builds-1, those that reach every capture of the plan.
 
-    ``captures``: the plan (default: the scene's, ``plan_captures``).  Builds are spread over the machine's cores; the count does not depend on how.
+    ``captures``: the plan (default: the scene's, ``plan_captures``).  Builds are
+    spread over the machine's cores; the count does not depend on how.
     """
     if builds < 1:
         raise ValueError(f"builds must be >= 1, got {builds}")
