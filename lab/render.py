@@ -40,6 +40,7 @@ import signal
 import subprocess
 import sys
 import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -280,6 +281,97 @@ def run_job(
     run_jobs([job_path], blender, on_line, parallel=1)
 
 
+@dataclass
+class _Children:
+    """The Blender children of run_jobs: the jobs still to start, the running ones by
+    start number (job, process, its last 40 output lines), the live processes (shared
+    with the signal handler), the finished ones (job, pid, exit code) and the first
+    failure (job, pid, exit code, its last lines)."""
+
+    pending: list[Path]
+    parallel: int
+    blender: str | None
+    q: queue.Queue = field(default_factory=queue.Queue)
+    running: dict[int, tuple[Path, subprocess.Popen, collections.deque]] = field(
+        default_factory=dict
+    )
+    live: list[subprocess.Popen] = field(default_factory=list)
+    done: list[tuple[Path, int, int]] = field(default_factory=list)
+    failed: tuple[Path, int, int, collections.deque] | None = None
+    n_started: int = 0
+
+    def start(self, sig: _Signals) -> None:
+        """Start children while there are free slots, no signal and no failure."""
+        while (
+            self.pending
+            and len(self.running) < self.parallel
+            and sig.signum is None
+            and self.failed is None
+        ):
+            path = self.pending.pop(0)
+            proc = _launch(path, self.blender)
+            self.running[self.n_started] = (path, proc, collections.deque(maxlen=40))
+            self.live.append(proc)
+            threading.Thread(target=_pump, args=(self.n_started, proc, self.q), daemon=True).start()
+            self.n_started += 1
+
+    def output(self, k: int, line: str, on_line: Callable[[str], None] | None) -> None:
+        """A line of child k: kept for the failure message, passed on."""
+        self.running[k][2].append(line)  # for the message only, never the verdict
+        if on_line is not None:
+            on_line(line)
+        elif line.startswith("[") or "render_job" in line or "rror" in line:
+            print(line, flush=True)
+
+    def finished(self, k: int, sig: _Signals) -> None:
+        """Child k ended its output: its exit code; the first failure stops the others."""
+        path, proc, tail = self.running[k]
+        code = proc.wait()
+        del self.running[k]
+        self.live.remove(proc)
+        self.done.append((path, proc.pid, code))
+        if code != 0 and self.failed is None and sig.signum is None:
+            self.failed = (path, proc.pid, code, tail)
+            self.pending.clear()
+            for _, other, _ in self.running.values():
+                _stop_group(other)
+
+    def abandon(self) -> None:
+        """Stop every running child and remove its partial files."""
+        for path, proc, _ in self.running.values():
+            _stop_group(proc)
+            remove_partial_files(path, proc.pid)
+
+
+def _interrupted(job_paths: list[Path], done: list[tuple[Path, int, int]], signum: int):
+    """The RenderInterrupted of a signal, after removing the children's partial files."""
+    gone = [f for path, pid, _ in done for f in remove_partial_files(path, pid)]
+    name = signal.Signals(signum).name
+    pids = ", ".join(str(pid) for _, pid, _ in done)
+    what = (
+        f"render job {job_paths[0]}"
+        if len(job_paths) == 1
+        else f"{len(job_paths)} render jobs ({job_paths[0].parent})"
+    )
+    return RenderInterrupted(
+        f"{what} stopped by {name}: Blender child(ren) {pids} ended, "
+        f"{len(gone)} partial files removed; rerun the same command to resume",
+        signum,
+    )
+
+
+def _failure(done: list[tuple[Path, int, int]], failed: tuple) -> RenderError:
+    """The RenderError of the first failed child, after removing every child's partial
+    files; it names the job, the exit code and the child's last error line."""
+    for path, pid, _ in done:
+        remove_partial_files(path, pid)
+    path, pid, code, tail = failed
+    hint = next((ln for ln in reversed(tail) if "error" in ln.lower()), "") or next(
+        (ln for ln in reversed(tail) if ln.strip()), ""
+    )
+    return RenderError(f"render job {path} failed (exit {code}): {hint or 'no output'}")
+
+
 def run_jobs(
     job_paths: list[Path],
     blender: str | None = None,
@@ -292,74 +384,28 @@ def run_jobs(
     Raises RenderError if a child exits non-zero (the others are stopped, every
     child's partial files removed), RenderInterrupted (after stopping every child
     and removing their partial files) on SIGINT/SIGTERM."""
-    pending = [Path(p) for p in job_paths]
-    parallel = max(1, parallel or render_processes())
-    q: queue.Queue = queue.Queue()
-    running: dict[int, tuple[Path, subprocess.Popen, collections.deque]] = {}
-    live: list[subprocess.Popen] = []  # shared with the signal handler
-    done: list[tuple[Path, int, int]] = []  # (job, pid, exit code)
-    failed: tuple[Path, int, int, collections.deque] | None = None
-    n_started = 0
-    with _Signals(live) as sig:
+    ch = _Children([Path(p) for p in job_paths], max(1, parallel or render_processes()), blender)
+    with _Signals(ch.live) as sig:
         try:
-            while pending or running:
-                while pending and len(running) < parallel and sig.signum is None and failed is None:
-                    path = pending.pop(0)
-                    proc = _launch(path, blender)
-                    running[n_started] = (path, proc, collections.deque(maxlen=40))
-                    live.append(proc)
-                    threading.Thread(target=_pump, args=(n_started, proc, q), daemon=True).start()
-                    n_started += 1
-                if not running:
+            while ch.pending or ch.running:
+                ch.start(sig)
+                if not ch.running:
                     break
                 if sig.signum is not None:  # SIGTERM went to every group; escalate where ignored
-                    for _, proc, _ in list(running.values()):
+                    for _, proc, _ in list(ch.running.values()):
                         _stop_group(proc)
                 try:
-                    k, line = q.get(timeout=0.5)
+                    k, line = ch.q.get(timeout=0.5)
                 except queue.Empty:
                     continue
-                path, proc, tail = running[k]
                 if line is not None:
-                    tail.append(line)  # for the message only, never the verdict
-                    if on_line is not None:
-                        on_line(line)
-                    elif line.startswith("[") or "render_job" in line or "rror" in line:
-                        print(line, flush=True)
-                    continue
-                code = proc.wait()
-                del running[k]
-                live.remove(proc)
-                done.append((path, proc.pid, code))
-                if code != 0 and failed is None and sig.signum is None:
-                    failed = (path, proc.pid, code, tail)
-                    pending.clear()
-                    for _, other, _ in running.values():
-                        _stop_group(other)
+                    ch.output(k, line, on_line)
+                else:
+                    ch.finished(k, sig)
         except BaseException:
-            for path, proc, _ in running.values():
-                _stop_group(proc)
-                remove_partial_files(path, proc.pid)
+            ch.abandon()
             raise
     if sig.signum is not None:
-        gone = [f for path, pid, _ in done for f in remove_partial_files(path, pid)]
-        name = signal.Signals(sig.signum).name
-        pids = ", ".join(str(pid) for _, pid, _ in done)
-        what = (
-            f"render job {job_paths[0]}"
-            if len(job_paths) == 1
-            else f"{len(job_paths)} render jobs ({job_paths[0].parent})"
-        )
-        raise RenderInterrupted(
-            f"{what} stopped by {name}: Blender child(ren) {pids} ended, "
-            f"{len(gone)} partial files removed; rerun the same command to resume",
-            sig.signum,
-        )
-    if failed is not None:
-        for path, pid, _ in done:
-            remove_partial_files(path, pid)
-        path, pid, code, tail = failed
-        hint = next((ln for ln in reversed(tail) if "error" in ln.lower()), "") or next(
-            (ln for ln in reversed(tail) if ln.strip()), ""
-        )
-        raise RenderError(f"render job {path} failed (exit {code}): {hint or 'no output'}")
+        raise _interrupted(job_paths, ch.done, sig.signum)
+    if ch.failed is not None:
+        raise _failure(ch.done, ch.failed)
