@@ -58,6 +58,7 @@ def edit_scene_text(
 
 
 def _set(doc: Container, key: str, value: Any, notes: Mapping[str, str]) -> None:
+    """doc[key] = value, the tables on the way created (each with its note, if any)."""
     path = key.split(".")
     table: Any = doc
     for i, name in enumerate(path[:-1]):
@@ -97,7 +98,8 @@ def _add(table: Any, name: str, item: Any, note: str | None) -> None:
             item.trivia.indent = ""  # the header right below its comment lines
         return
     if isinstance(table, Table) and body.body:
-        body._insert_at(0, name, item)
+        body._insert_at(0, name, item)  # tomlkit has no public insert; append goes after the
+        # table's trailing comments, which introduce the next table
     else:  # an empty table, an inline one, or the document (its keys come before its tables)
         table[name] = item
     _note(table[name], name, note)
