@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import argparse
 import re
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -38,12 +40,12 @@ from prs_mocap.cameras.calibration.wand import (
 from prs_mocap.common.errors import MissingFileError, UsageError
 from prs_mocap.common.io import write_json
 from prs_mocap.common.rundir import RunDir
-from prs_mocap.reconstruction.blobs import Blobs, detect_blobs, detect_blobs_many
+from prs_mocap.reconstruction.blobs import BlobConfig, Blobs, detect_blobs, detect_blobs_many
 from prs_mocap.cameras.model import Camera, save_cameras
 from prs_mocap.reconstruction.capture import ReconConfig, link_blobs, sensor_and_blobs
 from prs_mocap.reconstruction.exr import ExrError, read_render
 from prs_mocap.reconstruction.masks import apply_masks, static_masks
-from prs_mocap.reconstruction.sensor import frame_rng
+from prs_mocap.reconstruction.sensor import SensorModel, frame_rng
 from prs_mocap.rig.calibration_objects import LFRAME_CAPTURE, WAND_CAPTURE, lframe
 from prs_mocap.rig.design import load_run_design
 
@@ -114,6 +116,85 @@ def _masked_valid(b: Blobs | None, cam: str, masks) -> Blobs | None:
     return b.select(b.valid)
 
 
+@dataclass
+class _Session:
+    """A run's calibration session: the run, its scene, the camera names, the sensor
+    model, the blob detector and its frame floor, and where progress lines go."""
+
+    run: Path
+    scene: object
+    names: list[str]
+    sensor: SensorModel
+    bcfg: BlobConfig
+    floor: float | None
+    log: Callable[[str], None]
+
+
+def _wand_observations(ses: _Session, ids: list[str]) -> tuple[np.ndarray, dict]:
+    """The wand's two blobs per (camera, frame) uv (C, F, 2, 2) px (NaN where a camera
+    does not see exactly two), after the session's static masks; and those masks."""
+    names = ses.names
+    blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
+    task = partial(
+        _wand_frame_blobs, ses.run, names, ses.scene.seed, ses.sensor, ses.bcfg, ses.floor
+    )
+    # frames are independent: over the cores once there are enough to pay for the workers
+    problems: list[str] = []
+    for f, (row, bad) in enumerate(map_in_workers(task, ids, min_items=50)):
+        problems += bad
+        for c, b in enumerate(row):
+            blobs[c][f] = b
+    _warn_views(problems, ses.log)
+    # the calibration session's own masks (reconstruction/masks.py: what a mask means)
+    masks = static_masks(dict(zip(names, blobs)))
+    blobs = [[_masked_valid(b, cam, masks) for b in row] for cam, row in zip(names, blobs)]
+    uv = wand_uv(blobs)
+    ses.log(
+        f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
+        + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names))
+    )
+    return uv, masks
+
+
+def _lframe_view(ses: _Session, cam: str, masks: dict) -> np.ndarray:
+    """Camera ``cam``'s L-frame blobs: mean centroids (n, 2) distorted px over the
+    static capture's frames (linked as the reconstruction links a static capture)."""
+    static = ReconConfig()
+    try:
+        img = read_render(ses.run, LFRAME_CAPTURE, cam)
+    except ExrError as e:
+        ses.log(f"  warning: {e}; L-frame view dropped")
+        return np.zeros((0, 2))
+    fb = []
+    pix = ses.sensor.simulated_pixels(img, ses.floor)
+    for frs in ses.sensor.frame_chunks(
+        img,
+        frame_rng(ses.scene.seed, LFRAME_CAPTURE, cam),
+        n_frames=ses.scene.lframe.frames,
+        floor=ses.floor,
+        pixels=pix,
+    ):
+        for b in detect_blobs_many(frs, ses.bcfg, candidates=[pix] * len(frs)):
+            b = apply_masks(b, cam, masks)
+            fb.append(b.select(b.valid))
+    xy, _, _ = link_blobs(fb, static.link_px, static.min_presence)
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2))
+
+
+def _save_calibration(run: Path, cal: WandCalibration, log) -> None:
+    """RUN/cameras: the estimated cameras, their covariance (none without a bundle
+    that holds it) and the report; the report's table to ``log``."""
+    save_cameras(RunDir(run).estimated_cameras, cal.cameras)
+    if cal.bundle is not None:
+        bundle_camera_covariance(cal.bundle).save(RunDir(run).camera_covariance)
+    else:
+        RunDir(run).camera_covariance.unlink(missing_ok=True)
+    report = cal.report.to_json()
+    write_json(RunDir(run).camera_report, report)
+    log(format_report(report))
+
+
 def calibrate_run(
     run: Path, cfg: WandCalConfig | None = None, log=print, nominal: list[Camera] | None = None
 ) -> WandCalibration:
@@ -130,55 +211,16 @@ def calibrate_run(
             for c in sc.camera
         ]
     sensor, bcfg = sensor_and_blobs(scene)
-    static = ReconConfig()  # the L-frame is a static capture: linked as reconstruction links one
-    floor = bcfg.frame_floor()
+    ses = _Session(run, scene, names, sensor, bcfg, bcfg.frame_floor(), log)
     ids = wand_captures(run)
     if not ids:
         raise MissingFileError(
             f"{run}/renders: no wand captures (wand.<k>); run `prs-mocap render-calibration` first"
         )
-    blobs: list[list[Blobs | None]] = [[None] * len(ids) for _ in names]
-    task = partial(_wand_frame_blobs, run, names, scene.seed, sensor, bcfg, floor)
-    # frames are independent: over the cores once there are enough to pay for the workers
-    problems: list[str] = []
-    for f, (row, bad) in enumerate(map_in_workers(task, ids, min_items=50)):
-        problems += bad
-        for c, b in enumerate(row):
-            blobs[c][f] = b
-    _warn_views(problems, log)
-    # the calibration session's own masks (reconstruction/masks.py: what a mask means)
-    masks = static_masks(dict(zip(names, blobs)))
-    blobs = [[_masked_valid(b, cam, masks) for b in row] for cam, row in zip(names, blobs)]
-    uv = wand_uv(blobs)
-    log(
-        f"wand: {len(ids)} frames; frames with exactly two blobs per camera: "
-        + ", ".join(f"{n} {int(np.isfinite(uv[c, :, 0, 0]).sum())}" for c, n in enumerate(names))
-    )
+    uv, masks = _wand_observations(ses, ids)
     lf_pts = None
     if RunDir(run).render_dir(LFRAME_CAPTURE).is_dir():
-        lf_pts = []
-        for cam in names:
-            try:
-                img = read_render(run, LFRAME_CAPTURE, cam)
-            except ExrError as e:
-                log(f"  warning: {e}; L-frame view dropped")
-                lf_pts.append(np.zeros((0, 2)))
-                continue
-            fb = []
-            pix = sensor.simulated_pixels(img, floor)
-            for frs in sensor.frame_chunks(
-                img,
-                frame_rng(scene.seed, LFRAME_CAPTURE, cam),
-                n_frames=scene.lframe.frames,
-                floor=floor,
-                pixels=pix,
-            ):
-                for b in detect_blobs_many(frs, bcfg, candidates=[pix] * len(frs)):
-                    b = apply_masks(b, cam, masks)
-                    fb.append(b.select(b.valid))
-            xy, _, _ = link_blobs(fb, static.link_px, static.min_presence)
-            with np.errstate(invalid="ignore"):
-                lf_pts.append(np.nanmean(xy, axis=0) if xy.shape[1] else np.zeros((0, 2)))
+        lf_pts = [_lframe_view(ses, cam, masks) for cam in names]
     else:
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
     # the world frame is the L-frame's: its markers' known coordinates are in its own frame
@@ -187,14 +229,7 @@ def calibrate_run(
     )
     cal.report.wand.captures = ids
     cal.report.wand.static_masks = {cam: int(len(m.radii)) for cam, m in masks.items()}
-    save_cameras(RunDir(run).estimated_cameras, cal.cameras)
-    if cal.bundle is not None:
-        bundle_camera_covariance(cal.bundle).save(RunDir(run).camera_covariance)
-    else:
-        RunDir(run).camera_covariance.unlink(missing_ok=True)
-    report = cal.report.to_json()
-    write_json(RunDir(run).camera_report, report)
-    log(format_report(report))
+    _save_calibration(run, cal, log)
     return cal
 
 
