@@ -61,7 +61,10 @@ function wand(w){var i=ix('wand');if(i<0||!L.wand)return Promise.resolve();st.wa
 function hashState(){var h={};location.hash.replace(/^#/,'').split('&').forEach(function(p){
  var kv=p.split('=');if(kv.length===2)h[decodeURIComponent(kv[0])]=decodeURIComponent(kv[1]);});
  return h;}
+function idle(){var c=L.captures[st.ci];fill(c);gd.setAttribute('data-capture',c.id);
+ gd.setAttribute('data-marker',st.label);return Promise.resolve();}
 function apply(){var h=hashState(),ci=st.ci;
+ if(!(h.capture||h.marker||h.view||h.eye||h.wand))return idle();
  if(h.capture){var j=L.captures.map(function(c){return c.id;}).indexOf(h.capture);
   if(j>=0)ci=j;}
  var p=show(ci,h.marker||st.label);
@@ -81,7 +84,7 @@ gd.on('plotly_click',function(e){var p=e.points&&e.points[0];
 var sel=document.getElementById(L.select);
 if(sel)sel.addEventListener('change',function(){show(st.ci,sel.value);});
 window.addEventListener('hashchange',apply);
-apply();
+return apply();
 """
 
 
@@ -143,7 +146,21 @@ def _world_axes(length: float) -> list[dict]:
     return out
 
 
-def _capture_traces(cv: CaptureView, colour_title: str, cmax: float) -> list[dict]:
+def _title(cv: CaptureView, k: int) -> str:
+    """The view's title: the LAB_JS ``show`` one."""
+    return (f"{cv.id}: {len(cv.labels)} labelled markers; rays of {cv.labels[k]} into its "
+            f"{len(cv.views[k])} cameras")
+
+
+def _rays(cv: CaptureView, k: int, cams: list[Camera]) -> np.ndarray:
+    """Polylines from each camera that saw marker k to it."""
+    return _polylines([np.stack([cams[v].center, cv.xyz[k]]) for v in cv.views[k]])
+
+
+def _capture_traces(
+    cv: CaptureView, k: int, cams: list[Camera], colour_title: str, cmax: float
+) -> list[dict]:
+    """Bodies, markers and the rays of marker k of one capture (the view at load)."""
     return [
         {
             "type": "scatter3d", "mode": "lines", "name": "manipulator (design model at q)",
@@ -164,8 +181,9 @@ def _capture_traces(cv: CaptureView, colour_title: str, cmax: float) -> list[dic
             **_pts(cv.xyz),
         },
         {
-            "type": "scatter3d", "mode": "lines", "name": "rays", "meta": "rays",
-            "line": {"color": RAY, "width": 3}, "hoverinfo": "skip", **_pts(np.zeros((0, 3))),
+            "type": "scatter3d", "mode": "lines", "meta": "rays",
+            "name": f"rays of {cv.labels[k]} ({len(cv.views[k])})",
+            "line": {"color": RAY, "width": 3}, "hoverinfo": "skip", **_pts(_rays(cv, k, cams)),
         },
     ]
 
@@ -254,13 +272,14 @@ def lab_figure(
     centroid = X.mean(axis=0)
     depth = np.array([FRUSTUM_SHARE * np.linalg.norm(c.center - centroid) for c in lc.cams])
     cv = views[start]
+    k = cv.labels.index(marker) if marker in cv.labels else 0
     data = _camera_traces(lc, depth) + _world_axes(150.0)
-    data += _capture_traces(cv, colour_title, _scale_max(views))
+    data += _capture_traces(cv, k, lc.cams, colour_title, _scale_max(views))
     if cov is not None:
         data.append(_wand_trace(cov))
     layout = {
         "height": 760, "margin": {"l": 0, "r": 0, "t": 34, "b": 44},
-        "title": {"text": cv.id, "x": 0.01, "xanchor": "left", "font": {"size": 13}},
+        "title": {"text": _title(cv, k), "x": 0.01, "xanchor": "left", "font": {"size": 13}},
         "legend": {"orientation": "h", "x": 0.0, "y": 0.0, "yanchor": "top",
                    "font": {"size": 11}},
         "scene": {
@@ -273,7 +292,7 @@ def lab_figure(
         "uirevision": "lab",
     }
     L = {
-        "start": start, "marker": marker, "select": select_id,
+        "start": start, "marker": cv.labels[k], "select": select_id,
         "names": [c.name for c in lc.cams],
         "centres": [[round(float(v), 2) for v in c.center] for c in lc.cams],
         "captures": [v.to_js() for v in views],
@@ -296,36 +315,57 @@ def _wand_js(cov: WandCoverage | None) -> dict | None:
     }
 
 
-def wand_image_figure(cov: WandCoverage, cams: list[Camera], cols: int = 4) -> dict:
-    """Where the wand's ends fell in each camera's image (px, y down): the frames whose
-    two ends the camera sees, one small panel per camera."""
-    rows = int(np.ceil(len(cams) / cols))
+COVERAGE_BIN_PX = 33  # the image-coverage grid: cells of this many pixels a side
+COVERAGE_SCALE = [[0.0, "#f4f5f7"], [1e-6, "#fdd0a2"], [0.5, "#f16913"], [1.0, "#7f2704"]]
+
+
+def _coverage_grid(uv: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cell centres x, y (px), counts (ny, nx)) of image points uv (N, 2) on the grid."""
+    ex = np.arange(0, cam.width + COVERAGE_BIN_PX, COVERAGE_BIN_PX) - 0.5
+    ey = np.arange(0, cam.height + COVERAGE_BIN_PX, COVERAGE_BIN_PX) - 0.5
+    n, _, _ = np.histogram2d(uv[:, 1], uv[:, 0], bins=[ey, ex])
+    return (ex[:-1] + ex[1:]) / 2, (ey[:-1] + ey[1:]) / 2, n
+
+
+def _panel_axes(k: int, cols: int, rows: int, cam: Camera) -> tuple[dict, dict, float, float]:
     gap_x, gap_y = 0.03, 0.12
     w, h = (1 - gap_x * (cols - 1)) / cols, (1 - gap_y * (rows - 1)) / rows
+    r, col = divmod(k, cols)
+    ax = "" if k == 0 else str(k + 1)
+    x0, y1 = col * (w + gap_x), 1 - r * (h + gap_y)
+    common = {"showgrid": False, "zeroline": False, "tickfont": {"size": 9}, "mirror": True,
+              "showline": True, "linecolor": "#999"}
+    xa = {"domain": [round(max(x0, 0.0), 4), round(min(x0 + w, 1.0), 4)],
+          "range": [-0.5, cam.width - 0.5], "anchor": f"y{ax}", **common}
+    ya = {"domain": [round(max(y1 - h, 0.0), 4), round(min(y1, 1.0), 4)],
+          "range": [cam.height - 0.5, -0.5], "anchor": f"x{ax}", **common}
+    return xa, ya, x0 + w / 2, y1
+
+
+def wand_image_figure(cov: WandCoverage, cams: list[Camera], cols: int = 4) -> dict:
+    """How the wand's ends covered each camera's image (px, y down): counts of the ends of
+    the frames whose two ends the camera sees, on a grid of COVERAGE_BIN_PX cells, one
+    panel per camera; its title gives the share of the cells the wand reached."""
+    rows = int(np.ceil(len(cams) / cols))
+    grids = [_coverage_grid(c.project(cov.ends[cov.seen[k]].reshape(-1, 3)), c)
+             for k, c in enumerate(cams)]
+    top = max(float(g[2].max()) for g in grids) or 1.0
     data, layout = [], {"height": 210 * rows + 40, "showlegend": False, "annotations": [],
                         "margin": {"l": 40, "r": 10, "t": 30, "b": 30}}
-    for k, c in enumerate(cams):
-        r, col = divmod(k, cols)
+    for k, (c, (x, y, n)) in enumerate(zip(cams, grids)):
         ax = "" if k == 0 else str(k + 1)
-        uv = c.project(cov.ends[cov.seen[k]].reshape(-1, 3))
-        data.append({"type": "scatter", "mode": "markers", "x": np.round(uv[:, 0], 1).tolist(),
-                     "y": np.round(uv[:, 1], 1).tolist(), "xaxis": f"x{ax}", "yaxis": f"y{ax}",
-                     "hoverinfo": "skip", "marker": {"size": 2.5, "color": "#8c564b",
-                                                     "opacity": 0.5}})
-        x0, y1 = col * (w + gap_x), 1 - r * (h + gap_y)
-        xd = [round(max(x0, 0.0), 4), round(min(x0 + w, 1.0), 4)]
-        yd = [round(max(y1 - h, 0.0), 4), round(min(y1, 1.0), 4)]
-        layout[f"xaxis{ax}"] = {"domain": xd, "range": [0, c.width], "showgrid": False,
-                                "zeroline": False, "tickfont": {"size": 9}, "mirror": True,
-                                "showline": True, "linecolor": "#999"}
-        layout[f"yaxis{ax}"] = {"domain": yd, "range": [c.height, 0], "showgrid": False,
-                                "zeroline": False, "tickfont": {"size": 9}, "mirror": True,
-                                "showline": True, "linecolor": "#999", "anchor": f"x{ax}"}
-        layout[f"xaxis{ax}"]["anchor"] = f"y{ax}"
+        data.append({"type": "heatmap", "x": x.round(1).tolist(), "y": y.round(1).tolist(),
+                     "z": n.astype(int).tolist(), "xaxis": f"x{ax}", "yaxis": f"y{ax}",
+                     "zmin": 0, "zmax": top, "colorscale": COVERAGE_SCALE,
+                     "showscale": k == 0, "colorbar": {"title": {"text": "ends"},
+                                                       "thickness": 10, "len": 0.8},
+                     "hovertemplate": "x %{x} px, y %{y} px: %{z} ends<extra></extra>"})
+        layout[f"xaxis{ax}"], layout[f"yaxis{ax}"], xm, y1 = _panel_axes(k, cols, rows, c)
         used = cov.frames_used.get(c.name)
         head = f"{c.name}: {int(cov.seen[k].sum())} seen"
         head += f", {used} used" if used is not None else ""
-        layout["annotations"].append({"text": head, "x": x0 + w / 2, "y": y1, "xref": "paper",
+        head += f"; {100 * np.mean(n > 0):.0f} % of the image"
+        layout["annotations"].append({"text": head, "x": xm, "y": y1, "xref": "paper",
                                       "yref": "paper", "yanchor": "bottom", "showarrow": False,
                                       "font": {"size": 11}})
     return {"data": data, "layout": layout}

@@ -54,6 +54,7 @@ td.dim{color:#9aa3ad}
 td.wrap{white-space:normal;min-width:320px;font-size:11.5px}
 .z0{background:var(--z0)}.z1{background:var(--z1)}.z2{background:var(--z2)}
 .z3{background:var(--z3)}
+.print-only{display:none}
 .key span{display:inline-block;padding:0 8px;margin-right:4px;border-radius:3px;
 font-size:12px}
 figure{margin:10px 0 16px}
@@ -64,11 +65,26 @@ pre{background:#f6f7f9;border:1px solid var(--line);padding:8px;font-size:12px;
 white-space:pre-wrap}
 @page{size:A4 landscape;margin:10mm}
 @media print{body{background:#fff}main{max-width:none;padding:0;min-height:0}
-nav.toc,.screen-only{display:none}h2{break-after:avoid}
+nav.toc,.screen-only,.no-print{display:none}.print-only{display:block;max-height:175mm}h2{break-after:avoid}
 figure,.card{break-inside:avoid}table{font-size:9.5px}
 thead{display:table-header-group}tr{break-inside:avoid}
 *{-webkit-print-color-adjust:exact;print-color-adjust:exact}}
 """
+
+# Printing: each figure of class "snap" (a WebGL view prints blank) is replaced by a PNG
+# of its state, once drawn: on "beforeprint", or at load when the URL hash holds "print"
+# (print_pdf opens the page so, and Chromium's virtual time lets the PNG arrive first).
+SNAPSHOT_JS = """(function(){
+function snap(gd){if(gd.getAttribute('data-snap'))return Promise.resolve();
+ gd.setAttribute('data-snap','1');
+ return Plotly.toImage(gd,{format:'png',width:1000,height:600}).then(function(url){
+  var img=document.createElement('img');img.className='print-only';img.src=url;
+  img.alt=gd.id;gd.parentNode.insertBefore(img,gd.nextSibling);gd.classList.add('no-print');});}
+function all(){return Promise.all(Array.prototype.map.call(document.querySelectorAll('.snap'),
+ function(gd){return new Promise(function(ok){(function wait(){
+  if(gd.getAttribute('data-drawn'))ok(snap(gd));else setTimeout(wait,50);})();});}));}
+window.addEventListener('beforeprint',all);
+if(/(^|[#&])print(&|$)/.test(location.hash))all();})();"""
 
 # |error| / SE bands of the coloured cells: within 1, 2, 3 standard errors, beyond
 Z_BANDS = (1.0, 2.0, 3.0)
@@ -190,20 +206,31 @@ class Page:
         )
 
     def plot(
-        self, fig: dict, div_id: str, caption: str = "", script: str = "", modebar: bool = True
+        self,
+        fig: dict,
+        div_id: str,
+        caption: str = "",
+        script: str = "",
+        modebar: bool = True,
+        snapshot: bool = False,
     ) -> None:
-        """A plotly figure {data, layout} drawn into <div id=div_id>; ``script`` (JavaScript)
-        runs once it is drawn, with ``gd`` the figure's element."""
+        """A plotly figure {data, layout} drawn into <div id=div_id>; ``script`` (the body of
+        a JavaScript function of ``gd``, the figure's element; a promise it returns is
+        waited for) runs once it is drawn, then the element gets data-drawn="1".
+        ``snapshot``: printed as a PNG of its state (a WebGL view does not print)."""
         self.n_plots += 1
         cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
         config = {"displaylogo": False, "responsive": True}
         if not modebar:
             config["displayModeBar"] = False
+        cls = "plot snap" if snapshot else "plot"
         self.parts.append(
-            f"<figure><div id='{div_id}' class='plot'></div>{cap}</figure>"
+            f"<figure><div id='{div_id}' class='{cls}'></div>{cap}</figure>"
             f"<script>(function(){{var fig={_json_for_script(fig)};"
             f"Plotly.newPlot('{div_id}',fig.data,fig.layout,{_json_for_script(config)})"
-            f".then(function(gd){{{script}}});}})();</script>"
+            f".then(function(gd){{return (function(gd){{{script}}})(gd);}})"
+            f".then(function(){{document.getElementById('{div_id}')"
+            ".setAttribute('data-drawn','1');});})();</script>"
         )
 
     def render(self) -> str:
@@ -224,7 +251,8 @@ class Page:
             links = "".join(f"<a href='#{a}'>{html.escape(t)}</a>" for a, t in self.toc)
             head.append(f"<nav class='toc'>{links}</nav>")
         head.append("</header>")
-        return "\n".join(head + self.parts + ["</main></body></html>"])
+        tail = [f"<script>{SNAPSHOT_JS}</script>"] if self.n_plots else []
+        return "\n".join(head + self.parts + tail + ["</main></body></html>"])
 
     def write(self, path: Path) -> Path:
         write_text_atomic(path, self.render())
@@ -281,7 +309,7 @@ def print_pdf(page: Path, pdf: Path, timeout_s: float = 300.0) -> Path:
                     "--window-size=1040,1400",
                     "--no-pdf-header-footer",
                     f"--print-to-pdf={tmp}",
-                    Path(page).resolve().as_uri(),
+                    Path(page).resolve().as_uri() + "#print",
                 ],
                 capture_output=True,
                 text=True,

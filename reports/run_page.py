@@ -102,7 +102,7 @@ def lab_section(page: Page, run: Path, ev: dict) -> None:
         f"<p class='screen-only'><label>rays of marker <select id='{DIV_ID}-marker'>"
         "</select></label></p>"
     )
-    page.plot(fig, DIV_ID, script=script)
+    page.plot(fig, DIV_ID, script=script, snapshot=True)
     if cov is not None:
         page.heading("The wand's coverage of each camera's image")
         page.note(
