@@ -40,9 +40,13 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
     kinematic fits are pinned to it bit for bit."""
     th = np.linalg.norm(w)
     if th < 1e-15:
-        return np.eye(3) + skew(w)
+        return _I3 + skew(w)
     k = skew(w / th)
-    return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * k @ k
+    return _I3 + np.sin(th) * k + (1 - np.cos(th)) * k @ k
+
+
+_I3 = np.eye(3)
+_I3.flags.writeable = False  # shared: every caller gets a new array from the sum
 
 
 def rodrigues(rvec: np.ndarray) -> np.ndarray:

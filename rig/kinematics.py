@@ -105,12 +105,24 @@ def _residuals_and_jacobian(
     """
     S, e = _leg_vectors(geom, pose, q)
     a = geom.arrays
-    norm = np.linalg.norm(e, axis=1)
+    norm = np.sqrt(np.add.reduce(e * e, axis=1))  # np.linalg.norm(e, axis=1), without its checks
     u = e / norm[:, None]
     lever = S - pose.p
-    J = np.block([[a.sr, np.cross(lever, a.sr)], [u, np.cross(lever, u)]])
+    J = np.empty((6, 6))
+    J[:3, :3], J[:3, 3:] = a.sr, _cross_rows(lever, a.sr)
+    J[3:, :3], J[3:, 3:] = u, _cross_rows(lever, u)
     r = np.concatenate([np.einsum("ij,ij->i", e, a.sr), norm - a.L])
     return r, J
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of two (3, 3) arrays: np.cross's operations in its order
+    (so bit for bit the same), without its axis handling, which dominated the Newton step."""
+    a0, a1, a2 = a.T
+    b0, b1, b2 = b.T
+    out = np.empty((3, 3))
+    out[:, 0], out[:, 1], out[:, 2] = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return out
 
 
 def _pose_jacobian(geom: Geometry, pose: Pose, q: np.ndarray) -> np.ndarray:
