@@ -100,7 +100,8 @@ DEFAULT_SAMPLES = 32
 # radiance below which a pixel never reaches the sensor's simulation: half the
 # 0.0083 of the default sensor (reconstruction/sensor.py SensorModel.dark_radiance)
 DEFAULT_DARK_RADIANCE = 0.004
-# cost of one more render region in pixel-samples (blender/ir_cameras.py REGION_OVERHEAD_PIXEL_SAMPLES)
+# cost of one more render region in pixel-samples (blender/ir_cameras.py
+# REGION_OVERHEAD_PIXEL_SAMPLES)
 DEFAULT_REGION_OVERHEAD = 80000
 
 

@@ -146,7 +146,9 @@ def _render_crop(scene, rect, n, out_path, tag, parts):
     part = _tmp_path(out_path, tag)
     parts.append(part)
     scene.cycles.samples = n
-    ir_cameras.set_border(scene, rect, scene.render.resolution_x, scene.render.resolution_y, crop=True)
+    ir_cameras.set_border(
+        scene, rect, scene.render.resolution_x, scene.render.resolution_y, crop=True
+    )
     im = scene.render.image_settings
     codec = im.exr_codec
     im.exr_codec = "NONE"
@@ -225,8 +227,8 @@ def probe_plan(
     """[(rect, n, mask)] to render after the 1-sample probe: for each sample
     count n > 1 of `need` ((H, W) int, the samples each pixel's region asks for),
     rectangles covering the pixels of that count within `pad` of a probe pixel
-    above `level` (`low`: (H, W) 1-sample radiance) or on the frame's edge; mask (h, w) bool marks the
-    rectangle's pixels that take its value (the others keep theirs)."""
+    above `level` (`low`: (H, W) 1-sample radiance) or on the frame's edge; mask (h, w)
+    bool marks the rectangle's pixels that take its value (the others keep theirs)."""
     hot = grow(low > level, pad)
     # the frame's edge pixels: Cycles' filter gives them stray bright samples
     # (0.009 among 0.002 on the bottom row of the default scene at 4 samples)

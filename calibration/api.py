@@ -3,8 +3,9 @@
 calibrate(method, observations, schedule, design) -> JSON-ready dict with
 the parameter keys (s_p, s_r, A, S, l, r_p, alpha_deg, beta_deg)
 plus method extras.  It sees only the observations, the schedule (commanded
-q) and the design (prs_mocap.rig.design.Design: geometry as drawn, markers as designed).  evaluate(params, truth) compares with truth
-(used by `prs-mocap evaluate`, tests and benchmarks only).
+q) and the design (prs_mocap.rig.design.Design: geometry as drawn, markers as
+designed).  evaluate(params, truth) compares with truth (used by `prs-mocap
+evaluate`, tests and benchmarks only).
 """
 
 from __future__ import annotations
@@ -94,7 +95,8 @@ def _angle_deg(a, b) -> float:
 
 
 def gauge_q_offset(truth: dict, design_rail_origin) -> list[float]:
-    """Truth actuator offsets in the ML gauge (rail origin held at the design along the design s_p)."""
+    """Truth actuator offsets in the ML gauge (rail origin held at the design along the
+    design s_p)."""
     out = []
     for i in range(3):
         o_t = np.asarray(truth["as_built"]["rail_origin"][i])

@@ -81,7 +81,8 @@ class CameraTerm:
 def common_covariance(
     cov_cam: np.ndarray, view_bias_px: float, n_labels: int, n_cameras: int
 ) -> np.ndarray:
-    """block-diag(cov_cam, view_bias_px^2 I (2 n_labels n_cameras)); cov_cam alone when the bias is 0."""
+    """block-diag(cov_cam, view_bias_px^2 I (2 n_labels n_cameras)); cov_cam alone when
+    the bias is 0."""
     if view_bias_px <= 0:
         return cov_cam
     nb = 2 * n_labels * n_cameras

@@ -93,7 +93,8 @@ def _common(obs: Observations, caps, body: str) -> list[str]:
 
 
 def geometric_estimates(obs: Observations, plan: Plan) -> GeometricEstimate:
-    """Prismatic axes, revolute axes and spherical joint centres by least squares over all captures."""
+    """Prismatic axes, revolute axes and spherical joint centres by least squares over all
+    captures."""
     caps = plan.calibration_captures
     ref = plan.phase1[0]
     legs = []

@@ -77,7 +77,8 @@ MODEL_BODIES = ("platform",) + tuple(f"{b}{i}" for i in (1, 2, 3) for b in ("leg
 
 
 def flatten_params(d: dict) -> np.ndarray:
-    """Parameters dict -> flat vector in KEYS order (q_offset taken from d['q_offset'] or as_built)."""
+    """Parameters dict -> flat vector in KEYS order (q_offset taken from d['q_offset'] or
+    as_built)."""
     out = []
     for k in KEYS:
         v = d.get(k, d.get("as_built", {}).get(k)) if k == "q_offset" else d[k]
@@ -252,7 +253,8 @@ def _arrays(obs: Observations, captures: list[str], layout: MarkerLayout):
 
 
 def start_geometry(est: GeometricEstimate, design: Geometry) -> Geometry:
-    """Start geometry (mm) from the geometric estimates (gauge: platform frame by Kabsch to the design)."""
+    """Start geometry (mm) from the geometric estimates (gauge: platform frame by Kabsch to the
+    design)."""
     from dataclasses import replace
     from prs_mocap.calibration.model import tangent_basis
 
@@ -283,7 +285,8 @@ def start_geometry(est: GeometricEstimate, design: Geometry) -> Geometry:
 
 
 def _init_markers(prob: Problem, th: np.ndarray) -> np.ndarray:
-    """Marker body-frame positions: mean over captures of the observed markers mapped into the start frames."""
+    """Marker body-frame positions: mean over captures of the observed markers mapped into the start
+    frames."""
     m = prob.model
     R, p = prob.solve_poses(th)
     fr, _ = m.frames(th, R, p, prob.q)
@@ -297,7 +300,8 @@ def _init_markers(prob: Problem, th: np.ndarray) -> np.ndarray:
 
 
 def _rank_fix(prob: Problem, names: list[str], tol: float = 1e-9) -> list[str]:
-    """QR with column pivoting of the column-scaled Jacobian: fix columns beyond the numerical rank."""
+    """QR with column pivoting of the column-scaled Jacobian: fix columns beyond the numerical
+    rank."""
     J = prob.jacobian(prob.th0[prob.free])
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
@@ -314,7 +318,8 @@ def _rank_fix(prob: Problem, names: list[str], tol: float = 1e-9) -> list[str]:
 
 
 def observability(J: np.ndarray) -> dict:
-    """Condition number of the column-scaled J and O1 = (prod sigma)^(1/m) / sqrt(n) (Borm & Menq)."""
+    """Condition number of the column-scaled J and O1 = (prod sigma)^(1/m) / sqrt(n)
+    (Borm & Menq)."""
     nrm = np.linalg.norm(J, axis=0)
     nrm[nrm == 0] = 1.0
     s = np.linalg.svd(J / nrm, compute_uv=False)
@@ -440,7 +445,8 @@ def _key_covariances(
     the cameras' (and the view biases') when ``camera_term`` is given; the markers'
     term alone; and what the camera term was."""
     prob, J = fit.prob, fit.J
-    # covariance of the free parameters: s^2 (J^T J)^-1 via the SVD (J is full rank after the rank fix)
+    # covariance of the free parameters: s^2 (J^T J)^-1 via the SVD (J is full rank
+    # after the rank fix)
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     cov = fit.s2 * (Vt.T / sv**2) @ Vt
     G = key_jacobian(prob.model, fit.th, prob.free)
@@ -552,7 +558,8 @@ def cramer_rao(
     sigma: float,
     labels: list[str] | None = None,
 ) -> np.ndarray:
-    """Cramer-Rao bound: sqrt diag of G (J^T Sigma^-1 J)^-1 G^T at the truth (flat keys, KEYS order).
+    """Cramer-Rao bound: sqrt diag of G (J^T Sigma^-1 J)^-1 G^T at the truth (flat keys, KEYS
+    order).
 
     truth_local: {label: body-frame position} of the true markers; isotropic sigma (mm).
     """

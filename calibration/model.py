@@ -117,8 +117,8 @@ class Model:
     def gauge_fixed(self) -> list[int]:
         """Indices held fixed for the exact gauge freedoms (see module docstring)."""
         fixed = [i * KIN_PER_LEG + O_ for i in range(3)]
-        b = lambda i, c: i * KIN_PER_LEG + B_ + c
-        fixed += [b(0, 0), b(0, 1), b(0, 2), b(1, 1), b(1, 2), b(2, 2)]
+        held = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # (leg, xyz) of joint_platform
+        fixed += [i * KIN_PER_LEG + B_ + c for i, c in held]
         return sorted(fixed)
 
     # ------------------------------------------------------------ decoding
@@ -153,7 +153,8 @@ class Model:
         return replace(self.design, legs=legs)
 
     def encode_kinematics(self, geom: Geometry) -> np.ndarray:
-        """Kinematic block (36,) of a geometry, relative to this model's bases (directions by tangent projection)."""
+        """Kinematic block (36,) of a geometry, relative to this model's bases (directions by
+        tangent projection)."""
         out = np.zeros(N_KIN)
         for i, leg in enumerate(geom.legs):
             s = i * KIN_PER_LEG

@@ -64,7 +64,8 @@ class Observations:
     def body_points(
         self, capture: str, body: str, labels: Iterable[str] | None = None
     ) -> np.ndarray:
-        """(n, 3) positions (mm) of ``body``'s markers in ``capture`` (in ``labels`` order if given)."""
+        """(n, 3) positions (mm) of ``body``'s markers in ``capture`` (in ``labels`` order if
+        given)."""
         m = self.markers[capture]
         labs = self.labels(capture, body) if labels is None else list(labels)
         return np.array([m[lab] for lab in labs], dtype=float).reshape(-1, 3)
@@ -158,7 +159,8 @@ def load_reconstruction(
 def load_exact_markers(
     src: str | Path | Iterable[str | Path], captures: Iterable[str] | None = None
 ) -> Observations:
-    """Observations (unweighted) from exact marker files ``{"capture", "markers": {label: [x,y,z]}}``."""
+    """Observations (unweighted) from exact marker files
+    ``{"capture", "markers": {label: [x,y,z]}}``."""
     obs = load_reconstruction(src, captures)
     obs.cov = None
     return obs

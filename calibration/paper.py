@@ -76,7 +76,8 @@ def prismatic_axis(C: np.ndarray, dq: np.ndarray) -> np.ndarray:
 
 
 def rotation_axis(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 4-7 for markers L (J, n, 3) rotating about one fixed axis: (A on the xz-plane, unit s_r)."""
+    """Eq. 4-7 for markers L (J, n, 3) rotating about one fixed axis: (A on the xz-plane,
+    unit s_r)."""
     v = np.diff(L, axis=1)  # (J, n-1, 3) chords
     P = 0.5 * (L[:, 1:] + L[:, :-1])  # eq. 5 chord midpoints
     cr = np.cross(v[:, :-1], v[:, 1:]).reshape(-1, 3)  # eq. 4, n-2 per marker
@@ -102,7 +103,10 @@ def phase3(s_p, s_r, A, S, axis_points_home) -> dict:
     l = [
         float(np.linalg.norm(np.cross(S[i] - axis_points_home[i], s_r[i]))) for i in range(3)
     ]  # eq. 15-16
-    z = lambda v: (np.asarray(v, dtype=float) + 0.0).tolist()
+
+    def z(v):
+        return (np.asarray(v, dtype=float) + 0.0).tolist()  # no -0.0 in files
+
     return {
         "s_p": [z(v) for v in s_p],
         "s_r": [z(v) for v in s_r],

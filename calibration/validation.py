@@ -70,7 +70,8 @@ def validate(
     nominal: tuple[Geometry, dict],
     calibrated: tuple[Geometry, dict],
 ) -> dict:
-    """{"nominal": ..., "calibrated": ...} pose errors; each model is (geometry, platform template)."""
+    """{"nominal": ..., "calibrated": ...} pose errors; each model is (geometry, platform
+    template)."""
     val = [c for c in captures if c.kind == "validation"]
     return {
         "nominal": pose_errors(*nominal, obs, val),
@@ -93,7 +94,8 @@ def joint_frame(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _triangle_error(Sm: np.ndarray, St: np.ndarray) -> tuple[float, float]:
     """Position (mm) and rotation (deg) of the model's joint triangle against the true one:
     centroid distance, and the rotation carrying the true triangle onto the model's (Kabsch),
-    its angle from the chord |R - I|_F = 2 sqrt(2) sin(angle / 2) (exact near zero, unlike arccos)."""
+    its angle from the chord |R - I|_F = 2 sqrt(2) sin(angle / 2) (exact near zero, unlike
+    arccos)."""
     R, _ = kabsch(St - St.mean(axis=0), Sm - Sm.mean(axis=0))
     return (
         float(np.linalg.norm(Sm.mean(axis=0) - St.mean(axis=0))),

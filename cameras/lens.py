@@ -19,9 +19,10 @@ OpenCV's radial model (odd in tan(theta)) follows it to ~1e-4 px with k1, k2, k3
 and ~0.001 px with k1, k2.  Even terms bend the image in a way no OpenCV model
 can follow: a quartic fitted to a Brown k1 lens left 0.001-0.002 px RMS that
 does not average out, and a camera calibration from perfect wand and L-frame
-images of it came out 0.0031 deg and 0.010 mm off in the world frame.  The OpenCV model closest to a polynomial over
-the image is ``opencv_fit``.  Coefficients are rounded to float32, the precision
-Cycles keeps, so the polynomial here IS the rendered one.
+images of it came out 0.0031 deg and 0.010 mm off in the world frame.  The OpenCV
+model closest to a polynomial over the image is ``opencv_fit``.  Coefficients are
+rounded to float32, the precision Cycles keeps, so the polynomial here IS the
+rendered one.
 """
 
 from __future__ import annotations

@@ -46,7 +46,8 @@ class RunDir:
 
     @property
     def truth(self) -> Path:
-        """Ground truth: read only by evaluation, tests and explicit ``--cameras/--markers truth``."""
+        """Ground truth: read only by evaluation, tests and explicit ``--cameras/--markers
+        truth``."""
         return self.root / "truth"
 
     @property

@@ -68,7 +68,8 @@ class PlannedCapture:
 
 
 def read_plan_captures(plan_path: Path) -> list[PlannedCapture]:
-    """The captures of a plan.json ({"version": 1, "captures": [{"id", "kind", "q_mm", ["trial"]}, ...]})."""
+    """The captures of a plan.json
+    ({"version": 1, "captures": [{"id", "kind", "q_mm", ["trial"]}, ...]})."""
     plan = read_json(plan_path, "plan")
     caps = plan.get("captures") if isinstance(plan, dict) else None
     if not isinstance(caps, list) or not caps:
@@ -115,7 +116,8 @@ def trial_pool(trials: list[Path]) -> dict[str, Path]:
 def resolve_trials(
     captures: list[PlannedCapture], trials: list[Path], plan_path: Path
 ) -> tuple[dict[str, Path], list[Path]]:
-    """({capture id: trial path}, trials given but in no plan entry).  Raises if a capture has no trial."""
+    """({capture id: trial path}, trials given but in no plan entry).  Raises if a capture has no
+    trial."""
     pool = trial_pool(trials)
     found, missing = {}, []
     for c in captures:
@@ -139,7 +141,8 @@ def resolve_trials(
 
 
 def match_labels(ct: C3DTrial, design: list[str]) -> tuple[list[int], list[str], list[int]]:
-    """Map the file's labels to the design's: (indices kept, their design labels, unlabelled indices).
+    """Map the file's labels to the design's: (indices kept, their design labels,
+    unlabelled indices).
 
     The subject prefix (up to the last ':') is dropped; Vicon's unlabelled
     trajectories (``*<n>``) and empty labels are unlabelled.  Raises naming the
@@ -228,7 +231,8 @@ def _check_out(out: Path, design_path: Path, plan_path: Path) -> None:
     rec = out / "reconstruction"
     if any(rec.glob("*.json")) and not (rec / "source.json").exists():
         raise RunFileError(
-            f"{rec}: holds reconstructions that did not come from C3D trials; import into a new folder"
+            f"{rec}: holds reconstructions that did not come from C3D trials; "
+            f"import into a new folder"
         )
 
 
@@ -251,7 +255,8 @@ def import_c3d(
     recs, sources = {}, {}
     for c in captures:
         recs[c.id], sources[c.id] = capture_record(c.id, read_trial(found[c.id]), labels, cfg)
-    # then write, each file atomically; the inputs first so RUN is analysable as soon as it is complete
+    # then write, each file atomically; the inputs first so RUN is analysable as soon as it is
+    # complete
     write_bytes_atomic(out / "design.toml", design_path.read_bytes())
     write_bytes_atomic(out / "plan.json", plan_path.read_bytes())
     for cid, rec in recs.items():
@@ -285,7 +290,8 @@ def import_c3d(
             ]
         )
         log(
-            f"  {cid}: {Path(s['trial']).name}, {s['frames']} frames at {s['rate_hz']:g} Hz ({s['units']}), "
+            f"  {cid}: {Path(s['trial']).name}, {s['frames']} frames at {s['rate_hz']:g} Hz "
+            f"({s['units']}), "
             f"{s['markers']} markers{extra}"
         )
     for p in unused:
@@ -318,8 +324,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--common-ratio",
         type=float,
         default=d.common_ratio,
-        help="error common to a trial's frames as a fraction of one frame's scatter (variance ratio; "
-        f"default {d.common_ratio})",
+        help="error common to a trial's frames as a fraction of one frame's scatter "
+        f"(variance ratio; default {d.common_ratio})",
     )
     p.add_argument(
         "--common-shape",
@@ -333,7 +339,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--cov-floor-mm",
         type=float,
         default=d.cov_floor_mm,
-        help=f"sigma (mm) added in quadrature to each marker's covariance of the mean (default {d.cov_floor_mm})",
+        help="sigma (mm) added in quadrature to each marker's covariance of the mean "
+        f"(default {d.cov_floor_mm})",
     )
     p.add_argument(
         "--min-frames",

@@ -131,7 +131,8 @@ def _die_with_parent() -> None:
 
 
 def _stop_group(proc: subprocess.Popen, grace_s: float = GRACE_S) -> None:
-    """SIGTERM the child's process group, SIGKILL it if still alive after grace_s; reap the child."""
+    """SIGTERM the child's process group, SIGKILL it if still alive after grace_s; reap the
+    child."""
     for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, None)):
         try:
             os.killpg(proc.pid, sig)

@@ -63,7 +63,8 @@ CAMERA_SHARE = 0.5  # of a quantity's target variance the camera calibration may
 
 
 def core_captures(scene: Scene, design: Geometry) -> list[Capture]:
-    """The smallest paper-style core: Phase I at q_min, mid, q_max; each Phase II session at lo, mid, hi."""
+    """The smallest paper-style core: Phase I at q_min, mid, q_max; each Phase II session at lo,
+    mid, hi."""
     caps = [
         Capture(f"phase1.{k + 1}", "phase1", np.full(3, v))
         for k, v in enumerate(np.linspace(design.q_min, design.q_max, 3))
@@ -78,7 +79,8 @@ def core_captures(scene: Scene, design: Geometry) -> list[Capture]:
 
 
 def candidates(scene: Scene, design: Geometry, n: int = N_CANDIDATES) -> np.ndarray:
-    """(n + extras, 3) candidate commanded q: random over the workspace, Phase I- and Phase II-style lines."""
+    """(n + extras, 3) candidate commanded q: random over the workspace, Phase I- and Phase II-style
+    lines."""
     rnd = candidate_q(design, n, "candidates", scene.seed, robust=robust_geometries(scene))
     line = [np.full(3, v) for v in np.linspace(design.q_min, design.q_max, 9)]
     for leg in range(3):

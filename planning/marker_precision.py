@@ -85,7 +85,8 @@ def nominal_cameras(scene: Scene) -> CameraArrays:
 def frame_centroid_sigma_px(
     scene: Scene, radius_px: np.ndarray, peak_radiance: np.ndarray
 ) -> np.ndarray:
-    """Per-frame, per-axis centroid sigma (px) of a marker disc; inf where it saturates or vanishes."""
+    """Per-frame, per-axis centroid sigma (px) of a marker disc; inf where it saturates or
+    vanishes."""
     s = scene.sensor
     if not s.noise:
         return np.zeros_like(np.asarray(radius_px, float))
@@ -116,7 +117,8 @@ def view_sigmas(
     sigma_sys_px: float | None = None,
     clear: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(sigma (..., C) px of the capture mean, inf where not seen; Xc (..., C, 3) camera coordinates mm).
+    """(sigma (..., C) px of the capture mean, inf where not seen; Xc (..., C, 3) camera
+    coordinates mm).
 
     X, normals: (..., 3) world marker centres (mm) and stem normals.  ``clear``: (..., C)
     each view's clearance from the design's bodies less the reconstruction's margins

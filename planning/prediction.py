@@ -54,7 +54,8 @@ from prs_mocap.planning.marker_precision import (
     view_sigmas,
 )
 
-# target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector, deg), "scalar"
+# target quantity -> (key prefix, kind); kind: "vec" (3D distance), "dir" (unit vector,
+# deg), "scalar"
 QUANTITIES = (
     [(f"A_{i}", f"A[{i - 1}]", "vec") for i in (1, 2, 3)]
     + [(f"S_{i}", f"S[{i - 1}]", "vec") for i in (1, 2, 3)]
@@ -94,9 +95,8 @@ def expand_targets(limits: dict[str, float]) -> dict[str, float]:
     for k, v in limits.items():
         hits = [n for n in names if n == k or (n.rsplit("_", 1)[0] == k and n[-1].isdigit())]
         if not hits:
-            raise UsageError(
-                f"unknown target '{k}' (expected one of: {', '.join(sorted(set(DEFAULT_LIMITS) | set(names)))})"
-            )
+            known = ", ".join(sorted(set(DEFAULT_LIMITS) | set(names)))
+            raise UsageError(f"unknown target '{k}' (expected one of: {known})")
         if not (isinstance(v, (int, float)) and v > 0):
             raise UsageError(f"target '{k}': expected a number > 0, got {v!r}")
         for n in hits:
@@ -225,7 +225,8 @@ class Setup:
         )
 
     def problem(self, q: np.ndarray) -> Problem:
-        """The ML problem at the design for commanded q (C, 3), whitened by the modelled marker covariances."""
+        """The ML problem at the design for commanded q (C, 3), whitened by the modelled marker
+        covariances."""
         model, th = build_model(self.design, self.layout, self.design)
         th[N_KIN:] = self.local.ravel()
         C, M = len(q), len(self.layout.labels)
@@ -256,7 +257,8 @@ class Setup:
         return prob
 
     def capture_jacobians(self, q: np.ndarray, chunk: int = 200) -> tuple[np.ndarray, Problem]:
-        """(J (C, 3M, P) whitened per capture, the problem of the first chunk) for commanded q (C, 3)."""
+        """(J (C, 3M, P) whitened per capture, the problem of the first chunk) for commanded
+        q (C, 3)."""
         out, first = [], None
         for s in range(0, len(q), chunk):
             prob = self.problem(q[s : s + chunk])
@@ -272,7 +274,8 @@ class Setup:
         return self._grid
 
     def quantity_rows(self, prob: Problem, n_grid: int = POSE_GRID) -> dict[str, np.ndarray]:
-        """Each target quantity's rows H (k, P): variance = sum of diag(H Cov H^T) (mm^2 or deg^2)."""
+        """Each target quantity's rows H (k, P): variance = sum of diag(H Cov H^T) (mm^2 or
+        deg^2)."""
         th, free, model = prob.th0, prob.free, prob.model
         G = key_jacobian(model, th, free)
         names = key_names()
@@ -308,8 +311,9 @@ def candidate_q(
     robust: tuple[Geometry, ...] = (),
 ) -> np.ndarray:
     """(n, 3) seeded commanded q, uniform over the travel cube, kept when the design model reaches
-    them inside the workspace and singularity margins (prs_mocap.rig.kinematics.check_pose, with the margins
-    below), and every geometry of ``robust`` (draws within the scene's tolerances) reaches them."""
+    them inside the workspace and singularity margins (prs_mocap.rig.kinematics.check_pose,
+    with the margins below), and every geometry of ``robust`` (draws within the scene's
+    tolerances) reaches them."""
     key = (n, tag, seed, max_draws) + tuple(
         (
             g.q_min,
@@ -378,7 +382,8 @@ def _draw_q(
 
 
 def joint_frame_sensitivity(model, th: np.ndarray, cols: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(n, 6, len(cols)) d (centroid P mm, rotation rad) of the spherical-joint triangle / d theta[cols].
+    """(n, 6, len(cols)) d (centroid P mm, rotation rad) of the spherical-joint
+    triangle / d theta[cols].
 
     The pose a user gets from the calibrated model at commanded q, in a frame
     that needs no gauge: the centroid of the three joint centres S_i and the
@@ -465,7 +470,8 @@ class Prediction:
 
 
 def covariance(F: np.ndarray) -> np.ndarray:
-    """Inverse of an information matrix by the SVD (pseudo-inverse on exactly zero singular values)."""
+    """Inverse of an information matrix by the SVD (pseudo-inverse on exactly zero singular
+    values)."""
     U, s, Vt = np.linalg.svd(F)
     keep = s > s[0] * 1e-14
     return (Vt[keep].T / s[keep]) @ Vt[keep]
@@ -505,7 +511,8 @@ def weak_directions(J: np.ndarray, names: list[str], n: int = 3, top: int = 4) -
 
 
 def predict(setup: Setup, captures: list[Capture]) -> Prediction:
-    """Predicted SE of every quantity of QUANTITIES and the pose, for the calibration captures given."""
+    """Predicted SE of every quantity of QUANTITIES and the pose, for the calibration captures
+    given."""
     cal = [c for c in captures if c.kind != "validation"]
     q = np.array([c.q for c in cal])
     Jc, prob = setup.capture_jacobians(q)

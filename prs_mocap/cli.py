@@ -13,7 +13,7 @@ from prs_mocap.common.blas import pin_blas_threads
 pin_blas_threads()  # before numpy loads (prs_mocap.common.blas says why)
 
 from prs_mocap.common.errors import MocapError, RenderInterrupted  # noqa: E402
-from prs_mocap.rig.scene import load_scene
+from prs_mocap.rig.scene import load_scene  # noqa: E402
 
 
 def _cmd_truth(a: argparse.Namespace) -> int:

@@ -232,7 +232,8 @@ def _select(uniq, first, nv, scores: _Scores, n, ca, ia, cb, ib, cfg: MatchConfi
                 continue
             if len(members) == 2:
                 if not two_view or nvl[m] > 2:
-                    continue  # originally supported by more views, now explained by other tracks: ghost
+                    # originally supported by more views, now explained by other tracks: ghost
+                    continue
                 c1, c2 = members
                 b1, b2 = row[c1], row[c2]
                 # free epipolar partners of each blob in this camera pair

@@ -191,7 +191,8 @@ def _assign(
         ]
         if rivals and not any(l in priors for l in asg):
             warnings.append(
-                f"body {body!r}: symmetric template, labels ambiguous without priors; left unlabelled"
+                f"body {body!r}: symmetric template, labels ambiguous without priors; "
+                f"left unlabelled"
             )
             done_bodies.add(body)
             continue

@@ -50,8 +50,9 @@ class Solid:
 
 
 def body_solids(body_shapes: dict, T: dict[str, np.ndarray]) -> list[Solid]:
-    """Solids of bodies' shapes ({body: [prs_mocap.rig.bodies.Shape]}, body frame) at body transforms
-    T ({body: 4x4 world from body}, mm): what the design draws where the commanded pose puts it."""
+    """Solids of bodies' shapes ({body: [prs_mocap.rig.bodies.Shape]}, body frame) at body
+    transforms T ({body: 4x4 world from body}, mm): what the design draws where the
+    commanded pose puts it."""
     out = []
     for body, lst in body_shapes.items():
         for sh in lst:

@@ -11,9 +11,10 @@ blob of every camera within gate_px of the prediction's projection as that
 marker's view when the marker's prediction is that blob's nearest too (two
 markers merged into one blob give one of them the view, and the residual
 gate decides), and refines the views from the prediction. The frame is
-accepted when every marker keeps min_views views within max_rms_px, and every body's marker distances match its template
-within dist_tol_mm. Otherwise, or while a marker is missing, the frame goes
-through the unlabelled path, with the last labelled positions as the priors.
+accepted when every marker keeps min_views views within max_rms_px, and every
+body's marker distances match its template within dist_tol_mm. Otherwise, or
+while a marker is missing, the frame goes through the unlabelled path, with the
+last labelled positions as the priors.
 
 Both paths end in the same refinement (refine_points with sigma_px, from a
 start it converges from). Where they keep the same views a tracked frame gives

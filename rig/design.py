@@ -225,7 +225,8 @@ def design_files(scene: Scene, markers: MarkerSet, captures) -> tuple[str, str]:
     """(design.toml text, plan.json text) of a scene whose markers are designed as ``markers``."""
     toml = dump_toml(
         design_dict(scene, markers),
-        f"# The design of scene '{scene.name}' as its user knows it (written by prs-mocap render):\n"
+        f"# The design of scene '{scene.name}' as its user knows it "
+        "(written by prs-mocap render):\n"
         "# nominal geometry, nominal cameras, markers as designed; no tolerances, no truth seed.",
     )
     return toml, json.dumps(plan_dict(captures), indent=1) + "\n"

@@ -29,7 +29,8 @@ from prs_mocap.rig.scene import Scene
 
 @dataclass(frozen=True, eq=False)
 class Capture:
-    """A static capture: id, kind ('phase1'|'phase2'|'general'|'validation'), session (leg for Phase II), q (3,) mm."""
+    """A static capture: id, kind ('phase1'|'phase2'|'general'|'validation'), session (leg
+    for Phase II), q (3,) mm."""
 
     id: str
     kind: str

@@ -33,7 +33,8 @@ def canonical_axis(v: np.ndarray) -> np.ndarray:
 
 
 def axis_point_on_xz(point: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """Point of the line (point, direction) on the plane y = 0, or its point closest to the origin."""
+    """Point of the line (point, direction) on the plane y = 0, or its point closest to the
+    origin."""
     d = np.asarray(direction, dtype=float)
     if abs(d[1]) > 1e-9:
         return point - point[1] / d[1] * d

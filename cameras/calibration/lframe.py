@@ -164,7 +164,8 @@ def identify_markers(
 
 
 def triangulate_lframe(cameras: list[Camera], pts: list[np.ndarray], sigma_px: float = 0.02):
-    """Triangulate unlabelled L-frame blobs (per camera (n_c, 2) distorted px) -> (P, 3) mm, n_views (P,)."""
+    """Triangulate unlabelled L-frame blobs (per camera (n_c, 2) distorted px) -> (P, 3) mm,
+    n_views (P,)."""
     ideal = [
         c.undistort_points(np.asarray(p, float).reshape(-1, 2)) if len(p) else np.zeros((0, 2))
         for c, p in zip(cameras, pts)

@@ -194,7 +194,8 @@ def _norm_pts(cam: Camera, uv: np.ndarray) -> np.ndarray:
 
 
 def _sampson(E: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Sampson distance^2 of normalised points a (n,2) in view 1, b (n,2) in view 2 (b^T E a = 0)."""
+    """Sampson distance^2 of normalised points a (n,2) in view 1, b (n,2) in view 2
+    (b^T E a = 0)."""
     ah = np.hstack([a, np.ones((len(a), 1))])
     bh = np.hstack([b, np.ones((len(b), 1))])
     Ea = ah @ E.T
@@ -251,7 +252,8 @@ def label_frames(
 
 
 def _triangulate_wand(cameras: list[Camera], uv: np.ndarray, refine: bool = True):
-    """Labelled uv (C, F, 2, 2) -> marker points (F, 2, 3) mm (NaN for < 2 views), each marker independently."""
+    """Labelled uv (C, F, 2, 2) -> marker points (F, 2, 3) mm (NaN for < 2 views), each marker
+    independently."""
     C, F = uv.shape[:2]
     ideal = np.full((C, F * 2, 2), np.nan)
     for c in range(C):
@@ -269,7 +271,8 @@ def _triangulate_wand(cameras: list[Camera], uv: np.ndarray, refine: bool = True
 
 
 def wand_lengths(cameras: list[Camera], uv: np.ndarray, labelled: bool = False) -> np.ndarray:
-    """Wand length per frame (mm) from both markers triangulated independently (NaN where unseen)."""
+    """Wand length per frame (mm) from both markers triangulated independently (NaN where
+    unseen)."""
     if not labelled:
         uv = label_frames(cameras, uv)
         seen = np.all(np.isfinite(uv), axis=(2, 3))
@@ -350,7 +353,8 @@ class _Edge:
 def _pair(
     ci: Camera, cj: Camera, xi: np.ndarray, xj: np.ndarray, L: float, cfg: WandCalConfig
 ) -> _Edge | None:
-    """Relative pose of camera j w.r.t. i from labelled-later wand blobs; xi, xj (S, 2, 2) normalised."""
+    """Relative pose of camera j w.r.t. i from labelled-later wand blobs; xi, xj (S, 2, 2)
+    normalised."""
     fi = 0.5 * (ci.K[0, 0] + cj.K[0, 0])
     mid_i, mid_j = xi.mean(1), xj.mean(1)
     Em, mm = cv2.findEssentialMat(
@@ -782,7 +786,8 @@ def check_converged(per_camera: list[dict], nominal: list[Camera], cfg: WandCalC
         why = []
         if p["image_rms_px"] > max(cfg.converged_rms_floor_px, cfg.converged_rms_ratio * med):
             why.append(
-                f"wand reprojection RMS {p['image_rms_px']:.3f} px against {med:.3f} px (median camera)"
+                f"wand reprojection RMS {p['image_rms_px']:.3f} px against {med:.3f} px "
+                f"(median camera)"
             )
         if max(abs(p["fx"] / f0 - 1), abs(p["fy"] / f0 - 1)) > cfg.converged_focal_rel:
             why.append(f"focal {p['fx']:.1f}, {p['fy']:.1f} px against the nominal {f0:.1f} px")
@@ -906,14 +911,16 @@ def format_report(report: dict) -> str:
     """The Vicon-like calibration table of a report (CameraCalibrationReport.to_json(),
     the layout of RUN/cameras/report.json)."""
     lines = [
-        f"{'camera':<10} {'frames':>6} {'image px':>9} {'world mm':>9} {'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8} {'k1':>8}"
+        f"{'camera':<10} {'frames':>6} {'image px':>9} {'world mm':>9} "
+        f"{'fx':>9} {'fy':>9} {'cx':>8} {'cy':>8} {'k1':>8}"
     ]
     for p in report["cameras"]:
         if not p["frames"]:
             lines.append(f"{p['camera']:<10} {0:>6}")
             continue
         lines.append(
-            f"{p['camera']:<10} {p['frames']:>6} {p['image_rms_px']:>9.4f} {p['world_rms_mm']:>9.4f} "
+            f"{p['camera']:<10} {p['frames']:>6} "
+            f"{p['image_rms_px']:>9.4f} {p['world_rms_mm']:>9.4f} "
             f"{p['fx']:>9.2f} {p['fy']:>9.2f} {p['cx']:>8.2f} {p['cy']:>8.2f} {p['k1']:>8.4f}"
         )
     w = report["wand"]
@@ -926,7 +933,8 @@ def format_report(report: dict) -> str:
         sem = f" +- {h['length_error_sem_mm']:.4f}" if h["length_error_sem_mm"] is not None else ""
         lines.append(
             f"held-out wand frames: {h['frames_measured']}/{h['frames']} measured; length error "
-            f"mean {h['length_error_mean_mm']:+.4f}{sem} mm, RMS {h['length_error_rms_mm']:.4f} mm, "
+            f"mean {h['length_error_mean_mm']:+.4f}{sem} mm, "
+            f"RMS {h['length_error_rms_mm']:.4f} mm, "
             f"max {h['length_error_max_mm']:.4f} mm"
         )
         if h["frames_min_views"]:
@@ -936,7 +944,8 @@ def format_report(report: dict) -> str:
             )
     b = report["bundle"]
     lines.append(
-        f"bundle: RMS {b['rms_px']:.4f} px over {b['observations']} observations (root {b['root_camera']})"
+        f"bundle: RMS {b['rms_px']:.4f} px over {b['observations']} observations "
+        f"(root {b['root_camera']})"
     )
     lf = report.get("lframe")
     if lf:

@@ -84,7 +84,8 @@ def calibrate_run(
         files = [p for p in map(rd.truth_markers, ids) if p.exists()]
         if not files:
             raise MissingFileError(
-                f"{rd.truth_markers_dir}: no truth markers (run `prs-mocap render --truth-only` first)"
+                f"{rd.truth_markers_dir}: no truth markers "
+                f"(run `prs-mocap render --truth-only` first)"
             )
         obs = load_exact_markers(files)
         term = None

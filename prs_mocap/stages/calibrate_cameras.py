@@ -269,7 +269,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             a.scene, a.out, a.blender, a.samples, a.frames, truth_only=a.truth_only
         )
         print(
-            f"{'described' if a.truth_only else 'rendered'} {len(wave.poses)} wand frames and the L-frame into {a.out}"
+            f"{'described' if a.truth_only else 'rendered'} {len(wave.poses)} wand frames "
+            f"and the L-frame into {a.out}"
         )
         return 0
 

@@ -66,7 +66,8 @@ def format_prediction(pred: Prediction, limits: dict[str, float] | None = None) 
     lim = expand_targets(limits or DEFAULT_LIMITS)
     lines = [
         f"plan: {pred.n_captures} calibration captures; modelled marker noise "
-        f"{pred.marker_sigma_mm:.4f} mm per coordinate (RMS), {pred.marker_views:.1f} cameras per marker, "
+        f"{pred.marker_sigma_mm:.4f} mm per coordinate (RMS), "
+        f"{pred.marker_views:.1f} cameras per marker, "
         f"{100 * pred.unseen_fraction:.1f} % of markers in fewer than 2 views",
         f"{'parameter':18s} {'predicted SE':>13s} {'SE target':>10s} {'limit':>8s}  met",
         "-" * 58,
@@ -173,22 +174,24 @@ def _design(a: argparse.Namespace) -> int:
     print(f"leg marker options: {opts}")
     if res.met:
         print(
-            f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; "
-            f"every target met (predicted SE <= {SE_FRACTION:.3g} x limit)"
+            f"wrote {out}: {len(res.captures)} calibration captures, "
+            f"{res.leg_markers} leg markers; every target met "
+            f"(predicted SE <= {SE_FRACTION:.3g} x limit)"
         )
     else:
         cam = sorted(q for q in res.unmet if res.camera_share.get(q, 0.0) > 1.0)
         rest = [q for q in res.unmet if q not in cam]
         if rest:
             print(
-                f"targets NOT met within {a.max_captures} captures: {', '.join(rest)}; wrote the best plan "
-                f"within the budget to {out}; about {res.needed_captures} captures would be needed "
+                f"targets NOT met within {a.max_captures} captures: {', '.join(rest)}; "
+                f"wrote the best plan within the budget to {out}; "
+                f"about {res.needed_captures} captures would be needed "
                 f"(1/sqrt(N) scaling of the worst ratio)"
             )
         else:
             print(
-                f"wrote {out}: {len(res.captures)} calibration captures, {res.leg_markers} leg markers; every "
-                f"target the captures can meet is met"
+                f"wrote {out}: {len(res.captures)} calibration captures, "
+                f"{res.leg_markers} leg markers; every target the captures can meet is met"
             )
         if cam:
             parts = ", ".join(
@@ -197,10 +200,11 @@ def _design(a: argparse.Namespace) -> int:
                 for q in cam
             )
             print(
-                f"limited by what every capture shares (that part alone is above the target, or leaves the "
-                f"captures too little room, with {res.wand_frames} wand frames): {parts}; more captures cannot "
-                f"meet these; a longer wand wave lowers the cameras' part, more markers on the bodies or "
-                f"more cameras on them the view biases' part (ReconConfig.view_bias_px)"
+                f"limited by what every capture shares (that part alone is above the target, "
+                f"or leaves the captures too little room, with {res.wand_frames} wand frames): "
+                f"{parts}; more captures cannot meet these; a longer wand wave lowers the "
+                f"cameras' part, more markers on the bodies or more cameras on them the view "
+                f"biases' part (ReconConfig.view_bias_px)"
             )
     print(f"wand wave: {res.wand_frames} frames (the scene had {scene.wand.frames})")
     return 0

@@ -49,7 +49,8 @@ def camera_file(run: Path, which: str) -> Path:
 
 
 def frames_file(run: Path, capture: str) -> Path:
-    """RUN/reconstruction/frames/<capture>.npz: labelled per-frame points (prs_mocap.reconstruction.trials)."""
+    """RUN/reconstruction/frames/<capture>.npz: labelled per-frame points
+    (prs_mocap.reconstruction.trials)."""
     return RunDir(run).frames(capture)
 
 

@@ -4,10 +4,11 @@ run: render (masking capture, Phase I, Phase II, validation; wand wave and
 L-frame), then the analysis.  analyse (the analysis side alone, from
 RUN/renders, RUN/design.toml and RUN/plan.json): calibrate the cameras,
 reconstruct, calibrate the manipulator by the paper's method and by ML,
-evaluate (only when RUN/truth exists), report, export (C3D, per-trial C3D, aniposelib TOML).  Each stage leaves a marker
-in RUN/.stages/ when it completes, so a rerun after a kill skips finished
-stages; within a stage, renders and reconstructions already on disk are
-skipped too.  Stage wall times go to RUN/results/timings.json.
+evaluate (only when RUN/truth exists), report, export (C3D, per-trial C3D,
+aniposelib TOML).  Each stage leaves a marker in RUN/.stages/ when it completes,
+so a rerun after a kill skips finished stages; within a stage, renders and
+reconstructions already on disk are skipped too.  Stage wall times go to
+RUN/results/timings.json.
 """
 
 from __future__ import annotations
