@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 SCENE  ?= scenes/vandriel2009.toml
 RUN    ?= runs/default
 
-.PHONY: run test bench venv system-deps clean
+.PHONY: run test lint bench venv system-deps clean
 
 venv: $(STAMP)
 
@@ -36,6 +36,10 @@ run: venv
 
 test: venv system-deps
 	$(PY) -m pytest -q
+
+# the style rules of pyproject.toml [tool.ruff] over the whole tree
+lint: venv
+	$(VENV)/bin/ruff check .
 
 # Every benchmark of benchmarks/ with its defaults, each printing its figures (its
 # docstring gives the command and options): the self-contained ones, then those that

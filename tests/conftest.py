@@ -8,14 +8,14 @@ pin_blas_threads()     # as `prs-mocap` does, before numpy loads: in-process res
 
 from pathlib import Path  # noqa: E402
 
-import pytest
-from hypothesis import settings
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 # the same examples on every run: a CI failure must be reproducible, not luck
 settings.register_profile("deterministic", derandomize=True, print_blob=True)
 settings.load_profile("deterministic")
 
-from tests.helpers import CHAIN_CAPTURES, prs_mocap
+from tests.helpers import CHAIN_CAPTURES, prs_mocap  # noqa: E402
 
 
 @pytest.fixture(scope="session")
