@@ -165,9 +165,10 @@ def forward(geom: Geometry, q, initial: Pose | None = None, check: bool = True) 
                 ds /= 2
                 if ds < 1e-2:
                     raise UnreachablePose(
-                        f"no pose on the assembled branch at q = {np.round(q, 6).tolist()} mm: the branch "
-                        f"from the level pose ends at {100 * s:.0f} % of the way, at platform tilt "
-                        f"{np.degrees(pose.tilt):.2f} deg (max_tilt_deg {geom.max_tilt_deg:g}), leg elevations "
+                        f"no pose on the assembled branch at q = {np.round(q, 6).tolist()} mm: "
+                        f"the branch from the level pose ends at {100 * s:.0f} % of the way, "
+                        f"at platform tilt {np.degrees(pose.tilt):.2f} deg "
+                        f"(max_tilt_deg {geom.max_tilt_deg:g}), leg elevations "
                         f"{np.round(np.degrees(el), 2).tolist()} deg"
                     ) from None
                 continue
@@ -218,7 +219,8 @@ def _level_guess(geom: Geometry, q: np.ndarray) -> Pose:
 def inverse(
     geom: Geometry, z: float, theta: float, phi: float = 0.0, check: bool = True
 ) -> tuple[np.ndarray, Pose]:
-    """Actuator displacements q (3,) and full pose for height z (mm), tilt theta about azimuth phi (rad).
+    """Actuator displacements q (3,) and full pose for height z (mm), tilt theta about
+    azimuth phi (rad).
 
     The parasitic x, y and torsion sigma come out of the solution.  Raises
     UnreachablePose if the pose is outside the workspace or singular.
