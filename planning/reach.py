@@ -168,6 +168,83 @@ def reach_over_spec(
     return Reach(builds, reached, lo, hi, tuple(order))
 
 
+@dataclass(frozen=True)
+class Proposal:
+    """The nearest pose to a missed capture that every counted build reaches.
+
+    q_mm: the proposed commanded q, on the line from the missed q towards the home
+    pose (for a Phase II capture that moves only its leg, for Phase I all legs
+    together: the paper's rule); shift_mm: how far (max over the actuators);
+    phase2_margin_mm: for a Phase II end of the paper's schedule, the
+    ``[schedule] phase2_margin_mm`` that puts the end there (None otherwise)."""
+
+    capture: str
+    q_mm: list[float]
+    shift_mm: float
+    phase2_margin_mm: float | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "capture": self.capture,
+            "q_mm": self.q_mm,
+            "shift_mm": self.shift_mm,
+            "phase2_margin_mm": self.phase2_margin_mm,
+        }
+
+
+def _all_reach(builts: list, q: np.ndarray) -> bool:
+    for g in builts:
+        try:
+            forward(g, q)
+        except UnreachablePose:
+            return False
+    return True
+
+
+def propose(scene: Scene, reach: Reach, step_mm: float = 0.5) -> list[Proposal]:
+    """For each capture some build misses, the nearest pose on its line towards home
+    that all reach.builds builds reach (step_mm apart; the builds that missed it are
+    tried first).  A capture with no such pose on the line is left out."""
+    design = design_geometry(scene)
+    home = np.full(3, design.q_home)
+    plan = {c.id: c for c in plan_captures(scene)}
+    builts = [as_built_geometry(build_scene(scene, k)) for k in range(reach.builds)]
+    out = []
+    for f in reach.failing:
+        c = plan[f.capture]
+        missed = set(f.build_ids)
+        order = [builts[k] for k in f.build_ids] + [
+            g for k, g in enumerate(builts) if k not in missed
+        ]
+        d = home - c.q
+        span = float(np.abs(d).max())
+        for t in np.arange(step_mm, span + 1e-9, step_mm):
+            q = c.q + d * (t / span)
+            if _all_reach(order, q):
+                margin = None
+                ends = (".1", f".{scene.schedule.phase2_captures}")
+                if c.kind == "phase2" and not scene.schedule.capture and c.id.endswith(ends):
+                    margin = scene.schedule.phase2_margin_mm + float(t)
+                out.append(Proposal(c.id, np.round(q, 4).tolist(), float(t), margin))
+                break
+    return out
+
+
+def format_proposals(props: list[Proposal], builds: int) -> str:
+    """Plain-text list of the proposed poses (the `prs-mocap plan` section)."""
+    if not props:
+        return ""
+    lines = [f"nearest poses all {builds} builds reach (towards home):"]
+    for p in props:
+        rule = (
+            f"; the paper's rule with [schedule] phase2_margin_mm = {p.phase2_margin_mm:g}"
+            if p.phase2_margin_mm is not None
+            else ""
+        )
+        lines.append(f"  {p.capture:14s} q = {p.q_mm} mm ({p.shift_mm:g} mm in){rule}")
+    return "\n".join(lines)
+
+
 def format_reach(r: Reach) -> str:
     """Plain-text summary of a Reach (the `prs-mocap plan` section)."""
     lines = [

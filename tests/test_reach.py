@@ -10,10 +10,11 @@ import pytest
 
 from prs_mocap.cli import main
 from prs_mocap.lab.jobs import Lab
-from prs_mocap.planning.reach import build_scene, plan_captures, reach_over_spec
+from prs_mocap.planning.reach import build_scene, plan_captures, propose, reach_over_spec
 from prs_mocap.rig.as_built import as_built_geometry
 from prs_mocap.rig.kinematics import UnreachablePose
 from prs_mocap.rig.scene import load_scene, parse_scene
+from prs_mocap.rig.schedules import Capture
 from prs_mocap.studies.study import draw_scene_text
 
 MINI = "tests/data/as_built_mini.toml"
@@ -82,3 +83,29 @@ def test_bad_builds_is_a_one_line_usage_error(capsys):
         main(["plan", MINI, "--builds", "-3"])
     assert e.value.code == 2
     assert "--builds must be a whole number >= 0, got '-3'" in capsys.readouterr().err
+
+
+def test_proposals_are_the_nearest_poses_every_build_reaches(mini_reach):
+    """Each proposed pose lies on the line from the missed q towards home, every counted
+    build poses it (render side), and the step before it is still missed by one."""
+    scene, r = mini_reach
+    props = propose(scene, r)
+    assert [p.capture for p in props] == [f.capture for f in r.failing]
+    labs = [Lab.from_scene(build_scene(scene, k)) for k in range(r.builds)]
+    home = np.full(3, labs[0].design.geometry.q_home)
+    for p, f in zip(props, r.failing):
+        q0, q = np.array(f.q_mm), np.array(p.q_mm)
+        d = (home - q0) / np.abs(home - q0).max()
+        assert np.allclose(q, q0 + p.shift_mm * d, atol=1e-4)  # on the line, rounded to 0.1 um
+        for lab in labs:
+            lab.transforms(Capture(p.capture, "general", q))  # raises if a build misses it
+        before = q0 + (p.shift_mm - 0.5) * d
+        missed = 0
+        for lab in labs:
+            try:
+                lab.transforms(Capture(p.capture, "general", before))
+            except UnreachablePose:
+                missed += 1
+        assert missed > 0
+        if f.capture.startswith("phase2."):  # a Phase II end of the paper's schedule
+            assert p.phase2_margin_mm == scene.schedule.phase2_margin_mm + p.shift_mm

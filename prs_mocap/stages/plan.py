@@ -30,7 +30,13 @@ from prs_mocap.planning.prediction import (
     expand_targets,
     predict,
 )
-from prs_mocap.planning.reach import DEFAULT_BUILDS, format_reach, reach_over_spec
+from prs_mocap.planning.reach import (
+    DEFAULT_BUILDS,
+    format_proposals,
+    format_reach,
+    propose,
+    reach_over_spec,
+)
 from prs_mocap.rig.geometry import design_geometry
 from prs_mocap.rig.scene import load_scene, parse_scene
 from prs_mocap.rig.scene_edit import edit_scene_text
@@ -218,18 +224,21 @@ def _cmd(a: argparse.Namespace) -> int:
     scene = load_scene(a.scene)
     pred = predict(Setup.from_scene(scene), manipulator_captures(scene, design_geometry(scene)))
     reach = reach_over_spec(scene, a.builds) if a.builds else None
+    props = propose(scene, reach) if reach is not None and reach.failing else []
     if a.json:
         out = pred.to_json()
         out["limits"] = expand_targets(DEFAULT_LIMITS)
         out["se_fraction"] = SE_FRACTION
         if reach is not None:
-            out["reach"] = reach.to_dict()
+            out["reach"] = reach.to_dict() | {"proposals": [p.to_dict() for p in props]}
         print(json.dumps(out, indent=1))
     else:
         print(format_prediction(pred))
         if reach is not None:
             print()
             print(format_reach(reach))
+            if props:
+                print(format_proposals(props, reach.builds))
     return 0
 
 
