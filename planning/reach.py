@@ -15,6 +15,8 @@ Units: mm, deg.
 from __future__ import annotations
 
 from collections import Counter
+import dataclasses as dc
+import itertools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -148,14 +150,18 @@ def reach_over_spec(
     fails: dict[str, PoseFailures] = {}
     reached = 0
     state = (scene, plan_captures(scene) if captures is None else captures)
-    _init_worker(*state)
-    per_build = map_in_workers(
-        _missed_by_build,
-        list(range(builds)),
-        min_items=50,
-        initializer=_init_worker,
-        initargs=state,
-    )
+    if not any(dc.astuple(scene.tolerances)):
+        # no tolerances: every build is the design, so one solve stands for all of them
+        per_build = itertools.repeat(missed_captures(scene, state[1]), builds)
+    else:
+        _init_worker(*state)
+        per_build = map_in_workers(
+            _missed_by_build,
+            list(range(builds)),
+            min_items=50,
+            initializer=_init_worker,
+            initargs=state,
+        )
     for k, missed in enumerate(per_build):
         reached += not missed
         for c, e in missed:
