@@ -26,6 +26,7 @@ import os
 import re
 import socket
 import sys
+import time
 import uuid
 from collections import defaultdict
 from pathlib import Path
@@ -177,6 +178,11 @@ def check_workers(client, study: Path, blender: str | None, scheduler: str) -> i
         reports = client.run(
             worker_report, str(token_path), module_digests(), blender, on_error="return"
         )
+        odd = [a for a, r in reports.items() if isinstance(r, dict) and r["differ"]]
+        if odd:  # once more, after a source file being rewritten right now has settled
+            time.sleep(2.0)
+            again = module_digests()
+            reports.update(client.run(worker_report, str(token_path), again, blender, workers=odd))
     finally:
         token_path.unlink(missing_ok=True)
     lines: dict[str, list[str]] = defaultdict(list)

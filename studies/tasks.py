@@ -42,6 +42,7 @@ from prs_mocap.rig.kinematics import UnreachablePose
 from prs_mocap.rig.scene import SceneError
 
 from prs_mocap.common.atomic import write_text_atomic
+from prs_mocap.common.errors import ClusterError
 from prs_mocap.common.io import read_json, write_json
 from prs_mocap.lab.render import render_command, require_bpy
 
@@ -81,6 +82,23 @@ def failed(stage: str, e: BaseException) -> dict:
     return {"status": "failed", "stage": stage, "reason": f"{type(e).__name__}: {e}"}
 
 
+def require_study(run: Path) -> None:
+    """A worker that does not see STUDY (another filesystem, a worker that joined after
+    the start-up checks) must not record the draw as failed, which a rerun would keep:
+    a ClusterError is an error of the study, and the next rerun runs the draw again."""
+    if not (run / "scene.toml").exists():
+        try:
+            from distributed import get_worker
+
+            who = f"worker {get_worker().address}"
+        except ValueError:  # not in a Dask worker
+            who = "this process"
+        raise ClusterError(
+            f"{who} does not see {run / 'scene.toml'}: put STUDY on a filesystem every "
+            "worker mounts at the same path"
+        )
+
+
 # ------------------------------------------------------------------ prepare
 
 
@@ -94,6 +112,7 @@ def prepare_draw(run: str, batches: list[dict], samples: int | None) -> dict:
 
     t0, c0 = time.perf_counter(), time.process_time()
     run_p = Path(run)
+    require_study(run_p)
     try:
         scene = prepare_run(str(run_p / "scene.toml"), run_p)
         lab = Lab.from_scene(scene)
@@ -309,6 +328,7 @@ def render_batch(
     if not prep.get("ok"):
         return {**out, "skipped": "draw failed"}
     run_p = Path(run)
+    require_study(run_p)
     todo = [p for p in b.outputs(run_p, cameras) if not p.exists()]
     if not todo:
         return out
@@ -353,6 +373,7 @@ def analyse_draw(prep: dict, renders: list[dict], run: str, draw: int, seed: int
     from prs_mocap.stages.run import _analysis_stages, analyse
 
     run_p = Path(run)
+    require_study(run_p)
     t0, c0 = time.perf_counter(), time.process_time() + _children_cpu_s()
     head = {"draw": draw, "seed": seed, "pid": os.getpid()}
     if not prep.get("ok"):

@@ -302,6 +302,21 @@ def test_a_worker_on_another_filesystem_and_no_blender(cluster, dask_procs, tmp_
         ]
         assert sorted(p.name for p in (hidden / "study").rglob("*")) == ["draw-0", "scene.toml",
                                                                          "scene.toml"]
+        # a task that lands there anyway (a worker joining after the checks) is an error
+        # of the study, not a failed draw
+        from distributed import Client
+
+        from prs_mocap.common.errors import ClusterError
+        from prs_mocap.studies.tasks import prepare_draw
+
+        run = hidden / "study" / "draw-0"
+        with Client(cluster, timeout=60) as c:
+            f = c.submit(prepare_draw, str(run), [], None, workers=[names["elsewhere"]],
+                         allow_other_workers=False, pure=False)
+            with pytest.raises(ClusterError) as e:
+                f.result(timeout=600)
+        assert str(e.value) == (f"worker {names['elsewhere']} does not see {run / 'scene.toml'}: "
+                                "put STUDY on a filesystem every worker mounts at the same path")
     finally:
         dask_procs.kill("elsewhere", 15)
     fit = wait_workers(cluster, fit)
