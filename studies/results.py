@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from prs_mocap.common.io import read_json, write_json
+from prs_mocap.common.stats import wilson
 
 POINT_KEYS = ("A", "S")  # 3x3: per joint, x y z (mm)
 METHODS = ("ml", "paper")
@@ -158,17 +159,6 @@ def _stats(v) -> dict:
         "max": float(a.max()),
         "min": float(a.min()),
     }
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float] | None:
-    """95 % Wilson score interval of a share k / n."""
-    if n == 0:
-        return None
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def _group(name: str) -> str:
