@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_lens.py [--runtime bpy|blender|both] [--samples 32]
                                               [--corner-px 4,-4,8,-8]
 
-Renders the markers-only grid of benchmarks/_common.py (98 markers up to the image
+Renders the markers-only grid of lab/render_check.py (98 markers up to the image
 corners, depth 1.7-2.4 m) through one pinhole camera and cameras whose lens
 polynomials reproduce Brown lenses of the given corner distortions (px; + is
 pincushion, - barrel; principal point shifted 2.6, -2.0 px), all in one job, and
@@ -23,7 +23,15 @@ import numpy as np
 
 from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit
 
-from _common import grid_job, load_truth_cameras, match_markers, project, read_exr, run_render_job
+from prs_mocap.lab.render_check import (
+    grid_job,
+    load_truth_cameras,
+    match_markers,
+    project,
+    read_exr,
+)
+
+from _common import run_render_job
 
 W, H = 659, 493  # the grid job's image (px) and camera: 12 mm lens, 6.5241 mm sensor width
 PIXEL_MM = 6.5241 / W

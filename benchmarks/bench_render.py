@@ -27,7 +27,9 @@ import tempfile
 
 import numpy as np
 
-from _common import grid_job, load_truth_cameras, match_markers, read_exr, run_render_job
+from prs_mocap.lab.render_check import grid_job, load_truth_cameras, match_markers, read_exr
+
+from _common import run_render_job
 
 TIME_RE = re.compile(r"^\[(\d+)/(\d+)\] (\S+)/(\S+) ([0-9.]+) s")
 

@@ -1,8 +1,7 @@
 """Helpers the test files share (import them from here, not from conftest or from
 another test file): the command line as a user runs it, run-directory clones,
-Blender render jobs in both runtimes, synthetic disc images, and a tiny
-independent blob finder that checks renders (the real detector lives in
-reconstruction/; this one only checks Blender's output).
+Blender render jobs in both runtimes and synthetic disc images (renders are
+checked against truth with prs_mocap.lab.render_check).
 
 The repository root is on sys.path (pytest's rootdir, or PYTHONPATH), so
 ``tests.helpers``, ``blender.<module>`` and ``benchmarks.<module>`` import as
@@ -19,9 +18,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
-import OpenEXR
+
+from prs_mocap.lab.render_check import read_exr
 
 ROOT = Path(__file__).resolve().parent.parent
 # the masking capture, the lowest and highest Phase I poses and one tilted Phase II pose
@@ -90,37 +89,6 @@ def tiny_job(run_dir, **over):
     return job
 
 
-def grid_job(run_dir):
-    """Markers-only: cam1 2 m from a grid of markers that fills its image; cam2 faces cam1."""
-    markers = []
-    k = 0
-    for i, x in enumerate(np.linspace(-500.0, 500.0, 11)):
-        for j, z in enumerate(np.linspace(-360.0, 360.0, 9)):
-            if i == 5 and j == 4:
-                continue                            # leave the centre free: cam2's ring shows there
-            y = (-300.0, 0.0, 400.0)[(i + j) % 3]   # depth 1.7, 2.0, 2.4 m
-            s = (2000.0 + y) / 2000.0               # keep the grid filling the view at every depth
-            k += 1
-            markers.append({"label": "grid.%d" % k, "body": "grid",
-                            "position_mm": [x * s, y, z * s], "normal": [0.0, -1.0, 0.0]})
-    eye = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
-    cams = [
-        {"name": "cam1", "lens_mm": 12.0, "sensor_width_mm": 6.5241, "shift_x": 0.0, "shift_y": 0.0,
-         "position_mm": [0.0, -2000.0, 0.0], "rotation": [[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]],
-         "strobe": {"radius_mm": 40.0, "strength": 1.0}},
-        {"name": "cam2", "lens_mm": 12.0, "sensor_width_mm": 6.5241, "shift_x": 0.0, "shift_y": 0.0,
-         "position_mm": [0.0, 3000.0, 0.0], "rotation": [[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]],
-         "strobe": {"radius_mm": 40.0, "strength": 1.0}},
-    ]
-    # no "samples": the job default (blender/job.py DEFAULT_SAMPLES) is what is tested here
-    return {"version": 1, "run_dir": str(run_dir), "seed": 7, "resolution": [659, 493],
-            "blend_file": None, "write_truth": True, "markers_only": True, "glints": True,
-            "marker": {"diameter_mm": 14.0, "stem_length_mm": 8.0, "stem_diameter_mm": 3.0},
-            "bodies": [{"name": "grid", "parent": None, "shapes": []}],
-            "markers": markers, "cameras": cams,
-            "captures": [{"id": "grid", "frame": 1, "cameras": ["cam1"], "bodies": {"grid": eye}}]}
-
-
 def images(run_dir):
     """{(capture, camera): image} of every render below run_dir."""
     renders = os.path.join(run_dir, "renders")
@@ -147,104 +115,6 @@ def disc_image(centres, r=4.2, peak=0.7, W=659, H=493):
     cam = Camera("c", W, H, [[1000, 0, 0], [0, 1000, 0], [0, 0, 1]])
     # extra_discs draws in pixels directly
     return render_markers(cam, np.zeros((0, 3)), extra_discs=[(x, y, r, peak) for x, y in centres])
-
-
-# ------------------------------------------------------------------ render checks (independent blob finder)
-
-
-def read_exr(path):
-    """Float64 HxW image: mean of R, G, B (or the Y channel)."""
-    with OpenEXR.File(str(path)) as f:
-        ch = f.channels()
-        if "RGB" in ch:
-            px = np.asarray(ch["RGB"].pixels, dtype=np.float64)
-            return px.mean(axis=2)
-        if all(k in ch for k in "RGB"):
-            return np.mean([np.asarray(ch[k].pixels, dtype=np.float64) for k in "RGB"], axis=0)
-        if "Y" in ch:
-            return np.asarray(ch["Y"].pixels, dtype=np.float64)
-        raise ValueError("%s: no RGB or Y channels (%s)" % (path, list(ch)))
-
-
-def blobs(img, threshold=0.02):
-    """Intensity-weighted centroids of 8-connected components above threshold.
-
-    Returns an array of rows (x, y, area_px, peak, equivalent_diameter_px)."""
-    mask = (img > threshold).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    out = []
-    for k in range(1, n):
-        x0, y0, w, h, area = stats[k]
-        sub = lab[y0:y0 + h, x0:x0 + w] == k
-        wgt = np.where(sub, img[y0:y0 + h, x0:x0 + w] - threshold, 0.0)
-        s = wgt.sum()
-        ys, xs = np.mgrid[y0:y0 + h, x0:x0 + w]
-        out.append(((wgt * xs).sum() / s, (wgt * ys).sum() / s, area,
-                    img[y0:y0 + h, x0:x0 + w][sub].max(), 2.0 * np.sqrt(area / np.pi)))
-    return np.array(out).reshape(-1, 5)
-
-
-def load_cameras(path):
-    with open(path) as f:
-        return {c["name"]: c for c in json.load(f)}
-
-
-def project(cam, X):
-    """The exact rendered projection of a truth camera dict: its "lens" polynomial
-    (cameras/lens.py) when it has one, else the OpenCV pinhole pixel = K (R X + t)
-    (no distortion). X: (n, 3) mm. Returns (pixels (n, 2), depths (n,))."""
-    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
-    Xc = X @ np.asarray(cam["R"]).T + np.asarray(cam["t"])
-    lens = cam.get("lens") or {}
-    if lens.get("model") == "fisheye_lens_polynomial":
-        from prs_mocap.cameras.lens import PolynomialLens
-        cx, cy = lens["principal_point_px"]
-        uv = PolynomialLens(np.asarray(lens["polynomial"], float), lens["pixel_mm"], cx, cy).project_camera(Xc)
-        return uv, Xc[:, 2]
-    uvw = Xc @ np.asarray(cam["K"]).T
-    return uvw[:, :2] / uvw[:, 2:3], Xc[:, 2]
-
-
-def match_markers(img, cam, markers, threshold=0.02, isolation=3.0, max_dist=2.0,
-                  marker_diameter_mm=None, min_area_frac=0.0):
-    """Match truth markers {label: xyz} to blobs; keep isolated ones.
-
-    Returns (errors: {label: (dx, dy)}, blob table). A marker counts when its
-    nearest blob is within max_dist px and no other blob is within `isolation`
-    blob diameters of it. With marker_diameter_mm and min_area_frac > 0, blobs
-    smaller than min_area_frac of the expected disc (partly occluded markers)
-    are left out too."""
-    b = blobs(img, threshold)
-    labels = sorted(markers)
-    uv, z = project(cam, [markers[k] for k in labels])
-    W, H = cam["width"], cam["height"]
-    errs = {}
-    for k, (lab, p, depth) in enumerate(zip(labels, uv, z)):
-        if depth <= 0 or not (5 <= p[0] <= W - 6 and 5 <= p[1] <= H - 6) or len(b) == 0:
-            continue
-        d = np.hypot(b[:, 0] - p[0], b[:, 1] - p[1])
-        i = int(np.argmin(d))
-        if d[i] > max_dist:
-            continue
-        near = np.hypot(uv[:, 0] - p[0], uv[:, 1] - p[1])
-        near[k] = np.inf
-        # another marker projects close by (overlap): within `isolation` diameters of
-        # this marker's blob or disc (not the median blob, which small glints pull down)
-        size = max(b[i, 4], cam["K"][0][0] * marker_diameter_mm / depth if marker_diameter_mm else 0.0)
-        if near.min() < isolation * size:
-            continue
-        others = np.delete(b, i, axis=0)
-        if len(others):
-            sep = np.hypot(others[:, 0] - b[i, 0], others[:, 1] - b[i, 1])
-            if sep.min() < isolation * b[i, 4] + others[np.argmin(sep), 4] / 2:
-                continue
-        if min_area_frac > 0 and marker_diameter_mm:
-            f = cam["K"][0][0]
-            expected = np.pi * (0.5 * f * marker_diameter_mm / depth) ** 2
-            if b[i, 2] < min_area_frac * expected:
-                continue
-        errs[lab] = (b[i, 0] - p[0], b[i, 1] - p[1])
-    return errs, b
 
 
 def assert_planner_predicts_the_views_kept(run: Path) -> None:

@@ -19,13 +19,16 @@ import numpy as np
 import pytest
 
 from tests import helpers as bh
-from tests.helpers import BLENDER, RUNTIMES, TINY, command, grid_job, run_job, tiny_job
+from tests.helpers import BLENDER, RUNTIMES, TINY, command, run_job, tiny_job
+
+from prs_mocap.lab import render_check as rc
+from prs_mocap.lab.render_check import grid_job
 
 RMS_PX, MAX_PX = 0.05, 0.15
 
 
 def centroid_errors(run_dir):
-    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    cams = rc.load_truth_cameras(os.path.join(run_dir, "truth", "cameras.json"))
     errs, per_image = [], {}
     renders = os.path.join(run_dir, "renders")
     for cap in sorted(os.listdir(renders)):
@@ -33,9 +36,9 @@ def centroid_errors(run_dir):
             mk = json.load(f)["markers"]
         for fn in sorted(os.listdir(os.path.join(renders, cap))):
             cam = fn[:-4]
-            img = bh.read_exr(os.path.join(renders, cap, fn))
+            img = rc.read_exr(os.path.join(renders, cap, fn))
             assert img.shape == (493, 659)
-            e, b = bh.match_markers(img, cams[cam], mk)
+            e, b = rc.match_markers(img, cams[cam], mk)
             per_image[(cap, cam)] = (e, b)
             errs.extend(e.values())
     e = np.array(errs).reshape(-1, 2)
@@ -146,8 +149,8 @@ def test_grid_offaxis_centroids_and_ring(grid_run):
     assert np.sqrt(np.mean(r ** 2)) < RMS_PX
     assert r.max() < MAX_PX
     # the only other blob is cam2's strobe ring, centred on cam2's projection
-    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
-    uv, _ = bh.project(cams["cam1"], [job["cameras"][1]["position_mm"]])
+    cams = rc.load_truth_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    uv, _ = rc.project(cams["cam1"], [job["cameras"][1]["position_mm"]])
     d = np.hypot(b[:, 0] - uv[0, 0], b[:, 1] - uv[0, 1])
     assert d.min() < 0.5 and b[np.argmin(d), 3] > 1.0      # bright ring blob
     # (single-pixel limb-noise fragments just above the threshold are not blobs)
@@ -300,7 +303,7 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
     ref, a, b = bh.images(full["run_dir"]), bh.images(same["run_dir"]), bh.images(low["run_dir"])
     c = bh.images(probed["run_dir"])
     assert ref.keys() == a.keys() == b.keys() == c.keys() and len(ref) == 4
-    cams = bh.load_cameras(os.path.join(full["run_dir"], "truth", "cameras.json"))
+    cams = rc.load_truth_cameras(os.path.join(full["run_dir"], "truth", "cameras.json"))
     n_near = 0
     n_seen = 0
     for (cap, cam), img in ref.items():
@@ -312,7 +315,7 @@ def test_region_renders_equal_full_frame(runtime, tmp_path):
         with open(os.path.join(full["run_dir"], "truth", "markers", cap + ".json")) as f:
             mk = json.load(f)["markers"]
         near = np.zeros(img.shape, bool)
-        uv, z = bh.project(cams[cam], list(mk.values()))
+        uv, z = rc.project(cams[cam], list(mk.values()))
         for (u, v), depth in zip(uv, z):
             if depth <= 0:
                 continue
@@ -401,6 +404,6 @@ def test_blender_route_survives_foreign_python_on_path(tmp_path, monkeypatch):
     assert env["PATH"].split(os.pathsep).index(str(venv / "bin")) > env["PATH"].split(os.pathsep).index("/usr/bin")
     lines = []
     pipeline_run_job(path, BLENDER, on_line=lines.append)
-    img = bh.read_exr(str(tmp_path / "RUN" / "renders" / "phase1.1" / "cam1.exr"))
+    img = rc.read_exr(str(tmp_path / "RUN" / "renders" / "phase1.1" / "cam1.exr"))
     assert img.shape == (493, 659) and float(img.max()) > 0.5, lines[-20:]    # lit marker blobs rendered
     assert any("[1/1] phase1.1/cam1" in ln for ln in lines)

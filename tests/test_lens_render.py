@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 
 from tests import helpers as bh
-from tests.helpers import RUNTIMES, grid_job, run_job, tiny_job
+from tests.helpers import RUNTIMES, run_job, tiny_job
 
 from prs_mocap.cameras.lens import PolynomialLens, odd_polynomial, opencv_fit, theta_of_r
+from prs_mocap.lab import render_check as rc
+from prs_mocap.lab.render_check import grid_job
 
 W, H = 659, 493
 PIXEL_MM = 6.5241 / W
@@ -85,21 +87,21 @@ def test_lens_polynomial_is_an_odd_lens_opencv_follows():
 @pytest.mark.render
 def test_lensed_centroids_on_exact_projection(lens_run):
     runtime, run_dir, job = lens_run
-    cams = bh.load_cameras(os.path.join(run_dir, "truth", "cameras.json"))
+    cams = rc.load_truth_cameras(os.path.join(run_dir, "truth", "cameras.json"))
     mk = {m["label"]: (np.array(m["position_mm"])) for m in job["markers"]}   # grid body at identity
     for name in ("barrel", "pincushion"):
         cam = cams[name]
         assert cam["lens"]["model"] == "fisheye_lens_polynomial"
-        img = bh.read_exr(os.path.join(run_dir, "renders", "grid", name + ".exr"))
-        errs, _ = bh.match_markers(img, cam, mk)
+        img = rc.read_exr(os.path.join(run_dir, "renders", "grid", name + ".exr"))
+        errs, _ = rc.match_markers(img, cam, mk)
         labels = sorted(errs)
         e = np.array([errs[k] for k in labels])
         r = np.hypot(e[:, 0], e[:, 1])
-        uv, _ = bh.project(cam, [mk[k] for k in labels])
+        uv, _ = rc.project(cam, [mk[k] for k in labels])
         cx, cy = cam["lens"]["principal_point_px"]
         rad = np.hypot(uv[:, 0] - cx, uv[:, 1] - cy)
         outer = rad > 0.8 * HALF_DIAG
-        pin, _ = bh.project({k: v for k, v in cam.items() if k != "lens"}, [mk[k] for k in labels])
+        pin, _ = rc.project({k: v for k, v in cam.items() if k != "lens"}, [mk[k] for k in labels])
         bend = np.hypot(*(uv - pin).T)
         rms, rms_out = np.sqrt(np.mean(r ** 2)), np.sqrt(np.mean(r[outer] ** 2))
         print("\n%s %s: %d markers, RMS %.4f px (max %.4f); %d beyond 80 %% of the half-diagonal: "

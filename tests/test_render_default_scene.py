@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests import helpers as bh
 from tests.helpers import ROOT, prs_mocap
+
+from prs_mocap.lab import render_check as rc
 
 pytestmark = pytest.mark.render          # every test here renders (or runs Blender)
 
@@ -23,13 +24,13 @@ CAPTURE = "phase1.5"      # the highest Phase I pose: legs near vertical, most m
 
 def centroid_errors(run: Path, capture: str) -> np.ndarray:
     """Errors (px) of isolated, unoccluded marker blobs against truth projections, all cameras."""
-    cams = bh.load_cameras(run / "truth" / "cameras.json")
+    cams = rc.load_truth_cameras(run / "truth" / "cameras.json")
     markers = json.loads((run / "truth" / "markers" / f"{capture}.json").read_text())["markers"]
     out = []
     for name, cam in cams.items():
-        img = bh.read_exr(run / "renders" / capture / f"{name}.exr")
+        img = rc.read_exr(run / "renders" / capture / f"{name}.exr")
         # a blob under 90 % of the disc is a partly occluded crescent (0.86 of it is 1.1 px off)
-        errs, _ = bh.match_markers(img, cam, markers, marker_diameter_mm=14.0, min_area_frac=0.9)
+        errs, _ = rc.match_markers(img, cam, markers, marker_diameter_mm=14.0, min_area_frac=0.9)
         out += [np.hypot(*e) for e in errs.values()]
     return np.array(out)
 
@@ -166,7 +167,7 @@ def test_sigterm_on_run_stops_blender_and_rerun_resumes(tmp_path):
     done = _hashes(run)
     assert done
     for name in done:
-        assert bh.read_exr(run / name).shape == (493, 659)      # whole files
+        assert rc.read_exr(run / name).shape == (493, 659)      # whole files
     proc = subprocess.Popen([sys.executable, "-m", "prs_mocap.cli", *argv], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     seen = []
