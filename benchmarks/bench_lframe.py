@@ -3,8 +3,8 @@
 An L-frame of 5 markers (x arm 0, 160, 400 mm; y arm 110, 260 mm; 26 mm up; 0.2 mm
 noise) among n seeded stray points in a 1 m box around it; identify_markers
 (cameras/calibration/lframe.py, anchored distance-ratio search) against trying every
-permutation (the factorial reference, also in tests/test_lframe_identification.py),
-both timed in this one process, so the ratio holds however loaded the machine is.  The
+permutation (the factorial reference, lframe.identify_by_permutations), both timed
+in this one process, so the ratio holds however loaded the machine is.  The
 permutation search is timed only while it takes under PERM_LIMIT_S; beyond that its
 time is extrapolated from the count of permutations (P! / (P - 5)!) and the measured
 cost per permutation.  Prints per stray count the search and permutation times (ms),
@@ -18,52 +18,14 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from itertools import permutations
 
 import numpy as np
 
-from prs_mocap.cameras.calibration.lframe import _pd, identify_markers
-
-# the L-frame's five markers (mm): x arm 0, 160, 400; y arm 110, 260; all 26 mm up
-KNOWN = np.array([[0, 0, 26], [160, 0, 26], [400, 0, 26], [0, 110, 26], [0, 260, 26.0]])
+from prs_mocap.cameras.calibration.lframe import identify_by_permutations, identify_markers
+from prs_mocap.reconstruction.synthetic import LFRAME5_MM, lframe_among_strays
 
 STRAYS = [0, 2, 4, 6, 8, 10, 20, 40, 80, 120]
 PERM_LIMIT_S = 20.0
-
-
-def by_permutations(points, known, tol=0.02):
-    """Every permutation of len(known) of the points: the reference (factorial).
-    Returns the indices of the points that are known's markers, "no match" or
-    "ambiguous"."""
-    n = len(known)
-    dk = _pd(known)
-    iu = np.triu_indices(n, 1)
-    dkn = dk[iu] / dk[iu].mean()
-    dp = _pd(points)
-    best, second, arg = np.inf, np.inf, None
-    for perm in permutations(range(len(points)), n):
-        d = dp[np.ix_(perm, perm)][iu]
-        e = float(np.sqrt(np.mean((d / d.mean() - dkn) ** 2)))
-        if e < best:
-            best, second, arg = e, best, perm
-        elif e < second:
-            second = e
-    if best > tol:
-        return "no match"
-    if second < 2 * best + 1e-3 and second < tol:
-        return "ambiguous"
-    return tuple(arg)
-
-
-def scene(rng, n_strays, noise_mm=0.1):
-    """The L-frame's points with noise plus n_strays uniform strays, shuffled;
-    returns (points (P, 3) mm, indices of the L-frame's markers among them)."""
-    pts = KNOWN + rng.normal(0, noise_mm, KNOWN.shape)
-    strays = rng.uniform([-300, -400, 0], [700, 500, 400], (n_strays, 3))
-    allp = np.concatenate([pts, strays])
-    order = rng.permutation(len(allp))
-    inv = np.argsort(order)
-    return allp[order], inv[: len(KNOWN)]
 
 
 def best_of(fn, repeat: int) -> float:
@@ -84,15 +46,15 @@ def main(argv: list[str] | None = None) -> None:
     per_perm = None
     for ns in STRAYS:
         rng = np.random.default_rng(ns)
-        pts, truth = scene(rng, ns, noise_mm=0.2)
+        pts, truth = lframe_among_strays(rng, ns, noise_mm=0.2)
         P = len(pts)
-        n_perm = math.perm(P, len(KNOWN))
-        t_new = best_of(lambda: identify_markers(pts, KNOWN), 3)
-        right = bool(np.array_equal(identify_markers(pts, KNOWN)[0], truth))
+        n_perm = math.perm(P, len(LFRAME5_MM))
+        t_new = best_of(lambda: identify_markers(pts, LFRAME5_MM), 3)
+        right = bool(np.array_equal(identify_markers(pts, LFRAME5_MM)[0], truth))
         if per_perm is None or n_perm * per_perm < PERM_LIMIT_S:
-            t_old = best_of(lambda: by_permutations(pts, KNOWN), 1)
+            t_old = best_of(lambda: identify_by_permutations(pts, LFRAME5_MM), 1)
             per_perm = t_old / n_perm
-            ref = by_permutations(pts, KNOWN)
+            ref = identify_by_permutations(pts, LFRAME5_MM)
             right &= ref == tuple(int(i) for i in truth)
             old_s = f"{1e3 * t_old:16.1f}"
         else:

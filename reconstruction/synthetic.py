@@ -11,7 +11,18 @@ import numpy as np
 
 from prs_mocap.cameras.model import Camera
 
-__all__ = ["camera_ring", "render_markers", "random_markers", "moving_bodies"]
+__all__ = [
+    "camera_ring",
+    "render_markers",
+    "random_markers",
+    "moving_bodies",
+    "LFRAME5_MM",
+    "lframe_among_strays",
+]
+
+# a five-marker L-frame (mm; x arm 0, 160, 400; y arm 110, 260; all 26 mm up): with two
+# markers on the y arm, the harder case for identifying it among strays
+LFRAME5_MM = np.array([[0, 0, 26], [160, 0, 26], [400, 0, 26], [0, 110, 26], [0, 260, 26.0]])
 
 
 def camera_ring(
@@ -52,6 +63,30 @@ def random_markers(
         if all(np.linalg.norm(p - q) >= min_sep_mm for q in pts):
             pts.append(p)
     return np.array(pts)
+
+
+def lframe_among_strays(
+    rng: np.random.Generator,
+    n_strays: int,
+    noise_mm: float = 0.1,
+    scale: float = 1.0,
+    near: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """LFRAME5_MM times ``scale`` (a wrong wand length) plus N(0, noise_mm) noise, among
+    n_strays stray points: uniform in a 1 m box around the L-frame (x -300..700,
+    y -400..500, z 0..400 mm) or, ``near``, within ~15 mm of its markers (near-misses of
+    its distance pattern); shuffled.  Returns (points (P, 3) mm, indices of the L-frame's
+    markers among them)."""
+    pts = LFRAME5_MM * scale + rng.normal(0, noise_mm, LFRAME5_MM.shape)
+    if near:
+        idx = rng.integers(0, len(LFRAME5_MM), n_strays)
+        strays = LFRAME5_MM[idx] * scale + rng.normal(0, 15, (n_strays, 3))
+    else:
+        strays = rng.uniform([-300, -400, 0], [700, 500, 400], (n_strays, 3))
+    allp = np.concatenate([pts, strays])
+    order = rng.permutation(len(allp))
+    inv = np.argsort(order)
+    return allp[order], inv[: len(LFRAME5_MM)]
 
 
 def moving_bodies(

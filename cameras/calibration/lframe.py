@@ -9,6 +9,7 @@ is reported as a scale error rather than as a failed identification.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import permutations
 
 import numpy as np
 
@@ -19,7 +20,14 @@ from prs_mocap.cameras.model import Camera
 from prs_mocap.reconstruction.correspondence import MatchConfig, match_views
 from prs_mocap.reconstruction.triangulation import refine_points
 
-__all__ = ["identify_markers", "triangulate_lframe", "LFrameFit", "fit_lframe", "LFrameError"]
+__all__ = [
+    "identify_markers",
+    "identify_by_permutations",
+    "triangulate_lframe",
+    "LFrameFit",
+    "fit_lframe",
+    "LFrameError",
+]
 
 
 class LFrameError(MocapError, ValueError):
@@ -161,6 +169,31 @@ def identify_markers(
             "L-frame: marker identification is ambiguous (two assignments fit the distance pattern)"
         )
     return cand[k[0]], best
+
+
+def identify_by_permutations(points: np.ndarray, known: np.ndarray, tol: float = 0.02):
+    """The reference of identify_markers: every permutation of len(known) of the points
+    scored (factorial in their number: a few strays only).  Returns the indices (tuple)
+    of the points that are known's markers, "no match" or "ambiguous", by the same
+    mismatch and the same rules as identify_markers."""
+    n = len(known)
+    dk = _pd(known)
+    iu = np.triu_indices(n, 1)
+    dkn = dk[iu] / dk[iu].mean()
+    dp = _pd(points)
+    best, second, arg = np.inf, np.inf, None
+    for perm in permutations(range(len(points)), n):
+        d = dp[np.ix_(perm, perm)][iu]
+        e = float(np.sqrt(np.mean((d / d.mean() - dkn) ** 2)))
+        if e < best:
+            best, second, arg = e, best, perm
+        elif e < second:
+            second = e
+    if best > tol:
+        return "no match"
+    if second < 2 * best + 1e-3 and second < tol:
+        return "ambiguous"
+    return tuple(arg)
 
 
 def triangulate_lframe(cameras: list[Camera], pts: list[np.ndarray], sigma_px: float = 0.02):
