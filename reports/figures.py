@@ -30,8 +30,9 @@ def camera_layout(
     path: Path,
     truth_cams: list[Camera] | None = None,
 ) -> Path:
-    """3D view of the camera centres and optical axes with the manipulator's markers (mm)."""
-    fig = plt.figure(figsize=(6.5, 5.5))
+    """3D view of the camera centres and optical axes with the manipulator's markers (mm);
+    the box in the data's proportions (the report's 3D view is the interactive one)."""
+    fig = plt.figure(figsize=(8.5, 6.5))
     ax = fig.add_subplot(projection="3d")
     for c in cams:
         C = c.center
@@ -49,11 +50,12 @@ def camera_layout(
         for g, pts in groups.items():
             pts = np.array(pts)
             ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=8, label=g)
-        ax.set_box_aspect((1, 1, 0.6))
+    P = np.array([c.center for c in cams] + list(markers.values()))
+    ax.set_box_aspect(tuple(np.maximum(np.ptp(P, axis=0), 1.0)))
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 1.0))
     ax.set_title("Cameras (estimated) and reconstructed markers")
     return _save(fig, path)
 

@@ -328,7 +328,7 @@ def _coverage_grid(uv: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray,
 
 
 def _panel_axes(k: int, cols: int, rows: int, cam: Camera) -> tuple[dict, dict, float, float]:
-    gap_x, gap_y = 0.03, 0.12
+    gap_x, gap_y = 0.03, 0.2
     w, h = (1 - gap_x * (cols - 1)) / cols, (1 - gap_y * (rows - 1)) / rows
     r, col = divmod(k, cols)
     ax = "" if k == 0 else str(k + 1)
@@ -350,8 +350,8 @@ def wand_image_figure(cov: WandCoverage, cams: list[Camera], cols: int = 4) -> d
     grids = [_coverage_grid(c.project(cov.ends[cov.seen[k]].reshape(-1, 3)), c)
              for k, c in enumerate(cams)]
     top = max(float(g[2].max()) for g in grids) or 1.0
-    data, layout = [], {"height": 210 * rows + 40, "showlegend": False, "annotations": [],
-                        "margin": {"l": 40, "r": 10, "t": 30, "b": 30}}
+    data, layout = [], {"height": 240 * rows + 50, "showlegend": False, "annotations": [],
+                        "margin": {"l": 40, "r": 10, "t": 40, "b": 30}}
     for k, (c, (x, y, n)) in enumerate(zip(cams, grids)):
         ax = "" if k == 0 else str(k + 1)
         data.append({"type": "heatmap", "x": x.round(1).tolist(), "y": y.round(1).tolist(),
@@ -362,12 +362,11 @@ def wand_image_figure(cov: WandCoverage, cams: list[Camera], cols: int = 4) -> d
                      "hovertemplate": "x %{x} px, y %{y} px: %{z} ends<extra></extra>"})
         layout[f"xaxis{ax}"], layout[f"yaxis{ax}"], xm, y1 = _panel_axes(k, cols, rows, c)
         used = cov.frames_used.get(c.name)
-        head = f"{c.name}: {int(cov.seen[k].sum())} seen"
-        head += f", {used} used" if used is not None else ""
-        head += f"; {100 * np.mean(n > 0):.0f} % of the image"
+        head = f"<b>{c.name}</b>: {100 * np.mean(n > 0):.0f} % of the image<br>"
+        head += f"{int(cov.seen[k].sum())} frames seen" + (f", {used} used" if used else "")
         layout["annotations"].append({"text": head, "x": xm, "y": y1, "xref": "paper",
                                       "yref": "paper", "yanchor": "bottom", "showarrow": False,
-                                      "font": {"size": 11}})
+                                      "font": {"size": 10.5}})
     return {"data": data, "layout": layout}
 
 

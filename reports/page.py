@@ -65,7 +65,8 @@ pre{background:#f6f7f9;border:1px solid var(--line);padding:8px;font-size:12px;
 white-space:pre-wrap}
 @page{size:A4 landscape;margin:10mm}
 @media print{body{background:#fff}main{max-width:none;padding:0;min-height:0}
-nav.toc,.screen-only,.no-print{display:none}.print-only{display:block;max-height:175mm}h2{break-after:avoid}
+nav.toc,.screen-only,.no-print,.modebar{display:none!important}
+.print-only{display:block;max-height:175mm}h2,h3{break-after:avoid}
 figure,.card{break-inside:avoid}table{font-size:9.5px}
 thead{display:table-header-group}tr{break-inside:avoid}
 *{-webkit-print-color-adjust:exact;print-color-adjust:exact}}

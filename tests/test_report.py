@@ -116,3 +116,58 @@ def test_report_3d_view_in_headless_chromium(reported_run, tmp_path):
     # a ray is two points (camera centre, marker): one per camera the reconstruction names
     assert traces["rays"]["points"] == 2 * len(rec[marker]["views"]) and len(rec[marker]["views"]) >= 2
     assert traces["bodies"]["points"] > 3 * 6                   # rails, axes, legs and the platform
+
+
+def _html_table(page: str, table_id: str) -> list[list[str]]:
+    """The cells' text of the table after the element id=table_id of a report page."""
+    import html as html_lib
+    import re
+    start = page.index(f"id='{table_id}'")
+    body = page[start:page.index("</table>", start)]
+    rows = []
+    for tr in re.findall(r"<tr[^>]*>(.*?)</tr>", body, re.S):
+        cells = re.findall(r"<t[dh][^>]*>(.*?)</t[dh]>", tr, re.S)
+        rows.append([html_lib.unescape(re.sub(r"<[^>]+>", "", c)) for c in cells])
+    return rows
+
+
+def test_report_table1_one_row_per_component(reported_run):
+    """The HTML Table 1: a row per scalar, and its ML error / SE where the evaluation
+    normalises one (reports/evaluation.py, computed there independently), the same number;
+    '-' where it does not (an axis' component along itself, A's y)."""
+    import json
+    page = (reported_run / "results" / "report.html").read_text()
+    rows = _html_table(page, "table-1")
+    head, body = rows[0], {r[0]: r for r in rows[1:]}
+    assert len(body) == 4 * 9 + 3 + 3                    # s_p, s_r, A, S per component; l; r_p, alpha, beta
+    z_col = head.index("(ML - truth) / SE")
+    ev = json.loads((reported_run / "results" / "evaluation.json").read_text())
+    per = ev["calibration"]["ml"]["normalised_error"]["per_parameter"]
+    for name, z in per.items():                           # "S[1].x" -> "S2 x", "l[0]" -> "l1"
+        key, _, rest = name.partition("[")
+        i, _, ax = rest.partition("]")
+        row = key if not rest else f"{key}{int(i) + 1}" + (f" {ax.lstrip('.')}" if ax else "")
+        # the evaluation rounds to 3 digits, the table to 2
+        assert abs(float(body[row][z_col]) - z) <= 0.0051, (row, body[row][z_col], z)
+    assert body["A1 y"][z_col] == "-" and body["s_p1 x"][z_col] == "-"
+    assert len(per) == sum(r[z_col] != "-" for r in body.values()) - 2    # alpha, beta are not normalised there
+
+
+def test_study_page_what_to_tighten_only_when_present(tmp_path):
+    """The study page of a stored study: the table of draws holds every draw, and the
+    what-to-tighten section appears only when study.json has 'contributions'."""
+    import json
+    from pathlib import Path
+    from prs_mocap.reports.study_page import study_page
+    study = json.loads(Path("docs/studies/as_built20/study.json").read_text())
+    page = study_page(tmp_path, study).render()
+    assert "What to tighten" not in page and page.count("data:image/png;base64,") == 0
+    draws = _html_table(page, "draws")
+    assert [r[0] for r in draws[1:]] == [str(d["draw"]) for d in study["draws"]]
+    failed = [r for r in draws[1:] if r[2].startswith("failed")]
+    assert len(failed) == study["counts"]["failed"] and all(r[-1] for r in failed)   # with the reason
+    study["contributions"] = {"rail_position_mm": {"share": 0.61, "limit": 0.5},
+                              "leg_length_mm": {"share": 0.22, "limit": 0.2}, "note": "shares of the variance"}
+    page = study_page(tmp_path, study).render()
+    assert "What to tighten" in page and "note: shares of the variance" in page
+    assert ">rail_position_mm<" in page and ">0.61<" in page
