@@ -159,6 +159,16 @@ class Setup:
             C[: len(cc.matrix), : len(cc.matrix)] = 0.0
         return C
 
+    def design_markers(self, prob: Problem) -> tuple[np.ndarray, np.ndarray]:
+        """(X, normals): (C, M, 3) world centres (mm) and stem normals of the model markers
+        at ``prob``'s parameters (th0) and commanded poses, the platform poses solved."""
+        R, p = prob.solve_poses(prob.th0)
+        X, _, fr = prob.model.predict(prob.th0, R, p, prob.q)
+        nrm = np.stack(
+            [fr[b][0] @ self.normals[n] for n, b in enumerate(self.layout.bodies)], axis=1
+        )
+        return X, nrm
+
     def camera_sensitivities(self, prob: Problem) -> np.ndarray:
         """(C, 3M, P) whitened d marker / d common parameters (the cameras', then the view
         biases per (label, camera)) of the design problem ``prob``'s captures (rows as its
@@ -166,11 +176,7 @@ class Setup:
         cc = self.camera_covariance()
         cams = design_cameras(self.scene)
         names = [c.name for c in cams]
-        R, p = prob.solve_poses(prob.th0)
-        X, _, fr = prob.model.predict(prob.th0, R, p, prob.q)
-        nrm = np.stack(
-            [fr[b][0] @ self.normals[n] for n, b in enumerate(self.layout.bodies)], axis=1
-        )
+        X, nrm = self.design_markers(prob)
         sig, _ = view_sigmas(
             self.scene, self.cams, X, nrm, self.sigma_sys_px, self.clearances(prob.q, X)
         )
@@ -241,11 +247,7 @@ class Setup:
             th,
             free,
         )
-        R, p = prob.solve_poses(th)
-        X, _, fr = model.predict(th, R, p, prob.q)
-        nrm = np.empty_like(X)
-        for n, body in enumerate(self.layout.bodies):
-            nrm[:, n] = fr[body][0] @ self.normals[n]
+        X, nrm = self.design_markers(prob)
         info, _ = marker_information(
             self.scene, self.cams, X, nrm, self.sigma_sys_px, self.clearances(prob.q, X)
         )
@@ -543,11 +545,7 @@ def predict(setup: Setup, captures: list[Capture]) -> Prediction:
     seen = np.linalg.det(info) > 0
     cov_m = np.linalg.inv(info[seen])
     sig = float(np.sqrt(np.mean(np.trace(cov_m, axis1=1, axis2=2) / 3)))
-    R, p = full.solve_poses(full.th0)
-    X, _, fr = full.model.predict(full.th0, R, p, full.q)
-    nrm_w = np.stack(
-        [fr[b][0] @ setup.normals[n] for n, b in enumerate(setup.layout.bodies)], axis=1
-    )
+    X, nrm_w = setup.design_markers(full)
     _, views = marker_information(
         setup.scene, setup.cams, X, nrm_w, setup.sigma_sys_px, setup.clearances(full.q, X)
     )
