@@ -110,17 +110,7 @@ def build_markers(scene, job, bodies, me):
         a[:3, :3] = rotation_z_to(m["normal"])
         a[:3, 3] = np.array(m["position_mm"]) * MM
         ob.matrix_basis = to_blender(a)
-        # retroreflective emission is seen by camera rays only: no mirror images in
-        # the metal, no shadows
-        for attr in (
-            "visible_diffuse",
-            "visible_glossy",
-            "visible_transmission",
-            "visible_volume_scatter",
-            "visible_shadow",
-        ):
-            if hasattr(ob, attr):
-                setattr(ob, attr, False)
+        meshes.camera_rays_only(ob)  # retroreflective emission: no mirror images, no shadows
         objs[m["label"]] = ob
     return objs
 

@@ -71,15 +71,7 @@ def build_cameras(scene, job):
         ring.parent = ob
         ring.matrix_parent_inverse = Matrix.Identity(4)
         ring.matrix_basis = Matrix.Translation((0.0, 0.0, RING_BEHIND_M))
-        for attr in (
-            "visible_diffuse",
-            "visible_glossy",
-            "visible_transmission",
-            "visible_volume_scatter",
-            "visible_shadow",
-        ):
-            if hasattr(ring, attr):
-                setattr(ring, attr, False)
+        meshes.camera_rays_only(ring)
     scene.camera = objs[job["cameras"][0]["name"]]
     return objs
 

@@ -1,12 +1,30 @@
 """Mesh primitives built from plain vertex/face lists (same result in Blender 3.4..5.0).
 
 All sizes in metres. Each function returns (verts, faces, smooth) where smooth
-says whether the mesh should be smooth shaded.
+says whether the mesh should be smooth shaded; camera_rays_only sets what an
+object built from them is visible to.
 """
 
 import math
 
 import bpy
+
+# the ray visibilities camera_rays_only turns off (Cycles object settings)
+_NON_CAMERA_RAYS = (
+    "visible_diffuse",
+    "visible_glossy",
+    "visible_transmission",
+    "visible_volume_scatter",
+    "visible_shadow",
+)
+
+
+def camera_rays_only(ob):
+    """Make object ob visible to camera rays only: an emitter (retroreflective marker,
+    strobe ring) that shows no mirror images in the metal and casts no shadows."""
+    for attr in _NON_CAMERA_RAYS:
+        if hasattr(ob, attr):
+            setattr(ob, attr, False)
 
 
 def uv_sphere(radius, segments=48, rings=24, z_offset=0.0):
