@@ -42,7 +42,7 @@ import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from prs_mocap.common.errors import RenderError, RenderInterrupted
 
@@ -77,11 +77,19 @@ def require_bpy() -> None:
         )
 
 
-def render_command(job_path: Path, blender: str | None = None) -> list[str]:
-    """The argv that renders ``job_path`` with bpy (blender None) or a Blender binary."""
+def render_command(
+    job_path: Path | None,
+    blender: str | None = None,
+    script: Path = RENDER_JOB,
+    args: Sequence[str] = (),
+) -> list[str]:
+    """The argv that runs the blender/ ``script`` (render_job.py: renders ``job_path``) with
+    bpy (blender None) or a Blender binary; the script's arguments are job_path (when not
+    None), then ``args``."""
+    argv = ([] if job_path is None else [str(job_path)]) + [str(a) for a in args]
     if blender is None:
         require_bpy()
-        return [sys.executable, str(RENDER_JOB), str(job_path)]
+        return [sys.executable, str(script), *argv]
     exe = shutil.which(blender) if os.sep not in blender else blender
     if exe is None or not os.access(exe, os.X_OK):
         raise RenderError(
@@ -95,9 +103,9 @@ def render_command(job_path: Path, blender: str | None = None) -> list[str]:
         "--python-exit-code",
         "1",
         "--python",
-        str(RENDER_JOB),
+        str(script),
         "--",
-        str(job_path),
+        *argv,
     ]
 
 

@@ -28,7 +28,6 @@ import contextlib
 import os
 import re
 import subprocess
-import sys
 import threading
 import time
 import traceback
@@ -44,7 +43,7 @@ from prs_mocap.rig.scene import SceneError
 from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.errors import ClusterError
 from prs_mocap.common.io import read_json, write_json
-from prs_mocap.lab.render import render_command, require_bpy
+from prs_mocap.lab.render import render_command
 
 RENDER_SERVER = BLENDER_DIR / "render_server.py"
 # what makes one draw fail on its own (its build, its poses, its data), not the study
@@ -149,22 +148,7 @@ class WarmRenderer:
 
     def __init__(self, blender: str | None = None, threads: int | None = None):
         extra = [str(threads)] if threads else []
-        if blender is None:
-            require_bpy()
-            cmd = [sys.executable, str(RENDER_SERVER), *extra]
-        else:
-            exe = render_command(RENDER_SERVER, blender)[0]  # checks that the binary exists
-            cmd = [
-                exe,
-                "-b",
-                "--factory-startup",
-                "--python-exit-code",
-                "1",
-                "--python",
-                str(RENDER_SERVER),
-                "--",
-                *extra,
-            ]
+        cmd = render_command(None, blender, RENDER_SERVER, extra)
         t0 = time.perf_counter()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
