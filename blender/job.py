@@ -154,6 +154,18 @@ class _Checker:
             self.fail(full, "expected a non-empty string, got %r" % (v,))
         return v
 
+    def name(self, d, key, where, seen, what, file_name=False):
+        """d[key]: a non-empty string not in ``seen`` (then added to it); ``file_name``:
+        also a plain file name (it names an output file or folder)."""
+        v = self.string(d, key, where)
+        full = "%s.%s" % (where, key)
+        if v in seen:
+            self.fail(full, "duplicate %s %r" % (what, v))
+        if file_name and ("/" in v or "\\" in v or v.startswith(".")):
+            self.fail(full, "%s must be a plain file name, got %r" % (what, v))
+        seen.add(v)
+        return v
+
     def boolean(self, d, key, where, default=KeyError):
         v, full = self.get(d, key, where, default)
         if not isinstance(v, bool):
@@ -262,10 +274,7 @@ def _bodies(c, raw):
     names = set()
     for i, b in enumerate(bodies_raw):
         w = "bodies[%d]" % i
-        name = c.string(b, "name", w)
-        if name in names:
-            c.fail(w + ".name", "duplicate body name %r" % name)
-        names.add(name)
+        name = c.name(b, "name", w, names, "body name")
         parent, pfull = c.get(b, "parent", w)
         if parent is not None and not isinstance(parent, str):
             c.fail(pfull, "expected a body name or null")
@@ -321,10 +330,7 @@ def _markers(c, raw, names):
     markers, labels = [], set()
     for i, m in enumerate(markers_raw):
         w = "markers[%d]" % i
-        label = c.string(m, "label", w)
-        if label in labels:
-            c.fail(w + ".label", "duplicate marker label %r" % label)
-        labels.add(label)
+        label = c.name(m, "label", w, labels, "marker label")
         body = c.string(m, "body", w)
         if body not in names:
             c.fail(w + ".body", "unknown body %r" % body)
@@ -347,12 +353,7 @@ def _cameras(c, raw):
     cams, cam_names = [], set()
     for i, cm in enumerate(cams_raw):
         w = "cameras[%d]" % i
-        name = c.string(cm, "name", w)
-        if name in cam_names:
-            c.fail(w + ".name", "duplicate camera name %r" % name)
-        if "/" in name or "\\" in name or name.startswith("."):
-            c.fail(w + ".name", "camera name must be a plain file name, got %r" % name)
-        cam_names.add(name)
+        name = c.name(cm, "name", w, cam_names, "camera name", file_name=True)
         rot, rfull = c.get(cm, "rotation", w)
         strobe_raw, sfull = c.get(cm, "strobe", w, dict(DEFAULT_STROBE))
         strobe = {
@@ -397,12 +398,7 @@ def _captures(c, raw, names, cam_names):
     caps, ids, frames = [], set(), set()
     for i, cp in enumerate(caps_raw):
         w = "captures[%d]" % i
-        cid = c.string(cp, "id", w)
-        if cid in ids:
-            c.fail(w + ".id", "duplicate capture id %r" % cid)
-        if "/" in cid or "\\" in cid or cid.startswith("."):
-            c.fail(w + ".id", "capture id must be a plain file name, got %r" % cid)
-        ids.add(cid)
+        cid = c.name(cp, "id", w, ids, "capture id", file_name=True)
         frame = c.integer(cp, "frame", w, minimum=0)
         if frame in frames:
             c.fail(w + ".frame", "duplicate frame %d" % frame)
