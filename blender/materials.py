@@ -29,14 +29,20 @@ GLINT_ALPHA = 0.15  # GGX alpha of the glint lobe (half-width ~5 deg: thin lines
 PEAK_PROPERTY = "strobe_peak"  # material property: radiance at 2 m, facing, per unit strength
 
 
-def _new_material(name):
-    mat = bpy.data.materials.new(name)
+def _use_nodes(block):
+    """block.use_nodes = True (a material or world), quietly where a Blender warns
+    about it or has no such property (node trees always on)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            mat.use_nodes = True
+            block.use_nodes = True
         except (AttributeError, TypeError):
             pass
+
+
+def _new_material(name):
+    mat = bpy.data.materials.new(name)
+    _use_nodes(mat)
     nt = mat.node_tree
     for n in list(nt.nodes):
         nt.nodes.remove(n)
@@ -173,12 +179,7 @@ def ring_material(name, strength):
 def black_world(scene):
     world = bpy.data.worlds.new("IR_black")
     world.color = (0.0, 0.0, 0.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            world.use_nodes = True
-        except (AttributeError, TypeError):
-            pass
+    _use_nodes(world)
     if world.node_tree is not None:
         for n in world.node_tree.nodes:
             if n.bl_idname == "ShaderNodeBackground":
