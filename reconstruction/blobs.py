@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from prs_mocap.rig.scene import check_keys
+from prs_mocap.rig.scene import from_table
 
 __all__ = ["BlobConfig", "Blobs", "detect_blobs", "detect_blobs_many", "SATURATED", "SPLIT"]
 
@@ -76,9 +76,7 @@ class BlobConfig:
     def from_dict(cls, d: dict | None, file: str = "<scene>") -> "BlobConfig":
         """From the [blobs] table of scene ``file``; an unknown key raises SceneError
         naming the file and the key (the scene loader's own check)."""
-        d = dict(d or {})
-        check_keys(d, [f.name for f in fields(cls)], "blobs", file)
-        return cls(**d)
+        return from_table(cls, d, "blobs", file)
 
 
 @dataclass

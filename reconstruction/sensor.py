@@ -18,7 +18,7 @@ from typing import Iterator
 import numpy as np
 
 from prs_mocap.common.rng import stable_rng
-from prs_mocap.rig.scene import check_keys
+from prs_mocap.rig.scene import from_table
 
 __all__ = ["SensorModel", "frame_rng"]
 
@@ -74,9 +74,7 @@ class SensorModel:
     def from_dict(cls, d: dict | None, file: str = "<scene>") -> "SensorModel":
         """From the [sensor] table of scene ``file``; an unknown key raises SceneError
         naming the file and the key (the scene loader's own check)."""
-        d = dict(d or {})
-        check_keys(d, [f.name for f in fields(cls)], "sensor", file)
-        return cls(**d)
+        return from_table(cls, d, "sensor", file)
 
     # ------------------------------------------------------------------ helpers
     @property

@@ -384,6 +384,14 @@ def check_keys(data: dict, known: Iterable[str], where: str, file: str) -> None:
             )
 
 
+def from_table(cls: type, data: dict | None, where: str, file: str) -> Any:
+    """Dataclass ``cls`` from table ``where`` of scene ``file`` (None: every default); a key
+    that is not one of its fields raises SceneError naming the file and the key."""
+    d = dict(data or {})
+    check_keys(d, [f.name for f in dataclasses.fields(cls)], where, file)
+    return cls(**d)
+
+
 def _build(cls: type, data: Any, where: str, file: str) -> Any:
     """Validate ``data`` (a TOML table) against dataclass ``cls``."""
     label = f"{file}: [{where}]" if where else file
