@@ -205,17 +205,22 @@ def _worker_frames(idx):
     return out, time.process_time() - c0
 
 
+def _pool_map(fn, warm_up, parts):
+    """fn over parts, one part a forked process, after fn over warm_up in each process
+    (imports, caches); returns (the results, wall seconds of the parts' map)."""
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(len(parts)) as pool:
+        pool.map(fn, [warm_up] * len(parts), chunksize=1)
+        t0 = time.perf_counter()
+        res = pool.map(fn, parts, chunksize=1)
+        return res, time.perf_counter() - t0
+
+
 def parallel(workers, cams, frames, n, templates, priors):
     """Frames/s of the current pipeline over `workers` forked processes."""
     _SHARED.update(mods=current(), cams=cams, frames=frames, templates=templates, priors=priors)
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(workers) as pool:
-        pool.map(_worker_frames, [[0]] * workers, chunksize=1)  # warm-up: imports, caches
-        t0 = time.perf_counter()
-        res = pool.map(
-            _worker_frames, [list(range(w, n, workers)) for w in range(workers)], chunksize=1
-        )
-        wall = time.perf_counter() - t0
+    parts = [list(range(w, n, workers)) for w in range(workers)]
+    res, wall = _pool_map(_worker_frames, [0], parts)
     cpu = sum(c for _o, c in res)
     print(
         f"{workers} worker processes (each every {workers}th 8-camera frame, cv2 single-threaded): "
@@ -331,13 +336,8 @@ def print_stream(n, workers, path, r):
 def stream_parallel(n, workers, cams, templates, path, frames):
     """The tracker over `workers` forked processes, each on a contiguous part."""
     _SHARED.update(stream=(cams, templates, path, frames))
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(workers) as pool:
-        pool.map(_stream_worker, [range(0, 2)] * workers, chunksize=1)  # warm-up
-        parts = [range(w * n // workers, (w + 1) * n // workers) for w in range(workers)]
-        t0 = time.perf_counter()
-        res = pool.map(_stream_worker, parts, chunksize=1)
-        wall = time.perf_counter() - t0
+    parts = [range(w * n // workers, (w + 1) * n // workers) for w in range(workers)]
+    res, wall = _pool_map(_stream_worker, range(0, 2), parts)
     cpu = sum(c for c, _b in res)
     print(
         f"  MarkerTracker in {workers} worker processes (cv2 single-threaded): "
