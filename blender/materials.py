@@ -61,6 +61,17 @@ def _no_light_sampling(mat):
         cy.sample_as_light = False
 
 
+def _white_emission(mat, nt, out, strength):
+    """mat (node tree nt, output node out) emits white of socket ``strength`` and is not
+    sampled as a light; returns mat."""
+    em = nt.nodes.new("ShaderNodeEmission")
+    em.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    nt.links.new(strength, em.inputs["Strength"])
+    nt.links.new(em.outputs[0], out.inputs["Surface"])
+    _no_light_sampling(mat)
+    return mat
+
+
 def _math(nt, op, a=None, b=None):
     n = nt.nodes.new("ShaderNodeMath")
     n.operation = op
@@ -95,12 +106,7 @@ def _strobe_lit(name, radiance, peak):
     gain.outputs[0].default_value = 4.0
     d2 = _math(nt, "MULTIPLY", cam.outputs["View Distance"], cam.outputs["View Distance"])
     strength = _math(nt, "DIVIDE", _math(nt, "MULTIPLY", rad, gain.outputs[0]), d2)
-    em = nt.nodes.new("ShaderNodeEmission")
-    em.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    nt.links.new(strength, em.inputs["Strength"])
-    nt.links.new(em.outputs[0], out.inputs["Surface"])
-    _no_light_sampling(mat)
-    return mat
+    return _white_emission(mat, nt, out, strength)
 
 
 def marker_material():
@@ -168,12 +174,7 @@ def ring_material(name, strength):
     geo = nt.nodes.new("ShaderNodeNewGeometry")
     front = _math(nt, "SUBTRACT", 1.0, geo.outputs["Backfacing"])
     s = _math(nt, "MULTIPLY", front, RING_RADIANCE * float(strength))
-    em = nt.nodes.new("ShaderNodeEmission")
-    em.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    nt.links.new(s, em.inputs["Strength"])
-    nt.links.new(em.outputs[0], out.inputs["Surface"])
-    _no_light_sampling(mat)
-    return mat
+    return _white_emission(mat, nt, out, s)
 
 
 def black_world(scene):
