@@ -50,16 +50,26 @@ def connect(scheduler: str):
         raise ClusterError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
 
 
+def running_workers(client) -> list[str]:
+    """The addresses of the scheduler's running workers.  A worker that failed to start
+    (one that cannot unpickle a study's worker plugin lacks the package) stays listed
+    as closing until the scheduler gives up on it; it takes no task and would not
+    answer a check."""
+    workers = client.scheduler_info()["workers"]
+    return sorted(a for a, w in workers.items() if w.get("status") == "running")
+
+
 def wait_for_workers(client, scheduler: str) -> None:
     """Block until the scheduler has a worker, saying so if it has none yet (a batch
     system may start them later); Ctrl-C stops the command as at any other time."""
-    if not client.nthreads():
+    if not running_workers(client):
         print(
             f"study: no workers at {scheduler} yet, waiting for the first "
             f"(start them with `dask worker {scheduler} --nthreads 1`)",
             flush=True,
         )
-        client.wait_for_workers(1)
+        while not running_workers(client):
+            time.sleep(1.0)
 
 
 def _digest(path: str) -> str:
@@ -176,7 +186,12 @@ def check_workers(client, study: Path, blender: str | None, scheduler: str) -> i
     write_text_atomic(token_path, token)
     try:
         reports = client.run(
-            worker_report, str(token_path), module_digests(), blender, on_error="return"
+            worker_report,
+            str(token_path),
+            module_digests(),
+            blender,
+            workers=running_workers(client),
+            on_error="return",
         )
         odd = [a for a, r in reports.items() if isinstance(r, dict) and r["differ"]]
         if odd:  # once more, after a source file being rewritten right now has settled

@@ -11,8 +11,8 @@
 - unfit workers (two threads, no prs_mocap, another filesystem at STUDY, no
   Blender) are named, one line per problem, before anything is submitted.
 
-One cluster (a scheduler and two workers) serves every test; the faults bring their
-own scheduler where they kill it.
+One cluster (a scheduler and two workers) serves the tests; the lost scheduler and
+the unfit workers have a scheduler of their own.
 """
 
 from __future__ import annotations
@@ -99,10 +99,11 @@ def wait_workers(address: str, names: set[str], timeout: float = 600) -> dict[st
     return seen
 
 
-def wait_for(what: str, cond, deadline_s: float = 1200, proc: subprocess.Popen | None = None):
+def wait_for(what: str, cond, alive, deadline_s: float = 1200):
+    """cond()'s first true value, polled while alive() (the study runs)."""
     deadline = time.monotonic() + deadline_s
     while not (got := cond()):
-        assert proc is None or proc.poll() is None, f"the command ended before {what}"
+        assert alive(), f"the study ended before {what}"
         assert time.monotonic() < deadline, f"no {what} after {deadline_s} s"
         time.sleep(0.1)
     return got
@@ -158,7 +159,7 @@ def test_killed_worker_and_a_worker_joining_late(cluster, dask_procs, local_stud
     from prs_mocap.studies.study import run_study
 
     out = tmp_path / "killed"
-    wand = out / "draw-0" / "renders"
+    renders = out / "draw-0" / "renders"
     names = workers_by_name(cluster)
     box: dict = {}
     with Client(cluster, timeout=60) as client, get_task_stream(client=client) as stream:
@@ -167,12 +168,12 @@ def test_killed_worker_and_a_worker_joining_late(cluster, dask_procs, local_stud
         th.start()
 
         def wand_in_hand():
-            done = sorted(wand.glob("wand_*/*.exr"))
+            done = sorted(renders.glob("wand.*/*.exr"))
             holders = [a for a, keys in client.processing().items()
                        if any(k.startswith("render-0-wand") for k in keys)]
             return (holders[0], done) if holders and done else None
 
-        victim, before = wait_for("wand render with images written", wand_in_hand)
+        victim, before = wait_for("a wand render with images written", wand_in_hand, th.is_alive)
         mtimes = {p: p.stat().st_mtime_ns for p in before}
         dask_procs.kill(next(n for n, a in names.items() if a == victim))
         late = "late"
@@ -191,9 +192,9 @@ def test_killed_worker_and_a_worker_joining_late(cluster, dask_procs, local_stud
     # the images written before the kill were kept, not rendered again
     assert all(p.stat().st_mtime_ns == m for p, m in mtimes.items())
     (task,) = [t for t in s["draws"][0]["tasks"] if t["kind"] == "wand"]
-    n_wand = len(list(wand.glob("wand_*/*.exr")))
+    n_wand = len(list(renders.glob("wand.*/*.exr")))
     assert task["images"] <= n_wand - len(before)
-    assert not list(wand.glob("*/.*")), "temporary files left in the renders"
+    assert not list(renders.glob("*/.*")), "temporary files left in the renders"
     assert_same_draw(local_study / "draw-0", out / "draw-0")
     assert study_results(out)["draws"][0] == study_results(local_study)["draws"][0]
     wait_workers(cluster, set(now))
@@ -210,7 +211,8 @@ def test_lost_scheduler_then_resume(cluster, dask_procs, local_study, tmp_path):
     lost = dask_procs.scheduler("lost-scheduler")
     dask_procs.worker(lost, "lost-worker")
     p = study_cli("--draws", "2", "--out", str(study), "--scheduler", lost)
-    wait_for("image of draw 1", lambda: any(study.glob("draw-1/renders/*/*.exr")), proc=p)
+    wait_for("an image of draw 1", lambda: any(study.glob("draw-1/renders/*/*.exr")),
+             lambda: p.poll() is None)
     dask_procs.kill("lost-scheduler")
     code, out, err = finish(p, timeout=300)
     dask_procs.kill("lost-worker")  # the rest of that cluster
@@ -246,30 +248,31 @@ def plain_python(venv: Path) -> str:
     return python
 
 
-def test_unfit_workers_are_named_before_anything_runs(cluster, dask_procs, tmp_path):
-    """Two unfit workers join the cluster: each is named with its problem, the two fit
-    ones are not, and no draw is started."""
-    fit = set(workers_by_name(cluster))
-    dask_procs.worker(cluster, "two-threads", nthreads=2)
-    dask_procs.worker(cluster, "no-package", python=plain_python(tmp_path / "venv"))
+def test_unfit_workers_are_named_before_anything_runs(dask_procs, tmp_path):
+    """A scheduler of its own (no study has run there: a worker without the package could
+    not even start where a study has registered its worker plugin) with a fit worker and
+    two unfit ones: each unfit one is named with its problem, and no draw is started."""
+    address = dask_procs.scheduler("unfit-scheduler")
+    dask_procs.worker(address, "fit")
+    dask_procs.worker(address, "two-threads", nthreads=2)
+    dask_procs.worker(address, "no-package", python=plain_python(tmp_path / "venv"))
     try:
-        names = wait_workers(cluster, fit | {"two-threads", "no-package"})
+        names = wait_workers(address, {"fit", "two-threads", "no-package"})
         study = tmp_path / "study"
         code, out, err = finish(study_cli("--draws", "1", "--out", str(study), "--scheduler",
-                                          cluster))
+                                          address))
         assert code == 2, out[-2000:] + err[-2000:]
         assert sorted(error_lines(err)) == sorted([
             f"worker {names['no-package']}: cannot import prs_mocap (No module named 'prs_mocap'): "
             "install prs-mocap[render]==0.1.0 in the Python that runs `dask worker`",
             f"worker {names['two-threads']}: runs 2 threads; a render and the analysis expect "
-            f"one core per worker: start workers with `dask worker {cluster} --nthreads 1`, "
+            f"one core per worker: start workers with `dask worker {address} --nthreads 1`, "
             "one per core",
         ])
         assert sorted(p.name for p in study.rglob("*")) == ["draw-0", "scene.toml", "scene.toml"]
     finally:
-        dask_procs.kill("two-threads", 15)
-        dask_procs.kill("no-package", 15)
-    wait_workers(cluster, fit)
+        for name in ("no-package", "two-threads", "fit", "unfit-scheduler"):
+            dask_procs.kill(name, 15)
 
 
 def private_tmpfs(folder: Path) -> tuple[str, ...]:
