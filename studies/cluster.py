@@ -15,7 +15,9 @@ A worker is fit for a study when it
 Each problem is one line naming the workers that have it (ClusterError).  A worker
 whose BLAS thread settings differ from the command's (prs_mocap.common.blas) is
 only warned about: its draws are valid but differ from `prs-mocap run` in the
-last bits.  The checks run on the workers present when the study starts.
+last bits.  The checks run on the workers running when the study starts; a worker
+that joins later is not checked, but every task checks that it sees its draw
+(tasks.require_study).
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ import contextlib
 import hashlib
 import os
 import re
-import socket
 import sys
 import time
 import uuid
@@ -122,7 +123,6 @@ def worker_report(
     except MocapError as e:
         renderer = str(e)
     return {
-        "host": socket.gethostname(),
         "version": _version(),
         "differ": differ,
         "token": token,
@@ -177,7 +177,7 @@ def _who(addresses: list[str]) -> str:
 
 
 def check_workers(client, study: Path, blender: str | None, scheduler: str) -> int:
-    """Check every worker of ``client`` (module docstring); returns how many passed.
+    """Check every running worker of ``client`` (module docstring); returns how many.
 
     Raises ClusterError with one line per problem, naming the workers that have it.
     The token file in STUDY is removed again."""
