@@ -227,6 +227,32 @@ def _submit_draws(
     return finals, futures
 
 
+def _run_draws(
+    client, address: str, out: Path, rows: list, todo: list, job: tuple, show_progress: bool
+) -> dict[int, str]:
+    """Check the workers, run the draws of ``todo`` (job: the rest of _submit_draws's
+    arguments) and wait for them; {draw: error} of those whose tasks raised."""
+    from distributed import wait
+
+    with scheduler_guard(client, address, out, rows):
+        print(f"dask dashboard: {client.dashboard_link}", flush=True)
+        wait_for_workers(client, address)
+        blender = job[4]  # (n_rows, batches, cams, samples, blender, warm)
+        n = check_workers(client, out, blender, address)
+        print(f"study: {n} worker{'s' * (n != 1)} at {address} checked", flush=True)
+        client.register_plugin(renderer_cleanup())
+        finals, futures = _submit_draws(client, out, todo, *job)
+        if show_progress:
+            _follow(futures)
+        wait(futures)
+    errors = {}
+    for k, f in finals.items():
+        if f.status == "error":
+            e = f.exception()
+            errors[k] = f"{type(e).__name__}: {e}"
+    return errors
+
+
 def run_study(
     scene_path: str,
     out: Path,
@@ -249,8 +275,6 @@ def run_study(
     {"position_mm": ..., "orientation_deg": ...} (validation RMS; either may be None).
     client: an existing distributed.Client (tests); otherwise one is made here.
     """
-    from distributed import wait
-
     from prs_mocap.studies import results as study_report
 
     out = Path(out)
@@ -289,21 +313,8 @@ def run_study(
             client, cluster = _client(scheduler, workers)
         address = scheduler or client.scheduler.address
         try:
-            with scheduler_guard(client, address, out, rows):
-                print(f"dask dashboard: {client.dashboard_link}", flush=True)
-                wait_for_workers(client, address)
-                n = check_workers(client, out, blender, address)
-                print(f"study: {n} worker{'s' * (n != 1)} at {address} checked", flush=True)
-                client.register_plugin(renderer_cleanup())
-                job = (len(rows), batches, cams, samples, blender, warm)
-                finals, futures = _submit_draws(client, out, todo, *job)
-                if show_progress:
-                    _follow(futures)
-                wait(futures)
-            for k, f in finals.items():
-                if f.status == "error":
-                    e = f.exception()
-                    errors[k] = f"{type(e).__name__}: {e}"
+            job = (len(rows), batches, cams, samples, blender, warm)
+            errors = _run_draws(client, address, out, rows, todo, job, show_progress)
         finally:
             if own:
                 client.close()
