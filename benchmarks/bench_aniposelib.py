@@ -1,24 +1,44 @@
-"""Our triangulation side by side with aniposelib's CameraGroup.triangulate.
+"""Ours side by side with aniposelib 0.8.0: triangulation, and camera calibration.
 
-Same 2D observations for both: the default scene's eight cameras
-(prs_mocap.lab.jobs.nominal_camera for every camera of scenes/vandriel2009.toml),
-the scene's marker set at capture phase1.3 (24 markers), projected into every
-camera with Gaussian centroid noise (default 0.03 px, the per-frame centroid
-noise of the default sensor), for n_frames independent noise draws.
+Mode ``triangulation`` (default): our triangulation against aniposelib's
+CameraGroup.triangulate.  Same 2D observations for both: the default scene's eight
+cameras (prs_mocap.lab.jobs.nominal_camera for every camera of
+scenes/vandriel2009.toml), the scene's marker set at capture phase1.3 (24 markers),
+projected into every camera with Gaussian centroid noise (default 0.03 px, the
+per-frame centroid noise of the default sensor), for n_frames independent noise
+draws.  Prints per method the 3D RMS and max error against the true marker centres
+(mm), the time (ms, us per point) and both relative to ours (DLT + Gauss-Newton).
 
-aniposelib 0.8.0 pulls opencv-contrib-python, numba, jax and pandas, which
-clash with opencv-python-headless in the main venv, so it lives in its own
-venv (.venv-bench, created on first use unless --no-setup) and runs in a
-subprocess; observations go there and 3D points and timings come back via .npz.
-Timings are measured inside each process (best of --repeat runs after a
-warm-up call on the same data), so subprocess start-up and jax compilation are
-not counted (the first call, with compilation, is printed separately).
+Mode ``calibration``: our camera calibration (cameras/calibration: wand bundle and
+L-frame, and the cameras' covariance: everything `prs-mocap calibrate-cameras` does
+after the blob detection) against aniposelib's CameraGroup.bundle_adjust_iter, on
+the wand observations our stage takes from a finished run's renders (default
+runs/default, made with `prs-mocap run scenes/vandriel2009.toml` when missing).
+aniposelib starts from the nominal cameras of RUN/design.toml (poses and lenses as
+designed); ours starts from the nominal lenses only (no pose), as the stage does.
+aniposelib gets the wand frames as point tracks (two points per frame, labelled
+across cameras by epipolar geometry of the nominal cameras) and its defaults; its
+scale is set afterwards the way a user would, by the median triangulated wand
+length.  Both camera sets are then brought to the truth frame by the similarity
+(rotation, translation, scale) that best maps their centres onto the true ones, and
+compared against RUN/truth/cameras.json (truth enters the evaluation only): model
+error over the whole image (px RMS; the exact rendered lens at the working
+distance), principal point (px), centre (mm), rotation (deg), focal (%), and the
+3D error of every wand marker triangulated with them (mm).  Times: the wall time
+of one call each, alternating over --repeat rounds (aniposelib after a warm-up
+call that compiles its numba code), and their ratio.
 
-Prints per method the 3D RMS and max error against the true marker centres (mm), the
-time (ms, us per point) and both relative to ours (DLT + Gauss-Newton).
+aniposelib pulls opencv-contrib-python, numba, jax and pandas, which clash with
+opencv-python-headless in the main venv, so it lives in its own venv
+(.venv-bench, created on first use unless --no-setup) and runs in a subprocess;
+inputs and results go via .npz.  Timings are measured inside each process, so
+subprocess start-up and jax/numba compilation are not counted (the first
+triangulation call, with compilation, is printed separately).
 
     .venv/bin/python benchmarks/bench_aniposelib.py [--frames 200] [--noise 0.03] [--repeat 3]
         [--no-setup]
+    .venv/bin/python benchmarks/bench_aniposelib.py --mode calibration [--run runs/default]
+        [--repeat 1] [--no-setup]
 """
 
 from __future__ import annotations
@@ -194,18 +214,317 @@ def print_table(ours, theirs, Xt, N):
         )
 
 
+# ------------------------------------------------------------------ camera calibration
+
+CHILD_CAL = textwrap.dedent(r"""
+    import sys, time
+    import numpy as np
+    from aniposelib.cameras import Camera, CameraGroup
+    d = np.load(sys.argv[1])
+
+    def group():
+        fields = zip(d["names"], d["size"], d["K"], d["rvec"], d["tvec"])
+        return CameraGroup([Camera(name=str(n), size=tuple(int(v) for v in s), matrix=K,
+                                   dist=np.zeros(5), rvec=rv, tvec=tv)
+                            for n, s, K, rv, tv in fields])
+
+    pts = d["uv"]  # (C, N, 2) distorted px, NaN unseen
+    np.random.seed(int(d["seed"]))  # bundle_adjust_iter samples the points at random
+    warm = group()  # compiles numba's code: a short call on a few points
+    t = time.perf_counter()
+    warm.bundle_adjust_iter(pts[:, :400], n_iters=1, max_nfev=2, verbose=False)
+    t_warm = time.perf_counter() - t
+    cg = group()
+    t = time.perf_counter()
+    error = cg.bundle_adjust_iter(pts, verbose=False)
+    dt = time.perf_counter() - t
+    np.savez(sys.argv[2], t=dt, t_warm=t_warm, error=error,
+             K=np.stack([c.get_camera_matrix() for c in cg.cameras]),
+             dist=np.stack([c.get_distortions() for c in cg.cameras]),
+             rvec=np.stack([c.get_rotation() for c in cg.cameras]),
+             tvec=np.stack([c.get_translation() for c in cg.cameras]))
+""")
+
+
+def _design_cameras(run):
+    """The nominal cameras of RUN/design.toml: poses and lenses as designed, no distortion."""
+    from prs_mocap.rig.design import load_run_design
+
+    scene = load_run_design(run).scene
+    return [nominal_camera(spec, scene) for spec in scene.cameras.camera]
+
+
+def run_aniposelib_calibration(start, uv_tracks, seed=0):
+    """aniposelib's bundle_adjust_iter from the cameras ``start`` on point tracks (C, N, 2)
+    in the .venv-bench child: (its cameras as ours, seconds, its median error px,
+    warm-up seconds)."""
+    from scipy.spatial.transform import Rotation
+
+    from prs_mocap.cameras.model import Camera
+
+    with tempfile.TemporaryDirectory(prefix="bench_anipose_cal_") as tmp:
+        fin, fout = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        np.savez(
+            fin,
+            names=np.array([c.name for c in start]),
+            size=np.array([[c.width, c.height] for c in start]),
+            K=np.stack([c.K for c in start]),
+            rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in start]),
+            tvec=np.stack([c.t for c in start]),
+            uv=uv_tracks,
+            seed=seed,
+        )
+        script = os.path.join(tmp, "child.py")
+        with open(script, "w") as fh:
+            fh.write(CHILD_CAL)
+        env = dict(os.environ, PYTHONWARNINGS="ignore")
+        subprocess.run([BENCH_PY, script, fin, fout], check=True, env=env, cwd=tmp)
+        r = dict(np.load(fout))
+    cams = [
+        Camera(
+            c.name,
+            c.width,
+            c.height,
+            r["K"][i],
+            r["dist"][i],
+            Rotation.from_rotvec(r["rvec"][i]).as_matrix(),
+            r["tvec"][i],
+        )
+        for i, c in enumerate(start)
+    ]
+    return cams, float(r["t"]), float(r["error"]), float(r["t_warm"])
+
+
+def wand_scaled(cams, uv, length_mm):
+    """``cams`` scaled so that the median triangulated wand length is ``length_mm`` (a
+    user's fix of a bundle's free scale); and that scale."""
+    from prs_mocap.cameras.calibration.wand import transform_cameras, wand_lengths
+
+    lengths = wand_lengths(cams, uv)
+    s = length_mm / float(np.nanmedian(lengths))
+    return transform_cameras(cams, np.eye(3), np.zeros(3), scale=s), s
+
+
+def triangulate_true_views(cams, truth_dicts, X):
+    """Points X (N, 3) mm imaged by the true cameras (exact rendered lens, noise-free)
+    and triangulated with ``cams``: (N, 3) mm, NaN where fewer than two see them."""
+    from prs_mocap.reports.evaluation import true_projection
+
+    td = {d["name"]: d for d in truth_dicts}
+    uv = np.full((len(cams), len(X), 2), np.nan)
+    for i, c in enumerate(cams):
+        u = true_projection(td[c.name], X)
+        ok = np.all(np.isfinite(u), axis=1) & c.in_image(np.nan_to_num(u, nan=-1.0))
+        uv[i, ok] = c.undistort_points(u[ok])
+    Xe = refine_points(cams, uv, sigma=1.0, iterations=10).X
+    Xe[np.isfinite(uv[..., 0]).sum(0) < 2] = np.nan
+    return Xe
+
+
+def similarity_to_truth(cams, truth_dicts, X):
+    """``cams`` moved by the similarity (rotation, translation, scale; Umeyama) that best
+    maps the points X (N, 3) mm, imaged by the true cameras and triangulated with
+    ``cams``, onto X: the frame and scale both calibrations are compared in; and
+    (scale, rotation deg, translation mm) of that map."""
+    from prs_mocap.cameras.calibration.wand import transform_cameras
+    from prs_mocap.common.geometry import umeyama
+
+    Xe = triangulate_true_views(cams, truth_dicts, X)
+    ok = np.all(np.isfinite(Xe), axis=1)
+    s, R, t = umeyama(Xe[ok], X[ok])
+    ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+    return transform_cameras(cams, R, t, scale=s), (s, ang, float(np.linalg.norm(t)))
+
+
+def wand_truth(run, captures):
+    """(F, 2, 3) true wand marker centres (mm) of the wand captures, in capture order
+    (evaluation only)."""
+    import json
+
+    out = []
+    for cid in captures:
+        m = json.loads((run / "truth" / "markers" / f"{cid}.json").read_text())["markers"]
+        out.append([m[k] for k in sorted(m)])
+    return np.array(out, float)
+
+
+def wand_error_3d(cams, truth_dicts, X):
+    """RMS (mm) of the wand markers X (N, 3) imaged by the true cameras (noise-free) and
+    triangulated with ``cams`` against X: the cameras' error of the measured space,
+    without the blobs' noise; and the number of markers."""
+    Xe = triangulate_true_views(cams, truth_dicts, X)
+    ok = np.all(np.isfinite(Xe), axis=1)
+    return float(np.sqrt(np.mean(np.sum((Xe[ok] - X[ok]) ** 2, axis=1)))), int(ok.sum())
+
+
+def accuracy(cams, truth, truth_dicts, X) -> dict:
+    """Per camera the errors against truth (reports/evaluation.camera_errors) and the 3D
+    wand error."""
+    from prs_mocap.reports.evaluation import camera_errors
+
+    ce = camera_errors(cams, truth, truth_dicts)
+    per = {
+        n: {
+            "model_px": e["model_error_px"]["rms"],
+            "pp_px": e["principal_point_error_px"],
+            "centre_mm": e["centre_mm"],
+            "rot_deg": e["rotation_deg"],
+            "focal_pct": e["focal_pct"],
+        }
+        for n, e in ce.items()
+    }
+    wand_rms, n = wand_error_3d(cams, truth_dicts, X)
+    return {"cameras": per, "wand_mm": wand_rms, "wand_markers": n}
+
+
+_COLS = ("model_px", "pp_px", "centre_mm", "rot_deg", "focal_pct")
+
+
+def print_accuracy(title: str, acc: dict) -> None:
+    print(f"\n{title}")
+    print(
+        f"{'camera':<8} {'model px RMS':>12} {'pp px':>7} {'centre mm':>10} {'rot deg':>8} "
+        f"{'focal %':>8}"
+    )
+    for n, e in acc["cameras"].items():
+        print(
+            f"{n:<8} {e['model_px']:>12.4f} {e['pp_px']:>7.3f} {e['centre_mm']:>10.3f} "
+            f"{e['rot_deg']:>8.4f} {e['focal_pct']:>8.4f}"
+        )
+    vals = {k: np.array([e[k] for e in acc["cameras"].values()]) for k in _COLS}
+    print(
+        f"{'max':<8} {vals['model_px'].max():>12.4f} {vals['pp_px'].max():>7.3f} "
+        f"{vals['centre_mm'].max():>10.3f} {vals['rot_deg'].max():>8.4f} "
+        f"{vals['focal_pct'].max():>8.4f}"
+    )
+    print(
+        f"3D wand error: {acc['wand_markers']} wand markers imaged by the true cameras "
+        f"(noise-free) and triangulated with these: {acc['wand_mm']:.4f} mm RMS"
+    )
+
+
+def print_summary(rows: dict, times: dict) -> None:
+    """One line per method: the accuracy maxima, the 3D wand error and the wall time."""
+    ref = "ours"
+    print(
+        f"\n{'method':<34} {'model px':>9} {'pp px':>7} {'centre mm':>10} {'rot deg':>8} "
+        f"{'focal %':>8} {'wand 3D mm':>11} {'time s':>7} {'time / aniposelib':>17}"
+    )
+    t_an = times["aniposelib 0.8.0 bundle_adjust_iter"]
+    for name, acc in rows.items():
+        v = {k: max(e[k] for e in acc["cameras"].values()) for k in _COLS}
+        print(
+            f"{name:<34} {v['model_px']:>9.4f} {v['pp_px']:>7.3f} {v['centre_mm']:>10.3f} "
+            f"{v['rot_deg']:>8.4f} {v['focal_pct']:>8.4f} {acc['wand_mm']:>11.4f} "
+            f"{times[name]:>7.2f} {times[name] / t_an:>17.2f}"
+        )
+    print(f"(camera columns: the worst camera; ratio ours / aniposelib: {times[ref] / t_an:.2f})")
+
+
+def time_ours_calibration(inp):
+    """Our calibration of the stage's observations and its covariance: (result, seconds)."""
+    from prs_mocap.cameras.calibration.covariance import bundle_camera_covariance
+    from prs_mocap.stages.calibrate_cameras import calibrate_inputs
+
+    t = time.perf_counter()
+    cal = calibrate_inputs(inp)
+    bundle_camera_covariance(cal.bundle)
+    return cal, time.perf_counter() - t
+
+
+def calibration_mode(a) -> None:
+    """See the module docstring, mode ``calibration``."""
+    from pathlib import Path
+
+    from prs_mocap.cameras.calibration.wand import label_frames
+    from prs_mocap.cameras.model import load_cameras
+    from prs_mocap.stages.calibrate_cameras import stage_inputs
+
+    run = Path(a.run).resolve()
+    if not (run / "cameras" / "estimated.json").exists():
+        print(f"{run}: no calibrated run; making it (prs-mocap run {a.scene})", flush=True)
+        subprocess.run(
+            [sys.executable, "-m", "prs_mocap.cli", "run", a.scene, "--out", str(run)],
+            cwd=ROOT,
+            check=True,
+        )
+    t = time.perf_counter()
+    inp = stage_inputs(run, log=lambda m: None)
+    t_obs = time.perf_counter() - t
+    C, F = inp.uv.shape[:2]
+    print(
+        f"run {run}: {C} cameras, {F} wand frames; observations from the renders (blob "
+        f"detection, not timed below: aniposelib gets them ready-made) {t_obs:.1f} s"
+    )
+    start = _design_cameras(run)
+    uvl = label_frames(start, inp.uv)  # point tracks: both markers labelled across cameras
+    tracks = uvl.reshape(C, 2 * F, 2)
+    times = {"ours": np.inf, "aniposelib 0.8.0 bundle_adjust_iter": np.inf}
+    for _ in range(a.repeat):  # alternating: the machine's load falls on both alike
+        an, t_an, err, t_warm = run_aniposelib_calibration(start, tracks)
+        times["aniposelib 0.8.0 bundle_adjust_iter"] = min(
+            times["aniposelib 0.8.0 bundle_adjust_iter"], t_an
+        )
+        cal, t_ours = time_ours_calibration(inp)
+        times["ours"] = min(times["ours"], t_ours)
+    print(
+        f"aniposelib: median reprojection error {err:.4f} px; its warm-up call (numba "
+        f"compilation) {t_warm:.1f} s, not counted"
+    )
+    an, s_wand = wand_scaled(an, inp.uv, inp.length_mm)
+    truth = load_cameras(run / "truth" / "cameras.json")
+    truth_dicts = json_load(run / "truth" / "cameras.json")
+    X = wand_truth(run, inp.captures).reshape(-1, 3)
+    rows = {}
+    for name, cams in (("ours", cal.cameras), ("aniposelib 0.8.0 bundle_adjust_iter", an)):
+        aligned, (s, ang, dt) = similarity_to_truth(cams, truth_dicts, X)
+        rows[name] = accuracy(aligned, truth, truth_dicts, X)
+        scaled = f"; its wand-length scale {s_wand:.6f} before" if name != "ours" else ""
+        print_accuracy(
+            f"{name}: against RUN/truth after the similarity that best maps the wand markers "
+            f"(true views, triangulated with these cameras) onto the true ones: scale "
+            f"{s:.6f}, rotation {ang:.4f} deg, translation {dt:.3f} mm{scaled}",
+            rows[name],
+        )
+    print_summary(rows, times)
+
+
+def json_load(path):
+    import json
+
+    return json.loads(open(path).read())
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--mode", choices=("triangulation", "calibration"), default="triangulation")
     ap.add_argument(
         "--frames", type=int, default=200, help="noise draws of the marker set (default 200)"
     )
     ap.add_argument(
         "--noise", type=float, default=0.03, help="centroid noise sigma, px (default 0.03)"
     )
-    ap.add_argument("--repeat", type=int, default=3, help="timing repeats, best kept (default 3)")
+    ap.add_argument(
+        "--repeat", type=int, help="timing repeats, best kept (default 3; 1 for calibration)"
+    )
+    ap.add_argument(
+        "--run",
+        default=os.path.join(ROOT, "runs", "default"),
+        help="calibration: the finished run (default runs/default)",
+    )
+    ap.add_argument(
+        "--scene",
+        default=os.path.join(ROOT, "scenes", "vandriel2009.toml"),
+        help="calibration: the scene of the run made when --run is missing",
+    )
     ap.add_argument("--no-setup", action="store_true", help="do not create .venv-bench")
     a = ap.parse_args(argv)
     ensure_bench_venv(not a.no_setup)
+    if a.mode == "calibration":
+        a.repeat = a.repeat or 1
+        calibration_mode(a)
+        return
+    a.repeat = a.repeat or 3
     cams, X, Xt, uv = observations(a.frames, a.noise)
     C, N = uv.shape[:2]
     print(

@@ -398,6 +398,7 @@ class _RobustFit:
     loss: str
     f_scale_px: float
     max_nfev: int
+    ftol: float = 1e-12
 
 
 def _solve_trf(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
@@ -414,7 +415,7 @@ def _solve_trf(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
         method="trf",
         max_nfev=fit.max_nfev,
         xtol=1e-12,
-        ftol=1e-12,
+        ftol=fit.ftol,
         gtol=1e-10,
         tr_solver="lsmr",
         tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 5000},
@@ -478,7 +479,7 @@ def _solve_lm(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
         loss=fit.loss,
         f_scale=fit.f_scale_px,
         max_nfev=max(1, fit.max_nfev - nfev),
-        ftol=1e-12,
+        ftol=fit.ftol,
         xtol=1e-12,
         gtol=1e-10,
         blocks=fblocks,
@@ -536,13 +537,14 @@ def bundle_adjust(
     static: StaticObs | None = None,
     fix_k2: bool = False,
     solver: str = "lm",
+    ftol: float = 1e-12,
 ) -> BundleResult:
     """Refine cameras and wand poses (and the static object's pose); see the module docstring.
 
     solver: "lm" (cameras/calibration/lm.py: analytic Jacobian, sparse direct steps) or "trf"
-    (scipy.optimize.least_squares with finite differences and LSMR, the solver this
-    module used before; both minimise the same robust cost, see
-    tests/test_bundle_solver.py)."""
+    (scipy.optimize.least_squares with finite differences and LSMR, the reference;
+    both minimise the same robust cost, see tests/test_bundle_solver.py).  ftol: the
+    relative cost change that stops it."""
     if solver not in ("lm", "trf"):
         raise ValueError(f"bundle_adjust: unknown solver {solver!r} (lm, trf)")
     L = _Layout(len(cameras), len(centres), fixed, static is not None)
@@ -550,6 +552,6 @@ def bundle_adjust(
     prob = _Problem.build(cameras, obs, directions, length_mm, L, static, dist_cols)
     p0 = np.array([c.to_params() for c in cameras])
     x0 = _start_vector(L, p0, centres, static)
-    fit = _RobustFit(loss, f_scale_px, max_nfev)
+    fit = _RobustFit(loss, f_scale_px, max_nfev, ftol)
     sol = _solve_trf(prob, x0, fit) if solver == "trf" else _solve_lm(prob, x0, fit)
     return _result(prob, cameras, sol)

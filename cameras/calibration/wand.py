@@ -111,6 +111,14 @@ class WandCalConfig:
     outlier_sigma: float = 6.0  # robust-sigma multiple of the outlier gate
     lframe_scale_tol: float = 0.003  # |scale - 1| above: wand length or L-frame inconsistent
     max_nfev: int = 100
+    max_rounds: int = 4  # bundle rounds of the outlier gate (ends at one that changes nothing)
+    # the bundle rounds (_bundle_round): the relative cost change that ends the first
+    # bundle, its gate (px; gross outliers only: on its way a view can be ~4 px off
+    # where the minimum has 0.5), and the later wand bundles' cost change (1e-8 of
+    # the cost: ~0.01 standard errors of a parameter; the L-frame bundle's: 1e-12)
+    first_ftol: float = 1e-3
+    first_gate_px: float = 5.0
+    round_ftol: float = 1e-8
     held_out_every: int = 10  # every n-th wand frame is left out of the bundle and
     # checks the wand length afterwards (0: none held out)
     lframe_in_bundle: bool = (
@@ -585,12 +593,16 @@ def _check_views(nominal: list[Camera], uv: np.ndarray, cfg: WandCalConfig) -> n
 class _WandState:
     """The wand calibration between bundle rounds: cameras, labelled observations uvl
     (C, F, 2, 2) px, the (camera, frame) observations in use (C, F) bool, the wand's
-    markers X (F, 2, 3) mm (NaN where a frame is not reconstructed)."""
+    markers X (F, 2, 3) mm (NaN where a frame is not reconstructed), and the
+    observations the outlier gate may use (C, F) bool (those of the initial
+    reconstruction: a view beyond the gate leaves ``use`` and comes back when a later
+    round's minimum brings it within)."""
 
     cams: list[Camera]
     uvl: np.ndarray
     use: np.ndarray
     X: np.ndarray
+    cand: np.ndarray
 
 
 @dataclass
@@ -604,12 +616,38 @@ class _Round:
     stats: dict
 
 
+def _gate(st: _WandState, fidx: np.ndarray, e: np.ndarray, cfg: WandCalConfig, floor: float):
+    """The outlier gate (px) from the bundle's residual norms e (N,) of the views in
+    use, and the views it keeps (C, F): every candidate view of the bundle's frames
+    whose worse marker projects within it (views dropped before come back), the
+    views of the other frames as they are."""
+    sig = 1.4826 * np.median(e) / 1.1774 if e.size else 0.0  # Rayleigh median -> per-axis sigma
+    gate = max(cfg.outlier_px, cfg.outlier_sigma * sig, floor)
+    keep = st.use.copy()
+    for c, cam in enumerate(st.cams):
+        fs = fidx[st.cand[c, fidx]]
+        if not fs.size:
+            continue
+        p = cam.project(st.X[fs].reshape(-1, 3)).reshape(-1, 2, 2)
+        worst = np.linalg.norm(p - st.uvl[c, fs], axis=2).max(1)
+        keep[c, fs] = worst <= gate
+    return gate, keep
+
+
 def _bundle_round(
     st: _WandState, it: int, root: int, length_mm: float, cfg: WandCalConfig
 ) -> tuple[_Round, bool]:
     """Round ``it``: bundle adjustment over the frames two cameras see, then labels
-    re-checked by projection and the observations beyond the outlier gate dropped
-    from st.use (st is updated); returns the round and whether nothing changed."""
+    re-checked by projection and the views re-decided by the outlier gate (st is
+    updated); returns the round and whether nothing changed.
+
+    The first bundle starts far off (chained essential matrices) and stops early
+    (cfg.first_ftol): on its way a weakly seen frame's views can still be pixels off,
+    so its gate drops the gross outliers only (cfg.first_gate_px).  The later ones
+    start near their minimum and converge (cfg.round_ftol); their gate decides every
+    candidate view at that minimum (dropped views come back), so which views are used
+    depends on the minimum, not on the solver's way to it, and the loop never ends
+    at the first round."""
     F = st.uvl.shape[1]
     valid_f = st.use.sum(0) >= 2
     st.use &= valid_f[None, :]
@@ -621,11 +659,6 @@ def _bundle_round(
     cen = st.X[fidx].mean(1)
     d = st.X[fidx, 0] - st.X[fidx, 1]
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    # the first bundle starts far off (chained essential matrices) and stops at max_nfev
-    # unconverged; the outlier gate of the next iteration is taken from it, so it keeps
-    # scipy's trust-region solver, whose path the gate was tuned on; the later bundles
-    # start at a minimum's neighbour, where cameras/calibration/lm.py reaches the same
-    # minimum (tests/test_bundle_solver.py) 5-10x faster
     res = bundle_adjust(
         st.cams,
         obs,
@@ -636,31 +669,28 @@ def _bundle_round(
         f_scale_px=cfg.f_scale_px,
         max_nfev=cfg.max_nfev,
         fix_k2=cfg.radial_terms < 2,
-        solver="trf" if it == 0 else "lm",
+        ftol=cfg.first_ftol if it == 0 else cfg.round_ftol,
     )
     st.cams = res.cameras
     st.X = np.full((F, 2, 3), np.nan)
     st.X[fidx] = _wand_markers(res, length_mm)
-    e = np.linalg.norm(res.residuals, axis=1)
-    sig = 1.4826 * np.median(e) / 1.1774 if e.size else 0.0  # Rayleigh median -> per-axis sigma
-    gate = max(cfg.outlier_px, cfg.outlier_sigma * sig)
-    # per observation (camera, frame): worst of its two markers
-    ob_c, ob_f = obs.cam[::2], fidx[obs.frame[::2]]
-    worst = np.maximum(e[::2], e[1::2])
-    st.uvl, nsw = _swap_by_projection(st.cams, st.uvl, st.use, st.X)
-    bad = worst > gate
+    in_frames = np.zeros(F, bool)
+    in_frames[fidx] = True
+    st.uvl, nsw = _swap_by_projection(st.cams, st.uvl, st.cand & in_frames[None, :], st.X)
+    floor = cfg.first_gate_px if it == 0 else 0.0
+    gate, keep = _gate(st, fidx, np.linalg.norm(res.residuals, axis=1), cfg, floor)
+    dropped = int((st.use & ~keep).sum())
     stats = {
         "iteration": it + 1,
         "gate_px": gate,
-        "dropped": int(bad.sum()),
+        "dropped": dropped,
         "swapped": nsw,
         "rms_px": float(np.sqrt((res.residuals**2).sum(1).mean())),
         "nfev": res.nfev,
     }  # of res: the last bundle
-    if not np.any(bad) and nsw == 0:
-        return _Round(res, obs, fidx, stats), True
-    st.use[ob_c[bad], ob_f[bad]] = False
-    return _Round(res, obs, fidx, stats), False
+    done = it > 0 and nsw == 0 and np.array_equal(keep, st.use)
+    st.use = keep
+    return _Round(res, obs, fidx, stats), done
 
 
 def _wand_report(
@@ -726,8 +756,9 @@ def calibrate_wand(
     uvl = label_frames(cams, uv, order)
     X = _triangulate_wand(cams, uvl, refine=True)
     _planarity(X, cfg, "initial reconstruction")
-    st = _WandState(cams, uvl, seen & np.all(np.isfinite(X), axis=(1, 2))[None, :], X)
-    for it in range(3):
+    use = seen & np.all(np.isfinite(X), axis=(1, 2))[None, :]
+    st = _WandState(cams, uvl, use, X, use.copy())
+    for it in range(cfg.max_rounds):
         rnd, done = _bundle_round(st, it, root, length_mm, cfg)
         if done:
             break

@@ -195,11 +195,28 @@ def _save_calibration(run: Path, cal: WandCalibration, log) -> None:
     log(format_report(report))
 
 
-def calibrate_run(
+@dataclass
+class StageInputs:
+    """What the calibration solves from: the starting cameras (nominal intrinsics, no
+    pose), the wand's uv (C, F, 2, 2) distorted px, its length (mm), the L-frame's
+    blobs per camera (n_c, 2) px and its markers (n, 3) mm in its own frame (None:
+    no L-frame capture), the configuration, the wand capture names and the masks."""
+
+    nominal: list[Camera]
+    uv: np.ndarray
+    length_mm: float
+    lframe_pts: list[np.ndarray] | None
+    lframe_local: np.ndarray | None
+    cfg: WandCalConfig
+    captures: list[str]
+    masks: dict
+
+
+def stage_inputs(
     run: Path, cfg: WandCalConfig | None = None, log=print, nominal: list[Camera] | None = None
-) -> WandCalibration:
-    """``nominal``: the starting intrinsics (default: the scene's nominal lens, image
-    centre, no distortion; benchmarks start from worse ones)."""
+) -> StageInputs:
+    """The run's wand and L-frame observations (from its renders, through the sensor
+    model and blob detection) and the starting cameras; see :func:`calibrate_run`."""
     run = Path(run)
     scene = load_run_design(run).scene
     sc = scene.cameras
@@ -224,12 +241,27 @@ def calibrate_run(
     else:
         log("warning: no L-frame capture (renders/lframe): cameras stay in the root camera's frame")
     # the world frame is the L-frame's: its markers' known coordinates are in its own frame
+    local = lframe(scene).local if lf_pts else None
+    return StageInputs(nominal, uv, scene.wand.length_mm, lf_pts, local, cfg, ids, masks)
+
+
+def calibrate_inputs(inp: StageInputs) -> WandCalibration:
+    """The calibration of a run's observations (no file written)."""
     cal = calibrate_cameras(
-        nominal, uv, scene.wand.length_mm, lf_pts, lframe(scene).local if lf_pts else None, cfg
+        inp.nominal, inp.uv, inp.length_mm, inp.lframe_pts, inp.lframe_local, inp.cfg
     )
-    cal.report.wand.captures = ids
-    cal.report.wand.static_masks = {cam: int(len(m.radii)) for cam, m in masks.items()}
-    _save_calibration(run, cal, log)
+    cal.report.wand.captures = inp.captures
+    cal.report.wand.static_masks = {cam: int(len(m.radii)) for cam, m in inp.masks.items()}
+    return cal
+
+
+def calibrate_run(
+    run: Path, cfg: WandCalConfig | None = None, log=print, nominal: list[Camera] | None = None
+) -> WandCalibration:
+    """``nominal``: the starting intrinsics (default: the scene's nominal lens, image
+    centre, no distortion; benchmarks start from worse ones)."""
+    cal = calibrate_inputs(stage_inputs(run, cfg, log, nominal))
+    _save_calibration(Path(run), cal, log)
     return cal
 
 
