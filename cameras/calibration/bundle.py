@@ -32,6 +32,7 @@ from prs_mocap.cameras.model import Camera
 from prs_mocap.cameras.projection import project_camera_frame
 
 from prs_mocap.cameras.calibration.lm import levenberg_marquardt
+from prs_mocap.cameras.calibration.normal import NormalPlan, ObservationBlock
 
 __all__ = [
     "WandObs",
@@ -354,10 +355,15 @@ class _Problem:
         return Xs, np.einsum("kij,nj->nik", dRo.reshape(3, 3, 3), loc)
 
     def jac(self, x, free_cols: np.ndarray) -> csr_matrix:
-        """Analytic Jacobian (sparse, columns ``free_cols``): per camera, cv2.projectPoints'
-        derivatives by rvec, t, fx, fy, cx, cy, k1, k2 (the camera model of
-        project_params), chained to the wand pose (centre, a, b) and the static
-        object's pose through d uv / d X = (d uv / d t) R."""
+        """Analytic Jacobian (sparse, columns ``free_cols``) of :meth:`parts`."""
+        return _assemble(self.parts(x), self.blocks, self.sparsity[2], self.L.n, free_cols)
+
+    def parts(self, x) -> list[np.ndarray]:
+        """The analytic derivatives of each observation block's u and v rows by its
+        parameter columns (``blocks``): (n, 2, m) per block.  Per camera,
+        cv2.projectPoints' derivatives by rvec, t, fx, fy, cx, cy, k1, k2 (the camera
+        model of project_params), chained to the wand pose (centre, a, b) and the
+        static object's pose through d uv / d X = (d uv / d t) R."""
         rv, tt, intr, cen, d = self.unpack(x)
         ddab = self._direction_jacobian(x)
         frm_i, st = self.obs.frame, self.static
@@ -376,7 +382,7 @@ class _Problem:
             if st is not None and sel.size:
                 blk, dX = _projection_derivatives(rv[c], tt[c], intr[c], Xs[sel])
                 parts[1][sel] = st.weight * np.concatenate([blk, dX @ dXs[sel], dX], axis=2)
-        return _assemble(parts, self.blocks, self.sparsity[2], self.L.n, free_cols)
+        return parts
 
 
 @dataclass
@@ -446,6 +452,25 @@ class _Reduced:
     def jac(self, xr: np.ndarray) -> csr_matrix:
         return self.prob.jac(self.full(xr), self.free_cols)
 
+    def plan(self, blocks: tuple[int, int, int]) -> NormalPlan:
+        """The normal equations' scatter plan over the free columns (the order of
+        the columns of Problem.parts' blocks: camera, then frame or static pose)."""
+        prob, L = self.prob, self.prob.L
+        remap = -np.ones(L.n + 1, int)  # index L.n: "not a parameter" stays -1
+        remap[self.free_cols] = np.arange(self.free_cols.size)
+
+        def red(cols):
+            return remap[np.where(cols >= 0, cols, L.n)]
+
+        cam_cols = red(_camera_cols(L, np.arange(L.C)))
+        frames = red(L.frame0 + N_FRAME * np.arange(L.F)[:, None] + np.arange(N_FRAME))
+        obs = [ObservationBlock(prob.obs.cam, cam_cols, prob.obs.frame, frames)]
+        if prob.static is not None:
+            K = len(prob.static.cam)
+            pose = red(L.static0 + np.arange(6))[None]
+            obs.append(ObservationBlock(prob.static.cam, cam_cols, np.zeros(K, int), pose))
+        return NormalPlan.build(obs, self.free_cols.size, blocks)
+
 
 def _solve_lm(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
     """cameras/calibration/lm.py over the free columns, Schur steps on the frame poses."""
@@ -457,6 +482,11 @@ def _solve_lm(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
     xf = x0[free_cols]
     nd = int(np.sum(np.asarray(dist_cols, int) < L.frame0))  # fixed columns before the frames
     fblocks = (L.frame0 - nd, L.static0 - nd, N_FRAME)  # per-frame poses: 5 x 5 blocks
+    plan = red.plan(fblocks)
+
+    def normal(xr, w, gw):
+        return plan(prob.parts(red.full(xr)), w, gw)
+
     nfev = 0
     if fit.loss != "linear" and np.median(np.abs(red.resid(xf))) > fit.f_scale_px:
         # from a far start (the first bundle: chained essential matrices, most
@@ -470,6 +500,7 @@ def _solve_lm(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
             max_nfev=max(1, fit.max_nfev // 4),
             ftol=1e-4,
             blocks=fblocks,
+            normal=normal,
         )
         xf, nfev = pre.x, pre.nfev
     res = levenberg_marquardt(
@@ -483,6 +514,7 @@ def _solve_lm(prob: _Problem, x0: np.ndarray, fit: _RobustFit) -> _Solution:
         xtol=1e-12,
         gtol=1e-10,
         blocks=fblocks,
+        normal=normal,
     )
     x = red.full(res.x)
     if dist_cols:

@@ -72,6 +72,22 @@ def _partition(H, blocks: tuple[int, int, int]):
     return Hdd, Hdf, Hff, di
 
 
+def _system(jac, normal, x, w, gw, blocks):
+    """The Gauss-Newton system at x: (H or its Schur parts, gradient, H's diagonal)."""
+    if normal is not None:
+        parts, g = normal(x, w, gw)
+        Hdd, _, Hff, di = parts
+        a, b, k = blocks
+        d = np.empty(g.size)
+        d[di] = np.diagonal(Hdd)
+        d[a:b] = np.diagonal(Hff, axis1=1, axis2=2).ravel()
+        return parts, g, d
+    J = jac(x).tocsr()
+    H = (J.T @ (diags(w) @ J)).tocsr()
+    d = H.diagonal().copy()
+    return (H if blocks is None else _partition(H, blocks)), J.T @ gw, d
+
+
 def _schur_solve(
     parts, g: np.ndarray, damp: np.ndarray, blocks: tuple[int, int, int]
 ) -> np.ndarray:
@@ -81,11 +97,12 @@ def _schur_solve(
     B = Hff.shape[0]
     Aff = Hff + damp[a:b].reshape(B, k)[:, :, None] * np.eye(k)
     inv = np.linalg.inv(Aff)  # (B, k, k)
-    M = np.einsum("pbi,bij->pbj", Hdf.reshape(-1, B, k), inv).reshape(len(di), -1)  # H_df A_ff^-1
+    M = (Hdf.reshape(-1, B, k).transpose(1, 0, 2) @ inv).transpose(1, 0, 2)  # H_df A_ff^-1
+    M = M.reshape(len(di), -1)
     S = Hdd + np.diag(damp[di]) - M @ Hdf.T
     gd, gf = g[di], g[a:b]
     xd = np.linalg.solve(S, gd - M @ gf)
-    xf = np.einsum("bij,bj->bi", inv, (gf - Hdf.T @ xd).reshape(B, k)).ravel()
+    xf = (inv @ (gf - Hdf.T @ xd).reshape(B, k, 1)).ravel()
     x = np.empty_like(g)
     x[di], x[a:b] = xd, xf
     return x
@@ -103,12 +120,16 @@ def levenberg_marquardt(
     gtol: float = 1e-10,
     lam0: float = 1e-4,
     blocks: tuple[int, int, int] | None = None,
+    normal: Callable | None = None,
 ) -> LMResult:
     """See the module docstring.  fun(x) -> (m,) residuals; jac(x) -> (m, n) scipy sparse.
 
     blocks: (a, b, k) when the normal matrix restricted to columns a..b-1 is block
     diagonal with k x k blocks (a bundle's per-frame poses): the steps are then
-    solved by the Schur complement onto the other (few) columns, dense."""
+    solved by the Schur complement onto the other (few) columns, dense.
+    normal: with blocks, normal(x, w, gw) -> ((H_dd, H_df, H_ff, di), g), the Schur
+    parts of J^T diag(w) J and J^T gw assembled by the caller (jac is then not used;
+    cameras/calibration/normal.py)."""
     x = np.array(x0, dtype=float)
     f = fun(x)
     nfev, njev = 1, 0
@@ -116,21 +137,16 @@ def levenberg_marquardt(
     lam = lam0
     message = "max_nfev reached"
     while nfev < max_nfev:
-        J = jac(x).tocsr()
+        parts, g, d = _system(jac, normal, x, w, gw, blocks)
         njev += 1
-        g = J.T @ gw  # gradient of the robust cost
-        Jw = diags(w) @ J
         if np.max(np.abs(g), initial=0.0) < gtol:
             message = "gtol satisfied"
             break
-        H = (J.T @ Jw).tocsr()
-        d = H.diagonal().copy()
         d[d <= 0] = 1.0
         stop = False
-        parts = None if blocks is None else _partition(H, blocks)
         while nfev < max_nfev:
-            if parts is None:
-                dx = -splu((H + diags(lam * d)).tocsc(), permc_spec="MMD_AT_PLUS_A").solve(g)
+            if blocks is None:
+                dx = -splu((parts + diags(lam * d)).tocsc(), permc_spec="MMD_AT_PLUS_A").solve(g)
             else:
                 dx = -_schur_solve(parts, g, lam * d, blocks)
             x_new = x + dx
