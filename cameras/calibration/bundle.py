@@ -1,6 +1,7 @@
 """Wand bundle adjustment: cameras (intrinsics fx, fy, cx, cy, k1, k2 and
-extrinsics) and wand poses (centre + direction, length fixed) by
-scipy.optimize.least_squares with a sparse Jacobian and a robust loss.
+extrinsics) and wand poses (centre + direction, length fixed) under a robust loss,
+by cameras/calibration/lm.py (analytic Jacobian, Schur steps, normal equations of
+cameras/calibration/normal.py) or, as the reference, scipy.optimize.least_squares.
 
 Observations: blob centroids (distorted px) of wand marker m (0: +L/2 end,
 1: -L/2 end) in frame f seen by camera c.  Marker X = centre_f + (+-L/2) d_f,

@@ -9,7 +9,9 @@ Each iteration solves the iteratively reweighted Gauss-Newton system
 (J^T W J + lambda diag(J^T W J)) dx = -J^T g (g = rho'(z) f, W = diag(rho'(z))),
 solved by the Schur complement when the caller names a block-diagonal range of
 columns (a bundle's 5 x 5 per-frame poses: a batched 5 x 5 inverse and a dense
-system of the ~100 camera columns), else by one sparse LU (scipy's splu).
+system of the ~100 camera columns), else by one sparse LU (scipy's splu).  With
+the Schur complement the caller may assemble the system's parts itself (``normal``:
+a bundle's from its per-observation blocks, cameras/calibration/normal.py).
 A step is taken when it lowers the robust cost (lambda / 3), else lambda * 4
 and retry.
 Its fixed points are the stationary points of the robust cost (J^T g = 0),

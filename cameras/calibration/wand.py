@@ -18,7 +18,8 @@ distortion) and know nothing of their poses.
    before), wand poses by triangulation (centre + direction).
 5. Bundle adjustment (cameras/calibration/bundle.py) over fx, fy, cx, cy, k1, k2 and
    extrinsics of every camera and all wand poses with the length fixed; robust
-   loss, outlier rejection and relabelling, then a final pass.
+   loss, outlier rejection and relabelling in rounds (_bundle_round: the views used
+   are decided at a converged minimum), then a final pass.
 6. L-frame: its markers are triangulated with the calibrated cameras, identified
    by their distance pattern, and the rigid transform to their known world
    coordinates (Umeyama) is applied to all cameras: the world frame is the
