@@ -12,8 +12,9 @@ draws.  Prints per method the 3D RMS and max error against the true marker centr
 Mode ``calibration``: our camera calibration (cameras/calibration: wand bundle and
 L-frame, and the cameras' covariance: everything `prs-mocap calibrate-cameras` does
 after the blob detection) against aniposelib's CameraGroup.bundle_adjust_iter, on
-the wand observations our stage takes from a finished run's renders (default
-runs/default, made with `prs-mocap run scenes/vandriel2009.toml` when missing).
+the wand observations our stage takes from a run's renders (default runs/default,
+made with `prs-mocap run scenes/vandriel2009.toml` when it has none; a run of
+`prs-mocap render-calibration` is enough).
 aniposelib starts from the nominal cameras of RUN/design.toml (poses and lenses as
 designed); ours starts from the nominal lenses only (no pose), as the stage does.
 aniposelib gets the wand frames as point tracks (two points per frame, labelled
@@ -418,7 +419,10 @@ def print_summary(rows: dict, times: dict) -> None:
             f"{v['rot_deg']:>8.4f} {v['focal_pct']:>8.4f} {acc['wand_mm']:>11.4f} "
             f"{times[name]:>7.2f} {times[name] / t_an:>17.2f}"
         )
-    print(f"(camera columns: the worst camera; ratio ours / aniposelib: {times[ref] / t_an:.2f})")
+    print(
+        f"(camera columns: the worst camera; times: the best of the rounds; ratio ours / "
+        f"aniposelib: {times[ref] / t_an:.2f})"
+    )
 
 
 def time_ours_calibration(inp):
@@ -438,11 +442,11 @@ def calibration_mode(a) -> None:
 
     from prs_mocap.cameras.calibration.wand import label_frames
     from prs_mocap.cameras.model import load_cameras
-    from prs_mocap.stages.calibrate_cameras import stage_inputs
+    from prs_mocap.stages.calibrate_cameras import stage_inputs, wand_captures
 
     run = Path(a.run).resolve()
-    if not (run / "cameras" / "estimated.json").exists():
-        print(f"{run}: no calibrated run; making it (prs-mocap run {a.scene})", flush=True)
+    if not wand_captures(run) or not (run / "truth" / "cameras.json").exists():
+        print(f"{run}: no wand renders; making the run (prs-mocap run {a.scene})", flush=True)
         subprocess.run(
             [sys.executable, "-m", "prs_mocap.cli", "run", a.scene, "--out", str(run)],
             cwd=ROOT,
@@ -459,17 +463,23 @@ def calibration_mode(a) -> None:
     start = _design_cameras(run)
     uvl = label_frames(start, inp.uv)  # point tracks: both markers labelled across cameras
     tracks = uvl.reshape(C, 2 * F, 2)
-    times = {"ours": np.inf, "aniposelib 0.8.0 bundle_adjust_iter": np.inf}
+    AN = "aniposelib 0.8.0 bundle_adjust_iter"
+    runs = {"ours": [], AN: []}
     for _ in range(a.repeat):  # alternating: the machine's load falls on both alike
         an, t_an, err, t_warm = run_aniposelib_calibration(start, tracks)
-        times["aniposelib 0.8.0 bundle_adjust_iter"] = min(
-            times["aniposelib 0.8.0 bundle_adjust_iter"], t_an
-        )
         cal, t_ours = time_ours_calibration(inp)
-        times["ours"] = min(times["ours"], t_ours)
+        runs[AN].append(t_an)
+        runs["ours"].append(t_ours)
+    times = {k: min(v) for k, v in runs.items()}
     print(
         f"aniposelib: median reprojection error {err:.4f} px; its warm-up call (numba "
         f"compilation) {t_warm:.1f} s, not counted"
+    )
+    print(
+        "wall times, s (alternating): "
+        + "; ".join(f"{k} " + ", ".join(f"{t:.2f}" for t in v) for k, v in runs.items())
+        + "; ratio ours / aniposelib per round "
+        + ", ".join(f"{o / t:.2f}" for o, t in zip(runs["ours"], runs[AN]))
     )
     an, s_wand = wand_scaled(an, inp.uv, inp.length_mm)
     truth = load_cameras(run / "truth" / "cameras.json")
