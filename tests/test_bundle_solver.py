@@ -77,3 +77,31 @@ def test_lm_reaches_the_minimum_of_least_squares(static):
     # a wrong Jacobian still converges, slowly: from this start the analytic one takes
     # ~10 evaluations (Gauss-Newton near a minimum)
     assert lm.nfev <= 30 and lm.status.startswith("ftol")
+
+
+def test_views_used_do_not_depend_on_the_first_bundles_stop():
+    """The outlier gate decides the views at a converged minimum: stopping the first
+    (far-start) bundle early or late gives the same views and the same cameras.  Some
+    views are a few px off (a merged blob), some far off (a stray), most 0.03 px."""
+    from prs_mocap.cameras.calibration.wand import WandCalConfig, calibrate_wand
+    from tests.test_camera_calibration import nominal, observe
+
+    scene = load_scene(SCENE)
+    truth = true_cameras(scene)
+    rng = np.random.default_rng(7)
+    uv = observe(truth, wand_wave(scene, 200).markers, 0.03, rng)
+    c, f = np.nonzero(np.isfinite(uv[:, :, 0, 0]))
+    pick = rng.choice(c.size, 40, replace=False)
+    uv[c[pick[:30]], f[pick[:30]], 0] += rng.normal(0, 2.0, (30, 2))      # merged blobs
+    uv[c[pick[30:]], f[pick[30:]], 1] += rng.normal(0, 40.0, (10, 2))     # strays
+    # first_ftol 0.3 stops the first bundle after a step or two, views still px off: a
+    # gate kept from there (no view back) loses 21 of these 1081 views
+    out = [calibrate_wand(nominal(scene), uv, scene.wand.length_mm, WandCalConfig(first_ftol=t))
+           for t in (0.3, 1e-2, 1e-6)]
+    used = [np.isfinite(o.uv[:, :, 0, 0]) for o in out]
+    for o, u in zip(out[1:], used[1:]):
+        assert np.array_equal(u, used[0])
+        for a, b in zip(o.cameras, out[0].cameras):
+            # the later rounds converge to 1e-8 of the cost: the same minimum to ~1e-4 mm
+            assert np.linalg.norm(a.center - b.center) < 1e-3
+            assert np.abs(a.K - b.K).max() < 1e-3
