@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.sparse import csc_matrix
-from scipy.sparse.linalg import splu
+from scipy.sparse import csr_matrix
+
+from prs_mocap.cameras.calibration.lm import _partition
 
 from prs_mocap.common.geometry import rodrigues
 from prs_mocap.cameras.covariance_file import N_CAM, PARAMS, CameraCovariance
@@ -34,6 +35,7 @@ from prs_mocap.cameras.model import Camera
 
 from prs_mocap.cameras.calibration.bundle import (
     N_EXTR,
+    N_FRAME,
     N_INTR,
     BundleResult,
     StaticObs,
@@ -78,14 +80,27 @@ def _world_params(res: BundleResult, x: np.ndarray) -> np.ndarray:
     return p
 
 
+def _camera_block_inverse(H: csr_matrix, pos: np.ndarray) -> np.ndarray:
+    """The (pos, pos) block of H^-1, pos every column but the wand poses' (which lie
+    between them, 5 x 5 blocks): the inverse of the Schur complement of those blocks."""
+    gap = np.flatnonzero(np.diff(pos) > 1)
+    # the wand poses: columns a..b-1 (after the cameras; before the L-frame pose, if any)
+    a, b = (int(pos[gap[0]]) + 1, int(pos[gap[0] + 1])) if gap.size else (pos[-1] + 1, H.shape[0])
+    Hdd, Hdf, Hff, _ = _partition(H, (a, b, N_FRAME))
+    inv = np.linalg.inv(Hff)
+    B, k = Hff.shape[0], N_FRAME
+    M = (Hdf.reshape(-1, B, k).transpose(1, 0, 2) @ inv).transpose(1, 0, 2).reshape(len(pos), -1)
+    return np.linalg.inv(Hdd - M @ Hdf.T)
+
+
 def bundle_camera_covariance(
     res: BundleResult, step: float = 1e-6, sigma_px: float | None = None
 ) -> CameraCovariance:
     """The world-frame camera covariance of a bundle result (see the module docstring).
 
     s^2 = sum of squared residuals / (rows - parameters); the inverse's camera and
-    L-frame block by a sparse LU of J^T J (the wand poses' 5 x 5 blocks keep it
-    sparse); D by central differences of :func:`_world_params` (step in the
+    L-frame block is the inverse of the Schur complement of J^T J's wand-pose
+    5 x 5 blocks; D by central differences of :func:`_world_params` (step in the
     parameters' own units: rad, mm, px; the map is smooth, so 1e-6 is far inside
     its linear range and far above rounding).  ``sigma_px``: the residuals' sigma
     when known (a prediction from noise-free observations), else estimated.
@@ -99,12 +114,8 @@ def bundle_camera_covariance(
     n_rows, n_par = J.shape
     dof = max(n_rows - n_par, 1)
     s2 = float(res.fun @ res.fun / dof) if sigma_px is None else float(sigma_px) ** 2
-    H = csc_matrix(J.T @ J)
     cols = _columns(res)
-    pos = np.searchsorted(keep, cols)  # cols within keep
-    E = np.zeros((n_par, len(cols)))
-    E[pos, np.arange(len(cols))] = 1.0
-    Hinv_A = splu(H).solve(E)[pos]  # (A, A) block of H^-1
+    Hinv_A = _camera_block_inverse(csr_matrix(J.T @ J), np.searchsorted(keep, cols))
     cov_A = s2 * 0.5 * (Hinv_A + Hinv_A.T)
     D = np.zeros((L.C * N_CAM, len(cols)))
     for j, c in enumerate(cols):
