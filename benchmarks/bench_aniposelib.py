@@ -32,9 +32,10 @@ call that compiles its numba code), and their ratio.
 aniposelib pulls opencv-contrib-python, numba, jax and pandas, which clash with
 opencv-python-headless in the main venv, so it lives in its own venv
 (.venv-bench, created on first use unless --no-setup) and runs in a subprocess;
-inputs and results go via .npz.  Timings are measured inside each process, so
-subprocess start-up and jax/numba compilation are not counted (the first
-triangulation call, with compilation, is printed separately).
+inputs and results go via .npz.  Ours runs with one BLAS thread, as `prs-mocap` does
+(common/blas.py); aniposelib's child with the user's environment.  Timings are
+measured inside each process, so subprocess start-up and jax/numba compilation are
+not counted (the first triangulation call, with compilation, is printed separately).
 
     .venv/bin/python benchmarks/bench_aniposelib.py [--frames 200] [--noise 0.03] [--repeat 3]
         [--no-setup]
@@ -52,11 +53,16 @@ import tempfile
 import textwrap
 import time
 
-import numpy as np
+from prs_mocap.common.blas import pin_blas_threads
 
-from prs_mocap.lab.jobs import Lab, nominal_camera
-from prs_mocap.reconstruction.triangulation import refine_points, triangulate_dlt
-from prs_mocap.rig.scene import load_scene
+USER_ENV = dict(os.environ)  # aniposelib's child runs as its user would run it
+pin_blas_threads()  # ours as `prs-mocap` runs it (before numpy loads: common/blas.py)
+
+import numpy as np  # noqa: E402
+
+from prs_mocap.lab.jobs import Lab, nominal_camera  # noqa: E402
+from prs_mocap.reconstruction.triangulation import refine_points, triangulate_dlt  # noqa: E402
+from prs_mocap.rig.scene import load_scene  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCH_VENV = os.path.join(ROOT, ".venv-bench")
@@ -173,7 +179,7 @@ def time_aniposelib(cams, uv, repeat):
         script = os.path.join(tmp, "child.py")
         with open(script, "w") as fh:
             fh.write(CHILD)
-        env = dict(os.environ, PYTHONWARNINGS="ignore")
+        env = dict(USER_ENV, PYTHONWARNINGS="ignore")
         subprocess.run([BENCH_PY, script, fin, fout], check=True, env=env, cwd=tmp)
         res = dict(np.load(fout))
     theirs = {}
@@ -236,10 +242,10 @@ CHILD_CAL = textwrap.dedent(r"""
     warm.bundle_adjust_iter(pts[:, :400], n_iters=1, max_nfev=2, verbose=False)
     t_warm = time.perf_counter() - t
     cg = group()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     error = cg.bundle_adjust_iter(pts, verbose=False)
-    dt = time.perf_counter() - t
-    np.savez(sys.argv[2], t=dt, t_warm=t_warm, error=error,
+    dt, dc = time.perf_counter() - t, time.process_time() - c
+    np.savez(sys.argv[2], t=dt, cpu=dc, t_warm=t_warm, error=error,
              K=np.stack([c.get_camera_matrix() for c in cg.cameras]),
              dist=np.stack([c.get_distortions() for c in cg.cameras]),
              rvec=np.stack([c.get_rotation() for c in cg.cameras]),
@@ -257,8 +263,8 @@ def _design_cameras(run):
 
 def run_aniposelib_calibration(start, uv_tracks, seed=0):
     """aniposelib's bundle_adjust_iter from the cameras ``start`` on point tracks (C, N, 2)
-    in the .venv-bench child: (its cameras as ours, seconds, its median error px,
-    warm-up seconds)."""
+    in the .venv-bench child: (its cameras as ours, (wall, CPU) seconds, its median
+    error px, warm-up seconds)."""
     from scipy.spatial.transform import Rotation
 
     from prs_mocap.cameras.model import Camera
@@ -278,7 +284,7 @@ def run_aniposelib_calibration(start, uv_tracks, seed=0):
         script = os.path.join(tmp, "child.py")
         with open(script, "w") as fh:
             fh.write(CHILD_CAL)
-        env = dict(os.environ, PYTHONWARNINGS="ignore")
+        env = dict(USER_ENV, PYTHONWARNINGS="ignore")
         subprocess.run([BENCH_PY, script, fin, fout], check=True, env=env, cwd=tmp)
         r = dict(np.load(fout))
     cams = [
@@ -293,7 +299,7 @@ def run_aniposelib_calibration(start, uv_tracks, seed=0):
         )
         for i, c in enumerate(start)
     ]
-    return cams, float(r["t"]), float(r["error"]), float(r["t_warm"])
+    return cams, (float(r["t"]), float(r["cpu"])), float(r["error"]), float(r["t_warm"])
 
 
 def wand_scaled(cams, uv, length_mm):
@@ -426,14 +432,15 @@ def print_summary(rows: dict, times: dict) -> None:
 
 
 def time_ours_calibration(inp):
-    """Our calibration of the stage's observations and its covariance: (result, seconds)."""
+    """Our calibration of the stage's observations and its covariance: (result, (wall,
+    CPU) seconds)."""
     from prs_mocap.cameras.calibration.covariance import bundle_camera_covariance
     from prs_mocap.stages.calibrate_cameras import calibrate_inputs
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     cal = calibrate_inputs(inp)
     bundle_camera_covariance(cal.bundle)
-    return cal, time.perf_counter() - t
+    return cal, (time.perf_counter() - t, time.process_time() - c)
 
 
 def calibration_mode(a) -> None:
@@ -464,23 +471,26 @@ def calibration_mode(a) -> None:
     uvl = label_frames(start, inp.uv)  # point tracks: both markers labelled across cameras
     tracks = uvl.reshape(C, 2 * F, 2)
     AN = "aniposelib 0.8.0 bundle_adjust_iter"
-    runs = {"ours": [], AN: []}
+    runs, cpus = {"ours": [], AN: []}, {"ours": [], AN: []}
     for _ in range(a.repeat):  # alternating: the machine's load falls on both alike
-        an, t_an, err, t_warm = run_aniposelib_calibration(start, tracks)
-        cal, t_ours = time_ours_calibration(inp)
+        an, (t_an, c_an), err, t_warm = run_aniposelib_calibration(start, tracks)
+        cal, (t_ours, c_ours) = time_ours_calibration(inp)
         runs[AN].append(t_an)
         runs["ours"].append(t_ours)
+        cpus[AN].append(c_an)
+        cpus["ours"].append(c_ours)
     times = {k: min(v) for k, v in runs.items()}
     print(
         f"aniposelib: median reprojection error {err:.4f} px; its warm-up call (numba "
         f"compilation) {t_warm:.1f} s, not counted"
     )
-    print(
-        "wall times, s (alternating): "
-        + "; ".join(f"{k} " + ", ".join(f"{t:.2f}" for t in v) for k, v in runs.items())
-        + "; ratio ours / aniposelib per round "
-        + ", ".join(f"{o / t:.2f}" for o, t in zip(runs["ours"], runs[AN]))
-    )
+    for what, d in (("wall", runs), ("CPU (all threads)", cpus)):
+        print(
+            f"{what} times, s (alternating rounds): "
+            + "; ".join(f"{k} " + ", ".join(f"{t:.2f}" for t in v) for k, v in d.items())
+            + "; ratio ours / aniposelib per round "
+            + ", ".join(f"{o / t:.2f}" for o, t in zip(d["ours"], d[AN]))
+        )
     an, s_wand = wand_scaled(an, inp.uv, inp.length_mm)
     truth = load_cameras(run / "truth" / "cameras.json")
     truth_dicts = json_load(run / "truth" / "cameras.json")
