@@ -116,14 +116,19 @@ class Markers:
     )
 
 
+CAPTURE_KINDS = ("phase1", "phase2", "general", "validation")
+
+
 @dataclass(frozen=True, kw_only=True)
 class CaptureSpec:
     """One explicitly planned static capture ([[schedule.capture]], e.g. from `prs-mocap plan`).
 
-    kind phase1 | phase2 | general; ids phase1.<k>, phase2.<leg>.<k>, general.<k>."""
+    kind phase1 | phase2 | general | validation; ids phase1.<k>, phase2.<leg>.<k>,
+    general.<k>, validation.<k>.  Validation captures are not calibrated on: the
+    calibrated model is checked against them."""
 
     id: str = _f()
-    kind: str = _f(choices=("phase1", "phase2", "general"))
+    kind: str = _f(choices=CAPTURE_KINDS)
     q_mm: tuple[float, ...] = _f(n=3, doc="commanded actuator displacements")
 
 
@@ -131,13 +136,20 @@ class CaptureSpec:
 class Schedule:
     """Capture plan: Phase I and II captures per session, validation poses; or, when
     ``capture`` lists captures, exactly those calibration captures (phase1_captures and
-    phase2_captures are then unused) plus the generated validation poses."""
+    phase2_captures are then unused) plus the drawn validation poses, or the listed
+    ones when the list has validation captures (validation_captures is then unused)."""
 
     phase1_captures: int = _f(5, ge=1, le=200)
     phase2_captures: int = _f(5, ge=1, le=200)
     validation_captures: int = _f(5, ge=0, le=500)
     phase2_margin_mm: float = _f(
         0.0, ge=0, doc="kept from each end of the free leg's allowed travel"
+    )
+    validation_base_seed: int | None = _f(
+        None,
+        ge=0,
+        doc="seed of the drawn validation poses in place of the scene seed (default: the "
+        "scene seed); `prs-mocap study` pins it so that its draws share one plan",
     )
     capture: tuple[CaptureSpec, ...] = _f((), doc="[[schedule.capture]] tables: an explicit plan")
 
@@ -444,8 +456,11 @@ def _check_captures(s: Scene, file: str) -> None:
     m, seen = s.manipulator, set()
     for i, c in enumerate(s.schedule.capture):
         at = f"{file}: key 'schedule.capture[{i}]"
-        if c.kind not in ("phase1", "phase2", "general"):
-            raise SceneError(f"{at}.kind': expected phase1, phase2 or general, got {c.kind!r}")
+        if c.kind not in CAPTURE_KINDS:
+            raise SceneError(
+                f"{at}.kind': expected {', '.join(CAPTURE_KINDS[:-1])} or {CAPTURE_KINDS[-1]}, "
+                f"got {c.kind!r}"
+            )
         parts = c.id.split(".")
         want = 3 if c.kind == "phase2" else 2
         if (

@@ -7,9 +7,11 @@
   the *design* model says is reachable (the operator plans with the nominal
   model), less ``phase2_margin_mm`` at each end.
 - Explicit (``[[schedule.capture]]``, e.g. written by ``prs-mocap plan``): the
-  listed calibration captures exactly (kinds phase1, phase2, general), in order.
+  listed calibration captures exactly (kinds phase1, phase2, general), in order,
+  and the listed validation captures, if any.
 - Validation (``validation.k``): seeded random commanded q, kept when the
-  design model reaches them inside the workspace.
+  design model reaches them inside the workspace (seed: ``[schedule]
+  validation_base_seed``, default the scene seed); or the listed ones.
 
 Schedules hold commanded values only; poses come from the forward kinematics
 of whichever geometry (design or as-built) is being simulated.  Units: mm.
@@ -102,7 +104,10 @@ def phase2(scene: Scene, design: Geometry) -> list[Capture]:
 
 
 def validation(scene: Scene, design: Geometry, max_draws: int = 100000) -> list[Capture]:
-    rng = stable_rng(scene.seed, "validation")
+    """The drawn validation poses: seeded (``[schedule] validation_base_seed``, default the
+    scene seed) commanded q the design model reaches inside its margins."""
+    base = scene.schedule.validation_base_seed
+    rng = stable_rng(scene.seed if base is None else base, "validation")
     out = []
     for _ in range(max_draws):
         if len(out) == scene.schedule.validation_captures:
@@ -129,12 +134,14 @@ def explicit(scene: Scene, design: Geometry) -> list[Capture]:
 
 
 def manipulator_captures(scene: Scene, design: Geometry) -> list[Capture]:
-    """Phase I, Phase II (or the explicit [[schedule.capture]] list) and validation captures,
-    numbered by animation frame (1-based)."""
-    plan = (
-        explicit(scene, design)
-        if scene.schedule.capture
-        else phase1(scene, design) + phase2(scene, design)
-    )
-    caps = plan + validation(scene, design)
+    """Phase I, Phase II (or the explicit [[schedule.capture]] list) and validation captures
+    (the drawn ones, or the list's when it has any), numbered by animation frame (1-based)."""
+    if scene.schedule.capture:
+        listed = explicit(scene, design)
+        plan = [c for c in listed if c.kind != "validation"]
+        val = [c for c in listed if c.kind == "validation"] or validation(scene, design)
+    else:
+        plan = phase1(scene, design) + phase2(scene, design)
+        val = validation(scene, design)
+    caps = plan + val
     return [Capture(c.id, c.kind, c.q, c.session, frame=k + 1) for k, c in enumerate(caps)]

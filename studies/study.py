@@ -2,8 +2,9 @@
 
 Draw k is the scene with its seed replaced by seed + k (STUDY/draw-<k>/scene.toml),
 so it draws its own as-built manipulator, cameras, marker gluing, L-frame and
-noise, while the designed marker layout stays the base scene's ([markers]
-layout_base_seed pinned to the base seed: the draws share one design), and
+noise, while the designed marker layout and the plan stay the base scene's ([markers]
+layout_base_seed and [schedule] validation_base_seed pinned to the base seed: the
+draws share one design and one plan, the one `prs-mocap plan` counts the reach of), and
 it is a whole `prs-mocap run` in STUDY/draw-<k>/ (render, `prs-mocap analyse`,
 evaluate): a later `prs-mocap run` there finds every stage done.  The work is a
 dask.distributed graph (studies/tasks.py):
@@ -70,6 +71,17 @@ def pin_layout_text(text: str, seed: int, path: str) -> str:
     return edit_scene_text(text, path, {key: seed}, notes={key: note})
 
 
+def pin_plan_text(text: str, seed: int, path: str) -> str:
+    """The scene text with ``[schedule] validation_base_seed = seed`` (the validation poses
+    are part of the plan a lab runs on every build, as `prs-mocap plan` counts its reach),
+    unless the scene sets it."""
+    if "validation_base_seed" in tomllib.loads(text).get("schedule", {}):
+        return text
+    key = "schedule.validation_base_seed"
+    note = "pinned by prs-mocap study: the draws share one plan"
+    return edit_scene_text(text, path, {key: seed}, notes={key: note})
+
+
 def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int, int, Path]]:
     """STUDY/draw-<k>/scene.toml for k < draws; [(k, seed, run dir)].  Refuses a STUDY
     made from another scene (as `prs-mocap run` refuses to mix scenes in one RUN)."""
@@ -85,7 +97,8 @@ def write_draw_scenes(scene_path: str, out: Path, draws: int) -> list[tuple[int,
     for k in range(draws):
         run = out / f"draw-{k}"
         seed = base.seed + k
-        t = draw_scene_text(pin_layout_text(text, base.seed, scene_path), seed, scene_path)
+        pinned = pin_plan_text(pin_layout_text(text, base.seed, scene_path), base.seed, scene_path)
+        t = draw_scene_text(pinned, seed, scene_path)
         dest = run / "scene.toml"
         if dest.exists() and dest.read_text() != t:
             raise UsageError(

@@ -190,6 +190,29 @@ def test_explicit_schedule_loads_and_is_checked():
         manipulator_captures(parse_scene(far, "far.toml"), design_geometry(sc))
 
 
+def test_listed_validation_poses_replace_the_drawn_ones_and_the_base_seed_draws_them():
+    """Validation captures in the list are the plan's (validation_captures unused); drawn
+    ones follow [schedule] validation_base_seed, not the scene seed, when it is set."""
+    text = SCENE.read_text()
+    listed = _with_schedule(text, "[schedule]\nvalidation_captures = 4\n"
+                            '[[schedule.capture]]\nid = "validation.1"\nkind = "validation"\nq_mm = [50.0, 55.0, 60.0]\n'
+                            '[[schedule.capture]]\nid = "general.1"\nkind = "general"\nq_mm = [40.0, 70.0, 100.0]\n')
+    sc = parse_scene(listed, "listed.toml")
+    caps = manipulator_captures(sc, design_geometry(sc))
+    assert [(c.id, c.kind) for c in caps] == [("general.1", "general"), ("validation.1", "validation")]
+    assert [c.frame for c in caps] == [1, 2] and np.allclose(caps[1].q, [50, 55, 60])
+    with pytest.raises(SceneError, match=r"schedule.capture\[0\].id'.*validation.<k>"):
+        parse_scene(listed.replace('id = "validation.1"', 'id = "validation.0"'), "bad.toml")
+    base = parse_scene(text, "a.toml")
+    seed = base.seed
+    other = parse_scene(text.replace(f"seed = {seed}", f"seed = {seed + 1}", 1), "b.toml")
+    pinned = parse_scene(text.replace(f"seed = {seed}", f"seed = {seed + 1}", 1)
+                         .replace("[schedule]", f"[schedule]\nvalidation_base_seed = {seed}", 1), "c.toml")
+    val = [[tuple(c.q) for c in manipulator_captures(s, design_geometry(s)) if c.kind == "validation"]
+           for s in (base, other, pinned)]
+    assert val[0] == val[2] != val[1]
+
+
 def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     """`prs-mocap plan --targets FILE --out` writes a scene that loads with its captures; a plan of
     general poses only goes through calibrate: ML runs, the paper's method is skipped with its reason."""

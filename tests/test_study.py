@@ -206,6 +206,7 @@ def test_draws_share_the_design_and_draw_their_builds(tmp_path):
     scenes = [load_scene(run / "scene.toml") for _, _, run in rows]
     assert [s.seed for s in scenes] == [4242, 4243, 4244]
     assert {s.markers.layout_base_seed for s in scenes} == {4242}
+    assert {s.schedule.validation_base_seed for s in scenes} == {4242}
     # seed 4243 alone could not place its carriage markers before the restarts; pinned, it
     # never draws a layout of its own
     layouts = [design_dict(s, marker_set(s, design_geometry(s)))["markers"]["marker"] for s in scenes]
@@ -217,3 +218,8 @@ def test_draws_share_the_design_and_draw_their_builds(tmp_path):
     placements = [lframe(s).placement[0, 3] for s in scenes]
     for draws in (legs, centres, placements, [noise_seed(s) for s in scenes]):
         assert len(set(draws)) == 3, draws                # every draw another build and noise
+    # one plan for every build: the validation poses are the base scene's, as
+    # planning/reach.py counts them
+    from prs_mocap.rig.schedules import manipulator_captures
+    plans = [[tuple(c.q) for c in manipulator_captures(s, design_geometry(s))] for s in [base] + scenes]
+    assert plans[0] == plans[1] == plans[2] == plans[3]
