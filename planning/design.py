@@ -92,6 +92,15 @@ def candidates(scene: Scene, design: Geometry, n: int = N_CANDIDATES) -> np.ndar
     return np.vstack([rnd, np.array(line)])
 
 
+def validation_captures(scene: Scene, design: Geometry, n: int) -> list[Capture]:
+    """n validation poses spread over the workspace, drawn as the candidates are: inside the
+    tilt, elevation and conditioning margins of the design and reached by the hypothetical
+    builds of the scene's tolerances (robust_geometries), so the builds of the spec reach
+    them too.  Ids validation.1..n."""
+    q = candidate_q(design, n, "validation", scene.seed, robust=robust_geometries(scene))
+    return [Capture(f"validation.{k + 1}", "validation", v) for k, v in enumerate(q)]
+
+
 @dataclass
 class DesignResult:
     captures: list[Capture]  # the plan's calibration captures (core + selected)

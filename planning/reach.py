@@ -207,13 +207,16 @@ def _all_reach(builts: list, q: np.ndarray) -> bool:
     return True
 
 
-def propose(scene: Scene, reach: Reach, step_mm: float = 0.5) -> list[Proposal]:
+def propose(
+    scene: Scene, reach: Reach, step_mm: float = 0.5, captures: list[Capture] | None = None
+) -> list[Proposal]:
     """For each capture some build misses, the nearest pose on its line towards home
     that all reach.builds builds reach (step_mm apart; the builds that missed it are
-    tried first).  A capture with no such pose on the line is left out."""
+    tried first).  A capture with no such pose on the line is left out.
+    ``captures``: the plan reach counted (default: the scene's, ``plan_captures``)."""
     design = design_geometry(scene)
     home = np.full(3, design.q_home)
-    plan = {c.id: c for c in plan_captures(scene)}
+    plan = {c.id: c for c in (plan_captures(scene) if captures is None else captures)}
     builts = [as_built_geometry(build_scene(scene, k)) for k in range(reach.builds)]
     out = []
     for f in reach.failing:
@@ -236,11 +239,52 @@ def propose(scene: Scene, reach: Reach, step_mm: float = 0.5) -> list[Proposal]:
     return out
 
 
-def format_proposals(props: list[Proposal], builds: int) -> str:
-    """Plain-text list of the proposed poses (the `prs-mocap plan` section)."""
+# what `prs-mocap plan --targets` designs for: at least this share of the builds reaches
+# every pose, with the lower end of its 95 % interval at least LOWER95_TARGET
+SHARE_TARGET = 0.995
+LOWER95_TARGET = 0.99
+
+
+def min_target_builds() -> int:
+    """The fewest builds whose count can show the target: all of them reaching gives a
+    lower 95 % bound of LOWER95_TARGET (381 for 99 %)."""
+    n = 1
+    while wilson(n, n)[0] < LOWER95_TARGET:
+        n += 1
+    return n
+
+
+def meets_reach_target(r: Reach) -> bool:
+    """At least SHARE_TARGET of the builds reach the plan, lower 95 % bound >= LOWER95_TARGET."""
+    return r.share >= SHARE_TARGET and r.lower95 >= LOWER95_TARGET
+
+
+def repair_plan(
+    scene: Scene, captures: list[Capture], builds: int = DEFAULT_BUILDS
+) -> tuple[list[Capture], Reach, list[Proposal]]:
+    """The plan with every capture some build misses moved to its nearest pose towards
+    home that all ``builds`` builds reach (``propose``): (captures, their reach, the moves).
+    A capture with no such pose stays, and the reach returned counts it."""
+    reach = reach_over_spec(scene, builds, captures)
+    moved: list[Proposal] = []
+    while reach.failing:
+        props = propose(scene, reach, captures=captures)
+        if not props:
+            break
+        to = {p.capture: np.array(p.q_mm) for p in props}
+        captures = [replace(c, q=to[c.id]) if c.id in to else c for c in captures]
+        moved += props
+        reach = reach_over_spec(scene, builds, captures)
+    return captures, reach, moved
+
+
+def format_proposals(
+    props: list[Proposal], builds: int, head: str = "nearest poses"
+) -> str:
+    """Plain-text list of the proposed (or, with ``head``, moved) poses (`prs-mocap plan`)."""
     if not props:
         return ""
-    lines = [f"nearest poses all {builds} builds reach (towards home):"]
+    lines = [f"{head} all {builds} builds reach (towards home):"]
     for p in props:
         rule = (
             f"; the paper's rule with [schedule] phase2_margin_mm = {p.phase2_margin_mm:g}"

@@ -220,11 +220,20 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     targets.write_text("A_2 = 3.0\nA_3 = 3.0\ns_r = 0.3\nl = 0.3\npose_position = 0.3\npose_orientation = 0.3\n")
     out = tmp_path / "planned.toml"
     built = ROOT / "scenes" / "as_built.toml"
+    # 400 builds: the fewest that can show a 99 % lower bound is 381 (planning/reach.py)
     p = prs_mocap("plan", str(built), "--targets", str(targets), "--out", str(out), "--max-captures", "30",
-                  "--json", check=False)
+                  "--builds", "400", "--json", check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     summary = json.loads(p.stdout)
     planned = load_scene(out)
+    # every build of the spec reaches the written plan: the counted one, and counted again
+    # from the file (listed validation poses included)
+    from prs_mocap.planning.reach import reach_over_spec
+    assert summary["reach"]["builds"] == 400 and summary["reach"]["share"] >= 0.995
+    assert summary["reach"]["lower95"] >= 0.99
+    recount = reach_over_spec(planned, 400)
+    assert recount.reached == summary["reach"]["reached"], recount.failing
+    assert sum(c.kind == "validation" for c in planned.schedule.capture) == 10
     caps = manipulator_captures(planned, design_geometry(planned))
     assert sum(c.kind != "validation" for c in caps) == summary["captures"] <= 30
     assert summary["met"] and planned.markers.leg == summary["leg_markers"]

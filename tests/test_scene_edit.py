@@ -43,23 +43,25 @@ def test_planned_scene_loads_the_plan_and_keeps_the_rest():
     res = DesignResult(captures=caps, leg_markers=np.int64(5), se={"S_1": 0.1},
                        targets={"S_1": 0.2}, met=True, unmet=[], needed_captures=4, history=[],
                        options={}, wand_frames=1700)
-    planned = planned_scene_text(str(AS_BUILT), res, 10)
+    caps = caps + [Capture("validation.1", "validation", np.array([50.0, 55.0, 60.0]))]
+    planned = planned_scene_text(str(AS_BUILT), res, caps)
     want = tomllib.loads(text)
     want["name"] = "as_built_planned"
     want["markers"]["leg"] = 5
     want["wand"] = {"frames": 1700}
     # q written to 0.1 um: the planned poses are those decimals
-    want["schedule"] = {"validation_captures": 10, "capture": [
+    want["schedule"] = {"capture": [
         {"id": c.id, "kind": c.kind, "q_mm": [round(float(v), 4) for v in c.q]} for c in caps]}
     assert tomllib.loads(planned) == want
     scene = parse_scene(planned, "p.toml")
     assert [c.q_mm for c in scene.schedule.capture][3] == (12.3457, 80.5, 33.3333)
+    assert [c.kind for c in scene.schedule.capture][4] == "validation"
     for line in ("placement_mm = 1.0              # sigma of each marker's gluing error, per axis",
                  "[lframe]                        # laid by hand on the floor: the world frame "
                  "is its frame",
                  "# The vandriel2009 design built with realistic manufacturing and assembly"):
         assert line in planned.splitlines()
-    assert "# predicted SE / target: S_1 0.50\n[schedule]\n" in planned
+    assert "# predicted SE / target: S_1 0.50\n[[schedule.capture]]\n" in planned
     assert "phase1_captures" not in planned              # the old [schedule] is gone, all of it
 
 

@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections import Counter
 from pathlib import Path
+
+import numpy as np
 
 from prs_mocap.common.atomic import write_text_atomic
 from prs_mocap.common.errors import MissingFileError, UsageError
 from prs_mocap.common.io import tomllib
-from prs_mocap.planning.design import DesignResult, design
+from prs_mocap.planning.design import DesignResult, design, validation_captures
 from prs_mocap.planning.prediction import (
     DEFAULT_LIMITS,
     SE_FRACTION,
@@ -32,15 +35,22 @@ from prs_mocap.planning.prediction import (
 )
 from prs_mocap.planning.reach import (
     DEFAULT_BUILDS,
+    LOWER95_TARGET,
+    SHARE_TARGET,
+    Proposal,
+    Reach,
     format_proposals,
     format_reach,
+    meets_reach_target,
+    min_target_builds,
     propose,
     reach_over_spec,
+    repair_plan,
 )
 from prs_mocap.rig.geometry import design_geometry
-from prs_mocap.rig.scene import load_scene, parse_scene
+from prs_mocap.rig.scene import Scene, load_scene, parse_scene
 from prs_mocap.rig.scene_edit import edit_scene_text
-from prs_mocap.rig.schedules import manipulator_captures
+from prs_mocap.rig.schedules import Capture, manipulator_captures
 
 PLANNED_VALIDATION = 10  # validation poses of a planned scene (pose error over the workspace)
 
@@ -105,9 +115,9 @@ def format_prediction(pred: Prediction, limits: dict[str, float] | None = None) 
     return "\n".join(lines)
 
 
-def planned_scene_text(scene_path: str, res: DesignResult, validation: int) -> str:
-    """The scene file with its [schedule] replaced by the planned capture list, [markers] leg
-    and [wand] frames set (comments and layout kept)."""
+def planned_scene_text(scene_path: str, res: DesignResult, captures: list[Capture]) -> str:
+    """The scene file with its [schedule] replaced by the planned capture list (calibration
+    and validation captures), [markers] leg and [wand] frames set (comments and layout kept)."""
     text = Path(scene_path).read_text()
     planned = "planned (prs-mocap plan)"
     values: dict = {"markers.leg": res.leg_markers}
@@ -117,43 +127,54 @@ def planned_scene_text(scene_path: str, res: DesignResult, validation: int) -> s
         values["name"] = f"{name}_planned"
     if res.wand_frames:
         values["wand.frames"] = res.wand_frames
-    n_gen = sum(c.kind == "general" for c in res.captures)
+    kinds = Counter(c.kind for c in captures)
+    n_cal = len(captures) - kinds["validation"]
     notes["schedule"] = (
-        f"planned by `prs-mocap plan`: {len(res.captures)} calibration captures "
-        f"({len(res.captures) - n_gen} paper-style core, {n_gen} general poses), "
+        f"planned by `prs-mocap plan`: {n_cal} calibration captures "
+        f"({n_cal - kinds['general']} paper-style core, {kinds['general']} general poses), "
+        f"{kinds['validation']} validation poses, "
         f"{res.leg_markers} leg markers, {res.wand_frames} wand frames;\n"
         "predicted SE / target: "
         + ", ".join(f"{q} {res.se[q] / res.targets[q]:.2f}" for q in res.se)
     )
     # q to 0.1 um, as printed before: the planned poses are these decimals
     capture = [
-        {"id": c.id, "kind": c.kind, "q_mm": [float(f"{v:.4f}") for v in c.q]}
-        for c in res.captures
+        {"id": c.id, "kind": c.kind, "q_mm": [float(f"{v:.4f}") for v in c.q]} for c in captures
     ]
-    values["schedule"] = {"validation_captures": validation, "capture": capture}
+    values["schedule"] = {"capture": capture}
     return edit_scene_text(text, scene_path, values, notes=notes, drop=("schedule",))
 
 
-def _design(a: argparse.Namespace) -> int:
-    scene = load_scene(a.scene)
-    limits = load_targets(a.targets)
-    if a.max_captures < 12:
-        raise UsageError(
-            f"--max-captures must be >= 12 (the paper-style core), got {a.max_captures}"
+def _reachable_plan(
+    scene: Scene, res: DesignResult, validation: int, builds: int
+) -> tuple[list[Capture], Reach | None, list[Proposal]]:
+    """The designed captures and validation poses, each moved towards home until every one
+    of ``builds`` builds of the spec reaches it (none when builds is 0); refuses a plan that
+    fewer than SHARE_TARGET of the builds reach."""
+    design_geom = design_geometry(scene)
+    captures = res.captures + validation_captures(scene, design_geom, validation)
+    if not builds:
+        return captures, None, []
+    mask = Capture("mask", "mask", np.full(3, design_geom.q_home))
+    fixed, reach, moved = repair_plan(scene, [mask] + captures, builds)
+    if not meets_reach_target(reach):
+        worst = "; ".join(
+            f"{f.capture} missed by {f.builds} builds ({', '.join(f.reasons)})"
+            for f in reach.failing[:3]
         )
-    res = design(scene, limits, a.max_captures)
-    text = planned_scene_text(
-        a.scene, res, max(PLANNED_VALIDATION, scene.schedule.validation_captures)
-    )
-    out = Path(a.out)
-    planned = parse_scene(text, str(out))  # the scene to write must load and plan the captures
-    pred = predict(
-        Setup.from_scene(planned), manipulator_captures(planned, design_geometry(planned))
-    )
-    write_text_atomic(out, text)
-    summary = {
+        raise UsageError(
+            f"plan: {scene.path}: {reach.reached}/{reach.builds} builds of the tolerance spec "
+            f"reach the plan ({100 * reach.share:.1f} %, lower 95 % bound "
+            f"{100 * reach.lower95:.1f} %; the plan needs {100 * SHARE_TARGET:g} % and "
+            f"{100 * LOWER95_TARGET:g} %), and no pose towards home that all reach: {worst}"
+        )
+    return fixed[1:], reach, moved
+
+
+def _design_summary(a, res: DesignResult, pred: Prediction, reach, moved) -> dict:
+    out = {
         "scene": a.scene,
-        "out": str(out),
+        "out": a.out,
         "met": res.met,
         "unmet": res.unmet,
         "captures": len(res.captures),
@@ -167,11 +188,48 @@ def _design(a: argparse.Namespace) -> int:
         "leg_marker_options": res.options,
         "prediction": pred.to_json(),
     }
+    if reach is not None:
+        out["reach"] = reach.to_dict() | {"moved": [p.to_dict() for p in moved]}
+    return out
+
+
+def _design(a: argparse.Namespace) -> int:
+    scene = load_scene(a.scene)
+    limits = load_targets(a.targets)
+    if a.max_captures < 12:
+        raise UsageError(
+            f"--max-captures must be >= 12 (the paper-style core), got {a.max_captures}"
+        )
+    if 0 < a.builds < min_target_builds():
+        raise UsageError(
+            f"--builds {a.builds} is too few to show that {100 * LOWER95_TARGET:g} % of the "
+            f"builds reach a plan (lower 95 % bound): --targets needs at least "
+            f"{min_target_builds()}, or 0 to skip the reach"
+        )
+    res = design(scene, limits, a.max_captures)
+    n_val = max(PLANNED_VALIDATION, scene.schedule.validation_captures)
+    captures, reach, moved = _reachable_plan(scene, res, n_val, a.builds)
+    text = planned_scene_text(a.scene, res, captures)
+    out = Path(a.out)
+    planned = parse_scene(text, str(out))  # the scene to write must load and plan the captures
+    pred = predict(
+        Setup.from_scene(planned), manipulator_captures(planned, design_geometry(planned))
+    )
+    write_text_atomic(out, text)
     if a.json:
-        print(json.dumps(summary, indent=1))
+        print(json.dumps(_design_summary(a, res, pred, reach, moved), indent=1))
         return 0
     print(format_prediction(pred, limits))
     print()
+    _print_design(a, scene, res, out)
+    if reach is not None:
+        print(format_reach(reach))
+        if moved:
+            print(format_proposals(moved, reach.builds, "moved to the nearest pose"))
+    return 0
+
+
+def _print_design(a: argparse.Namespace, scene: Scene, res: DesignResult, out: Path) -> None:
     opts = "; ".join(
         f"{k} leg markers: {v.get('captures', '-')} captures"
         f"{'' if v.get('met') else ' (targets not met)'}"
@@ -213,7 +271,6 @@ def _design(a: argparse.Namespace) -> int:
                 f"biases' part (ReconConfig.view_bias_px)"
             )
     print(f"wand wave: {res.wand_frames} frames (the scene had {scene.wand.frames})")
-    return 0
 
 
 def _cmd(a: argparse.Namespace) -> int:
