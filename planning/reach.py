@@ -259,13 +259,24 @@ def meets_reach_target(r: Reach) -> bool:
     return r.share >= SHARE_TARGET and r.lower95 >= LOWER95_TARGET
 
 
+@dataclass(frozen=True)
+class RepairedPlan:
+    """A plan after ``repair_plan``: its captures and their reach, the moves made, and the
+    reach of the plan as it came."""
+
+    captures: list[Capture]
+    reach: Reach
+    moved: list[Proposal]
+    first: Reach
+
+
 def repair_plan(
     scene: Scene, captures: list[Capture], builds: int = DEFAULT_BUILDS
-) -> tuple[list[Capture], Reach, list[Proposal]]:
+) -> RepairedPlan:
     """The plan with every capture some build misses moved to its nearest pose towards
-    home that all ``builds`` builds reach (``propose``): (captures, their reach, the moves).
-    A capture with no such pose stays, and the reach returned counts it."""
-    reach = reach_over_spec(scene, builds, captures)
+    home that all ``builds`` builds reach (``propose``).  A capture with no such pose
+    stays, and the reach returned counts it."""
+    reach = first = reach_over_spec(scene, builds, captures)
     moved: list[Proposal] = []
     while reach.failing:
         props = propose(scene, reach, captures=captures)
@@ -275,7 +286,7 @@ def repair_plan(
         captures = [replace(c, q=to[c.id]) if c.id in to else c for c in captures]
         moved += props
         reach = reach_over_spec(scene, builds, captures)
-    return captures, reach, moved
+    return RepairedPlan(captures, reach, moved, first)
 
 
 def format_proposals(

@@ -231,6 +231,9 @@ def test_plan_command_writes_a_runnable_scene_and_paper_is_skipped(tmp_path):
     from prs_mocap.planning.reach import reach_over_spec
     assert summary["reach"]["builds"] == 400 and summary["reach"]["share"] >= 0.995
     assert summary["reach"]["lower95"] >= 0.99
+    designed = summary["reach"]["designed"]
+    assert designed["builds"] == 400 and designed["reached"] <= summary["reach"]["reached"]
+    assert bool(summary["reach"]["moved"]) == bool(designed["failing"])
     recount = reach_over_spec(planned, 400)
     assert recount.reached == summary["reach"]["reached"], recount.failing
     assert sum(c.kind == "validation" for c in planned.schedule.capture) == 10

@@ -109,3 +109,32 @@ def test_proposals_are_the_nearest_poses_every_build_reaches(mini_reach):
         assert missed > 0
         if f.capture.startswith("phase2."):  # a Phase II end of the paper's schedule
             assert p.phase2_margin_mm == scene.schedule.phase2_margin_mm + p.shift_mm
+
+
+def test_repaired_plan_is_reached_by_every_build_and_moves_only_missed_poses(mini_reach):
+    """repair_plan moves exactly the poses some build misses, each to its proposal, and
+    leaves a plan all counted builds reach; the count it returns is a fresh one."""
+    from prs_mocap.planning.reach import meets_reach_target, min_target_builds, repair_plan
+    scene, r = mini_reach
+    caps = plan_captures(scene)
+    rep = repair_plan(scene, caps, BUILDS)
+    assert rep.first == r and r.failing                    # the plan as it came: one pose missed
+    assert {p.capture for p in rep.moved} == {f.capture for f in r.failing}
+    props = {p.capture: p for p in propose(scene, r)}
+    for old, new in zip(caps, rep.captures):
+        assert (old.id, old.kind) == (new.id, new.kind)
+        want = props[old.id].q_mm if old.id in props else old.q
+        assert np.array_equal(new.q, np.asarray(want, float))
+    assert rep.reach == reach_over_spec(scene, BUILDS, rep.captures)
+    assert (rep.reach.reached, rep.reach.failing) == (BUILDS, ())
+    # 40 of 40 cannot show a 99 % lower bound; 381 of 381 is the fewest that can
+    assert not meets_reach_target(rep.reach) and min_target_builds() == 381
+
+
+def test_targets_refuse_too_few_builds_in_one_line(capsys, tmp_path):
+    """--targets with fewer builds than can show the lower bound: a usage error, nothing written."""
+    out = tmp_path / "p.toml"
+    assert main(["plan", MINI, "--targets", "default", "--out", str(out), "--builds", "100"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--builds 100 is too few" in err and "at least 381" in err and "\n" not in err
+    assert not out.exists()

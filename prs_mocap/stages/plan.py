@@ -37,8 +37,7 @@ from prs_mocap.planning.reach import (
     DEFAULT_BUILDS,
     LOWER95_TARGET,
     SHARE_TARGET,
-    Proposal,
-    Reach,
+    RepairedPlan,
     format_proposals,
     format_reach,
     meets_reach_target,
@@ -147,16 +146,17 @@ def planned_scene_text(scene_path: str, res: DesignResult, captures: list[Captur
 
 def _reachable_plan(
     scene: Scene, res: DesignResult, validation: int, builds: int
-) -> tuple[list[Capture], Reach | None, list[Proposal]]:
+) -> tuple[list[Capture], RepairedPlan | None]:
     """The designed captures and validation poses, each moved towards home until every one
     of ``builds`` builds of the spec reaches it (none when builds is 0); refuses a plan that
     fewer than SHARE_TARGET of the builds reach."""
     design_geom = design_geometry(scene)
     captures = res.captures + validation_captures(scene, design_geom, validation)
     if not builds:
-        return captures, None, []
+        return captures, None
     mask = Capture("mask", "mask", np.full(3, design_geom.q_home))
-    fixed, reach, moved = repair_plan(scene, [mask] + captures, builds)
+    rep = repair_plan(scene, [mask] + captures, builds)
+    reach = rep.reach
     if not meets_reach_target(reach):
         worst = "; ".join(
             f"{f.capture} missed by {f.builds} builds ({', '.join(f.reasons)})"
@@ -168,10 +168,10 @@ def _reachable_plan(
             f"{100 * reach.lower95:.1f} %; the plan needs {100 * SHARE_TARGET:g} % and "
             f"{100 * LOWER95_TARGET:g} %), and no pose towards home that all reach: {worst}"
         )
-    return fixed[1:], reach, moved
+    return rep.captures[1:], rep
 
 
-def _design_summary(a, res: DesignResult, pred: Prediction, reach, moved) -> dict:
+def _design_summary(a, res: DesignResult, pred: Prediction, rep: RepairedPlan | None) -> dict:
     out = {
         "scene": a.scene,
         "out": a.out,
@@ -188,8 +188,11 @@ def _design_summary(a, res: DesignResult, pred: Prediction, reach, moved) -> dic
         "leg_marker_options": res.options,
         "prediction": pred.to_json(),
     }
-    if reach is not None:
-        out["reach"] = reach.to_dict() | {"moved": [p.to_dict() for p in moved]}
+    if rep is not None:
+        out["reach"] = rep.reach.to_dict() | {
+            "moved": [p.to_dict() for p in rep.moved],
+            "designed": rep.first.to_dict(),
+        }
     return out
 
 
@@ -208,7 +211,7 @@ def _design(a: argparse.Namespace) -> int:
         )
     res = design(scene, limits, a.max_captures)
     n_val = max(PLANNED_VALIDATION, scene.schedule.validation_captures)
-    captures, reach, moved = _reachable_plan(scene, res, n_val, a.builds)
+    captures, rep = _reachable_plan(scene, res, n_val, a.builds)
     text = planned_scene_text(a.scene, res, captures)
     out = Path(a.out)
     planned = parse_scene(text, str(out))  # the scene to write must load and plan the captures
@@ -217,15 +220,20 @@ def _design(a: argparse.Namespace) -> int:
     )
     write_text_atomic(out, text)
     if a.json:
-        print(json.dumps(_design_summary(a, res, pred, reach, moved), indent=1))
+        print(json.dumps(_design_summary(a, res, pred, rep), indent=1))
         return 0
     print(format_prediction(pred, limits))
     print()
     _print_design(a, scene, res, out)
-    if reach is not None:
-        print(format_reach(reach))
-        if moved:
-            print(format_proposals(moved, reach.builds, "moved to the nearest pose"))
+    if rep is not None:
+        f = rep.first
+        print(
+            f"the designed plan: {f.reached}/{f.builds} builds reach every pose "
+            f"({100 * f.share:.1f} %); {len(rep.moved)} poses moved"
+        )
+        print(format_reach(rep.reach))
+        if rep.moved:
+            print(format_proposals(rep.moved, rep.reach.builds, "moved to the nearest pose"))
     return 0
 
 
