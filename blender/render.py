@@ -136,6 +136,11 @@ PROBE_PAD_PX = 3  # 1-sample pixels can miss the rim that the filter (1.5 px) an
 # pixel-samples of the manipulator scene (~0.37 us CPU each: its parts region
 # at 1 and 4 samples, small regions at 1 and 32 samples, in one process).
 PROBE_OVERHEAD_PIXEL_SAMPLES = 16000
+# The same cost for cutting one rectangle of the probe's second pass into row
+# bands (row_bands): a one-thread crop around the markers costs ~2 ms CPU per call
+# and ~1.1 us per pixel-sample at 32 samples, ~5 ms and ~0.8 us at 4 (as_built_mini's
+# manipulator captures: benchmarks/bench_render_cpu.py fit).
+BAND_OVERHEAD_PIXEL_SAMPLES = 4000
 
 
 def _render_crop(scene, rect, n, out_path, tag, parts):
@@ -221,6 +226,42 @@ def _edge_rects(m):
     )
 
 
+def row_bands(mask, n, overhead=BAND_OVERHEAD_PIXEL_SAMPLES):
+    """The rectangle of a (h, w) bool mask cut into bands of whole rows, each shrunk to
+    its pixels' bounding box, so that n * (rendered pixels) + overhead * (bands) is
+    least (dynamic programming over the cut rows): [(r0, r1, c0, c1)] in mask
+    coordinates (exclusive ends), top to bottom.  A round blob's bounding box
+    renders ~1.3 its pixels; a few bands come closer."""
+    h = mask.shape[0]
+    if n * (mask.size - np.count_nonzero(mask)) <= overhead:
+        return [(0, h, 0, mask.shape[1])]  # no cut can save more than one call costs
+    rows = mask.any(1)
+    big = mask.shape[1] + 1
+    lo = np.where(rows, mask.argmax(1), big)
+    hi = np.where(rows, mask.shape[1] - mask[:, ::-1].argmax(1), -1)
+    best = np.zeros(h + 1)
+    back = np.zeros(h + 1, np.int64)
+    for j in range(1, h + 1):
+        # a last band of rows i..j-1, for every i < j: its columns span min lo .. max hi
+        a = np.minimum.accumulate(lo[j - 1 :: -1])
+        b = np.maximum.accumulate(hi[j - 1 :: -1])
+        span = np.maximum(b - a, 0)
+        band = np.where(b >= 0, overhead + n * span * np.arange(1, j + 1), 0.0)
+        total = best[j - 1 :: -1] + band
+        k = int(np.argmin(total))  # the first minimum: the longest such band
+        best[j], back[j] = total[k], j - 1 - k
+    out = []
+    j = h
+    while j > 0:
+        i = int(back[j])
+        ys = np.flatnonzero(rows[i:j])
+        if ys.size:
+            r0, r1 = i + int(ys[0]), i + int(ys[-1]) + 1
+            out.append((r0, r1, int(lo[i:j].min()), int(hi[i:j].max())))
+        j = i
+    return out[::-1]
+
+
 def probe_plan(
     low, need, level=PROBE_LEVEL, pad=PROBE_PAD_PX, overhead=PROBE_OVERHEAD_PIXEL_SAMPLES
 ):
@@ -228,7 +269,9 @@ def probe_plan(
     count n > 1 of `need` ((H, W) int, the samples each pixel's region asks for),
     rectangles covering the pixels of that count within `pad` of a probe pixel
     above `level` (`low`: (H, W) 1-sample radiance) or on the frame's edge; mask (h, w)
-    bool marks the rectangle's pixels that take its value (the others keep theirs)."""
+    bool marks the rectangle's pixels that take its value (the others keep theirs).
+    Each merged rectangle is cut into row bands (row_bands) where that renders fewer
+    pixel-samples than the extra calls cost."""
     hot = grow(low > level, pad)
     # the frame's edge pixels: Cycles' filter gives them stray bright samples
     # (0.009 among 0.002 on the bottom row of the default scene at 4 samples)
@@ -244,7 +287,10 @@ def probe_plan(
         rects = cover_rects(sel) + _edge_rects(edge & (need == n))
         sel |= edge & (need == n)
         rects = ir_cameras.merge_rects(rects, overhead / n) if rects else []
-        out += [(r, n, sel[r[2] : r[3], r[0] : r[1]]) for r in rects]
+        for x0, x1, y0, y1 in rects:
+            for r0, r1, c0, c1 in row_bands(sel[y0:y1, x0:x1], n):
+                rect = (x0 + c0, x0 + c1, y0 + r0, y0 + r1)
+                out.append((rect, n, sel[rect[2] : rect[3], rect[0] : rect[1]]))
     return out
 
 

@@ -4,9 +4,16 @@ Run either as
     python blender/render_server.py [THREADS]                  (the bpy module)
     blender -b --factory-startup --python-exit-code 1 --python blender/render_server.py -- [THREADS]
 
-THREADS (optional, >= 1): Cycles render threads (default: Blender's automatic
+THREADS (optional, >= 1): the threads of this renderer (default: Blender's automatic
 choice, one per core), so that several renderers on one machine (one per Dask
-worker) do not each claim every core.
+worker) do not each claim every core.  Cycles renders with THREADS threads, and
+Blender's own task pool (oneTBB: depsgraph evaluation, scene sync) has THREADS - 1
+workers.  oneTBB's idle workers spin (sched_yield) between the short parallel
+sections of each image: with one worker per other core, one-thread renders spent
+a third of their CPU time there.  The Blender binary takes the count as its
+``--threads`` argument (lab/render.py); the bpy module has no such argument, and
+oneTBB sizes its pool from the CPUs the process may use when bpy is imported, so
+the import runs on THREADS CPUs (_import_bpy).
 
 Protocol (one line each way, UTF-8):
   server -> "render_server: ready <seconds to import bpy and the job modules>"
@@ -50,9 +57,23 @@ def _fixed_threads(render, threads):
     render.configure = configure_fixed
 
 
+def _import_bpy(threads):
+    """Import bpy (the module; a Blender binary has it already) with oneTBB's pool sized
+    to ``threads``: the importing thread runs on ``threads`` of its CPUs meanwhile, then
+    on all of them again (the threads started later inherit that)."""
+    if threads and "bpy" not in sys.modules and hasattr(os, "sched_setaffinity"):
+        cpus = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, cpus[:threads])
+        try:
+            import bpy  # noqa: F401
+        finally:
+            os.sched_setaffinity(0, cpus)
+    import bpy  # noqa: F401,F811  (the start-up cost this server exists to pay once)
+
+
 def serve(inp, out, threads=None):
     t0 = time.perf_counter()
-    import bpy  # noqa: F401  (the start-up cost this server exists to pay once)
+    _import_bpy(threads)
     import render
     import render_job
 

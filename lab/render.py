@@ -82,10 +82,12 @@ def render_command(
     blender: str | None = None,
     script: Path = RENDER_JOB,
     args: Sequence[str] = (),
+    threads: int | None = None,
 ) -> list[str]:
     """The argv that runs the blender/ ``script`` (render_job.py: renders ``job_path``) with
     bpy (blender None) or a Blender binary; the script's arguments are job_path (when not
-    None), then ``args``."""
+    None), then ``args``.  threads: a Blender binary's ``--threads`` (Cycles and Blender's
+    task pool); the bpy module has no such argument (blender/render_server.py sizes it)."""
     argv = ([] if job_path is None else [str(job_path)]) + [str(a) for a in args]
     if blender is None:
         require_bpy()
@@ -99,6 +101,7 @@ def render_command(
     return [
         exe,
         "-b",
+        *(["--threads", str(int(threads))] if threads else []),
         "--factory-startup",
         "--python-exit-code",
         "1",

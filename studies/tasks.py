@@ -148,7 +148,7 @@ class WarmRenderer:
 
     def __init__(self, blender: str | None = None, threads: int | None = None):
         extra = [str(threads)] if threads else []
-        cmd = render_command(None, blender, RENDER_SERVER, extra)
+        cmd = render_command(None, blender, RENDER_SERVER, extra, threads)
         t0 = time.perf_counter()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(

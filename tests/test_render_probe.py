@@ -52,3 +52,24 @@ def test_cover_rects_and_probe_plan():
     pad = render.PROBE_PAD_PX
     want = {(y, x): need[y, x] for y in range(50 - pad, 51 + pad) for x in range(60 - pad, 61 + pad)}
     assert got == want                              # the hot pixel's neighbourhood, each at its region's samples
+
+
+def test_row_bands_cover_the_mask_in_fewer_pixel_samples():
+    render = blender_module("render")
+    yy, xx = np.mgrid[:15, :15]
+    disc = (yy - 7) ** 2 + (xx - 7) ** 2 <= 49     # a marker's hot disc: 1.3x its pixels in its box
+    n = 32
+    bands = render.row_bands(disc, n, overhead=300)
+    cov = np.zeros_like(disc)
+    for r0, r1, c0, c1 in bands:
+        assert not cov[r0:r1, c0:c1].any()         # the bands do not overlap
+        cov[r0:r1, c0:c1] = True
+    assert np.all(cov[disc])                       # every pixel of the mask rendered
+    cost = n * cov.sum() + 300 * len(bands)
+    assert 1 < len(bands) and cost < n * disc.size + 300   # cheaper than the one box
+    # a cut that cannot save one call's cost leaves the rectangle whole
+    assert render.row_bands(disc, n, overhead=n * disc.size) == [(0, 15, 0, 15)]
+    # empty rows between two blobs are not rendered
+    two = np.zeros((20, 6), bool)
+    two[:3] = two[-3:] = True
+    assert render.row_bands(two, 4, overhead=10) == [(0, 3, 0, 6), (17, 20, 0, 6)]
