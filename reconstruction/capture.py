@@ -118,47 +118,51 @@ class CaptureResult:
 def link_blobs(frames: list[Blobs], link_px: float, min_presence: float):
     """Link the blobs of a static capture's frames into per-blob tracks.
 
+    A track's reference is where its blob was first seen.  Frame by frame, each blob
+    joins the nearest reference within link_px (the first blob of the frame to name
+    a reference takes it); every other blob starts a track of its own.
+
     Returns xy (F, n, 2) px (NaN where missing), flags (n,) OR of the flags,
     area (n,) mean core area (px) over the frames that see the blob.
     """
     F = len(frames)
-    refs: list[np.ndarray] = []
-    obs: list[dict] = []
-    fl: list[int] = []
-    area: list[float] = []
+    refs = np.zeros((0, 2))
+    tree = None  # of refs, rebuilt when a track starts
+    parts: list[tuple[int, np.ndarray, Blobs]] = []  # (frame, track of each blob, blobs)
     for f, b in enumerate(frames):
         xy = b.xy
         if len(xy) == 0:
             continue
-        if refs:
-            tree = cKDTree(np.array(refs))
+        track = np.full(len(xy), -1, np.int64)
+        if len(refs):
+            if tree is None:
+                tree = cKDTree(refs)
             d, k = tree.query(xy, distance_upper_bound=link_px)
-        else:
-            d, k = np.full(len(xy), np.inf), np.zeros(len(xy), int)
-        taken = set()
-        for i in range(len(xy)):
-            if np.isfinite(d[i]) and k[i] not in taken and f not in obs[k[i]]:
-                j = int(k[i])
-                taken.add(j)
-            else:
-                refs.append(xy[i].copy())
-                obs.append({})
-                fl.append(0)
-                area.append(0.0)
-                j = len(refs) - 1
-            obs[j][f] = xy[i]
-            fl[j] |= int(b.flags[i])
-            area[j] += float(b.area[i])
+            near = np.flatnonzero(np.isfinite(d))
+            first = near[np.unique(k[near], return_index=True)[1]]
+            track[first] = k[first]
+        new = np.flatnonzero(track < 0)
+        if new.size:
+            track[new] = len(refs) + np.arange(new.size)
+            refs = np.concatenate([refs, xy[new]])
+            tree = None
+        parts.append((f, track, b))
     n = len(refs)
     out = np.full((F, n, 2), np.nan)
-    for j in range(n):
-        for f, v in obs[j].items():
-            out[f, j] = v
+    fl = np.zeros(n, np.int64)
+    area = np.zeros(n)
+    if parts:
+        tr = np.concatenate([t for _, t, _ in parts])
+        fr = np.concatenate([np.full(t.size, f) for f, t, _ in parts])
+        out[fr, tr] = np.concatenate([b.xy for _, _, b in parts])
+        np.bitwise_or.at(fl, tr, np.concatenate([b.flags for _, _, b in parts]).astype(np.int64))
+        # in frame order, as the tracks grow: the same sums as one blob at a time
+        np.add.at(area, tr, np.concatenate([b.area for _, _, b in parts]).astype(np.float64))
     seen = np.isfinite(out[..., 0]).sum(0)
     keep = seen >= max(1, int(np.ceil(min_presence * F)))
     if not n:
         return out[:, keep], np.zeros(0, np.uint8), np.zeros(0)
-    return out[:, keep], np.array(fl, np.uint8)[keep], (np.array(area) / np.maximum(seen, 1))[keep]
+    return out[:, keep], fl.astype(np.uint8)[keep], (area / np.maximum(seen, 1))[keep]
 
 
 def _gather(

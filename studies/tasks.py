@@ -267,15 +267,22 @@ def _cold_render(job_path: Path, blender: str | None) -> tuple[int, list[str]]:
 @contextlib.contextmanager
 def serial_analysis():
     """One process per task: the analysis's own per-image pools stay in this process
-    (a Dask worker is one core; its results do not depend on the process, workers.py)."""
+    (a Dask worker is one core; its results do not depend on the process, workers.py),
+    and OpenCV runs on this thread alone (its pool has a thread per core of the node,
+    which only compete with the other workers; its results do not depend on it,
+    tests/test_reconstruction_blobs.py)."""
+    import cv2
+
     from prs_mocap.common import workers
 
-    saved = workers.MAX_WORKERS
+    saved, saved_cv = workers.MAX_WORKERS, cv2.getNumThreads()
     workers.MAX_WORKERS = 1
+    cv2.setNumThreads(1)
     try:
         yield
     finally:
         workers.MAX_WORKERS = saved
+        cv2.setNumThreads(saved_cv)
 
 
 def render_batch(
