@@ -137,9 +137,10 @@ PROBE_PAD_PX = 3  # 1-sample pixels can miss the rim that the filter (1.5 px) an
 # at 1 and 4 samples, small regions at 1 and 32 samples, in one process).
 PROBE_OVERHEAD_PIXEL_SAMPLES = 16000
 # The same cost for cutting one rectangle of the probe's second pass into row
-# bands (row_bands): a one-thread crop around the markers costs ~2 ms CPU per call
-# and ~1.1 us per pixel-sample at 32 samples, ~5 ms and ~0.8 us at 4 (as_built_mini's
-# manipulator captures: benchmarks/bench_render_cpu.py fit).
+# bands (row_bands): a one-thread crop around the markers costs 2-3 ms CPU per call
+# and 0.9-1.1 us per pixel-sample at 32 samples (2000-3000 pixel-samples a call),
+# 4-5 ms and 0.6-0.8 us at 4 (6000-7000), in as_built_mini's manipulator captures
+# (benchmarks/bench_render_cpu.py fit STUDY/draw-0/jobs/study_manipulator_000.json).
 BAND_OVERHEAD_PIXEL_SAMPLES = 4000
 
 
