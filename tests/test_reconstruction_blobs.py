@@ -242,3 +242,33 @@ def test_dark_radiance_is_where_the_sensor_support_starts():
     assert not sim[r < d].any() and sim[r > d * 1.001].all()
     assert SensorModel(noise=False).dark_radiance(floor) == 0.0 and s.dark_radiance(None) == 0.0
     assert dark_radiance(load_scene(os.path.join(ROOT, "scenes", "vandriel2009.toml"))) == 0.004
+
+
+def test_link_blobs_first_blob_takes_the_track():
+    from prs_mocap.reconstruction.blobs import Blobs
+    from prs_mocap.reconstruction.capture import link_blobs
+
+    def frame(xy, flags, area):
+        xy = np.array(xy, float).reshape(-1, 2)
+        m = len(xy)
+        return Blobs(xy[:, 0], xy[:, 1], np.array(area, np.int32), np.ones(m), np.ones(m),
+                     np.array(flags, np.uint8), np.ones(m, bool), np.ones(m), {})
+
+    frames = [
+        frame([[10, 10], [50, 50]], [0, 1], [20, 30]),
+        frame([[10.2, 10], [10.4, 10], [50, 50.1]], [2, 0, 0], [22, 5, 31]),   # a second blob by the first
+        frame([], [], []),
+        frame([[49.9, 50]], [0], [29]),
+    ]
+    xy, flags, area = link_blobs(frames, link_px=1.0, min_presence=0.5)
+    # tracks in the order they start: (10, 10), (50, 50); the second blob near (10, 10)
+    # in frame 1 starts a track of its own, seen once (< half the frames): dropped
+    assert xy.shape == (4, 2, 2)
+    assert np.array_equal(xy[:, 0], [[10, 10], [10.2, 10], [np.nan, np.nan], [np.nan, np.nan]],
+                          equal_nan=True)
+    assert np.array_equal(xy[:, 1], [[50, 50], [50, 50.1], [np.nan, np.nan], [49.9, 50]],
+                          equal_nan=True)
+    assert flags.tolist() == [2, 1]                   # OR over the frames
+    assert np.allclose(area, [21.0, 30.0])            # mean over the frames that see it
+    empty = link_blobs([frame([], [], [])] * 3, 1.0, 0.5)
+    assert empty[0].shape == (3, 0, 2) and empty[1].size == 0 and empty[2].size == 0
