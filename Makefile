@@ -34,8 +34,13 @@ system-deps:
 run: venv
 	$(VENV)/bin/prs-mocap run $(SCENE) --out $(RUN)
 
+# two pytest-xdist workers (one per core of the 2-core CI machine; TEST_WORKERS=N for
+# another machine): tests/conftest.py groups the tests that share a fixture onto one
+# worker and hands out the longest groups first
+TEST_WORKERS ?= 2
+
 test: venv system-deps
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 # the style rules of pyproject.toml [tool.ruff] over the whole tree
 lint: venv

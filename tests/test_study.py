@@ -49,11 +49,11 @@ def client():
         yield c
 
 
-@pytest.fixture(scope="module")
-def study(tmp_path_factory, client) -> tuple[Path, dict]:
-    from prs_mocap.studies.study import run_study
-    out = tmp_path_factory.mktemp("study") / "study"
-    return out, run_study(SCENE, out, 2, client=client, show_progress=False)
+@pytest.fixture
+def study(tiny_study) -> tuple[Path, dict]:
+    """The 2-draw study of SCENE (tests/conftest.py tiny_study, `prs-mocap study` on its
+    own LocalCluster of 2 workers; read only) and its study.json, what run_study returns."""
+    return tiny_study, json.loads((tiny_study / "study.json").read_text())
 
 
 @pytest.mark.render
@@ -94,8 +94,9 @@ def test_study_equals_serial_runs(study, tmp_path):
 
 
 @pytest.mark.render
-def test_rerun_does_only_what_is_missing(study):
-    out, _ = study
+def test_rerun_does_only_what_is_missing(study, tmp_path):
+    out = tmp_path / "study"         # a copy (file times kept): the study itself is shared
+    shutil.copytree(study[0], out, symlinks=True)
     before = {k: (out / f"draw-{k}" / "result.json").stat().st_mtime_ns for k in range(2)}
     p = prs_mocap("study", SCENE, "--draws", "2", "--out", str(out))
     assert "2 done already, 0 to run" in p.stdout and "draws: 2 ok, 0 failed, 0 errors" in p.stdout

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import ROOT, DaskProcesses, free_port, prs_mocap
+from tests.helpers import ROOT, DaskProcesses, free_port
 
 pytestmark = pytest.mark.render
 
@@ -125,13 +125,11 @@ def cluster(dask_procs) -> str:
     return address
 
 
-@pytest.fixture(scope="module")
-def local_study(tmp_path_factory) -> Path:
-    """The reference: the same 2-draw study on the embedded LocalCluster (2 workers)."""
-    out = tmp_path_factory.mktemp("local") / "study"
-    p = prs_mocap("study", SCENE, "--draws", "2", "--out", str(out), check=False)
-    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    return out
+@pytest.fixture
+def local_study(tiny_study) -> Path:
+    """The reference: the same 2-draw study on the embedded LocalCluster (2 workers),
+    `prs-mocap study SCENE --draws 2` (tests/conftest.py tiny_study; read only)."""
+    return tiny_study
 
 
 def test_study_through_a_scheduler_equals_the_local_cluster(cluster, local_study, tmp_path):
