@@ -83,8 +83,10 @@ ACROSS_WORKERS = {"rendered_run", "tiny_study"}
 # The modules by the time their tests take, longest first (`pytest --durations=0`, setup
 # included): their groups are handed to the workers first, so that the last group to
 # start is a short one.  A module not listed comes after these, in collection order.
+# The second is one that does not need the first's tiny_study: the other worker renders
+# it meanwhile instead of waiting on its lock.
 LONGEST_FIRST = [
-    "test_study_cluster", "test_study", "test_chain_as_built", "test_camera_calibration",
+    "test_study_cluster", "test_chain_as_built", "test_study", "test_camera_calibration",
     "test_experiment", "test_chain_end_to_end", "test_camera_covariance",
     "test_render_default_scene", "test_blender_render", "test_report", "test_lens_render",
     "test_calibration_plan", "test_run_directory_fuzz", "test_reach",
