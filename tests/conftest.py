@@ -11,7 +11,6 @@ from prs_mocap.common.blas import pin_blas_threads
 pin_blas_threads()     # as `prs-mocap` does, before numpy loads: in-process results equal the command's
 
 import fcntl  # noqa: E402
-import os  # noqa: E402
 import re  # noqa: E402
 import shutil  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -29,39 +28,41 @@ from tests.helpers import CHAIN_CAPTURES, ROOT, prs_mocap  # noqa: E402
 STUDY_TINY = str(ROOT / "tests" / "data" / "study_tiny.toml")
 
 
-def made_once(tmp_path_factory, name: str, make: Callable[[Path], None]) -> Path:
+def made_once(request, tmp_path_factory, name: str, make: Callable[[Path], None]) -> Path:
     """A folder ``name`` that ``make(folder)`` fills once for the whole test run: on
     pytest-xdist workers, the first worker to ask makes it under the run's shared
     temporary root while the others wait on a lock, then all use the same folder (a
     failed make leaves nothing, so the next worker to ask tries again and fails the
     same way).  Without xdist, a folder of this session's own."""
-    if "PYTEST_XDIST_WORKER" not in os.environ:
+    workerinput = getattr(request.config, "workerinput", None)     # set on an xdist worker
+    if workerinput is None:
         folder = tmp_path_factory.mktemp(name) / name
         make(folder)
         return folder
     root = tmp_path_factory.getbasetemp().parent      # pytest-of-USER/pytest-N, every worker's parent
     folder, done = root / name, root / f"{name}.done"
+    run = workerinput["testrunuid"]                   # a --basetemp reused by an earlier run: made again
     with open(root / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if not done.exists():
+        if not (done.exists() and done.read_text() == run):
             shutil.rmtree(folder, ignore_errors=True)
             make(folder)
-            done.touch()
+            done.write_text(run)
     return folder
 
 
 @pytest.fixture(scope="session")
-def rendered_run(tmp_path_factory) -> Path:
+def rendered_run(request, tmp_path_factory) -> Path:
     """RUN with a few captures of scenes/vandriel2009.toml rendered by the bpy module, all 8 cameras."""
     def make(run: Path) -> None:
         p = prs_mocap("render", "scenes/vandriel2009.toml", "--out", str(run), "--captures",
                       CHAIN_CAPTURES, check=False)
         assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    return made_once(tmp_path_factory, "rendered_run", make)
+    return made_once(request, tmp_path_factory, "rendered_run", make)
 
 
 @pytest.fixture(scope="session")
-def tiny_study(tmp_path_factory) -> Path:
+def tiny_study(request, tmp_path_factory) -> Path:
     """STUDY of `prs-mocap study tests/data/study_tiny.toml --draws 2` on its embedded
     LocalCluster (2 workers): the reference of tests/test_study.py and
     tests/test_study_cluster.py, which only read it (a test that changes a study works
@@ -69,7 +70,7 @@ def tiny_study(tmp_path_factory) -> Path:
     def make(out: Path) -> None:
         p = prs_mocap("study", STUDY_TINY, "--draws", "2", "--out", str(out), check=False)
         assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    return made_once(tmp_path_factory, "tiny_study", make)
+    return made_once(request, tmp_path_factory, "tiny_study", make)
 
 
 # a test that neither renders nor starts Blender: seconds on a quiet machine, but a module
