@@ -139,16 +139,18 @@ def test_killed_worker_changes_nothing(study, client, tmp_path):
 def test_failed_draw_is_recorded_and_the_study_goes_on(study, client, tmp_path):
     from prs_mocap.studies.study import run_study
     ref, _ = study
-    # seed 2009 builds a manipulator that cannot reach validation.2 (its assembled
+    # seed 2009 builds a manipulator that cannot reach seed 2009's validation.2 (its assembled
     # branch ends at tilt 29.0 deg, near max_tilt_deg 30, 97 % of the way there); its draw 1 is seed 2010 with the layout of 2010
     # (pinned in the scene), i.e. draw 0 of the study above, copied in as if an
-    # earlier invocation had made it
+    # earlier invocation had made it (its scene's plan pinned to seed 2009's, as this study pins it)
     scene = tmp_path / "tilt.toml"
     text = (ref / "draw-0" / "scene.toml").read_text()
-    assert "layout_base_seed = 2010" in text
+    assert "layout_base_seed = 2010" in text and "validation_base_seed = 2010" in text
+    text = text.replace("validation_base_seed = 2010", "validation_base_seed = 2009")
     scene.write_text(text.replace("seed = 2010", "seed = 2009", 1))
     out = tmp_path / "tilt"
     shutil.copytree(ref / "draw-0", out / "draw-1")
+    (out / "draw-1" / "scene.toml").write_text(text)
     kept = (out / "draw-1" / "result.json").read_bytes()
     s = run_study(str(scene), out, 2, client=client, show_progress=False)
     assert s["counts"] == {"ok": 1, "failed": 1, "error": 0}
