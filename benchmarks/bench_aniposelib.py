@@ -158,30 +158,35 @@ def time_ours(cams, uv, noise, repeat):
     return ours
 
 
+def run_child(script: str, **arrays) -> dict:
+    """Run ``script`` with the .venv-bench Python on ``arrays`` (an .npz in, an .npz out)."""
+    with tempfile.TemporaryDirectory(prefix="bench_anipose_") as tmp:
+        fin, fout = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        np.savez(fin, **arrays)
+        path = os.path.join(tmp, "child.py")
+        with open(path, "w") as fh:
+            fh.write(script)
+        env = dict(USER_ENV, PYTHONWARNINGS="ignore")
+        subprocess.run([BENCH_PY, path, fin, fout], check=True, env=env, cwd=tmp)
+        return dict(np.load(fout))
+
+
 def time_aniposelib(cams, uv, repeat):
     """{method: (points, best seconds)} of aniposelib in the .venv-bench child; prints the
     first call's time (jax compilation included)."""
     from scipy.spatial.transform import Rotation
 
-    with tempfile.TemporaryDirectory(prefix="bench_anipose_") as tmp:
-        fin, fout = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
-        np.savez(
-            fin,
-            names=np.array([c.name for c in cams]),
-            size=np.array([[c.width, c.height] for c in cams]),
-            K=np.stack([c.K for c in cams]),
-            dist=np.stack([c.dist for c in cams]),
-            rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in cams]),
-            tvec=np.stack([c.t for c in cams]),
-            uv=uv,
-            repeat=repeat,
-        )
-        script = os.path.join(tmp, "child.py")
-        with open(script, "w") as fh:
-            fh.write(CHILD)
-        env = dict(USER_ENV, PYTHONWARNINGS="ignore")
-        subprocess.run([BENCH_PY, script, fin, fout], check=True, env=env, cwd=tmp)
-        res = dict(np.load(fout))
+    res = run_child(
+        CHILD,
+        names=np.array([c.name for c in cams]),
+        size=np.array([[c.width, c.height] for c in cams]),
+        K=np.stack([c.K for c in cams]),
+        dist=np.stack([c.dist for c in cams]),
+        rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in cams]),
+        tvec=np.stack([c.t for c in cams]),
+        uv=uv,
+        repeat=repeat,
+    )
     theirs = {}
     for fast in (0, 1):
         if f"X_fast{fast}" in res:
@@ -269,24 +274,16 @@ def run_aniposelib_calibration(start, uv_tracks, seed=0):
 
     from prs_mocap.cameras.model import Camera
 
-    with tempfile.TemporaryDirectory(prefix="bench_anipose_cal_") as tmp:
-        fin, fout = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
-        np.savez(
-            fin,
-            names=np.array([c.name for c in start]),
-            size=np.array([[c.width, c.height] for c in start]),
-            K=np.stack([c.K for c in start]),
-            rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in start]),
-            tvec=np.stack([c.t for c in start]),
-            uv=uv_tracks,
-            seed=seed,
-        )
-        script = os.path.join(tmp, "child.py")
-        with open(script, "w") as fh:
-            fh.write(CHILD_CAL)
-        env = dict(USER_ENV, PYTHONWARNINGS="ignore")
-        subprocess.run([BENCH_PY, script, fin, fout], check=True, env=env, cwd=tmp)
-        r = dict(np.load(fout))
+    r = run_child(
+        CHILD_CAL,
+        names=np.array([c.name for c in start]),
+        size=np.array([[c.width, c.height] for c in start]),
+        K=np.stack([c.K for c in start]),
+        rvec=np.stack([Rotation.from_matrix(c.R).as_rotvec() for c in start]),
+        tvec=np.stack([c.t for c in start]),
+        uv=uv_tracks,
+        seed=seed,
+    )
     cams = [
         Camera(
             c.name,
