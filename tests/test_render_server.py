@@ -30,7 +30,7 @@ def _after_import(threads):
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="needs a process that may use two CPUs or more")
 def test_one_thread_renderer_has_no_task_pool_workers():
-    pytest.importorskip("bpy")
+    # bpy is the render extra `make test` installs: without it the probe fails, it does not skip
     n_auto, cpus_auto = _after_import(None)
     n_one, cpus_one = _after_import(1)
     assert n_one < n_auto                  # oneTBB started no worker for the other CPUs
